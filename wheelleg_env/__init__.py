@@ -1,0 +1,17 @@
+"""wheelleg: simulation benchmark and deployment kit for posture control of wheel-legged robots on hills.
+
+Importing this package registers ``WheelLeg-Course-v0`` and ``WheelLeg-InSitu-v0`` with Gymnasium.
+"""
+
+from gymnasium.envs.registration import register, registry
+
+__version__ = "0.1.0"
+
+for _id, _entry in (
+    ("WheelLeg-Course-v0", "wheelleg_env.envs.course_v0:WheelLegCourseEnv"),
+    ("WheelLeg-InSitu-v0", "wheelleg_env.envs.insitu_v0:WheelLegInSituEnv"),
+):
+    if _id not in registry:
+        register(id=_id, entry_point=_entry, max_episode_steps=None)
+
+ENV_IDS = ("WheelLeg-Course-v0", "WheelLeg-InSitu-v0")

@@ -135,10 +135,11 @@ def wheel_centres_body(
     th = check_arm_angles(theta_rad, geometry) if check else np.asarray(theta_rad, dtype=float)
     px, pz = leg_position(L, geometry, check=check)
     origin = geometry.leg_origins_m
-    x = origin[:, 0] + LEG_SIGN_X * px * np.cos(th)
-    y = origin[:, 1] + LEG_SIGN_Y * px * np.sin(th)
-    z = origin[:, 2] - pz
-    return np.stack(np.broadcast_arrays(x, y, z), axis=-1)
+    out = np.empty(np.broadcast_shapes(px.shape, th.shape) + (3,))
+    out[..., 0] = origin[:, 0] + LEG_SIGN_X * px * np.cos(th)
+    out[..., 1] = origin[:, 1] + LEG_SIGN_Y * px * np.sin(th)
+    out[..., 2] = origin[:, 2] - pz
+    return out
 
 
 # --------------------------------------------------------------------------------------------------
@@ -201,19 +202,16 @@ def kabsch(body_points: np.ndarray, world_points: np.ndarray) -> tuple[np.ndarra
     """
     A = np.asarray(body_points, dtype=float)
     B = np.asarray(world_points, dtype=float)
-    ca = A.mean(axis=-2, keepdims=True)
-    cb = B.mean(axis=-2, keepdims=True)
+    n = A.shape[-2]
+    ca = A.sum(axis=-2, keepdims=True) / n
+    cb = B.sum(axis=-2, keepdims=True) / n
     H = np.swapaxes(A - ca, -1, -2) @ (B - cb)  # eq. (13): sum (a - ca)(b - cb)^T
     U, _, Vt = np.linalg.svd(H)
-    V = np.swapaxes(Vt, -1, -2)
-    Ut = np.swapaxes(U, -1, -2)
-    d = np.sign(np.linalg.det(V @ Ut))
-    d = np.where(d == 0, 1.0, d)
-    D = np.zeros(d.shape + (3, 3))
-    D[..., 0, 0] = 1.0
-    D[..., 1, 1] = 1.0
-    D[..., 2, 2] = d
-    R = V @ D @ Ut  # eq. (14) with the guard
+    R = np.swapaxes(U @ Vt, -1, -2)  # eq. (14): R = V U^T
+    # reflection guard: R = V diag(1, 1, d) U^T = V U^T - (1 - d) v3 u3^T, d = sign(det(V U^T))
+    d = np.sign(np.linalg.det(R))
+    fix = (1.0 - np.where(d == 0, 1.0, d))[..., None, None]
+    R = R - fix * (Vt[..., 2, :, None] * U[..., None, :, 2])
     T = cb[..., 0, :] - np.einsum("...ij,...j->...i", R, ca[..., 0, :])  # eq. (15)
     return R, T
 
@@ -231,7 +229,12 @@ def attitude(
     if W.shape[-2:] != (4, 3):
         raise ValueError(f"wheel centres must have shape (..., 4, 3); got {W.shape}")
     w = wheel_centres_body(length_m, theta_rad, geometry, check=check)
-    R, _ = kabsch(w, W)
+    return attitude_from_points(w, W)
+
+
+def attitude_from_points(body_points_m: np.ndarray, world_points_m: np.ndarray) -> np.ndarray:
+    """G's last step: (roll, pitch, yaw) of the Kabsch fit of body-frame onto world wheel centres."""
+    R, _ = kabsch(body_points_m, world_points_m)
     return euler_zyx(R)
 
 
@@ -253,10 +256,19 @@ def wheel_heights_level_frame(
     body-frame wheel centres give where the wheels are, whatever the legs do next. Yaw does not change heights.
     """
     w = wheel_centres_body(length_m, theta_rad, geometry, check=check)
-    roll = np.asarray(roll_rad, dtype=float)
-    pitch = np.asarray(pitch_rad, dtype=float)
-    R = rotation_zyx(roll, pitch, np.zeros_like(roll))
-    return np.einsum("...j,...kj->...k", R[..., 2, :], w)
+    return heights_level_frame(w, roll_rad, pitch_rad)
+
+
+def heights_level_frame(body_points_m: np.ndarray, roll_rad: ArrayLike, pitch_rad: ArrayLike) -> np.ndarray:
+    """Heights of body-frame points above the body origin in the gravity-aligned frame, shape ``(..., n)``.
+
+    The third row of ``Rz Ry Rx`` is ``[-sin P, cos P sin R, cos P cos R]``; yaw does not enter.
+    """
+    w = np.asarray(body_points_m, dtype=float)
+    r = np.asarray(roll_rad, dtype=float)[..., None]
+    p = np.asarray(pitch_rad, dtype=float)[..., None]
+    cp = np.cos(p)
+    return -np.sin(p) * w[..., 0] + cp * np.sin(r) * w[..., 1] + cp * np.cos(r) * w[..., 2]
 
 
 def level_pz(

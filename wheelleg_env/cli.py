@@ -1,0 +1,52 @@
+"""The ``wheelleg`` command: one entry point, one subcommand per job.
+
+Each job lives in its own module and contributes ``add_parser(subparsers)``; this module only assembles them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: (module, description) of every subcommand provider, in the order ``wheelleg --help`` lists them.
+SUBCOMMAND_MODULES: tuple[str, ...] = (
+    "wheelleg_env.verify",  # verify-model
+    "wheelleg_env.bench",  # bench
+    "eval.cli",  # eval, benchmark
+    "train.cli",  # train, export
+    "wheelleg_env.deploy.cli",  # sim-robot, deploy
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="wheelleg",
+        description="Posture control of wheel-legged agricultural robots: model checks, evaluation, training, "
+        "deployment.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in SUBCOMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:  # a provider not installed in this checkout
+            if exc.name and name.startswith(exc.name):
+                continue
+            raise
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError, KeyError) as exc:
+        print(f"wheelleg {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

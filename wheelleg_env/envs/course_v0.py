@@ -1,0 +1,116 @@
+"""``WheelLeg-Course-v0``: drive a course at the paper's 2 km/h while the agent levels the body."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from wheelleg_env.envs.base import WheelLegBaseEnv
+from wheelleg_env.geometry import LEG_SIGN_X
+
+
+class WheelLegCourseEnv(WheelLegBaseEnv):
+    """
+    ## Description
+    The four-wheel-legged robot of ZHANG Qing et al. (2024) drives a course at 2 km/h (section 3.3). A built-in
+    driver holds speed and heading with the four wheel drives and the steering; the agent commands the four
+    electric cylinders and must keep the body level, its wheels on the ground and its centre of mass low.
+
+    ## Action Space
+    `Box(-1, 1, (4,), float32)`: cylinder speed commands, normalised to the speed limit.
+
+    | Num | Action                               | Min | Max | Type (Unit)                          |
+    |-----|--------------------------------------|-----|-----|--------------------------------------|
+    | 0   | right-front cylinder speed           | -1  | 1   | fraction of the limit (30 mm/s)      |
+    | 1   | left-front cylinder speed            | -1  | 1   | fraction of the limit                |
+    | 2   | left-rear cylinder speed             | -1  | 1   | fraction of the limit                |
+    | 3   | right-rear cylinder speed            | -1  | 1   | fraction of the limit                |
+
+    The cylinder servo integrates the speed and clamps its set-point to the stroke (422-572 mm), so no command
+    drives a cylinder past a stroke end.
+
+    ## Observation Space
+    `Box(-inf, inf, (30,), float32)` (42 with `terrain_preview=True`); `env.unwrapped.observation_structure`
+    gives the sizes by name and `env.unwrapped.robot.layout` the slices.
+
+    | Num   | Observation                     | Type (Unit) | Source                                      |
+    |-------|---------------------------------|-------------|---------------------------------------------|
+    | 0     | roll                            | angle (rad) | IMU, Z-Y-X Euler, positive = left side up   |
+    | 1     | pitch                           | angle (rad) | IMU, positive = nose down                   |
+    | 2     | roll rate                       | (rad/s)     | IMU gyro, Euler-angle rate                  |
+    | 3     | pitch rate                      | (rad/s)     | IMU gyro, Euler-angle rate                  |
+    | 4-7   | cylinder lengths rf, lf, lr, rr | length (m)  | cylinder feedback                           |
+    | 8-11  | cylinder speeds                 | (m/s)       | cylinder feedback                           |
+    | 12-15 | arm angles                      | angle (rad) | arm angle sensors                           |
+    | 16-19 | wheel ground loads              | force (N)   | contact sensors, along the fork             |
+    | 20-23 | virtual-leg flags               | 0 or 1      | airborne longer than the time limit         |
+    | 24-27 | airborne times                  | time (s)    | since the load fell below the threshold     |
+    | 28    | centre-of-mass height           | length (m)  | attitude model, above the contact plane     |
+    | 29    | forward speed                   | (m/s)       | body velocity                               |
+    | 30-41 | terrain preview (opt-in)        | length (m)  | ground 0.25/0.5/1 m ahead of each wheel     |
+
+    ## Rewards
+    `reward = level + tilt + virtual_leg + com_height + action_rate`, each in `info["reward_<term>"]`:
+    - *level*: `level_weight * exp(-(roll^2 + pitch^2) / level_scale^2)`, in (0, 1] per step.
+    - *tilt*: `-tilt_weight * sqrt(roll^2 + pitch^2)` in degrees (a gradient far from level).
+    - *virtual_leg*: `-virtual_leg_weight * (number of virtual legs)`.
+    - *com_height*: `-com_height_weight * max(0, com_height - com_height_danger_m) / 0.1 m`.
+    - *action_rate*: `-action_rate_weight * |a_t - a_{t-1}|^2`.
+
+    ## Starting State
+    On the run-in of the course, cylinders at the nominal 472 mm, settled for `settle_s` with wheels braked.
+
+    ## Episode End
+    - Truncation: the body passes the course end (`terrain.end_x_m`), or `max_episode_s` (default: the course
+      length at 2 km/h, x1.5).
+    - Termination: tip-over (|roll| or |pitch| > 45 deg) or the body box touching the ground.
+
+    ## Arguments
+    | Parameter                  | Type          | Default   | Description                                          |
+    |----------------------------|---------------|-----------|------------------------------------------------------|
+    | `terrain`                  | str/array/obj | `"paper"` | `paper`, `paper-diagonal`, `hills`, `flat`, `slope`, a numpy heightfield or a `Terrain` |
+    | `terrain_kwargs`           | dict          | `None`    | passed to the terrain builder (e.g. `{"seed": 3}`, `{"cell_size_m": 0.1}`) |
+    | `speed_kmh`                | float         | `2.0`     | driving speed (km/h)                                 |
+    | `cylinder_speed_limit_mm_s`| float         | `30.0`    | cylinder speed limit (mm/s)                          |
+    | `airborne_force_fraction`  | float         | `0.1`     | airborne below this fraction of the static wheel load (873 N) |
+    | `airborne_time_limit_s`    | float         | `0.2`     | airborne longer than this (s) = virtual leg          |
+    | `com_height_danger_m`      | float         | `0.75`    | CoM height danger limit (m)                          |
+    | `level_weight`, `level_scale_deg`, `tilt_weight`, `virtual_leg_weight`, `com_height_weight`, `action_rate_weight` | float | 1, 2, 0.05, 0.5, 1, 0.05 | reward weights |
+    | `terrain_preview`          | bool          | `False`   | privileged terrain preview in the observation        |
+    | `domain_randomization`     | bool/obj      | `False`   | mass, CoM, friction, sensor noise, delay, cylinder lag |
+    | `max_episode_s`            | float         | course    | time limit (s)                                       |
+
+    ## Version History
+    - v0: initial release.
+    """
+
+    def __init__(self, terrain: Any = "paper", speed_kmh: float = 2.0, max_episode_s: float | None = None, **kwargs):
+        if not (0.0 < speed_kmh <= 10.0):
+            raise ValueError(f"speed_kmh must be in (0, 10] km/h; got {speed_kmh}")
+        self.speed_m_s = speed_kmh / 3.6
+        super().__init__(terrain=terrain, max_episode_s=max_episode_s, **kwargs)
+        t = self.terrain
+        self.start_x_m = t.start_x_m if t is not None else 0.0
+        self.end_x_m = t.end_x_m if t is not None else 50.0
+        if max_episode_s is None:
+            self._max_episode_s = 1.5 * (self.end_x_m - self.start_x_m) / self.speed_m_s
+
+    def _place_for_episode(self) -> None:
+        self.place_robot(np.full(4, self.geometry.cylinder_nominal_m), x_m=self.start_x_m)
+
+    def _drive(self) -> None:
+        """Speed and heading hold: wheel speed servo with speed feedback, four-wheel steering on yaw and y."""
+        d, idx = self.data, self.index
+        v = self._frame.forward_speed_m_s if hasattr(self, "_frame") else 0.0
+        v_ref = self.speed_m_s
+        omega = (v_ref + 0.5 * (v_ref - v)) / self.geometry.wheel_radius_m
+        d.ctrl[idx.act_wheel] = LEG_SIGN_X * omega
+        delta = -1.0 * self._yaw - 0.5 * float(d.qpos[1])
+        delta = max(-0.2, min(0.2, delta))
+        d.ctrl[idx.act_steer] = LEG_SIGN_X * delta
+        d.ctrl[idx.act_swing] = 0.0
+
+    def _truncated(self) -> bool:
+        return float(self.data.qpos[0]) >= self.end_x_m or super()._truncated()
