@@ -13,12 +13,12 @@ TAN15, TAN30 = np.tan(np.radians(15.0)), np.tan(np.radians(30.0))
 
 @pytest.fixture(scope="module")
 def course() -> T.Terrain:
-    return T.paper()
+    return T.paper(cell_size_m=0.05)
 
 
 @pytest.fixture(scope="module")
 def diagonal() -> T.Terrain:
-    return T.paper_diagonal()
+    return T.paper_diagonal(cell_size_m=0.05)
 
 
 # --- the paper course ------------------------------------------------------------------------------------

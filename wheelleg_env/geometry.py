@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -117,7 +118,7 @@ class RobotGeometry:
     def stroke_m(self) -> float:
         return self.cylinder_max_m - self.cylinder_min_m
 
-    @property
+    @cached_property
     def leg_origins_m(self) -> np.ndarray:
         """(4, 3) leg-frame origins O1 in the body frame, legs in :data:`LEG_NAMES` order."""
         return np.stack(
@@ -129,12 +130,12 @@ class RobotGeometry:
             axis=1,
         )
 
-    @property
+    @cached_property
     def arm_axis_sign(self) -> np.ndarray:
         """Sign of the swing axis (body z) per leg, so that theta > 0 swings every arm outward (eq. 5)."""
         return LEG_SIGN_X * LEG_SIGN_Y
 
-    @property
+    @cached_property
     def body_corners_underside_m(self) -> np.ndarray:
         """(4, 3) the body's underside corners in the body frame, legs' order."""
         return np.stack(

@@ -17,6 +17,8 @@ leg on the last axis (shape ``(..., 4)``), point sets have shape ``(..., 4, 3)``
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from wheelleg_env.geometry import GEOMETRY, LEG_SIGN_X, LEG_SIGN_Y, RobotGeometry
@@ -70,7 +72,7 @@ def link_angle(length_m: ArrayLike, geometry: RobotGeometry = GEOMETRY, *, check
     """
     L = check_lengths(length_m, geometry) if check else np.asarray(length_m, dtype=float)
     a, b = geometry.link_ch_m, geometry.link_he_m
-    cos_che = np.clip((a * a + b * b - L * L) / (2.0 * a * b), -1.0, 1.0)
+    cos_che = np.minimum(np.maximum((a * a + b * b - L * L) / (2.0 * a * b), -1.0), 1.0)
     return geometry.anchor_c_angle_rad - np.arccos(cos_che)
 
 
@@ -233,8 +235,24 @@ def attitude(
 
 
 def attitude_from_points(body_points_m: np.ndarray, world_points_m: np.ndarray) -> np.ndarray:
-    """G's last step: (roll, pitch, yaw) of the Kabsch fit of body-frame onto world wheel centres."""
-    R, _ = kabsch(body_points_m, world_points_m)
+    """G's last step: (roll, pitch, yaw) of the Kabsch fit of body-frame onto world wheel centres.
+
+    A single pose (shape ``(n, 3)``) takes a lean path with the same arithmetic (it runs every control step).
+    """
+    A = np.asarray(body_points_m, dtype=float)
+    B = np.asarray(world_points_m, dtype=float)
+    if A.ndim == 2 and B.ndim == 2:
+        n = A.shape[0]
+        H = (A - A.sum(axis=0) / n).T @ (B - B.sum(axis=0) / n)  # eq. (13)
+        U, _, Vt = np.linalg.svd(H)
+        R = (U @ Vt).T  # eq. (14): V U^T
+        if np.linalg.det(R) < 0.0:  # reflection guard
+            R = R - 2.0 * np.outer(Vt[2], U[:, 2])
+        r21, r22 = R[2, 1], R[2, 2]
+        return np.array(
+            [math.atan2(r21, r22), math.atan2(-R[2, 0], math.hypot(r21, r22)), math.atan2(R[1, 0], R[0, 0])]
+        )
+    R, _ = kabsch(A, B)
     return euler_zyx(R)
 
 

@@ -111,8 +111,9 @@ def body_wheel_centres_m(frame: SensorFrame, geometry: RobotGeometry = GEOMETRY)
 
     Readings are clipped into the stroke and arm range first: a sensor at an end stop reads the end stop.
     """
-    L = np.clip(frame.cylinder_length_m, geometry.cylinder_min_m, geometry.cylinder_max_m)
-    th = np.clip(frame.arm_angle_rad, -geometry.arm_range_rad, geometry.arm_range_rad)
+    # np.minimum/np.maximum: the same clip at a fraction of np.clip's call overhead (this runs every step)
+    L = np.minimum(np.maximum(frame.cylinder_length_m, geometry.cylinder_min_m), geometry.cylinder_max_m)
+    th = np.minimum(np.maximum(frame.arm_angle_rad, -geometry.arm_range_rad), geometry.arm_range_rad)
     return kinematics.wheel_centres_body(L, th, geometry, check=False)
 
 

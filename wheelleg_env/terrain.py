@@ -20,10 +20,13 @@ field reaches :data:`BACK_MARGIN_M` behind the start and is centred on y = 0):
 * :func:`from_array`: a user's heightfield (e.g. a DEM), validated; :func:`make_terrain`: by name.
 
 Resolution: the tyre radius is 0.2 m, so a cell much finer than that is not felt; 0.1 m (half a tyre
-radius) is the default for smooth terrains. The paper course uses 0.05 m, which puts 17-22 samples on each
-15 / 30 deg ramp (0.87-1.12 m long) and keeps the ramp-top corners within one 5 cm cell. MuJoCo's hfield
-collision only visits the cells under each colliding geom's bounding box, so the field size costs memory
-and compile time, not step time; the paper course at 5 cm is 121 x 1495 = 0.18 M cells.
+radius) is the default for every terrain, the paper courses included: 9-11 samples on each 15 / 30 deg ramp
+(0.87-1.12 m long), corners rounded within one 10 cm cell, less than the tyre itself rounds them. MuJoCo's
+hfield collision visits every cell under each colliding geom's bounding box, so the field's *size* costs only
+memory and compile time, but its *resolution* costs step time: measured on the paper course (2 ms step,
+``wheelleg bench``-style loop), narrow-phase collision takes 49 us per physics step at 5 cm against 18 us at
+10 cm (a plane: 1 us), i.e. 5 cm cells would make the terrain, not the robot, the bulk of the physics. Pass
+``cell_size_m=0.05`` for the finer course.
 
 Interpolation: :meth:`Terrain.height_at` is bilinear over the grid cell. MuJoCo splits each cell into two
 triangles; the two agree exactly on the grid lines and on any terrain that varies along one axis only
@@ -408,7 +411,7 @@ def _paper_description(cell_size_m: float) -> str:
 
 
 def paper(
-    cell_size_m: float = 0.05,
+    cell_size_m: float = 0.1,
     width_m: float = 6.0,
     run_in_m: float = PAPER_RUN_IN_M,
     gap_m: float = PAPER_GAP_M,
@@ -437,7 +440,7 @@ def paper(
 
 def paper_diagonal(
     angle_deg: float = 30.0,
-    cell_size_m: float = 0.05,
+    cell_size_m: float = 0.1,
     width_m: float = 8.0,
     run_in_m: float = PAPER_RUN_IN_M,
     gap_m: float = PAPER_GAP_M,

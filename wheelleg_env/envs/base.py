@@ -75,8 +75,8 @@ class WheelLegBaseEnv(MujocoEnv):
         airborne_time_limit_s: float = 0.2,
         com_height_danger_m: float = 0.75,
         level_weight: float = 1.0,
-        level_scale_deg: float = 2.0,
-        tilt_weight: float = 0.05,
+        level_scale_deg: float = 1.0,
+        tilt_weight: float = 0.1,
         virtual_leg_weight: float = 0.5,
         com_height_weight: float = 1.0,
         action_rate_weight: float = 0.05,
@@ -143,11 +143,7 @@ class WheelLegBaseEnv(MujocoEnv):
         self.observation_structure = dict(OBS_LAYOUT.structure())
         if self._terrain_preview:
             self.observation_structure["terrain_preview"] = 12
-        self._nominal = {
-            "body_mass": self.model.body_mass[self.index.base_body].copy(),
-            "body_ipos": self.model.body_ipos[self.index.base_body].copy(),
-            "geom_friction": self.model.geom_friction.copy(),
-        }
+        self._nominal = self._model_nominals()
         self._tyre_geoms = np.array(
             [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"{leg}_tyre") for leg in LEG_NAMES]
         )
@@ -167,6 +163,31 @@ class WheelLegBaseEnv(MujocoEnv):
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
         return model, mujoco.MjData(model)
+
+    def _model_nominals(self) -> dict[str, np.ndarray]:
+        """The model values that domain randomisation changes, as compiled (restored at every reset)."""
+        return {
+            "body_mass": self.model.body_mass[self.index.base_body].copy(),
+            "body_ipos": self.model.body_ipos[self.index.base_body].copy(),
+            "geom_friction": self.model.geom_friction.copy(),
+        }
+
+    def set_terrain(self, terrain: Any) -> None:
+        """Swap the terrain: the model is rebuilt (same robot, same names), the state reset to the keyframe."""
+        if terrain is self.terrain:
+            return
+        self.terrain = terrain
+        self.model, self.data = self._initialize_simulation()
+        self.index = robot_model.RobotIndex(self.model)
+        self._nominal = self._model_nominals()
+        if self.mujoco_renderer is not None:
+            from gymnasium.envs.mujoco.mujoco_rendering import MujocoRenderer
+
+            self.mujoco_renderer.close()
+            self.mujoco_renderer = MujocoRenderer(
+                self.model, self.data, DEFAULT_CAMERA_CONFIG, self.width, self.height
+            )
+        mujoco.mj_resetDataKeyframe(self.model, self.data, 0)
 
     def ground_height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Terrain height (m) under world points; 0 on the flat plane."""
@@ -216,8 +237,8 @@ class WheelLegBaseEnv(MujocoEnv):
     # gymnasium API
     # ------------------------------------------------------------------------------------------
     def reset_model(self) -> np.ndarray:
-        self._apply_randomization()
         self._place_for_episode()
+        self._apply_randomization()
         self.settle(self._settle_s)
         self.builder.reset()
         self._prev_action = np.zeros(4)
@@ -257,7 +278,7 @@ class WheelLegBaseEnv(MujocoEnv):
             )
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite (cylinder speed commands in [-1, 1]); got {a}")
-        return np.clip(a, -1.0, 1.0)
+        return np.minimum(np.maximum(a, -1.0), 1.0)
 
     def _drive(self) -> None:
         """Wheels, steering and arms: held still (in situ); the course env overrides with its driver."""
@@ -314,8 +335,11 @@ class WheelLegBaseEnv(MujocoEnv):
         if self._terrain_preview:
             obs = np.concatenate([obs, self._preview()]).astype(np.float32)
         if self._delay > 0:
+            # a delay of k control periods: the observation from k steps ago (the oldest one at episode start)
             self._obs_queue.append(obs)
-            return self._obs_queue[0] if len(self._obs_queue) > self._delay else obs
+            while len(self._obs_queue) > self._delay + 1:
+                self._obs_queue.popleft()
+            return self._obs_queue[0].copy()
         return obs
 
     def _preview(self) -> np.ndarray:

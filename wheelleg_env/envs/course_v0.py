@@ -70,35 +70,76 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     ## Arguments
     | Parameter                  | Type          | Default   | Description                                          |
     |----------------------------|---------------|-----------|------------------------------------------------------|
-    | `terrain`                  | str/array/obj | `"paper"` | `paper`, `paper-diagonal`, `hills`, `flat`, `slope`, a numpy heightfield or a `Terrain` |
+    | `terrain`                  | str/array/obj | `"paper"` | `paper`, `paper-diagonal`, `hills`, `flat`, `slope`, `mix`, a numpy heightfield or a `Terrain` |
     | `terrain_kwargs`           | dict          | `None`    | passed to the terrain builder (e.g. `{"seed": 3}`, `{"cell_size_m": 0.1}`) |
     | `speed_kmh`                | float         | `2.0`     | driving speed (km/h)                                 |
     | `cylinder_speed_limit_mm_s`| float         | `30.0`    | cylinder speed limit (mm/s)                          |
     | `airborne_force_fraction`  | float         | `0.1`     | airborne below this fraction of the static wheel load (873 N) |
     | `airborne_time_limit_s`    | float         | `0.2`     | airborne longer than this (s) = virtual leg          |
     | `com_height_danger_m`      | float         | `0.75`    | CoM height danger limit (m)                          |
-    | `level_weight`, `level_scale_deg`, `tilt_weight`, `virtual_leg_weight`, `com_height_weight`, `action_rate_weight` | float | 1, 2, 0.05, 0.5, 1, 0.05 | reward weights |
+    | `level_weight`, `level_scale_deg`, `tilt_weight`, `virtual_leg_weight`, `com_height_weight`, `action_rate_weight` | float | 1, 1, 0.1, 0.5, 1, 0.05 | reward weights |
     | `terrain_preview`          | bool          | `False`   | privileged terrain preview in the observation        |
     | `domain_randomization`     | bool/obj      | `False`   | mass, CoM, friction, sensor noise, delay, cylinder lag |
     | `max_episode_s`            | float         | course    | time limit (s)                                       |
+    | `random_start`             | bool          | `False`   | start at a random x along the course (training)      |
+
+    `terrain="mix"` draws, at every reset, one of `paper`, `paper-diagonal` or `hills` with a seed below 1000
+    (for training; evaluation's `hills` scenario uses seeds from 1000 up).
 
     ## Version History
     - v0: initial release.
     """
 
-    def __init__(self, terrain: Any = "paper", speed_kmh: float = 2.0, max_episode_s: float | None = None, **kwargs):
+    def __init__(
+        self,
+        terrain: Any = "paper",
+        speed_kmh: float = 2.0,
+        max_episode_s: float | None = None,
+        random_start: bool = False,
+        **kwargs: Any,
+    ):
         if not (0.0 < speed_kmh <= 10.0):
             raise ValueError(f"speed_kmh must be in (0, 10] km/h; got {speed_kmh}")
         self.speed_m_s = speed_kmh / 3.6
+        self._mix = isinstance(terrain, str) and terrain == "mix"
+        self._random_start = bool(random_start)
+        if self._mix:
+            if kwargs.get("terrain_kwargs"):
+                raise ValueError("terrain='mix' takes no terrain_kwargs (it draws paper, paper-diagonal, hills)")
+            terrain = "paper"
         super().__init__(terrain=terrain, max_episode_s=max_episode_s, **kwargs)
+        self._fixed_max_episode_s = max_episode_s
+        self._set_course_limits()
+
+    def _set_course_limits(self) -> None:
         t = self.terrain
         self.start_x_m = t.start_x_m if t is not None else 0.0
         self.end_x_m = t.end_x_m if t is not None else 50.0
-        if max_episode_s is None:
+        if self._fixed_max_episode_s is None:
             self._max_episode_s = 1.5 * (self.end_x_m - self.start_x_m) / self.speed_m_s
 
+    def _draw_mix_terrain(self) -> None:
+        """terrain='mix': a training mix drawn per episode: paper, paper-diagonal, or hills with a seed < 1000
+        (evaluation uses hills seeds >= 1000, so a policy is scored on hills it never saw)."""
+        from wheelleg_env.terrain import make_terrain
+
+        choice = int(self.np_random.integers(3))
+        if choice == 0:
+            terrain = make_terrain("paper")
+        elif choice == 1:
+            terrain = make_terrain("paper-diagonal")
+        else:
+            terrain = make_terrain("hills", seed=int(self.np_random.integers(1000)))
+        self.set_terrain(terrain)
+        self._set_course_limits()
+
     def _place_for_episode(self) -> None:
-        self.place_robot(np.full(4, self.geometry.cylinder_nominal_m), x_m=self.start_x_m)
+        if self._mix:
+            self._draw_mix_terrain()
+        x = self.start_x_m
+        if self._random_start:
+            x = float(self.np_random.uniform(self.start_x_m, max(self.start_x_m, self.end_x_m - 10.0)))
+        self.place_robot(np.full(4, self.geometry.cylinder_nominal_m), x_m=x)
 
     def _drive(self) -> None:
         """Speed and heading hold: wheel speed servo with speed feedback, four-wheel steering on yaw and y."""

@@ -1,0 +1,201 @@
+"""The controller protocol: anything that answers an SB3-style ``predict`` on the robot's observation.
+
+PID, the paper's NSGA-II leveling, the paper's full pose-control system and the exact inverse all subclass
+:class:`Controller`, so one evaluation loop scores them and a trained SB3 policy alike (STYLE.md, item 4).
+
+A controller sees only what a deployed one would: the observation vector (read by name through
+``robot.layout``) and the :class:`~wheelleg_env.robot.RobotSpec` (geometry, speed limit, control period,
+virtual-leg and CoM-height limits). The control period is the injected clock: no controller reads the wall
+clock to integrate, only to *measure* its own solve time (:attr:`Controller.solve_times_s`).
+
+Controllers never import the env (ARCHITECTURE.md): they sit on ``wheelleg_env.geometry``, ``kinematics``,
+``sensors`` and ``robot`` only.
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib
+import inspect
+import time
+from typing import Any, ClassVar
+
+import numpy as np
+
+from wheelleg_env.robot import RobotSpec
+
+#: Controllers :func:`make_controller` knows, in the order the evaluation reports them.
+CONTROLLER_NAMES: tuple[str, ...] = ("pid", "nsga2", "paper", "exact")
+
+#: name -> "module:Class", imported on demand so that ``import baselines`` stays light (no pymoo import).
+_REGISTRY: dict[str, str] = {
+    "pid": "baselines.pid:PIDController",
+    "nsga2": "baselines.nsga2:NSGA2Controller",
+    "paper": "baselines.paper:PaperController",
+    "exact": "baselines.exact:ExactController",
+}
+
+#: Legs' diagonal pattern (rf, lf, lr, rr): +1 on the rf-lr diagonal, -1 on the lf-rr one. A leg extension in
+#: this pattern is the *twist* of the four-leg support: it moves no rigid-body degree of freedom of a
+#: symmetric stance (orthogonal to heave, pitch and roll) and only shifts load between the diagonals.
+DIAGONAL_SIGN: np.ndarray = np.array([1.0, -1.0, 1.0, -1.0])
+
+
+def controller_class(name: str) -> type["Controller"]:
+    """The class registered under ``name``, or a ValueError listing the allowed names."""
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown controller {name!r}; allowed: {list(CONTROLLER_NAMES)}")
+    module_name, _, class_name = _REGISTRY[name].partition(":")
+    return getattr(importlib.import_module(module_name), class_name)
+
+
+def make_controller(name: str, robot: RobotSpec | None = None, **params: Any) -> "Controller":
+    """Build the controller ``name`` (one of :data:`CONTROLLER_NAMES`) for ``robot`` with keyword ``params``.
+
+    ``robot`` defaults to the paper's robot (:class:`RobotSpec()`); pass ``env.unwrapped.robot`` to match an
+    env built with other limits. Unknown names or parameters raise ValueError listing what is allowed.
+    """
+    cls = controller_class(name)
+    allowed = [
+        p.name
+        for p in inspect.signature(cls.__init__).parameters.values()
+        if p.name not in ("self", "robot") and p.kind is inspect.Parameter.KEYWORD_ONLY
+    ]
+    unknown = sorted(set(params) - set(allowed))
+    if unknown:
+        raise ValueError(f"unknown parameter(s) {unknown} for controller {name!r}; allowed: {allowed}")
+    return cls(robot if robot is not None else RobotSpec(), **params)
+
+
+def percentile_stats(times_s: list[float] | np.ndarray) -> dict[str, float]:
+    """p50 / p95 / max / mean (s) and the count of a list of solve times; NaN when empty."""
+    t = np.asarray(times_s, dtype=float)
+    if t.size == 0:
+        nan = float("nan")
+        return {"p50_s": nan, "p95_s": nan, "max_s": nan, "mean_s": nan, "n": 0}
+    return {
+        "p50_s": float(np.percentile(t, 50)),
+        "p95_s": float(np.percentile(t, 95)),
+        "max_s": float(t.max()),
+        "mean_s": float(t.mean()),
+        "n": int(t.size),
+    }
+
+
+class Controller:
+    """Base class: an SB3-style predictor of the four cylinder speed commands.
+
+    Subclasses implement :meth:`compute_speeds` (one observation -> cylinder speeds in m/s) and, if they keep
+    state, :meth:`reset`. The base class handles batching, episode starts, the stroke-end clamp, saturation at
+    the speed limit, normalisation to the action space and the solve-time record.
+
+    Batched observations ``(n, obs_size)`` are served by ``n`` independent copies of the controller (one per
+    row, made on first use), so integrators and populations never leak between environments;
+    ``episode_start[i]`` resets copy ``i``. All copies append to the same :attr:`solve_times_s`.
+    """
+
+    #: Registry name.
+    name: ClassVar[str] = ""
+
+    def __init__(self, robot: RobotSpec | None = None) -> None:
+        self.robot: RobotSpec = robot if robot is not None else RobotSpec()
+        g = self.robot.geometry
+        self.dt_s: float = float(self.robot.control_period_s)
+        self.speed_limit_m_s: float = float(self.robot.cylinder_speed_limit_m_s)
+        self.length_min_m: float = float(g.cylinder_min_m)
+        self.length_max_m: float = float(g.cylinder_max_m)
+        #: Wall-clock time (s) of every :meth:`compute_speeds` call: the per-step solve time.
+        self.solve_times_s: list[float] = []
+        self._workers: list[Controller] = []
+        self._obs_size = self.robot.layout.size
+
+    # -- to implement ---------------------------------------------------------------------------------------
+    def compute_speeds(self, obs: np.ndarray) -> np.ndarray:
+        """Cylinder speed commands (m/s, legs rf, lf, lr, rr) for one observation (float64, 1-D)."""
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        """Forget all internal state (integrators, previous population, timers)."""
+        for w in self._workers:
+            w.reset()
+
+    # -- the predict protocol -------------------------------------------------------------------------------
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | bool | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        """Action(s) for observation(s), like ``stable_baselines3`` ``BasePolicy.predict``.
+
+        ``observation``: ``(obs_size,)`` or ``(n, obs_size)``; ``obs_size`` >= the 30 sensor values (extra
+        values such as the terrain preview are ignored). Returns ``(action, state)`` with ``action`` float32 in
+        [-1, 1], shape ``(4,)`` or ``(n, 4)``; ``state`` is passed through (the controllers keep their state
+        internally). ``deterministic`` is accepted for compatibility: every controller here is deterministic
+        given its seed.
+        """
+        obs = np.asarray(observation, dtype=np.float64)
+        if obs.ndim not in (1, 2) or obs.shape[-1] < self._obs_size:
+            raise ValueError(
+                f"observation must have shape ({self._obs_size},) or (n, {self._obs_size}) "
+                f"(extra trailing values allowed); got {obs.shape}"
+            )
+        if obs.ndim == 1:
+            if episode_start is not None and bool(np.any(episode_start)):
+                self.reset()
+            return self._act(obs), state
+        n = obs.shape[0]
+        starts = np.broadcast_to(np.asarray(False if episode_start is None else episode_start, dtype=bool), (n,))
+        while len(self._workers) < n:
+            self._workers.append(self._spawn())
+        actions = np.empty((n, 4), dtype=np.float32)
+        for i in range(n):
+            worker = self._workers[i]
+            if starts[i]:
+                worker.reset()
+            actions[i] = worker._act(obs[i])
+        return actions, state
+
+    def __call__(self, observation: np.ndarray) -> np.ndarray:
+        """Shorthand for ``predict(observation)[0]``."""
+        return self.predict(observation)[0]
+
+    # -- measurement ----------------------------------------------------------------------------------------
+    def solve_time_stats(self) -> dict[str, float]:
+        """p50 / p95 / max / mean of :attr:`solve_times_s` (s)."""
+        return percentile_stats(self.solve_times_s)
+
+    def clear_solve_times(self) -> None:
+        """Empty :attr:`solve_times_s` (shared with the batch copies)."""
+        self.solve_times_s.clear()
+
+    # -- helpers for subclasses -----------------------------------------------------------------------------
+    def clamp_speeds(self, speed_m_s: np.ndarray, length_m: np.ndarray) -> np.ndarray:
+        """Saturate at the speed limit and never push a cylinder past a stroke end.
+
+        A cylinder may move at most to its stroke end within the next control period; a command outward from
+        a cylinder already at or beyond its end becomes zero (the clamp never *causes* motion).
+        """
+        v = self.speed_limit_m_s
+        up = np.maximum(0.0, (self.length_max_m - length_m) / self.dt_s)
+        down = np.minimum(0.0, (self.length_min_m - length_m) / self.dt_s)
+        return np.clip(np.clip(speed_m_s, down, up), -v, v)
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        t0 = time.perf_counter()
+        speeds = self.compute_speeds(obs)
+        self.solve_times_s.append(time.perf_counter() - t0)
+        length = self.robot.layout.get(obs, "cylinder_length")
+        action = self.robot.speeds_to_action(self.clamp_speeds(np.asarray(speeds, dtype=float), length))
+        return action.astype(np.float32)
+
+    def _spawn(self) -> "Controller":
+        workers, self._workers = self._workers, []
+        try:
+            clone = copy.deepcopy(self)
+        finally:
+            self._workers = workers
+        clone.solve_times_s = self.solve_times_s
+        clone.reset()
+        return clone

@@ -1,0 +1,95 @@
+"""Turn a controller spec (``pid``, ``nsga2``, ``paper``, ``exact``, ``policy:PATH`` or an object) into a predictor.
+
+Everything the runner scores answers the same ``predict(obs, state, episode_start, deterministic)`` call
+(STYLE point 4). The scripted controllers come from ``baselines.make_controller`` and learned policies from
+``train.policy.load_policy``; both are imported only when asked for, so evaluation works in a checkout that
+has only some of them. Specs are checked (:func:`check_spec`) before anything runs, so a typo fails at once.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Callable, Protocol, Union, runtime_checkable
+
+import numpy as np
+
+from wheelleg_env.robot import RobotSpec
+
+#: The scripted controllers of ``baselines``.
+BASELINE_NAMES: tuple[str, ...] = ("pid", "nsga2", "paper", "exact")
+POLICY_PREFIX = "policy:"
+ALLOWED_TEXT = "pid, nsga2, paper, exact, policy:PATH (PATH an exported policy file, e.g. policies/<run>/model.onnx)"
+
+
+@runtime_checkable
+class Predictor(Protocol):
+    """Anything that predicts (the SB3 ``PolicyPredictor`` shape)."""
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]: ...
+
+
+#: A controller spec: a name, ``policy:PATH``, a ready predictor, or a factory ``robot -> predictor``.
+ControllerSpec = Union[str, Predictor, Callable[[RobotSpec], Predictor]]
+
+
+def _is_predictor(spec: object) -> bool:
+    return not isinstance(spec, (str, type)) and isinstance(spec, Predictor)
+
+
+def check_spec(spec: ControllerSpec) -> None:
+    """Raise ValueError (unknown name) or FileNotFoundError (missing policy file) before anything runs."""
+    if not isinstance(spec, str):
+        if _is_predictor(spec) or callable(spec):
+            return
+        raise ValueError(f"a controller must be a name, a predictor or a factory; got {type(spec).__name__}")
+    if spec.startswith(POLICY_PREFIX):
+        path = Path(spec[len(POLICY_PREFIX) :])
+        if not str(path):
+            raise ValueError(f"controller {spec!r} names no policy file; allowed: {ALLOWED_TEXT}")
+        if not path.is_file():
+            raise FileNotFoundError(f"controller {spec!r}: policy file {str(path)!r} not found; allowed: {ALLOWED_TEXT}")
+        return
+    if spec not in BASELINE_NAMES:
+        raise ValueError(f"unknown controller {spec!r}; allowed: {ALLOWED_TEXT}")
+
+
+def controller_name(spec: ControllerSpec) -> str:
+    """A short name for tables and JSON: the spec string, or the object's ``name`` or class name."""
+    if isinstance(spec, str):
+        return spec
+    return str(getattr(spec, "name", None) or getattr(spec, "__name__", None) or type(spec).__name__)
+
+
+def make_predictor(spec: ControllerSpec, robot: RobotSpec, **params: Any) -> Predictor:
+    """The predictor for ``spec`` on ``robot`` (``params`` go to ``baselines.make_controller``)."""
+    check_spec(spec)
+    if _is_predictor(spec):
+        return spec  # type: ignore[return-value]
+    if not isinstance(spec, str):
+        return spec(robot)
+    if spec.startswith(POLICY_PREFIX):
+        try:
+            from train.policy import load_policy
+        except ModuleNotFoundError as exc:
+            raise ModuleNotFoundError(
+                f"controller {spec!r} needs train.policy.load_policy, which this checkout does not have ({exc})"
+            ) from exc
+        return load_policy(Path(spec[len(POLICY_PREFIX) :]), robot, allow_pickle=False)
+    try:
+        import baselines
+    except ModuleNotFoundError as exc:
+        raise ModuleNotFoundError(
+            f"controller {spec!r} needs the baselines package, which this checkout does not have ({exc})"
+        ) from exc
+    return baselines.make_controller(spec, robot, **params)
+
+
+def discover_policies(root: Path | str = "policies") -> list[str]:
+    """``policy:`` specs of every committed ``<root>/*/model.onnx``, sorted."""
+    return [f"{POLICY_PREFIX}{p.as_posix()}" for p in sorted(Path(root).glob("*/model.onnx"))]

@@ -1,0 +1,140 @@
+"""Named evaluation scenarios: which env to build, with which arguments, and the list of episodes to run.
+
+============================  ==============================================================================
+``course-paper``              ``WheelLeg-Course-v0`` on the paper's course (section 3.3), one episode
+``course-diagonal``           the same profile laid at 30 deg to the driving direction (pitch and roll together)
+``hills``                     random hills, one episode per terrain seed; default 20 seeds, 1000 ... 1019
+``insitu-table3``             ``WheelLeg-InSitu-v0`` from the five starting attitudes of the paper's Table 3
+``insitu-random``             in situ from random starts (pitch in +-20 deg, roll in +-10 deg); default 20
+============================  ==============================================================================
+
+Seeds: evaluation uses seeds from :data:`EVAL_SEED_BASE` (1000) up; **training uses terrain and start seeds
+below 1000**, so the hills and random starts scored here are never seen in training. ``seed`` shifts them:
+episode ``i`` of ``hills`` drives terrain seed ``1000 + seed + i``; episode ``i`` of ``insitu-random`` resets
+with seed ``1000 + seed + i`` (which draws the start). Every episode's ``reset`` seed is ``seed + i``
+otherwise. ``episodes`` is the number of seeds for ``hills`` and ``insitu-random``; for the fixed lists
+(``course-paper``, ``course-diagonal``, ``insitu-table3``) it takes the first ``episodes`` of the list.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import gymnasium as gym
+
+import wheelleg_env  # noqa: F401  (registers the envs)
+from eval.metrics import ScenarioKind
+
+#: First seed used by evaluation; training stays below it.
+EVAL_SEED_BASE = 1000
+#: Default number of episodes of the seeded scenarios.
+DEFAULT_SEEDED_EPISODES = 20
+#: The five in-situ cases of the paper's Table 3, in order.
+TABLE3_CASES: tuple[str, ...] = ("table3-1", "table3-2", "table3-3", "table3-4", "table3-5")
+
+SCENARIO_NAMES: tuple[str, ...] = ("course-paper", "course-diagonal", "hills", "insitu-table3", "insitu-random")
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One episode of a scenario: its name, env arguments over the scenario's, and how to reset."""
+
+    name: str
+    reset_seed: int
+    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    reset_options: Mapping[str, Any] | None = None
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A named scenario: env id and arguments, the kind of metrics it gets, and its episodes."""
+
+    name: str
+    kind: ScenarioKind
+    env_id: str
+    env_kwargs: Mapping[str, Any]
+    episodes: tuple[EpisodeSpec, ...]
+    description: str
+
+    def env_kwargs_for(self, episode: EpisodeSpec) -> dict[str, Any]:
+        """The env arguments of one episode (the scenario's, updated by the episode's)."""
+        return {**self.env_kwargs, **episode.env_kwargs}
+
+    def make_env(self, episode: EpisodeSpec) -> gym.Env:
+        """A fresh env for ``episode``."""
+        return gym.make(self.env_id, **self.env_kwargs_for(episode))
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-ready description (name, kind, env id and arguments, episode names)."""
+        return {
+            "name": self.name,
+            "kind": self.kind,
+            "env_id": self.env_id,
+            "env_kwargs": dict(self.env_kwargs),
+            "description": self.description,
+            "episodes": [e.name for e in self.episodes],
+        }
+
+
+def _count(episodes: int | None, default: int) -> int:
+    if episodes is None:
+        return default
+    if int(episodes) != episodes or episodes < 1:
+        raise ValueError(f"episodes must be a whole number >= 1; got {episodes}")
+    return int(episodes)
+
+
+def get_scenario(
+    name: str, episodes: int | None = None, seed: int = 0, max_episode_s: float | None = None
+) -> Scenario:
+    """The scenario called ``name`` (one of :data:`SCENARIO_NAMES`), with its episode list.
+
+    ``max_episode_s`` shortens every episode (for smoke tests); None keeps the env's own limit (the course
+    length at 2 km/h x1.5, or the in-situ 6 s). Raises ValueError for an unknown name, listing the allowed.
+    """
+    if name not in SCENARIO_NAMES:
+        raise ValueError(f"unknown scenario {name!r}; allowed: {', '.join(SCENARIO_NAMES)}")
+    seed = int(seed)
+    if name in ("course-paper", "course-diagonal"):
+        terrain = "paper" if name == "course-paper" else "paper-diagonal"
+        kwargs: dict[str, Any] = {"terrain": terrain}
+        if max_episode_s is not None:
+            kwargs["max_episode_s"] = float(max_episode_s)
+        eps = (EpisodeSpec(terrain, reset_seed=seed),)[: _count(episodes, 1)]
+        desc = (
+            "the paper's course (sec. 3.3: arc bump, 15 and 30 deg trapezoids, arc pit) at 2 km/h"
+            if name == "course-paper"
+            else "the paper's course profile at 30 deg to the driving direction, at 2 km/h"
+        )
+        return Scenario(name, "course", "WheelLeg-Course-v0", kwargs, eps, desc)
+    if name == "hills":
+        kwargs = {"terrain": "hills"}
+        if max_episode_s is not None:
+            kwargs["max_episode_s"] = float(max_episode_s)
+        n = _count(episodes, DEFAULT_SEEDED_EPISODES)
+        eps = tuple(
+            EpisodeSpec(
+                f"seed-{EVAL_SEED_BASE + seed + i}",
+                reset_seed=seed + i,
+                env_kwargs={"terrain_kwargs": {"seed": EVAL_SEED_BASE + seed + i}},
+            )
+            for i in range(n)
+        )
+        desc = f"random hills, terrain seeds {EVAL_SEED_BASE + seed}..{EVAL_SEED_BASE + seed + n - 1}, at 2 km/h"
+        return Scenario(name, "course", "WheelLeg-Course-v0", kwargs, eps, desc)
+    kwargs = {} if max_episode_s is None else {"duration_s": float(max_episode_s)}
+    if name == "insitu-table3":
+        n = min(_count(episodes, len(TABLE3_CASES)), len(TABLE3_CASES))
+        eps = tuple(
+            EpisodeSpec(case, reset_seed=seed + i, reset_options={"case": case})
+            for i, case in enumerate(TABLE3_CASES[:n])
+        )
+        desc = "in-situ leveling from the five starting attitudes of Table 3 (flat ground)"
+        return Scenario(name, "insitu", "WheelLeg-InSitu-v0", {"case": "table3-1", **kwargs}, eps, desc)
+    n = _count(episodes, DEFAULT_SEEDED_EPISODES)
+    eps = tuple(
+        EpisodeSpec(f"seed-{EVAL_SEED_BASE + seed + i}", reset_seed=EVAL_SEED_BASE + seed + i) for i in range(n)
+    )
+    desc = f"in-situ leveling from {n} random starts (pitch +-20 deg, roll +-10 deg, flat ground)"
+    return Scenario(name, "insitu", "WheelLeg-InSitu-v0", {"case": "random", **kwargs}, eps, desc)

@@ -1,0 +1,148 @@
+"""``wheelleg bench``: throughput of the env against raw MuJoCo on the same model, and of the hot paths.
+
+The env's overhead ratio is (env time) / (raw ``mj_step`` time) for the same number of physics steps on the same
+compiled model. Both are timed in interleaved blocks in one run (the machines are shared and noisy), and the
+median of the per-block ratios is reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+
+def bench_env(env_id: str = "WheelLeg-Course-v0", steps: int = 500, blocks: int = 5, **env_kwargs: Any) -> dict:
+    import wheelleg_env  # noqa: F401  (registers the envs)
+
+    env = gym.make(env_id, **env_kwargs)
+    env.reset(seed=0)
+    inner = env.unwrapped
+    model, frame_skip = inner.model, inner.frame_skip
+    raw_data = mujoco.MjData(model)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, size=(steps, 4)).astype(np.float32) * 0.3
+    env_times, raw_times = [], []
+    for _ in range(blocks):
+        env.reset(seed=0)
+        mujoco.mj_copyData(raw_data, model, inner.data)
+        t0 = time.perf_counter()
+        for a in actions:
+            _, _, terminated, truncated, _ = env.step(a)
+            if terminated or truncated:
+                env.reset()
+        env_times.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            mujoco.mj_step(model, raw_data, nstep=frame_skip)
+        raw_times.append(time.perf_counter() - t0)
+    env.close()
+    env_t, raw_t = np.asarray(env_times), np.asarray(raw_times)
+    ratios = env_t / raw_t
+    physics_steps = steps * frame_skip
+    return {
+        "env_id": env_id,
+        "env_kwargs": {k: str(v) for k, v in env_kwargs.items()},
+        "control_steps_per_block": steps,
+        "blocks": blocks,
+        "frame_skip": frame_skip,
+        "physics_timestep_s": float(model.opt.timestep),
+        "env_overhead_ratio": float(np.median(ratios)),
+        "env_overhead_ratio_min": float(ratios.min()),
+        "env_steps_per_s": float(steps / np.median(env_t)),
+        "raw_physics_steps_per_s": float(physics_steps / np.median(raw_t)),
+        "env_physics_steps_per_s": float(physics_steps / np.median(env_t)),
+        "python_overhead_us_per_step": float(np.median(env_t - raw_t) / steps * 1e6),
+    }
+
+
+def bench_attitude(n: int = 2000) -> dict:
+    """Time of the attitude function G, single pose and batched (per pose)."""
+    from wheelleg_env import kinematics
+
+    rng = np.random.default_rng(0)
+    L = rng.uniform(0.43, 0.56, (n, 4))
+    th = rng.uniform(-0.5, 0.5, (n, 4))
+    att = rng.uniform(-0.3, 0.3, (n, 3))
+    W = kinematics.forward_model(L, th, att, np.zeros((n, 3)))
+    t0 = time.perf_counter()
+    for i in range(200):
+        kinematics.attitude(L[i], th[i], W[i])
+    single = (time.perf_counter() - t0) / 200
+    t0 = time.perf_counter()
+    kinematics.attitude(L, th, W)
+    batched = (time.perf_counter() - t0) / n
+    return {"attitude_single_us": single * 1e6, "attitude_batched_us_per_pose": batched * 1e6}
+
+
+def bench_controllers(steps: int = 200) -> dict:
+    """Solve time per control step of the scripted controllers on an in-situ episode (p50/p95, ms)."""
+    try:
+        from baselines import make_controller
+    except ImportError:  # pragma: no cover
+        return {}
+    import wheelleg_env  # noqa: F401
+
+    out = {}
+    for name in ("exact", "nsga2", "pid"):
+        env = gym.make("WheelLeg-InSitu-v0", case="table3-1")
+        obs, _ = env.reset(seed=0)
+        ctrl = make_controller(name, env.unwrapped.robot)
+        times = []
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            action, _ = ctrl.predict(obs, deterministic=True)
+            times.append(time.perf_counter() - t0)
+            obs, *_ = env.step(action)
+        env.close()
+        t = np.asarray(times) * 1e3
+        out[f"{name}_step_time_p50_ms"] = float(np.percentile(t, 50))
+        out[f"{name}_step_time_p95_ms"] = float(np.percentile(t, 95))
+    return out
+
+
+def run_bench(quick: bool = False) -> dict:
+    steps, blocks = (200, 3) if quick else (500, 5)
+    result = bench_env("WheelLeg-Course-v0", steps=steps, blocks=blocks)
+    result["insitu"] = bench_env("WheelLeg-InSitu-v0", steps=steps, blocks=blocks, case="table3-1", duration_s=1e3)
+    result.update(bench_attitude())
+    result.update(bench_controllers(steps=100 if quick else 200))
+    return result
+
+
+def _run(args: argparse.Namespace) -> int:
+    result = run_bench(quick=args.quick)
+    if args.json:
+        text = json.dumps(result, indent=2)
+        if args.json == "-":
+            print(text)
+            return 0
+        with open(args.json, "w") as fh:
+            fh.write(text)
+    print(f"WheelLeg-Course-v0 (paper terrain): {result['env_steps_per_s']:.0f} control steps/s, "
+          f"{result['env_physics_steps_per_s']:.0f} physics steps/s through the env, "
+          f"{result['raw_physics_steps_per_s']:.0f} raw mj_step/s")
+    print(f"  env overhead ratio (env / raw physics): {result['env_overhead_ratio']:.3f} "
+          f"(python {result['python_overhead_us_per_step']:.0f} us per control step)")
+    ins = result["insitu"]
+    print(f"WheelLeg-InSitu-v0 (flat plane): {ins['env_steps_per_s']:.0f} control steps/s, overhead ratio "
+          f"{ins['env_overhead_ratio']:.3f}")
+    print(f"attitude function G: {result['attitude_single_us']:.1f} us single pose, "
+          f"{result['attitude_batched_us_per_pose']:.2f} us per pose batched")
+    for k, v in result.items():
+        if k.endswith("_ms"):
+            print(f"  {k}: {v:.3f}")
+    return 0
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("bench", help="measure env throughput against raw MuJoCo, and hot-path timings",
+                              description=__doc__.split("\n\n")[0])
+    p.add_argument("--json", nargs="?", const="-", metavar="FILE", help="JSON to FILE (or stdout)")
+    p.add_argument("--quick", action="store_true", help="fewer, shorter blocks")
+    p.set_defaults(func=_run)
