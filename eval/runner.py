@@ -1,0 +1,291 @@
+"""The one evaluation loop: run a controller on a scenario's episodes, record every step, compute the metrics.
+
+:func:`evaluate` scores anything that predicts (STYLE point 4): a baseline by name, a learned policy
+(``policy:PATH``), a predictor object or a factory ``robot -> predictor``. Per step it records the sim time,
+distance, true pitch and roll, the attitude model's output, wheel loads, virtual-leg flags, CoM height,
+cylinder lengths, the action and the wall time of ``predict`` (``time.perf_counter`` around the call only), and
+after the episode the tilt bound: the smallest |pitch| and |roll| the cylinder stroke allows on the ground
+under the four wheels (``baselines.bound``), from the terrain height under each wheel centre
+(``env.ground_height`` at ``data.site_xpos[index.wheel_sites]``) and the body-frame wheel centres of the
+attitude model (``kinematics.wheel_centres_body`` at the measured lengths and arm angles).
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+import sys
+import time
+import warnings
+from dataclasses import dataclass, field
+from importlib import metadata
+from typing import Any, Callable
+
+import numpy as np
+from tqdm.auto import tqdm
+
+import wheelleg_env
+from eval.controllers import ControllerSpec, Predictor, controller_name, make_predictor
+from eval.metrics import episode_metrics, summarize
+from eval.scenarios import EpisodeSpec, Scenario, get_scenario
+from eval.trace import Trace, TraceRecorder
+from wheelleg_env import kinematics
+from wheelleg_env.geometry import RobotGeometry
+
+#: Version tag of the JSON written by :meth:`EvalResult.to_json`.
+JSON_SCHEMA = "wheelleg-eval/1"
+
+#: (ground height under each wheel (T, 4) m, body-frame wheel centres (T, 4, 3) m, geometry)
+#: -> (pitch bound (T,) rad, roll bound (T,) rad).
+TiltBoundFn = Callable[[np.ndarray, np.ndarray, RobotGeometry], tuple[np.ndarray, np.ndarray]]
+#: (cylinder lengths at the start (4,) m, cylinder speed limit m/s) -> shortest leveling time (s).
+MinTimeFn = Callable[[np.ndarray, float], float]
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """What the hardware allows: the tilt bound per step and the in-situ minimum time (None = not available)."""
+
+    tilt: TiltBoundFn | None = None
+    insitu_min_time: MinTimeFn | None = None
+
+    @classmethod
+    def from_baselines(cls) -> "Bounds":
+        """The bound functions of ``baselines.bound``; a warning and no bound if it is not in this checkout."""
+        try:
+            from baselines import bound
+        except ImportError as exc:
+            warnings.warn(f"baselines.bound is not available ({exc}): the tilt bound is not computed", stacklevel=2)
+            return cls()
+
+        def tilt(ground_m: np.ndarray, wheel_body_m: np.ndarray, geometry: RobotGeometry):
+            return bound.tilt_bound(ground_m, wheel_body_m[..., :2], geometry)
+
+        return cls(tilt=tilt, insitu_min_time=bound.insitu_min_time_s)
+
+
+@dataclass
+class EpisodeResult:
+    """One evaluated episode: its spec, the trace, the metrics, and the terrain it ran on (None = flat)."""
+
+    spec: EpisodeSpec
+    trace: Trace
+    metrics: dict[str, Any]
+    terrain: Any = None  # wheelleg_env.terrain.Terrain or None
+    features: tuple[Any, ...] = ()  # terrain features (name, x_start_m, x_end_m) for plots
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "name": self.spec.name,
+            "reset_seed": self.spec.reset_seed,
+            "env_kwargs": dict(self.spec.env_kwargs),
+            "reset_options": None if self.spec.reset_options is None else dict(self.spec.reset_options),
+            "termination": self.trace.termination,
+            "truncated": self.trace.truncated,
+            **self.metrics,
+        }
+
+
+@dataclass
+class EvalResult:
+    """A controller's result on a scenario: the summary over episodes and every episode."""
+
+    controller: str
+    scenario: Scenario
+    seed: int
+    episodes: list[EpisodeResult]
+    summary: dict[str, Any]
+    wall_time_s: float
+    versions: dict[str, str] = field(default_factory=lambda: versions())
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready dict (NaN -> null): schema, controller, scenario, seed, versions, summary, episodes."""
+        from eval.metrics import AGGREGATION
+
+        return _json_safe(
+            {
+                "schema": JSON_SCHEMA,
+                "controller": self.controller,
+                "scenario": self.scenario.name,
+                "scenario_info": self.scenario.describe(),
+                "seed": self.seed,
+                "versions": self.versions,
+                "wall_time_s": self.wall_time_s,
+                "aggregation": AGGREGATION,
+                "summary": self.summary,
+                "episodes": [e.to_json() for e in self.episodes],
+            }
+        )
+
+
+def versions() -> dict[str, str]:
+    """Versions of what produced a result."""
+    out = {"python": platform.python_version(), "platform": platform.platform(), "wheelleg": wheelleg_env.__version__}
+    for pkg in ("numpy", "mujoco", "gymnasium"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:  # pragma: no cover
+            out[pkg] = "unknown"
+    return out
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(float(x)) else None
+    if isinstance(x, np.ndarray):
+        return _json_safe(x.tolist())
+    return x
+
+
+# --------------------------------------------------------------------------------------------------
+# the loop
+# --------------------------------------------------------------------------------------------------
+def _record(rec: TraceRecorder, env: Any, info: dict[str, Any], action: np.ndarray, step_time_s: float) -> None:
+    u = env.unwrapped
+    d, idx = u.data, u.index
+    wheels = d.site_xpos[idx.wheel_sites]
+    att = np.asarray(info["true_attitude"], dtype=float)
+    rec.append(
+        time_s=info["time"],
+        x_m=info["x_position"],
+        distance_m=info["distance"],
+        roll_rad=att[0],
+        pitch_rad=att[1],
+        yaw_rad=att[2],
+        attitude_model_rad=info["attitude_model"],
+        wheel_force_n=info["wheel_force"],
+        virtual_leg=info["virtual_leg"],
+        com_height_m=info["com_height"],
+        cylinder_length_m=d.sensordata[idx.cyl_len_idx],
+        arm_angle_rad=d.sensordata[idx.swing_idx],
+        action=action,
+        step_time_s=step_time_s,
+        body_position_m=d.xpos[idx.base_body],
+        body_quat_wxyz=d.xquat[idx.base_body],
+        wheel_centre_m=wheels,
+        ground_height_m=u.ground_height(wheels[:, 0], wheels[:, 1]),
+    )
+
+
+def _expected_steps(env: Any) -> int:
+    """Steps the episode lasts at most (for the progress bar): the course at its speed, or the time limit."""
+    u = env.unwrapped
+    limit_s = getattr(u, "max_episode_s", None) or getattr(u, "_max_episode_s", None) or 0.0
+    if hasattr(u, "end_x_m") and hasattr(u, "speed_m_s"):
+        course_s = (u.end_x_m - u.start_x_m) / u.speed_m_s
+        limit_s = min(limit_s, course_s) if limit_s else course_s
+    return max(int(math.ceil(limit_s / u.dt)), 1)
+
+
+def run_episode(
+    env: Any,
+    predictor: Predictor,
+    episode: EpisodeSpec,
+    bounds: Bounds,
+    bar: Any = None,
+    max_steps: int = 1_000_000,
+) -> Trace:
+    """Run one episode of ``predictor`` in ``env`` and return its trace (bound included)."""
+    obs, info = env.reset(seed=episode.reset_seed, options=None if episode.reset_options is None else dict(episode.reset_options))
+    if hasattr(predictor, "reset"):
+        predictor.reset()
+    rec = TraceRecorder()
+    nan4 = np.full(4, np.nan)
+    _record(rec, env, info, nan4, math.nan)
+    state: Any = None
+    terminated = truncated = False
+    for k in range(max_steps):
+        t0 = time.perf_counter()
+        action, state = predictor.predict(obs, state=state, episode_start=np.array([k == 0]), deterministic=True)
+        step_time_s = time.perf_counter() - t0
+        obs, _, terminated, truncated, info = env.step(action)
+        _record(rec, env, info, np.asarray(action, dtype=float).reshape(4), step_time_s)
+        if bar is not None:
+            bar.update(1)
+        if terminated or truncated:
+            break
+    trace = rec.to_trace(
+        bound_pitch_rad=np.full(len(rec), np.nan),
+        bound_roll_rad=np.full(len(rec), np.nan),
+        termination=str(info.get("termination", "")),
+        truncated=bool(truncated),
+    )
+    if bounds.tilt is not None:
+        g = env.unwrapped.geometry
+        wheel_body = kinematics.wheel_centres_body(trace.cylinder_length_m, trace.arm_angle_rad, g, check=False)
+        pitch_b, roll_b = bounds.tilt(trace.ground_height_m, wheel_body, g)
+        trace.bound_pitch_rad = np.abs(np.asarray(pitch_b, dtype=float)).reshape(len(rec))
+        trace.bound_roll_rad = np.abs(np.asarray(roll_b, dtype=float)).reshape(len(rec))
+    return trace
+
+
+def evaluate(
+    controller_spec: ControllerSpec,
+    scenario: str | Scenario,
+    episodes: int | None = None,
+    seed: int = 0,
+    progress: bool = True,
+    *,
+    name: str | None = None,
+    bounds: Bounds | None = None,
+    max_episode_s: float | None = None,
+    controller_params: dict[str, Any] | None = None,
+) -> EvalResult:
+    """Run ``controller_spec`` on every episode of ``scenario`` and return traces, metrics and their summary.
+
+    ``scenario``: a name of :data:`eval.scenarios.SCENARIO_NAMES` (built with ``episodes``, ``seed`` and
+    ``max_episode_s``) or a :class:`Scenario`. ``name`` labels the controller in tables (default: the spec).
+    ``bounds`` defaults to :meth:`Bounds.from_baselines`. The predictor is built once, on the first episode's
+    env, and reset at every episode start.
+    """
+    from eval.controllers import check_spec
+
+    check_spec(controller_spec)
+    sc = scenario if isinstance(scenario, Scenario) else get_scenario(scenario, episodes, seed, max_episode_s)
+    bounds = Bounds.from_baselines() if bounds is None else bounds
+    label = name or controller_name(controller_spec)
+    t_start = time.perf_counter()
+    results: list[EpisodeResult] = []
+    env: Any = None
+    env_kwargs: dict[str, Any] | None = None
+    predictor: Predictor | None = None
+    bar = tqdm(total=0, desc=f"{label} on {sc.name}", unit="step", disable=not progress, file=sys.stderr, leave=False)
+    try:
+        for ep in sc.episodes:
+            kwargs = sc.env_kwargs_for(ep)
+            if env is None or kwargs != env_kwargs:
+                if env is not None:
+                    env.close()
+                env, env_kwargs = sc.make_env(ep), kwargs
+            if predictor is None:
+                predictor = make_predictor(controller_spec, env.unwrapped.robot, **(controller_params or {}))
+            bar.total += _expected_steps(env)
+            bar.refresh()
+            trace = run_episode(env, predictor, ep, bounds, bar)
+            min_time_s = None
+            if sc.kind == "insitu" and bounds.insitu_min_time is not None:
+                min_time_s = float(bounds.insitu_min_time(trace.cylinder_length_m[0], env.unwrapped.robot.cylinder_speed_limit_m_s))
+            terrain = env.unwrapped.terrain
+            results.append(
+                EpisodeResult(
+                    spec=ep,
+                    trace=trace,
+                    metrics=episode_metrics(trace, sc.kind, min_time_s),
+                    terrain=terrain,
+                    features=tuple(getattr(terrain, "features", ()) or ()),
+                )
+            )
+    finally:
+        bar.close()
+        if env is not None:
+            env.close()
+    summary = summarize([r.metrics for r in results], [r.trace.step_time_s for r in results])
+    return EvalResult(label, sc, int(seed), results, summary, time.perf_counter() - t_start)

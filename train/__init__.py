@@ -1,0 +1,1 @@
+"""Training, export and loading of learned policies (Stable-Baselines3)."""

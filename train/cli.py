@@ -1,0 +1,68 @@
+"""``wheelleg train`` and ``wheelleg export``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import fields
+
+from train.train import ALGOS, TrainConfig, parse_kv
+
+
+def _train(args: argparse.Namespace) -> int:
+    from train.train import train
+
+    if args.algo not in ALGOS:
+        raise ValueError(f"unknown algorithm {args.algo!r}; allowed: {list(ALGOS)}")
+    cfg = TrainConfig(
+        algo=args.algo, env_id=args.env, env_kwargs=parse_kv(args.env_kwargs), timesteps=args.timesteps,
+        seed=args.seed, n_envs=args.n_envs, vec_env=args.vec_env, run_dir=args.run_dir, eval_freq=args.eval_freq,
+        eval_episodes=args.eval_episodes, checkpoint_freq=args.checkpoint_freq, tensorboard=args.tensorboard,
+        progress_bar=not args.no_progress, no_mix=args.no_mix, hyperparams=parse_kv(args.hyperparams, "hyperparams"),
+    )
+    run_dir = train(cfg, command=["wheelleg", *sys.argv[1:]] if args.record_argv else None)
+    stats = json.loads((run_dir / "train_stats.json").read_text())
+    print(f"run dir: {run_dir}")
+    print(f"trained {stats['timesteps']} steps in {stats['wall_time_s']:.0f} s ({stats['steps_per_s']:.0f} steps/s)")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from train.export import export_onnx, parity
+
+    out = export_onnx(args.policy, args.onnx)
+    rng = np.random.default_rng(0)
+    from wheelleg_env.sensors import OBS_LAYOUT
+
+    obs = rng.normal(size=(256, OBS_LAYOUT.size)).astype(np.float32)
+    print(f"wrote {out}; parity on 256 random observations: max |onnx - sb3| = {parity(args.policy, out, obs):.2e}")
+    return 0
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    doc = {f.name: "" for f in fields(TrainConfig)}
+    p = subparsers.add_parser("train", help="train an SB3 policy (PPO, SAC, TD3, TQC)")
+    p.add_argument("--algo", default="ppo", help=f"one of {', '.join(ALGOS)}")
+    p.add_argument("--env", default="WheelLeg-Course-v0", help="env id (its entry in train/hyperparams/<algo>.yml)")
+    p.add_argument("--env-kwargs", nargs="*", metavar="K=V", help="env kwargs overriding the YAML's")
+    p.add_argument("--hyperparams", nargs="*", metavar="K=V", help="model hyper-parameters overriding the YAML's")
+    p.add_argument("--timesteps", type=int, help="total env steps (default: the YAML's n_timesteps)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--n-envs", type=int, help="workers of the main env (mix_envs come on top)")
+    p.add_argument("--vec-env", choices=["dummy", "subproc"], default="dummy")
+    p.add_argument("--run-dir", default="runs", help="parent of the run directory")
+    p.add_argument("--eval-freq", type=int, default=25_000, help="env steps between evaluations")
+    p.add_argument("--eval-episodes", type=int, default=4)
+    p.add_argument("--checkpoint-freq", type=int, default=100_000)
+    p.add_argument("--tensorboard", action="store_true", help="write TensorBoard logs (needs tensorboard)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-mix", action="store_true", help="ignore the YAML's mix_envs")
+    p.set_defaults(func=_train, record_argv=True)
+    del doc
+    e = subparsers.add_parser("export", help="export an SB3 policy to ONNX (normalisation folded in)")
+    e.add_argument("--policy", required=True, help="SB3 model zip (vecnormalize.pkl beside it is folded in)")
+    e.add_argument("--onnx", required=True, help="output .onnx file")
+    e.set_defaults(func=_export)

@@ -1,0 +1,77 @@
+"""Export of a trained SB3 policy to ONNX, deterministic, with the observation normalisation folded in.
+
+The graph maps raw observations (n, 30) float32 to cylinder commands (n, 4) in [-1, 1] (the env's action
+units): ``clip((obs - mean) / sqrt(var + eps), -clip_obs, clip_obs)`` -> actor -> deterministic action ->
+clip to [-1, 1]. Uses torch's classic exporter (``dynamo=False``), which handles SB3's policies.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from train.policy import OBS_DIM, SB3Policy
+
+
+def _module(policy: SB3Policy):
+    import torch as th
+
+    model = policy.model
+    if policy.obs_rms is not None and policy.norm_obs:
+        mean = th.as_tensor(policy.obs_rms.mean, dtype=th.float32)
+        std = th.as_tensor(np.sqrt(policy.obs_rms.var + policy.epsilon), dtype=th.float32)
+        clip = float(policy.clip_obs)
+    else:
+        mean, std, clip = th.zeros(OBS_DIM), th.ones(OBS_DIM), float("inf")
+
+    class Exported(th.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.register_buffer("mean", mean)
+            self.register_buffer("std", std)
+            self.clip = clip
+            if policy.algo == "ppo":
+                self.net = model.policy
+            else:
+                self.net = model.policy.actor
+
+        def forward(self, obs):
+            x = (obs - self.mean) / self.std
+            if self.clip != float("inf"):
+                x = th.clamp(x, -self.clip, self.clip)
+            if policy.algo == "ppo":
+                act = self.net._predict(x, deterministic=True)
+            elif policy.algo == "td3":
+                act = self.net(x)
+            else:
+                act = self.net(x, deterministic=True)
+            return th.clamp(act, -1.0, 1.0)
+
+    return Exported().eval()
+
+
+def export_onnx(policy_path: str | Path, onnx_path: str | Path) -> Path:
+    """Write ``onnx_path`` from an SB3 zip (and its ``vecnormalize.pkl`` beside it)."""
+    import torch as th
+
+    policy = SB3Policy(policy_path)
+    module = _module(policy)
+    onnx_path = Path(onnx_path)
+    onnx_path.parent.mkdir(parents=True, exist_ok=True)
+    dummy = th.zeros(1, OBS_DIM, dtype=th.float32)
+    with th.no_grad():
+        th.onnx.export(module, dummy, str(onnx_path), input_names=["obs"], output_names=["action"],
+                       dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}}, opset_version=17,
+                       dynamo=False)
+    return onnx_path
+
+
+def parity(policy_path: str | Path, onnx_path: str | Path, observations: np.ndarray) -> float:
+    """Largest |ONNX - SB3 predict| over the observations."""
+    from train.policy import OnnxPolicy
+
+    sb3, onx = SB3Policy(policy_path), OnnxPolicy(onnx_path)
+    a, _ = sb3.predict(observations, deterministic=True)
+    b, _ = onx.predict(observations)
+    return float(np.max(np.abs(a - b)))

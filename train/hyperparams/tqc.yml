@@ -1,0 +1,48 @@
+# TQC hyper-parameters, rl-baselines3-zoo format: keyed by env id.
+# Set up to be practical on a 2-core CPU: one gradient step every 8 env steps on 4 workers
+# (train_freq 2 per worker x 4 workers = 8 transitions per update), small batch, small nets.
+WheelLeg-Course-v0:
+  n_envs: 2
+  n_timesteps: !!float 2e5
+  policy: MlpPolicy
+  normalize: "{'norm_obs': True, 'norm_reward': False}"
+  learning_rate: !!float 7.3e-4
+  buffer_size: 300000
+  batch_size: 256
+  learning_starts: 5000
+  train_freq: 2
+  gradient_steps: 1
+  gamma: 0.99
+  tau: 0.02
+  ent_coef: auto
+  top_quantiles_to_drop_per_net: 2
+  policy_kwargs: "dict(net_arch=[128, 128])"
+  env_kwargs:
+    terrain: mix
+    random_start: true
+    max_episode_s: 20.0
+    domain_randomization: true
+  mix_envs:
+    - id: WheelLeg-InSitu-v0
+      n_envs: 2
+      env_kwargs:
+        case: random
+        domain_randomization: true
+WheelLeg-InSitu-v0:
+  n_envs: 4
+  n_timesteps: !!float 1e5
+  policy: MlpPolicy
+  normalize: "{'norm_obs': True, 'norm_reward': False}"
+  learning_rate: !!float 7.3e-4
+  buffer_size: 200000
+  batch_size: 256
+  learning_starts: 2000
+  train_freq: 2
+  gradient_steps: 1
+  gamma: 0.99
+  tau: 0.02
+  ent_coef: auto
+  top_quantiles_to_drop_per_net: 2
+  policy_kwargs: "dict(net_arch=[128, 128])"
+  env_kwargs:
+    case: random

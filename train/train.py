@@ -1,0 +1,249 @@
+"""Training of Stable-Baselines3 policies on the wheel-leg envs (``wheelleg train``).
+
+Hyper-parameters come from ``train/hyperparams/<algo>.yml`` keyed by env id (rl-baselines3-zoo's format);
+command-line values override them. A run directory ``{env}__{algo}__{seed}__{time}`` receives the model, the
+VecNormalize statistics beside it, the best model by a deterministic EvalCallback on a separate env,
+checkpoints, the exact command, the resolved config, package versions, and wall time and steps/s.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import platform
+import shlex
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
+ALGOS = ("ppo", "sac", "td3", "tqc")
+#: zoo keys that are not model kwargs
+_NON_MODEL_KEYS = {"n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "mix_envs", "noise_type",
+                   "noise_std", "frame_stack", "env_wrapper", "callback"}
+
+
+def algo_class(algo: str):
+    algo = algo.lower()
+    if algo not in ALGOS:
+        raise ValueError(f"unknown algorithm {algo!r}; allowed: {list(ALGOS)}")
+    if algo == "tqc":
+        from sb3_contrib import TQC
+
+        return TQC
+    import stable_baselines3 as sb3
+
+    return {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
+
+
+def parse_value(text: str) -> Any:
+    """A command-line value: Python literal when it parses (1, 0.5, True, 'x', [1, 2]), else the string."""
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        return {"true": True, "false": False, "none": None}.get(text.lower(), text)
+
+
+def parse_kv(items: list[str] | None, what: str = "env-kwargs") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"--{what} takes key=value pairs; got {item!r}")
+        k, v = item.split("=", 1)
+        out[k.strip()] = parse_value(v.strip())
+    return out
+
+
+def load_hyperparams(algo: str, env_id: str) -> dict[str, Any]:
+    path = HYPERPARAMS_DIR / f"{algo}.yml"
+    with open(path) as fh:
+        table = yaml.safe_load(fh)
+    if env_id not in table:
+        raise ValueError(f"{path} has no entry for {env_id!r}; entries: {sorted(table)}")
+    return dict(table[env_id])
+
+
+def _literal(value: Any) -> Any:
+    """zoo writes some values as Python source strings (policy_kwargs, normalize)."""
+    if isinstance(value, str):
+        return eval(value, {"dict": dict, "__builtins__": {}})  # noqa: S307 - our own YAML, no builtins
+    return value
+
+
+@dataclass
+class TrainConfig:
+    """Everything a run needs; each field is a ``wheelleg train`` flag."""
+
+    algo: str = "ppo"
+    """SB3 algorithm: ppo, sac, td3 or tqc (sb3-contrib)."""
+    env_id: str = "WheelLeg-Course-v0"
+    """Gymnasium id of the main env (its hyper-parameter entry is used)."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Overrides of the YAML env_kwargs for the main env."""
+    timesteps: int | None = None
+    """Total env steps (default: the YAML's n_timesteps)."""
+    seed: int = 0
+    """Seed of the run (envs, policy init)."""
+    n_envs: int | None = None
+    """Workers of the main env (default: YAML); mix_envs workers come on top."""
+    vec_env: str = "dummy"
+    """dummy (one process) or subproc (one process per worker)."""
+    run_dir: str = "runs"
+    """Parent folder of the run directory."""
+    eval_freq: int = 25_000
+    """Env steps between deterministic evaluations (EvalCallback)."""
+    eval_episodes: int = 4
+    """Episodes per evaluation."""
+    checkpoint_freq: int = 100_000
+    """Env steps between checkpoints."""
+    tensorboard: bool = False
+    """Write TensorBoard logs into the run dir."""
+    progress_bar: bool = True
+    """SB3's progress bar."""
+    no_mix: bool = False
+    """Ignore the YAML's mix_envs (train on the main env only)."""
+    hyperparams: dict[str, Any] = field(default_factory=dict)
+    """Overrides of model hyper-parameters (key=value)."""
+
+
+def _env_factory(env_id: str, kwargs: dict[str, Any], seed: int, rank: int):
+    def make():
+        import gymnasium as gym
+        from stable_baselines3.common.monitor import Monitor
+
+        import wheelleg_env  # noqa: F401
+
+        env = Monitor(gym.make(env_id, **kwargs))
+        env.reset(seed=seed + rank)
+        env.action_space.seed(seed + rank)
+        return env
+
+    return make
+
+
+def make_vec_env(specs: list[tuple[str, dict[str, Any], int]], seed: int, vec_env: str):
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    factories, rank = [], 0
+    for env_id, kwargs, n in specs:
+        for _ in range(n):
+            factories.append(_env_factory(env_id, kwargs, seed, rank))
+            rank += 1
+    if vec_env == "subproc":
+        return SubprocVecEnv(factories, start_method="fork")
+    if vec_env != "dummy":
+        raise ValueError(f"--vec-env must be dummy or subproc; got {vec_env!r}")
+    return DummyVecEnv(factories)
+
+
+def versions() -> dict[str, str]:
+    import gymnasium
+    import mujoco
+    import numpy
+    import stable_baselines3
+    import torch
+
+    out = {"python": platform.python_version(), "numpy": numpy.__version__, "mujoco": mujoco.__version__,
+           "gymnasium": gymnasium.__version__, "stable_baselines3": stable_baselines3.__version__,
+           "torch": torch.__version__, "platform": platform.platform()}
+    try:
+        import sb3_contrib
+
+        out["sb3_contrib"] = sb3_contrib.__version__
+    except ImportError:  # pragma: no cover
+        pass
+    return out
+
+
+def SaveVecNormalizeOnBest(path: Path):  # noqa: N802 - a callback factory
+    """An EvalCallback ``callback_on_new_best`` that saves the VecNormalize statistics beside the best model,
+    so the best model is always paired with the normalisation it was scored with."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    class _Save(BaseCallback):
+        def _on_step(self) -> bool:
+            env = self.model.get_vec_normalize_env()
+            if isinstance(env, VecNormalize):
+                path.parent.mkdir(parents=True, exist_ok=True)
+                env.save(str(path))
+            return True
+
+    return _Save()
+
+
+def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
+    """Train one policy; returns the run directory."""
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
+    from stable_baselines3.common.noise import NormalActionNoise
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    Algo = algo_class(cfg.algo)
+    hp = load_hyperparams(cfg.algo, cfg.env_id)
+    n_envs = cfg.n_envs or int(hp.get("n_envs", 1))
+    timesteps = int(cfg.timesteps or hp["n_timesteps"])
+    env_kwargs = {**hp.get("env_kwargs", {}), **cfg.env_kwargs}
+    specs = [(cfg.env_id, env_kwargs, n_envs)]
+    if not cfg.no_mix:
+        for mix in hp.get("mix_envs", []) or []:
+            specs.append((mix["id"], dict(mix.get("env_kwargs", {})), int(mix.get("n_envs", 1))))
+    normalize = _literal(hp.get("normalize", False))
+    norm_kwargs = normalize if isinstance(normalize, dict) else ({} if normalize else None)
+    model_kwargs = {k: v for k, v in hp.items() if k not in _NON_MODEL_KEYS}
+    model_kwargs.update(cfg.hyperparams)
+    if "policy_kwargs" in model_kwargs:
+        model_kwargs["policy_kwargs"] = _literal(model_kwargs["policy_kwargs"])
+
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    run_dir = Path(cfg.run_dir) / f"{cfg.env_id}__{cfg.algo}__{cfg.seed}__{stamp}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+    venv = make_vec_env(specs, cfg.seed, cfg.vec_env)
+    eval_env = make_vec_env([(cfg.env_id, env_kwargs, 1)], cfg.seed + 10_000, "dummy")
+    if norm_kwargs is not None:
+        venv = VecNormalize(venv, gamma=float(model_kwargs.get("gamma", 0.99)), **norm_kwargs)
+        eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
+                                norm_obs=norm_kwargs.get("norm_obs", True))
+    if hp.get("noise_type") == "normal":
+        n_act = venv.action_space.shape[0]
+        model_kwargs["action_noise"] = NormalActionNoise(mean=[0.0] * n_act, sigma=[float(hp["noise_std"])] * n_act)
+
+    config = {
+        "train_config": {k: v for k, v in cfg.__dict__.items()},
+        "hyperparams": {k: (repr(v) if k == "action_noise" else v) for k, v in model_kwargs.items()},
+        "envs": [{"id": e, "env_kwargs": k, "n_envs": n} for e, k, n in specs],
+        "normalize": norm_kwargs,
+        "timesteps": timesteps,
+        "versions": versions(),
+    }
+    (run_dir / "config.json").write_text(json.dumps(config, indent=2, default=str))
+    cmd = command if command is not None else sys.argv
+    (run_dir / "command.txt").write_text(shlex.join(cmd) + "\n")
+
+    model = Algo(hp.get("policy", "MlpPolicy"), venv, seed=cfg.seed, verbose=0,
+                 tensorboard_log=str(run_dir / "tb") if cfg.tensorboard else None, **model_kwargs)
+    total_envs = sum(n for _, _, n in specs)
+    callbacks = [
+        EvalCallback(eval_env, best_model_save_path=str(run_dir / "best"), log_path=str(run_dir / "eval"),
+                     eval_freq=max(1, cfg.eval_freq // total_envs), n_eval_episodes=cfg.eval_episodes,
+                     deterministic=True, verbose=0,
+                     callback_on_new_best=SaveVecNormalizeOnBest(run_dir / "best" / "vecnormalize.pkl")),
+        CheckpointCallback(save_freq=max(1, cfg.checkpoint_freq // total_envs), save_path=str(run_dir / "checkpoints"),
+                           save_vecnormalize=True, verbose=0),
+    ]
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=timesteps, callback=CallbackList(callbacks), progress_bar=cfg.progress_bar)
+    wall_s = time.perf_counter() - t0
+    model.save(run_dir / "model.zip")
+    if isinstance(venv, VecNormalize):
+        venv.save(str(run_dir / "vecnormalize.pkl"))
+    stats = {"wall_time_s": wall_s, "timesteps": int(model.num_timesteps),
+             "steps_per_s": model.num_timesteps / wall_s, "n_envs": total_envs}
+    (run_dir / "train_stats.json").write_text(json.dumps(stats, indent=2))
+    venv.close()
+    eval_env.close()
+    return run_dir
