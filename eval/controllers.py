@@ -18,7 +18,7 @@ from wheelleg_env.robot import RobotSpec
 #: The scripted controllers of ``baselines``.
 BASELINE_NAMES: tuple[str, ...] = ("pid", "nsga2", "paper", "exact")
 POLICY_PREFIX = "policy:"
-ALLOWED_TEXT = "pid, nsga2, paper, exact, policy:PATH (PATH an exported policy file, e.g. policies/<run>/model.onnx)"
+ALLOWED_TEXT = "pid, nsga2, paper, exact, policy:PATH (PATH a policy file or directory, e.g. policies/<run>/model.onnx)"
 
 
 @runtime_checkable
@@ -52,7 +52,7 @@ def check_spec(spec: ControllerSpec) -> None:
         path = Path(spec[len(POLICY_PREFIX) :])
         if not str(path):
             raise ValueError(f"controller {spec!r} names no policy file; allowed: {ALLOWED_TEXT}")
-        if not path.is_file():
+        if not path.exists():
             raise FileNotFoundError(f"controller {spec!r}: policy file {str(path)!r} not found; allowed: {ALLOWED_TEXT}")
         return
     if spec not in BASELINE_NAMES:
@@ -66,8 +66,12 @@ def controller_name(spec: ControllerSpec) -> str:
     return str(getattr(spec, "name", None) or getattr(spec, "__name__", None) or type(spec).__name__)
 
 
-def make_predictor(spec: ControllerSpec, robot: RobotSpec, **params: Any) -> Predictor:
-    """The predictor for ``spec`` on ``robot`` (``params`` go to ``baselines.make_controller``)."""
+def make_predictor(spec: ControllerSpec, robot: RobotSpec, allow_pickle: bool = False, **params: Any) -> Predictor:
+    """The predictor for ``spec`` on ``robot``.
+
+    ``params`` go to ``baselines.make_controller``; ``allow_pickle`` to ``train.policy.load_policy`` (an SB3 zip
+    is a pickle: loading it runs code from the file, so it is refused unless asked for).
+    """
     check_spec(spec)
     if _is_predictor(spec):
         return spec  # type: ignore[return-value]
@@ -80,7 +84,7 @@ def make_predictor(spec: ControllerSpec, robot: RobotSpec, **params: Any) -> Pre
             raise ModuleNotFoundError(
                 f"controller {spec!r} needs train.policy.load_policy, which this checkout does not have ({exc})"
             ) from exc
-        return load_policy(Path(spec[len(POLICY_PREFIX) :]), robot, allow_pickle=False)
+        return load_policy(Path(spec[len(POLICY_PREFIX) :]), robot, allow_pickle=allow_pickle)
     try:
         import baselines
     except ModuleNotFoundError as exc:

@@ -21,6 +21,7 @@ Per episode (:func:`episode_metrics`), for every scenario:
 ``distance_m``                     distance driven along x
 ``duration_s``, ``steps``          sim time and control steps of the episode
 ``tip_over``                       the episode ended with a tip-over (|roll| or |pitch| > 45 deg)
+``body_strike``                    the episode ended with the body box touching the ground
 =================================  =============================================================================
 
 In situ only (``kind="insitu"``): ``start_pitch_deg``, ``start_roll_deg``; ``settle_time_1deg_s`` and
@@ -30,7 +31,10 @@ row); ``min_time_s`` (the shortest leveling time the cylinder speed limit allows
 
 The summary over episodes (:func:`summarize`) follows :data:`AGGREGATION`: the worst case of extremes (max of
 maxes, min of minima), the mean of per-episode averages and amounts (RMS, times, counts, travel, distance), the
-step-time percentiles over all steps of all episodes pooled, ``tip_over`` if any episode tipped over.
+step-time percentiles over all steps of all episodes pooled, ``tip_over`` (``body_strike``) if any episode
+ended so, with ``tip_over_count`` (``body_strike_count``) episodes; ``episodes_count``. In situ also
+``settle_time_*_max_s`` (the slowest settled trial), ``unsettled_*_count`` (trials that never settled; the
+mean settle time is over the settled ones) and ``final_abs_*_max_deg``.
 """
 
 from __future__ import annotations
@@ -70,6 +74,7 @@ AGGREGATION: dict[str, str] = {
     "duration_s": "mean",
     "steps": "sum",
     "tip_over": "any",
+    "body_strike": "any",
     # in situ
     "start_pitch_deg": "mean",
     "start_roll_deg": "mean",
@@ -191,6 +196,7 @@ def episode_metrics(trace: Trace, kind: ScenarioKind, min_time_s: float | None =
         "duration_s": float(trace.time_s[-1] - trace.time_s[0]),
         "steps": trace.steps,
         "tip_over": trace.termination == "tip_over",
+        "body_strike": trace.termination == "body_strike",
     }
     if kind == "insitu":
         m["start_pitch_deg"] = float(_deg(trace.pitch_rad[0]))
@@ -235,8 +241,9 @@ def summarize(episodes: Sequence[dict[str, Any]], step_time_s: Sequence[np.ndarr
         summary[key] = _aggregate([e.get(key) for e in episodes], rule)
     pooled = np.concatenate([np.asarray(s, float) for s in step_time_s]) if len(step_time_s) else np.array([])
     summary["step_time_p50_ms"], summary["step_time_p95_ms"] = step_time_percentiles_ms(pooled)
-    summary["tip_over"] = bool(any(e.get("tip_over") for e in episodes))
-    summary["tip_over_count"] = int(sum(bool(e.get("tip_over")) for e in episodes))
+    for key in ("tip_over", "body_strike"):
+        summary[key] = bool(any(e.get(key) for e in episodes))
+        summary[f"{key}_count"] = int(sum(bool(e.get(key)) for e in episodes))
     if any("settle_time_1deg_s" in e for e in episodes):
         for suffix in SETTLE_TOLERANCES_DEG:
             times = [e.get(f"settle_time_{suffix}_s") for e in episodes]

@@ -31,6 +31,7 @@ from eval.scenarios import EpisodeSpec, Scenario, get_scenario
 from eval.trace import Trace, TraceRecorder
 from wheelleg_env import kinematics
 from wheelleg_env.geometry import RobotGeometry
+from wheelleg_env.robot import RobotSpec
 
 #: Version tag of the JSON written by :meth:`EvalResult.to_json`.
 JSON_SCHEMA = "wheelleg-eval/1"
@@ -51,7 +52,7 @@ class Bounds:
 
     @classmethod
     def from_baselines(cls) -> "Bounds":
-        """The bound functions of ``baselines.bound``; a warning and no bound if it is not in this checkout."""
+        """``baselines.bound.min_tilt_rad`` and ``insitu_min_time_s``; a warning and no bound without them."""
         try:
             from baselines import bound
         except ImportError as exc:
@@ -59,9 +60,10 @@ class Bounds:
             return cls()
 
         def tilt(ground_m: np.ndarray, wheel_body_m: np.ndarray, geometry: RobotGeometry):
-            return bound.tilt_bound(ground_m, wheel_body_m[..., :2], geometry)
+            pitch, roll, _feasible = bound.min_tilt_rad(ground_m, wheel_body_m[..., :2], geometry)
+            return pitch, roll
 
-        return cls(tilt=tilt, insitu_min_time=bound.insitu_min_time_s)
+        return cls(tilt=tilt, insitu_min_time=lambda lengths_m, v: float(bound.insitu_min_time_s(lengths_m, v)))
 
 
 @dataclass
@@ -96,6 +98,7 @@ class EvalResult:
     episodes: list[EpisodeResult]
     summary: dict[str, Any]
     wall_time_s: float
+    robot: RobotSpec = field(default_factory=RobotSpec)  # the env's robot (geometry and limits)
     versions: dict[str, str] = field(default_factory=lambda: versions())
 
     def to_json(self) -> dict[str, Any]:
@@ -185,6 +188,19 @@ def _expected_steps(env: Any) -> int:
     return max(int(math.ceil(limit_s / u.dt)), 1)
 
 
+def expected_steps(scenario: Scenario) -> int:
+    """Control steps the scenario's episodes last at most (builds each distinct env once, without stepping)."""
+    total, seen = 0, {}
+    for ep in scenario.episodes:
+        key = repr(sorted(scenario.env_kwargs_for(ep).items()))
+        if key not in seen:
+            env = scenario.make_env(ep)
+            seen[key] = _expected_steps(env)
+            env.close()
+        total += seen[key]
+    return total
+
+
 def run_episode(
     env: Any,
     predictor: Predictor,
@@ -257,6 +273,7 @@ def evaluate(
     env: Any = None
     env_kwargs: dict[str, Any] | None = None
     predictor: Predictor | None = None
+    robot = RobotSpec()
     bar = tqdm(total=0, desc=f"{label} on {sc.name}", unit="step", disable=not progress, file=sys.stderr, leave=False)
     try:
         for ep in sc.episodes:
@@ -266,7 +283,8 @@ def evaluate(
                     env.close()
                 env, env_kwargs = sc.make_env(ep), kwargs
             if predictor is None:
-                predictor = make_predictor(controller_spec, env.unwrapped.robot, **(controller_params or {}))
+                robot = env.unwrapped.robot
+                predictor = make_predictor(controller_spec, robot, **(controller_params or {}))
             bar.total += _expected_steps(env)
             bar.refresh()
             trace = run_episode(env, predictor, ep, bounds, bar)
@@ -288,4 +306,4 @@ def evaluate(
         if env is not None:
             env.close()
     summary = summarize([r.metrics for r in results], [r.trace.step_time_s for r in results])
-    return EvalResult(label, sc, int(seed), results, summary, time.perf_counter() - t_start)
+    return EvalResult(label, sc, int(seed), results, summary, time.perf_counter() - t_start, robot)

@@ -49,11 +49,15 @@ class RobotGeometry:
     overall_length_m: float = _f(1.900, "Table 1: overall size 1900 x 850 x 585 mm")
     overall_width_m: float = _f(0.850, "Table 1: overall size 1900 x 850 x 585 mm")
     overall_height_m: float = _f(0.585, "Table 1: overall size (read as the height at the lowest posture)")
-    body_length_m: float = _f(1.900, "our choice: the box frame spans the overall length; wheels sit beside it")
+    body_length_m: float = _f(
+        1.500, "our choice: the box frame ends over the wheel centres, so it clears the ground at 20 deg pitch"
+    )
     body_width_m: float = _f(0.560, "our choice: overall width less the wheels and a 25 mm gap on each side")
     body_height_m: float = _f(0.5604, "our choice: overall height 585 mm less the 24.6 mm minimum clearance (Table 2)")
     # --- leg pivot (frame O1) in the body frame, for the right-front leg; the others mirror it --------
-    leg_origin_x_m: float = _f(0.100, "our choice: arm pivots A 100 mm either side of mid-body, arms point outward")
+    leg_origin_x_m: float = _f(
+        0.140, "our choice: arm pivots A 140 mm either side of mid-body; overall length with wheels 1.89 m"
+    )
     leg_origin_y_m: float = _f(0.365, "our choice: wheel mid-plane at overall width / 2 - wheel width / 2")
     # --- the linkage (section 1.2, Fig. 3); fitted: see fit_linkage() ------------------------------
     arm_length_ah_m: float = _f(0.100, "our choice: O1 to H along the arm (P_x offset only; Table 2 is blind to it)")

@@ -98,7 +98,9 @@ class WheelLegBaseEnv(MujocoEnv):
         from wheelleg_env.terrain import make_terrain  # floor 1; imported here to keep module import light
 
         self.geometry = geometry.replace(cylinder_speed_limit_m_s=cylinder_speed_limit_mm_s / 1e3)
-        self.terrain = None if terrain == "flat" and not terrain_kwargs else make_terrain(terrain, **(terrain_kwargs or {}))
+        # plain flat ground is a plane (cheapest contacts); anything else is a heightfield
+        is_flat = isinstance(terrain, str) and terrain == "flat" and not terrain_kwargs
+        self.terrain = None if is_flat else make_terrain(terrain, **(terrain_kwargs or {}))
         self.robot = RobotSpec(
             geometry=self.geometry,
             control_period_s=self.geometry.control_period_s,

@@ -52,18 +52,18 @@
     <geom name="terrain" type="plane" size="0 0 0.05" material="ground" contype="0" conaffinity="3"/>
     <body name="base" pos="0 0 0.487914029">
       <freejoint name="root"/>
-      <inertial pos="0 0 0" mass="236" diaginertia="12.3437471 77.1729471 77.1641333"/>
-      <geom name="base_collision" type="box" size="0.95 0.28 0.2802"
+      <inertial pos="0 0 0" mass="236" diaginertia="12.3437471 50.4262805 50.4174667"/>
+      <geom name="base_collision" type="box" size="0.75 0.28 0.2802"
             contype="2" conaffinity="0" group="3" rgba="0.2 0.4 0.3 0.3" solref="0.005 1"/>
-      <geom class="visual" type="box" size="0.95 0.28 0.2802"
+      <geom class="visual" type="box" size="0.75 0.28 0.2802"
             material="body"/>
       <site name="imu" pos="0 0 0.2802" size="0.03"/>
       <camera name="track" mode="trackcom" pos="-3.2 -4.2 2.4" xyaxes="0.8 -0.6 0 0.25 0.33 0.91"/>
-      <site name="rf_corner" pos="0.95 -0.28 -0.2802" size="0.015"/>
-      <site name="lf_corner" pos="0.95 0.28 -0.2802" size="0.015"/>
-      <site name="lr_corner" pos="-0.95 0.28 -0.2802" size="0.015"/>
-      <site name="rr_corner" pos="-0.95 -0.28 -0.2802" size="0.015"/>
-      <body name="rf_arm" pos="0.1 -0.365 -0.183322993" quat="1 0 0 0">
+      <site name="rf_corner" pos="0.75 -0.28 -0.2802" size="0.015"/>
+      <site name="lf_corner" pos="0.75 0.28 -0.2802" size="0.015"/>
+      <site name="lr_corner" pos="-0.75 0.28 -0.2802" size="0.015"/>
+      <site name="rr_corner" pos="-0.75 -0.28 -0.2802" size="0.015"/>
+      <body name="rf_arm" pos="0.14 -0.365 -0.183322993" quat="1 0 0 0">
         <joint name="rf_swing" class="swing" axis="0 0 -1"/>
         <inertial pos="0.0673856537 0 0.0681162846" mass="6" fullinertia="0.0114825943 0.0199034406 0.0112989978 0 -0.00851214959 0"/>
         <geom class="visual" type="capsule" size="0.035" fromto="0 0 0.05 0.1 0 0" material="frame"/>
@@ -98,7 +98,7 @@
           </body>
         </body>
       </body>
-      <body name="lf_arm" pos="0.1 0.365 -0.183322993" quat="1 0 0 0">
+      <body name="lf_arm" pos="0.14 0.365 -0.183322993" quat="1 0 0 0">
         <joint name="lf_swing" class="swing" axis="0 0 1"/>
         <inertial pos="0.0673856537 0 0.0681162846" mass="6" fullinertia="0.0114825943 0.0199034406 0.0112989978 0 -0.00851214959 0"/>
         <geom class="visual" type="capsule" size="0.035" fromto="0 0 0.05 0.1 0 0" material="frame"/>
@@ -133,7 +133,7 @@
           </body>
         </body>
       </body>
-      <body name="lr_arm" pos="-0.1 0.365 -0.183322993" quat="0 0 0 1">
+      <body name="lr_arm" pos="-0.14 0.365 -0.183322993" quat="0 0 0 1">
         <joint name="lr_swing" class="swing" axis="0 0 -1"/>
         <inertial pos="0.0673856537 0 0.0681162846" mass="6" fullinertia="0.0114825943 0.0199034406 0.0112989978 0 -0.00851214959 0"/>
         <geom class="visual" type="capsule" size="0.035" fromto="0 0 0.05 0.1 0 0" material="frame"/>
@@ -168,7 +168,7 @@
           </body>
         </body>
       </body>
-      <body name="rr_arm" pos="-0.1 -0.365 -0.183322993" quat="0 0 0 1">
+      <body name="rr_arm" pos="-0.14 -0.365 -0.183322993" quat="0 0 0 1">
         <joint name="rr_swing" class="swing" axis="0 0 1"/>
         <inertial pos="0.0673856537 0 0.0681162846" mass="6" fullinertia="0.0114825943 0.0199034406 0.0112989978 0 -0.00851214959 0"/>
         <geom class="visual" type="capsule" size="0.035" fromto="0 0 0.05 0.1 0 0" material="frame"/>

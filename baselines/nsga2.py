@@ -1,0 +1,545 @@
+"""The paper's leveling controller: NSGA-II over the four cylinder adjustments, every control step (section 3.2).
+
+Each control period (paper, "Leveling algorithm", section 3.2, Fig. 12):
+
+1. **Wheel centres, held fixed.** From the IMU attitude, the cylinder lengths and the arm angles, the
+   wheel-centre heights in the gravity-aligned frame (:func:`wheelleg_env.kinematics.wheel_heights_level_frame`,
+   eqs. 5-7). "The wheel-centre positions are the same before and after leveling": the heights are held, the
+   wheels' horizontal positions follow the legs.
+2. **Decision variables.** The four cylinder adjustments ``dL`` (m) for this period, bounded by what the speed
+   limit allows in one period intersected with the stroke: ``dL_i in [max(-v dt, L_min - L_i),
+   min(v dt, L_max - L_i)]``.
+3. **Objectives** (all minimised), :class:`LevelingProblem`:
+
+   * ``f1 = |pitch'|`` and ``f2 = |roll'|`` (rad): the body attitude the new leg lengths give over the fixed
+     wheel centres, from the attitude function G (eq. 20, Kabsch eqs. 12-15,
+     :func:`wheelleg_env.kinematics.attitude`; :func:`predicted_attitude`). By default G is linearised in
+     ``dL`` around the measured state (its Jacobian by central differences of G: nine G evaluations per step;
+     ``dL`` is at most 0.6 mm, so the linearisation error is below 1e-4 deg - see the tests), ``predictor=
+     "kabsch"`` evaluates G on the whole population instead.
+   * ``f3`` (m): **ground-force balance**. The four-leg support is statically indeterminate; its free mode is
+     the diagonal twist ``t(dL) = dL_rf + dL_lr - dL_lf - dL_rr``, which moves load between the diagonals
+     and no rigid-body degree of freedom. From the measured diagonal load difference
+     ``D = (F_rf + F_lr) - (F_lf + F_rr)`` the twist that removes a fraction ``twist_gain`` of it is
+     ``t* = -twist_gain * D / k_twist`` (:data:`baselines.exact.TWIST_STIFFNESS_N_M`);
+     ``f3 = |t(dL) - t*| + rise_weight * |rise(dL)|`` where ``rise = mean_i(dP_z/dL_i * dL_i)`` is the body
+     heave: a heave changes neither attitude nor loads, so the small weight picks the least motion among
+     otherwise equal adjustments (without it the heave would random-walk).
+
+4. **NSGA-II** (Deb et al. 2002): fast non-dominated sorting, crowding distance, binary tournament on
+   (rank, crowding), simulated binary crossover and polynomial mutation (pymoo's defaults: SBX eta 15,
+   probability 0.9; PM eta 20, probability 1/4 per variable), elitist survival of the best half of parents +
+   offspring. Warm start (the paper's "initial population from the current cylinder lengths"): the previous
+   step's final population clipped to the new bounds, with the zero adjustment (hold the current lengths)
+   and the previous choice injected.
+5. **One solution** from the final non-dominated front: the *compromise* solution, nearest the ideal point
+   (0, 0, 0) in scaled objectives, ``min sqrt((f1/a)^2 + (f2/a)^2 + (f3/c)^2)`` with ``a =
+   angle_scale_rad`` (1 deg) and ``c = support_scale_m`` (10 mm): attitude first, then the loads.
+6. Output: the speed commands ``dL / dt``.
+
+Deviations from the paper, and why: real coding with SBX/PM instead of the paper's integer coding with roulette
+selection (the continuous variables need no quantisation, and the crowded binary tournament is NSGA-II's own
+selection); the ground-force objective is written as the twist against the measured diagonal load, since the
+paper does not give its formula.
+
+Backends: ``backend="numpy"`` (default) is the hand-vectorised NSGA-II of this module (:func:`nsga2_minimize`),
+about 3 ms for population 32 x 20 generations here; ``backend="pymoo"`` runs
+``pymoo.algorithms.moo.nsga2.NSGA2`` on the same :class:`LevelingProblem`, the test oracle (about 0.2 s for
+population 64 x 30 generations here, far over the 20 ms budget of a 50 Hz step). Solve times per step are in
+:attr:`Controller.solve_times_s`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Literal
+
+import numpy as np
+
+from baselines.base import DIAGONAL_SIGN, Controller
+from baselines.exact import TWIST_STIFFNESS_N_M
+from wheelleg_env import kinematics
+from wheelleg_env.geometry import GEOMETRY, RobotGeometry
+from wheelleg_env.robot import RobotSpec
+
+Backend = Literal["numpy", "pymoo"]
+Predictor = Literal["jacobian", "kabsch"]
+BACKENDS: tuple[str, ...] = ("numpy", "pymoo")
+PREDICTORS: tuple[str, ...] = ("jacobian", "kabsch")
+
+#: Central-difference step (m of cylinder length) for the Jacobian of the attitude function.
+JACOBIAN_STEP_M: float = 1e-4
+
+
+# --------------------------------------------------------------------------------------------------
+# the attitude model over fixed wheel heights
+# --------------------------------------------------------------------------------------------------
+def predicted_attitude(
+    length_m: np.ndarray,
+    theta_rad: np.ndarray,
+    roll_rad: float,
+    pitch_rad: float,
+    delta_length_m: np.ndarray,
+    geometry: RobotGeometry = GEOMETRY,
+) -> np.ndarray:
+    """(pitch, roll) in rad, shape ``(..., 2)``, of the body after the adjustments ``delta_length_m`` (..., 4).
+
+    The wheel-centre heights stay where the measured state puts them (section 3.2); their horizontal positions
+    follow the new legs at the current attitude. The attitude is the paper's G (eq. 20): the Kabsch fit of the
+    new body-frame wheel centres to those world points. At ``dL = 0`` it returns the measured (pitch, roll).
+    """
+    L = np.asarray(length_m, dtype=float)
+    dL = np.asarray(delta_length_m, dtype=float)
+    th = np.asarray(theta_rad, dtype=float)
+    heights = kinematics.wheel_heights_level_frame(L, th, roll_rad, pitch_rad, geometry, check=False)
+    L_new = L + dL
+    w_new = kinematics.wheel_centres_body(L_new, th, geometry, check=False)
+    R0 = kinematics.rotation_zyx(roll_rad, pitch_rad, 0.0)
+    W = w_new @ R0.T
+    W[..., 2] = heights
+    rpy = kinematics.attitude(L_new, th, W, geometry, check=False)
+    return np.stack([rpy[..., 1], rpy[..., 0]], axis=-1)
+
+
+def attitude_jacobian(
+    length_m: np.ndarray,
+    theta_rad: np.ndarray,
+    roll_rad: float,
+    pitch_rad: float,
+    geometry: RobotGeometry = GEOMETRY,
+    step_m: float = JACOBIAN_STEP_M,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(attitude0, J)``: (pitch, roll) at ``dL = 0`` (2,) and d(pitch, roll)/d(dL) (2, 4) in rad/m.
+
+    Central differences of :func:`predicted_attitude`, all nine evaluations in one batched call.
+    """
+    steps = np.zeros((9, 4))
+    steps[1:5] = np.eye(4) * step_m
+    steps[5:9] = -np.eye(4) * step_m
+    att = predicted_attitude(length_m, theta_rad, roll_rad, pitch_rad, steps, geometry)
+    J = (att[1:5] - att[5:9]).T / (2.0 * step_m)
+    return att[0], J
+
+
+# --------------------------------------------------------------------------------------------------
+# the multi-objective problem of one control step
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class LevelingProblem:
+    """One control step's leveling problem: four cylinder adjustments ``dL`` (m) -> three objectives.
+
+    Objectives (module docstring): ``|pitch'|`` (rad), ``|roll'|`` (rad), support ``|t(dL) - t*| +
+    rise_weight |rise(dL)|`` (m). ``evaluate`` is vectorised over a population ``(n, 4)``.
+    """
+
+    lower_m: np.ndarray  # (4,) lower bounds on dL
+    upper_m: np.ndarray  # (4,) upper bounds on dL
+    attitude0_rad: np.ndarray  # (2,) measured (pitch, roll)
+    jacobian_rad_m: np.ndarray  # (2, 4) d(pitch, roll)/d(dL)
+    dpz_dlength: np.ndarray  # (4,) dP_z/dL per leg
+    twist_target_m: float = 0.0
+    rise_weight: float = 0.1
+    angle_scale_rad: float = math.radians(1.0)
+    support_scale_m: float = 0.001
+    #: Optional exact model: dL (n, 4) -> (pitch, roll) (n, 2); replaces the linearisation when set.
+    attitude_fn: Callable[[np.ndarray], np.ndarray] | None = None
+
+    n_var: int = 4
+    n_obj: int = 3
+
+    @classmethod
+    def from_state(
+        cls,
+        length_m: np.ndarray,
+        theta_rad: np.ndarray,
+        roll_rad: float,
+        pitch_rad: float,
+        wheel_force_n: np.ndarray,
+        robot: RobotSpec,
+        *,
+        twist_gain: float = 0.5,
+        twist_stiffness_n_m: float = TWIST_STIFFNESS_N_M,
+        twist_deadband_n: float = 100.0,
+        rise_weight: float = 0.1,
+        angle_scale_rad: float = math.radians(1.0),
+        support_scale_m: float = 0.001,
+        predictor: Predictor = "jacobian",
+    ) -> "LevelingProblem":
+        """The problem of the measured state (section 3.2): bounds from speed limit x period and stroke."""
+        g = robot.geometry
+        L = np.clip(np.asarray(length_m, dtype=float), g.cylinder_min_m, g.cylinder_max_m)
+        th = np.asarray(theta_rad, dtype=float)
+        step = robot.cylinder_speed_limit_m_s * robot.control_period_s
+        lower = np.minimum(0.0, np.maximum(-step, g.cylinder_min_m - L))
+        upper = np.maximum(0.0, np.minimum(step, g.cylinder_max_m - L))
+        att0, J = attitude_jacobian(L, th, roll_rad, pitch_rad, g)
+        diag_n = float(DIAGONAL_SIGN @ np.asarray(wheel_force_n, dtype=float))
+        twist = 0.0 if abs(diag_n) <= twist_deadband_n else -twist_gain * diag_n / twist_stiffness_n_m
+        fn = None
+        if predictor == "kabsch":
+            fn = lambda dL: predicted_attitude(L, th, roll_rad, pitch_rad, dL, g)  # noqa: E731
+        elif predictor != "jacobian":
+            raise ValueError(f"unknown predictor {predictor!r}; allowed: {list(PREDICTORS)}")
+        return cls(
+            lower_m=lower,
+            upper_m=upper,
+            attitude0_rad=att0,
+            jacobian_rad_m=J,
+            dpz_dlength=kinematics.dpz_dlength(L, g),
+            twist_target_m=float(twist),
+            rise_weight=rise_weight,
+            angle_scale_rad=angle_scale_rad,
+            support_scale_m=support_scale_m,
+            attitude_fn=fn,
+        )
+
+    def attitude(self, dL: np.ndarray) -> np.ndarray:
+        """Predicted (pitch, roll) (n, 2) after the adjustments ``dL`` (n, 4)."""
+        if self.attitude_fn is not None:
+            return self.attitude_fn(dL)
+        return self.attitude0_rad + dL @ self.jacobian_rad_m.T
+
+    def evaluate(self, dL: np.ndarray) -> np.ndarray:
+        """Objectives (n, 3) of a population ``dL`` (n, 4)."""
+        att = self.attitude(dL)
+        twist = dL @ DIAGONAL_SIGN
+        rise = dL @ self.dpz_dlength * 0.25
+        F = np.empty((dL.shape[0], 3))
+        F[:, 0] = np.abs(att[:, 0])
+        F[:, 1] = np.abs(att[:, 1])
+        F[:, 2] = np.abs(twist - self.twist_target_m) + self.rise_weight * np.abs(rise)
+        return F
+
+    def compromise_score(self, F: np.ndarray) -> np.ndarray:
+        """Scaled distance of each objective vector (n, 3) to the ideal point (0, 0, 0): the selection rule."""
+        return np.hypot(F[:, 0], F[:, 1]) / self.angle_scale_rad + F[:, 2] / self.support_scale_m
+
+
+# --------------------------------------------------------------------------------------------------
+# hand-vectorised NSGA-II
+# --------------------------------------------------------------------------------------------------
+def dominance_matrix(F: np.ndarray) -> np.ndarray:
+    """``dom[i, j]``: row i of F (n, m) Pareto-dominates row j (no worse in all objectives, better in one)."""
+    le = F[:, None, 0] <= F[None, :, 0]
+    for k in range(1, F.shape[1]):  # per objective: far faster than a reduction over a short last axis
+        le &= F[:, None, k] <= F[None, :, k]
+    return le & ~le.T  # i <= j everywhere and not j <= i everywhere
+
+
+def nondominated_rank(F: np.ndarray, n_stop: int | None = None) -> np.ndarray:
+    """Fast non-dominated sorting (Deb et al. 2002): front index (0 = Pareto front) of each row of F (n, m).
+
+    With ``n_stop``, sorting stops once at least ``n_stop`` rows are ranked (what survival needs); the rest get
+    the rank ``n``.
+    """
+    n = F.shape[0]
+    dom = dominance_matrix(F)
+    count = dom.sum(axis=0)  # how many rows dominate each row
+    rank = np.full(n, n, dtype=int)
+    current = np.flatnonzero(count == 0)
+    r, done = 0, 0
+    while current.size:
+        rank[current] = r
+        done += current.size
+        if n_stop is not None and done >= n_stop:
+            break
+        count -= dom[current].sum(axis=0)
+        count[current] = -1  # ranked rows leave the count
+        current = np.flatnonzero(count == 0)
+        r += 1
+    return rank
+
+
+def crowding_distance(F: np.ndarray, rank: np.ndarray) -> np.ndarray:
+    """Crowding distance of each row of F (n, m) within its front (inf at a front's extremes), vectorised."""
+    n, m = F.shape
+    dist = np.zeros(n)
+    new = np.empty(n, dtype=bool)
+    last = np.empty(n, dtype=bool)
+    for k in range(m):
+        fk_all = F[:, k]
+        lo, hi = fk_all.min(), fk_all.max()
+        # one float key sorts by front, then by the objective within the front
+        order = np.argsort(rank + (fk_all - lo) / ((hi - lo) * 1.0001 + 1e-300), kind="stable")
+        fr, fk = rank[order], fk_all[order]
+        new[0] = True
+        np.not_equal(fr[1:], fr[:-1], out=new[1:])
+        last[-1] = True
+        last[:-1] = new[1:]
+        group = np.cumsum(new) - 1
+        span = (fk[last] - fk[new])[group]
+        gap = np.empty(n)
+        gap[1:-1] = fk[2:] - fk[:-2]
+        gap[0] = gap[-1] = 0.0
+        contrib = np.where(span > 0, gap / np.where(span > 0, span, 1.0), 0.0)
+        contrib[new | last] = np.inf
+        dist[order] += contrib
+    return dist
+
+
+def _sbx(p1: np.ndarray, p2: np.ndarray, lo: np.ndarray, hi: np.ndarray, rng: np.random.Generator,
+         eta: float, prob: float) -> tuple[np.ndarray, np.ndarray]:
+    """Simulated binary crossover with bounds (Deb & Agrawal 1995; as pymoo's SBX), per variable prob 0.5."""
+    n, d = p1.shape
+    c1, c2 = p1.copy(), p2.copy()
+    width = hi - lo
+    do = (rng.random((n, 1)) < prob) & (rng.random((n, d)) < 0.5) & (np.abs(p1 - p2) > 1e-14) & (width > 0)
+    y1, y2 = np.minimum(p1, p2), np.maximum(p1, p2)
+    dy = np.where(do, y2 - y1, 1.0)
+    u = rng.random((n, d))
+
+    def betaq(beta: np.ndarray) -> np.ndarray:
+        alpha = 2.0 - np.power(beta, -(eta + 1.0))
+        mask = u <= 1.0 / alpha
+        return np.where(
+            mask,
+            np.power(np.maximum(u * alpha, 0.0), 1.0 / (eta + 1.0)),
+            np.power(np.maximum(1.0 / np.maximum(2.0 - u * alpha, 1e-300), 0.0), 1.0 / (eta + 1.0)),
+        )
+
+    beta_lo = 1.0 + 2.0 * (y1 - lo) / dy
+    beta_hi = 1.0 + 2.0 * (hi - y2) / dy
+    ch1 = 0.5 * (y1 + y2 - betaq(beta_lo) * dy)
+    ch2 = 0.5 * (y1 + y2 + betaq(beta_hi) * dy)
+    ch1, ch2 = np.clip(ch1, lo, hi), np.clip(ch2, lo, hi)
+    swap = rng.random((n, d)) < 0.5
+    a, b = np.where(swap, ch2, ch1), np.where(swap, ch1, ch2)
+    c1 = np.where(do, a, c1)
+    c2 = np.where(do, b, c2)
+    return c1, c2
+
+
+def _polynomial_mutation(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, rng: np.random.Generator,
+                         eta: float, prob: float) -> np.ndarray:
+    """Bounded polynomial mutation (Deb & Goyal 1996; as pymoo's PM)."""
+    n, d = x.shape
+    width = hi - lo
+    do = (rng.random((n, d)) < prob) & (width > 0)
+    w = np.where(width > 0, width, 1.0)
+    d1, d2 = (x - lo) / w, (hi - x) / w
+    u = rng.random((n, d))
+    mpow = 1.0 / (eta + 1.0)
+    left = u < 0.5
+    xy = np.where(left, 1.0 - d1, 1.0 - d2)
+    val = np.where(
+        left,
+        2.0 * u + (1.0 - 2.0 * u) * np.power(xy, eta + 1.0),
+        2.0 * (1.0 - u) + 2.0 * (u - 0.5) * np.power(xy, eta + 1.0),
+    )
+    deltaq = np.where(left, np.power(val, mpow) - 1.0, 1.0 - np.power(val, mpow))
+    y = np.clip(x + deltaq * width, lo, hi)
+    return np.where(do, y, x)
+
+
+def _tournament(rank: np.ndarray, crowd: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Binary tournament on (rank, crowding distance): ``n`` winner indices."""
+    a = rng.integers(0, rank.size, n)
+    b = rng.integers(0, rank.size, n)
+    a_wins = (rank[a] < rank[b]) | ((rank[a] == rank[b]) & (crowd[a] >= crowd[b]))
+    return np.where(a_wins, a, b)
+
+
+def nsga2_minimize(
+    problem: LevelingProblem,
+    initial_population: np.ndarray | None,
+    *,
+    pop_size: int,
+    n_gen: int,
+    rng: np.random.Generator,
+    eta_crossover: float = 15.0,
+    prob_crossover: float = 0.9,
+    eta_mutation: float = 20.0,
+    prob_mutation: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Hand-vectorised NSGA-II on ``problem``; returns the final population ``(X, F, rank)``.
+
+    ``initial_population`` (k, 4) is clipped to the bounds and topped up with uniform samples to ``pop_size``.
+    """
+    lo, hi = problem.lower_m, problem.upper_m
+    d = lo.size
+    pm = 1.0 / d if prob_mutation is None else prob_mutation
+    X = np.empty((0, d)) if initial_population is None else np.clip(np.asarray(initial_population, float), lo, hi)
+    X = X[:pop_size]
+    if X.shape[0] < pop_size:
+        X = np.vstack([X, lo + rng.random((pop_size - X.shape[0], d)) * (hi - lo)])
+    F = problem.evaluate(X)
+    rank = nondominated_rank(F)
+    crowd = crowding_distance(F, rank)
+    half = (pop_size + 1) // 2
+    for _ in range(n_gen):
+        parents = _tournament(rank, crowd, 2 * half, rng)
+        c1, c2 = _sbx(X[parents[:half]], X[parents[half:]], lo, hi, rng, eta_crossover, prob_crossover)
+        Y = _polynomial_mutation(np.vstack([c1, c2])[:pop_size], lo, hi, rng, eta_mutation, pm)
+        XY = np.vstack([X, Y])
+        FY = np.vstack([F, problem.evaluate(Y)])
+        r = nondominated_rank(FY, n_stop=pop_size)
+        cd = crowding_distance(FY, r)
+        keep = np.lexsort((-cd, r))[:pop_size]
+        # survivors keep the crowding of their full front (as pymoo's RankAndCrowding survival)
+        X, F, rank, crowd = XY[keep], FY[keep], r[keep], cd[keep]
+    return X, F, rank
+
+
+def pymoo_minimize(
+    problem: LevelingProblem,
+    initial_population: np.ndarray | None,
+    *,
+    pop_size: int,
+    n_gen: int,
+    seed: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The same problem solved by ``pymoo.algorithms.moo.nsga2.NSGA2`` (the oracle); returns ``(X, F, rank)``."""
+    from pymoo.algorithms.moo.nsga2 import NSGA2
+    from pymoo.core.problem import Problem
+    from pymoo.optimize import minimize
+    from pymoo.operators.sampling.rnd import FloatRandomSampling
+
+    lo, hi = problem.lower_m, problem.upper_m
+    # pymoo needs xl < xu; a variable pinned at a stroke end gets a sliver of room, clipped back afterwards
+    xu = np.where(hi - lo > 1e-12, hi, lo + 1e-12)
+
+    class _Problem(Problem):
+        def __init__(self) -> None:
+            super().__init__(n_var=lo.size, n_obj=3, xl=lo, xu=xu)
+
+        def _evaluate(self, x, out, *args, **kwargs):  # noqa: ANN001 - pymoo's signature
+            out["F"] = problem.evaluate(np.clip(x, lo, hi))
+
+    if initial_population is None:
+        sampling = FloatRandomSampling()
+    else:
+        rng = np.random.default_rng(seed)
+        X0 = np.clip(np.asarray(initial_population, float), lo, xu)[:pop_size]
+        if X0.shape[0] < pop_size:
+            X0 = np.vstack([X0, lo + rng.random((pop_size - X0.shape[0], lo.size)) * (xu - lo)])
+        sampling = X0
+    algorithm = NSGA2(pop_size=pop_size, sampling=sampling, eliminate_duplicates=True)
+    res = minimize(_Problem(), algorithm, ("n_gen", n_gen), seed=seed, verbose=False)
+    X = np.clip(res.pop.get("X"), lo, hi)
+    F = problem.evaluate(X)
+    return X, F, nondominated_rank(F)
+
+
+def select_compromise(problem: LevelingProblem, X: np.ndarray, F: np.ndarray, rank: np.ndarray) -> int:
+    """Index of the chosen solution: the front member nearest the ideal point in scaled objectives."""
+    score = problem.compromise_score(F)
+    score = np.where(rank == 0, score, np.inf)
+    return int(np.argmin(score))
+
+
+# --------------------------------------------------------------------------------------------------
+# the controller
+# --------------------------------------------------------------------------------------------------
+class NSGA2Controller(Controller):
+    """The paper's leveling controller (module docstring): NSGA-II over dL each step, output dL / dt.
+
+    Parameters (keyword-only):
+
+    ``backend`` ("numpy"): "numpy" (hand-vectorised) or "pymoo" (oracle; ~0.2 s per step).
+    ``pop_size`` (32), ``n_gen`` (20): population and generations per control step.
+    ``seed`` (0): seed of the GA's random stream (re-seeded at every reset, so episodes are reproducible).
+    ``predictor`` ("jacobian"): attitude model in the objectives, "jacobian" (G linearised in dL) or "kabsch".
+    ``twist_gain`` (0.5), ``twist_stiffness_n_m``, ``twist_deadband_n`` (100 N): the ground-force objective.
+    ``rise_weight`` (0.1): weight of the body heave in the support objective.
+    ``angle_scale_rad`` (1 deg), ``support_scale_m`` (10 mm): scales of the compromise selection.
+    ``engage_rad`` (0.0) / ``release_rad`` (0.0): leveling threshold with hysteresis on max(|pitch|, |roll|):
+    leveling starts above ``engage_rad`` and holds the legs once the tilt is below ``release_rad``
+    (both 0: always leveling).
+    """
+
+    name = "nsga2"
+
+    def __init__(
+        self,
+        robot: RobotSpec | None = None,
+        *,
+        backend: Backend = "numpy",
+        pop_size: int = 32,
+        n_gen: int = 20,
+        seed: int = 0,
+        predictor: Predictor = "jacobian",
+        twist_gain: float = 0.5,
+        twist_stiffness_n_m: float = TWIST_STIFFNESS_N_M,
+        twist_deadband_n: float = 100.0,
+        rise_weight: float = 0.1,
+        angle_scale_rad: float = math.radians(1.0),
+        support_scale_m: float = 0.001,
+        engage_rad: float = 0.0,
+        release_rad: float = 0.0,
+    ) -> None:
+        super().__init__(robot)
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown backend {backend!r}; allowed: {list(BACKENDS)}")
+        if predictor not in PREDICTORS:
+            raise ValueError(f"unknown predictor {predictor!r}; allowed: {list(PREDICTORS)}")
+        if pop_size < 4 or n_gen < 1:
+            raise ValueError(f"pop_size must be >= 4 and n_gen >= 1; got {pop_size}, {n_gen}")
+        if release_rad > engage_rad:
+            raise ValueError(f"release_rad ({release_rad}) must not exceed engage_rad ({engage_rad})")
+        self.backend: Backend = backend
+        self.pop_size, self.n_gen, self.seed = int(pop_size), int(n_gen), int(seed)
+        self.predictor: Predictor = predictor
+        self.problem_kwargs = dict(
+            twist_gain=twist_gain,
+            twist_stiffness_n_m=twist_stiffness_n_m,
+            twist_deadband_n=twist_deadband_n,
+            rise_weight=rise_weight,
+            angle_scale_rad=angle_scale_rad,
+            support_scale_m=support_scale_m,
+            predictor=predictor,
+        )
+        self.engage_rad, self.release_rad = float(engage_rad), float(release_rad)
+        s = self.robot.layout.slices
+        self._s_roll, self._s_pitch = s["roll"].start, s["pitch"].start
+        self._s_len, self._s_arm, self._s_force = s["cylinder_length"], s["arm_angle"], s["wheel_force"]
+        self.reset()
+
+    def reset(self) -> None:
+        super().reset()
+        self.rng = np.random.default_rng(self.seed)
+        self.population: np.ndarray | None = None
+        self.last_choice_m = np.zeros(4)
+        self.leveling = False
+        #: Last step's problem and chosen objectives, for inspection.
+        self.last_problem: LevelingProblem | None = None
+        self.last_objectives = np.zeros(3)
+        self._calls = 0
+
+    def engaged(self, roll_rad: float, pitch_rad: float) -> bool:
+        """The leveling threshold with hysteresis (updates the internal on/off state)."""
+        tilt = max(abs(roll_rad), abs(pitch_rad))
+        if not self.leveling and tilt > self.engage_rad:
+            self.leveling = True
+        elif self.leveling and tilt < self.release_rad:
+            self.leveling = False
+        return self.leveling
+
+    def solve(self, obs: np.ndarray) -> np.ndarray:
+        """One NSGA-II solve on the measured state: the chosen adjustments dL (m), (4,)."""
+        roll, pitch = float(obs[self._s_roll]), float(obs[self._s_pitch])
+        problem = LevelingProblem.from_state(
+            obs[self._s_len], obs[self._s_arm], roll, pitch, obs[self._s_force], self.robot, **self.problem_kwargs
+        )
+        if self.population is None:
+            X0 = np.zeros((1, 4))
+        else:
+            X0 = np.vstack([np.zeros((1, 4)), self.last_choice_m[None], self.population])
+        if self.backend == "numpy":
+            X, F, rank = nsga2_minimize(problem, X0, pop_size=self.pop_size, n_gen=self.n_gen, rng=self.rng)
+        else:
+            self._calls += 1
+            X, F, rank = pymoo_minimize(
+                problem, X0, pop_size=self.pop_size, n_gen=self.n_gen, seed=self.seed + self._calls
+            )
+        best = select_compromise(problem, X, F, rank)
+        self.population = X
+        self.last_choice_m = X[best].copy()
+        self.last_problem, self.last_objectives = problem, F[best]
+        return self.last_choice_m
+
+    def compute_speeds(self, obs: np.ndarray) -> np.ndarray:
+        if not self.engaged(float(obs[self._s_roll]), float(obs[self._s_pitch])):
+            self.population = None
+            return np.zeros(4)
+        return self.solve(obs) / self.dt_s

@@ -1,0 +1,218 @@
+"""The benchmark: every controller on every scenario, a markdown report with plots, and one JSON of it all.
+
+Two presets (``--quick`` is the default):
+
+* **quick** - ``insitu-table3`` for every controller, then ``course-paper`` and ``course-diagonal`` for every
+  controller whose predict time makes a course affordable: the mean predict time measured in situ times the
+  course's steps must stay under ``course_budget_s`` (default :data:`QUICK_COURSE_BUDGET_S`). A course is
+  ~6,000-7,000 control steps, so a controller at ~20 ms per step (NSGA-II) would spend ~2 min of solving per
+  course; it is listed as skipped, with the estimate, and ``--full`` runs it.
+* **full** - all five scenarios with their default episode counts (hills: 20 terrain seeds, insitu-random: 20
+  starts), no budget.
+
+Committed policies (``policies/*/model.onnx``) join the controllers automatically unless ``include_policies``
+is off. Output in ``out_dir``: ``REPORT.md``, one PNG per scenario (controllers overlaid), ``benchmark.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Literal, Sequence
+
+import numpy as np
+
+from eval.controllers import BASELINE_NAMES, ControllerSpec, check_spec, controller_name, discover_policies
+from eval.plots import plot_attitude
+from eval.report import PAPER_TABLE3_MEAN, comparison_table, scenario_table, table3_comparison
+from eval.runner import Bounds, EvalResult, evaluate, expected_steps, versions
+from eval.scenarios import SCENARIO_NAMES, get_scenario
+
+Mode = Literal["quick", "full"]
+
+#: Scenarios of each preset, in the order they run (in situ first: it measures the predict time).
+PRESET_SCENARIOS: dict[str, tuple[str, ...]] = {
+    "quick": ("insitu-table3", "course-paper", "course-diagonal"),
+    "full": ("insitu-table3", "insitu-random", "course-paper", "course-diagonal", "hills"),
+}
+#: Quick preset: most predict time (s) a controller may spend on one course scenario.
+QUICK_COURSE_BUDGET_S = 60.0
+
+
+@dataclass
+class Skipped:
+    """A (controller, scenario) pair the preset left out, and why."""
+
+    controller: str
+    scenario: str
+    reason: str
+
+
+@dataclass
+class BenchmarkResult:
+    """All results of a benchmark run, the pairs it skipped, and how it was asked for."""
+
+    results: list[EvalResult]
+    skipped: list[Skipped]
+    config: dict[str, Any]
+    wall_time_s: float
+    created_utc: str = field(default_factory=lambda: datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"))
+
+    def by_scenario(self) -> dict[str, list[EvalResult]]:
+        out: dict[str, list[EvalResult]] = {}
+        for r in self.results:
+            out.setdefault(r.scenario.name, []).append(r)
+        return out
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "schema": "wheelleg-benchmark/1",
+            "created_utc": self.created_utc,
+            "config": self.config,
+            "versions": versions(),
+            "wall_time_s": self.wall_time_s,
+            "skipped": [vars(s) for s in self.skipped],
+            "results": [r.to_json() for r in self.results],
+        }
+
+
+def default_controllers(include_policies: bool = True, policies_root: Path | str = "policies") -> list[str]:
+    """The baselines (:data:`~eval.controllers.BASELINE_NAMES`) and, unless told not to, committed policies."""
+    return list(BASELINE_NAMES) + (discover_policies(policies_root) if include_policies else [])
+
+
+def _mean_step_time_s(result: EvalResult) -> float:
+    times = np.concatenate([e.trace.step_time_s for e in result.episodes])
+    times = times[np.isfinite(times)]
+    return float(times.mean()) if times.size else 0.0
+
+
+def run_benchmark(
+    controllers: Sequence[ControllerSpec] | None = None,
+    scenarios: Sequence[str] | None = None,
+    mode: Mode = "quick",
+    episodes: int | None = None,
+    seed: int = 0,
+    out_dir: Path | str = "runs/benchmark",
+    *,
+    include_policies: bool = True,
+    course_budget_s: float | None = None,
+    max_episode_s: float | None = None,
+    bounds: Bounds | None = None,
+    progress: bool = True,
+) -> BenchmarkResult:
+    """Run the benchmark and write ``REPORT.md``, the plots and ``benchmark.json`` into ``out_dir``.
+
+    ``controllers`` default to :func:`default_controllers`; ``scenarios`` to the preset's
+    (:data:`PRESET_SCENARIOS`). ``course_budget_s`` applies to course scenarios (default: 60 s in quick mode,
+    none in full mode). ``max_episode_s`` shortens every episode (smoke tests).
+    """
+    if mode not in PRESET_SCENARIOS:
+        raise ValueError(f"mode must be one of {list(PRESET_SCENARIOS)}; got {mode!r}")
+    specs = list(controllers) if controllers is not None else default_controllers(include_policies)
+    if not specs:
+        raise ValueError("no controllers to benchmark")
+    for spec in specs:
+        check_spec(spec)
+    names = list(scenarios) if scenarios is not None else list(PRESET_SCENARIOS[mode])
+    for n in names:
+        if n not in SCENARIO_NAMES:
+            raise ValueError(f"unknown scenario {n!r}; allowed: {', '.join(SCENARIO_NAMES)}")
+    names.sort(key=lambda n: get_scenario(n).kind != "insitu")  # in situ first (stable): it measures predict time
+    budget_s = course_budget_s if course_budget_s is not None else (QUICK_COURSE_BUDGET_S if mode == "quick" else None)
+    bounds = Bounds.from_baselines() if bounds is None else bounds
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    results: list[EvalResult] = []
+    skipped: list[Skipped] = []
+    step_time_s: dict[str, float] = {}
+    for scen_name in names:
+        sc = get_scenario(scen_name, episodes, seed, max_episode_s)
+        steps = expected_steps(sc) if (budget_s is not None and sc.kind == "course") else 0
+        for spec in specs:
+            label = controller_name(spec)
+            if steps and label in step_time_s and step_time_s[label] * steps > budget_s:
+                est = step_time_s[label] * steps
+                skipped.append(
+                    Skipped(label, scen_name, f"estimated {est:.0f} s of predict time over {steps} steps "
+                            f"> budget {budget_s:.0f} s (run with --full)")
+                )
+                continue
+            res = evaluate(spec, sc, seed=seed, progress=progress, name=label, bounds=bounds)
+            results.append(res)
+            if sc.kind == "insitu":
+                step_time_s.setdefault(label, _mean_step_time_s(res))
+            if progress:
+                print(f"{label} on {scen_name}: {res.wall_time_s:.1f} s", file=sys.stderr)
+    bench = BenchmarkResult(
+        results=results,
+        skipped=skipped,
+        config={
+            "controllers": [controller_name(s) for s in specs],
+            "scenarios": names,
+            "mode": mode,
+            "episodes": episodes,
+            "seed": seed,
+            "course_budget_s": budget_s,
+            "max_episode_s": max_episode_s,
+        },
+        wall_time_s=time.perf_counter() - t0,
+    )
+    write_report(bench, out)
+    (out / "benchmark.json").write_text(json.dumps(bench.to_json(), indent=1))
+    return bench
+
+
+def write_report(bench: BenchmarkResult, out_dir: Path | str) -> Path:
+    """``out_dir/REPORT.md`` (tables, plots, the paper's numbers) and one PNG per scenario; returns the path."""
+    out = Path(out_dir)
+    lines = [
+        "# wheelleg benchmark",
+        "",
+        f"{bench.created_utc}; preset `{bench.config['mode']}`; seed {bench.config['seed']}; "
+        f"{bench.wall_time_s / 60:.1f} min wall time. Versions: "
+        + ", ".join(f"{k} {v}" for k, v in versions().items() if k != "platform")
+        + ".",
+        "",
+        "Errors are shown with the bound in brackets: on a course, the smallest |pitch| / |roll| the cylinder "
+        "stroke allows on the ground under the wheels (`baselines.bound.min_tilt_rad`); in situ, the shortest "
+        "leveling time the 30 mm/s speed limit allows (`baselines.bound.insitu_min_time_s`). Summaries over "
+        "episodes: max of maxima, mean of RMS values, times and counts, step-time percentiles over all steps "
+        "(see `eval/metrics.py`).",
+        "",
+    ]
+    for scen_name, group in bench.by_scenario().items():
+        sc = group[0].scenario
+        lines += [f"## {scen_name}", "", f"{sc.description}; {len(sc.episodes)} episode(s).", "", scenario_table(group), ""]
+        if scen_name == "course-paper":
+            lines += [
+                "The paper (Fig. 15, not in our copy) reports NSGA-II's largest errors on its course as 1.08 deg "
+                "pitch and 1.19 deg roll; its arc bump enters at ~29 deg, beyond the 20 deg leveling range, so "
+                "compare each controller with the bound beside it rather than with the paper's figure alone.",
+                "",
+            ]
+        if scen_name == "insitu-table3":
+            p = PAPER_TABLE3_MEAN
+            lines += [
+                f"The paper's prototype (Table 3): mean leveling time {p['time_s']} s, mean error after leveling "
+                f"{p['final_abs_pitch_deg']} deg pitch, about {p['final_abs_roll_deg']} deg roll. Per trial:",
+                "",
+                table3_comparison(group),
+                "",
+            ]
+        png = out / f"{scen_name}.png"
+        plot_attitude(group, png)
+        lines += [f"![{scen_name}: pitch and roll]({png.name})", ""]
+    if bench.skipped:
+        lines += ["## Skipped", ""] + [f"- {s.controller} on {s.scenario}: {s.reason}" for s in bench.skipped] + [""]
+    if bench.results:
+        lines += ["## All results", "", comparison_table(bench.results), ""]
+    path = out / "REPORT.md"
+    path.write_text("\n".join(lines))
+    return path
+

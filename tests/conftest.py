@@ -1,0 +1,5 @@
+"""Shared fixtures; tests run headless."""
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "osmesa")

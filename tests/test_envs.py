@@ -1,0 +1,227 @@
+"""The Gymnasium envs: API conformance, determinism, reward bookkeeping, virtual legs, bad input."""
+
+import math
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+from gymnasium.envs.mujoco.utils import check_mujoco_reset_state
+from gymnasium.utils.env_checker import check_env
+
+import wheelleg_env
+from wheelleg_env.envs.insitu_v0 import TABLE3_START_DEG, stance_lengths
+from wheelleg_env.sensors import OBS_LAYOUT
+
+ENV_CASES = [
+    ("WheelLeg-Course-v0", {"terrain": "paper"}),
+    ("WheelLeg-InSitu-v0", {"case": "random"}),
+]
+
+
+@pytest.mark.parametrize("env_id,kwargs", ENV_CASES)
+def test_check_env_and_reset_state(env_id, kwargs):
+    env = gym.make(env_id, **kwargs)
+    check_env(env.unwrapped, skip_render_check=True)
+    check_mujoco_reset_state(env.unwrapped)
+    env.close()
+
+
+def test_make_with_module_prefix():
+    env = gym.make("wheelleg_env:WheelLeg-InSitu-v0", case="table3-2")
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (OBS_LAYOUT.size,)
+    assert env.unwrapped.observation_structure["cylinder_length"] == 4
+    assert sum(env.unwrapped.observation_structure.values()) == OBS_LAYOUT.size
+
+
+def _rollout(env_id, seed, n=60, **kwargs):
+    env = gym.make(env_id, **kwargs)
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    out = [obs]
+    for _ in range(n):
+        obs, r, te, tr, _ = env.step(env.action_space.sample())
+        out.append(np.r_[obs, r])
+        if te or tr:
+            break
+    env.close()
+    return out
+
+
+@pytest.mark.parametrize("env_id,kwargs", [
+    ("WheelLeg-Course-v0", {"terrain": "hills", "terrain_kwargs": {"seed": 3}}),
+    ("WheelLeg-InSitu-v0", {"case": "random"}),
+    ("WheelLeg-Course-v0", {"terrain": "mix", "random_start": True, "domain_randomization": True}),
+])
+def test_seeded_determinism(env_id, kwargs):
+    a, b = _rollout(env_id, 7, **kwargs), _rollout(env_id, 7, **kwargs)
+    assert len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b))
+
+
+def test_different_seeds_differ():
+    a = _rollout("WheelLeg-InSitu-v0", 1, n=5, case="random")
+    b = _rollout("WheelLeg-InSitu-v0", 2, n=5, case="random")
+    assert not np.allclose(a[0], b[0])
+    h1 = wheelleg_env.terrain.make_terrain("hills", seed=1).heights_m
+    h2 = wheelleg_env.terrain.make_terrain("hills", seed=2).heights_m
+    assert not np.allclose(h1, h2)
+    e1 = gym.make("WheelLeg-Course-v0", terrain="hills", terrain_kwargs={"seed": 1})
+    e2 = gym.make("WheelLeg-Course-v0", terrain="hills", terrain_kwargs={"seed": 2})
+    r1 = [e1.reset(seed=0)[0]] + [e1.step(np.zeros(4))[0] for _ in range(300)]
+    r2 = [e2.reset(seed=0)[0]] + [e2.step(np.zeros(4))[0] for _ in range(300)]
+    assert not np.allclose(r1[-1], r2[-1])
+
+
+@pytest.mark.parametrize("env_id,kwargs", ENV_CASES + [("WheelLeg-Course-v0", {"terrain": "mix"})])
+def test_reward_is_the_sum_of_its_terms(env_id, kwargs):
+    env = gym.make(env_id, **kwargs)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    for _ in range(40):
+        _, reward, *_, info = env.step(env.action_space.sample())
+        terms = {k: v for k, v in info.items() if k.startswith("reward_")}
+        assert set(terms) == {"reward_level", "reward_tilt", "reward_virtual_leg", "reward_com_height",
+                              "reward_action_rate"}
+        assert reward == pytest.approx(sum(terms.values()), abs=1e-12)
+
+
+TERRAINS = [
+    {"terrain": "paper"},
+    {"terrain": "paper-diagonal"},
+    {"terrain": "hills", "terrain_kwargs": {"seed": 0}},
+    {"terrain": "flat"},
+    {"terrain": "slope", "terrain_kwargs": {"pitch_deg": 8.0, "roll_deg": 4.0}},
+    {"terrain": np.random.default_rng(0).normal(0, 0.02, (80, 400)), "terrain_kwargs": {"cell_size_m": 0.1}},
+]
+
+
+@pytest.mark.parametrize("kwargs", TERRAINS, ids=["paper", "diagonal", "hills", "flat", "slope", "user"])
+def test_one_second_of_random_actions_is_healthy(kwargs):
+    env = gym.make("WheelLeg-Course-v0", **kwargs)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    for _ in range(50):
+        obs, *_ = env.step(env.action_space.sample())
+        assert np.all(np.isfinite(obs))
+    d = env.unwrapped.data
+    assert all(w.number == 0 for w in d.warning)
+    for case in list(TABLE3_START_DEG) + ["random"]:
+        e = gym.make("WheelLeg-InSitu-v0", case=case)
+        e.reset(seed=0)
+        for _ in range(50):
+            obs, *_ = e.step(e.action_space.sample())
+        assert np.all(np.isfinite(obs)) and all(w.number == 0 for w in e.unwrapped.data.warning)
+
+
+@pytest.mark.parametrize("case", list(TABLE3_START_DEG))
+def test_insitu_starts_at_the_table3_attitude(case):
+    env = gym.make("WheelLeg-InSitu-v0", case=case)
+    _, info = env.reset(seed=0)
+    pitch_deg, roll_deg = TABLE3_START_DEG[case]
+    roll, pitch = np.degrees(info["true_attitude"][:2])
+    assert pitch == pytest.approx(pitch_deg, abs=0.2) and roll == pytest.approx(roll_deg, abs=0.2)
+    # the attitude model, fed with sensor values, agrees with the simulation
+    np.testing.assert_allclose(info["attitude_model"][:2], info["true_attitude"][:2], atol=math.radians(0.01))
+
+
+def test_stance_lengths_rejects_impossible_tilt():
+    with pytest.raises(ValueError, match="stroke"):
+        stance_lengths(math.radians(10), math.radians(25))
+
+
+def test_virtual_leg_flag_over_a_one_sided_ramp():
+    """A ramp under the right track only twists the support: a wheel lifts (virtual leg), then lands."""
+    cell = 0.1
+    x = np.arange(-4, 40, cell)
+    y = np.arange(-3, 3 + 1e-9, cell)
+    X, Y = np.meshgrid(x, y)
+    h = np.where(Y < -0.1, np.clip((X - 2.0) * math.tan(math.radians(12)), 0.0, 0.25), 0.0)
+    h = np.where((Y < -0.1) & (X > 9.0), np.clip(0.25 - (X - 9.0) * math.tan(math.radians(12)), 0, 0.25), h)
+    env = gym.make("WheelLeg-Course-v0", terrain=h, terrain_kwargs={"cell_size_m": cell, "origin_xy_m": (-4, -3)},
+                   max_episode_s=30.0, airborne_time_limit_s=0.2)
+    env.reset(seed=0)
+    limit = env.unwrapped.robot.airborne_time_limit_s
+    flagged, cleared = set(), set()
+    for _ in range(1200):
+        _, _, te, tr, info = env.step(np.zeros(4))
+        for i in range(4):
+            if info["virtual_leg"][i]:
+                assert info["airborne_time"][i] > limit
+                assert info["wheel_force"][i] < env.unwrapped.robot.force_threshold_n
+                flagged.add(i)
+            elif i in flagged and info["airborne_time"][i] == 0.0:
+                cleared.add(i)
+        if te or tr:
+            break
+    assert flagged, "no wheel lifted off over the one-sided ramp"
+    assert cleared == flagged, "a virtual-leg flag did not clear back on the ground"
+
+
+def test_paper_course_with_nominal_cylinders_completes():
+    env = gym.make("WheelLeg-Course-v0", terrain="paper")
+    env.reset(seed=0)
+    while True:
+        _, _, terminated, truncated, info = env.step(np.zeros(4))
+        if terminated or truncated:
+            break
+    assert not terminated, info["termination"]
+    assert info["x_position"] >= env.unwrapped.end_x_m
+
+
+@pytest.mark.parametrize("bad,match", [
+    (np.array([np.nan, 0, 0, 0]), "finite"),
+    (np.array([np.inf, 0, 0, 0]), "finite"),
+    (np.zeros(3), r"shape \(4,\)"),
+    (np.zeros((2, 4)), r"shape \(4,\)"),
+])
+def test_bad_actions_are_rejected(bad, match):
+    env = gym.make("WheelLeg-InSitu-v0")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=match):
+        env.unwrapped.step(bad)
+
+
+def test_bad_terrain_and_case_are_rejected():
+    with pytest.raises(ValueError, match="paper"):
+        gym.make("WheelLeg-Course-v0", terrain="moon")
+    with pytest.raises(ValueError, match="finite"):
+        gym.make("WheelLeg-Course-v0", terrain=np.full((20, 20), np.nan), terrain_kwargs={"cell_size_m": 0.1})
+    with pytest.raises(ValueError, match="table3-1"):
+        gym.make("WheelLeg-InSitu-v0", case="table9")
+    with pytest.raises(ValueError, match="speed"):
+        gym.make("WheelLeg-InSitu-v0", cylinder_speed_limit_mm_s=-1)
+
+
+def test_speed_limit_kwarg_scales_the_cylinders():
+    env = gym.make("WheelLeg-InSitu-v0", case="table3-1", cylinder_speed_limit_mm_s=15.0)
+    obs, _ = env.reset(seed=0)
+    for _ in range(25):
+        obs, *_ = env.step(np.ones(4))
+    speeds = OBS_LAYOUT.get(obs, "cylinder_speed")
+    assert np.all(speeds <= 0.0151)
+    assert env.unwrapped.model.actuator_ctrlrange[env.unwrapped.index.act_cylinder][0, 1] == pytest.approx(0.015)
+
+
+def test_terrain_preview_is_opt_in():
+    env = gym.make("WheelLeg-Course-v0", terrain="paper", terrain_preview=True)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (OBS_LAYOUT.size + 12,)
+    assert env.unwrapped.observation_structure["terrain_preview"] == 12
+
+
+def test_rgb_array_render_headless():
+    import subprocess
+    import sys
+
+    code = (
+        "import os; os.environ.setdefault('MUJOCO_GL', 'osmesa')\n"
+        "import gymnasium as gym, wheelleg_env\n"
+        "env = gym.make('WheelLeg-InSitu-v0', render_mode='rgb_array', width=160, height=120)\n"
+        "env.reset(seed=0); img = env.render(); assert img.shape == (120, 160, 3), img.shape\n"
+        "assert img.std() > 1.0; print('ok')\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    if res.returncode != 0 and ("OSMesa" in res.stderr or "GL" in res.stderr) and "ok" not in res.stdout:
+        pytest.skip(f"no headless GL on this machine: {res.stderr.strip().splitlines()[-1]}")
+    assert res.returncode == 0, res.stderr
