@@ -68,6 +68,11 @@ Predictor = Literal["jacobian", "kabsch"]
 BACKENDS: tuple[str, ...] = ("numpy", "pymoo")
 PREDICTORS: tuple[str, ...] = ("jacobian", "kabsch")
 
+#: Cylinder acceleration limit (m/s^2) of the decision bounds: reversing a cylinder (+-30 mm/s) in one control
+#: period unloads a wheel to ~0 N in the simulation (the leg snaps up faster than the body follows); over four
+#: periods (0.75 m/s^2) the smallest wheel load stays above 60 % of the static load. Our choice.
+ACCEL_LIMIT_M_S2: float = 0.75
+
 #: Central-difference step (m of cylinder length) for the Jacobian of the attitude function.
 JACOBIAN_STEP_M: float = 1e-4
 
@@ -142,6 +147,9 @@ class LevelingProblem:
     rise_weight: float = 0.1
     angle_scale_rad: float = math.radians(1.0)
     support_scale_m: float = 0.001
+    #: Per-period reach of the acceleration limit (m); when set, the attitude objectives are taken at the
+    #: *stopping point*: after dL and the braking at the acceleration limit that follows it.
+    brake_reach_m: float | None = None
     #: Optional exact model: dL (n, 4) -> (pitch, roll) (n, 2); replaces the linearisation when set.
     attitude_fn: Callable[[np.ndarray], np.ndarray] | None = None
 
@@ -165,14 +173,28 @@ class LevelingProblem:
         angle_scale_rad: float = math.radians(1.0),
         support_scale_m: float = 0.001,
         predictor: Predictor = "jacobian",
+        previous_m: np.ndarray | None = None,
+        accel_limit_m_s2: float | None = None,
+        brake_aware: bool = True,
     ) -> "LevelingProblem":
-        """The problem of the measured state (section 3.2): bounds from speed limit x period and stroke."""
+        """The problem of the measured state (section 3.2): bounds from speed limit x period and stroke.
+
+        With ``previous_m`` (the last period's adjustments) and ``accel_limit_m_s2``, the bounds are also
+        limited to what the cylinders reach from their last speed under that acceleration (never tighter than
+        the stroke clamp, which wins).
+        """
         g = robot.geometry
         L = np.clip(np.asarray(length_m, dtype=float), g.cylinder_min_m, g.cylinder_max_m)
         th = np.asarray(theta_rad, dtype=float)
-        step = robot.cylinder_speed_limit_m_s * robot.control_period_s
+        dt = robot.control_period_s
+        step = robot.cylinder_speed_limit_m_s * dt
         lower = np.minimum(0.0, np.maximum(-step, g.cylinder_min_m - L))
         upper = np.maximum(0.0, np.minimum(step, g.cylinder_max_m - L))
+        reach = None if accel_limit_m_s2 is None else accel_limit_m_s2 * dt * dt
+        if previous_m is not None and reach is not None:
+            prev = np.clip(np.asarray(previous_m, dtype=float), lower, upper)
+            lower = np.maximum(lower, prev - reach)
+            upper = np.minimum(upper, prev + reach)
         att0, J = attitude_jacobian(L, th, roll_rad, pitch_rad, g)
         diag_n = float(DIAGONAL_SIGN @ np.asarray(wheel_force_n, dtype=float))
         twist = 0.0 if abs(diag_n) <= twist_deadband_n else -twist_gain * diag_n / twist_stiffness_n_m
@@ -192,10 +214,20 @@ class LevelingProblem:
             angle_scale_rad=angle_scale_rad,
             support_scale_m=support_scale_m,
             attitude_fn=fn,
+            brake_reach_m=reach if brake_aware else None,
         )
 
+    def stopping_adjustment(self, dL: np.ndarray) -> np.ndarray:
+        """dL plus the travel while braking from the speed dL / dt at the acceleration limit (discrete sum)."""
+        if self.brake_reach_m is None:
+            return dL
+        a = np.abs(dL)
+        return dL + np.sign(dL) * np.maximum(0.0, a * a / (2.0 * self.brake_reach_m) - 0.5 * a)
+
     def attitude(self, dL: np.ndarray) -> np.ndarray:
-        """Predicted (pitch, roll) (n, 2) after the adjustments ``dL`` (n, 4)."""
+        """Predicted (pitch, roll) (n, 2) after the adjustments ``dL`` (n, 4) (at the stopping point if
+        :attr:`brake_reach_m` is set)."""
+        dL = self.stopping_adjustment(dL)
         if self.attitude_fn is not None:
             return self.attitude_fn(dL)
         return self.attitude0_rad + dL @ self.jacobian_rad_m.T
@@ -467,6 +499,8 @@ class NSGA2Controller(Controller):
         support_scale_m: float = 0.001,
         engage_rad: float = 0.0,
         release_rad: float = 0.0,
+        accel_limit_m_s2: float | None = ACCEL_LIMIT_M_S2,
+        brake_aware: bool = True,
     ) -> None:
         super().__init__(robot)
         if backend not in BACKENDS:
@@ -488,8 +522,10 @@ class NSGA2Controller(Controller):
             angle_scale_rad=angle_scale_rad,
             support_scale_m=support_scale_m,
             predictor=predictor,
+            brake_aware=brake_aware,
         )
         self.engage_rad, self.release_rad = float(engage_rad), float(release_rad)
+        self.accel_limit_m_s2 = accel_limit_m_s2
         s = self.robot.layout.slices
         self._s_roll, self._s_pitch = s["roll"].start, s["pitch"].start
         self._s_len, self._s_arm, self._s_force = s["cylinder_length"], s["arm_angle"], s["wheel_force"]
@@ -519,7 +555,15 @@ class NSGA2Controller(Controller):
         """One NSGA-II solve on the measured state: the chosen adjustments dL (m), (4,)."""
         roll, pitch = float(obs[self._s_roll]), float(obs[self._s_pitch])
         problem = LevelingProblem.from_state(
-            obs[self._s_len], obs[self._s_arm], roll, pitch, obs[self._s_force], self.robot, **self.problem_kwargs
+            obs[self._s_len],
+            obs[self._s_arm],
+            roll,
+            pitch,
+            obs[self._s_force],
+            self.robot,
+            previous_m=self.last_choice_m,
+            accel_limit_m_s2=self.accel_limit_m_s2,
+            **self.problem_kwargs,
         )
         if self.population is None:
             X0 = np.zeros((1, 4))
@@ -541,5 +585,6 @@ class NSGA2Controller(Controller):
     def compute_speeds(self, obs: np.ndarray) -> np.ndarray:
         if not self.engaged(float(obs[self._s_roll]), float(obs[self._s_pitch])):
             self.population = None
+            self.last_choice_m = np.zeros(4)
             return np.zeros(4)
         return self.solve(obs) / self.dt_s

@@ -188,7 +188,8 @@ def write_report(bench: BenchmarkResult, out_dir: Path | str) -> Path:
     ]
     for scen_name, group in bench.by_scenario().items():
         sc = group[0].scenario
-        lines += [f"## {scen_name}", "", f"{sc.description}; {len(sc.episodes)} episode(s).", "", scenario_table(group), ""]
+        lines += [f"## {scen_name}", "", f"{sc.description}; {len(sc.episodes)} episode(s).", ""]
+        lines += [scenario_table(group), ""]
         if scen_name == "course-paper":
             lines += [
                 "The paper (Fig. 15, not in our copy) reports NSGA-II's largest errors on its course as 1.08 deg "

@@ -53,7 +53,9 @@ def check_spec(spec: ControllerSpec) -> None:
         if not str(path):
             raise ValueError(f"controller {spec!r} names no policy file; allowed: {ALLOWED_TEXT}")
         if not path.exists():
-            raise FileNotFoundError(f"controller {spec!r}: policy file {str(path)!r} not found; allowed: {ALLOWED_TEXT}")
+            raise FileNotFoundError(
+                f"controller {spec!r}: policy file {str(path)!r} not found; allowed: {ALLOWED_TEXT}"
+            )
         return
     if spec not in BASELINE_NAMES:
         raise ValueError(f"unknown controller {spec!r}; allowed: {ALLOWED_TEXT}")

@@ -87,7 +87,8 @@ def plot_attitude(
             if row == 0 and not course:
                 ax.set_title(ref.spec.name, fontsize=9)
     axes[0][0].legend(loc="best", fontsize=8)
-    fig.suptitle(f"{results[0].scenario.name}: pitch and roll" + (f" ({results[0].episodes[0].spec.name})" if course else ""))
+    title = f"{results[0].scenario.name}: pitch and roll"
+    fig.suptitle(f"{title} ({results[0].episodes[cols[0]].spec.name})" if course else title)
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=dpi)

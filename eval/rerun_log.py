@@ -190,7 +190,8 @@ def log_result(result: EvalResult, path: Path | str, episode: int = 0) -> Path:
     if not 0 <= episode < len(result.episodes):
         raise ValueError(f"episode index {episode} out of range; the result has {len(result.episodes)} episode(s)")
     ep = result.episodes[episode]
-    return log_episode(ep, path, result.robot.geometry, title=f"{result.controller} on {result.scenario.name}: {ep.spec.name}")
+    title = f"{result.controller} on {result.scenario.name}: {ep.spec.name}"
+    return log_episode(ep, path, result.robot.geometry, title=title)
 
 
 def entity_paths(path: Path | str) -> set[str]:

@@ -25,7 +25,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 import wheelleg_env
-from eval.controllers import ControllerSpec, Predictor, controller_name, make_predictor
+from eval.controllers import ControllerSpec, Predictor, check_spec, controller_name, make_predictor
 from eval.metrics import episode_metrics, summarize
 from eval.scenarios import EpisodeSpec, Scenario, get_scenario
 from eval.trace import Trace, TraceRecorder
@@ -74,7 +74,11 @@ class EpisodeResult:
     trace: Trace
     metrics: dict[str, Any]
     terrain: Any = None  # wheelleg_env.terrain.Terrain or None
-    features: tuple[Any, ...] = ()  # terrain features (name, x_start_m, x_end_m) for plots
+
+    @property
+    def features(self) -> tuple[Any, ...]:
+        """The terrain's marked features (name, x_start_m, x_end_m), for plots; empty on flat ground."""
+        return tuple(getattr(self.terrain, "features", ()) or ())
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -210,14 +214,14 @@ def run_episode(
     max_steps: int = 1_000_000,
 ) -> Trace:
     """Run one episode of ``predictor`` in ``env`` and return its trace (bound included)."""
-    obs, info = env.reset(seed=episode.reset_seed, options=None if episode.reset_options is None else dict(episode.reset_options))
+    options = None if episode.reset_options is None else dict(episode.reset_options)
+    obs, info = env.reset(seed=episode.reset_seed, options=options)
     if hasattr(predictor, "reset"):
         predictor.reset()
     rec = TraceRecorder()
-    nan4 = np.full(4, np.nan)
-    _record(rec, env, info, nan4, math.nan)
+    _record(rec, env, info, np.full(4, np.nan), math.nan)
     state: Any = None
-    terminated = truncated = False
+    truncated = False
     for k in range(max_steps):
         t0 = time.perf_counter()
         action, state = predictor.predict(obs, state=state, episode_start=np.array([k == 0]), deterministic=True)
@@ -259,11 +263,10 @@ def evaluate(
 
     ``scenario``: a name of :data:`eval.scenarios.SCENARIO_NAMES` (built with ``episodes``, ``seed`` and
     ``max_episode_s``) or a :class:`Scenario`. ``name`` labels the controller in tables (default: the spec).
-    ``bounds`` defaults to :meth:`Bounds.from_baselines`. The predictor is built once, on the first episode's
-    env, and reset at every episode start.
+    ``bounds`` defaults to :meth:`Bounds.from_baselines`. ``controller_params``: keyword arguments of
+    :func:`~eval.controllers.make_predictor` (a baseline's parameters, or ``allow_pickle`` for a policy). The
+    predictor is built once, on the first episode's env, and reset at every episode start.
     """
-    from eval.controllers import check_spec
-
     check_spec(controller_spec)
     sc = scenario if isinstance(scenario, Scenario) else get_scenario(scenario, episodes, seed, max_episode_s)
     bounds = Bounds.from_baselines() if bounds is None else bounds
@@ -290,17 +293,9 @@ def evaluate(
             trace = run_episode(env, predictor, ep, bounds, bar)
             min_time_s = None
             if sc.kind == "insitu" and bounds.insitu_min_time is not None:
-                min_time_s = float(bounds.insitu_min_time(trace.cylinder_length_m[0], env.unwrapped.robot.cylinder_speed_limit_m_s))
-            terrain = env.unwrapped.terrain
-            results.append(
-                EpisodeResult(
-                    spec=ep,
-                    trace=trace,
-                    metrics=episode_metrics(trace, sc.kind, min_time_s),
-                    terrain=terrain,
-                    features=tuple(getattr(terrain, "features", ()) or ()),
-                )
-            )
+                min_time_s = float(bounds.insitu_min_time(trace.cylinder_length_m[0], robot.cylinder_speed_limit_m_s))
+            metrics = episode_metrics(trace, sc.kind, min_time_s)
+            results.append(EpisodeResult(ep, trace, metrics, env.unwrapped.terrain))
     finally:
         bar.close()
         if env is not None:

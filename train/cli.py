@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import fields
-
 from train.train import ALGOS, TrainConfig, parse_kv
 
 
@@ -21,7 +19,7 @@ def _train(args: argparse.Namespace) -> int:
         eval_episodes=args.eval_episodes, checkpoint_freq=args.checkpoint_freq, tensorboard=args.tensorboard,
         progress_bar=not args.no_progress, no_mix=args.no_mix, hyperparams=parse_kv(args.hyperparams, "hyperparams"),
     )
-    run_dir = train(cfg, command=["wheelleg", *sys.argv[1:]] if args.record_argv else None)
+    run_dir = train(cfg, command=getattr(args, "argv", ["wheelleg", *sys.argv[1:]]))
     stats = json.loads((run_dir / "train_stats.json").read_text())
     print(f"run dir: {run_dir}")
     print(f"trained {stats['timesteps']} steps in {stats['wall_time_s']:.0f} s ({stats['steps_per_s']:.0f} steps/s)")
@@ -43,7 +41,6 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    doc = {f.name: "" for f in fields(TrainConfig)}
     p = subparsers.add_parser("train", help="train an SB3 policy (PPO, SAC, TD3, TQC)")
     p.add_argument("--algo", default="ppo", help=f"one of {', '.join(ALGOS)}")
     p.add_argument("--env", default="WheelLeg-Course-v0", help="env id (its entry in train/hyperparams/<algo>.yml)")
@@ -60,8 +57,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--tensorboard", action="store_true", help="write TensorBoard logs (needs tensorboard)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-mix", action="store_true", help="ignore the YAML's mix_envs")
-    p.set_defaults(func=_train, record_argv=True)
-    del doc
+    p.set_defaults(func=_train)
     e = subparsers.add_parser("export", help="export an SB3 policy to ONNX (normalisation folded in)")
     e.add_argument("--policy", required=True, help="SB3 model zip (vecnormalize.pkl beside it is folded in)")
     e.add_argument("--onnx", required=True, help="output .onnx file")

@@ -1,0 +1,142 @@
+"""Fault injection for software-in-the-loop tests: a bus wrapper that drops, corrupts or fails frames.
+
+:class:`FaultyBus` wraps a bus; each rule is a callable ``rule(msg, t_s) -> msg | None`` applied to every
+frame sent (``on_send``) or received (``on_recv``), in order: return the frame (possibly a modified copy),
+``None`` to drop it, or raise (e.g. ``can.CanOperationError``) to make the call fail. Put it on the simulated
+robot's bus to change what is on the wire (the bus log sees it), or on the runner's bus to make its own
+sends and receives fail.
+"""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Callable, Sequence
+
+import can
+
+from wheelleg_env.deploy.bus import BusLike
+from wheelleg_env.deploy.clock import Clock
+from wheelleg_env.deploy.dbc import CHECKSUM_BYTE, frame_checksum
+
+Rule = Callable[[can.Message, float], "can.Message | None"]
+
+
+class FaultyBus:
+    """A bus whose frames pass through fault rules (see the module docstring)."""
+
+    def __init__(self, bus: BusLike, clock: Clock, on_send: Sequence[Rule] = (), on_recv: Sequence[Rule] = ()):
+        self.bus = bus
+        self.clock = clock
+        self.on_send = list(on_send)
+        self.on_recv = list(on_recv)
+        self.dropped = 0
+        self.modified = 0
+
+    def _apply(self, rules: Sequence[Rule], msg: can.Message) -> can.Message | None:
+        t = self.clock.now_s()
+        for rule in rules:
+            out = rule(msg, t)
+            if out is None:
+                self.dropped += 1
+                return None
+            if out is not msg:
+                self.modified += 1
+            msg = out
+        return msg
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        out = self._apply(self.on_send, msg)
+        if out is not None:
+            self.bus.send(out, timeout)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        while True:
+            msg = self.bus.recv(timeout)
+            if msg is None:
+                return None
+            out = self._apply(self.on_recv, msg)
+            if out is not None:
+                return out
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
+
+
+def _copy(msg: can.Message, data: bytes | bytearray) -> can.Message:
+    return can.Message(
+        arbitration_id=msg.arbitration_id,
+        is_extended_id=msg.is_extended_id,
+        data=bytes(data),
+        timestamp=msg.timestamp,
+        channel=msg.channel,
+    )
+
+
+def _matches(msg: can.Message, frame_ids: Sequence[int] | None) -> bool:
+    return frame_ids is None or msg.arbitration_id in frame_ids
+
+
+def drop_random(rate: float, seed: int = 0, frame_ids: Sequence[int] | None = None) -> Rule:
+    """Drop each (matching) frame with probability ``rate``."""
+    if not 0.0 <= rate <= 1.0:
+        raise ValueError(f"drop rate must be in [0, 1]; got {rate}")
+    rng = random.Random(seed)
+
+    def rule(msg: can.Message, t_s: float) -> can.Message | None:
+        return None if _matches(msg, frame_ids) and rng.random() < rate else msg
+
+    return rule
+
+
+def silence(frame_id: int, from_s: float, until_s: float = float("inf")) -> Rule:
+    """Drop every frame of ``frame_id`` in [from_s, until_s) (a sensor that stopped)."""
+
+    def rule(msg: can.Message, t_s: float) -> can.Message | None:
+        return None if msg.arbitration_id == frame_id and from_s <= t_s + 1e-9 < until_s else msg
+
+    return rule
+
+
+def flip_bit(frame_id: int, at_s: float, byte: int = 1, bit: int = 3) -> Rule:
+    """Flip one data bit of the first frame of ``frame_id`` at or after ``at_s`` (checksum left as sent)."""
+    state = {"done": False}
+
+    def rule(msg: can.Message, t_s: float) -> can.Message | None:
+        if state["done"] or msg.arbitration_id != frame_id or t_s + 1e-9 < at_s:
+            return msg
+        state["done"] = True
+        data = bytearray(msg.data)
+        data[byte] ^= 1 << bit
+        return _copy(msg, data)
+
+    return rule
+
+
+def patch_bytes(
+    frame_id: int, from_s: float, patch: dict[int, int], until_s: float = float("inf"), fix_checksum: bool = True
+) -> Rule:
+    """Overwrite bytes of every frame of ``frame_id`` in [from_s, until_s), re-computing the checksum, e.g. a
+    raw value outside the signal's range that a broken sender could put on the wire."""
+
+    def rule(msg: can.Message, t_s: float) -> can.Message | None:
+        if msg.arbitration_id != frame_id or not (from_s <= t_s + 1e-9 < until_s):
+            return msg
+        data = bytearray(msg.data)
+        for index, value in patch.items():
+            data[index] = value & 0xFF
+        if fix_checksum:
+            data[CHECKSUM_BYTE] = frame_checksum(msg.arbitration_id, data)
+        return _copy(msg, data)
+
+    return rule
+
+
+def fail(from_s: float, error: type[Exception] = can.CanOperationError, frame_ids: Sequence[int] | None = None) -> Rule:
+    """Raise ``error`` for every (matching) frame from ``from_s`` on (a bus-off controller, a failed send)."""
+
+    def rule(msg: can.Message, t_s: float) -> can.Message | None:
+        if t_s + 1e-9 >= from_s and _matches(msg, frame_ids):
+            raise error(f"injected bus error at t = {t_s:.3f} s")
+        return msg
+
+    return rule

@@ -1,0 +1,510 @@
+"""The deploy runner: bus frames -> the controller's observation -> limited speed commands, at a fixed rate.
+
+One :meth:`Runner.tick` per control period, on an injected clock (:mod:`wheelleg_env.deploy.clock`):
+
+1. drain the bus: decode and validate each frame (checksum, range, alive counter, plausibility); a bad frame
+   is rejected and counted, never used; a bus error or an error frame is a fault;
+2. health: any required message older than its limit (3 cycle times by default), the VCU's heartbeat lost,
+   the VCU disarmed or in FAULT, a cylinder fault, SIGINT -> **safe stop** in this same tick: zero speed
+   commands, then ``PC_ModeRequest = DISABLE``; the stop is latched for the rest of the run;
+3. the observation, built by :class:`wheelleg_env.sensors.ObservationBuilder` from the decoded
+   :class:`~wheelleg_env.sensors.SensorFrame` (the env's own code path, so a policy sees what it was trained on);
+4. arming: zero commands while waiting for every sensor message, then ENABLE, then ARM once the VCU reports
+   ENABLED; the controller runs only after the VCU reports ARMED;
+5. the controller's action, through :class:`~wheelleg_env.deploy.safety.CommandLimiter` (speed limit, stroke
+   ends, NaN/inf), rounded towards zero onto the DBC's step and strictly encoded.
+
+A tick that ends after the next deadline counts as a loop overrun; missed deadlines are skipped (the next tick
+runs at once, back on the grid).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+
+from wheelleg_env.deploy.bus import BusLike
+from wheelleg_env.deploy.clock import Clock
+from wheelleg_env.deploy.dbc import (
+    CMD_MESSAGE,
+    CONTROL_MESSAGE,
+    HEARTBEAT_MESSAGE,
+    LEG_TAGS,
+    PC_NODE,
+    SENSOR_MESSAGES,
+    SPEED_COMMAND_SIGNALS,
+    VCU_FAULT_SIGNALS,
+    VCU_STATUS_MESSAGE,
+    EncodeRefused,
+    FrameRejected,
+    ModeRequest,
+    RunnerState,
+    VcuState,
+    WheelLegDbc,
+    cylinder_message,
+    load_dbc,
+)
+from wheelleg_env.deploy.safety import (
+    STALE_CYCLES,
+    CommandLimiter,
+    CounterTracker,
+    Plausibility,
+    StalenessMonitor,
+    quantize_toward_zero,
+)
+from wheelleg_env.robot import RobotSpec
+from wheelleg_env.sensors import ObservationBuilder, SensorFrame
+
+#: Why a run can safe-stop.
+SAFE_STOP_CAUSES: tuple[str, ...] = (
+    "stale",  # a required sensor message older than its limit
+    "vcu_heartbeat_lost",  # VCU_Status older than its limit
+    "vcu_fault",  # the VCU reports FAULT
+    "vcu_disarmed",  # the VCU left ARMED while the controller ran
+    "cylinder_fault",  # a cylinder drive reports a fault
+    "bus_error",  # receiving failed or an error frame arrived
+    "send_failed",  # a frame could not be sent
+    "encode_refused",  # a command could not be encoded (never expected: the limiter keeps it in range)
+    "controller_error",  # predict raised or returned something that is not four numbers
+    "arm_timeout",  # no data or no arming within the arming timeout
+    "sigint",  # Ctrl-C
+    "stop_requested",  # Runner.request_stop()
+)
+_BUS_ERRORS = (can.CanError, OSError)
+
+
+@dataclass
+class RunnerConfig:
+    """How the runner runs (all times in s)."""
+
+    rate_hz: float = 50.0  # control rate; the period is the observation's dt
+    duration_s: float | None = None  # seconds of control after arming; None: until stopped
+    arm_timeout_s: float = 2.0  # from start to ARMED
+    stale_cycles: float = STALE_CYCLES  # staleness limit of every required message, in its cycle times
+    post_stop_s: float = 0.1  # after a stop, keep sending zero commands and DISABLE this long
+    stroke_lookahead_s: float | None = None  # stroke-end look-ahead; default one control period
+    record_observations: bool = False  # keep (time, observation) of every tick (tests)
+    handle_sigint: bool = True  # install a SIGINT handler (main thread only) that safe-stops
+
+    def __post_init__(self) -> None:
+        if not (1.0 <= self.rate_hz <= 1000.0):
+            raise ValueError(f"rate_hz must be in [1, 1000] Hz; got {self.rate_hz}")
+        if self.duration_s is not None and not self.duration_s > 0:
+            raise ValueError(f"duration_s must be > 0 s (or None: until stopped); got {self.duration_s}")
+        if not self.arm_timeout_s > 0:
+            raise ValueError(f"arm_timeout_s must be > 0 s; got {self.arm_timeout_s}")
+
+
+@dataclass
+class SafeStop:
+    cause: str
+    detail: str
+    time_s: float  # on the runner's clock
+    tick: int
+    state: str  # runner state when it happened
+
+
+@dataclass
+class RunStats:
+    ticks: int = 0
+    frames_sent: int = 0
+    frames_received: int = 0
+    frames_rejected: int = 0
+    rejected_by_reason: dict[str, int] = field(default_factory=dict)
+    frames_ignored: int = 0  # IDs not in the DBC, or our own messages from another node
+    frames_lost: int = 0  # gaps in alive counters (dropped on the wire, or rejected)
+    error_frames: int = 0
+    send_failures: int = 0
+    loop_overruns: int = 0
+    missed_ticks: int = 0
+    invalid_actions: int = 0  # ticks whose action was not four numbers
+    nonfinite_components: int = 0  # NaN/inf action components (sent as zero)
+    saturated_components: int = 0  # components clamped to the speed limit
+    stroke_limited_components: int = 0  # components cut at a stroke end
+    tick_compute_s_max: float = 0.0  # wall time of the slowest tick (measurement only)
+    safe_stops: list[SafeStop] = field(default_factory=list)
+
+
+class Runner:
+    """Runs ``controller`` on the robot behind ``bus`` (see the module docstring)."""
+
+    def __init__(
+        self,
+        bus: BusLike,
+        controller: Any,
+        clock: Clock,
+        robot: RobotSpec | None = None,
+        dbc: WheelLegDbc | None = None,
+        config: RunnerConfig | None = None,
+        recorder: Any = None,
+        rerun: Any = None,
+    ):
+        self.bus = bus
+        self.controller = controller
+        self.clock = clock
+        self.robot = robot or RobotSpec()
+        self.dbc = dbc or load_dbc()
+        self.config = config or RunnerConfig()
+        self.recorder = recorder
+        self.rerun = rerun
+        self.period_s = 1.0 / self.config.rate_hz
+        r = self.robot
+        self.builder = ObservationBuilder(r.geometry, r.force_threshold_n, r.airborne_time_limit_s, r.layout)
+        self.required = SENSOR_MESSAGES + (VCU_STATUS_MESSAGE,)
+        self.staleness = StalenessMonitor.from_dbc(self.dbc, self.required, self.config.stale_cycles)
+        self.counters = CounterTracker()
+        self.plausibility = Plausibility(self.dbc, r)
+        cmd_lo, cmd_hi = self.dbc.limits(CMD_MESSAGE, SPEED_COMMAND_SIGNALS[0])
+        self._cmd_limits = (cmd_lo, cmd_hi)
+        self._cmd_step = self.dbc.resolution(CMD_MESSAGE, SPEED_COMMAND_SIGNALS[0])
+        self._si_speed = self.dbc.si_per_unit(CMD_MESSAGE, SPEED_COMMAND_SIGNALS[0])
+        self.limiter = CommandLimiter(
+            r, bus_limit_m_s=min(-cmd_lo, cmd_hi) * self._si_speed,
+            lookahead_s=self.config.stroke_lookahead_s or self.period_s,
+        )
+        self.latest: dict[str, dict[str, float]] = {}
+        self.state = RunnerState.WAIT_DATA
+        self.mode_request = ModeRequest.DISABLE
+        self._sent_request: ModeRequest | None = None
+        self._tx_counter = {name: 0 for name in self.dbc.messages_from(PC_NODE)}
+        self._next_due = {CONTROL_MESSAGE: -math.inf, HEARTBEAT_MESSAGE: -math.inf}
+        self._fault: tuple[str, str] | None = None  # raised while draining, acted on in the same tick
+        self._stop_request: tuple[str, str] | None = None
+        self._ctrl_state: Any = None
+        self._episode_start = True
+        self._t_start: float | None = None
+        self._t_last_obs: float | None = None
+        self._t_stopped: float | None = None
+        self.armed_at_s: float | None = None
+        self.armed_tick: int | None = None
+        self.controlled_ticks = 0
+        self.end_reason = ""
+        self.finished = False
+        self.stats = RunStats()
+        self.last_frame: SensorFrame | None = None
+        self.last_obs: np.ndarray | None = None
+        self.last_speeds_m_s = np.zeros(4)
+        self.observations: list[tuple[float, np.ndarray]] = []
+        self.commands: list[tuple[float, np.ndarray]] = []  # (time, speeds in m/s) of every command sent
+
+    # ----------------------------------------------------------------------------------------------
+    # the loop
+    # ----------------------------------------------------------------------------------------------
+    def request_stop(self, cause: str = "stop_requested", detail: str = "") -> None:
+        """Ask for a safe stop at the next opportunity (signal handlers, other threads)."""
+        if self._stop_request is None:
+            self._stop_request = (cause, detail or cause)
+
+    @contextmanager
+    def _sigint(self) -> Iterator[None]:
+        if not self.config.handle_sigint or threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        previous = signal.getsignal(signal.SIGINT)
+        signal.signal(signal.SIGINT, lambda signum, frame: self.request_stop("sigint", "SIGINT received"))
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, previous)
+
+    def run(self) -> dict[str, Any]:
+        """Tick at the fixed rate until the duration has passed or a safe stop has been sent; the report."""
+        t0 = self.clock.now_s()
+        self._t_start = t0
+        k = 0
+        with self._sigint():
+            while True:
+                c0 = time.perf_counter()
+                self.tick(self.clock.now_s())
+                self.stats.tick_compute_s_max = max(self.stats.tick_compute_s_max, time.perf_counter() - c0)
+                if self.finished:
+                    break
+                k += 1
+                now = self.clock.now_s()
+                if now > t0 + k * self.period_s + 1e-9:
+                    self.stats.loop_overruns += 1
+                    late = int(math.floor((now - t0) / self.period_s + 1e-9))
+                    self.stats.missed_ticks += max(0, late - k)
+                    k = max(k, late)
+                self.clock.sleep_until(t0 + k * self.period_s)
+        if self.recorder is not None:
+            self.recorder.drain()
+        return self.report()
+
+    def tick(self, now: float) -> None:
+        """One control period at time ``now`` (s, on the runner's clock)."""
+        if self._t_start is None:
+            self._t_start = now
+        self.stats.ticks += 1
+        self._drain(now)
+        if self.state in (RunnerState.SAFE_STOP, RunnerState.DONE):
+            self._send_stopped(now)
+        else:
+            self._tick_active(now)
+        if self._t_stopped is not None and now - self._t_stopped >= self.config.post_stop_s - 1e-9:
+            self.finished = True
+        if self.recorder is not None:
+            self.recorder.drain()
+        if self.rerun is not None:
+            f = self.last_frame
+            self.rerun.log_tick(
+                now - self._t_start,
+                None if f is None else f.roll_rad,
+                None if f is None else f.pitch_rad,
+                None if f is None else f.cylinder_length_m,
+                self.last_speeds_m_s,
+                self.state.name,
+            )
+
+    def _tick_active(self, now: float) -> None:
+        fault = self._fault or self._stop_request or self._health(now)
+        if fault is not None:
+            self._safe_stop(now, *fault)
+            return
+        obs = self._observe(now)
+        speeds = np.zeros(4)
+        if self.state == RunnerState.WAIT_DATA:
+            if obs is not None:
+                self.state, self.mode_request = RunnerState.ARMING, ModeRequest.ENABLE
+        elif self.state == RunnerState.ARMING:
+            vcu = self._vcu_state()
+            if vcu == VcuState.ENABLED and self.mode_request == ModeRequest.ENABLE:
+                self.mode_request = ModeRequest.ARM
+            elif vcu == VcuState.ARMED and self.mode_request == ModeRequest.ARM:
+                self.state = RunnerState.RUNNING
+                self.armed_at_s, self.armed_tick = now, self.stats.ticks - 1
+                reset = getattr(self.controller, "reset", None)
+                if callable(reset):
+                    reset()
+        if self.state in (RunnerState.WAIT_DATA, RunnerState.ARMING):
+            if now - self._t_start > self.config.arm_timeout_s + 1e-9:
+                missing = [m for m, _ in self.staleness.stale(now)]
+                detail = f"not armed {self.config.arm_timeout_s} s after start (VCU {self._vcu_state_name()}"
+                detail += f"; stale or missing: {missing})" if missing else ")"
+                self._safe_stop(now, "arm_timeout", detail)
+                return
+        if self.state == RunnerState.RUNNING:
+            assert self.armed_at_s is not None and obs is not None
+            if self.config.duration_s is not None and self.controlled_ticks >= round(self.config.duration_s / self.period_s):
+                self._finish(now, "duration")
+                return
+            result = self._control(obs, now)
+            if self._stop_request is not None:  # SIGINT during predict
+                self._safe_stop(now, *self._stop_request)
+                return
+            if result is None:
+                return  # _control has safe-stopped
+            speeds = result
+            self.controlled_ticks += 1
+        self._send_active(now, speeds)
+
+    def _control(self, obs: np.ndarray, now: float) -> np.ndarray | None:
+        try:
+            action, self._ctrl_state = self.controller.predict(
+                obs, state=self._ctrl_state, episode_start=np.array([self._episode_start]), deterministic=True
+            )
+        except Exception as exc:  # a controller bug must stop the robot, not crash past the stop
+            self._safe_stop(now, "controller_error", f"predict raised {type(exc).__name__}: {exc}")
+            return None
+        self._episode_start = False
+        assert self.last_frame is not None
+        res = self.limiter.limit(action, self.last_frame.cylinder_length_m)
+        s = self.stats
+        if res.invalid:
+            s.invalid_actions += 1
+            self._safe_stop(now, "controller_error", res.detail)
+            return None
+        s.nonfinite_components += res.nonfinite
+        s.saturated_components += res.saturated
+        s.stroke_limited_components += res.stroke_limited
+        return res.speeds_m_s
+
+    # ----------------------------------------------------------------------------------------------
+    # receiving
+    # ----------------------------------------------------------------------------------------------
+    def _reject(self, reason: str) -> None:
+        self.stats.frames_rejected += 1
+        self.stats.rejected_by_reason[reason] = self.stats.rejected_by_reason.get(reason, 0) + 1
+
+    def _drain(self, now: float) -> None:
+        while True:
+            try:
+                msg = self.bus.recv(timeout=0.0)
+            except _BUS_ERRORS as exc:
+                self._fault = self._fault or ("bus_error", f"receive failed: {type(exc).__name__}: {exc}")
+                return
+            if msg is None:
+                return
+            self.stats.frames_received += 1
+            if msg.is_error_frame:
+                self.stats.error_frames += 1
+                self._fault = self._fault or ("bus_error", f"error frame 0x{msg.arbitration_id:X} received")
+                continue
+            m = None if msg.is_extended_id else self.dbc.message_by_id(msg.arbitration_id)
+            if m is None or PC_NODE in m.senders:
+                self.stats.frames_ignored += 1
+                continue
+            try:
+                d = self.dbc.decode(msg)
+                self.counters.check(d.message, d.counter)
+                self.plausibility.check(d.message, d.values, now)
+            except FrameRejected as rej:
+                self._reject(rej.reason)
+                continue
+            self.stats.frames_lost += self.counters.accept(d.message, d.counter)
+            self.plausibility.accept(d.message, d.values, now)
+            self.latest[d.message] = d.values
+            self.staleness.mark(d.message, now)
+
+    def _vcu_state(self) -> VcuState | None:
+        v = self.latest.get(VCU_STATUS_MESSAGE)
+        return None if v is None else VcuState(int(v["VCU_State"]))
+
+    def _vcu_state_name(self) -> str:
+        s = self._vcu_state()
+        return "unheard" if s is None else s.name
+
+    def _vcu_faults(self) -> list[str]:
+        v = self.latest.get(VCU_STATUS_MESSAGE, {})
+        return [name for name in VCU_FAULT_SIGNALS if v.get(name)]
+
+    def _health(self, now: float) -> tuple[str, str] | None:
+        if self.state == RunnerState.WAIT_DATA:
+            return None  # waiting is bounded by the arming timeout
+        for message, age in self.staleness.stale(now):
+            limit = self.staleness.limits_s[message]
+            detail = f"{message} is {age * 1e3:.0f} ms old; limit {limit * 1e3:.0f} ms"
+            return ("vcu_heartbeat_lost" if message == VCU_STATUS_MESSAGE else "stale", detail)
+        vcu = self._vcu_state()
+        if vcu == VcuState.FAULT:
+            return "vcu_fault", f"VCU in FAULT; faults {self._vcu_faults()}"
+        if self.state == RunnerState.RUNNING and vcu != VcuState.ARMED:
+            return "vcu_disarmed", f"VCU left ARMED (now {self._vcu_state_name()}); faults {self._vcu_faults()}"
+        for tag in LEG_TAGS:
+            if self.latest.get(cylinder_message(tag), {}).get(f"CYL_{tag}_Fault"):
+                return "cylinder_fault", f"cylinder {tag.lower()} reports a fault"
+        return None
+
+    def _observe(self, now: float) -> np.ndarray | None:
+        if self.staleness.stale(now):
+            return None
+        frame = self.dbc.signals_to_sensor_frame(self.latest, time_s=now - (self._t_start or 0.0))
+        dt = self.period_s if self._t_last_obs is None else now - self._t_last_obs
+        self._t_last_obs = now
+        obs = self.builder(frame, dt)
+        self.last_frame, self.last_obs = frame, obs
+        if self.config.record_observations:
+            self.observations.append((now, obs.copy()))
+        return obs
+
+    # ----------------------------------------------------------------------------------------------
+    # sending
+    # ----------------------------------------------------------------------------------------------
+    def _send(self, message: str, values: dict[str, float], now: float) -> None:
+        msg = self.dbc.encode(message, values, self._tx_counter[message], timestamp_s=now)
+        self.bus.send(msg)
+        self._tx_counter[message] = (self._tx_counter[message] + 1) % 16
+        self.stats.frames_sent += 1
+
+    def _command_values(self, speeds_m_s: np.ndarray) -> dict[str, float]:
+        lo, hi = self._cmd_limits
+        mm_s = quantize_toward_zero(np.asarray(speeds_m_s, dtype=float) / self._si_speed, self._cmd_step)
+        mm_s = np.clip(mm_s, lo, hi)
+        return {sig: float(v) for sig, v in zip(SPEED_COMMAND_SIGNALS, mm_s)}
+
+    def _send_command(self, speeds_m_s: np.ndarray, now: float) -> None:
+        values = self._command_values(speeds_m_s)
+        self._send(CMD_MESSAGE, values, now)
+        sent = np.array([values[s] for s in SPEED_COMMAND_SIGNALS]) * self._si_speed
+        self.last_speeds_m_s = sent
+        self.commands.append((now, sent))
+
+    def _send_control(self, now: float, force: bool = False) -> None:
+        if force or self.mode_request != self._sent_request or now >= self._next_due[CONTROL_MESSAGE] - 1e-9:
+            self._send(CONTROL_MESSAGE, {"PC_ModeRequest": int(self.mode_request)}, now)
+            self._sent_request = self.mode_request
+            self._next_due[CONTROL_MESSAGE] = now + self.dbc.cycle_time_s(CONTROL_MESSAGE)
+
+    def _send_heartbeat(self, now: float) -> None:
+        if now >= self._next_due[HEARTBEAT_MESSAGE] - 1e-9:
+            self._send(HEARTBEAT_MESSAGE, {"PC_RunnerState": int(self.state)}, now)
+            self._next_due[HEARTBEAT_MESSAGE] = now + self.dbc.cycle_time_s(HEARTBEAT_MESSAGE)
+
+    def _send_active(self, now: float, speeds_m_s: np.ndarray) -> None:
+        """Heartbeat, mode request, speed command: in that order, so the VCU sees a live PC before a request."""
+        try:
+            self._send_heartbeat(now)
+            self._send_control(now)
+            self._send_command(speeds_m_s, now)
+        except EncodeRefused as exc:
+            self._safe_stop(now, "encode_refused", str(exc))
+        except _BUS_ERRORS as exc:
+            self.stats.send_failures += 1
+            self._safe_stop(now, "send_failed", f"{type(exc).__name__}: {exc}")
+
+    def _send_stopping(self, now: float, force_control: bool) -> None:
+        """Zero speeds first, then DISABLE, then the heartbeat; each tried even when an earlier one failed."""
+        self.mode_request = ModeRequest.DISABLE
+        for send in (
+            lambda: self._send_command(np.zeros(4), now),
+            lambda: self._send_control(now, force=force_control),
+            lambda: self._send_heartbeat(now),
+        ):
+            try:
+                send()
+            except _BUS_ERRORS:
+                self.stats.send_failures += 1
+
+    def _safe_stop(self, now: float, cause: str, detail: str) -> None:
+        self.stats.safe_stops.append(SafeStop(cause, detail, now, self.stats.ticks - 1, self.state.name))
+        self.state = RunnerState.SAFE_STOP
+        self.end_reason = f"safe_stop:{cause}"
+        self._t_stopped = now
+        self._send_stopping(now, force_control=True)
+
+    def _finish(self, now: float, reason: str) -> None:
+        self.state = RunnerState.DONE
+        self.end_reason = reason
+        self._t_stopped = now
+        self._send_stopping(now, force_control=True)
+
+    def _send_stopped(self, now: float) -> None:
+        self._send_stopping(now, force_control=False)
+
+    # ----------------------------------------------------------------------------------------------
+    # report
+    # ----------------------------------------------------------------------------------------------
+    def report(self) -> dict[str, Any]:
+        s = self.stats
+        att = self.latest.get("IMU_Attitude")
+        pitch = None if att is None else float(att["IMU_Pitch"])
+        roll = None if att is None else float(att["IMU_Roll"])
+        out: dict[str, Any] = {
+            "final_abs_pitch_deg": None if pitch is None else abs(pitch),
+            "final_abs_roll_deg": None if roll is None else abs(roll),
+            "final_pitch_deg": pitch,
+            "final_roll_deg": roll,
+            "end_reason": self.end_reason,
+            "rate_hz": self.config.rate_hz,
+            "clock": getattr(self.clock, "name", type(self.clock).__name__),
+            "armed_at_s": None if self.armed_at_s is None else self.armed_at_s - (self._t_start or 0.0),
+            "armed_tick": self.armed_tick,
+            "controlled_ticks": self.controlled_ticks,
+            "controlled_s": self.controlled_ticks * self.period_s,
+            "vcu_state": self._vcu_state_name(),
+        }
+        stats = asdict(s)
+        stats["safe_stops"] = [
+            {**asdict(st), "time_s": st.time_s - (self._t_start or 0.0)} for st in s.safe_stops
+        ]
+        out.update(stats)
+        return out
