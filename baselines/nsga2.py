@@ -284,90 +284,65 @@ def nondominated_rank(F: np.ndarray, n_stop: int | None = None) -> np.ndarray:
 
 
 def crowding_distance(F: np.ndarray, rank: np.ndarray) -> np.ndarray:
-    """Crowding distance of each row of F (n, m) within its front (inf at a front's extremes), vectorised."""
+    """Crowding distance of each row of F (n, m) within its front (inf at a front's extremes).
+
+    Vectorised over rows and objectives: one argsort of ``rank + normalised objective`` orders every column by
+    front, then by the objective within the front (so the front boundaries are the same in every column).
+    """
     n, m = F.shape
-    dist = np.zeros(n)
+    lo = F.min(axis=0)
+    width = F.max(axis=0) - lo
+    order = np.argsort(rank[:, None] + (F - lo) / (width * 1.0001 + 1e-300), axis=0, kind="stable")
+    cols = np.arange(m)
+    fs = F[order, cols]
+    rs = np.sort(rank)
     new = np.empty(n, dtype=bool)
+    new[0] = True
+    np.not_equal(rs[1:], rs[:-1], out=new[1:])
     last = np.empty(n, dtype=bool)
-    for k in range(m):
-        fk_all = F[:, k]
-        lo, hi = fk_all.min(), fk_all.max()
-        # one float key sorts by front, then by the objective within the front
-        order = np.argsort(rank + (fk_all - lo) / ((hi - lo) * 1.0001 + 1e-300), kind="stable")
-        fr, fk = rank[order], fk_all[order]
-        new[0] = True
-        np.not_equal(fr[1:], fr[:-1], out=new[1:])
-        last[-1] = True
-        last[:-1] = new[1:]
-        group = np.cumsum(new) - 1
-        span = (fk[last] - fk[new])[group]
-        gap = np.empty(n)
-        gap[1:-1] = fk[2:] - fk[:-2]
-        gap[0] = gap[-1] = 0.0
-        contrib = np.where(span > 0, gap / np.where(span > 0, span, 1.0), 0.0)
-        contrib[new | last] = np.inf
-        dist[order] += contrib
-    return dist
+    last[-1] = True
+    last[:-1] = new[1:]
+    group = np.cumsum(new) - 1
+    span = (fs[last] - fs[new])[group]  # (n, m): objective range of each row's front
+    gap = np.zeros((n, m))
+    gap[1:-1] = fs[2:] - fs[:-2]
+    contrib = np.divide(gap, span, out=np.zeros((n, m)), where=span > 0)
+    contrib[new | last] = np.inf
+    out = np.empty((n, m))
+    out[order, cols] = contrib
+    return out.sum(axis=1)
 
 
 def _sbx(p1: np.ndarray, p2: np.ndarray, lo: np.ndarray, hi: np.ndarray, rng: np.random.Generator,
          eta: float, prob: float) -> tuple[np.ndarray, np.ndarray]:
-    """Simulated binary crossover with bounds (Deb & Agrawal 1995; as pymoo's SBX), per variable prob 0.5."""
+    """Simulated binary crossover (Deb & Agrawal 1995): each variable crossed with probability 0.5 in a pair
+    crossed with probability ``prob``; children clipped to the bounds (pymoo's SBX also bends the spread
+    distribution at the bounds; clipping instead keeps the step lean and puts mass on the bounds, where the
+    leveling optimum often lies)."""
     n, d = p1.shape
-    c1, c2 = p1.copy(), p2.copy()
-    width = hi - lo
-    do = (rng.random((n, 1)) < prob) & (rng.random((n, d)) < 0.5) & (np.abs(p1 - p2) > 1e-14) & (width > 0)
-    y1, y2 = np.minimum(p1, p2), np.maximum(p1, p2)
-    dy = np.where(do, y2 - y1, 1.0)
-    u = rng.random((n, d))
-
-    def betaq(beta: np.ndarray) -> np.ndarray:
-        alpha = 2.0 - np.power(beta, -(eta + 1.0))
-        mask = u <= 1.0 / alpha
-        return np.where(
-            mask,
-            np.power(np.maximum(u * alpha, 0.0), 1.0 / (eta + 1.0)),
-            np.power(np.maximum(1.0 / np.maximum(2.0 - u * alpha, 1e-300), 0.0), 1.0 / (eta + 1.0)),
-        )
-
-    beta_lo = 1.0 + 2.0 * (y1 - lo) / dy
-    beta_hi = 1.0 + 2.0 * (hi - y2) / dy
-    ch1 = 0.5 * (y1 + y2 - betaq(beta_lo) * dy)
-    ch2 = 0.5 * (y1 + y2 + betaq(beta_hi) * dy)
-    ch1, ch2 = np.clip(ch1, lo, hi), np.clip(ch2, lo, hi)
-    swap = rng.random((n, d)) < 0.5
-    a, b = np.where(swap, ch2, ch1), np.where(swap, ch1, ch2)
-    c1 = np.where(do, a, c1)
-    c2 = np.where(do, b, c2)
+    r = rng.random((3, n, d))
+    u = r[0]
+    beta = np.where(u <= 0.5, 2.0 * u, 0.5 / np.maximum(1.0 - u, 1e-12)) ** (1.0 / (eta + 1.0))
+    do = (r[1] < 0.5) & (r[2][:, :1] < prob)
+    mean, half = 0.5 * (p1 + p2), 0.5 * beta * (p2 - p1)
+    c1 = np.where(do, np.minimum(np.maximum(mean - half, lo), hi), p1)
+    c2 = np.where(do, np.minimum(np.maximum(mean + half, lo), hi), p2)
     return c1, c2
 
 
 def _polynomial_mutation(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, rng: np.random.Generator,
                          eta: float, prob: float) -> np.ndarray:
-    """Bounded polynomial mutation (Deb & Goyal 1996; as pymoo's PM)."""
-    n, d = x.shape
-    width = hi - lo
-    do = (rng.random((n, d)) < prob) & (width > 0)
-    w = np.where(width > 0, width, 1.0)
-    d1, d2 = (x - lo) / w, (hi - x) / w
-    u = rng.random((n, d))
-    mpow = 1.0 / (eta + 1.0)
-    left = u < 0.5
-    xy = np.where(left, 1.0 - d1, 1.0 - d2)
-    val = np.where(
-        left,
-        2.0 * u + (1.0 - 2.0 * u) * np.power(xy, eta + 1.0),
-        2.0 * (1.0 - u) + 2.0 * (u - 0.5) * np.power(xy, eta + 1.0),
-    )
-    deltaq = np.where(left, np.power(val, mpow) - 1.0, 1.0 - np.power(val, mpow))
-    y = np.clip(x + deltaq * width, lo, hi)
-    return np.where(do, y, x)
+    """Polynomial mutation (Deb & Goyal 1996), per variable with probability ``prob``, clipped to the bounds."""
+    r = rng.random((2,) + x.shape)
+    u = r[0]
+    p = 1.0 / (eta + 1.0)
+    delta = np.where(u < 0.5, (2.0 * u) ** p - 1.0, 1.0 - (2.0 * (1.0 - u)) ** p)
+    return np.where(r[1] < prob, np.minimum(np.maximum(x + delta * (hi - lo), lo), hi), x)
 
 
 def _tournament(rank: np.ndarray, crowd: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     """Binary tournament on (rank, crowding distance): ``n`` winner indices."""
-    a = rng.integers(0, rank.size, n)
-    b = rng.integers(0, rank.size, n)
+    a, b = rng.integers(0, rank.size, (2, n))
     a_wins = (rank[a] < rank[b]) | ((rank[a] == rank[b]) & (crowd[a] >= crowd[b]))
     return np.where(a_wins, a, b)
 
@@ -402,9 +377,9 @@ def nsga2_minimize(
     for _ in range(n_gen):
         parents = _tournament(rank, crowd, 2 * half, rng)
         c1, c2 = _sbx(X[parents[:half]], X[parents[half:]], lo, hi, rng, eta_crossover, prob_crossover)
-        Y = _polynomial_mutation(np.vstack([c1, c2])[:pop_size], lo, hi, rng, eta_mutation, pm)
-        XY = np.vstack([X, Y])
-        FY = np.vstack([F, problem.evaluate(Y)])
+        Y = _polynomial_mutation(np.concatenate([c1, c2])[:pop_size], lo, hi, rng, eta_mutation, pm)
+        XY = np.concatenate([X, Y])
+        FY = np.concatenate([F, problem.evaluate(Y)])
         r = nondominated_rank(FY, n_stop=pop_size)
         cd = crowding_distance(FY, r)
         keep = np.lexsort((-cd, r))[:pop_size]

@@ -5,8 +5,9 @@ Two presets (``--quick`` is the default):
 * **quick** - ``insitu-table3`` for every controller, then ``course-paper`` and ``course-diagonal`` for every
   controller whose predict time makes a course affordable: the mean predict time measured in situ times the
   course's steps must stay under ``course_budget_s`` (default :data:`QUICK_COURSE_BUDGET_S`). A course is
-  ~6,000-7,000 control steps, so a controller at ~20 ms per step (NSGA-II) would spend ~2 min of solving per
-  course; it is listed as skipped, with the estimate, and ``--full`` runs it.
+  ~6,200 (paper) or ~7,200 (diagonal) control steps; the env alone takes ~5 s for one on this machine, NSGA-II
+  (~5 ms mean, ~15 ms p95 per step) ~40-55 s. A controller over budget is listed as skipped, with the
+  estimate, and ``--full`` runs it.
 * **full** - all five scenarios with their default episode counts (hills: 20 terrain seeds, insitu-random: 20
   starts), no budget.
 

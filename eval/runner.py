@@ -8,6 +8,20 @@ after the episode the tilt bound: the smallest |pitch| and |roll| the cylinder s
 under the four wheels (``baselines.bound``), from the terrain height under each wheel centre
 (``env.ground_height`` at ``data.site_xpos[index.wheel_sites]``) and the body-frame wheel centres of the
 attitude model (``kinematics.wheel_centres_body`` at the measured lengths and arm angles).
+
+JSON (:meth:`EvalResult.to_json`, ``wheelleg eval --json``), schema ``wheelleg-eval/1``; NaN is written null::
+
+    {"schema": "wheelleg-eval/1",
+     "controller": "pid", "scenario": "insitu-table3", "seed": 0,
+     "scenario_info": {"name", "kind": "course"|"insitu", "env_id", "env_kwargs", "description", "episodes"},
+     "versions": {"python", "platform", "wheelleg", "numpy", "mujoco", "gymnasium"},
+     "wall_time_s": 1.7,
+     "aggregation": {"max_abs_pitch_deg": "max", "rms_pitch_deg": "mean", ...},   # eval.metrics.AGGREGATION
+     "summary": {<every metric of eval.metrics, aggregated>, "episodes_count", "tip_over_count",
+                 "body_strike_count", and in situ "settle_time_*_max_s", "unsettled_*_count",
+                 "final_abs_*_max_deg"},
+     "episodes": [{"name", "reset_seed", "env_kwargs", "reset_options", "termination", "truncated",
+                   <every metric of eval.metrics for this episode>}, ...]}
 """
 
 from __future__ import annotations
@@ -26,7 +40,7 @@ from tqdm.auto import tqdm
 
 import wheelleg_env
 from eval.controllers import ControllerSpec, Predictor, check_spec, controller_name, make_predictor
-from eval.metrics import episode_metrics, summarize
+from eval.metrics import AGGREGATION, episode_metrics, summarize
 from eval.scenarios import EpisodeSpec, Scenario, get_scenario
 from eval.trace import Trace, TraceRecorder
 from wheelleg_env import kinematics
@@ -107,8 +121,6 @@ class EvalResult:
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready dict (NaN -> null): schema, controller, scenario, seed, versions, summary, episodes."""
-        from eval.metrics import AGGREGATION
-
         return _json_safe(
             {
                 "schema": JSON_SCHEMA,
@@ -288,8 +300,8 @@ def evaluate(
             if predictor is None:
                 robot = env.unwrapped.robot
                 predictor = make_predictor(controller_spec, robot, **(controller_params or {}))
-            bar.total += _expected_steps(env)
-            bar.refresh()
+                bar.total = _expected_steps(env) * len(sc.episodes)  # the first episode's length for each
+                bar.refresh()
             trace = run_episode(env, predictor, ep, bounds, bar)
             min_time_s = None
             if sc.kind == "insitu" and bounds.insitu_min_time is not None:

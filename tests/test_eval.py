@@ -289,6 +289,13 @@ def test_rerun_file_reads_back(tmp_path, course_result):
     expected |= {f"/world/robot/wheels/{leg}" for leg in ("rf", "lf", "lr", "rr")}
     expected |= {f"/plots/{g}/{leg}" for g in ("wheel_force", "virtual_leg") for leg in ("rf", "lf", "lr", "rr")}
     assert expected <= paths
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(path)
+    assert len(reader.blueprints()) == 1  # the layout travels with the file
+    pitch = [c for c in reader.stream().to_chunks() if str(c.entity_path) == "/plots/attitude/pitch_deg"]
+    assert sum(c.num_rows for c in pitch) == len(course_result.episodes[0].trace.time_s)
+    assert all("sim_time" in c.timeline_names for c in pitch)
 
 
 # --- the benchmark ---------------------------------------------------------------------------------------

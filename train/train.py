@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
@@ -176,6 +177,25 @@ def SaveVecNormalizeOnBest(path: Path):  # noqa: N802 - a callback factory
     return _Save()
 
 
+def FirstRewardsLog(path: Path, n: int = 1000):  # noqa: N802 - a callback factory
+    """Saves the first ``n`` rewards the training envs return (all workers, in order), for determinism checks."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class _Log(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.rewards: list[float] = []
+
+        def _on_step(self) -> bool:
+            if len(self.rewards) < n:
+                self.rewards.extend(float(r) for r in self.locals["rewards"])
+                if len(self.rewards) >= n:
+                    np.save(path, np.asarray(self.rewards[:n]))
+            return True
+
+    return _Log()
+
+
 def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
     """Train one policy; returns the run directory."""
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
@@ -234,6 +254,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
                      callback_on_new_best=SaveVecNormalizeOnBest(run_dir / "best" / "vecnormalize.pkl")),
         CheckpointCallback(save_freq=max(1, cfg.checkpoint_freq // total_envs), save_path=str(run_dir / "checkpoints"),
                            save_vecnormalize=True, verbose=0),
+        FirstRewardsLog(run_dir / "first_rewards.npy"),
     ]
     t0 = time.perf_counter()
     model.learn(total_timesteps=timesteps, callback=CallbackList(callbacks), progress_bar=cfg.progress_bar)

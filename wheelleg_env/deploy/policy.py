@@ -159,11 +159,25 @@ def make_deploy_controller(spec: str, robot: RobotSpec | None = None, allow_pick
         return load_policy(spec[len(POLICY_PREFIX):], robot, allow_pickle=allow_pickle)
     if spec not in BASELINE_NAMES:
         raise ValueError(f"unknown controller {spec!r}; allowed: {list(BASELINE_NAMES)} or policy:PATH(.onnx|.zip)")
-    try:
-        import baselines
-    except ImportError as exc:
-        raise ValueError(f"controller {spec!r} needs the baselines package, which does not import: {exc}") from None
-    return baselines.make_controller(spec, robot)
+    make = _baselines_factory()
+    return make(spec, robot)
+
+
+def _baselines_factory():
+    """``baselines.make_controller`` (or ``baselines.base.make_controller`` while the package is assembled)."""
+    import importlib
+
+    errors = []
+    for module_name in ("baselines", "baselines.base"):
+        try:
+            make = getattr(importlib.import_module(module_name), "make_controller", None)
+        except ImportError as exc:
+            errors.append(f"{module_name}: {exc}")
+            continue
+        if callable(make):
+            return make
+        errors.append(f"{module_name} has no make_controller")
+    raise ValueError(f"the baseline controllers need the baselines package: {'; '.join(errors)}")
 
 
 def nominal_observation(robot: RobotSpec) -> np.ndarray:

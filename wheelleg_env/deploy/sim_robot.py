@@ -157,6 +157,7 @@ class SimRobot:
         self.plant = plant
         self.dbc = dbc or load_dbc()
         self.time_s = float(start_time_s)
+        self._t0 = self.time_s
         self.cmd_timeout_s = stale_cycles * self.dbc.cycle_time_s(CMD_MESSAGE)
         self.heartbeat_timeout_s = stale_cycles * self.dbc.cycle_time_s(HEARTBEAT_MESSAGE)
         self.state = VcuState.DISABLED
@@ -203,7 +204,7 @@ class SimRobot:
             self.applied_speed_m_s = speeds
             self.frame = self.plant.step(speeds)
             self.stats.steps += 1
-            self.time_s += dt
+            self.time_s = self._t0 + self.stats.steps * dt  # on the grid, no accumulated rounding
             if self.plant.fault and self.state != VcuState.FAULT:
                 self.faults["tip_over"] = 1
                 self._set_state(VcuState.FAULT, self.time_s)

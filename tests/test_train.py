@@ -1,0 +1,116 @@
+"""Training through the CLI, reload, normalisation at evaluation, determinism, ONNX parity."""
+
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import wheelleg_env  # noqa: F401
+from train.export import export_onnx, parity
+from train.policy import OnnxPolicy, SB3Policy, load_policy
+from wheelleg_env.cli import main
+
+SMOKE = {
+    "ppo": ["n_steps=256", "batch_size=128", "n_epochs=2"],
+    "sac": ["learning_starts=200", "batch_size=64", "buffer_size=5000"],
+    "td3": ["learning_starts=200", "batch_size=64", "buffer_size=5000"],
+    "tqc": ["learning_starts=200", "batch_size=64", "buffer_size=5000"],
+}
+
+
+def _train(tmp_path: Path, algo: str, timesteps: int, seed: int = 0, sub: str = "") -> Path:
+    run_root = tmp_path / (sub or algo)
+    rc = main(["train", "--algo", algo, "--env", "WheelLeg-InSitu-v0", "--n-envs", "1", "--no-mix",
+               "--timesteps", str(timesteps), "--seed", str(seed), "--run-dir", str(run_root), "--no-progress",
+               "--eval-freq", "100000", "--checkpoint-freq", "100000", "--env-kwargs", "duration_s=2.0",
+               "--hyperparams", *SMOKE[algo]])
+    assert rc == 0
+    (run_dir,) = run_root.iterdir()
+    return run_dir
+
+
+@pytest.fixture(scope="module")
+def ppo_run(tmp_path_factory):
+    return _train(tmp_path_factory.mktemp("ppo"), "ppo", 1024)
+
+
+def test_ppo_run_dir_contents(ppo_run):
+    for name in ("model.zip", "vecnormalize.pkl", "config.json", "command.txt", "train_stats.json"):
+        assert (ppo_run / name).exists(), name
+    assert ppo_run.name.startswith("WheelLeg-InSitu-v0__ppo__0__")
+    assert "wheelleg train --algo ppo" in (ppo_run / "command.txt").read_text()
+    cfg = json.loads((ppo_run / "config.json").read_text())
+    assert {"hyperparams", "envs", "versions", "timesteps"} <= set(cfg)
+    stats = json.loads((ppo_run / "train_stats.json").read_text())
+    assert stats["timesteps"] >= 1024 and stats["steps_per_s"] > 0
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3", "tqc"])
+def test_off_policy_smoke_training_reloads_and_evaluates(tmp_path, algo):
+    run = _train(tmp_path, algo, 400)
+    policy = load_policy(run / "model.zip", allow_pickle=True)
+    env = gym.make("WheelLeg-InSitu-v0", case="table3-2", duration_s=1.0)
+    obs, _ = env.reset(seed=0)
+    for _ in range(10):
+        action, _ = policy.predict(obs)
+        assert action.shape == (4,) and np.all(np.abs(action) <= 1)
+        obs, *_ = env.step(action)
+
+
+def test_save_load_gives_allclose_actions(ppo_run, tmp_path):
+    from stable_baselines3 import PPO
+
+    model = PPO.load(ppo_run / "model.zip", device="cpu")
+    model.save(tmp_path / "again.zip")
+    again = PPO.load(tmp_path / "again.zip", device="cpu")
+    obs = np.random.default_rng(0).normal(size=(100, 30)).astype(np.float32)
+    np.testing.assert_allclose(model.predict(obs, deterministic=True)[0], again.predict(obs, deterministic=True)[0])
+
+
+def test_vecnormalize_statistics_are_applied_at_evaluation(ppo_run):
+    policy = SB3Policy(ppo_run / "model.zip")
+    assert policy.obs_rms is not None
+    obs = np.random.default_rng(1).normal(size=(5, 30)).astype(np.float32) + 3.0
+    normed = policy.normalize(obs)
+    expected = np.clip((obs - policy.obs_rms.mean) / np.sqrt(policy.obs_rms.var + policy.epsilon), -10, 10)
+    np.testing.assert_allclose(normed, expected, rtol=1e-6)
+    raw = policy.model.predict(obs, deterministic=True)[0]
+    with_norm = policy.predict(obs)[0]
+    assert not np.allclose(raw, with_norm)  # the statistics change what the policy does
+
+
+def test_fixed_seed_gives_the_same_first_rewards(tmp_path):
+    a = _train(tmp_path, "ppo", 1024, seed=3, sub="a")
+    b = _train(tmp_path, "ppo", 1024, seed=3, sub="b")
+    ra, rb = np.load(a / "first_rewards.npy"), np.load(b / "first_rewards.npy")
+    assert ra.shape == (1000,)
+    np.testing.assert_array_equal(ra, rb)
+
+
+def test_onnx_export_parity(ppo_run, tmp_path):
+    onnx_path = export_onnx(ppo_run / "model.zip", tmp_path / "p.onnx")
+    env = gym.make("WheelLeg-InSitu-v0", case="random")
+    obs_list = []
+    obs, _ = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    while len(obs_list) < 1000:
+        obs_list.append(obs)
+        obs, _, te, tr, _ = env.step(rng.uniform(-1, 1, 4))
+        if te or tr:
+            obs, _ = env.reset()
+    assert parity(ppo_run / "model.zip", onnx_path, np.asarray(obs_list, dtype=np.float32)) <= 1e-5
+    assert OnnxPolicy(onnx_path).predict(obs_list[0])[0].shape == (4,)
+
+
+def test_pickle_needs_an_explicit_flag(ppo_run):
+    with pytest.raises(ValueError, match="pickle"):
+        load_policy(ppo_run / "model.zip")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_policy(ppo_run / "missing.onnx")
+
+
+def test_unknown_algorithm_is_a_clear_error(capsys):
+    assert main(["train", "--algo", "a2c"]) == 2
+    assert "allowed" in capsys.readouterr().err

@@ -1,0 +1,206 @@
+"""``wheelleg sim-robot`` and ``wheelleg deploy``: the simulated robot on a CAN bus, and the controller runner.
+
+Examples::
+
+    # the whole loop in one process, lock-step (deterministic, faster than real time), Table 3 case 1
+    wheelleg deploy --controller policy:policies/insitu.onnx --sim --duration 3 --json run.json --log run.asc
+
+    # two processes on a virtual CAN device (socketcan vcan0), in real time
+    wheelleg sim-robot --interface socketcan --channel vcan0 --case table3-2
+    wheelleg deploy --controller exact --interface socketcan --channel vcan0 --duration 5
+
+Exit status of ``deploy``: 0 when the run ended at ``--duration`` or by SIGINT (both end with zero speeds and
+DISABLE), 3 when a fault caused a safe stop, 2 on a usage error (e.g. a policy that does not fit the bus).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+#: Exit status when a fault ended the run in a safe stop.
+EXIT_SAFE_STOP = 3
+DEFAULT_CHANNEL = "wheelleg"
+
+
+def add_parser(subparsers: Any) -> None:
+    """Add ``sim-robot`` and ``deploy`` to the ``wheelleg`` command."""
+    s = subparsers.add_parser(
+        "sim-robot",
+        help="run the MuJoCo simulation as the robot on a CAN bus (sensors + vehicle controller)",
+        description="The simulated robot on a CAN bus, in real time: publishes the DBC's sensor frames at their "
+        "cycle times and obeys the command frames as the vehicle controller would (no motion until armed, "
+        "its own heartbeat, cylinders stopped on command timeout). The virtual interface reaches only buses "
+        "in the same process; across processes use socketcan (vcan0) or udp_multicast.",
+    )
+    _bus_args(s)
+    s.add_argument("--case", default="table3-1", help="WheelLeg-InSitu-v0 start: table3-1..table3-5 or random")
+    s.add_argument("--seed", type=int, default=0, help="reset seed of the simulation")
+    s.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds (default: SIGINT)")
+    s.add_argument("--log", type=Path, default=None, metavar="FILE", help="bus log (.asc, .blf, .log = candump)")
+    s.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the simulated robot's report")
+    s.set_defaults(func=_run_sim_robot)
+
+    d = subparsers.add_parser(
+        "deploy",
+        help="run a controller on the robot over CAN (with --sim: against the simulated robot)",
+        description="Reads the sensor frames into the controller's observation (sensors.ObservationBuilder), "
+        "runs the controller at a fixed rate on a monotonic clock and sends limited cylinder speed "
+        "commands, with arming, staleness checks and safe stops. --sim runs the simulated robot in the same "
+        "process on the virtual bus, in lock-step with the runner (deterministic; --sim-realtime for a thread "
+        "on the wall clock).",
+    )
+    d.add_argument(
+        "--controller", required=True,
+        help="pid | nsga2 | paper | exact (the baselines) or policy:PATH (.onnx; .zip = SB3, needs --allow-pickle)",
+    )
+    _bus_args(d)
+    d.add_argument("--rate", type=float, default=50.0, metavar="HZ", help="control rate (Hz); 50 = the robot's")
+    d.add_argument("--sim", action="store_true", help="start the simulated robot on the same bus, in this process")
+    d.add_argument("--sim-case", default="table3-1", help="--sim start: table3-1..table3-5 or random")
+    d.add_argument("--sim-realtime", action="store_true", help="--sim on its own thread in real time, not lock-step")
+    d.add_argument("--seed", type=int, default=0, help="--sim reset seed")
+    d.add_argument("--duration", type=float, default=None, metavar="S", help="seconds of control after arming (default: until SIGINT)")
+    d.add_argument("--arm-timeout", type=float, default=2.0, metavar="S", help="give up (safe stop) when not armed after S s")
+    d.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the run report (final attitude, frames, safe stops)")
+    d.add_argument("--log", type=Path, default=None, metavar="FILE", help="bus log: .asc or .blf (Vector), .log (candump -L)")
+    d.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd", help="rerun recording of attitude and commands")
+    d.add_argument(
+        "--allow-pickle", action="store_true",
+        help="allow loading an SB3 .zip policy: unpickling RUNS CODE from the file; only for files you trust",
+    )
+    d.set_defaults(func=_run_deploy)
+
+
+def _bus_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--interface", default="virtual", help="python-can interface: virtual, socketcan, pcan, ...")
+    p.add_argument("--channel", default=DEFAULT_CHANNEL, help="bus channel (vcan0, can0, or any name for virtual)")
+    p.add_argument("--bitrate", type=int, default=None, help="bit rate (b/s) for hardware interfaces")
+
+
+def _write_json(path: Path | None, report: dict[str, Any]) -> None:
+    if path is None:
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(report, indent=2, default=_json_default) + "\n")
+
+
+def _json_default(o: Any) -> Any:
+    import numpy as np
+
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return str(o)
+
+
+# --------------------------------------------------------------------------------------------------
+def _run_sim_robot(args: argparse.Namespace) -> int:
+    from wheelleg_env.deploy.bus import make_bus
+    from wheelleg_env.deploy.clock import MonotonicClock
+    from wheelleg_env.deploy.recording import BusRecorder
+    from wheelleg_env.deploy.sim_robot import EnvPlant, SimRobot
+
+    if args.duration is not None and not args.duration > 0:
+        raise ValueError(f"--duration must be > 0 s; got {args.duration}")
+    clock = MonotonicClock()
+    stop = threading.Event()
+    plant = EnvPlant(case=args.case, seed=args.seed)
+    bus = make_bus(args.interface, args.channel, bitrate=args.bitrate)
+    recorder = BusRecorder(args.log, args.interface, args.channel) if args.log else None
+    previous = signal.signal(signal.SIGINT, lambda *_: stop.set()) if _main_thread() else None
+    try:
+        sim = SimRobot(bus, plant, start_time_s=clock.now_s())
+        sim.start()
+        print(f"sim-robot: {args.case} on {args.interface}:{args.channel}; Ctrl-C to stop", file=sys.stderr)
+        sim.run_realtime(clock, stop, args.duration, on_step=recorder.drain if recorder else None)
+        report = sim.report()
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+        if recorder is not None:
+            recorder.close()
+        bus.shutdown()
+        plant.close()
+    _write_json(args.json, report)
+    print(f"sim-robot: {report['steps']} steps, {report['frames_sent']} frames sent, VCU {report['vcu_state']}")
+    return 0
+
+
+def _main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+def _run_deploy(args: argparse.Namespace) -> int:
+    from wheelleg_env.deploy.clock import MonotonicClock
+    from wheelleg_env.deploy.policy import POLICY_PREFIX, check_controller, make_deploy_controller
+    from wheelleg_env.deploy.recording import BusRecorder, RerunRecorder
+    from wheelleg_env.deploy.runner import Runner, RunnerConfig
+    from wheelleg_env.robot import RobotSpec
+
+    robot = RobotSpec()
+    native_hz = 1.0 / robot.control_period_s
+    if not (1.0 <= args.rate <= 1000.0):
+        raise ValueError(f"--rate must be in [1, 1000] Hz; got {args.rate}")
+    if abs(args.rate - native_hz) > 1e-9:
+        if args.controller.startswith(POLICY_PREFIX):
+            raise ValueError(
+                f"--rate {args.rate:g} Hz: a learned policy was trained at the env's {native_hz:g} Hz and sees its "
+                f"period in the observation; use --rate {native_hz:g}"
+            )
+        robot = dataclasses.replace(robot, control_period_s=1.0 / args.rate)
+    controller = make_deploy_controller(args.controller, robot, allow_pickle=args.allow_pickle)
+    check_controller(controller, robot)
+    config = RunnerConfig(rate_hz=args.rate, duration_s=args.duration, arm_timeout_s=args.arm_timeout)
+
+    if args.sim:
+        from wheelleg_env.deploy.sil import sil_session
+
+        with sil_session(
+            controller, channel=args.channel, interface=args.interface, robot=robot, case=args.sim_case,
+            seed=args.seed, config=config, realtime=args.sim_realtime, log_path=args.log, rerun_path=args.rerun,
+        ) as session:
+            report = session.run()
+    else:
+        from wheelleg_env.deploy.bus import make_bus
+
+        bus = make_bus(args.interface, args.channel, bitrate=args.bitrate)
+        recorder = rerun = None
+        try:
+            recorder = BusRecorder(args.log, args.interface, args.channel) if args.log else None
+            rerun = RerunRecorder(args.rerun) if args.rerun else None
+            report = Runner(bus, controller, MonotonicClock(), robot, config=config, recorder=recorder, rerun=rerun).run()
+        finally:
+            if rerun is not None:
+                rerun.close()
+            if recorder is not None:
+                recorder.close()
+            bus.shutdown()
+    report = {"controller": args.controller, "interface": args.interface, "channel": args.channel, **report}
+    _write_json(args.json, report)
+    _print_summary(report)
+    causes = [s["cause"] for s in report["safe_stops"]]
+    return EXIT_SAFE_STOP if any(c != "sigint" for c in causes) else 0
+
+
+def _print_summary(r: dict[str, Any]) -> None:
+    def deg(v: Any) -> str:
+        return "n/a" if v is None else f"{v:+.2f} deg"
+
+    print(
+        f"deploy: {r['end_reason']}; pitch {deg(r['final_pitch_deg'])}, roll {deg(r['final_roll_deg'])} after "
+        f"{r['controlled_s']:.2f} s of control; frames sent {r['frames_sent']}, received {r['frames_received']}, "
+        f"rejected {r['frames_rejected']}; overruns {r['loop_overruns']}"
+    )
+    for s in r["safe_stops"]:
+        print(f"deploy: SAFE STOP at {s['time_s']:.3f} s: {s['cause']}: {s['detail']}")
