@@ -315,36 +315,78 @@ def crowding_distance(F: np.ndarray, rank: np.ndarray) -> np.ndarray:
 
 def _sbx(p1: np.ndarray, p2: np.ndarray, lo: np.ndarray, hi: np.ndarray, rng: np.random.Generator,
          eta: float, prob: float) -> tuple[np.ndarray, np.ndarray]:
-    """Simulated binary crossover (Deb & Agrawal 1995): each variable crossed with probability 0.5 in a pair
-    crossed with probability ``prob``; children clipped to the bounds (pymoo's SBX also bends the spread
-    distribution at the bounds; clipping instead keeps the step lean and puts mass on the bounds, where the
-    leveling optimum often lies)."""
+    """Simulated binary crossover with bounds (Deb & Agrawal 1995; the arithmetic of pymoo's SBX).
+
+    A pair is crossed with probability ``prob``, each variable of a crossed pair with probability 0.5; the
+    spread factor's distribution is truncated at the bounds so that children stay inside.
+    """
     n, d = p1.shape
-    r = rng.random((3, n, d))
-    u = r[0]
-    beta = np.where(u <= 0.5, 2.0 * u, 0.5 / np.maximum(1.0 - u, 1e-12)) ** (1.0 / (eta + 1.0))
-    do = (r[1] < 0.5) & (r[2][:, :1] < prob)
-    mean, half = 0.5 * (p1 + p2), 0.5 * beta * (p2 - p1)
-    c1 = np.where(do, np.minimum(np.maximum(mean - half, lo), hi), p1)
-    c2 = np.where(do, np.minimum(np.maximum(mean + half, lo), hi), p2)
+    r = rng.random((4, n, d))
+    do = (r[0][:, :1] < prob) & (r[1] < 0.5) & (np.abs(p1 - p2) > 1e-14)
+    y1, y2 = np.minimum(p1, p2), np.maximum(p1, p2)
+    dy = np.where(do, y2 - y1, 1.0)
+    u, e1 = r[2], 1.0 / (eta + 1.0)
+
+    def betaq(beta: np.ndarray) -> np.ndarray:
+        alpha = 2.0 - beta ** -(eta + 1.0)
+        ua = u * alpha
+        return np.where(ua <= 1.0, np.maximum(ua, 0.0) ** e1, (1.0 / np.maximum(2.0 - ua, 1e-300)) ** e1)
+
+    ch1 = 0.5 * (y1 + y2 - betaq(1.0 + 2.0 * (y1 - lo) / dy) * dy)
+    ch2 = 0.5 * (y1 + y2 + betaq(1.0 + 2.0 * (hi - y2) / dy) * dy)
+    ch1 = np.minimum(np.maximum(ch1, lo), hi)
+    ch2 = np.minimum(np.maximum(ch2, lo), hi)
+    swap = r[3] < 0.5
+    c1 = np.where(do, np.where(swap, ch2, ch1), p1)
+    c2 = np.where(do, np.where(swap, ch1, ch2), p2)
     return c1, c2
 
 
 def _polynomial_mutation(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, rng: np.random.Generator,
                          eta: float, prob: float) -> np.ndarray:
-    """Polynomial mutation (Deb & Goyal 1996), per variable with probability ``prob``, clipped to the bounds."""
+    """Bounded polynomial mutation (Deb & Goyal 1996; the arithmetic of pymoo's PM), per variable w.p. ``prob``."""
+    width = hi - lo
+    w = np.where(width > 0, width, 1.0)
     r = rng.random((2,) + x.shape)
-    u = r[0]
-    p = 1.0 / (eta + 1.0)
-    delta = np.where(u < 0.5, (2.0 * u) ** p - 1.0, 1.0 - (2.0 * (1.0 - u)) ** p)
-    return np.where(r[1] < prob, np.minimum(np.maximum(x + delta * (hi - lo), lo), hi), x)
+    u, mpow = r[0], 1.0 / (eta + 1.0)
+    left = u < 0.5
+    xy = np.where(left, (hi - x) / w, (x - lo) / w)  # 1 - delta_1 (left) or 1 - delta_2 (right)
+    xy_pow = xy ** (eta + 1.0)
+    val = np.where(left, 2.0 * u + (1.0 - 2.0 * u) * xy_pow, 2.0 * (1.0 - u) + 2.0 * (u - 0.5) * xy_pow)
+    vp = val**mpow
+    deltaq = np.where(left, vp - 1.0, 1.0 - vp)
+    y = np.minimum(np.maximum(x + deltaq * width, lo), hi)
+    return np.where((r[1] < prob) & (width > 0), y, x)
 
 
 def _tournament(rank: np.ndarray, crowd: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-    """Binary tournament on (rank, crowding distance): ``n`` winner indices."""
-    a, b = rng.integers(0, rank.size, (2, n))
+    """Binary tournament on (rank, crowding distance): ``n`` winners; competitors drawn from random
+    permutations, so every individual competes equally often (as pymoo's TournamentSelection)."""
+    k = rank.size
+    reps = -(-2 * n // k)
+    perm = np.concatenate([rng.permutation(k) for _ in range(reps)])[: 2 * n]
+    a, b = perm[:n], perm[n:]
     a_wins = (rank[a] < rank[b]) | ((rank[a] == rank[b]) & (crowd[a] >= crowd[b]))
     return np.where(a_wins, a, b)
+
+
+def _replace_duplicates(Y: np.ndarray, X: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                        rng: np.random.Generator) -> np.ndarray:
+    """Offspring equal to a parent or to an earlier offspring are replaced by uniform samples (pymoo
+    eliminates duplicates too; copies and clipping at the bounds make exact duplicates common)."""
+    n = Y.shape[0]
+    same_parent = Y[:, None, 0] == X[None, :, 0]
+    same_child = Y[:, None, 0] == Y[None, :, 0]
+    for k in range(1, Y.shape[1]):  # per column: far faster than a reduction over a short last axis
+        same_parent &= Y[:, None, k] == X[None, :, k]
+        same_child &= Y[:, None, k] == Y[None, :, k]
+    same_parent = same_parent.any(axis=1)
+    same_child &= np.tri(n, n, -1, dtype=bool)
+    dup = same_parent | same_child.any(axis=1)
+    if dup.any():
+        Y = Y.copy()
+        Y[dup] = lo + rng.random((int(dup.sum()), Y.shape[1])) * (hi - lo)
+    return Y
 
 
 def nsga2_minimize(
@@ -362,6 +404,8 @@ def nsga2_minimize(
     """Hand-vectorised NSGA-II on ``problem``; returns the final population ``(X, F, rank)``.
 
     ``initial_population`` (k, 4) is clipped to the bounds and topped up with uniform samples to ``pop_size``.
+    Per generation: crowded binary tournament, SBX, polynomial mutation, duplicate replacement, then elitist
+    survival of the best ``pop_size`` of parents + offspring by (rank, crowding distance).
     """
     lo, hi = problem.lower_m, problem.upper_m
     d = lo.size
@@ -369,7 +413,7 @@ def nsga2_minimize(
     X = np.empty((0, d)) if initial_population is None else np.clip(np.asarray(initial_population, float), lo, hi)
     X = X[:pop_size]
     if X.shape[0] < pop_size:
-        X = np.vstack([X, lo + rng.random((pop_size - X.shape[0], d)) * (hi - lo)])
+        X = np.concatenate([X, lo + rng.random((pop_size - X.shape[0], d)) * (hi - lo)])
     F = problem.evaluate(X)
     rank = nondominated_rank(F)
     crowd = crowding_distance(F, rank)
@@ -378,6 +422,7 @@ def nsga2_minimize(
         parents = _tournament(rank, crowd, 2 * half, rng)
         c1, c2 = _sbx(X[parents[:half]], X[parents[half:]], lo, hi, rng, eta_crossover, prob_crossover)
         Y = _polynomial_mutation(np.concatenate([c1, c2])[:pop_size], lo, hi, rng, eta_mutation, pm)
+        Y = _replace_duplicates(Y, X, lo, hi, rng)
         XY = np.concatenate([X, Y])
         FY = np.concatenate([F, problem.evaluate(Y)])
         r = nondominated_rank(FY, n_stop=pop_size)

@@ -18,11 +18,13 @@ def _train(args: argparse.Namespace) -> int:
         seed=args.seed, n_envs=args.n_envs, vec_env=args.vec_env, run_dir=args.run_dir, eval_freq=args.eval_freq,
         eval_episodes=args.eval_episodes, checkpoint_freq=args.checkpoint_freq, tensorboard=args.tensorboard,
         progress_bar=not args.no_progress, no_mix=args.no_mix, hyperparams=parse_kv(args.hyperparams, "hyperparams"),
+        imitate=args.imitate, imitation_rounds=args.imitation_rounds, imitation_steps=args.imitation_steps,
     )
     run_dir = train(cfg, command=getattr(args, "argv", ["wheelleg", *sys.argv[1:]]))
     stats = json.loads((run_dir / "train_stats.json").read_text())
     print(f"run dir: {run_dir}")
-    print(f"trained {stats['timesteps']} steps in {stats['wall_time_s']:.0f} s ({stats['steps_per_s']:.0f} steps/s)")
+    print(f"trained: {stats['env_steps_total']} env steps ({stats['timesteps']} RL) in {stats['wall_time_s']:.0f} s "
+          f"({stats['steps_per_s']:.0f} steps/s)")
     return 0
 
 
@@ -57,6 +59,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--tensorboard", action="store_true", help="write TensorBoard logs (needs tensorboard)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-mix", action="store_true", help="ignore the YAML's mix_envs")
+    p.add_argument("--imitate", metavar="CONTROLLER", help="pre-train by DAgger imitation of a baseline (PPO)")
+    p.add_argument("--imitation-rounds", type=int, default=4, help="DAgger rounds after the expert round")
+    p.add_argument("--imitation-steps", type=int, default=20_000, help="env steps per DAgger round")
     p.set_defaults(func=_train)
     e = subparsers.add_parser("export", help="export an SB3 policy to ONNX (normalisation folded in)")
     e.add_argument("--policy", required=True, help="SB3 model zip (vecnormalize.pkl beside it is folded in)")

@@ -109,6 +109,14 @@ class TrainConfig:
     """Ignore the YAML's mix_envs (train on the main env only)."""
     hyperparams: dict[str, Any] = field(default_factory=dict)
     """Overrides of model hyper-parameters (key=value)."""
+    imitate: str | None = None
+    """Pre-train by DAgger imitation of this baseline (e.g. exact) before RL; PPO only."""
+    imitation_rounds: int = 4
+    """DAgger rounds after the expert round."""
+    imitation_steps: int = 20_000
+    """Env steps collected per DAgger round."""
+    log_std_after_imitation: float = -2.5
+    """PPO's action log-std after imitation (the exploration noise RL fine-tuning starts from)."""
 
 
 def _env_factory(env_id: str, kwargs: dict[str, Any], seed: int, rank: int):
@@ -205,7 +213,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
     Algo = algo_class(cfg.algo)
     hp = load_hyperparams(cfg.algo, cfg.env_id)
     n_envs = cfg.n_envs or int(hp.get("n_envs", 1))
-    timesteps = int(cfg.timesteps or hp["n_timesteps"])
+    timesteps = int(hp["n_timesteps"] if cfg.timesteps is None else cfg.timesteps)
     env_kwargs = {**hp.get("env_kwargs", {}), **cfg.env_kwargs}
     specs = [(cfg.env_id, env_kwargs, n_envs)]
     if not cfg.no_mix:
@@ -257,13 +265,32 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
         FirstRewardsLog(run_dir / "first_rewards.npy"),
     ]
     t0 = time.perf_counter()
-    model.learn(total_timesteps=timesteps, callback=CallbackList(callbacks), progress_bar=cfg.progress_bar)
+    imitation = None
+    if cfg.imitate:
+        from train.imitation import ImitationConfig, pretrain
+
+        if cfg.algo != "ppo" or not isinstance(venv, VecNormalize):
+            raise ValueError("--imitate needs --algo ppo and a normalised env (normalize in the YAML)")
+        imitation = pretrain(model, venv, ImitationConfig(expert=cfg.imitate, rounds=cfg.imitation_rounds,
+                                                          steps_per_round=cfg.imitation_steps), seed=cfg.seed)
+        import torch as th
+
+        with th.no_grad():
+            model.policy.log_std.fill_(cfg.log_std_after_imitation)
+        model.save(run_dir / "imitation_model.zip")
+        venv.save(str(run_dir / "imitation_vecnormalize.pkl"))
+        (run_dir / "imitation.json").write_text(json.dumps(imitation, indent=2))
+    if timesteps > 0:
+        model.learn(total_timesteps=timesteps, callback=CallbackList(callbacks), progress_bar=cfg.progress_bar)
     wall_s = time.perf_counter() - t0
     model.save(run_dir / "model.zip")
     if isinstance(venv, VecNormalize):
         venv.save(str(run_dir / "vecnormalize.pkl"))
-    stats = {"wall_time_s": wall_s, "timesteps": int(model.num_timesteps),
-             "steps_per_s": model.num_timesteps / wall_s, "n_envs": total_envs}
+    env_steps = int(model.num_timesteps) + (
+        sum(r["samples"] for r in imitation["rounds"][-1:]) if imitation else 0
+    )
+    stats = {"wall_time_s": wall_s, "timesteps": int(model.num_timesteps), "imitation": imitation,
+             "env_steps_total": env_steps, "steps_per_s": env_steps / wall_s, "n_envs": total_envs}
     (run_dir / "train_stats.json").write_text(json.dumps(stats, indent=2))
     venv.close()
     eval_env.close()

@@ -1,0 +1,105 @@
+"""Pre-training an SB3 policy by imitation of a scripted expert (DAgger), before or instead of PPO.
+
+The expert is one of the baselines (``exact`` by default: the closed-form inverse of the attitude model). Round
+0 rolls out the expert; each later round rolls out the current policy (its deterministic action, with a
+probability ``beta`` of executing the expert's instead) while the expert labels every observation it sees, and
+the policy is refitted on everything collected so far (DAgger: Ross, Gordon and Bagnell, 2011). The policy is a
+plain SB3 ``MlpPolicy`` and the observation statistics go into a VecNormalize, so the result is an ordinary SB3
+model: PPO can fine-tune it, ``wheelleg export`` exports it, ``policy:PATH`` evaluates it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class ImitationConfig:
+    expert: str = "exact"
+    """Baseline controller to imitate."""
+    steps_per_round: int = 20_000
+    """Env steps collected per DAgger round (over all workers)."""
+    rounds: int = 4
+    """DAgger rounds after the expert round."""
+    beta: float = 0.3
+    """Probability of executing the expert's action in a DAgger round (keeps episodes on track early on)."""
+    epochs: int = 30
+    """Passes over the dataset per refit."""
+    batch_size: int = 1024
+    learning_rate: float = 1e-3
+
+
+def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.Generator):
+    """Roll out ``policy_fn`` (None = the expert) in the raw (unnormalised) VecEnv; expert labels every obs."""
+    obs_buf, act_buf = [], []
+    obs = venv.reset()
+    for e in experts:
+        e.reset()
+    n = venv.num_envs
+    for _ in range(steps // n):
+        labels = np.stack([e.predict(o, deterministic=True)[0] for e, o in zip(experts, obs)])
+        obs_buf.append(obs.copy())
+        act_buf.append(labels)
+        if policy_fn is None:
+            act = labels
+        else:
+            act = policy_fn(obs)
+            use_expert = rng.random(n) < beta
+            act[use_expert] = labels[use_expert]
+        obs, _, dones, _ = venv.step(act)
+        for e, d in zip(experts, dones):
+            if d:
+                e.reset()
+    return np.concatenate(obs_buf), np.concatenate(act_buf)
+
+
+def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, log: Any = print) -> dict:
+    """Fit ``model.policy`` (an SB3 ActorCritic policy) to the expert by DAgger; updates ``venv_norm.obs_rms``.
+
+    ``venv_norm`` is the VecNormalize around the training VecEnv; rollouts use its raw ``venv`` underneath,
+    and the learnt normalisation is the mean and variance of every observation collected.
+    """
+    import torch as th
+
+    from baselines import make_controller
+
+    raw = venv_norm.venv
+    robot = raw.get_attr("robot")[0]
+    experts = [make_controller(cfg.expert, robot) for _ in range(raw.num_envs)]
+    rng = np.random.default_rng(seed)
+    policy = model.policy
+    optimiser = th.optim.Adam(policy.parameters(), lr=cfg.learning_rate)
+    X, Y = np.zeros((0, raw.observation_space.shape[0]), np.float32), np.zeros((0, 4), np.float32)
+    history = []
+
+    def policy_fn(obs: np.ndarray) -> np.ndarray:
+        with th.no_grad():
+            o = th.as_tensor(venv_norm.normalize_obs(obs), dtype=th.float32)
+            return np.clip(policy.get_distribution(o).distribution.mean.numpy(), -1, 1)
+
+    for rnd in range(cfg.rounds + 1):
+        x, y = _collect(raw, None if rnd == 0 else policy_fn, experts, cfg.steps_per_round, cfg.beta, rng)
+        X, Y = np.concatenate([X, x.astype(np.float32)]), np.concatenate([Y, y.astype(np.float32)])
+        venv_norm.obs_rms.mean = X.mean(axis=0).astype(np.float64)
+        venv_norm.obs_rms.var = X.var(axis=0).astype(np.float64) + 1e-8
+        venv_norm.obs_rms.count = float(len(X))
+        Xn = th.as_tensor(venv_norm.normalize_obs(X), dtype=th.float32)
+        Yt = th.as_tensor(Y)
+        policy.train()
+        for _ in range(cfg.epochs):
+            perm = th.randperm(len(Xn))
+            for i in range(0, len(Xn), cfg.batch_size):
+                idx = perm[i : i + cfg.batch_size]
+                mean = policy.get_distribution(Xn[idx]).distribution.mean
+                loss = th.mean((mean - Yt[idx]) ** 2)
+                optimiser.zero_grad()
+                loss.backward()
+                optimiser.step()
+        with th.no_grad():
+            full = th.mean((th.clamp(policy.get_distribution(Xn).distribution.mean, -1, 1) - Yt) ** 2).item()
+        history.append({"round": rnd, "samples": int(len(X)), "mse": full})
+        log(f"imitation round {rnd}: {len(X)} samples, action mse {full:.5f}")
+    return {"expert": cfg.expert, "rounds": history}
