@@ -7,16 +7,19 @@ Each control period (paper, "Leveling algorithm", section 3.2, Fig. 12):
    eqs. 5-7). "The wheel-centre positions are the same before and after leveling": the heights are held, the
    wheels' horizontal positions follow the legs.
 2. **Decision variables.** The four cylinder adjustments ``dL`` (m) for this period, bounded by what the speed
-   limit allows in one period intersected with the stroke: ``dL_i in [max(-v dt, L_min - L_i),
-   min(v dt, L_max - L_i)]``.
+   limit allows in one period intersected with the stroke, ``dL_i in [max(-v dt, L_min - L_i),
+   min(v dt, L_max - L_i)]``, and by what the cylinders reach from their last speed under the acceleration
+   limit :data:`ACCEL_LIMIT_M_S2` (reversing a cylinder within one period unloads its wheel in the simulation).
 3. **Objectives** (all minimised), :class:`LevelingProblem`:
 
-   * ``f1 = |pitch'|`` and ``f2 = |roll'|`` (rad): the body attitude the new leg lengths give over the fixed
-     wheel centres, from the attitude function G (eq. 20, Kabsch eqs. 12-15,
-     :func:`wheelleg_env.kinematics.attitude`; :func:`predicted_attitude`). By default G is linearised in
-     ``dL`` around the measured state (its Jacobian by central differences of G: nine G evaluations per step;
-     ``dL`` is at most 0.6 mm, so the linearisation error is below 1e-4 deg - see the tests), ``predictor=
-     "kabsch"`` evaluates G on the whole population instead.
+   * ``f1 = |pitch'|`` and ``f2 = |roll'|`` (rad): the body attitude the new leg lengths give over the held
+     wheel heights, from the paper's attitude function G (eq. 20, Kabsch eqs. 12-15,
+     :func:`wheelleg_env.kinematics.attitude_from_points`; :func:`predicted_attitude`). By default G is
+     linearised in ``dL`` around the measured state (:func:`attitude_jacobian`, 13 evaluations of G per step);
+     ``dL`` is at most 0.6 mm per period, so the linearisation error, second order in ``dL``, stays below
+     1e-3 deg even at 20 deg pitch (see the tests); ``predictor="kabsch"`` evaluates G on the whole population
+     instead. The attitude is taken at the *stopping point*: after ``dL`` and the braking at the acceleration
+     limit that must follow it (``brake_aware``), so the leveler slows down in time instead of overshooting.
    * ``f3`` (m): **ground-force balance**. The four-leg support is statically indeterminate; its free mode is
      the diagonal twist ``t(dL) = dL_rf + dL_lr - dL_lf - dL_rr``, which moves load between the diagonals
      and no rigid-body degree of freedom. From the measured diagonal load difference
@@ -26,27 +29,28 @@ Each control period (paper, "Leveling algorithm", section 3.2, Fig. 12):
      heave: a heave changes neither attitude nor loads, so the small weight picks the least motion among
      otherwise equal adjustments (without it the heave would random-walk).
 
-4. **NSGA-II** (Deb et al. 2002): fast non-dominated sorting, crowding distance, binary tournament on
-   (rank, crowding), simulated binary crossover and polynomial mutation (pymoo's defaults: SBX eta 15,
-   probability 0.9; PM eta 20, probability 1/4 per variable), elitist survival of the best half of parents +
-   offspring. Warm start (the paper's "initial population from the current cylinder lengths"): the previous
-   step's final population clipped to the new bounds, with the zero adjustment (hold the current lengths)
-   and the previous choice injected.
-5. **One solution** from the final non-dominated front: the *compromise* solution, nearest the ideal point
-   (0, 0, 0) in scaled objectives, ``min sqrt((f1/a)^2 + (f2/a)^2 + (f3/c)^2)`` with ``a =
-   angle_scale_rad`` (1 deg) and ``c = support_scale_m`` (10 mm): attitude first, then the loads.
+4. **NSGA-II** (Deb et al. 2002), hand-vectorised (:func:`nsga2_minimize`): fast non-dominated sorting,
+   crowding distance, crowded binary tournament, bounded simulated binary crossover and polynomial mutation
+   with pymoo's defaults (SBX eta 15, probability 0.9, 0.5 per variable; PM eta 20, probability 1/4 per
+   variable), duplicate replacement, elitist survival of the best half of parents + offspring. Warm start
+   (the paper's "initial population from the current cylinder lengths"): the zero adjustment (hold the current
+   lengths), the previous choice and the previous step's final population, clipped to the new bounds.
+5. **One solution** from the final non-dominated front: the *compromise* solution, nearest the ideal point by
+   ``hypot(f1, f2) / a + f3 / c`` with ``a = angle_scale_rad`` (1 deg) and ``c = support_scale_m`` (2 mm): the
+   tilt magnitude first (hypot, so neither axis is favoured: no "largest factor first" as the paper's PID),
+   then the loads at 1 deg per 2 mm of twist error.
 6. Output: the speed commands ``dL / dt``.
 
 Deviations from the paper, and why: real coding with SBX/PM instead of the paper's integer coding with roulette
-selection (the continuous variables need no quantisation, and the crowded binary tournament is NSGA-II's own
-selection); the ground-force objective is written as the twist against the measured diagonal load, since the
-paper does not give its formula.
+selection (the continuous variables need no quantisation, and the crowded tournament is NSGA-II's own
+selection); the ground-force objective is written as the twist against the measured diagonal load, and the
+acceleration limit and stopping-point prediction are added, since the paper gives neither.
 
-Backends: ``backend="numpy"`` (default) is the hand-vectorised NSGA-II of this module (:func:`nsga2_minimize`),
-about 3 ms for population 32 x 20 generations here; ``backend="pymoo"`` runs
-``pymoo.algorithms.moo.nsga2.NSGA2`` on the same :class:`LevelingProblem`, the test oracle (about 0.2 s for
-population 64 x 30 generations here, far over the 20 ms budget of a 50 Hz step). Solve times per step are in
-:attr:`Controller.solve_times_s`.
+Backends: ``backend="numpy"`` (default), the hand version: population 32 x 12 generations, a few ms per step
+here (p50/p95 in :attr:`Controller.solve_times_s`, well inside the 20 ms of a 50 Hz step); ``backend="pymoo"``
+runs ``pymoo.algorithms.moo.nsga2.NSGA2`` on the same :class:`LevelingProblem` (:func:`pymoo_minimize`), the
+test oracle: 0.1-0.2 s per step here, far over the budget. The tests check that the hand version reaches
+objectives as good as pymoo's on the same problems.
 """
 
 from __future__ import annotations
@@ -73,6 +77,9 @@ PREDICTORS: tuple[str, ...] = ("jacobian", "kabsch")
 #: periods (0.75 m/s^2) the smallest wheel load stays above 60 % of the static load. Our choice.
 ACCEL_LIMIT_M_S2: float = 0.75
 
+#: Fixed-point passes of :func:`predicted_attitude` (each shrinks the error of the horizontal guess ~6x).
+PREDICT_ITERATIONS: int = 4
+
 #: Central-difference step (m of cylinder length) for the Jacobian of the attitude function.
 JACOBIAN_STEP_M: float = 1e-4
 
@@ -80,6 +87,17 @@ JACOBIAN_STEP_M: float = 1e-4
 # --------------------------------------------------------------------------------------------------
 # the attitude model over fixed wheel heights
 # --------------------------------------------------------------------------------------------------
+def _fit_pass(
+    w_new: np.ndarray, heights_m: np.ndarray, roll_guess: np.ndarray, pitch_guess: np.ndarray
+) -> np.ndarray:
+    """One pass of the fixed point: world points from the new legs at the guessed attitude, with the held
+    heights; their Kabsch fit (G) gives the next guess. Returns (roll, pitch, yaw) (..., 3)."""
+    R = kinematics.rotation_zyx(roll_guess, pitch_guess, np.zeros_like(roll_guess))
+    W = w_new @ np.swapaxes(R, -1, -2)
+    W[..., 2] = heights_m
+    return kinematics.attitude_from_points(w_new, W)  # G, eqs. (12)-(19)
+
+
 def predicted_attitude(
     length_m: np.ndarray,
     theta_rad: np.ndarray,
@@ -87,24 +105,28 @@ def predicted_attitude(
     pitch_rad: float,
     delta_length_m: np.ndarray,
     geometry: RobotGeometry = GEOMETRY,
+    iterations: int = PREDICT_ITERATIONS,
 ) -> np.ndarray:
     """(pitch, roll) in rad, shape ``(..., 2)``, of the body after the adjustments ``delta_length_m`` (..., 4).
 
-    The wheel-centre heights stay where the measured state puts them (section 3.2); their horizontal positions
-    follow the new legs at the current attitude. The attitude is the paper's G (eq. 20): the Kabsch fit of the
-    new body-frame wheel centres to those world points. At ``dL = 0`` it returns the measured (pitch, roll).
+    The wheel-centre heights stay where the measured state puts them (section 3.2); the wheels' horizontal
+    positions are wherever the new legs put them at the new attitude. The attitude is the paper's G (eq. 20):
+    the Kabsch fit of the new body-frame wheel centres to those world points. Since the horizontal positions
+    depend on the attitude being sought, the fit is iterated from the measured attitude (a fixed point: each
+    pass shrinks the error about tenfold here; at the fixed point the horizontal residuals vanish and only the
+    held heights decide). At ``dL = 0`` it returns the measured (pitch, roll) exactly.
     """
     L = np.asarray(length_m, dtype=float)
     dL = np.asarray(delta_length_m, dtype=float)
     th = np.asarray(theta_rad, dtype=float)
     heights = kinematics.wheel_heights_level_frame(L, th, roll_rad, pitch_rad, geometry, check=False)
-    L_new = L + dL
-    w_new = kinematics.wheel_centres_body(L_new, th, geometry, check=False)
-    R0 = kinematics.rotation_zyx(roll_rad, pitch_rad, 0.0)
-    W = w_new @ R0.T
-    W[..., 2] = heights
-    rpy = kinematics.attitude(L_new, th, W, geometry, check=False)
-    return np.stack([rpy[..., 1], rpy[..., 0]], axis=-1)
+    w_new = kinematics.wheel_centres_body(L + dL, th, geometry, check=False)
+    roll = np.full(dL.shape[:-1], float(roll_rad))
+    pitch = np.full(dL.shape[:-1], float(pitch_rad))
+    for _ in range(max(1, iterations)):
+        rpy = _fit_pass(w_new, heights, roll, pitch)
+        roll, pitch = rpy[..., 0], rpy[..., 1]
+    return np.stack([pitch, roll], axis=-1)
 
 
 def attitude_jacobian(
@@ -117,14 +139,27 @@ def attitude_jacobian(
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(attitude0, J)``: (pitch, roll) at ``dL = 0`` (2,) and d(pitch, roll)/d(dL) (2, 4) in rad/m.
 
-    Central differences of :func:`predicted_attitude`, all nine evaluations in one batched call.
+    The derivative of the fixed point of :func:`predicted_attitude`, by the implicit-function theorem: with
+    one pass ``a' = g(dL, a)``, ``J = (I - dg/da)^-1 dg/d(dL)``; both partials by central differences in one
+    batched pass (13 evaluations of G), so no iteration is needed.
     """
-    steps = np.zeros((9, 4))
-    steps[1:5] = np.eye(4) * step_m
-    steps[5:9] = -np.eye(4) * step_m
-    att = predicted_attitude(length_m, theta_rad, roll_rad, pitch_rad, steps, geometry)
-    J = (att[1:5] - att[5:9]).T / (2.0 * step_m)
-    return att[0], J
+    L = np.asarray(length_m, dtype=float)
+    th = np.asarray(theta_rad, dtype=float)
+    heights = kinematics.wheel_heights_level_frame(L, th, roll_rad, pitch_rad, geometry, check=False)
+    dL = np.zeros((13, 4))
+    dL[1:5] = np.eye(4) * step_m
+    dL[5:9] = -np.eye(4) * step_m
+    w_new = kinematics.wheel_centres_body(L + dL, th, geometry, check=False)
+    da = step_m  # rad: perturbation of the guessed attitude
+    roll = np.full(13, float(roll_rad))
+    pitch = np.full(13, float(pitch_rad))
+    pitch[9], pitch[10], roll[11], roll[12] = pitch_rad + da, pitch_rad - da, roll_rad + da, roll_rad - da
+    rpy = _fit_pass(w_new, heights, roll, pitch)
+    out = np.stack([rpy[:, 1], rpy[:, 0]], axis=-1)  # (pitch, roll)
+    dg_ddl = (out[1:5] - out[5:9]).T / (2.0 * step_m)  # (2, 4)
+    dg_da = np.stack([out[9] - out[10], out[11] - out[12]], axis=-1) / (2.0 * da)  # (2, 2): columns d/dpitch, d/droll
+    J = np.linalg.solve(np.eye(2) - dg_da, dg_ddl)
+    return out[0], J
 
 
 # --------------------------------------------------------------------------------------------------
@@ -146,7 +181,7 @@ class LevelingProblem:
     twist_target_m: float = 0.0
     rise_weight: float = 0.1
     angle_scale_rad: float = math.radians(1.0)
-    support_scale_m: float = 0.001
+    support_scale_m: float = 0.002
     #: Per-period reach of the acceleration limit (m); when set, the attitude objectives are taken at the
     #: *stopping point*: after dL and the braking at the acceleration limit that follows it.
     brake_reach_m: float | None = None
@@ -171,7 +206,7 @@ class LevelingProblem:
         twist_deadband_n: float = 100.0,
         rise_weight: float = 0.1,
         angle_scale_rad: float = math.radians(1.0),
-        support_scale_m: float = 0.001,
+        support_scale_m: float = 0.002,
         predictor: Predictor = "jacobian",
         previous_m: np.ndarray | None = None,
         accel_limit_m_s2: float | None = None,
@@ -489,12 +524,12 @@ class NSGA2Controller(Controller):
     Parameters (keyword-only):
 
     ``backend`` ("numpy"): "numpy" (hand-vectorised) or "pymoo" (oracle; ~0.2 s per step).
-    ``pop_size`` (32), ``n_gen`` (20): population and generations per control step.
+    ``pop_size`` (32), ``n_gen`` (12): population and generations per control step.
     ``seed`` (0): seed of the GA's random stream (re-seeded at every reset, so episodes are reproducible).
     ``predictor`` ("jacobian"): attitude model in the objectives, "jacobian" (G linearised in dL) or "kabsch".
     ``twist_gain`` (0.5), ``twist_stiffness_n_m``, ``twist_deadband_n`` (100 N): the ground-force objective.
     ``rise_weight`` (0.1): weight of the body heave in the support objective.
-    ``angle_scale_rad`` (1 deg), ``support_scale_m`` (10 mm): scales of the compromise selection.
+    ``angle_scale_rad`` (1 deg), ``support_scale_m`` (2 mm): scales of the compromise selection.
     ``engage_rad`` (0.0) / ``release_rad`` (0.0): leveling threshold with hysteresis on max(|pitch|, |roll|):
     leveling starts above ``engage_rad`` and holds the legs once the tilt is below ``release_rad``
     (both 0: always leveling).
@@ -508,7 +543,7 @@ class NSGA2Controller(Controller):
         *,
         backend: Backend = "numpy",
         pop_size: int = 32,
-        n_gen: int = 20,
+        n_gen: int = 12,
         seed: int = 0,
         predictor: Predictor = "jacobian",
         twist_gain: float = 0.5,
@@ -516,7 +551,7 @@ class NSGA2Controller(Controller):
         twist_deadband_n: float = 100.0,
         rise_weight: float = 0.1,
         angle_scale_rad: float = math.radians(1.0),
-        support_scale_m: float = 0.001,
+        support_scale_m: float = 0.002,
         engage_rad: float = 0.0,
         release_rad: float = 0.0,
         accel_limit_m_s2: float | None = ACCEL_LIMIT_M_S2,

@@ -62,7 +62,7 @@ class PaperController(Controller):
         com_hysteresis_m: float = 0.02,
         backend: str = "numpy",
         pop_size: int = 32,
-        n_gen: int = 20,
+        n_gen: int = 12,
         seed: int = 0,
         nsga2_params: dict[str, Any] | None = None,
     ) -> None:

@@ -11,6 +11,10 @@ Two presets (``--quick`` is the default):
 * **full** - all five scenarios with their default episode counts (hills: 20 terrain seeds, insitu-random: 20
   starts), no budget.
 
+Measured on the 2-core development machine (shared): the quick preset with pid, nsga2, paper and exact takes
+~4 min (NSGA-II's two courses ~2 min of it); the full preset ~40 min (one hills episode: pid 5 s, paper 29 s,
+nsga2 62 s).
+
 Committed policies (``policies/*/model.onnx``) join the controllers automatically unless ``include_policies``
 is off. Output in ``out_dir``: ``REPORT.md``, one PNG per scenario (controllers overlaid), ``benchmark.json``.
 """

@@ -1,9 +1,9 @@
 """Turn a controller spec (``pid``, ``nsga2``, ``paper``, ``exact``, ``policy:PATH`` or an object) into a predictor.
 
 Everything the runner scores answers the same ``predict(obs, state, episode_start, deterministic)`` call
-(STYLE point 4). The scripted controllers come from ``baselines.make_controller`` and learned policies from
-``train.policy.load_policy``; both are imported only when asked for, so evaluation works in a checkout that
-has only some of them. Specs are checked (:func:`check_spec`) before anything runs, so a typo fails at once.
+(STYLE point 4). The scripted controllers come from ``baselines.make_controller``; learned policies from
+``train.policy.load_policy``, imported only when a ``policy:`` spec is built (it pulls in onnxruntime). Specs
+are checked (:func:`check_spec`) before anything runs, so a typo fails at once.
 """
 
 from __future__ import annotations
@@ -13,12 +13,15 @@ from typing import Any, Callable, Protocol, Union, runtime_checkable
 
 import numpy as np
 
+from baselines import CONTROLLER_NAMES, make_controller
 from wheelleg_env.robot import RobotSpec
 
-#: The scripted controllers of ``baselines``.
-BASELINE_NAMES: tuple[str, ...] = ("pid", "nsga2", "paper", "exact")
+#: The scripted controllers of ``baselines`` (its registry is the one list of names).
+BASELINE_NAMES: tuple[str, ...] = tuple(CONTROLLER_NAMES)
 POLICY_PREFIX = "policy:"
-ALLOWED_TEXT = "pid, nsga2, paper, exact, policy:PATH (PATH a policy file or directory, e.g. policies/<run>/model.onnx)"
+ALLOWED_TEXT = (
+    ", ".join(BASELINE_NAMES) + ", policy:PATH (PATH a policy file or directory, e.g. policies/<run>/model.onnx)"
+)
 
 
 @runtime_checkable
@@ -87,13 +90,7 @@ def make_predictor(spec: ControllerSpec, robot: RobotSpec, allow_pickle: bool = 
                 f"controller {spec!r} needs train.policy.load_policy, which this checkout does not have ({exc})"
             ) from exc
         return load_policy(Path(spec[len(POLICY_PREFIX) :]), robot, allow_pickle=allow_pickle)
-    try:
-        import baselines
-    except ModuleNotFoundError as exc:
-        raise ModuleNotFoundError(
-            f"controller {spec!r} needs the baselines package, which this checkout does not have ({exc})"
-        ) from exc
-    return baselines.make_controller(spec, robot, **params)
+    return make_controller(spec, robot, **params)
 
 
 def discover_policies(root: Path | str = "policies") -> list[str]:

@@ -27,7 +27,8 @@ Per episode (:func:`episode_metrics`), for every scenario:
 In situ only (``kind="insitu"``): ``start_pitch_deg``, ``start_roll_deg``; ``settle_time_1deg_s`` and
 ``settle_time_0p2deg_s`` (first time after which both |pitch| and |roll| stay within +-1.0 / +-0.2 deg to the
 episode's end; ``None`` if the last row is outside); ``final_abs_pitch_deg``, ``final_abs_roll_deg`` (the last
-row); ``min_time_s`` (the shortest leveling time the cylinder speed limit allows from the start lengths).
+row); ``min_time_s`` (the shortest time the cylinder speed limit allows from the start lengths to exactly level;
+a settle time within a tolerance may come in slightly under it).
 
 The summary over episodes (:func:`summarize`) follows :data:`AGGREGATION`: the worst case of extremes (max of
 maxes, min of minima), the mean of per-episode averages and amounts (RMS, times, counts, travel, distance), the
@@ -75,9 +76,7 @@ AGGREGATION: dict[str, str] = {
     "steps": "sum",
     "tip_over": "any",
     "body_strike": "any",
-    # in situ
-    "start_pitch_deg": "mean",
-    "start_roll_deg": "mean",
+    # in situ (the trials' start_pitch_deg / start_roll_deg stay per episode: their mean means nothing)
     "settle_time_1deg_s": "mean",
     "settle_time_0p2deg_s": "mean",
     "final_abs_pitch_deg": "mean",

@@ -116,13 +116,13 @@ def scenario_table(results: Sequence[EvalResult]) -> str:
     name = results[0].scenario.name
     if name == "course-paper":
         rows.append(
-            ["paper: NSGA-II (Fig. 15)", fmt(PAPER_COURSE_NSGA2_DEG["max_abs_pitch_deg"]),
+            ["published: NSGA-II (Fig. 15)", fmt(PAPER_COURSE_NSGA2_DEG["max_abs_pitch_deg"]),
              fmt(PAPER_COURSE_NSGA2_DEG["max_abs_roll_deg"])] + ["-"] * (len(cols) - 2)
         )
     elif name == "insitu-table3":
         p = PAPER_TABLE3_MEAN
         rows.append(
-            ["paper: prototype (Table 3 mean)", f"{fmt(p['time_s'], 1)} (leveling time)", "-",
+            ["published: prototype (Table 3 mean)", f"{fmt(p['time_s'], 1)} (leveling time)", "-",
              fmt(p["final_abs_pitch_deg"], 1), fmt(p["final_abs_roll_deg"], 1)] + ["-"] * (len(cols) - 4)
         )
     return markdown_table(["controller"] + [h for h, _ in cols], rows)
@@ -130,7 +130,7 @@ def scenario_table(results: Sequence[EvalResult]) -> str:
 
 def table3_comparison(results: Sequence[EvalResult]) -> str:
     """Per trial of Table 3: the paper's prototype beside each controller (final pitch / roll, settle time)."""
-    headers = ["trial", "paper after pitch / roll deg", "paper time s"]
+    headers = ["trial", "published after pitch / roll deg", "published time s"]
     for r in results:
         headers.append(f"{r.controller}: final pitch / roll deg, settle 1 deg s (min)")
     rows = []

@@ -30,7 +30,6 @@ import math
 import platform
 import sys
 import time
-import warnings
 from dataclasses import dataclass, field
 from importlib import metadata
 from typing import Any, Callable
@@ -39,6 +38,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 import wheelleg_env
+from baselines import bound
 from eval.controllers import ControllerSpec, Predictor, check_spec, controller_name, make_predictor
 from eval.metrics import AGGREGATION, episode_metrics, summarize
 from eval.scenarios import EpisodeSpec, Scenario, get_scenario
@@ -59,19 +59,14 @@ MinTimeFn = Callable[[np.ndarray, float], float]
 
 @dataclass(frozen=True)
 class Bounds:
-    """What the hardware allows: the tilt bound per step and the in-situ minimum time (None = not available)."""
+    """What the hardware allows: the tilt bound per step and the in-situ minimum time (None = not computed)."""
 
     tilt: TiltBoundFn | None = None
     insitu_min_time: MinTimeFn | None = None
 
     @classmethod
     def from_baselines(cls) -> "Bounds":
-        """``baselines.bound.min_tilt_rad`` and ``insitu_min_time_s``; a warning and no bound without them."""
-        try:
-            from baselines import bound
-        except ImportError as exc:
-            warnings.warn(f"baselines.bound is not available ({exc}): the tilt bound is not computed", stacklevel=2)
-            return cls()
+        """The bounds of ``baselines.bound``: ``min_tilt_rad`` and ``insitu_min_time_s``."""
 
         def tilt(ground_m: np.ndarray, wheel_body_m: np.ndarray, geometry: RobotGeometry):
             pitch, roll, _feasible = bound.min_tilt_rad(ground_m, wheel_body_m[..., :2], geometry)

@@ -357,6 +357,21 @@ def test_an_implausible_jump_is_rejected():
     assert report["rejected_by_reason"] == {"implausible": 1} and report["safe_stops"] == []
 
 
+def test_a_frame_its_sender_flags_invalid_is_rejected():
+    from wheelleg_env.deploy.dbc import frame_checksum
+
+    def invalid_attitude(msg, t):
+        if msg.arbitration_id != ID["IMU_Attitude"] or not (1.0 <= t + 1e-9 < 1.0 + PERIOD_S / 2):
+            return msg
+        data = bytearray(msg.data)
+        data[6] &= 0xFE  # IMU_AttitudeValid (bit 48) = 0, alive counter kept
+        data[7] = frame_checksum(msg.arbitration_id, data)
+        return can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, data=bytes(data))
+
+    report, _ = run_sil(duration_s=2.0, wrap_sim=wrap(on_send=[invalid_attitude]))
+    assert report["rejected_by_reason"] == {"flagged_invalid": 1} and report["safe_stops"] == []
+
+
 def test_failed_send_safe_stops_and_the_robot_times_out_the_commands():
     t_fault = 1.0
     report, session = run_sil(duration_s=3.0, wrap_runner=wrap(on_send=[faults.fail(t_fault)]), after_s=0.5)

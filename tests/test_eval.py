@@ -265,8 +265,7 @@ def test_trace_rows(insitu_result):
     assert tr.cylinder_length_m.shape == (31, 4) and tr.wheel_centre_m.shape == (31, 4, 3)
 
 
-def test_default_bound_from_baselines(course_result):
-    pytest.importorskip("baselines.bound")
+def test_default_bound_from_baselines():
     res = evaluate(StandInLeveler, "insitu-table3", episodes=1, progress=False, max_episode_s=0.1)
     assert res.summary["bound_max_abs_pitch_deg"] == pytest.approx(0.0, abs=1e-6)  # flat ground: level is reachable
     assert res.summary["min_time_s"] > 0.5  # table3-1 needs ~110 mm of differential travel at 30 mm/s
@@ -316,12 +315,26 @@ def test_benchmark_tiny(tmp_path):
     report = (tmp_path / "REPORT.md").read_text()
     assert "## insitu-table3" in report and "## course-paper" in report
     assert "| controller" in report and "| standin" in report
-    assert "paper: NSGA-II (Fig. 15) | 1.08" in report.replace("  ", "")
-    assert "paper: prototype (Table 3 mean)" in report
+    published = next(line for line in report.splitlines() if "published: NSGA-II" in line)
+    assert [c.strip() for c in published.split("|")][1:4] == ["published: NSGA-II (Fig. 15)", "1.08", "1.19"]
+    assert "published: prototype (Table 3 mean)" in report
     assert "![insitu-table3: pitch and roll](insitu-table3.png)" in report
     assert (tmp_path / "insitu-table3.png").read_bytes().startswith(PNG_MAGIC)
     doc = json.loads((tmp_path / "benchmark.json").read_text())
     assert len(doc["results"]) == 2 and doc["skipped"] == []
+
+
+def test_committed_policies_join_the_controllers(tmp_path):
+    from eval.benchmark import default_controllers
+
+    (tmp_path / "run-b").mkdir()
+    (tmp_path / "run-b" / "model.onnx").write_bytes(b"")
+    (tmp_path / "run-a").mkdir()
+    (tmp_path / "run-a" / "notes.txt").write_text("no model here")
+    assert default_controllers(policies_root=tmp_path) == [
+        "pid", "nsga2", "paper", "exact", f"policy:{(tmp_path / 'run-b' / 'model.onnx').as_posix()}"
+    ]
+    assert default_controllers(include_policies=False, policies_root=tmp_path) == ["pid", "nsga2", "paper", "exact"]
 
 
 def test_benchmark_budget_skips_slow_courses(tmp_path):

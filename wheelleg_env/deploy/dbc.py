@@ -142,10 +142,13 @@ class FrameRejected(Exception):
         self.detail = detail
 
 
-#: Why a frame can be rejected (decode here; counter and plausibility in safety.py).
+#: Why a frame can be rejected (decode here; counter and plausibility in safety.py; the flag in the runner).
 REJECT_REASONS: tuple[str, ...] = (
     "length", "checksum", "decode", "out_of_range", "nonfinite", "counter_repeat", "implausible", "remote",
+    "flagged_invalid",
 )
+#: Messages whose sender flags its own data: message -> signal that is 1 when the values are valid.
+VALIDITY_SIGNALS: dict[str, str] = {"IMU_Attitude": "IMU_AttitudeValid"}
 
 
 class EncodeRefused(ValueError):

@@ -2,8 +2,8 @@
 
 One :meth:`Runner.tick` per control period, on an injected clock (:mod:`wheelleg_env.deploy.clock`):
 
-1. drain the bus: decode and validate each frame (checksum, range, alive counter, plausibility); a bad frame
-   is rejected and counted, never used; a bus error or an error frame is a fault;
+1. drain the bus: decode and validate each frame (checksum, range, alive counter, the sender's validity flag,
+   plausibility); a bad frame is rejected and counted, never used; a bus error or an error frame is a fault;
 2. health: any required message older than its limit (3 cycle times by default), the VCU's heartbeat lost,
    the VCU disarmed or in FAULT, a cylinder fault, SIGINT -> **safe stop** in this same tick: zero speed
    commands, then ``PC_ModeRequest = DISABLE``; the stop is latched for the rest of the run;
@@ -43,6 +43,7 @@ from wheelleg_env.deploy.dbc import (
     SENSOR_MESSAGES,
     SPEED_COMMAND_SIGNALS,
     VCU_FAULT_SIGNALS,
+    VALIDITY_SIGNALS,
     VCU_STATUS_MESSAGE,
     EncodeRefused,
     FrameRejected,
@@ -356,6 +357,9 @@ class Runner:
             try:
                 d = self.dbc.decode(msg)
                 self.counters.check(d.message, d.counter)
+                flag = VALIDITY_SIGNALS.get(d.message)
+                if flag is not None and not d.values[flag]:
+                    raise FrameRejected("flagged_invalid", d.message, f"{flag} = 0: the sender marks its data invalid")
                 self.plausibility.check(d.message, d.values, now)
             except FrameRejected as rej:
                 self._reject(rej.reason)

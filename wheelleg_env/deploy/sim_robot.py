@@ -28,6 +28,7 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import can
 import numpy as np
 
 from wheelleg_env.deploy.bus import BusLike
@@ -38,7 +39,6 @@ from wheelleg_env.deploy.dbc import (
     HEARTBEAT_MESSAGE,
     LEG_TAGS,
     PC_NODE,
-    SENSOR_MESSAGES,
     SPEED_COMMAND_SIGNALS,
     VCU_STATUS_MESSAGE,
     FrameRejected,
@@ -132,6 +132,8 @@ class SimStats:
     frames_received: int = 0
     frames_rejected: int = 0
     frames_ignored: int = 0
+    send_failures: int = 0
+    receive_failures: int = 0
     rejected_by_reason: dict[str, int] = field(default_factory=dict)
     commands_applied: int = 0
     cmd_timeouts: int = 0
@@ -279,7 +281,11 @@ class SimRobot:
     def _receive(self) -> None:
         t = self.time_s
         while True:
-            msg = self.bus.recv(timeout=0.0)
+            try:
+                msg = self.bus.recv(timeout=0.0)
+            except (can.CanError, OSError):
+                self.stats.receive_failures += 1
+                return
             if msg is None:
                 return
             self.stats.frames_received += 1
@@ -352,7 +358,11 @@ class SimRobot:
         # a sensor saturates at its measurement range rather than sending an unencodable value
         msg = self.dbc.encode(name, self.dbc.saturate(name, values), self._counters[name], timestamp_s=t_s)
         self._counters[name] = (self._counters[name] + 1) % 16
-        self.bus.send(msg)
+        try:
+            self.bus.send(msg)
+        except (can.CanError, OSError):  # a node whose transceiver fails just stays silent
+            self.stats.send_failures += 1
+            return
         self.stats.frames_sent += 1
 
     # ----------------------------------------------------------------------------------------------
@@ -367,6 +377,7 @@ class SimRobot:
             "frames_rejected": s.frames_rejected,
             "rejected_by_reason": dict(s.rejected_by_reason),
             "frames_ignored": s.frames_ignored,
+            "send_failures": s.send_failures,
             "commands_applied": s.commands_applied,
             "cmd_timeouts": s.cmd_timeouts,
             "heartbeat_losses": s.heartbeat_losses,
@@ -380,4 +391,4 @@ class SimRobot:
         return out
 
 
-__all__ = ["SimRobot", "EnvPlant", "Plant", "SimStats", "SENSOR_MESSAGES"]
+__all__ = ["SimRobot", "EnvPlant", "Plant", "SimStats"]
