@@ -77,8 +77,9 @@ PREDICTORS: tuple[str, ...] = ("jacobian", "kabsch")
 #: periods (0.75 m/s^2) the smallest wheel load stays above 60 % of the static load. Our choice.
 ACCEL_LIMIT_M_S2: float = 0.75
 
-#: Fixed-point passes of :func:`predicted_attitude` (each shrinks the error of the horizontal guess ~6x).
-PREDICT_ITERATIONS: int = 4
+#: Fixed-point passes of :func:`predicted_attitude` (each shrinks the error of the horizontal guess 3-10x;
+#: eight leave < 1e-4 deg over one period's adjustments at 20 deg pitch).
+PREDICT_ITERATIONS: int = 8
 
 #: Central-difference step (m of cylinder length) for the Jacobian of the attitude function.
 JACOBIAN_STEP_M: float = 1e-4
@@ -113,7 +114,7 @@ def predicted_attitude(
     positions are wherever the new legs put them at the new attitude. The attitude is the paper's G (eq. 20):
     the Kabsch fit of the new body-frame wheel centres to those world points. Since the horizontal positions
     depend on the attitude being sought, the fit is iterated from the measured attitude (a fixed point: each
-    pass shrinks the error about tenfold here; at the fixed point the horizontal residuals vanish and only the
+    pass shrinks the error 3-10x here; at the fixed point the horizontal residuals vanish and only the
     held heights decide). At ``dL = 0`` it returns the measured (pitch, roll) exactly.
     """
     L = np.asarray(length_m, dtype=float)

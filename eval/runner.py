@@ -192,7 +192,7 @@ def _record(rec: TraceRecorder, env: Any, info: dict[str, Any], action: np.ndarr
 def _expected_steps(env: Any) -> int:
     """Steps the episode lasts at most (for the progress bar): the course at its speed, or the time limit."""
     u = env.unwrapped
-    limit_s = getattr(u, "max_episode_s", None) or getattr(u, "_max_episode_s", None) or 0.0
+    limit_s = u.max_episode_s or 0.0
     if hasattr(u, "end_x_m") and hasattr(u, "speed_m_s"):
         course_s = (u.end_x_m - u.start_x_m) / u.speed_m_s
         limit_s = min(limit_s, course_s) if limit_s else course_s

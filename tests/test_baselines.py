@@ -353,8 +353,10 @@ def test_nsga2_pymoo_backend_runs_in_the_controller(tilted_obs):
     hand = make_controller("nsga2", ROBOT, pop_size=16, n_gen=5)
     a, _ = ctrl.predict(tilted_obs)
     b, _ = hand.predict(tilted_obs)
-    assert a.shape == (4,) and np.all(np.abs(a) <= 1)
-    np.testing.assert_allclose(a, b, atol=0.35)  # same direction of correction
+    assert a.shape == (4,) and np.all(np.abs(a) <= 1) and np.any(a != 0)
+    tilt0 = math.hypot(LAYOUT.get(tilted_obs, "pitch")[0], LAYOUT.get(tilted_obs, "roll")[0])
+    for c in (ctrl, hand):  # both choose an adjustment predicted to reduce the tilt
+        assert math.hypot(*c.last_objectives[:2]) < tilt0 - math.radians(0.01)
 
 
 # --------------------------------------------------------------------------------------------------

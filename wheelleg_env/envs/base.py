@@ -376,6 +376,11 @@ class WheelLegBaseEnv(MujocoEnv):
             return True, "body_strike"
         return False, ""
 
+    @property
+    def max_episode_s(self) -> float | None:
+        """The episode's time limit (s), or None for none."""
+        return self._max_episode_s
+
     def _truncated(self) -> bool:
         return self._max_episode_s is not None and self.data.time >= self._max_episode_s - 1e-9
 
