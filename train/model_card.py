@@ -1,0 +1,73 @@
+"""Packaging a trained policy under ``policies/NAME``: zip, normalisation, ONNX export and a model card.
+
+The card is written from the run directory's records (command, config, versions, wall time) and from a
+``wheelleg benchmark --json`` file (the evaluation table against every baseline, including where it loses).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+from train.export import export_onnx
+
+CARD_METRICS = (
+    ("max_abs_pitch_deg", "max pitch"), ("max_abs_roll_deg", "max roll"), ("rms_pitch_deg", "RMS pitch"),
+    ("rms_roll_deg", "RMS roll"), ("virtual_leg_time_s", "virtual-leg s"), ("final_abs_pitch_deg", "final pitch"),
+    ("final_abs_roll_deg", "final roll"), ("settle_time_0p2deg_s", "t 0.2 deg"),
+)
+
+
+def _table(benchmark: dict[str, Any]) -> str:
+    by_scen: dict[str, dict[str, Any]] = {}
+    for r in benchmark.get("results", []):  # wheelleg-benchmark/1: a list of wheelleg-eval/1 results
+        by_scen.setdefault(r["scenario"], {})[r["controller"]] = r
+    lines = []
+    for scen, by_ctrl in by_scen.items():
+        metrics = [(k, t) for k, t in CARD_METRICS
+                   if any(r.get("summary", {}).get(k) is not None for r in by_ctrl.values())]
+        lines += [f"### {scen}", "", "| controller | " + " | ".join(t for _, t in metrics) + " |",
+                  "|---|" + "---|" * len(metrics)]
+        for ctrl, res in by_ctrl.items():
+            s = res.get("summary", {})
+            cells = [("-" if s.get(k) is None else f"{s[k]:.3f}") for k, _ in metrics]
+            lines.append(f"| {ctrl} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def package_policy(run_dir: str | Path, name: str, benchmark_json: str | Path | None = None,
+                   notes: str = "", root: str | Path = "policies", use_best: bool = False) -> Path:
+    """Copy the model and its statistics into ``root/name``, export ONNX, write MODEL_CARD.md."""
+    run_dir = Path(run_dir)
+    out = Path(root) / name
+    out.mkdir(parents=True, exist_ok=True)
+    src = run_dir / "best" if use_best else run_dir
+    model_src = src / ("best_model.zip" if use_best else "model.zip")
+    shutil.copy(model_src, out / "model.zip")
+    if (src / "vecnormalize.pkl").exists():
+        shutil.copy(src / "vecnormalize.pkl", out / "vecnormalize.pkl")
+    export_onnx(out / "model.zip", out / "model.onnx")
+    command = (run_dir / "command.txt").read_text().strip()
+    config = json.loads((run_dir / "config.json").read_text())
+    stats = json.loads((run_dir / "train_stats.json").read_text())
+    bench = json.loads(Path(benchmark_json).read_text()) if benchmark_json else {}
+    sizes = {p.name: p.stat().st_size for p in out.iterdir() if p.is_file()}
+    card = [
+        f"# {name}", "",
+        notes, "",
+        "## Training", "",
+        f"- command: `{command}`",
+        f"- seed: {config['train_config']['seed']}; algorithm: {config['train_config']['algo']}",
+        f"- env steps: {stats.get('env_steps_total', stats['timesteps'])} (of which RL: {stats['timesteps']}); "
+        f"wall time {stats['wall_time_s'] / 60:.1f} min on this 2-core machine ({stats['steps_per_s']:.0f} steps/s)",
+        f"- envs: {json.dumps(config['envs'])}",
+        f"- versions: {json.dumps(config['versions'])}",
+        f"- files: " + ", ".join(f"`{k}` ({v / 1024:.0f} KiB)" for k, v in sorted(sizes.items())), "",
+        "## Evaluation (`wheelleg benchmark`)", "",
+        _table(bench) if bench else "(no benchmark given)", "",
+    ]
+    (out / "MODEL_CARD.md").write_text("\n".join(card))
+    return out
