@@ -136,7 +136,9 @@ def min_tilt_rad(
     return pitch, roll, feasible
 
 
-def insitu_min_time_s(lengths_start_m: np.ndarray, speed_limit_m_s: float = GEOMETRY.cylinder_speed_limit_m_s) -> np.ndarray:
+def insitu_min_time_s(
+    lengths_start_m: np.ndarray, speed_limit_m_s: float = GEOMETRY.cylinder_speed_limit_m_s
+) -> np.ndarray:
     """Shortest in-situ leveling time on flat ground (s): ``(max L - min L) / (2 v_max)`` (module docstring).
 
     ``lengths_start_m``: (4,) or (..., 4) start cylinder lengths (m); ``speed_limit_m_s``: cylinder speed limit.

@@ -14,8 +14,10 @@ leveling problem has a closed form once the wheel-centre heights are held fixed 
 
 The fourth freedom of the four-leg stance, the *twist* (legs rf, lr against lf, rr,
 :data:`baselines.base.DIAGONAL_SIGN`), moves no rigid-body degree of freedom; it is used to balance the
-ground loads: a measured diagonal load difference ``D = (F_rf + F_lr) - (F_lf + F_rr)`` asks for a small
-twist ``-twist_gain * D / twist_stiffness`` of the target, re-evaluated every step (an integral action on D).
+ground loads: a measured diagonal load difference ``D = (F_rf + F_lr) - (F_lf + F_rr)`` asks for a P_z twist
+``-twist_gain * D / twist_stiffness`` per ``tau_s``, added as its own speed (at most ``twist_share`` of the
+limit) so that it acts even while the leveling motion is saturated; re-evaluated every step, it is an
+integral action on D.
 
 The rise is chosen (``rise_mode``) within the interval that keeps every leg inside the stroke with
 ``stroke_margin_m``:
@@ -29,18 +31,31 @@ The rise is chosen (``rise_mode``) within the interval that keeps every leg insi
 If no rise fits (the terrain twists more than the stroke allows), the rise is centred in the empty interval and
 the targets are clipped to the stroke: the best the legs can do.
 
-Tracking: the four legs move together along the straight line to the target (coordinated, so the tilt falls
-monotonically in both axes and no axis over-levels), at the speed limit when far and with time constant
-``tau_s`` when near: ``speed = dL / max(tau_s, max|dL| / v_max)``. The default ``tau_s = 0.04 s`` (two
-control periods) reaches the target without overshoot despite the one-period lag of the observation.
+Tracking: the four legs move together along the straight line *in P_z* to the target (the wheel heights
+relative to the body change linearly, so every intermediate stance is one a rigid body can take: no twist
+builds up on the way - a straight line in cylinder length would twist the stance by the differences of
+dP_z/dL between the legs, about 650 N of diagonal load in table3-4; and the tilt falls monotonically in both
+axes, so no axis over-levels): ``d_i = (P_z*_i - P_z_i) / (dP_z/dL)_i``, at the speed limit when far and with
+time constant ``tau_s`` when near, ``speed = d / max(tau_s, max|d| / v_max)``. The default ``tau_s = 0.1 s``
+(five control periods) reaches the target without overshoot and stays stable under the env's worst domain
+randomisation (2 periods of observation delay plus a 60 ms cylinder lag), where ``tau_s = 0.04 s``
+limit-cycles at +-0.8 deg of roll; it costs about 0.03 s of leveling time against 0.04 s.
 
-Solve time: the per-step math is three calls into :mod:`wheelleg_env.kinematics` on 4-vectors plus a few
-scalar operations; about 0.07 ms on one core here (measured by :attr:`Controller.solve_times_s`).
+Feedforward: on a slope that keeps changing (driving over a bump) the level target moves, and a proportional
+tracker lags it by ``tau_s`` times its rate. The target does not move with the legs' own motion (it is the level
+stance over the *held* wheel heights, and the "fastest" rise is invariant along the straight line), so its
+change between periods is the terrain's doing; its rate, low-passed with ``feedforward_tau_s``, is added to the
+speed. On WheelLeg-Course-v0 ``terrain="paper"`` this lowers the RMS pitch from 1.04 to 0.92 deg; the price is
+noise: under the env's worst domain randomisation the level body jitters by 0.16 deg instead of 0.10 deg.
+
+Solve time: the per-step math is four calls into :mod:`wheelleg_env.kinematics` on 4-vectors
+(``wheel_heights_level_frame``, ``level_pz``, ``leg_position``, ``dpz_dlength``; the linkage inverse is not
+even needed, the speed follows from the P_z error) plus a few scalar operations, with the P_z range
+precomputed: well under 0.2 ms per step (:attr:`Controller.solve_times_s`).
 """
 
 from __future__ import annotations
 
-import math
 from typing import Literal
 
 import numpy as np
@@ -53,11 +68,62 @@ from wheelleg_env.robot import RobotSpec
 RiseMode = Literal["fastest", "lowest", "centred"]
 RISE_MODES: tuple[str, ...] = ("fastest", "lowest", "centred")
 
-#: Diagonal load stiffness of the simulated stance (N of diagonal load difference per m of commanded twist
-#: ``sum_i DIAGONAL_SIGN_i * dL_i``): measured on WheelLeg-InSitu-v0 standing level, 0.24 mm of twist moved
-#: about 970 N between the diagonals (rigid ground, stiff cylinder servo). A real tyre is softer; an
-#: overestimate only slows the load balancing down.
-TWIST_STIFFNESS_N_M: float = 4.0e6
+#: Diagonal load stiffness of the simulated stance: N of diagonal load difference per m of P_z twist
+#: ``sum_i DIAGONAL_SIGN_i * dP_z_i``. Measured on WheelLeg-InSitu-v0 standing level: a commanded twist of
+#: 0.24 mm of cylinder length (0.88 mm of P_z) moved about 970 N between the diagonals within one period (the
+#: cylinder servo is the compliance; the ground is rigid). A real tyre is softer; an overestimate only slows
+#: the load balancing down.
+TWIST_STIFFNESS_N_M: float = 1.1e6
+
+
+def level_pz_targets(
+    length_m: np.ndarray,
+    theta_rad: np.ndarray,
+    roll_rad: float,
+    pitch_rad: float,
+    *,
+    rise_mode: RiseMode = "fastest",
+    stroke_margin_m: float = 0.002,
+    twist_pz_m: float = 0.0,
+    geometry: RobotGeometry = GEOMETRY,
+    pz_range_m: tuple[float, float] | None = None,
+    pz_now_m: np.ndarray | None = None,
+) -> tuple[np.ndarray, float, bool]:
+    """P_z per leg (m, positive down) that levels the body over the current wheel-centre heights.
+
+    Steps 1-2 of the module docstring plus the choice of the rise. ``twist_pz_m`` adds
+    ``DIAGONAL_SIGN * twist_pz_m`` (the free twist of the stance); ``stroke_margin_m`` is the margin (in P_z)
+    kept from both stroke ends. Returns ``(target_pz_m, rise_m, feasible)``; when no rise keeps every leg inside
+    the stroke, ``feasible`` is False and the targets are clipped to the reachable P_z range. ``pz_range_m``
+    and ``pz_now_m`` (current P_z) may be passed in when already computed.
+    """
+    L = np.asarray(length_m, dtype=float)
+    h = kinematics.wheel_heights_level_frame(L, theta_rad, roll_rad, pitch_rad, geometry, check=False)
+    pz0 = kinematics.level_pz(h, 0.0, geometry)
+    if twist_pz_m:
+        pz0 = pz0 + DIAGONAL_SIGN * twist_pz_m
+    pz_lo, pz_hi = pz_range_m if pz_range_m is not None else kinematics.pz_range_m(geometry)
+    # the rises that keep every leg inside [pz_lo + margin, pz_hi - margin]
+    rise_lo = pz_lo + stroke_margin_m - float(pz0.min())
+    rise_hi = pz_hi - stroke_margin_m - float(pz0.max())
+    feasible = rise_lo <= rise_hi
+    if not feasible:
+        rise = 0.5 * (rise_lo + rise_hi)
+    elif rise_mode == "fastest":
+        if pz_now_m is None:
+            _, pz_now_m = kinematics.leg_position(L, geometry, check=False)
+        d = pz0 - pz_now_m  # P_z change each leg needs at zero rise
+        rise = min(max(-0.5 * (float(d.max()) + float(d.min())), rise_lo), rise_hi)
+    elif rise_mode == "lowest":
+        rise = rise_lo
+    elif rise_mode == "centred":
+        rise = 0.5 * (rise_lo + rise_hi)
+    else:
+        raise ValueError(f"unknown rise_mode {rise_mode!r}; allowed: {list(RISE_MODES)}")
+    target = pz0 + rise
+    if not feasible:
+        target = np.clip(target, pz_lo, pz_hi)
+    return target, float(rise), bool(feasible)
 
 
 def level_lengths(
@@ -72,38 +138,16 @@ def level_lengths(
     geometry: RobotGeometry = GEOMETRY,
     pz_range_m: tuple[float, float] | None = None,
 ) -> tuple[np.ndarray, float, bool]:
-    """Cylinder lengths that level the body over the current wheel-centre heights (closed form).
+    """Cylinder lengths that level the body over the current wheel-centre heights (closed form, steps 1-3).
 
-    ``twist_pz_m`` adds ``DIAGONAL_SIGN * twist_pz_m`` to the target P_z (the free twist of the stance);
-    ``stroke_margin_m`` is the margin (in P_z, m) kept from both stroke ends when choosing the rise.
-    Returns ``(target_lengths_m, rise_m, feasible)``; ``feasible`` is False when no rise keeps every leg
-    inside the stroke (the targets are then clipped to the stroke). ``pz_range_m`` may pass the precomputed
-    :func:`~wheelleg_env.kinematics.pz_range_m` to save its evaluation.
+    As :func:`level_pz_targets`, through the linkage inverse
+    :func:`~wheelleg_env.kinematics.length_from_pz`. Returns ``(target_lengths_m, rise_m, feasible)``.
     """
-    L = np.asarray(length_m, dtype=float)
-    h = kinematics.wheel_heights_level_frame(L, theta_rad, roll_rad, pitch_rad, geometry, check=False)
-    pz0 = kinematics.level_pz(h, 0.0, geometry) + DIAGONAL_SIGN * twist_pz_m
-    pz_lo, pz_hi = pz_range_m if pz_range_m is not None else kinematics.pz_range_m(geometry)
-    # the rises that keep every leg inside [pz_lo + margin, pz_hi - margin]
-    rise_lo = pz_lo + stroke_margin_m - float(pz0.min())
-    rise_hi = pz_hi - stroke_margin_m - float(pz0.max())
-    feasible = rise_lo <= rise_hi
-    if not feasible:
-        rise = 0.5 * (rise_lo + rise_hi)
-    else:
-        if rise_mode == "fastest":
-            _, pz_now = kinematics.leg_position(L, geometry, check=False)
-            d = pz0 - pz_now  # P_z change each leg needs at zero rise
-            rise = -0.5 * (float(d.max()) + float(d.min()))
-        elif rise_mode == "lowest":
-            rise = rise_lo
-        elif rise_mode == "centred":
-            rise = 0.5 * (rise_lo + rise_hi)
-        else:
-            raise ValueError(f"unknown rise_mode {rise_mode!r}; allowed: {list(RISE_MODES)}")
-        rise = min(max(rise, rise_lo), rise_hi)
-    target = kinematics.length_from_pz(pz0 + rise, geometry, check=False)
-    return target, float(rise), bool(feasible)
+    pz, rise, feasible = level_pz_targets(
+        length_m, theta_rad, roll_rad, pitch_rad, rise_mode=rise_mode, stroke_margin_m=stroke_margin_m,
+        twist_pz_m=twist_pz_m, geometry=geometry, pz_range_m=pz_range_m,
+    )
+    return kinematics.length_from_pz(pz, geometry, check=False), rise, feasible
 
 
 class ExactController(Controller):
@@ -111,14 +155,15 @@ class ExactController(Controller):
 
     Parameters (keyword-only):
 
-    ``tau_s`` (0.04): tracking time constant near the target (s), at least one control period.
+    ``tau_s`` (0.1): tracking time constant near the target (s), at least one control period.
     ``rise_mode`` ("fastest"): how the free body height is chosen (module docstring).
     ``stroke_margin_m`` (0.002): P_z margin from the stroke ends (m).
-    ``twist_gain`` (0.5): fraction of the measured diagonal load difference removed per step (0 = off).
-    ``twist_stiffness_n_m`` (:data:`TWIST_STIFFNESS_N_M`): diagonal load per m of twist (N/m).
-    ``twist_deadband_n`` (150): diagonal load differences below this (N) are left alone.
-    ``max_twist_m`` (0.005): largest twist of the target (m of cylinder length per leg).
+    ``twist_gain`` (0.5): fraction of the measured diagonal load difference removed per ``tau_s`` (0 = off).
+    ``twist_stiffness_n_m`` (:data:`TWIST_STIFFNESS_N_M`): diagonal load per m of P_z twist (N/m).
+    ``twist_deadband_n`` (100): diagonal load differences below this (N) are left alone.
+    ``twist_share`` (0.2): largest share of the speed limit the load balancing may use.
     ``level_deadband_rad`` (0.0): tilt below which the legs hold (0 = always track).
+    ``feedforward_tau_s`` (0.2): low-pass time constant (s) of the target-rate feedforward; None = off.
     """
 
     name = "exact"
@@ -127,67 +172,93 @@ class ExactController(Controller):
         self,
         robot: RobotSpec | None = None,
         *,
-        tau_s: float = 0.04,
+        tau_s: float = 0.1,
         rise_mode: RiseMode = "fastest",
         stroke_margin_m: float = 0.002,
         twist_gain: float = 0.5,
         twist_stiffness_n_m: float = TWIST_STIFFNESS_N_M,
-        twist_deadband_n: float = 150.0,
-        max_twist_m: float = 0.005,
+        twist_deadband_n: float = 100.0,
+        twist_share: float = 0.2,
         level_deadband_rad: float = 0.0,
+        feedforward_tau_s: float | None = 0.2,
     ) -> None:
         super().__init__(robot)
         if rise_mode not in RISE_MODES:
             raise ValueError(f"unknown rise_mode {rise_mode!r}; allowed: {list(RISE_MODES)}")
         if tau_s <= 0:
             raise ValueError(f"tau_s must be > 0; got {tau_s}")
+        if not (0.0 <= twist_share < 1.0):
+            raise ValueError(f"twist_share must be in [0, 1); got {twist_share}")
         self.tau_s = max(float(tau_s), self.dt_s)
         self.rise_mode: RiseMode = rise_mode
         self.stroke_margin_m = float(stroke_margin_m)
         self.twist_gain = float(twist_gain)
         self.twist_stiffness_n_m = float(twist_stiffness_n_m)
         self.twist_deadband_n = float(twist_deadband_n)
-        self.max_twist_m = float(max_twist_m)
+        self.twist_share = float(twist_share)
         self.level_deadband_rad = float(level_deadband_rad)
+        self.feedforward_tau_s = feedforward_tau_s
         g = self.robot.geometry
         self._pz_range = kinematics.pz_range_m(g)
-        self._layout = self.robot.layout
-        s = self._layout.slices
+        s = self.robot.layout.slices
         self._s_roll, self._s_pitch = s["roll"].start, s["pitch"].start
         self._s_len, self._s_arm, self._s_force = s["cylinder_length"], s["arm_angle"], s["wheel_force"]
-        #: Last target lengths (m), rise (m) and feasibility, for inspection.
-        self.last_target_m = np.full(4, g.cylinder_nominal_m)
+        #: Last target P_z (m), rise (m) and feasibility, for inspection.
+        self.last_target_pz_m = np.zeros(4)
         self.last_rise_m = 0.0
         self.last_feasible = True
+        self.reset()
 
-    def twist_pz_m(self, wheel_force_n: np.ndarray, length_m: np.ndarray) -> float:
-        """The P_z twist (m per leg) that removes ``twist_gain`` of the diagonal load difference."""
+    def reset(self) -> None:
+        super().reset()
+        self._prev_target_pz: np.ndarray | None = None
+        self._prev_feasible = False
+        self._target_rate_m_s = np.zeros(4)
+
+    def twist_speed_m_s(self, wheel_force_n: np.ndarray, dpz_dl: np.ndarray) -> np.ndarray:
+        """Cylinder speeds (m/s) of the load-balancing twist: removes ``twist_gain`` of the diagonal load
+        difference ``D`` per ``tau_s``, at most ``twist_share`` of the speed limit per leg."""
         diag_n = float(DIAGONAL_SIGN @ wheel_force_n)
         if self.twist_gain <= 0 or abs(diag_n) <= self.twist_deadband_n:
-            return 0.0
-        # commanded twist sum_i s_i dL_i = -gain * D / k, spread over the four legs, converted to P_z
-        twist_len_m = -self.twist_gain * diag_n / self.twist_stiffness_n_m / 4.0
-        twist_len_m = math.copysign(min(abs(twist_len_m), self.max_twist_m), twist_len_m)
-        return twist_len_m * float(np.mean(kinematics.dpz_dlength(length_m, self.robot.geometry)))
+            return np.zeros(4)
+        # P_z twist sum_i s_i dP_z_i = -gain * D / k, spread evenly over the four legs
+        per_leg_pz_m = -self.twist_gain * diag_n / self.twist_stiffness_n_m / 4.0
+        speed = DIAGONAL_SIGN * per_leg_pz_m / dpz_dl / self.tau_s
+        cap = self.twist_share * self.speed_limit_m_s
+        peak = float(np.abs(speed).max())
+        return speed * (cap / peak) if peak > cap else speed
 
     def compute_speeds(self, obs: np.ndarray) -> np.ndarray:
         roll, pitch = float(obs[self._s_roll]), float(obs[self._s_pitch])
         L = np.clip(obs[self._s_len], self.length_min_m, self.length_max_m)
         if self.level_deadband_rad > 0 and max(abs(roll), abs(pitch)) < self.level_deadband_rad:
             return np.zeros(4)
-        twist = self.twist_pz_m(obs[self._s_force], L) if self.twist_gain > 0 else 0.0
-        target, rise, feasible = level_lengths(
+        g = self.robot.geometry
+        _, pz_now = kinematics.leg_position(L, g, check=False)
+        k = kinematics.dpz_dlength(L, g)
+        target, rise, feasible = level_pz_targets(
             L,
             obs[self._s_arm],
             roll,
             pitch,
             rise_mode=self.rise_mode,
             stroke_margin_m=self.stroke_margin_m,
-            twist_pz_m=twist,
-            geometry=self.robot.geometry,
+            geometry=g,
             pz_range_m=self._pz_range,
+            pz_now_m=pz_now,
         )
-        self.last_target_m, self.last_rise_m, self.last_feasible = target, rise, feasible
-        dL = target - L
-        scale = max(self.tau_s, float(np.abs(dL).max()) / self.speed_limit_m_s)
-        return dL / scale
+        self.last_target_pz_m, self.last_rise_m, self.last_feasible = target, rise, feasible
+        twist = self.twist_speed_m_s(obs[self._s_force], k)
+        # the straight line in P_z (heights), converted to cylinder length at the current leg slopes
+        d = (target - pz_now) / k
+        v_level = self.speed_limit_m_s - float(np.abs(twist).max())
+        ff = np.zeros(4)
+        if self.feedforward_tau_s is not None:
+            if self._prev_target_pz is not None and self._prev_feasible:
+                rate = (target - self._prev_target_pz) / self.dt_s
+                alpha = self.dt_s / max(self.feedforward_tau_s, self.dt_s)
+                self._target_rate_m_s += alpha * (rate - self._target_rate_m_s)
+            self._prev_target_pz = target
+            ff = self._target_rate_m_s / k
+        self._prev_feasible = feasible
+        return d / max(self.tau_s, float(np.abs(d).max()) / v_level) + ff + twist

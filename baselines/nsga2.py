@@ -12,8 +12,10 @@ Each control period (paper, "Leveling algorithm", section 3.2, Fig. 12):
    limit :data:`ACCEL_LIMIT_M_S2` (reversing a cylinder within one period unloads its wheel in the simulation).
 3. **Objectives** (all minimised), :class:`LevelingProblem`:
 
-   * ``f1 = |pitch'|`` and ``f2 = |roll'|`` (rad): the body attitude the new leg lengths give over the held
-     wheel heights, from the paper's attitude function G (eq. 20, Kabsch eqs. 12-15,
+   * ``f1 = |pitch' - pitch*|`` and ``f2 = |roll' - roll*|`` (rad): the body attitude the new leg lengths give
+     over the held wheel heights, against the period's target ``(pitch*, roll*)`` - zero in the paper; by
+     default a first-order approach to zero with time constant ``tau_s`` (robust to observation delay). The
+     attitude is the paper's attitude function G (eq. 20, Kabsch eqs. 12-15,
      :func:`wheelleg_env.kinematics.attitude_from_points`; :func:`predicted_attitude`). By default G is
      linearised in ``dL`` around the measured state (:func:`attitude_jacobian`, 13 evaluations of G per step);
      ``dL`` is at most 0.6 mm per period, so the linearisation error, second order in ``dL``, stays below
@@ -21,9 +23,10 @@ Each control period (paper, "Leveling algorithm", section 3.2, Fig. 12):
      instead. The attitude is taken at the *stopping point*: after ``dL`` and the braking at the acceleration
      limit that must follow it (``brake_aware``), so the leveler slows down in time instead of overshooting.
    * ``f3`` (m): **ground-force balance**. The four-leg support is statically indeterminate; its free mode is
-     the diagonal twist ``t(dL) = dL_rf + dL_lr - dL_lf - dL_rr``, which moves load between the diagonals
-     and no rigid-body degree of freedom. From the measured diagonal load difference
-     ``D = (F_rf + F_lr) - (F_lf + F_rr)`` the twist that removes a fraction ``twist_gain`` of it is
+     the diagonal twist of the wheel heights, ``t(dL) = sum_i s_i (dP_z/dL)_i dL_i`` with ``s = (+1, -1, +1,
+     -1)`` (rf + lr - lf - rr), which moves load between the diagonals and no rigid-body degree of freedom.
+     From the measured diagonal load difference ``D = (F_rf + F_lr) - (F_lf + F_rr)`` the twist that removes
+     a fraction ``twist_gain`` of it is
      ``t* = -twist_gain * D / k_twist`` (:data:`baselines.exact.TWIST_STIFFNESS_N_M`);
      ``f3 = |t(dL) - t*| + rise_weight * |rise(dL)|`` where ``rise = mean_i(dP_z/dL_i * dL_i)`` is the body
      heave: a heave changes neither attitude nor loads, so the small weight picks the least motion among
@@ -44,17 +47,21 @@ Each control period (paper, "Leveling algorithm", section 3.2, Fig. 12):
 Deviations from the paper, and why: real coding with SBX/PM instead of the paper's integer coding with roulette
 selection (the continuous variables need no quantisation, and the crowded tournament is NSGA-II's own
 selection); the ground-force objective is written as the twist against the measured diagonal load, and the
-acceleration limit and stopping-point prediction are added, since the paper gives neither.
+acceleration limit and stopping-point prediction are added, since the paper gives neither; the attitude target
+approaches zero with ``tau_s`` (0.1 s) instead of in one period, for robustness to observation delay
+(``tau_s=None`` restores the one-period version).
 
-Backends: ``backend="numpy"`` (default), the hand version: population 32 x 12 generations, a few ms per step
-here (p50/p95 in :attr:`Controller.solve_times_s`, well inside the 20 ms of a 50 Hz step); ``backend="pymoo"``
-runs ``pymoo.algorithms.moo.nsga2.NSGA2`` on the same :class:`LevelingProblem` (:func:`pymoo_minimize`), the
-test oracle: 0.1-0.2 s per step here, far over the budget. The tests check that the hand version reaches
-objectives as good as pymoo's on the same problems.
+Backends, per-step solve time measured in situ here (Table 3 runs, one core shared with other work):
+``backend="numpy"`` (default), the hand version, population 32 x 12 generations: p50 4.6 ms, p95 6.4 ms (64 x 30:
+11 ms) - inside the 20 ms of a 50 Hz step; ``backend="pymoo"`` runs ``pymoo.algorithms.moo.nsga2.NSGA2`` on the
+same :class:`LevelingProblem` (:func:`pymoo_minimize`), the test oracle: 34 ms for 32 x 12, 90 ms for 64 x 30,
+over the budget. The tests check that the hand version reaches objectives as good as pymoo's on the same
+problems. Solve times per step are in :attr:`Controller.solve_times_s`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Callable, Literal
@@ -158,7 +165,8 @@ def attitude_jacobian(
     rpy = _fit_pass(w_new, heights, roll, pitch)
     out = np.stack([rpy[:, 1], rpy[:, 0]], axis=-1)  # (pitch, roll)
     dg_ddl = (out[1:5] - out[5:9]).T / (2.0 * step_m)  # (2, 4)
-    dg_da = np.stack([out[9] - out[10], out[11] - out[12]], axis=-1) / (2.0 * da)  # (2, 2): columns d/dpitch, d/droll
+    # (2, 2), columns d/d(pitch guess), d/d(roll guess)
+    dg_da = np.stack([out[9] - out[10], out[11] - out[12]], axis=-1) / (2.0 * da)
     J = np.linalg.solve(np.eye(2) - dg_da, dg_ddl)
     return out[0], J
 
@@ -170,8 +178,8 @@ def attitude_jacobian(
 class LevelingProblem:
     """One control step's leveling problem: four cylinder adjustments ``dL`` (m) -> three objectives.
 
-    Objectives (module docstring): ``|pitch'|`` (rad), ``|roll'|`` (rad), support ``|t(dL) - t*| +
-    rise_weight |rise(dL)|`` (m). ``evaluate`` is vectorised over a population ``(n, 4)``.
+    Objectives (module docstring): ``|pitch' - pitch*|`` (rad), ``|roll' - roll*|`` (rad), support
+    ``|t(dL) - t*| + rise_weight |rise(dL)|`` (m). ``evaluate`` is vectorised over a population ``(n, 4)``.
     """
 
     lower_m: np.ndarray  # (4,) lower bounds on dL
@@ -179,7 +187,9 @@ class LevelingProblem:
     attitude0_rad: np.ndarray  # (2,) measured (pitch, roll)
     jacobian_rad_m: np.ndarray  # (2, 4) d(pitch, roll)/d(dL)
     dpz_dlength: np.ndarray  # (4,) dP_z/dL per leg
-    twist_target_m: float = 0.0
+    twist_target_m: float = 0.0  # wanted P_z twist sum_i s_i dP_z_i (m)
+    #: (pitch, roll) the adjustment aims for this period (rad): 0, or a first-order approach to 0 (``tau_s``).
+    attitude_target_rad: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2))
     rise_weight: float = 0.1
     angle_scale_rad: float = math.radians(1.0)
     support_scale_m: float = 0.002
@@ -212,12 +222,14 @@ class LevelingProblem:
         previous_m: np.ndarray | None = None,
         accel_limit_m_s2: float | None = None,
         brake_aware: bool = True,
+        tau_s: float | None = None,
     ) -> "LevelingProblem":
         """The problem of the measured state (section 3.2): bounds from speed limit x period and stroke.
 
         With ``previous_m`` (the last period's adjustments) and ``accel_limit_m_s2``, the bounds are also
         limited to what the cylinders reach from their last speed under that acceleration (never tighter than
-        the stroke clamp, which wins).
+        the stroke clamp, which wins). With ``tau_s`` the attitude target of the period is the measured
+        attitude times ``max(0, 1 - dt / tau_s)`` (a first-order approach; ``None`` or ``tau_s <= dt``: level).
         """
         g = robot.geometry
         L = np.clip(np.asarray(length_m, dtype=float), g.cylinder_min_m, g.cylinder_max_m)
@@ -243,6 +255,7 @@ class LevelingProblem:
             lower_m=lower,
             upper_m=upper,
             attitude0_rad=att0,
+            attitude_target_rad=att0 * (0.0 if tau_s is None else max(0.0, 1.0 - dt / tau_s)),
             jacobian_rad_m=J,
             dpz_dlength=kinematics.dpz_dlength(L, g),
             twist_target_m=float(twist),
@@ -271,11 +284,11 @@ class LevelingProblem:
     def evaluate(self, dL: np.ndarray) -> np.ndarray:
         """Objectives (n, 3) of a population ``dL`` (n, 4)."""
         att = self.attitude(dL)
-        twist = dL @ DIAGONAL_SIGN
+        twist = dL @ (DIAGONAL_SIGN * self.dpz_dlength)
         rise = dL @ self.dpz_dlength * 0.25
         F = np.empty((dL.shape[0], 3))
-        F[:, 0] = np.abs(att[:, 0])
-        F[:, 1] = np.abs(att[:, 1])
+        F[:, 0] = np.abs(att[:, 0] - self.attitude_target_rad[0])
+        F[:, 1] = np.abs(att[:, 1] - self.attitude_target_rad[1])
         F[:, 2] = np.abs(twist - self.twist_target_m) + self.rise_weight * np.abs(rise)
         return F
 
@@ -534,6 +547,12 @@ class NSGA2Controller(Controller):
     ``engage_rad`` (0.0) / ``release_rad`` (0.0): leveling threshold with hysteresis on max(|pitch|, |roll|):
     leveling starts above ``engage_rad`` and holds the legs once the tilt is below ``release_rad``
     (both 0: always leveling).
+    ``accel_limit_m_s2`` (:data:`ACCEL_LIMIT_M_S2`; None = off): cylinder acceleration limit of the bounds.
+    ``brake_aware`` (True): attitude objectives at the stopping point (module docstring).
+    ``tau_s`` (0.1): attitude target of each period = measured attitude x ``max(0, 1 - dt / tau_s)``, a
+    first-order approach with time constant ``tau_s`` rather than the paper's one-period (deadbeat) leveling
+    (``None``): deadbeat limit-cycles at +-1.3 deg of roll under the env's worst domain randomisation (2
+    periods of observation delay, 60 ms cylinder lag); 0.1 s costs 0.03 s of leveling time nominally.
     """
 
     name = "nsga2"
@@ -557,6 +576,7 @@ class NSGA2Controller(Controller):
         release_rad: float = 0.0,
         accel_limit_m_s2: float | None = ACCEL_LIMIT_M_S2,
         brake_aware: bool = True,
+        tau_s: float | None = 0.1,
     ) -> None:
         super().__init__(robot)
         if backend not in BACKENDS:
@@ -579,6 +599,7 @@ class NSGA2Controller(Controller):
             support_scale_m=support_scale_m,
             predictor=predictor,
             brake_aware=brake_aware,
+            tau_s=tau_s,
         )
         self.engage_rad, self.release_rad = float(engage_rad), float(release_rad)
         self.accel_limit_m_s2 = accel_limit_m_s2

@@ -22,19 +22,36 @@ Details that make it a fair baseline rather than a straw man:
   commands back onto the loop's mixing vector), so a blocked stroke or a saturated leg winds nothing up.
   ``anti_windup=False`` turns it off (for tests).
 * **Leveling threshold with hysteresis**: a loop engages when its error exceeds ``engage_rad`` and releases
-  (outputs zero, integrator frozen) once the error has stayed inside ``release_rad``.
+  (outputs zero, integrator frozen) once the error is inside ``release_rad``.
 
 The plant from loop output to angle is an integrator (cylinder speed -> angle rate), which a P term alone levels
 without steady-state error; the I term only matters against a ramp disturbance (driving onto a slope), and it is
 what over-levels into the opposite tilt when it winds up (the behaviour the paper criticises).
 
-Tuning (defaults): a grid on WheelLeg-InSitu-v0, cases table3-1, -2, -3 and -5 (table3-4 starts with the body
-on the ground, see the tests), 6 s each, scored by the mean time to stay within 0.2 deg with overshoot <= 0.2
-deg; grid ``kp_pitch in {10, 20, 40, 80}``, ``ki/kp in {0, 0.5, 1, 2}`` (1/s), ``kd in {0, 0.2, 0.5}`` (s x
-kp), roll gains at half the pitch gains (the track is about half the wheelbase, so the roll plant is about twice
-as fast). Chosen: ``kp_pitch = 40``, ``ki_pitch = 20`` (1/s), ``kd_pitch = 0``; ``kp_roll = 20``,
-``ki_roll = 10``; higher ``kp`` gained nothing (the loops are at the speed limit for all but the last
-0.2 deg) while ``kd > 0`` only slowed the final approach. See ``tests/test_baselines.py`` for the results.
+Tuning (defaults), a grid on the paper's scenarios, roll gains at half the pitch gains (the track is about half
+the wheelbase, so the roll plant is about twice as fast): ``kp_pitch in {10, 20, 40, 80}`` (then 120, 160),
+``ki/kp in {0, 0.25, 0.5, 1}`` (1/s), ``kd = kp * Td`` with ``Td in {0, 0.05 s}``; each scored on
+WheelLeg-InSitu-v0 (all five Table 3 cases, 6 s: mean time to stay within 0.2 deg, overshoot, final error) and on
+WheelLeg-Course-v0 ``terrain="paper"`` (RMS pitch over the course). Selected results (in situ t_0.2 / course
+RMS pitch):
+
+==========================  ===============  ================
+kp_pitch, ki/kp, Td          in situ t_0.2    course RMS pitch
+==========================  ===============  ================
+10, 0, 0                     3.18 s           2.23 deg
+20, 0.5, 0                   1.99 s           1.40 deg
+40, 0.5, 0                   1.82 s           1.10 deg
+80, 0, 0                     1.73 s           0.98 deg
+**80, 1, 0** (chosen)        **1.73 s**       **0.96 deg**
+80, 1, 0.05                  1.78 s           0.94 deg
+160, 1, 0                    1.72 s           0.90 deg
+==========================  ===============  ================
+
+No case overshot by more than 0.06 deg; higher ``kp`` keeps improving the course a little, but under the env's
+worst domain randomisation (2 periods of observation delay, 60 ms cylinder lag) ``kp_pitch = 160`` limit-cycles
+at +-0.45 deg while 80 settles within 0.1 deg; ``Td > 0`` slows the final approach in situ for a 2 % gain on the
+course. Chosen: ``kp_pitch = 80``, ``ki_pitch = 80`` (1/s), ``kd_pitch = 0``; ``kp_roll = 40``,
+``ki_roll = 40``, ``kd_roll = 0``.
 """
 
 from __future__ import annotations
@@ -102,8 +119,8 @@ class PIDController(Controller):
 
     Gains are in fraction of the speed limit per rad (``kp``), per rad s (``ki``) and per rad/s (``kd``).
 
-    Parameters (keyword-only): ``kp_pitch`` (40), ``ki_pitch`` (20), ``kd_pitch`` (0), ``kp_roll`` (20),
-    ``ki_roll`` (10), ``kd_roll`` (0); ``tracking_time_s`` (0.1): back-calculation time constant T_t (s);
+    Parameters (keyword-only): ``kp_pitch`` (80), ``ki_pitch`` (80), ``kd_pitch`` (0), ``kp_roll`` (40),
+    ``ki_roll`` (40), ``kd_roll`` (0); ``tracking_time_s`` (0.1): back-calculation time constant T_t (s);
     ``engage_rad`` (0.2 deg) and ``release_rad`` (0.05 deg): leveling threshold and release, per loop;
     ``anti_windup`` (True).
     """
@@ -114,11 +131,11 @@ class PIDController(Controller):
         self,
         robot: RobotSpec | None = None,
         *,
-        kp_pitch: float = 40.0,
-        ki_pitch: float = 20.0,
+        kp_pitch: float = 80.0,
+        ki_pitch: float = 80.0,
         kd_pitch: float = 0.0,
-        kp_roll: float = 20.0,
-        ki_roll: float = 10.0,
+        kp_roll: float = 40.0,
+        ki_roll: float = 40.0,
         kd_roll: float = 0.0,
         tracking_time_s: float = 0.1,
         engage_rad: float = math.radians(0.2),

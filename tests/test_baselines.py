@@ -327,7 +327,7 @@ def test_ground_force_objective_wants_the_twist_that_balances_the_diagonals():
     assert pb.twist_target_m < 0  # rf-lr diagonal overloaded: retract it, extend the other
     X, F, rank = nsga2_minimize(pb, np.zeros((1, 4)), pop_size=32, n_gen=30, rng=np.random.default_rng(0))
     best = X[select_compromise(pb, X, F, rank)]
-    assert best @ DIAGONAL_SIGN == pytest.approx(pb.twist_target_m, abs=2e-5)
+    assert best @ (DIAGONAL_SIGN * pb.dpz_dlength) == pytest.approx(pb.twist_target_m, abs=2e-5)
 
 
 def test_hand_nsga2_matches_the_pymoo_oracle():
@@ -395,7 +395,9 @@ def test_exact_rise_modes_and_margin():
         roll, pitch = np.radians(rng.uniform(-3, 3, 2))
         rises = {}
         for mode in RISE_MODES:
-            target, rises[mode], feasible = level_lengths(L, np.zeros(4), roll, pitch, rise_mode=mode, stroke_margin_m=0.01)
+            target, rises[mode], feasible = level_lengths(
+                L, np.zeros(4), roll, pitch, rise_mode=mode, stroke_margin_m=0.01
+            )
             assert feasible
             _, pz = kinematics.leg_position(target)
             assert pz.min() >= pz_lo + 0.01 - 1e-9 and pz.max() <= pz_hi - 0.01 + 1e-9

@@ -117,6 +117,10 @@ class TrainConfig:
     """Env steps collected per DAgger round."""
     log_std_after_imitation: float = -2.5
     """PPO's action log-std after imitation (the exploration noise RL fine-tuning starts from)."""
+    init_from: str | None = None
+    """Start from this SB3 PPO model zip (its vecnormalize.pkl beside it), e.g. an imitation run."""
+    critic_warmup_steps: int = 0
+    """Env steps of RL with the actor frozen (value function only) at the start; for fine-tuning."""
 
 
 def _env_factory(env_id: str, kwargs: dict[str, Any], seed: int, rank: int):
@@ -204,6 +208,34 @@ def FirstRewardsLog(path: Path, n: int = 1000):  # noqa: N802 - a callback facto
     return _Log()
 
 
+def CriticWarmup(steps: int):  # noqa: N802 - a callback factory
+    """Freezes the actor (policy net, action net, log-std) for the first ``steps`` env steps of RL.
+
+    After imitation the actor is good and the critic is untrained; PPO's first updates would otherwise follow
+    advantages from a random value function and undo the imitation. Separate pi/vf nets make this clean.
+    """
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class _Warmup(BaseCallback):
+        def _actor_params(self):
+            p = self.model.policy
+            return [*p.mlp_extractor.policy_net.parameters(), *p.action_net.parameters(), p.log_std]
+
+        def _set(self, trainable: bool) -> None:
+            for param in self._actor_params():
+                param.requires_grad_(trainable)
+
+        def _on_training_start(self) -> None:
+            self._set(False)
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= steps:
+                self._set(True)
+            return True
+
+    return _Warmup()
+
+
 def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
     """Train one policy; returns the run directory."""
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
@@ -264,6 +296,15 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
                            save_vecnormalize=True, verbose=0),
         FirstRewardsLog(run_dir / "first_rewards.npy"),
     ]
+    if cfg.init_from:
+        init = Path(cfg.init_from)
+        model.set_parameters(str(init), exact_match=True, device="cpu")
+        stats_path = init.parent / "vecnormalize.pkl"
+        if isinstance(venv, VecNormalize) and stats_path.exists():
+            loaded = VecNormalize.load(str(stats_path), venv.venv)
+            venv.obs_rms, venv.ret_rms = loaded.obs_rms, loaded.ret_rms
+    if cfg.critic_warmup_steps > 0:
+        callbacks.append(CriticWarmup(cfg.critic_warmup_steps))
     t0 = time.perf_counter()
     imitation = None
     if cfg.imitate:
