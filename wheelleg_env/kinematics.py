@@ -17,6 +17,7 @@ leg on the last axis (shape ``(..., 4)``), point sets have shape ``(..., 4, 3)``
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -86,8 +87,9 @@ def leg_position(
     return px, pz
 
 
+@functools.lru_cache(maxsize=16)
 def pz_range_m(geometry: RobotGeometry = GEOMETRY) -> tuple[float, float]:
-    """P_z at the two stroke ends (m, positive down)."""
+    """P_z at the two stroke ends (m, positive down); cached per geometry (a frozen, hashable dataclass)."""
     _, pz = leg_position(np.array([geometry.cylinder_min_m, geometry.cylinder_max_m]), geometry)
     return float(pz[0]), float(pz[1])
 
