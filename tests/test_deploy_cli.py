@@ -192,7 +192,7 @@ def test_sb3_zip_with_allow_pickle_and_vecnormalize(tmp_path):
     with open(tmp_path / "vecnormalize.pkl", "wb") as fh:
         pickle.dump(venv, fh)
     policy = load_policy(tmp_path / "model.zip", allow_pickle=True)
-    assert policy.vecnormalize is not None
+    assert policy.obs_rms is not None
     check_controller(policy, ROBOT)
     rc = main(["deploy", "--controller", f"policy:{tmp_path / 'model.zip'}", "--allow-pickle", "--sim",
                "--duration", "0.2", "--channel", channel(), "--json", str(tmp_path / "r.json")])

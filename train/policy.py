@@ -18,26 +18,55 @@ OBS_DIM = OBS_LAYOUT.size
 ACT_DIM = 4
 
 
+class PolicyLoadError(ValueError):
+    """A policy file that cannot be used on this robot (with what was wrong and what is allowed)."""
+
+
+def _last_dim(shape: Any) -> int | None:
+    d = shape[-1] if shape else None
+    return d if isinstance(d, int) else None
+
+
 class OnnxPolicy:
-    """An exported policy (normalisation folded in): obs (n, 30) float32 -> actions (n, 4) in [-1, 1]."""
+    """An exported policy (normalisation folded in): ``obs`` float32 (n, 30) -> actions (n, 4) in [-1, 1].
+
+    onnxruntime only parses the graph: no code runs on load. The graph must have one float32 input named
+    ``obs`` of shape (n, 30) and an output of shape (n, 4), as ``wheelleg export`` writes it.
+    """
 
     def __init__(self, path: str | Path):
         import onnxruntime as ort
 
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"ONNX policy {self.path} not found")
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = 1
         opts.inter_op_num_threads = 1
-        self.path = Path(path)
-        self.session = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
-        inp, out = self.session.get_inputs()[0], self.session.get_outputs()[0]
-        self.input_name = inp.name
-        self.obs_dim = inp.shape[-1]
-        self.act_dim = out.shape[-1]
-        if self.obs_dim != OBS_DIM or self.act_dim != ACT_DIM:
-            raise ValueError(
-                f"{path}: the policy maps {self.obs_dim} observations to {self.act_dim} actions; the robot has "
-                f"{OBS_DIM} observations and {ACT_DIM} cylinder commands"
+        try:
+            self.session = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own exception types
+            raise PolicyLoadError(f"{self.path}: not a loadable ONNX model: {exc}") from None
+        inputs, outputs = self.session.get_inputs(), self.session.get_outputs()
+        if len(inputs) != 1 or inputs[0].name != "obs":
+            raise PolicyLoadError(
+                f"{self.path}: expected one input named 'obs'; got {[(i.name, i.shape) for i in inputs]}"
             )
+        if inputs[0].type != "tensor(float)":
+            raise PolicyLoadError(f"{self.path}: input 'obs' must be float32; got {inputs[0].type}")
+        if len(inputs[0].shape) != 2 or _last_dim(inputs[0].shape) != OBS_DIM:
+            raise PolicyLoadError(
+                f"{self.path}: input 'obs' has shape {inputs[0].shape}; the robot gives (n, {OBS_DIM}) observations"
+            )
+        if not outputs or len(outputs[0].shape) != 2 or _last_dim(outputs[0].shape) not in (ACT_DIM, None):
+            raise PolicyLoadError(
+                f"{self.path}: output shape {outputs[0].shape if outputs else None}; the robot takes (n, {ACT_DIM}) "
+                "cylinder speed actions"
+            )
+        self.input_name = "obs"
+        self.output_name = outputs[0].name
+        self.observation_shape = (OBS_DIM,)
+        self.action_shape = (ACT_DIM,)
 
     def reset(self) -> None:
         pass
@@ -48,7 +77,9 @@ class OnnxPolicy:
         batch = obs.reshape(1, -1) if single else obs
         if batch.shape[-1] != OBS_DIM:
             raise ValueError(f"observation must have {OBS_DIM} values; got shape {obs.shape}")
-        act = self.session.run(None, {self.input_name: batch})[0]
+        act = self.session.run([self.output_name], {self.input_name: batch})[0]
+        if act.shape[-1] != ACT_DIM:
+            raise PolicyLoadError(f"{self.path}: the graph returned {act.shape[-1]} actions; the robot takes {ACT_DIM}")
         act = np.clip(act, -1.0, 1.0).astype(np.float32)
         return (act[0] if single else act), state
 
@@ -70,7 +101,7 @@ class SB3Policy:
             except Exception as exc:  # noqa: BLE001 - try the next algorithm class
                 errors.append(f"{algo}: {type(exc).__name__}")
         if self.model is None:
-            raise ValueError(f"{path} is not an SB3 model of any of {list(ALGOS)} ({'; '.join(errors)})")
+            raise PolicyLoadError(f"{path} is not an SB3 model of any of {list(ALGOS)} ({'; '.join(errors)})")
         vn = Path(vecnormalize_path) if vecnormalize_path else self.path.parent / "vecnormalize.pkl"
         self.obs_rms = None
         if vn.exists():
@@ -82,8 +113,10 @@ class SB3Policy:
             self.norm_obs = venv.norm_obs
         obs_dim = self.model.observation_space.shape[0]
         if obs_dim != OBS_DIM or self.model.action_space.shape[0] != ACT_DIM:
-            raise ValueError(f"{path}: policy spaces ({obs_dim} -> {self.model.action_space.shape[0]}) do not "
-                             f"match the robot ({OBS_DIM} -> {ACT_DIM})")
+            raise PolicyLoadError(f"{path}: policy spaces ({obs_dim} -> {self.model.action_space.shape[0]}) do not "
+                                  f"match the robot ({OBS_DIM} -> {ACT_DIM})")
+        self.observation_space = self.model.observation_space
+        self.action_space = self.model.action_space
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         if self.obs_rms is None or not self.norm_obs:
@@ -119,9 +152,9 @@ def load_policy(path: str | Path, robot: Any = None, allow_pickle: bool = False)
         return OnnxPolicy(p)
     if p.suffix == ".zip":
         if not allow_pickle:
-            raise ValueError(
-                f"{p} is an SB3 zip, which is a pickle: loading it runs code from the file. Export it to ONNX "
-                f"(`wheelleg export`) or pass --allow-pickle if you trust it"
+            raise PolicyLoadError(
+                f"{p} is a Stable-Baselines3 zip, which is a pickle: loading it runs code from the file. Export it "
+                f"to ONNX (`wheelleg export`) or pass --allow-pickle (allow_pickle=True) if you trust it"
             )
         return SB3Policy(p)
-    raise ValueError(f"unknown policy format {p.suffix!r}; allowed: .onnx, .zip (SB3, with --allow-pickle)")
+    raise PolicyLoadError(f"unknown policy format {p.suffix!r}; allowed: .onnx (safe), .zip (SB3, --allow-pickle)")
