@@ -109,7 +109,7 @@ def bench_controllers(steps: int = 200) -> dict:
 def run_bench(quick: bool = False) -> dict:
     steps, blocks = (200, 3) if quick else (500, 5)
     result = bench_env("WheelLeg-Course-v0", steps=steps, blocks=blocks)
-    result["insitu"] = bench_env("WheelLeg-InSitu-v0", steps=steps, blocks=blocks, case="table3-1", duration_s=1e3)
+    result["insitu"] = bench_env("WheelLeg-InSitu-v0", steps=steps, blocks=blocks, case="table3-1", duration_s=120.0)
     result.update(bench_attitude())
     result.update(bench_controllers(steps=100 if quick else 200))
     return result
