@@ -45,8 +45,10 @@ Feedforward: on a slope that keeps changing (driving over a bump) the level targ
 tracker lags it by ``tau_s`` times its rate. The target does not move with the legs' own motion (it is the level
 stance over the *held* wheel heights, and the "fastest" rise is invariant along the straight line), so its
 change between periods is the terrain's doing; its rate, low-passed with ``feedforward_tau_s``, is added to the
-speed. On WheelLeg-Course-v0 ``terrain="paper"`` this lowers the RMS pitch from 1.04 to 0.92 deg; the price is
-noise: under the env's worst domain randomisation the level body jitters by 0.16 deg instead of 0.10 deg.
+speed. On WheelLeg-Course-v0 ``terrain="paper"`` this lowers the RMS pitch from 1.04 to 0.92 deg, but on twisted
+ground (``paper-diagonal``, ``hills``) the filtered rate of a target that jumps when a wheel lands or lifts drove
+the body to 28 deg of roll and once (hills seed 1002) to a tip-over, so it is **off by default**
+(``feedforward_tau_s=0.2`` turns it on).
 
 Solve time: the per-step math is four calls into :mod:`wheelleg_env.kinematics` on 4-vectors
 (``wheel_heights_level_frame``, ``level_pz``, ``leg_position``, ``dpz_dlength``; the linkage inverse is not
@@ -161,9 +163,11 @@ class ExactController(Controller):
     ``twist_gain`` (0.5): fraction of the measured diagonal load difference removed per ``tau_s`` (0 = off).
     ``twist_stiffness_n_m`` (:data:`TWIST_STIFFNESS_N_M`): diagonal load per m of P_z twist (N/m).
     ``twist_deadband_n`` (100): diagonal load differences below this (N) are left alone.
-    ``twist_share`` (0.2): largest share of the speed limit the load balancing may use.
+    ``twist_share`` (0.55): largest share of the speed limit the load balancing may use (swept 0.2-0.7 on
+    ``paper-diagonal``: 0.2 gave 13.7 deg max roll and 58 s of virtual legs, 0.55 gives 6.3 deg and 5 s; more
+    starts to cost pitch). While a wheel is off the ground the twist runs at this full share (virtual-leg rule).
     ``level_deadband_rad`` (0.0): tilt below which the legs hold (0 = always track).
-    ``feedforward_tau_s`` (0.2): low-pass time constant (s) of the target-rate feedforward; None = off.
+    ``feedforward_tau_s`` (None = off): low-pass time constant (s) of the target-rate feedforward, e.g. 0.2.
     """
 
     name = "exact"
@@ -178,9 +182,9 @@ class ExactController(Controller):
         twist_gain: float = 0.5,
         twist_stiffness_n_m: float = TWIST_STIFFNESS_N_M,
         twist_deadband_n: float = 100.0,
-        twist_share: float = 0.2,
+        twist_share: float = 0.55,
         level_deadband_rad: float = 0.0,
-        feedforward_tau_s: float | None = 0.2,
+        feedforward_tau_s: float | None = None,
     ) -> None:
         super().__init__(robot)
         if rise_mode not in RISE_MODES:
@@ -221,10 +225,14 @@ class ExactController(Controller):
         diag_n = float(DIAGONAL_SIGN @ wheel_force_n)
         if self.twist_gain <= 0 or abs(diag_n) <= self.twist_deadband_n:
             return np.zeros(4)
+        cap = self.twist_share * self.speed_limit_m_s
+        if float(np.min(wheel_force_n)) < self.robot.force_threshold_n:
+            # a wheel is off the ground: the stance has no twist stiffness until it lands, so the linear
+            # estimate below would crawl; twist at the full share towards landing it (the virtual-leg rule)
+            return -np.sign(diag_n) * DIAGONAL_SIGN * cap
         # P_z twist sum_i s_i dP_z_i = -gain * D / k, spread evenly over the four legs
         per_leg_pz_m = -self.twist_gain * diag_n / self.twist_stiffness_n_m / 4.0
         speed = DIAGONAL_SIGN * per_leg_pz_m / dpz_dl / self.tau_s
-        cap = self.twist_share * self.speed_limit_m_s
         peak = float(np.abs(speed).max())
         return speed * (cap / peak) if peak > cap else speed
 
