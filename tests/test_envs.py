@@ -225,3 +225,18 @@ def test_rgb_array_render_headless():
     if res.returncode != 0 and ("OSMesa" in res.stderr or "GL" in res.stderr) and "ok" not in res.stdout:
         pytest.skip(f"no headless GL on this machine: {res.stderr.strip().splitlines()[-1]}")
     assert res.returncode == 0, res.stderr
+
+
+def test_climbs_the_30_degree_slope_at_full_load():
+    """Table 1: 30 deg climbable slope; the wheel torque limits (250 N m) must carry 356 kg up it."""
+    env = gym.make("WheelLeg-Course-v0", terrain="slope", terrain_kwargs={"pitch_deg": 30.0, "roll_deg": 0.0},
+                   max_episode_s=8.0)
+    env.reset(seed=0)
+    x0 = float(env.unwrapped.data.qpos[0])
+    while True:
+        obs, _, terminated, truncated, info = env.step(np.zeros(4))
+        if terminated or truncated:
+            break
+    assert not terminated, info["termination"]
+    assert math.degrees(info["true_attitude"][1]) == pytest.approx(-30.0, abs=1.0)  # nose up
+    assert info["x_position"] - x0 > 0.8 * 0.556 * 7.0  # close to 2 km/h after the start
