@@ -20,9 +20,18 @@ CARD_METRICS = (
 )
 
 
-def _table(benchmark: dict[str, Any]) -> str:
+def load_results(paths: list[str | Path]) -> list[dict[str, Any]]:
+    """wheelleg-eval/1 results from ``wheelleg benchmark --json`` files (their ``results``) or ``eval --json`` files."""
+    out: list[dict[str, Any]] = []
+    for p in paths:
+        doc = json.loads(Path(p).read_text())
+        out.extend(doc["results"] if "results" in doc else [doc])
+    return out
+
+
+def _table(results: list[dict[str, Any]]) -> str:
     by_scen: dict[str, dict[str, Any]] = {}
-    for r in benchmark.get("results", []):  # wheelleg-benchmark/1: a list of wheelleg-eval/1 results
+    for r in results:
         by_scen.setdefault(r["scenario"], {})[r["controller"]] = r
     lines = []
     for scen, by_ctrl in by_scen.items():
@@ -38,7 +47,7 @@ def _table(benchmark: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def package_policy(run_dir: str | Path, name: str, benchmark_json: str | Path | None = None,
+def package_policy(run_dir: str | Path, name: str, result_jsons: list[str | Path] = (),
                    notes: str = "", root: str | Path = "policies", use_best: bool = False) -> Path:
     """Copy the model and its statistics into ``root/name``, export ONNX, write MODEL_CARD.md."""
     run_dir = Path(run_dir)
@@ -53,7 +62,7 @@ def package_policy(run_dir: str | Path, name: str, benchmark_json: str | Path | 
     command = (run_dir / "command.txt").read_text().strip()
     config = json.loads((run_dir / "config.json").read_text())
     stats = json.loads((run_dir / "train_stats.json").read_text())
-    bench = json.loads(Path(benchmark_json).read_text()) if benchmark_json else {}
+    results = load_results(list(result_jsons))
     sizes = {p.name: p.stat().st_size for p in out.iterdir() if p.is_file()}
     card = [
         f"# {name}", "",
@@ -67,7 +76,7 @@ def package_policy(run_dir: str | Path, name: str, benchmark_json: str | Path | 
         f"- versions: {json.dumps(config['versions'])}",
         f"- files: " + ", ".join(f"`{k}` ({v / 1024:.0f} KiB)" for k, v in sorted(sizes.items())), "",
         "## Evaluation (`wheelleg benchmark`)", "",
-        _table(bench) if bench else "(no benchmark given)", "",
+        _table(results) if results else "(no evaluation given)", "",
     ]
     (out / "MODEL_CARD.md").write_text("\n".join(card))
     return out
