@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from pathlib import Path
 import os
 import signal
 
@@ -98,16 +99,18 @@ def in_process_final(controller, hold_before: int, controlled: int, hold_after: 
     return math.degrees(float(obs[1])), math.degrees(float(obs[0]))
 
 
-def _controllers():
-    out = [pytest.param(PLeveler, id="p-leveler")]
-    try:
-        from wheelleg_env.deploy.policy import make_deploy_controller
+COMMITTED_POLICY = Path(__file__).resolve().parents[1] / "policies" / "ppo-dagger-exact" / "model.onnx"
 
-        make_deploy_controller("exact")
-        out.append(pytest.param(lambda: make_deploy_controller("exact"), id="baselines-exact"))
-    except Exception:  # baselines not there (yet): the test's own controller is enough
-        pass
-    return out
+
+def _controllers():
+    from wheelleg_env.deploy.policy import make_deploy_controller
+
+    return [
+        pytest.param(PLeveler, id="p-leveler"),
+        pytest.param(lambda: make_deploy_controller("exact"), id="baselines-exact"),
+        pytest.param(lambda: make_deploy_controller("nsga2"), id="baselines-nsga2"),
+        pytest.param(lambda: make_deploy_controller(f"policy:{COMMITTED_POLICY}"), id="committed-policy"),
+    ]
 
 
 # --------------------------------------------------------------------------------------------------

@@ -114,3 +114,35 @@ def test_pickle_needs_an_explicit_flag(ppo_run):
 def test_unknown_algorithm_is_a_clear_error(capsys):
     assert main(["train", "--algo", "a2c"]) == 2
     assert "allowed" in capsys.readouterr().err
+
+
+COMMITTED = Path(__file__).resolve().parents[1] / "policies" / "ppo-dagger-exact"
+
+
+@pytest.mark.parametrize("case", ["table3-1", "table3-4"])
+def test_committed_policy_loads_and_levels_in_situ(case):
+    policy = load_policy(COMMITTED / "model.onnx")
+    env = gym.make("WheelLeg-InSitu-v0", case=case)
+    obs, _ = env.reset(seed=0)
+    for _ in range(300):
+        action, _ = policy.predict(obs)
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    assert not terminated
+    roll, pitch = np.degrees(info["true_attitude"][:2])
+    assert abs(pitch) <= 0.2 and abs(roll) <= 0.2
+
+
+def test_committed_policy_onnx_matches_its_sb3_zip():
+    env = gym.make("WheelLeg-Course-v0", terrain="mix", random_start=True, domain_randomization=True)
+    obs, _ = env.reset(seed=0)
+    rng, observations = np.random.default_rng(0), []
+    while len(observations) < 1000:
+        observations.append(obs)
+        obs, _, te, tr, _ = env.step(rng.uniform(-1, 1, 4))
+        if te or tr:
+            obs, _ = env.reset()
+    assert parity(COMMITTED / "model.zip", COMMITTED / "model.onnx", np.asarray(observations, np.float32)) <= 1e-5
+    assert (COMMITTED / "MODEL_CARD.md").exists()
+    assert (COMMITTED / "model.onnx").stat().st_size < 5 * 2**20
