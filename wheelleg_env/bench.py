@@ -1,7 +1,8 @@
 """``wheelleg bench``: throughput of the env against raw MuJoCo on the same model, and of the hot paths.
 
 The env's overhead ratio is (env time) / (raw ``mj_step`` time) for the same number of physics steps on the same
-compiled model. Both are timed in interleaved blocks in one run (the machines are shared and noisy), and the
+compiled model, along the same trajectory: the raw loop starts from the env's reset state and replays the
+controls the env applied (its driver's wheel and steering commands included), so both pay the same contacts. Both are timed in interleaved blocks in one run (the machines are shared and noisy), and the
 median of the per-block ratios is reported.
 """
 
@@ -28,17 +29,20 @@ def bench_env(env_id: str = "WheelLeg-Course-v0", steps: int = 500, blocks: int 
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, size=(steps, 4)).astype(np.float32) * 0.3
     env_times, raw_times = [], []
+    ctrls = np.zeros((steps, model.nu))
     for _ in range(blocks):
         env.reset(seed=0)
-        mujoco.mj_copyData(raw_data, model, inner.data)
+        mujoco.mj_copyData(raw_data, model, inner.data)  # the raw run starts from the same state ...
         t0 = time.perf_counter()
-        for a in actions:
+        for i, a in enumerate(actions):
             _, _, terminated, truncated, _ = env.step(a)
+            ctrls[i] = inner.data.ctrl  # ... and replays the controls the env applied (same trajectory)
             if terminated or truncated:
-                env.reset()
+                raise RuntimeError(f"{env_id} ended after {i + 1} bench steps; use fewer steps")
         env_times.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        for _ in range(steps):
+        for c in ctrls:
+            raw_data.ctrl[:] = c
             mujoco.mj_step(model, raw_data, nstep=frame_skip)
         raw_times.append(time.perf_counter() - t0)
     env.close()
