@@ -76,6 +76,8 @@ RISE_MODES: tuple[str, ...] = ("fastest", "lowest", "centred")
 #: cylinder servo is the compliance; the ground is rigid). A real tyre is softer; an overestimate only slows
 #: the load balancing down.
 TWIST_STIFFNESS_N_M: float = 1.1e6
+#: The stance recentres only while no leg needs more than this P_z change (m) to level (see level_pz_targets).
+RECENTRE_GATE_M: float = 0.003
 
 
 def level_pz_targets(
@@ -90,8 +92,13 @@ def level_pz_targets(
     geometry: RobotGeometry = GEOMETRY,
     pz_range_m: tuple[float, float] | None = None,
     pz_now_m: np.ndarray | None = None,
+    recentre_m: float = 0.0,
 ) -> tuple[np.ndarray, float, bool]:
     """P_z per leg (m, positive down) that levels the body over the current wheel-centre heights.
+
+    With ``rise_mode="fastest"``, ``recentre_m`` moves the rise at most that far (P_z, m) from the fastest one
+    towards the centred one, so that while it levels the body the stance also drifts back to the middle of
+    the stroke, keeping travel in reserve both ways for the next feature.
 
     Steps 1-2 of the module docstring plus the choice of the rise. ``twist_pz_m`` adds
     ``DIAGONAL_SIGN * twist_pz_m`` (the free twist of the stance); ``stroke_margin_m`` is the margin (in P_z)
@@ -115,7 +122,12 @@ def level_pz_targets(
         if pz_now_m is None:
             _, pz_now_m = kinematics.leg_position(L, geometry, check=False)
         d = pz0 - pz_now_m  # P_z change each leg needs at zero rise
-        rise = min(max(-0.5 * (float(d.max()) + float(d.min())), rise_lo), rise_hi)
+        rise = -0.5 * (float(d.max()) + float(d.min()))
+        # recentre only once the stance is nearly where it must be (a quiet stretch): while the terrain keeps
+        # asking for leg motion (hills), a heave would only take speed from the leveling
+        if recentre_m > 0.0 and 0.5 * (float(d.max()) - float(d.min())) < RECENTRE_GATE_M:
+            rise += min(max(0.5 * (rise_lo + rise_hi) - rise, -recentre_m), recentre_m)
+        rise = min(max(rise, rise_lo), rise_hi)
     elif rise_mode == "lowest":
         rise = rise_lo
     elif rise_mode == "centred":
@@ -185,6 +197,7 @@ class ExactController(Controller):
         twist_share: float = 0.55,
         level_deadband_rad: float = 0.0,
         feedforward_tau_s: float | None = None,
+        recentre_speed_m_s: float = 0.006,
     ) -> None:
         super().__init__(robot)
         if rise_mode not in RISE_MODES:
@@ -202,6 +215,9 @@ class ExactController(Controller):
         self.twist_share = float(twist_share)
         self.level_deadband_rad = float(level_deadband_rad)
         self.feedforward_tau_s = feedforward_tau_s
+        if recentre_speed_m_s < 0:
+            raise ValueError(f"recentre_speed_m_s must be >= 0; got {recentre_speed_m_s}")
+        self.recentre_speed_m_s = float(recentre_speed_m_s)
         g = self.robot.geometry
         self._pz_range = kinematics.pz_range_m(g)
         s = self.robot.layout.slices
@@ -254,6 +270,8 @@ class ExactController(Controller):
             geometry=g,
             pz_range_m=self._pz_range,
             pz_now_m=pz_now,
+            # a rise offset that the tracker turns into about recentre_speed_m_s of common cylinder speed
+            recentre_m=self.recentre_speed_m_s * self.tau_s * float(k.mean()),
         )
         self.last_target_pz_m, self.last_rise_m, self.last_feasible = target, rise, feasible
         twist = self.twist_speed_m_s(obs[self._s_force], k)
