@@ -3,7 +3,6 @@
 import math
 
 import gymnasium as gym
-import mujoco
 import numpy as np
 import pytest
 from gymnasium.envs.mujoco.utils import check_mujoco_reset_state

@@ -117,7 +117,7 @@ def length_from_pz(pz_m: ArrayLike, geometry: RobotGeometry = GEOMETRY, *, check
 def dpz_dlength(length_m: ArrayLike, geometry: RobotGeometry = GEOMETRY) -> np.ndarray:
     """dP_z/dL (dimensionless): how far the wheel centre drops per metre of cylinder extension."""
     L = np.asarray(length_m, dtype=float)
-    a, b = geometry.link_ch_m, geometry.link_he_m
+    a = geometry.link_ch_m
     phi = link_angle(L, geometry, check=False)
     che = geometry.anchor_c_angle_rad - phi
     # d(CHE)/dL = L / (a b sin CHE); dP_z/dphi = -b cos(phi); dphi = -d(CHE)

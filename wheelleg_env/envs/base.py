@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import mujoco
@@ -19,7 +18,7 @@ from gymnasium.envs.mujoco import MujocoEnv
 
 from wheelleg_env import kinematics
 from wheelleg_env import model as robot_model
-from wheelleg_env.geometry import GEOMETRY, LEG_NAMES, LEG_SIGN_X, RobotGeometry
+from wheelleg_env.geometry import GEOMETRY, LEG_NAMES, RobotGeometry
 from wheelleg_env.robot import RobotSpec
 from wheelleg_env.sensors import OBS_LAYOUT, ObservationBuilder, quat_to_euler_zyx, read_mujoco, static_wheel_load_n
 
@@ -410,5 +409,4 @@ class WheelLegBaseEnv(MujocoEnv):
         return self._info({k: 0.0 for k in self._weights})
 
 
-ASSET_SCENE: Path = robot_model.ASSET_DIR / "scene.xml"
-__all__ = ["WheelLegBaseEnv", "DomainRandomization", "LEG_SIGN_X"]
+__all__ = ["WheelLegBaseEnv", "DomainRandomization"]
