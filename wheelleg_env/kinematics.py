@@ -1,6 +1,7 @@
 """The paper's spatial attitude model (section 2): leg linkage, forward model F and attitude function G.
 
-Pure numpy, batched: every function takes arrays with any leading batch shape and loops over nothing in Python.
+Pure numpy, batched: every function takes arrays with any leading batch shape and loops over nothing in Python
+(the per-step single-pose arithmetic is compiled in :mod:`wheelleg_env.hotpath`, held to these by the tests).
 SI units (m, rad). The equations keep the paper's numbers; where we deviate, the line says why.
 
 Conventions fixed in DIGEST.md:
@@ -22,6 +23,7 @@ import math
 
 import numpy as np
 
+from wheelleg_env import hotpath
 from wheelleg_env.geometry import GEOMETRY, LEG_SIGN_X, LEG_SIGN_Y, RobotGeometry
 
 ArrayLike = np.ndarray | float
@@ -239,21 +241,15 @@ def attitude(
 def attitude_from_points(body_points_m: np.ndarray, world_points_m: np.ndarray) -> np.ndarray:
     """G's last step: (roll, pitch, yaw) of the Kabsch fit of body-frame onto world wheel centres.
 
-    A single pose (shape ``(n, 3)``) takes a lean path with the same arithmetic (it runs every control step).
+    A single pose (shape ``(n, 3)``) goes to the compiled :func:`wheelleg_env.hotpath.kabsch_attitude` (it runs
+    every control step); batches to :func:`kabsch`, the numpy form the tests hold it to.
     """
     A = np.asarray(body_points_m, dtype=float)
     B = np.asarray(world_points_m, dtype=float)
     if A.ndim == 2 and B.ndim == 2:
-        n = A.shape[0]
-        H = (A - A.sum(axis=0) / n).T @ (B - B.sum(axis=0) / n)  # eq. (13)
-        U, _, Vt = np.linalg.svd(H)
-        R = (U @ Vt).T  # eq. (14): V U^T
-        if np.linalg.det(R) < 0.0:  # reflection guard
-            R = R - 2.0 * np.outer(Vt[2], U[:, 2])
-        r21, r22 = R[2, 1], R[2, 2]
-        return np.array(
-            [math.atan2(r21, r22), math.atan2(-R[2, 0], math.hypot(r21, r22)), math.atan2(R[1, 0], R[0, 0])]
-        )
+        out = np.empty(3)
+        hotpath.kabsch_attitude(np.ascontiguousarray(A), np.ascontiguousarray(B), out)
+        return out
     R, _ = kabsch(A, B)
     return euler_zyx(R)
 

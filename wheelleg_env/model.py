@@ -392,3 +392,16 @@ class RobotIndex:
         self.swing_idx = np.array([s.start for s in self.swing])
         self.wheel_force_idx = np.array([[s.start + 1, s.start + 2, s.start + 3] for s in self.wheel_contact])
         self.wheel_pos_idx = np.array([[s.start, s.start + 1, s.start + 2] for s in self.wheel_pos])
+        #: sensordata addresses for :mod:`wheelleg_env.hotpath`, in order: IMU quaternion, gyro, forward
+        #: velocity, cylinder lengths (4), cylinder speeds (4), arm angles (4), wheel contact forces (4, the
+        #: force's x), wheel centres (4, the x), the body's contact sensor
+        self.hot_sensor_index = np.array(
+            [self.imu_quat.start, self.imu_gyro.start, self.base_vel.start]
+            + list(self.cyl_len_idx)
+            + list(self.cyl_vel_idx)
+            + list(self.swing_idx)
+            + [s.start + 1 for s in self.wheel_contact]
+            + [s.start for s in self.wheel_pos]
+            + [self.base_contact.start],
+            dtype=np.int64,
+        )

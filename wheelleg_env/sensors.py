@@ -11,11 +11,11 @@ saw in training.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from wheelleg_env import kinematics
+from wheelleg_env import hotpath, kinematics
 from wheelleg_env.geometry import GEOMETRY, GRAVITY_M_S2, RobotGeometry
 
 #: The observation, in order: (name, size, unit, description). ``observation_structure`` is built from it.
@@ -81,26 +81,6 @@ class SensorFrame:
     time_s: float = 0.0
 
 
-@dataclass
-class VirtualLegDetector:
-    """The paper's virtual-leg rule (section 3.1): load below a threshold = airborne; airborne longer than a
-    time limit = virtual leg. Stateful; call :meth:`update` once per control period."""
-
-    force_threshold_n: float
-    time_limit_s: float
-    airborne_time_s: np.ndarray = field(default_factory=lambda: np.zeros(4))
-
-    def reset(self) -> None:
-        self.airborne_time_s = np.zeros(4)
-
-    def update(self, wheel_force_n: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Advance by ``dt_s``; returns (virtual-leg flags as 0/1 floats, airborne times in s)."""
-        airborne = np.asarray(wheel_force_n) < self.force_threshold_n
-        self.airborne_time_s = np.where(airborne, self.airborne_time_s + dt_s, 0.0)
-        flags = (self.airborne_time_s > self.time_limit_s).astype(float)
-        return flags, self.airborne_time_s.copy()
-
-
 def static_wheel_load_n(geometry: RobotGeometry = GEOMETRY) -> float:
     """A quarter of the full-load weight: the wheel load standing level on flat ground (N)."""
     return geometry.total_mass_kg * GRAVITY_M_S2 / 4.0
@@ -110,10 +90,11 @@ def body_wheel_centres_m(frame: SensorFrame, geometry: RobotGeometry = GEOMETRY)
     """Body-frame wheel centres (4, 3) from the sensed lengths and arm angles (eqs. 5-6).
 
     Readings are clipped into the stroke and arm range first: a sensor at an end stop reads the end stop.
+    This is the readable numpy form of what :func:`wheelleg_env.hotpath.observe` computes every step (the
+    tests hold the two equal).
     """
-    # np.minimum/np.maximum: the same clip at a fraction of np.clip's call overhead (this runs every step)
-    L = np.minimum(np.maximum(frame.cylinder_length_m, geometry.cylinder_min_m), geometry.cylinder_max_m)
-    th = np.minimum(np.maximum(frame.arm_angle_rad, -geometry.arm_range_rad), geometry.arm_range_rad)
+    L = np.clip(frame.cylinder_length_m, geometry.cylinder_min_m, geometry.cylinder_max_m)
+    th = np.clip(frame.arm_angle_rad, -geometry.arm_range_rad, geometry.arm_range_rad)
     return kinematics.wheel_centres_body(L, th, geometry, check=False)
 
 
@@ -123,7 +104,8 @@ def com_height_m(
     """Centre-of-mass height above the wheels' contact plane, from the attitude model and the IMU.
 
     The body origin is taken as the centre of mass (the legs are light and symmetric); the contact plane sits
-    one wheel radius below the mean wheel-centre height in the gravity-aligned frame.
+    one wheel radius below the mean wheel-centre height in the gravity-aligned frame. The numpy form of the
+    value :func:`wheelleg_env.hotpath.observe` returns.
     """
     w = body_wheel_centres_m(frame, geometry) if wheel_centres_m is None else wheel_centres_m
     h = kinematics.heights_level_frame(w, frame.roll_rad, frame.pitch_rad)
@@ -131,7 +113,13 @@ def com_height_m(
 
 
 class ObservationBuilder:
-    """The one code path from :class:`SensorFrame` to the observation vector (env and CAN runner alike)."""
+    """The one code path from :class:`SensorFrame` to the observation vector (env and CAN runner alike).
+
+    It adds the derived signals: the paper's virtual-leg rule (section 3.1: a wheel whose load is below the
+    threshold is airborne; airborne longer than the time limit is a virtual leg), the airborne times and the
+    centre-of-mass height. The arithmetic is :func:`wheelleg_env.hotpath.observe`, which the environments call
+    too.
+    """
 
     def __init__(
         self,
@@ -142,79 +130,82 @@ class ObservationBuilder:
     ):
         self.geometry = geometry
         self.layout = layout
-        threshold = 0.1 * static_wheel_load_n(geometry) if force_threshold_n is None else force_threshold_n
-        self.detector = VirtualLegDetector(threshold, airborne_time_limit_s)
+        self.force_threshold_n = 0.1 * static_wheel_load_n(geometry) if force_threshold_n is None else force_threshold_n
+        self.airborne_time_limit_s = airborne_time_limit_s
+        self.params = hotpath.geometry_params(geometry, self.force_threshold_n, airborne_time_limit_s)
+        #: per-wheel airborne time (s), the detector's state; updated in place
+        self.airborne_state_s = np.zeros(4)
+        self._raw = np.zeros(hotpath.RAW_SIZE)
         self._obs = np.zeros(layout.size, dtype=np.float64)
-        s = layout.slices
-        self._s = [s[name] for name, _, _, _ in OBSERVATION_FIELDS]
-        self.last_virtual_leg = np.zeros(4)
-        self.last_airborne_time_s = np.zeros(4)
-        self.last_com_height_m = 0.0
         self.last_wheel_centres_m = np.zeros((4, 3))
+        self.last_com_height_m = 0.0
 
     def reset(self) -> None:
-        self.detector.reset()
+        self.airborne_state_s[:] = 0.0
+
+    @property
+    def last_virtual_leg(self) -> np.ndarray:
+        """The last observation's virtual-leg flags (0/1 floats)."""
+        return self._obs[self.layout.slices["virtual_leg"]].copy()
+
+    @property
+    def last_airborne_time_s(self) -> np.ndarray:
+        """The last observation's airborne times (s)."""
+        return self._obs[self.layout.slices["airborne_time"]].copy()
 
     def __call__(self, frame: SensorFrame, dt_s: float) -> np.ndarray:
         """Observation for this frame (advances the virtual-leg detector by ``dt_s``)."""
-        flags, airborne = self.detector.update(frame.wheel_force_n, dt_s)
-        self.last_wheel_centres_m = body_wheel_centres_m(frame, self.geometry)
-        com = com_height_m(frame, self.geometry, self.last_wheel_centres_m)
-        self.last_virtual_leg, self.last_airborne_time_s, self.last_com_height_m = flags, airborne, com
-        o, s = self._obs, self._s
-        o[s[0]] = frame.roll_rad
-        o[s[1]] = frame.pitch_rad
-        o[s[2]] = frame.roll_rate_rad_s
-        o[s[3]] = frame.pitch_rate_rad_s
-        o[s[4]] = frame.cylinder_length_m
-        o[s[5]] = frame.cylinder_speed_m_s
-        o[s[6]] = frame.arm_angle_rad
-        o[s[7]] = frame.wheel_force_n
-        o[s[8]] = flags
-        o[s[9]] = airborne
-        o[s[10]] = com
-        o[s[11]] = frame.forward_speed_m_s
-        return o.astype(np.float32)
+        frame_to_raw(frame, self._raw)
+        self.last_com_height_m = hotpath.observe(
+            self._raw, self.airborne_state_s, self.params, dt_s, self._obs, self.last_wheel_centres_m
+        )
+        return self._obs.astype(np.float32)
+
+
+def frame_to_raw(frame: SensorFrame, raw: np.ndarray | None = None) -> np.ndarray:
+    """A :class:`SensorFrame` as the kernels' flat ``raw`` vector (:mod:`wheelleg_env.hotpath` layout)."""
+    raw = np.empty(hotpath.RAW_SIZE) if raw is None else raw
+    raw[0] = frame.roll_rad
+    raw[1] = frame.pitch_rad
+    raw[2] = frame.roll_rate_rad_s
+    raw[3] = frame.pitch_rate_rad_s
+    raw[4:8] = frame.cylinder_length_m
+    raw[8:12] = frame.cylinder_speed_m_s
+    raw[12:16] = frame.arm_angle_rad
+    raw[16:20] = frame.wheel_force_n
+    raw[20] = frame.forward_speed_m_s
+    return raw
+
+
+def raw_to_frame(raw: np.ndarray, time_s: float = 0.0) -> SensorFrame:
+    """The inverse of :func:`frame_to_raw` (arrays are copies)."""
+    return SensorFrame(
+        roll_rad=float(raw[0]),
+        pitch_rad=float(raw[1]),
+        roll_rate_rad_s=float(raw[2]),
+        pitch_rate_rad_s=float(raw[3]),
+        cylinder_length_m=raw[4:8].copy(),
+        cylinder_speed_m_s=raw[8:12].copy(),
+        arm_angle_rad=raw[12:16].copy(),
+        wheel_force_n=raw[16:20].copy(),
+        forward_speed_m_s=float(raw[20]),
+        time_s=time_s,
+    )
 
 
 # --------------------------------------------------------------------------------------------------
 # MuJoCo read-out
 # --------------------------------------------------------------------------------------------------
-def quat_to_euler_zyx(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) of a unit quaternion, Z-Y-X convention (as :func:`kinematics.euler_zyx`)."""
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
+#: (roll, pitch, yaw) of a unit quaternion (w, x, y, z), Z-Y-X convention (as :func:`kinematics.euler_zyx`).
+quat_to_euler_zyx = hotpath.quat_to_euler
 
 
-def euler_rates(roll: float, pitch: float, p: float, q: float, r: float) -> tuple[float, float]:
-    """Roll and pitch Euler-angle rates from body angular rates (p, q, r)."""
-    sr, cr = math.sin(roll), math.cos(roll)
-    tp = math.tan(max(-1.5, min(1.5, pitch)))
-    return p + (q * sr + r * cr) * tp, q * cr - r * sr
+def read_mujoco(data, index) -> SensorFrame:
+    """A :class:`SensorFrame` from MuJoCo's sensors (``index`` is a :class:`wheelleg_env.model.RobotIndex`).
 
-
-def read_mujoco(data, index, body_z_axis: np.ndarray | None = None) -> SensorFrame:
-    """A :class:`SensorFrame` from MuJoCo's sensors (``index`` is a :class:`wheelleg_env.model.RobotIndex`)."""
-    sd = data.sensordata
-    qw, qx, qy, qz = sd[index.imu_quat]
-    roll, pitch, _ = quat_to_euler_zyx(qw, qx, qy, qz)
-    p, q, r = sd[index.imu_gyro]
-    roll_rate, pitch_rate = euler_rates(roll, pitch, p, q, r)
-    if body_z_axis is None:
-        body_z_axis = data.xmat[index.base_body].reshape(3, 3)[:, 2]
-    # load cell along the fork (body z): the contact sensor reports the force on the tyre in the world frame
-    forces = sd[index.wheel_force_idx] @ body_z_axis
-    return SensorFrame(
-        roll_rad=roll,
-        pitch_rad=pitch,
-        roll_rate_rad_s=roll_rate,
-        pitch_rate_rad_s=pitch_rate,
-        cylinder_length_m=sd[index.cyl_len_idx].copy(),
-        cylinder_speed_m_s=sd[index.cyl_vel_idx].copy(),
-        arm_angle_rad=sd[index.swing_idx].copy(),
-        wheel_force_n=-forces,
-        forward_speed_m_s=float(sd[index.base_vel.start]),
-        time_s=float(data.time),
-    )
+    The load cells measure along the fork (the body's z axis); the arithmetic is
+    :func:`wheelleg_env.hotpath.sense_mujoco`, which the environments call too.
+    """
+    raw = np.empty(hotpath.RAW_SIZE)
+    hotpath.sense_mujoco(data.sensordata, data.xmat[index.base_body], index.hot_sensor_index, raw)
+    return raw_to_frame(raw, float(data.time))

@@ -16,11 +16,11 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.mujoco import MujocoEnv
 
-from wheelleg_env import kinematics
+from wheelleg_env import hotpath, kinematics
 from wheelleg_env import model as robot_model
 from wheelleg_env.geometry import GEOMETRY, LEG_NAMES, RobotGeometry
 from wheelleg_env.robot import RobotSpec
-from wheelleg_env.sensors import OBS_LAYOUT, ObservationBuilder, quat_to_euler_zyx, read_mujoco, static_wheel_load_n
+from wheelleg_env.sensors import OBS_LAYOUT, ObservationBuilder, static_wheel_load_n
 
 DEFAULT_CAMERA_CONFIG = {"trackbodyid": 1, "distance": 6.0, "elevation": -18.0, "azimuth": 125.0}
 
@@ -44,6 +44,26 @@ class DomainRandomization:
     force_noise_n: float = 20.0  # gaussian sd, wheel load cells
     delay_steps: tuple[int, int] = (0, 2)  # uniform integer: observation delay in control periods
     cylinder_lag_s: tuple[float, float] = (0.0, 0.06)  # uniform: first-order lag of the cylinder speed command
+
+
+class _IndexedBlock:
+    """``ctrl[ids]`` as an assignable block when ``ids`` are not contiguous (``block[:] = x`` writes through)."""
+
+    def __init__(self, array: np.ndarray, ids: np.ndarray):
+        self._array, self._ids = array, ids
+
+    def __setitem__(self, key: slice, value: Any) -> None:
+        if key != slice(None):
+            raise IndexError("an actuator block is assigned whole: block[:] = values")
+        self._array[self._ids] = value
+
+
+def _ctrl_block(ctrl: np.ndarray, ids: np.ndarray) -> np.ndarray | _IndexedBlock:
+    """A view of ``ctrl`` over actuator ids ``ids`` if they are consecutive (cheap to assign), else a
+    write-through block."""
+    if len(ids) and np.array_equal(ids, np.arange(ids[0], ids[0] + len(ids))):
+        return ctrl[int(ids[0]) : int(ids[0]) + len(ids)]
+    return _IndexedBlock(ctrl, ids)
 
 
 def _quat_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -115,7 +135,11 @@ class WheelLegBaseEnv(MujocoEnv):
             "com_height": com_height_weight,
             "action_rate": action_rate_weight,
         }
-        self._level_scale_rad2 = math.radians(level_scale_deg) ** 2
+        # the reward kernel's weight vector (hotpath.env_outputs): the five weights, level_scale^2, CoM danger
+        # height, tip-over angle
+        self._reward_params = np.array(
+            [*self._weights.values(), math.radians(level_scale_deg) ** 2, com_height_danger_m, TIP_OVER_RAD]
+        )
         self._terrain_preview = bool(terrain_preview)
         if domain_randomization is True:
             domain_randomization = DomainRandomization()
@@ -151,6 +175,9 @@ class WheelLegBaseEnv(MujocoEnv):
         self._prev_action = np.zeros(4)
         self._lag_state = np.zeros(4)
         self._lag_alpha = 1.0
+        self._noise = np.zeros(hotpath.RAW_SIZE)  # sensor noise added to each raw frame (domain randomisation)
+        self._out = np.zeros(hotpath.OUT_SIZE)  # the last step's kernel outputs (hotpath.OUT_* layout)
+        self._bind_data()
         self._delay = 0
         self._obs_queue: deque[np.ndarray] = deque(maxlen=4)
         self._start_x = 0.0
@@ -164,6 +191,20 @@ class WheelLegBaseEnv(MujocoEnv):
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
         return model, mujoco.MjData(model)
+
+    def _bind_data(self) -> None:
+        """Views into MjData for the hot path (valid until the model is rebuilt, see :meth:`set_terrain`)."""
+        d = self.data
+        self._sd = d.sensordata
+        self._xmat_base = d.xmat[self.index.base_body]
+        self._qpos = d.qpos
+        idx = self.index
+        # per-leg actuator blocks as views where the generator laid them out contiguously (it does)
+        self._ctrl_cylinder, self._ctrl_wheel, self._ctrl_steer, self._ctrl_swing = (
+            _ctrl_block(d.ctrl, ids) for ids in (idx.act_cylinder, idx.act_wheel, idx.act_steer, idx.act_swing)
+        )
+        self._sidx = self.index.hot_sensor_index
+        self._raw = np.zeros(hotpath.RAW_SIZE)
 
     def _model_nominals(self) -> dict[str, np.ndarray]:
         """The model values that domain randomisation changes, as compiled (restored at every reset)."""
@@ -181,6 +222,7 @@ class WheelLegBaseEnv(MujocoEnv):
         self.model, self.data = self._initialize_simulation()
         self.index = robot_model.RobotIndex(self.model)
         self._nominal = self._model_nominals()
+        self._bind_data()
         if self.mujoco_renderer is not None:
             from gymnasium.envs.mujoco.mujoco_rendering import MujocoRenderer
 
@@ -247,7 +289,7 @@ class WheelLegBaseEnv(MujocoEnv):
         self._start_x = float(self.data.qpos[0])
         self._distance = 0.0
         self._obs_queue.clear()
-        return self._observe()
+        return self._observe(self._prev_action)
 
     def _place_for_episode(self) -> None:  # overridden by each env
         self.place_robot(np.full(4, self.geometry.cylinder_nominal_m))
@@ -277,62 +319,59 @@ class WheelLegBaseEnv(MujocoEnv):
                 f"action must have shape (4,): the four cylinder speed commands in [-1, 1] (rf, lf, lr, rr); "
                 f"got shape {a.shape}"
             )
-        if not np.all(np.isfinite(a)):
+        clipped = np.empty(4)
+        if not hotpath.clip_action(a, clipped):
             raise ValueError(f"action must be finite (cylinder speed commands in [-1, 1]); got {a}")
-        return np.minimum(np.maximum(a, -1.0), 1.0)
+        return clipped
 
     def _drive(self) -> None:
         """Wheels, steering and arms: held still (in situ); the course env overrides with its driver."""
-        d, idx = self.data, self.index
-        d.ctrl[idx.act_wheel] = 0.0
-        d.ctrl[idx.act_steer] = 0.0
-        d.ctrl[idx.act_swing] = 0.0
+        self._ctrl_wheel[:] = 0.0
+        self._ctrl_steer[:] = 0.0
+        self._ctrl_swing[:] = 0.0
 
     def step(self, action: Any):
         a = self._check_action(action)
-        d, idx = self.data, self.index
         if self._lag_alpha < 1.0:
             self._lag_state += self._lag_alpha * (a - self._lag_state)
             cmd = self._lag_state
         else:
             cmd = a
-        d.ctrl[idx.act_cylinder] = cmd * self.geometry.cylinder_speed_limit_m_s
+        self._ctrl_cylinder[:] = cmd * self.geometry.cylinder_speed_limit_m_s
         self._drive()
-        x_before = float(d.qpos[0])
-        mujoco.mj_step(self.model, d, nstep=self.frame_skip)
-        self._distance += float(d.qpos[0]) - x_before
-        obs = self._observe()
-        roll, pitch = self._true_rp
-        terms = self._reward_terms(roll, pitch, a)
-        reward = sum(terms.values())
+        x_before = self._qpos[0]
+        mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
+        self._distance += float(self._qpos[0] - x_before)
+        obs = self._observe(a)
         self._prev_action = a
-        terminated, reason = self._terminated(roll, pitch)
-        truncated = self._truncated()
-        info = self._info(terms, reason)
+        out = self._out
+        reward = float(out[hotpath.OUT_REWARD])
+        reason = hotpath.TERMINATION_REASONS[int(out[hotpath.OUT_TERMINATION])]
+        info = self._info(out, reason)
         if self.render_mode == "human":
             self.render()
-        return obs, reward, terminated, truncated, info
+        return obs, reward, reason != "", self._truncated(), info
 
     # ------------------------------------------------------------------------------------------
     # observation, reward, info
     # ------------------------------------------------------------------------------------------
-    def _observe(self) -> np.ndarray:
-        d, idx = self.data, self.index
-        qw, qx, qy, qz = d.sensordata[idx.imu_quat]
-        roll, pitch, yaw = quat_to_euler_zyx(qw, qx, qy, qz)
-        self._true_rp = (roll, pitch)
-        self._yaw = yaw
-        frame = read_mujoco(d, idx)
-        self._frame = frame
+    def _observe(self, action: np.ndarray) -> np.ndarray:
+        """Sense, build the observation, and score the step in one compiled call (:mod:`wheelleg_env.hotpath`).
+
+        Sets ``self._out`` (a fresh array each step: ``info`` holds views of it); the reward terms use
+        ``action`` against the previous one.
+        """
         if self._dr is not None:
-            rng, dr = self.np_random, self._dr
-            frame.roll_rad += rng.normal(0, dr.attitude_noise_rad)
-            frame.pitch_rad += rng.normal(0, dr.attitude_noise_rad)
-            frame.roll_rate_rad_s += rng.normal(0, dr.rate_noise_rad_s)
-            frame.pitch_rate_rad_s += rng.normal(0, dr.rate_noise_rad_s)
-            frame.cylinder_length_m = frame.cylinder_length_m + rng.normal(0, dr.length_noise_m, 4)
-            frame.wheel_force_n = frame.wheel_force_n + rng.normal(0, dr.force_noise_n, 4)
-        obs = self.builder(frame, self.dt)
+            self._draw_sensor_noise()
+        b = self.builder
+        out = np.empty(hotpath.OUT_SIZE)
+        obs = np.empty(OBS_LAYOUT.size, dtype=np.float32)
+        hotpath.env_outputs(
+            self._sd, self._xmat_base, self._sidx, self._noise, b.airborne_state_s, b.params, self.dt, action,
+            self._prev_action, self._reward_params, self._raw, b.last_wheel_centres_m, b._obs, obs, out,
+        )  # fmt: skip
+        b.last_com_height_m = float(out[hotpath.OUT_COM_HEIGHT])
+        self._out = out
         if self._terrain_preview:
             obs = np.concatenate([obs, self._preview()]).astype(np.float32)
         if self._delay > 0:
@@ -342,6 +381,19 @@ class WheelLegBaseEnv(MujocoEnv):
                 self._obs_queue.popleft()
             return self._obs_queue[0].copy()
         return obs
+
+    def _draw_sensor_noise(self) -> None:
+        """Gaussian sensor noise of domain randomisation on the raw frame (IMU, cylinder feedback, load cells)."""
+        rng, dr, n = self.np_random, self._dr, self._noise
+        n[0:2] = rng.normal(0.0, dr.attitude_noise_rad, 2)
+        n[2:4] = rng.normal(0.0, dr.rate_noise_rad_s, 2)
+        n[hotpath.RAW_LENGTH : hotpath.RAW_LENGTH + 4] = rng.normal(0.0, dr.length_noise_m, 4)
+        n[hotpath.RAW_FORCE : hotpath.RAW_FORCE + 4] = rng.normal(0.0, dr.force_noise_n, 4)
+
+    @property
+    def _yaw(self) -> float:
+        """The IMU's yaw (rad) at the last step."""
+        return float(self._out[2])
 
     def _preview(self) -> np.ndarray:
         """Privileged terrain preview: ground height 0.25, 0.5 and 1.0 m ahead of each wheel, relative to the
@@ -354,27 +406,6 @@ class WheelLegBaseEnv(MujocoEnv):
         here = self.ground_height(W[:, 0], W[:, 1])[:, None]
         return (self.ground_height(x, y) - here).ravel()
 
-    def _reward_terms(self, roll: float, pitch: float, action: np.ndarray) -> dict[str, float]:
-        w = self._weights
-        tilt2 = roll * roll + pitch * pitch
-        n_virtual = float(self.builder.last_virtual_leg.sum())
-        com_excess = max(0.0, self.builder.last_com_height_m - self.robot.com_height_danger_m)
-        da = action - self._prev_action
-        return {
-            "level": w["level"] * math.exp(-tilt2 / self._level_scale_rad2),
-            "tilt": -w["tilt"] * math.degrees(math.sqrt(tilt2)),
-            "virtual_leg": -w["virtual_leg"] * n_virtual,
-            "com_height": -w["com_height"] * com_excess / 0.1,
-            "action_rate": -w["action_rate"] * float(da @ da),
-        }
-
-    def _terminated(self, roll: float, pitch: float) -> tuple[bool, str]:
-        if abs(roll) > TIP_OVER_RAD or abs(pitch) > TIP_OVER_RAD:
-            return True, "tip_over"
-        if self.data.sensordata[self.index.base_contact.start] > 0:
-            return True, "body_strike"
-        return False, ""
-
     @property
     def max_episode_s(self) -> float | None:
         """The episode's time limit (s), or None for none."""
@@ -383,30 +414,29 @@ class WheelLegBaseEnv(MujocoEnv):
     def _truncated(self) -> bool:
         return self._max_episode_s is not None and self.data.time >= self._max_episode_s - 1e-9
 
-    def _info(self, terms: dict[str, float], reason: str = "") -> dict[str, Any]:
-        d, idx, f = self.data, self.index, self._frame
-        # G fed with the sensed lengths and arm angles and the wheel centres in the world (eq. 20)
-        att_model = kinematics.attitude_from_points(
-            self.builder.last_wheel_centres_m, d.sensordata[idx.wheel_pos_idx]
-        )
+    def _info(self, out: np.ndarray, reason: str = "", with_reward: bool = True) -> dict[str, Any]:
+        """The step's info from the kernel outputs ``out``: the arrays are views of this step's own array."""
         info: dict[str, Any] = {
-            "attitude_model": att_model,
-            "true_attitude": np.array([self._true_rp[0], self._true_rp[1], self._yaw]),
-            "wheel_force": f.wheel_force_n,
-            "virtual_leg": self.builder.last_virtual_leg,
-            "airborne_time": self.builder.last_airborne_time_s,
-            "com_height": self.builder.last_com_height_m,
+            # G fed with the sensed lengths and arm angles and the wheel centres in the world (eq. 20)
+            "attitude_model": out[hotpath.OUT_ATTITUDE_MODEL],
+            "true_attitude": out[hotpath.OUT_TRUE_ATTITUDE],
+            "wheel_force": out[hotpath.OUT_WHEEL_FORCE],
+            "virtual_leg": out[hotpath.OUT_VIRTUAL_LEG],
+            "airborne_time": out[hotpath.OUT_AIRBORNE],
+            "com_height": float(out[hotpath.OUT_COM_HEIGHT]),
             "distance": self._distance,
-            "x_position": float(d.qpos[0]),
-            "time": float(d.time),
+            "x_position": float(self._qpos[0]),
+            "time": float(self.data.time),
             "termination": reason,
         }
-        for k, v in terms.items():
-            info[f"reward_{k}"] = v
+        terms = out[hotpath.OUT_REWARD_TERMS].tolist() if with_reward else [0.0] * len(_REWARD_KEYS)
+        info.update(zip(_REWARD_KEYS, terms))
         return info
 
     def _get_reset_info(self) -> dict[str, Any]:
-        return self._info({k: 0.0 for k in self._weights})
+        return self._info(self._out, with_reward=False)
 
+
+_REWARD_KEYS = tuple(f"reward_{k}" for k in hotpath.REWARD_TERMS)
 
 __all__ = ["WheelLegBaseEnv", "DomainRandomization"]

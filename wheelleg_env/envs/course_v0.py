@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from wheelleg_env import hotpath
 from wheelleg_env.envs.base import WheelLegBaseEnv
 from wheelleg_env.geometry import LEG_SIGN_X
 
@@ -142,15 +143,15 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
 
     def _drive(self) -> None:
         """Speed and heading hold: wheel speed servo with speed feedback, four-wheel steering on yaw and y."""
-        d, idx = self.data, self.index
-        v = self._frame.forward_speed_m_s if hasattr(self, "_frame") else 0.0
+        out = self._out
+        v = out[hotpath.OUT_FORWARD_SPEED]  # the sensed speed, and the IMU's yaw, at the last step
         v_ref = self.speed_m_s
         omega = (v_ref + 0.5 * (v_ref - v)) / self.geometry.wheel_radius_m
-        d.ctrl[idx.act_wheel] = LEG_SIGN_X * omega
-        delta = -1.0 * self._yaw - 0.5 * float(d.qpos[1])
+        self._ctrl_wheel[:] = LEG_SIGN_X * omega
+        delta = -1.0 * out[2] - 0.5 * self._qpos[1]
         delta = max(-0.2, min(0.2, delta))
-        d.ctrl[idx.act_steer] = LEG_SIGN_X * delta
-        d.ctrl[idx.act_swing] = 0.0
+        self._ctrl_steer[:] = LEG_SIGN_X * delta
+        self._ctrl_swing[:] = 0.0
 
     def _truncated(self) -> bool:
         return float(self.data.qpos[0]) >= self.end_x_m or super()._truncated()

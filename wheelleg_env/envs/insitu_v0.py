@@ -140,8 +140,8 @@ class WheelLegInSituEnv(WheelLegBaseEnv):
         L = stance_lengths(math.radians(roll_deg), math.radians(pitch_deg), self.geometry)
         self.place_robot(L, roll_rad=math.radians(roll_deg), pitch_rad=math.radians(pitch_deg))
 
-    def _info(self, terms, reason=""):
-        info = super()._info(terms, reason)
+    def _info(self, out, reason="", with_reward=True):
+        info = super()._info(out, reason, with_reward)
         info["case"] = self._episode_case
         info["start_attitude_deg"] = self.start_attitude_deg
         return info

@@ -1,0 +1,255 @@
+"""The per-control-step arithmetic, compiled with numba: sensing, the observation, the attitude model G, reward.
+
+A control step of ``WheelLeg-Course-v0`` costs about 330 us of MuJoCo physics; the same step written as numpy
+calls on 4-element arrays cost 150 us more (each numpy call has a fixed cost of about a microsecond). These
+kernels do the same arithmetic as the readable numpy reference in :mod:`wheelleg_env.kinematics` and
+:mod:`wheelleg_env.sensors` in one compiled call, and ``tests/test_hotpath.py`` holds the two to 1e-12.
+
+They are the one code path: :class:`wheelleg_env.sensors.ObservationBuilder` (the CAN runner's observation)
+and the environments both call :func:`observe`; :func:`wheelleg_env.sensors.read_mujoco` and the
+environments both call :func:`sense_mujoco`.
+
+Layouts (all float64 unless said):
+
+* ``raw`` (:data:`RAW_SIZE` = 21): one :class:`~wheelleg_env.sensors.SensorFrame` in field order: roll, pitch,
+  roll rate, pitch rate, cylinder lengths (4), cylinder speeds (4), arm angles (4), wheel loads (4), forward
+  speed.
+* ``gp`` (:func:`geometry_params`): linkage and limits, see :data:`GP_FIELDS`.
+* ``sidx`` (int64, :func:`wheelleg_env.model.RobotIndex.hot_sensor_index`): sensordata addresses, see there.
+* ``out`` (:data:`OUT_SIZE`): one step's results, named by the ``OUT_*`` slices below.
+
+Compiled with ``cache=True`` (the first import on a new machine compiles, ~10 s; later ones load the cache)
+and without ``fastmath``, so the floating-point operations happen in the order written.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from wheelleg_env.geometry import LEG_SIGN_X, LEG_SIGN_Y, RobotGeometry
+
+_JIT = {"cache": True, "nogil": True}
+
+RAW_SIZE = 21
+#: raw-vector offsets
+RAW_ROLL, RAW_PITCH, RAW_ROLL_RATE, RAW_PITCH_RATE = 0, 1, 2, 3
+RAW_LENGTH, RAW_SPEED, RAW_ARM, RAW_FORCE, RAW_FORWARD = 4, 8, 12, 16, 20
+
+#: geometry-parameter vector, in order
+GP_FIELDS = (
+    "link_ch_m",
+    "link_he_m",
+    "anchor_c_angle_rad",
+    "arm_length_ah_m",
+    "fork_eg_m",
+    "cylinder_min_m",
+    "cylinder_max_m",
+    "arm_range_rad",
+    "wheel_radius_m",
+    "force_threshold_n",
+    "airborne_time_limit_s",
+)
+_GP_SIZE = len(GP_FIELDS) + 12 + 8  # + leg origins (4 x 3) + leg signs x, y (4 + 4)
+
+#: ``out`` vector slices
+OUT_TRUE_ATTITUDE = slice(0, 3)
+OUT_ATTITUDE_MODEL = slice(3, 6)
+OUT_WHEEL_FORCE = slice(6, 10)
+OUT_VIRTUAL_LEG = slice(10, 14)
+OUT_AIRBORNE = slice(14, 18)
+OUT_COM_HEIGHT = 18
+OUT_REWARD_TERMS = slice(19, 24)  # level, tilt, virtual_leg, com_height, action_rate
+OUT_REWARD = 24
+OUT_TERMINATION = 25  # 0 running, 1 tip-over, 2 body strike
+OUT_FORWARD_SPEED = 26
+OUT_SIZE = 27
+
+REWARD_TERMS = ("level", "tilt", "virtual_leg", "com_height", "action_rate")
+TERMINATION_REASONS = ("", "tip_over", "body_strike")
+
+
+def geometry_params(geometry: RobotGeometry, force_threshold_n: float, airborne_time_limit_s: float) -> np.ndarray:
+    """The ``gp`` vector the kernels read: the linkage, limits, leg origins and signs of one robot."""
+    values = [getattr(geometry, name) for name in GP_FIELDS[:-2]] + [force_threshold_n, airborne_time_limit_s]
+    gp = np.concatenate([np.asarray(values, float), geometry.leg_origins_m.ravel(), LEG_SIGN_X, LEG_SIGN_Y])
+    assert gp.shape == (_GP_SIZE,)
+    return gp
+
+
+# --------------------------------------------------------------------------------------------------
+# kernels
+# --------------------------------------------------------------------------------------------------
+@numba.njit(**_JIT)
+def wheel_centres(raw, gp, centres):  # pragma: no cover - compiled
+    """Body-frame wheel centres (4, 3) from the sensed lengths and arm angles, clipped to their ranges
+    (eqs. 1-6; :func:`wheelleg_env.kinematics.wheel_centres_body`)."""
+    a, b, anchor, ah, eg = gp[0], gp[1], gp[2], gp[3], gp[4]
+    lo, hi, arm = gp[5], gp[6], gp[7]
+    for i in range(4):
+        L = min(max(raw[RAW_LENGTH + i], lo), hi)
+        th = min(max(raw[RAW_ARM + i], -arm), arm)
+        cos_che = min(max((a * a + b * b - L * L) / (2.0 * a * b), -1.0), 1.0)
+        phi = anchor - math.acos(cos_che)
+        px = ah + b * math.cos(phi)
+        pz = eg - b * math.sin(phi)
+        centres[i, 0] = gp[11 + 3 * i] + gp[23 + i] * px * math.cos(th)
+        centres[i, 1] = gp[12 + 3 * i] + gp[27 + i] * px * math.sin(th)
+        centres[i, 2] = gp[13 + 3 * i] - pz
+
+
+@numba.njit(**_JIT)
+def observe(raw, airborne, gp, dt, obs, centres):  # pragma: no cover - compiled
+    """The observation (30 values, :data:`wheelleg_env.sensors.OBSERVATION_FIELDS` order) from one raw frame.
+
+    Advances the virtual-leg detector (``airborne``: per-wheel airborne time, updated in place) by ``dt``,
+    writes the body-frame wheel centres into ``centres`` and returns the centre-of-mass height.
+    """
+    threshold, limit = gp[9], gp[10]
+    wheel_centres(raw, gp, centres)
+    roll, pitch = raw[RAW_ROLL], raw[RAW_PITCH]
+    cp = math.cos(pitch)
+    s0, s1, s2 = -math.sin(pitch), cp * math.sin(roll), cp * math.cos(roll)
+    h = 0.0
+    for i in range(4):  # heights in the gravity-aligned frame (kinematics.heights_level_frame)
+        h += s0 * centres[i, 0] + s1 * centres[i, 1] + s2 * centres[i, 2]
+    com = gp[8] - h / 4.0
+    for k in range(20):  # roll .. wheel loads: the raw readings
+        obs[k] = raw[k]
+    for i in range(4):
+        t = airborne[i] + dt if raw[RAW_FORCE + i] < threshold else 0.0
+        airborne[i] = t
+        obs[20 + i] = 1.0 if t > limit else 0.0
+        obs[24 + i] = t
+    obs[28] = com
+    obs[29] = raw[RAW_FORWARD]
+    return com
+
+
+@numba.njit(**_JIT)
+def quat_to_euler(w, x, y, z):  # pragma: no cover - compiled
+    """(roll, pitch, yaw), Z-Y-X, of a unit quaternion (as :func:`wheelleg_env.sensors.quat_to_euler_zyx`)."""
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+@numba.njit(**_JIT)
+def sense_mujoco(sd, xmat_base, sidx, raw):  # pragma: no cover - compiled
+    """Fill ``raw`` from MuJoCo's sensordata; returns the IMU's (roll, pitch, yaw).
+
+    ``xmat_base`` is the body's rotation matrix (9 values, row-major): the load cells measure along the fork,
+    the body's z axis, and the contact sensors report the force on the tyre in the world frame.
+    """
+    q = sidx[0]
+    roll, pitch, yaw = quat_to_euler(sd[q], sd[q + 1], sd[q + 2], sd[q + 3])
+    g = sidx[1]
+    p, qr, r = sd[g], sd[g + 1], sd[g + 2]
+    sr, cr = math.sin(roll), math.cos(roll)
+    tp = math.tan(max(-1.5, min(1.5, pitch)))
+    raw[RAW_ROLL] = roll
+    raw[RAW_PITCH] = pitch
+    raw[RAW_ROLL_RATE] = p + (qr * sr + r * cr) * tp  # Euler-angle rates from body rates
+    raw[RAW_PITCH_RATE] = qr * cr - r * sr
+    bx, by, bz = xmat_base[2], xmat_base[5], xmat_base[8]
+    for i in range(4):
+        raw[RAW_LENGTH + i] = sd[sidx[3 + i]]
+        raw[RAW_SPEED + i] = sd[sidx[7 + i]]
+        raw[RAW_ARM + i] = sd[sidx[11 + i]]
+        f = sidx[15 + i]
+        raw[RAW_FORCE + i] = -(sd[f] * bx + sd[f + 1] * by + sd[f + 2] * bz)
+    raw[RAW_FORWARD] = sd[sidx[2]]
+    return roll, pitch, yaw
+
+
+@numba.njit(**_JIT)
+def kabsch_attitude(A, B, out):  # pragma: no cover - compiled
+    """(roll, pitch, yaw) of the Kabsch fit of body points ``A`` (n, 3) onto world points ``B`` into ``out``
+    (eqs. 12-20 with the reflection guard; :func:`wheelleg_env.kinematics.attitude_from_points`)."""
+    n = A.shape[0]
+    ca = np.zeros(3)
+    cb = np.zeros(3)
+    for i in range(n):
+        for j in range(3):
+            ca[j] += A[i, j]
+            cb[j] += B[i, j]
+    H = np.zeros((3, 3))
+    for i in range(n):
+        for j in range(3):
+            aj = A[i, j] - ca[j] / n
+            for k in range(3):
+                H[j, k] += aj * (B[i, k] - cb[k] / n)
+    U, _, Vt = np.linalg.svd(H)
+    R = (U @ Vt).T
+    if np.linalg.det(R) < 0.0:
+        for j in range(3):
+            for k in range(3):
+                R[j, k] -= 2.0 * Vt[2, j] * U[k, 2]
+    r21, r22 = R[2, 1], R[2, 2]
+    out[0] = math.atan2(r21, r22)
+    out[1] = math.atan2(-R[2, 0], math.hypot(r21, r22))
+    out[2] = math.atan2(R[1, 0], R[0, 0])
+
+
+@numba.njit(**_JIT)
+def env_outputs(
+    sd, xmat_base, sidx, noise, airborne, gp, dt, action, prev_action, weights, raw, centres, obs64, obs32, out
+):  # pragma: no cover - compiled
+    """Everything an env step returns after the physics: observation, attitudes, reward terms, termination.
+
+    ``noise`` (21, added to the raw frame: domain randomisation's sensor noise, zeros without it);
+    ``weights``: level, tilt, virtual_leg, com_height, action_rate weights, then level_scale^2 (rad^2), the CoM
+    danger height (m) and the tip-over angle (rad). The true attitude is the IMU's without noise.
+    """
+    roll, pitch, yaw = sense_mujoco(sd, xmat_base, sidx, raw)
+    for k in range(RAW_SIZE):
+        raw[k] += noise[k]
+    com = observe(raw, airborne, gp, dt, obs64, centres)
+    for k in range(obs64.shape[0]):
+        obs32[k] = obs64[k]
+    out[0], out[1], out[2] = roll, pitch, yaw
+    W = np.empty((4, 3))
+    for i in range(4):
+        w = sidx[19 + i]
+        for j in range(3):
+            W[i, j] = sd[w + j]
+    kabsch_attitude(centres, W, out[3:6])
+    n_virtual = 0.0
+    for i in range(4):
+        out[6 + i] = raw[RAW_FORCE + i]
+        out[10 + i] = obs64[20 + i]
+        out[14 + i] = obs64[24 + i]
+        n_virtual += obs64[20 + i]
+    out[OUT_COM_HEIGHT] = com
+    tilt2 = roll * roll + pitch * pitch
+    da2 = 0.0
+    for i in range(4):
+        da = action[i] - prev_action[i]
+        da2 += da * da
+    out[19] = weights[0] * math.exp(-tilt2 / weights[5])
+    out[20] = -weights[1] * math.degrees(math.sqrt(tilt2))
+    out[21] = -weights[2] * n_virtual
+    out[22] = -weights[3] * max(0.0, com - weights[6]) / 0.1
+    out[23] = -weights[4] * da2
+    out[OUT_REWARD] = out[19] + out[20] + out[21] + out[22] + out[23]
+    if abs(roll) > weights[7] or abs(pitch) > weights[7]:
+        out[OUT_TERMINATION] = 1.0
+    elif sd[sidx[23]] > 0.0:
+        out[OUT_TERMINATION] = 2.0
+    else:
+        out[OUT_TERMINATION] = 0.0
+    out[OUT_FORWARD_SPEED] = raw[RAW_FORWARD]
+
+
+@numba.njit(**_JIT)
+def clip_action(action, clipped):  # pragma: no cover - compiled
+    """Clip a 4-action into [-1, 1]; False if any entry is not finite."""
+    for i in range(4):
+        a = action[i]
+        if not math.isfinite(a):
+            return False
+        clipped[i] = min(max(a, -1.0), 1.0)
+    return True
