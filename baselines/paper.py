@@ -6,7 +6,7 @@ Three controllers, coupled into the four cylinder speed commands and saturated a
    ``max(|pitch|, |roll|)`` passes the *leveling threshold* ``level_engage_rad`` (0.5 deg) and off again once it
    is below ``level_release_rad`` (0.05 deg) - hysteresis, so the legs rest when level.
 2. **Virtual-leg compensator**: a leg whose ``virtual_leg`` flag is set (its wheel load has been below the force
-   threshold for longer than the airborne time limit, :class:`wheelleg_env.sensors.VirtualLegDetector`) is
+   threshold for longer than the airborne time limit, :class:`wheelleg_env.sensors.ObservationBuilder`) is
    extended at the base compensation speed ``compensation_fraction`` (of the limit) to put the wheel back on
    the ground. Coupling with leveling, per leg (section 3.1): where leveling and compensation *agree* (leveling
    also extends, or holds, that leg) the output is leveling + base compensation; where they *disagree* (leveling

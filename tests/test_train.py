@@ -146,3 +146,41 @@ def test_committed_policy_onnx_matches_its_sb3_zip():
     assert parity(COMMITTED / "model.zip", COMMITTED / "model.onnx", np.asarray(observations, np.float32)) <= 1e-5
     assert (COMMITTED / "MODEL_CARD.md").exists()
     assert (COMMITTED / "model.onnx").stat().st_size < 5 * 2**20
+
+
+def test_mirror_observation_is_an_involution_that_swaps_legs():
+    from wheelleg_env.sensors import OBS_LAYOUT, mirror_action, mirror_observation
+
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(5, OBS_LAYOUT.size))
+    m = mirror_observation(obs)
+    np.testing.assert_array_equal(mirror_observation(m), obs)
+    get = OBS_LAYOUT.get
+    np.testing.assert_array_equal(get(m, "roll"), -get(obs, "roll"))
+    np.testing.assert_array_equal(get(m, "pitch"), get(obs, "pitch"))
+    np.testing.assert_array_equal(get(m, "cylinder_length"), get(obs, "cylinder_length")[:, [1, 0, 3, 2]])
+    np.testing.assert_array_equal(mirror_action(np.array([1.0, 2.0, 3.0, 4.0])), [2.0, 1.0, 4.0, 3.0])
+    preview = rng.normal(size=OBS_LAYOUT.size + 12)
+    mp = mirror_observation(preview)
+    np.testing.assert_array_equal(mp[OBS_LAYOUT.size :].reshape(4, 3), preview[OBS_LAYOUT.size :].reshape(4, 3)[[1, 0, 3, 2]])
+    with pytest.raises(ValueError, match="knows 30 or 42"):
+        mirror_observation(np.zeros(31))
+
+
+def test_mirror_augmentation_labels_are_the_experts_own():
+    """The augmentation's premise: on the mirror image of every state it visits, the expert commands the mirror
+    image of its action (so a mirrored sample carries the label the expert would give it)."""
+    from baselines import make_controller
+    from wheelleg_env.sensors import mirror_action, mirror_observation
+
+    env = gym.make("WheelLeg-Course-v0", terrain="paper-diagonal", max_episode_s=20.0)
+    obs, _ = env.reset(seed=0)
+    expert, twin = (make_controller("exact", env.unwrapped.robot) for _ in range(2))
+    done, worst, steps = False, 0.0, 0
+    while not done:
+        action, _ = expert.predict(obs, deterministic=True)
+        mirrored, _ = twin.predict(mirror_observation(obs), deterministic=True)
+        worst = max(worst, float(np.abs(mirrored - mirror_action(action)).max()))
+        obs, _, terminated, truncated, _ = env.step(action)
+        done, steps = terminated or truncated, steps + 1
+    assert steps > 500 and worst < 1e-9

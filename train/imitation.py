@@ -5,7 +5,8 @@ The expert is one of the baselines (``exact`` by default: the closed-form invers
 probability ``beta`` of executing the expert's instead) while the expert labels every observation it sees, and
 the policy is refitted on everything collected so far (DAgger: Ross, Gordon and Bagnell, 2011). The policy is a
 plain SB3 ``MlpPolicy`` and the observation statistics go into a VecNormalize, so the result is an ordinary SB3
-model: PPO can fine-tune it, ``wheelleg export`` exports it, ``policy:PATH`` evaluates it.
+model: PPO can fine-tune it, ``wheelleg export`` exports it, ``policy:PATH`` evaluates it. Every labelled sample
+also enters mirrored left-right (``mirror``), which makes the learnt policy symmetric like the expert.
 """
 
 from __future__ import annotations
@@ -30,6 +31,9 @@ class ImitationConfig:
     """Passes over the dataset per refit."""
     batch_size: int = 1024
     learning_rate: float = 1e-3
+    mirror: bool = True
+    """Add the left-right mirror image of every labelled sample (the robot and the expert are symmetric), so
+    the policy is symmetric too and does not roll the body on a symmetric course."""
 
 
 def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.Generator):
@@ -65,6 +69,7 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
     import torch as th
 
     from baselines import make_controller
+    from wheelleg_env.sensors import mirror_action, mirror_observation
 
     raw = venv_norm.venv
     robot = raw.get_attr("robot")[0]
@@ -82,6 +87,8 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
 
     for rnd in range(cfg.rounds + 1):
         x, y = _collect(raw, None if rnd == 0 else policy_fn, experts, cfg.steps_per_round, cfg.beta, rng)
+        if cfg.mirror:
+            x, y = np.concatenate([x, mirror_observation(x)]), np.concatenate([y, mirror_action(y)])
         X, Y = np.concatenate([X, x.astype(np.float32)]), np.concatenate([Y, y.astype(np.float32)])
         venv_norm.obs_rms.mean = X.mean(axis=0).astype(np.float64)
         venv_norm.obs_rms.var = X.var(axis=0).astype(np.float64) + 1e-8

@@ -115,6 +115,8 @@ class TrainConfig:
     """DAgger rounds after the expert round."""
     imitation_steps: int = 20_000
     """Env steps collected per DAgger round."""
+    imitation_mirror: bool = True
+    """Add the left-right mirror image of every imitation sample (a symmetric policy)."""
     log_std_after_imitation: float = -2.5
     """PPO's action log-std after imitation (the exploration noise RL fine-tuning starts from)."""
     init_from: str | None = None
@@ -313,7 +315,8 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
         if cfg.algo != "ppo" or not isinstance(venv, VecNormalize):
             raise ValueError("--imitate needs --algo ppo and a normalised env (normalize in the YAML)")
         imitation = pretrain(model, venv, ImitationConfig(expert=cfg.imitate, rounds=cfg.imitation_rounds,
-                                                          steps_per_round=cfg.imitation_steps), seed=cfg.seed)
+                                                          steps_per_round=cfg.imitation_steps,
+                                                          mirror=cfg.imitation_mirror), seed=cfg.seed)
         import torch as th
 
         with th.no_grad():

@@ -22,6 +22,8 @@ import numpy as np
 
 #: Leg names in the paper's order (section 2.4, Table 2): right front, left front, left rear, right rear.
 LEG_NAMES: tuple[str, ...] = ("rf", "lf", "lr", "rr")
+#: Leg order of the left-right mirror image (rf <-> lf, lr <-> rr): the robot is symmetric about its x-z plane.
+MIRROR_LEGS: tuple[int, ...] = (1, 0, 3, 2)
 #: +1 for a front leg (arm points forward, +x), -1 for a rear leg (arm points backward).
 LEG_SIGN_X: np.ndarray = np.array([1.0, 1.0, -1.0, -1.0])
 #: +1 for a left leg (+y), -1 for a right leg.

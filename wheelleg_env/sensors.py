@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wheelleg_env import hotpath, kinematics
-from wheelleg_env.geometry import GEOMETRY, GRAVITY_M_S2, RobotGeometry
+from wheelleg_env.geometry import GEOMETRY, GRAVITY_M_S2, MIRROR_LEGS, RobotGeometry
 
 #: The observation, in order: (name, size, unit, description). ``observation_structure`` is built from it.
 OBSERVATION_FIELDS: tuple[tuple[str, int, str, str], ...] = (
@@ -63,6 +63,37 @@ class ObservationLayout:
 
 
 OBS_LAYOUT = ObservationLayout.default()
+
+#: Fields that change sign in the left-right mirror image; every 4-value field is per leg and is permuted.
+_MIRROR_NEGATED = ("roll", "roll_rate")
+
+
+def mirror_observation(obs: np.ndarray, layout: ObservationLayout = OBS_LAYOUT) -> np.ndarray:
+    """The observation of the left-right mirrored state (batched on leading axes): roll and roll rate change
+    sign, per-leg fields swap rf <-> lf and lr <-> rr. A terrain preview after the layout (4 legs x 3 points,
+    leg-major) is permuted by leg too. With :func:`mirror_action`, this doubles an imitation dataset for free
+    when the expert is mirror-equivariant (``exact`` is, to the last bit; see ``tests/test_train.py``)."""
+    obs = np.asarray(obs)
+    out = obs.copy()
+    legs = list(MIRROR_LEGS)
+    for name, sl in layout.slices.items():
+        if name in _MIRROR_NEGATED:
+            out[..., sl] = -obs[..., sl]
+        elif sl.stop - sl.start == 4:
+            out[..., sl] = obs[..., sl][..., legs]
+    extra = obs.shape[-1] - layout.size
+    if extra == 12:
+        tail = obs[..., layout.size :].reshape(obs.shape[:-1] + (4, 3))
+        out[..., layout.size :] = tail[..., legs, :].reshape(obs.shape[:-1] + (12,))
+    elif extra:
+        raise ValueError(f"observation has {obs.shape[-1]} values; mirror_observation knows {layout.size} or "
+                         f"{layout.size + 12} (with the terrain preview)")
+    return out
+
+
+def mirror_action(action: np.ndarray) -> np.ndarray:
+    """The cylinder commands of the left-right mirrored robot (legs rf <-> lf, lr <-> rr)."""
+    return np.asarray(action)[..., list(MIRROR_LEGS)]
 
 
 @dataclass

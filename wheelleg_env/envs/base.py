@@ -46,24 +46,13 @@ class DomainRandomization:
     cylinder_lag_s: tuple[float, float] = (0.0, 0.06)  # uniform: first-order lag of the cylinder speed command
 
 
-class _IndexedBlock:
-    """``ctrl[ids]`` as an assignable block when ``ids`` are not contiguous (``block[:] = x`` writes through)."""
-
-    def __init__(self, array: np.ndarray, ids: np.ndarray):
-        self._array, self._ids = array, ids
-
-    def __setitem__(self, key: slice, value: Any) -> None:
-        if key != slice(None):
-            raise IndexError("an actuator block is assigned whole: block[:] = values")
-        self._array[self._ids] = value
-
-
-def _ctrl_block(ctrl: np.ndarray, ids: np.ndarray) -> np.ndarray | _IndexedBlock:
-    """A view of ``ctrl`` over actuator ids ``ids`` if they are consecutive (cheap to assign), else a
-    write-through block."""
-    if len(ids) and np.array_equal(ids, np.arange(ids[0], ids[0] + len(ids))):
-        return ctrl[int(ids[0]) : int(ids[0]) + len(ids)]
-    return _IndexedBlock(ctrl, ids)
+def _ctrl_block(ctrl: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """The view of ``ctrl`` over the actuator ids ``ids``, which the MJCF generator lays out consecutively."""
+    first = int(ids[0])
+    if not np.array_equal(ids, np.arange(first, first + len(ids))):
+        raise ValueError(f"actuators {ids.tolist()} are not consecutive in the model; the generator writes each "
+                         "kind's four actuators together (wheelleg_env.model)")
+    return ctrl[first : first + len(ids)]
 
 
 def _quat_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -199,7 +188,7 @@ class WheelLegBaseEnv(MujocoEnv):
         self._xmat_base = d.xmat[self.index.base_body]
         self._qpos = d.qpos
         idx = self.index
-        # per-leg actuator blocks as views where the generator laid them out contiguously (it does)
+        # each kind's four actuators as one view of ctrl (cheap to assign)
         self._ctrl_cylinder, self._ctrl_wheel, self._ctrl_steer, self._ctrl_swing = (
             _ctrl_block(d.ctrl, ids) for ids in (idx.act_cylinder, idx.act_wheel, idx.act_steer, idx.act_swing)
         )
