@@ -41,6 +41,43 @@ time constant ``tau_s`` when near, ``speed = d / max(tau_s, max|d| / v_max)``. T
 randomisation (2 periods of observation delay plus a 60 ms cylinder lag), where ``tau_s = 0.04 s``
 limit-cycles at +-0.8 deg of roll; it costs about 0.03 s of leveling time against 0.04 s.
 
+Speed allocation under saturation (``allocation="priority"``, the default). When the terrain asks for more than
+the speed limit, scaling the whole straight line down (``allocation="uniform"``, the earlier tracker) shrinks its
+twist component with it: the stance falls behind the terrain's twist, a wheel unloads, and the load-balancing twist
+then takes its share from every leg. On hills seed 1010 (94.6-96.5 s) the terrain asks for cylinder speeds of
+(-38, -16, +31, +38) mm/s (rf, lf, lr, rr; heave removed) for two seconds; the uniform tracker gave on average
+(-30, -11, +16, +25), alternating every few periods between the lf wheel off the ground with the twist at its
+full share (leveling left with 13.5 mm/s) and back, and reached 5.6 deg of pitch and 2.2 deg of roll, where NSGA-II
+(lf hanging as a virtual leg for 2 s) reached 4.4 and 1.8. :func:`allocate_speeds` splits the P_z error into heave,
+twist and tilt (pitch and roll; the orthogonal leg patterns of the symmetric stance) and gives them the speed
+box in order: the twist first (the load balancing and the target's twist, so that all four wheels stay down), the
+tilt next, scaled as one vector (so pitch and roll keep their ratio and fall together) by the largest factor that
+some heave fits into the box, the heave last (its wanted value clipped to what is left). The box is the speed limit
+intersected with what each cylinder can do before its stroke end in one period. In closed form: each ordered leg
+pair bounds the tilt factor by a linear inequality (12 of them). Unsaturated, the result is the straight line.
+
+Twist integral (``twist_integral_s``, 0.5 s): the level target has (nearly) no twist component of its own - the
+held wheel heights are those of the legs - so on ground that twists as the robot drives, the twist follows only
+the loads. A proportional load loop lags a twist ramp by ``D = rate * k * tau / gain`` (on seed 1010 about 17 kN,
+far beyond the wheel loads), i.e. a wheel lifts; an integral of the load-balancing twist speed (clipped to
+``twist_share`` of the limit) learns the terrain's twist rate. While a wheel is off the ground the twist towards
+landing it ramps up over ``landing_ramp_s`` (0.1 s) of airborne time instead of jumping to the full share, which
+on the symmetric paper course set off a diagonal limit cycle.
+
+Tilt feedforward (``tilt_feedforward_tau_s``, 0.2 s): the rate of the target's *tilt* component (heave and twist
+removed), low-passed, added to the tilt before the allocation. The target jumps when a wheel lifts or lands, so
+the rate is only measured while all four wheels carry load (the filter holds otherwise) - the whole-target
+feedforward below has neither restriction.
+
+Together, on the evaluation scenarios (nominal env): hills seeds 1000-1019 max pitch / roll 5.56 / 2.16 -> 3.73 /
+1.47 deg and RMS 0.33 / 0.14 -> 0.09 / 0.03 deg, no virtual leg (NSGA-II: 4.69 / 1.76, 3.5 s); hills seeds 0-19,
+which nothing here was tuned on, 7.16 / 2.62 -> 5.87 / 1.63 deg; the paper course 5.41 -> 5.10 deg, RMS pitch 0.95
+-> 0.85 deg; ``paper-diagonal`` 7.78 / 6.05 -> 6.24 / 5.87 deg with 4.6 -> 1.5 s of virtual legs; Table 3 levels as
+before. Under the env's worst domain randomisation (2 periods of delay, 60 ms lag, the default mass, CoM, friction
+and noise ranges) the tilt is as good or better (paper course RMS pitch 3.2 -> 1.1 deg) but the landing ramp,
+slowed by the delay, lets wheels hang longer: on five hills seeds 2.8 -> 16 s of virtual legs per episode (4.7 s
+with ``landing_ramp_s=None``, which limit-cycles on the nominal paper course).
+
 Feedforward: on a slope that keeps changing (driving over a bump) the level target moves, and a proportional
 tracker lags it by ``tau_s`` times its rate. The target does not move with the legs' own motion (it is the level
 stance over the *held* wheel heights, and the "fastest" rise is invariant along the straight line), so its
@@ -48,7 +85,7 @@ change between periods is the terrain's doing; its rate, low-passed with ``feedf
 speed. On WheelLeg-Course-v0 ``terrain="paper"`` this lowers the RMS pitch from 1.04 to 0.92 deg, but on twisted
 ground (``paper-diagonal``, ``hills``) the filtered rate of a target that jumps when a wheel lands or lifts drove
 the body to 28 deg of roll and once (hills seed 1002) to a tip-over, so it is **off by default**
-(``feedforward_tau_s=0.2`` turns it on).
+(``feedforward_tau_s=0.2`` turns it on; the tilt feedforward above is the restricted form that is on).
 
 Solve time: the per-step math is four calls into :mod:`wheelleg_env.kinematics` on 4-vectors
 (``wheel_heights_level_frame``, ``level_pz``, ``leg_position``, ``dpz_dlength``; the linkage inverse is not
@@ -69,6 +106,8 @@ from wheelleg_env.robot import RobotSpec
 
 RiseMode = Literal["fastest", "lowest", "centred"]
 RISE_MODES: tuple[str, ...] = ("fastest", "lowest", "centred")
+Allocation = Literal["priority", "uniform"]
+ALLOCATIONS: tuple[str, ...] = ("priority", "uniform")
 
 #: Diagonal load stiffness of the simulated stance: N of diagonal load difference per m of P_z twist
 #: ``sum_i DIAGONAL_SIGN_i * dP_z_i``. Measured on WheelLeg-InSitu-v0 standing level: a commanded twist of
@@ -164,6 +203,66 @@ def level_lengths(
     return kinematics.length_from_pz(pz, geometry, check=False), rise, feasible
 
 
+#: Ordered leg pairs (i, j), i != j, of :func:`allocate_speeds`.
+_PAIRS: tuple[tuple[int, int], ...] = tuple((i, j) for i in range(4) for j in range(4) if i != j)
+
+
+def allocate_speeds(
+    dz_m: np.ndarray,
+    dpz_dl: np.ndarray,
+    tau_s: float,
+    speed_lo_m_s: np.ndarray,
+    speed_hi_m_s: np.ndarray,
+    twist_pz_m_s: np.ndarray | None = None,
+    tilt_feedforward_pz_m_s: np.ndarray | None = None,
+) -> np.ndarray:
+    """Cylinder speeds (m/s) towards the P_z error ``dz_m`` (4,): twist first, then the tilt, then the heave.
+
+    ``dz_m`` is split into heave ``h`` (mean), twist ``t`` (along :data:`~baselines.base.DIAGONAL_SIGN`) and tilt
+    (the rest: pitch and roll). Wanted P_z speeds: heave ``h / tau_s``, twist ``t / tau_s`` plus ``twist_pz_m_s``
+    (the load balancing, P_z m/s), tilt ``tilt / tau_s`` plus ``tilt_feedforward_pz_m_s``. The box is
+    ``[speed_lo_m_s, speed_hi_m_s]`` per leg (cylinder m/s, ``lo <= 0 <= hi``). The twist is scaled down only if
+    it alone does not fit; the tilt is then scaled by the largest factor in [0, 1] for which some heave fits
+    (each ordered leg pair ``(i, j)`` gives ``p_i - p_j <= hi_i - lo_j`` in P_z), and the heave is the wanted one
+    clipped into what is left. Without saturation this is ``dz_m / tau_s`` plus the extra terms.
+    """
+    # plain floats: on 4-vectors and 12 pairs this is several times faster than numpy's per-call overhead
+    k = dpz_dl.tolist()
+    z = dz_m.tolist()
+    up = [a * b for a, b in zip(speed_hi_m_s.tolist(), k)]
+    dn = [a * b for a, b in zip(speed_lo_m_s.tolist(), k)]
+    inv_tau = 1.0 / tau_s
+    h = 0.25 * (z[0] + z[1] + z[2] + z[3])
+    t = 0.25 * (z[0] - z[1] + z[2] - z[3])
+    sign = (1.0, -1.0, 1.0, -1.0)  # DIAGONAL_SIGN
+    tilt = [(z[i] - h - t * sign[i]) * inv_tau for i in range(4)]
+    if tilt_feedforward_pz_m_s is not None:
+        tilt = [a + b for a, b in zip(tilt, tilt_feedforward_pz_m_s.tolist())]
+    w = [t * inv_tau * sign[i] for i in range(4)]
+    if twist_pz_m_s is not None:
+        w = [a + b for a, b in zip(w, twist_pz_m_s.tolist())]
+    pairs = _PAIRS
+    # the twist alone must fit: w_i - w_j <= up_i - dn_j
+    shrink = 1.0
+    for i, j in pairs:
+        dw = w[i] - w[j]
+        room = up[i] - dn[j]
+        if dw > room:
+            shrink = min(shrink, room / dw)
+    if shrink < 1.0:
+        w = [a * shrink for a in w]
+    # the largest tilt factor for which a heave fits: scale * (tilt_i - tilt_j) <= up_i - dn_j - (w_i - w_j)
+    scale = 1.0
+    for i, j in pairs:
+        a = tilt[i] - tilt[j]
+        if a > 1e-12:
+            scale = min(scale, (up[i] - dn[j] - (w[i] - w[j])) / a)
+    scale = max(scale, 0.0)
+    p = [scale * a + b for a, b in zip(tilt, w)]
+    c = min(max(h * inv_tau, max(dn[i] - p[i] for i in range(4))), min(up[i] - p[i] for i in range(4)))
+    return np.array([(c + p[i]) / k[i] for i in range(4)])
+
+
 class ExactController(Controller):
     """Closed-form leveling (module docstring): exact targets, coordinated tracking at the speed limit.
 
@@ -180,6 +279,13 @@ class ExactController(Controller):
     starts to cost pitch). While a wheel is off the ground the twist runs at this full share (virtual-leg rule).
     ``level_deadband_rad`` (0.0): tilt below which the legs hold (0 = always track).
     ``feedforward_tau_s`` (None = off): low-pass time constant (s) of the target-rate feedforward, e.g. 0.2.
+    ``recentre_speed_m_s`` (0.006): common cylinder speed of the drift back to mid-stroke in quiet stretches.
+    ``allocation`` ("priority"): how a saturated command is shared (module docstring): "priority" (twist, tilt,
+    heave; :func:`allocate_speeds`) or "uniform" (the straight line scaled down, the twist reserved up front).
+    ``twist_integral_s`` (0.5; None = off): integral time (s) of the load-balancing twist.
+    ``tilt_feedforward_tau_s`` (0.2; None = off): low-pass time constant (s) of the tilt feedforward ("priority"
+    only).
+    ``landing_ramp_s`` (0.1; None = at once): airborne time (s) over which the landing twist ramps up to its share.
     """
 
     name = "exact"
@@ -198,6 +304,10 @@ class ExactController(Controller):
         level_deadband_rad: float = 0.0,
         feedforward_tau_s: float | None = None,
         recentre_speed_m_s: float = 0.006,
+        allocation: Allocation = "priority",
+        twist_integral_s: float | None = 0.5,
+        tilt_feedforward_tau_s: float | None = 0.2,
+        landing_ramp_s: float | None = 0.1,
     ) -> None:
         super().__init__(robot)
         if rise_mode not in RISE_MODES:
@@ -218,11 +328,25 @@ class ExactController(Controller):
         if recentre_speed_m_s < 0:
             raise ValueError(f"recentre_speed_m_s must be >= 0; got {recentre_speed_m_s}")
         self.recentre_speed_m_s = float(recentre_speed_m_s)
+        if allocation not in ALLOCATIONS:
+            raise ValueError(f"unknown allocation {allocation!r}; allowed: {list(ALLOCATIONS)}")
+        for label, value in (
+            ("twist_integral_s", twist_integral_s),
+            ("tilt_feedforward_tau_s", tilt_feedforward_tau_s),
+            ("landing_ramp_s", landing_ramp_s),
+        ):
+            if value is not None and value <= 0:
+                raise ValueError(f"{label} must be > 0 or None; got {value}")
+        self.allocation: Allocation = allocation
+        self.twist_integral_s = twist_integral_s
+        self.tilt_feedforward_tau_s = tilt_feedforward_tau_s
+        self.landing_ramp_s = landing_ramp_s
         g = self.robot.geometry
         self._pz_range = kinematics.pz_range_m(g)
         s = self.robot.layout.slices
         self._s_roll, self._s_pitch = s["roll"].start, s["pitch"].start
         self._s_len, self._s_arm, self._s_force = s["cylinder_length"], s["arm_angle"], s["wheel_force"]
+        self._s_airborne = s["airborne_time"]
         #: Last target P_z (m), rise (m) and feasibility, for inspection.
         self.last_target_pz_m = np.zeros(4)
         self.last_rise_m = 0.0
@@ -234,10 +358,18 @@ class ExactController(Controller):
         self._prev_target_pz: np.ndarray | None = None
         self._prev_feasible = False
         self._target_rate_m_s = np.zeros(4)
+        #: Integral of the load-balancing twist: cylinder speed (m/s) per leg along DIAGONAL_SIGN.
+        self.twist_integral_m_s = 0.0
+        self._tilt_rate_pz_m_s = np.zeros(4)
+        self._prev_tilt_target_pz: np.ndarray | None = None
 
-    def twist_speed_m_s(self, wheel_force_n: np.ndarray, dpz_dl: np.ndarray) -> np.ndarray:
+    def twist_speed_m_s(
+        self, wheel_force_n: np.ndarray, dpz_dl: np.ndarray, airborne_time_s: float | None = None
+    ) -> np.ndarray:
         """Cylinder speeds (m/s) of the load-balancing twist: removes ``twist_gain`` of the diagonal load
-        difference ``D`` per ``tau_s``, at most ``twist_share`` of the speed limit per leg."""
+        difference ``D`` per ``tau_s``, at most ``twist_share`` of the speed limit per leg. With a wheel off the
+        ground, the share towards landing it, ramped over ``landing_ramp_s`` of ``airborne_time_s`` (the longest
+        airborne time of the four wheels; None = no ramp)."""
         diag_n = float(DIAGONAL_SIGN @ wheel_force_n)
         if self.twist_gain <= 0 or abs(diag_n) <= self.twist_deadband_n:
             return np.zeros(4)
@@ -245,6 +377,10 @@ class ExactController(Controller):
         if float(np.min(wheel_force_n)) < self.robot.force_threshold_n:
             # a wheel is off the ground: the stance has no twist stiffness until it lands, so the linear
             # estimate below would crawl; twist at the full share towards landing it (the virtual-leg rule)
+            if self.landing_ramp_s is not None and airborne_time_s is not None:
+                # ramped up over the airborne time: a short lift lands gently instead of being slammed down
+                # (which unloads the other diagonal and starts a limit cycle)
+                cap *= min(1.0, max(airborne_time_s, self.dt_s) / self.landing_ramp_s)
             return -np.sign(diag_n) * DIAGONAL_SIGN * cap
         # P_z twist sum_i s_i dP_z_i = -gain * D / k, spread evenly over the four legs
         per_leg_pz_m = -self.twist_gain * diag_n / self.twist_stiffness_n_m / 4.0
@@ -274,10 +410,18 @@ class ExactController(Controller):
             recentre_m=self.recentre_speed_m_s * self.tau_s * float(k.mean()),
         )
         self.last_target_pz_m, self.last_rise_m, self.last_feasible = target, rise, feasible
-        twist = self.twist_speed_m_s(obs[self._s_force], k)
+        force = obs[self._s_force]
+        twist = self.twist_speed_m_s(force, k, float(obs[self._s_airborne].max()))
+        if self.twist_integral_s is not None:
+            # integral action on the diagonal load: learns the terrain's twist rate (module docstring)
+            q = float(DIAGONAL_SIGN @ twist) * 0.25
+            cap = self.twist_share * self.speed_limit_m_s
+            self.twist_integral_m_s = min(
+                max(self.twist_integral_m_s + self.dt_s / self.twist_integral_s * q, -cap), cap
+            )
+            twist = twist + self.twist_integral_m_s * DIAGONAL_SIGN
         # the straight line in P_z (heights), converted to cylinder length at the current leg slopes
         d = (target - pz_now) / k
-        v_level = self.speed_limit_m_s - float(np.abs(twist).max())
         ff = np.zeros(4)
         if self.feedforward_tau_s is not None:
             if self._prev_target_pz is not None and self._prev_feasible:
@@ -287,4 +431,27 @@ class ExactController(Controller):
             self._prev_target_pz = target
             ff = self._target_rate_m_s / k
         self._prev_feasible = feasible
-        return d / max(self.tau_s, float(np.abs(d).max()) / v_level) + ff + twist
+        if self.allocation == "uniform":
+            v_level = self.speed_limit_m_s - float(np.abs(twist).max())
+            return d / max(self.tau_s, float(np.abs(d).max()) / v_level) + ff + twist
+        v = self.speed_limit_m_s
+        lo = np.minimum(np.maximum((self.length_min_m - L) / self.dt_s, -v), 0.0)
+        hi = np.maximum(np.minimum((self.length_max_m - L) / self.dt_s, v), 0.0)
+        tilt_ff = None
+        if self.tilt_feedforward_tau_s is not None:
+            tilt_ff = self._tilt_feedforward(target, feasible and bool(force.min() >= self.robot.force_threshold_n))
+        return allocate_speeds(target - pz_now, k, self.tau_s, lo, hi, twist * k, tilt_ff) + ff
+
+    def _tilt_feedforward(self, target_pz_m: np.ndarray, measure: bool) -> np.ndarray:
+        """The low-passed rate (P_z m/s) of the target's tilt component; measured only while ``measure`` (all
+        wheels down, target feasible), held otherwise."""
+        if not measure:
+            self._prev_tilt_target_pz = None
+            return self._tilt_rate_pz_m_s
+        if self._prev_tilt_target_pz is not None:
+            rate = (target_pz_m - self._prev_tilt_target_pz) / self.dt_s
+            rate = rate - rate.sum() * 0.25 - DIAGONAL_SIGN * ((DIAGONAL_SIGN @ rate) * 0.25)
+            alpha = self.dt_s / max(self.tilt_feedforward_tau_s, self.dt_s)
+            self._tilt_rate_pz_m_s = self._tilt_rate_pz_m_s + alpha * (rate - self._tilt_rate_pz_m_s)
+        self._prev_tilt_target_pz = target_pz_m
+        return self._tilt_rate_pz_m_s

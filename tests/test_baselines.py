@@ -16,7 +16,7 @@ import wheelleg_env  # noqa: F401 - registers the envs
 from baselines import CONTROLLER_NAMES, make_controller
 from baselines import bound
 from baselines.base import DIAGONAL_SIGN, Controller
-from baselines.exact import RISE_MODES, level_lengths
+from baselines.exact import RISE_MODES, allocate_speeds, level_lengths
 from baselines.nsga2 import (
     LevelingProblem,
     attitude_jacobian,
@@ -412,6 +412,122 @@ def test_exact_twist_balances_the_diagonal_load(level_obs):
     a, _ = ctrl.predict(obs)
     assert a @ DIAGONAL_SIGN < 0  # retract the overloaded rf-lr diagonal
     assert abs(a @ np.array([1, 1, -1, -1.0])) < 1e-6 and abs(a @ np.array([1, -1, -1, 1.0])) < 1e-6
+
+
+#: Leg patterns of the symmetric stance (rf, lf, lr, rr): heave, pitch, roll; DIAGONAL_SIGN is the twist.
+HEAVE, PITCH, ROLL = np.ones(4), np.array([1.0, 1.0, -1.0, -1.0]), np.array([-1.0, 1.0, 1.0, -1.0])
+
+
+def test_allocate_speeds_is_the_straight_line_when_unsaturated():
+    k = np.array([3.66, 3.65, 3.67, 3.64])
+    dz = np.array([0.4, -0.2, 0.3, -0.1]) * 1e-3
+    twist = DIAGONAL_SIGN * 2e-3
+    v = ROBOT.cylinder_speed_limit_m_s
+    out = allocate_speeds(dz, k, 0.1, np.full(4, -v), np.full(4, v), twist)
+    np.testing.assert_allclose(out, (dz / 0.1 + twist) / k, rtol=1e-12)
+
+
+def test_allocate_speeds_saturated_keeps_the_twist_and_the_tilt_direction():
+    """Seed 1010 of the hills (module docstring of baselines.exact): the terrain asks for more than the limit.
+    The priority allocation keeps the stance's twist exactly (all four wheels stay down) and shrinks only the
+    tilt, as one vector; scaling the whole line (the uniform tracker) loses twist."""
+    v = ROBOT.cylinder_speed_limit_m_s
+    k = np.full(4, 3.66)
+    tau = 0.1
+    dz = np.array([-38.0, -16.0, 31.0, 38.0]) * 1e-3 * k * tau  # P_z error whose straight line is that speed
+    out = allocate_speeds(dz, k, tau, np.full(4, -v), np.full(4, v))
+    assert np.all(np.abs(out) <= v + 1e-12)
+    assert out.max() == pytest.approx(v) and out.min() == pytest.approx(-v)  # uses the whole box
+    want = dz / tau / k
+    assert DIAGONAL_SIGN @ out == pytest.approx(DIAGONAL_SIGN @ want, abs=1e-12)  # twist kept
+    tilt_want = np.array([want @ PITCH, want @ ROLL])
+    tilt_got = np.array([out @ PITCH, out @ ROLL])
+    scale = tilt_got @ tilt_want / (tilt_want @ tilt_want)
+    np.testing.assert_allclose(tilt_got, scale * tilt_want, atol=1e-12)  # same direction, shrunk
+    assert 0.7 < scale < 1.0
+    uniform = want / (np.abs(want).max() / v)
+    assert abs(DIAGONAL_SIGN @ (want - uniform)) > 5e-3  # the uniform tracker falls > 5 mm/s behind the twist
+    # at a tilt rate within 10 % of the uniform tracker's: the twist is paid for by the heave and the free legs
+    assert tilt_got @ tilt_want > 0.9 * (np.array([uniform @ PITCH, uniform @ ROLL]) @ tilt_want)
+
+
+def test_allocate_speeds_respects_a_stroke_end():
+    """A leg that may not extend (at its stroke end: hi = 0) gets no extension; the heave moves instead."""
+    v = ROBOT.cylinder_speed_limit_m_s
+    k = np.full(4, 3.66)
+    dz = np.array([-2.0, -2.0, 2.0, 2.0]) * 1e-3  # pitch only: the rear legs extend
+    hi = np.array([v, v, v, 0.0])
+    out = allocate_speeds(dz, k, 0.1, np.full(4, -v), hi)
+    assert out[3] <= 1e-12 and np.all(out >= -v - 1e-12) and np.all(out <= hi + 1e-12)
+    assert out @ PITCH < -0.01  # still levels (front down relative to the rear), at a reduced rate
+    assert abs(out @ DIAGONAL_SIGN) < 1e-12 and abs(out @ ROLL) < 1e-12
+
+
+def test_exact_twist_integral_ramps_under_a_steady_load_difference(level_obs):
+    """A diagonal load difference that does not go away: the integral keeps adding twist speed; without it the
+    twist speed stays at the proportional value."""
+    obs = with_fields(level_obs, wheel_force=[1200.0, 600.0, 1200.0, 600.0])
+    twist = {}
+    for ti in (0.5, None):
+        ctrl = make_controller("exact", ROBOT, twist_integral_s=ti)
+        a = [ctrl.predict(obs)[0] @ DIAGONAL_SIGN for _ in range(20)]
+        assert a[0] < 0  # retract the overloaded rf-lr diagonal
+        twist[ti] = (a[0], a[-1])
+    assert twist[None][-1] == pytest.approx(twist[None][0], rel=1e-6)
+    assert twist[0.5][-1] < 1.5 * twist[0.5][0]  # grows (more negative) by half at least
+
+
+def test_exact_landing_twist_ramps_with_the_airborne_time(level_obs):
+    ctrl = make_controller("exact", ROBOT, twist_integral_s=None)
+    k = kinematics.dpz_dlength(LAYOUT.get(level_obs, "cylinder_length"))
+    force = np.array([1500.0, 0.0, 1500.0, 900.0])  # lf off the ground
+    cap = ctrl.twist_share * ROBOT.cylinder_speed_limit_m_s
+    early = ctrl.twist_speed_m_s(force, k, airborne_time_s=0.02)
+    late = ctrl.twist_speed_m_s(force, k, airborne_time_s=0.15)
+    np.testing.assert_allclose(late, -DIAGONAL_SIGN * cap)  # extend lf (and rr), retract rf and lr, at the share
+    np.testing.assert_allclose(early, late * 0.02 / ctrl.landing_ramp_s)
+    np.testing.assert_allclose(ctrl.twist_speed_m_s(force, k), late)  # no airborne time given: no ramp
+
+
+def test_exact_rejects_bad_new_parameters():
+    with pytest.raises(ValueError, match="allocation"):
+        make_controller("exact", ROBOT, allocation="greedy")
+    with pytest.raises(ValueError, match="twist_integral_s"):
+        make_controller("exact", ROBOT, twist_integral_s=0.0)
+
+
+def _course_peaks(terrain: str, **params) -> tuple[float, float, float]:
+    """Max |pitch|, max |roll| (deg) and virtual-leg time (s) of exact over one course episode."""
+    env = gym.make("WheelLeg-Course-v0", terrain=terrain, terrain_kwargs={"seed": 1010} if terrain == "hills" else {})
+    ctrl = make_controller("exact", env.unwrapped.robot, **params)
+    obs, info = env.reset(seed=0)
+    pitch = roll = vl = 0.0
+    start = True
+    while True:
+        action, _ = ctrl.predict(obs, episode_start=start)
+        start = False
+        obs, _, terminated, truncated, info = env.step(action)
+        roll = max(roll, abs(math.degrees(info["true_attitude"][0])))
+        pitch = max(pitch, abs(math.degrees(info["true_attitude"][1])))
+        vl += env.unwrapped.dt * float(np.any(np.asarray(info["virtual_leg"]) > 0))
+        if terminated or truncated:
+            break
+    env.close()
+    assert not terminated
+    return pitch, roll, vl
+
+
+@pytest.mark.slow
+def test_exact_on_hills_seed_1010_beats_the_uniform_tracker_and_nsga2():
+    """The saturated stretch of hills seed 1010 (module docstring of baselines.exact): the priority allocation
+    with the twist integral and the tilt feedforward stays under NSGA-II's 4.40 deg pitch and 1.76 deg roll
+    there, without a virtual leg; the earlier uniform tracker reached 5.56 / 2.16 deg."""
+    pitch, roll, vl = _course_peaks("hills")
+    old = _course_peaks(
+        "hills", allocation="uniform", twist_integral_s=None, tilt_feedforward_tau_s=None, landing_ramp_s=None
+    )
+    assert pitch < 4.2 and roll < 1.7 and vl == 0.0, (pitch, roll, vl)
+    assert old[0] > 5.0 and old[1] > 2.0, old
 
 
 # --------------------------------------------------------------------------------------------------
