@@ -19,7 +19,8 @@ def _train(args: argparse.Namespace) -> int:
         eval_episodes=args.eval_episodes, checkpoint_freq=args.checkpoint_freq, tensorboard=args.tensorboard,
         progress_bar=not args.no_progress, no_mix=args.no_mix, hyperparams=parse_kv(args.hyperparams, "hyperparams"),
         imitate=args.imitate, imitation_rounds=args.imitation_rounds, imitation_steps=args.imitation_steps,
-        imitation_mirror=not args.no_imitation_mirror,
+        imitation_mirror=not args.no_imitation_mirror, imitation_fit_steps=args.imitation_fit_steps,
+        imitation_final_fit_steps=args.imitation_final_fit_steps,
         init_from=args.init_from, critic_warmup_steps=args.critic_warmup_steps,
     )
     run_dir = train(cfg, command=getattr(args, "argv", ["wheelleg", *sys.argv[1:]]))
@@ -64,6 +65,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--imitate", metavar="CONTROLLER", help="pre-train by DAgger imitation of a baseline (PPO)")
     p.add_argument("--imitation-rounds", type=int, default=4, help="DAgger rounds after the expert round")
     p.add_argument("--imitation-steps", type=int, default=20_000, help="env steps per DAgger round")
+    p.add_argument("--imitation-fit-steps", type=int, default=3000, metavar="N",
+                   help="gradient steps per intermediate DAgger refit")
+    p.add_argument("--imitation-final-fit-steps", type=int, default=20_000, metavar="N",
+                   help="gradient steps of the last DAgger refit (cosine learning-rate decay)")
     p.add_argument("--no-imitation-mirror", action="store_true",
                    help="do not add the left-right mirror image of each imitation sample")
     p.add_argument("--init-from", metavar="MODEL.zip", help="start from this PPO model (and its vecnormalize.pkl)")

@@ -11,6 +11,7 @@ also enters mirrored left-right (``mirror``), which makes the learnt policy symm
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,8 +28,10 @@ class ImitationConfig:
     """DAgger rounds after the expert round."""
     beta: float = 0.3
     """Probability of executing the expert's action in a DAgger round (keeps episodes on track early on)."""
-    epochs: int = 30
-    """Passes over the dataset per refit."""
+    fit_steps: int = 3000
+    """Gradient steps per refit in the intermediate rounds (their policy only has to visit the right states)."""
+    final_fit_steps: int = 20_000
+    """Gradient steps of the last refit, with the learning rate decayed (cosine) to 1% for a precise fit."""
     batch_size: int = 1024
     learning_rate: float = 1e-3
     mirror: bool = True
@@ -96,17 +99,23 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
         Xn = th.as_tensor(venv_norm.normalize_obs(X), dtype=th.float32)
         Yt = th.as_tensor(Y)
         policy.train()
-        for _ in range(cfg.epochs):
-            perm = th.randperm(len(Xn))
-            for i in range(0, len(Xn), cfg.batch_size):
-                idx = perm[i : i + cfg.batch_size]
-                mean = policy.get_distribution(Xn[idx]).distribution.mean
-                loss = th.mean((mean - Yt[idx]) ** 2)
-                optimiser.zero_grad()
-                loss.backward()
-                optimiser.step()
+        final = rnd == cfg.rounds
+        n_steps = cfg.final_fit_steps if final else cfg.fit_steps
+        gen = th.Generator().manual_seed(seed * 1000 + rnd)
+        for k in range(n_steps):
+            if final:  # cosine decay to 1% of the learning rate over the last refit
+                lr = cfg.learning_rate * (0.01 + 0.99 * 0.5 * (1.0 + math.cos(math.pi * k / n_steps)))
+                for group in optimiser.param_groups:
+                    group["lr"] = lr
+            idx = th.randint(len(Xn), (cfg.batch_size,), generator=gen)
+            mean = policy.get_distribution(Xn[idx]).distribution.mean
+            loss = th.mean((mean - Yt[idx]) ** 2)
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
         with th.no_grad():
             full = th.mean((th.clamp(policy.get_distribution(Xn).distribution.mean, -1, 1) - Yt) ** 2).item()
         history.append({"round": rnd, "samples": int(len(X)), "mse": full})
         log(f"imitation round {rnd}: {len(X)} samples, action mse {full:.5f}")
-    return {"expert": cfg.expert, "rounds": history}
+    return {"expert": cfg.expert, "env_steps": (cfg.rounds + 1) * (cfg.steps_per_round // raw.num_envs) * raw.num_envs,
+            "rounds": history}

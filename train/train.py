@@ -117,6 +117,10 @@ class TrainConfig:
     """Env steps collected per DAgger round."""
     imitation_mirror: bool = True
     """Add the left-right mirror image of every imitation sample (a symmetric policy)."""
+    imitation_fit_steps: int = 3000
+    """Gradient steps per intermediate DAgger refit."""
+    imitation_final_fit_steps: int = 20_000
+    """Gradient steps of the last DAgger refit (cosine learning-rate decay)."""
     log_std_after_imitation: float = -2.5
     """PPO's action log-std after imitation (the exploration noise RL fine-tuning starts from)."""
     init_from: str | None = None
@@ -316,7 +320,10 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
             raise ValueError("--imitate needs --algo ppo and a normalised env (normalize in the YAML)")
         imitation = pretrain(model, venv, ImitationConfig(expert=cfg.imitate, rounds=cfg.imitation_rounds,
                                                           steps_per_round=cfg.imitation_steps,
-                                                          mirror=cfg.imitation_mirror), seed=cfg.seed)
+                                                          mirror=cfg.imitation_mirror,
+                                                          fit_steps=cfg.imitation_fit_steps,
+                                                          final_fit_steps=cfg.imitation_final_fit_steps),
+                               seed=cfg.seed)
         import torch as th
 
         with th.no_grad():
@@ -330,9 +337,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
     model.save(run_dir / "model.zip")
     if isinstance(venv, VecNormalize):
         venv.save(str(run_dir / "vecnormalize.pkl"))
-    env_steps = int(model.num_timesteps) + (
-        sum(r["samples"] for r in imitation["rounds"][-1:]) if imitation else 0
-    )
+    env_steps = int(model.num_timesteps) + (imitation["env_steps"] if imitation else 0)
     stats = {"wall_time_s": wall_s, "timesteps": int(model.num_timesteps), "imitation": imitation,
              "env_steps_total": env_steps, "steps_per_s": env_steps / wall_s, "n_envs": total_envs}
     (run_dir / "train_stats.json").write_text(json.dumps(stats, indent=2))
