@@ -184,3 +184,25 @@ def test_mirror_augmentation_labels_are_the_experts_own():
         obs, _, terminated, truncated, _ = env.step(action)
         done, steps = terminated or truncated, steps + 1
     assert steps > 500 and worst < 1e-9
+
+
+def test_dagger_imitation_smoke(tmp_path):
+    run_root = tmp_path / "dagger"
+    rc = main(["train", "--algo", "ppo", "--env", "WheelLeg-InSitu-v0", "--n-envs", "1", "--no-mix",
+               "--timesteps", "0", "--seed", "0", "--run-dir", str(run_root), "--no-progress",
+               "--env-kwargs", "duration_s=2.0", "--imitate", "exact", "--imitation-rounds", "1",
+               "--imitation-steps", "300", "--imitation-fit-steps", "100", "--imitation-final-fit-steps", "300",
+               "--hyperparams", *SMOKE["ppo"]])
+    assert rc == 0
+    (run_dir,) = run_root.iterdir()
+    record = json.loads((run_dir / "imitation.json").read_text())
+    rounds = record["rounds"]
+    assert [r["samples"] for r in rounds] == [600, 1200]  # 300 env steps a round, each also mirrored
+    assert record["env_steps"] == 600
+    assert json.loads((run_dir / "train_stats.json").read_text())["env_steps_total"] == 600
+    assert rounds[-1]["mse"] < 0.05  # the refit follows the expert
+    policy = load_policy(run_dir / "model.zip", allow_pickle=True)
+    env = gym.make("WheelLeg-InSitu-v0", duration_s=2.0)
+    obs, _ = env.reset(seed=0)
+    action, _ = policy.predict(obs, deterministic=True)
+    assert action.shape == (4,) and np.all(np.abs(action) <= 1.0)
