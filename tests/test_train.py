@@ -192,13 +192,14 @@ def test_dagger_imitation_smoke(tmp_path):
                "--timesteps", "0", "--seed", "0", "--run-dir", str(run_root), "--no-progress",
                "--env-kwargs", "duration_s=2.0", "--imitate", "exact", "--imitation-rounds", "1",
                "--imitation-steps", "300", "--imitation-fit-steps", "100", "--imitation-final-fit-steps", "300",
+               "--imitation-expert-params", "tilt_feedforward_tau_s=None",
                "--hyperparams", *SMOKE["ppo"]])
     assert rc == 0
     (run_dir,) = run_root.iterdir()
     record = json.loads((run_dir / "imitation.json").read_text())
     rounds = record["rounds"]
     assert [r["samples"] for r in rounds] == [600, 1200]  # 300 env steps a round, each also mirrored
-    assert record["env_steps"] == 600
+    assert record["env_steps"] == 600 and record["expert_params"] == {"tilt_feedforward_tau_s": None}
     assert json.loads((run_dir / "train_stats.json").read_text())["env_steps_total"] == 600
     assert rounds[-1]["mse"] < 0.05  # the refit follows the expert
     policy = load_policy(run_dir / "model.zip", allow_pickle=True)

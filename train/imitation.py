@@ -22,6 +22,8 @@ import numpy as np
 class ImitationConfig:
     expert: str = "exact"
     """Baseline controller to imitate."""
+    expert_params: dict | None = None
+    """Keyword parameters of the expert (``baselines.make_controller``), e.g. ``{"twist_integral_s": None}``."""
     steps_per_round: int = 20_000
     """Env steps collected per DAgger round (over all workers)."""
     rounds: int = 4
@@ -76,7 +78,7 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
 
     raw = venv_norm.venv
     robot = raw.get_attr("robot")[0]
-    experts = [make_controller(cfg.expert, robot) for _ in range(raw.num_envs)]
+    experts = [make_controller(cfg.expert, robot, **(cfg.expert_params or {})) for _ in range(raw.num_envs)]
     rng = np.random.default_rng(seed)
     policy = model.policy
     optimiser = th.optim.Adam(policy.parameters(), lr=cfg.learning_rate)
@@ -117,5 +119,5 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
             full = th.mean((th.clamp(policy.get_distribution(Xn).distribution.mean, -1, 1) - Yt) ** 2).item()
         history.append({"round": rnd, "samples": int(len(X)), "mse": full})
         log(f"imitation round {rnd}: {len(X)} samples, action mse {full:.5f}")
-    return {"expert": cfg.expert, "env_steps": (cfg.rounds + 1) * (cfg.steps_per_round // raw.num_envs) * raw.num_envs,
+    return {"expert": cfg.expert, "expert_params": cfg.expert_params or {}, "env_steps": (cfg.rounds + 1) * (cfg.steps_per_round // raw.num_envs) * raw.num_envs,
             "rounds": history}

@@ -117,6 +117,8 @@ class TrainConfig:
     """Env steps collected per DAgger round."""
     imitation_mirror: bool = True
     """Add the left-right mirror image of every imitation sample (a symmetric policy)."""
+    imitation_expert_params: dict[str, Any] = field(default_factory=dict)
+    """Keyword parameters of the imitated baseline."""
     imitation_fit_steps: int = 3000
     """Gradient steps per intermediate DAgger refit."""
     imitation_final_fit_steps: int = 20_000
@@ -320,6 +322,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
             raise ValueError("--imitate needs --algo ppo and a normalised env (normalize in the YAML)")
         imitation = pretrain(model, venv, ImitationConfig(expert=cfg.imitate, rounds=cfg.imitation_rounds,
                                                           steps_per_round=cfg.imitation_steps,
+                                                          expert_params=cfg.imitation_expert_params,
                                                           mirror=cfg.imitation_mirror,
                                                           fit_steps=cfg.imitation_fit_steps,
                                                           final_fit_steps=cfg.imitation_final_fit_steps),
