@@ -240,3 +240,19 @@ def test_climbs_the_30_degree_slope_at_full_load():
     assert math.degrees(info["true_attitude"][1]) == pytest.approx(-30.0, abs=1.0)  # nose up
     assert info["x_position"] - x0 > 2.5
     assert OBS_LAYOUT.get(obs, "forward_speed")[0] > 0.8 * 2.0 / 3.6  # holding close to 2 km/h up the slope
+
+
+def test_bench_reports_the_issue_keys():
+    import json
+
+    from wheelleg_env.bench import bench_env
+
+    r = bench_env("WheelLeg-Course-v0", steps=20, blocks=2)
+    for key in ("env_overhead_ratio", "env_steps_per_s", "raw_physics_steps_per_s", "python_only_us_per_step"):
+        assert np.isfinite(r[key]) and r[key] > 0, key
+    assert r["env_physics_steps_per_s"] == pytest.approx(r["env_steps_per_s"] * r["frame_skip"])
+    assert r["frame_skip"] == 10 and r["physics_timestep_s"] == 0.002
+    with pytest.raises(RuntimeError, match="ended after"):
+        bench_env("WheelLeg-InSitu-v0", steps=400, blocks=1, duration_s=1.0)
+    out = json.loads(json.dumps(r))  # the --json output is plain JSON
+    assert set(out) >= {"env_overhead_ratio", "env_steps_per_s", "raw_physics_steps_per_s"}

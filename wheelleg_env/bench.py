@@ -2,8 +2,11 @@
 
 The env's overhead ratio is (env time) / (raw ``mj_step`` time) for the same number of physics steps on the same
 compiled model, along the same trajectory: the raw loop starts from the env's reset state and replays the
-controls the env applied (its driver's wheel and steering commands included), so both pay the same contacts. Both are timed in interleaved blocks in one run (the machines are shared and noisy), and the
-median of the per-block ratios is reported.
+controls the env applied (its driver's wheel and steering commands included), so both pay the same contacts.
+Both are timed in interleaved blocks in one run (the machines are shared and noisy), and the median of the
+per-block ratios is reported. ``python_overhead_us_per_step`` is what a control step costs beyond the physics:
+the env's per-step arithmetic is one compiled call (:mod:`wheelleg_env.hotpath`), the rest is Gymnasium's
+wrappers, the action check, the driver and the info dict.
 """
 
 from __future__ import annotations
@@ -45,6 +48,17 @@ def bench_env(env_id: str = "WheelLeg-Course-v0", steps: int = 500, blocks: int 
             raw_data.ctrl[:] = c
             mujoco.mj_step(model, raw_data, nstep=frame_skip)
         raw_times.append(time.perf_counter() - t0)
+    # the env's own Python work alone: the same steps with the physics taken out (mj_step with nstep=0 does
+    # nothing); the difference to python_overhead_us_per_step is the physics running slower after it (caches)
+    env.reset(seed=0)
+    inner.frame_skip = 0
+    python_only = []
+    for _ in range(blocks):
+        t0 = time.perf_counter()
+        for a in actions:
+            env.step(a)
+        python_only.append(time.perf_counter() - t0)
+    inner.frame_skip = frame_skip
     env.close()
     env_t, raw_t = np.asarray(env_times), np.asarray(raw_times)
     ratios = env_t / raw_t
@@ -62,6 +76,7 @@ def bench_env(env_id: str = "WheelLeg-Course-v0", steps: int = 500, blocks: int 
         "raw_physics_steps_per_s": float(physics_steps / np.median(raw_t)),
         "env_physics_steps_per_s": float(physics_steps / np.median(env_t)),
         "python_overhead_us_per_step": float(np.median(env_t - raw_t) / steps * 1e6),
+        "python_only_us_per_step": float(np.min(python_only) / steps * 1e6),
     }
 
 
@@ -132,7 +147,8 @@ def _run(args: argparse.Namespace) -> int:
           f"{result['env_physics_steps_per_s']:.0f} physics steps/s through the env, "
           f"{result['raw_physics_steps_per_s']:.0f} raw mj_step/s")
     print(f"  env overhead ratio (env / raw physics): {result['env_overhead_ratio']:.3f} "
-          f"(python {result['python_overhead_us_per_step']:.0f} us per control step)")
+          f"({result['python_overhead_us_per_step']:.0f} us per control step beyond the raw physics, of which "
+          f"{result['python_only_us_per_step']:.1f} us is the env's Python alone)")
     ins = result["insitu"]
     print(f"WheelLeg-InSitu-v0 (flat plane): {ins['env_steps_per_s']:.0f} control steps/s, overhead ratio "
           f"{ins['env_overhead_ratio']:.3f}")
