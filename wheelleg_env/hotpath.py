@@ -167,31 +167,94 @@ def sense_mujoco(sd, xmat_base, sidx, raw):  # pragma: no cover - compiled
 
 @numba.njit(**_JIT)
 def kabsch_attitude(A, B, out):  # pragma: no cover - compiled
-    """(roll, pitch, yaw) of the Kabsch fit of body points ``A`` (n, 3) onto world points ``B`` into ``out``
-    (eqs. 12-20 with the reflection guard; :func:`wheelleg_env.kinematics.attitude_from_points`)."""
+    """(roll, pitch, yaw) of the least-squares rigid fit of body points ``A`` (n, 3) onto world points ``B``
+    into ``out`` (eqs. 12-20; :func:`wheelleg_env.kinematics.attitude_from_points`).
+
+    The same optimum as the paper's SVD fit with the reflection guard, the best *proper* rotation, found by
+    Horn's closed form (1987): the unit quaternion is the eigenvector of the largest eigenvalue of a symmetric
+    4 x 4 matrix built from the cross-covariance, here by cyclic Jacobi sweeps (no LAPACK call, no allocation
+    on the heap beyond two small arrays). ``tests/test_hotpath.py`` holds it to the numpy SVD fit.
+    """
     n = A.shape[0]
-    ca = np.zeros(3)
-    cb = np.zeros(3)
+    ca0 = ca1 = ca2 = cb0 = cb1 = cb2 = 0.0
     for i in range(n):
-        for j in range(3):
-            ca[j] += A[i, j]
-            cb[j] += B[i, j]
-    H = np.zeros((3, 3))
-    for i in range(n):
-        for j in range(3):
-            aj = A[i, j] - ca[j] / n
-            for k in range(3):
-                H[j, k] += aj * (B[i, k] - cb[k] / n)
-    U, _, Vt = np.linalg.svd(H)
-    R = (U @ Vt).T
-    if np.linalg.det(R) < 0.0:
-        for j in range(3):
-            for k in range(3):
-                R[j, k] -= 2.0 * Vt[2, j] * U[k, 2]
-    r21, r22 = R[2, 1], R[2, 2]
+        ca0 += A[i, 0]
+        ca1 += A[i, 1]
+        ca2 += A[i, 2]
+        cb0 += B[i, 0]
+        cb1 += B[i, 1]
+        cb2 += B[i, 2]
+    ca0, ca1, ca2, cb0, cb1, cb2 = ca0 / n, ca1 / n, ca2 / n, cb0 / n, cb1 / n, cb2 / n
+    sxx = sxy = sxz = syx = syy = syz = szx = szy = szz = 0.0
+    for i in range(n):  # cross-covariance sum (a - ca)(b - cb)^T, eq. (13)
+        ax, ay, az = A[i, 0] - ca0, A[i, 1] - ca1, A[i, 2] - ca2
+        bx, by, bz = B[i, 0] - cb0, B[i, 1] - cb1, B[i, 2] - cb2
+        sxx += ax * bx
+        sxy += ax * by
+        sxz += ax * bz
+        syx += ay * bx
+        syy += ay * by
+        syz += ay * bz
+        szx += az * bx
+        szy += az * by
+        szz += az * bz
+    N = np.empty((4, 4))
+    N[0, 0], N[0, 1], N[0, 2], N[0, 3] = sxx + syy + szz, syz - szy, szx - sxz, sxy - syx
+    N[1, 1], N[1, 2], N[1, 3] = sxx - syy - szz, sxy + syx, szx + sxz
+    N[2, 2], N[2, 3] = -sxx + syy - szz, syz + szy
+    N[3, 3] = -sxx - syy + szz
+    for i in range(4):
+        for j in range(i):
+            N[i, j] = N[j, i]
+    V = np.eye(4)
+    scale = 0.0
+    for i in range(4):
+        for j in range(4):
+            scale += N[i, j] * N[i, j]
+    for _sweep in range(30):  # cyclic Jacobi: converges quadratically, a handful of sweeps in practice
+        off = 0.0
+        for p in range(3):
+            for q in range(p + 1, 4):
+                off += N[p, q] * N[p, q]
+        if off <= 1e-32 * scale:
+            break
+        for p in range(3):
+            for q in range(p + 1, 4):
+                apq = N[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (N[q, q] - N[p, p]) / (2.0 * apq)
+                t = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                sn = t * c
+                for k in range(4):  # N <- J^T N J
+                    akp, akq = N[k, p], N[k, q]
+                    N[k, p] = c * akp - sn * akq
+                    N[k, q] = sn * akp + c * akq
+                for k in range(4):
+                    apk, aqk = N[p, k], N[q, k]
+                    N[p, k] = c * apk - sn * aqk
+                    N[q, k] = sn * apk + c * aqk
+                for k in range(4):
+                    vkp, vkq = V[k, p], V[k, q]
+                    V[k, p] = c * vkp - sn * vkq
+                    V[k, q] = sn * vkp + c * vkq
+    best = 0
+    for i in range(1, 4):
+        if N[i, i] > N[best, best]:
+            best = i
+    w, x, y, z = V[0, best], V[1, best], V[2, best], V[3, best]
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    # the rotation matrix's third row and first column, as the SVD path reads them (eqs. 17-19)
+    w, x, y, z = w / norm, x / norm, y / norm, z / norm
+    r00 = 1.0 - 2.0 * (y * y + z * z)
+    r10 = 2.0 * (x * y + w * z)
+    r20 = 2.0 * (x * z - w * y)
+    r21 = 2.0 * (y * z + w * x)
+    r22 = 1.0 - 2.0 * (x * x + y * y)
     out[0] = math.atan2(r21, r22)
-    out[1] = math.atan2(-R[2, 0], math.hypot(r21, r22))
-    out[2] = math.atan2(R[1, 0], R[0, 0])
+    out[1] = math.atan2(-r20, math.hypot(r21, r22))
+    out[2] = math.atan2(r10, r00)
 
 
 @numba.njit(**_JIT)
@@ -253,3 +316,35 @@ def clip_action(action, clipped):  # pragma: no cover - compiled
             return False
         clipped[i] = min(max(a, -1.0), 1.0)
     return True
+
+
+@numba.njit(**_JIT)
+def apply_action(action, lag_alpha, lag_state, speed_limit, ctrl_cylinder, clipped):  # pragma: no cover
+    """Clip the action into ``clipped`` and write the cylinder speed commands (m/s) into ``ctrl_cylinder``.
+
+    With ``lag_alpha < 1`` (domain randomisation's cylinder lag) the command is the first-order lagged action,
+    ``lag_state += lag_alpha * (action - lag_state)``. Returns False, writing nothing, if an entry is not finite.
+    """
+    if not clip_action(action, clipped):
+        return False
+    for i in range(4):
+        cmd = clipped[i]
+        if lag_alpha < 1.0:
+            lag_state[i] += lag_alpha * (cmd - lag_state[i])
+            cmd = lag_state[i]
+        ctrl_cylinder[i] = cmd * speed_limit
+    return True
+
+
+@numba.njit(**_JIT)
+def course_drive(ctrl_wheel, ctrl_steer, ctrl_swing, sign_x, speed, yaw, y, speed_ref, wheel_radius):
+    """The course env's driver: wheel speed servo with speed feedback, four-wheel steering on yaw and y.
+
+    ``speed`` is the sensed forward speed (m/s), ``yaw`` the IMU's (rad), ``y`` the lateral offset (m).
+    """  # pragma: no cover - compiled
+    omega = (speed_ref + 0.5 * (speed_ref - speed)) / wheel_radius
+    delta = min(0.2, max(-0.2, -1.0 * yaw - 0.5 * y))
+    for i in range(4):
+        ctrl_wheel[i] = sign_x[i] * omega
+        ctrl_steer[i] = sign_x[i] * delta
+        ctrl_swing[i] = 0.0

@@ -164,6 +164,7 @@ class WheelLegBaseEnv(MujocoEnv):
         self._prev_action = np.zeros(4)
         self._lag_state = np.zeros(4)
         self._lag_alpha = 1.0
+        self._speed_limit_m_s = float(self.geometry.cylinder_speed_limit_m_s)
         self._noise = np.zeros(hotpath.RAW_SIZE)  # sensor noise added to each raw frame (domain randomisation)
         self._out = np.zeros(hotpath.OUT_SIZE)  # the last step's kernel outputs (hotpath.OUT_* layout)
         self._bind_data()
@@ -301,7 +302,8 @@ class WheelLegBaseEnv(MujocoEnv):
         dt = self.dt
         self._lag_alpha = 1.0 if lag <= 0 else 1.0 - math.exp(-dt / lag)
 
-    def _check_action(self, action: Any) -> np.ndarray:
+    def _apply_action(self, action: Any) -> np.ndarray:
+        """Check the action, write the cylinder commands (lagged under domain randomisation); the clipped action."""
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (4,):
             raise ValueError(
@@ -309,7 +311,10 @@ class WheelLegBaseEnv(MujocoEnv):
                 f"got shape {a.shape}"
             )
         clipped = np.empty(4)
-        if not hotpath.clip_action(a, clipped):
+        ok = hotpath.apply_action(
+            a, self._lag_alpha, self._lag_state, self._speed_limit_m_s, self._ctrl_cylinder, clipped
+        )
+        if not ok:
             raise ValueError(f"action must be finite (cylinder speed commands in [-1, 1]); got {a}")
         return clipped
 
@@ -320,13 +325,7 @@ class WheelLegBaseEnv(MujocoEnv):
         self._ctrl_swing[:] = 0.0
 
     def step(self, action: Any):
-        a = self._check_action(action)
-        if self._lag_alpha < 1.0:
-            self._lag_state += self._lag_alpha * (a - self._lag_state)
-            cmd = self._lag_state
-        else:
-            cmd = a
-        self._ctrl_cylinder[:] = cmd * self.geometry.cylinder_speed_limit_m_s
+        a = self._apply_action(action)
         self._drive()
         x_before = self._qpos[0]
         mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)

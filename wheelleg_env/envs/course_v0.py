@@ -143,15 +143,11 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
 
     def _drive(self) -> None:
         """Speed and heading hold: wheel speed servo with speed feedback, four-wheel steering on yaw and y."""
-        out = self._out
-        v = out[hotpath.OUT_FORWARD_SPEED]  # the sensed speed, and the IMU's yaw, at the last step
-        v_ref = self.speed_m_s
-        omega = (v_ref + 0.5 * (v_ref - v)) / self.geometry.wheel_radius_m
-        self._ctrl_wheel[:] = LEG_SIGN_X * omega
-        delta = -1.0 * out[2] - 0.5 * self._qpos[1]
-        delta = max(-0.2, min(0.2, delta))
-        self._ctrl_steer[:] = LEG_SIGN_X * delta
-        self._ctrl_swing[:] = 0.0
+        out = self._out  # the sensed forward speed and the IMU's yaw at the last step
+        hotpath.course_drive(
+            self._ctrl_wheel, self._ctrl_steer, self._ctrl_swing, LEG_SIGN_X, out[hotpath.OUT_FORWARD_SPEED], out[2],
+            self._qpos[1], self.speed_m_s, self.geometry.wheel_radius_m,
+        )  # fmt: skip
 
     def _truncated(self) -> bool:
         return float(self.data.qpos[0]) >= self.end_x_m or super()._truncated()
