@@ -81,7 +81,8 @@ def bench_env(env_id: str = "WheelLeg-Course-v0", steps: int = 500, blocks: int 
 
 
 def bench_attitude(n: int = 2000) -> dict:
-    """Time of the attitude function G, single pose and batched (per pose)."""
+    """Time of the attitude function G: the numpy API single pose and batched (per pose), and the env's compiled
+    fit (:func:`wheelleg_env.hotpath.kabsch_attitude`)."""
     from wheelleg_env import kinematics
 
     rng = np.random.default_rng(0)
@@ -96,7 +97,17 @@ def bench_attitude(n: int = 2000) -> dict:
     t0 = time.perf_counter()
     kinematics.attitude(L, th, W)
     batched = (time.perf_counter() - t0) / n
-    return {"attitude_single_us": single * 1e6, "attitude_batched_us_per_pose": batched * 1e6}
+    from wheelleg_env import hotpath
+
+    w = kinematics.wheel_centres_body(L, th)
+    out = np.empty(3)
+    hotpath.kabsch_attitude(w[0], W[0], out)  # compiled or loaded from the cache before timing
+    t0 = time.perf_counter()
+    for i in range(n):
+        hotpath.kabsch_attitude(w[i], W[i], out)
+    fit = (time.perf_counter() - t0) / n
+    return {"attitude_single_us": single * 1e6, "attitude_batched_us_per_pose": batched * 1e6,
+            "attitude_fit_kernel_us": fit * 1e6}
 
 
 def bench_controllers(steps: int = 200) -> dict:
@@ -152,8 +163,9 @@ def _run(args: argparse.Namespace) -> int:
     ins = result["insitu"]
     print(f"WheelLeg-InSitu-v0 (flat plane): {ins['env_steps_per_s']:.0f} control steps/s, overhead ratio "
           f"{ins['env_overhead_ratio']:.3f}")
-    print(f"attitude function G: {result['attitude_single_us']:.1f} us single pose, "
-          f"{result['attitude_batched_us_per_pose']:.2f} us per pose batched")
+    print(f"attitude function G (numpy API, checked inputs): {result['attitude_single_us']:.1f} us single pose, "
+          f"{result['attitude_batched_us_per_pose']:.2f} us per pose batched; the env's compiled fit "
+          f"{result['attitude_fit_kernel_us']:.2f} us")
     for k, v in result.items():
         if k.endswith("_ms"):
             print(f"  {k}: {v:.3f}")
