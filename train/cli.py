@@ -22,6 +22,7 @@ def _train(args: argparse.Namespace) -> int:
         imitation_mirror=not args.no_imitation_mirror, imitation_fit_steps=args.imitation_fit_steps,
         imitation_final_fit_steps=args.imitation_final_fit_steps,
         imitation_expert_params=parse_kv(args.imitation_expert_params, "imitation-expert-params"),
+        imitation_saturated_weight=args.imitation_saturated_weight,
         init_from=args.init_from, critic_warmup_steps=args.critic_warmup_steps,
     )
     run_dir = train(cfg, command=getattr(args, "argv", ["wheelleg", *sys.argv[1:]]))
@@ -68,6 +69,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--imitation-steps", type=int, default=20_000, help="env steps per DAgger round")
     p.add_argument("--imitation-expert-params", nargs="*", metavar="K=V",
                    help="keyword parameters of the imitated baseline, e.g. twist_integral_s=None")
+    p.add_argument("--imitation-saturated-weight", type=float, default=1.0, metavar="W",
+                   help="loss weight of imitation samples where the expert saturates a cylinder (default 1)")
     p.add_argument("--imitation-fit-steps", type=int, default=3000, metavar="N",
                    help="gradient steps per intermediate DAgger refit")
     p.add_argument("--imitation-final-fit-steps", type=int, default=20_000, metavar="N",

@@ -36,6 +36,9 @@ class ImitationConfig:
     """Gradient steps of the last refit, with the learning rate decayed (cosine) to 1% for a precise fit."""
     batch_size: int = 1024
     learning_rate: float = 1e-3
+    saturated_weight: float = 1.0
+    """Loss weight of the samples where the expert saturates a cylinder (|action| > 0.95): the rare moments when
+    the terrain asks for more than the speed limit, where how the speed is shared decides the peak tilt."""
     mirror: bool = True
     """Add the left-right mirror image of every labelled sample (the robot and the expert are symmetric), so
     the policy is symmetric too and does not roll the body on a symmetric course."""
@@ -76,6 +79,8 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
     from baselines import make_controller
     from wheelleg_env.sensors import mirror_action, mirror_observation
 
+    if not (cfg.saturated_weight > 0 and np.isfinite(cfg.saturated_weight)):
+        raise ValueError(f"saturated_weight must be a finite number > 0; got {cfg.saturated_weight}")
     raw = venv_norm.venv
     robot = raw.get_attr("robot")[0]
     experts = [make_controller(cfg.expert, robot, **(cfg.expert_params or {})) for _ in range(raw.num_envs)]
@@ -100,6 +105,7 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
         venv_norm.obs_rms.count = float(len(X))
         Xn = th.as_tensor(venv_norm.normalize_obs(X), dtype=th.float32)
         Yt = th.as_tensor(Y)
+        weights = th.where(Yt.abs().amax(dim=1) > 0.95, float(cfg.saturated_weight), 1.0)
         policy.train()
         final = rnd == cfg.rounds
         n_steps = cfg.final_fit_steps if final else cfg.fit_steps
@@ -111,7 +117,7 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
                     group["lr"] = lr
             idx = th.randint(len(Xn), (cfg.batch_size,), generator=gen)
             mean = policy.get_distribution(Xn[idx]).distribution.mean
-            loss = th.mean((mean - Yt[idx]) ** 2)
+            loss = th.mean(weights[idx, None] * (mean - Yt[idx]) ** 2)
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()

@@ -119,6 +119,8 @@ class TrainConfig:
     """Add the left-right mirror image of every imitation sample (a symmetric policy)."""
     imitation_expert_params: dict[str, Any] = field(default_factory=dict)
     """Keyword parameters of the imitated baseline."""
+    imitation_saturated_weight: float = 1.0
+    """Loss weight of imitation samples where the expert saturates a cylinder."""
     imitation_fit_steps: int = 3000
     """Gradient steps per intermediate DAgger refit."""
     imitation_final_fit_steps: int = 20_000
@@ -324,6 +326,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
                                                           steps_per_round=cfg.imitation_steps,
                                                           expert_params=cfg.imitation_expert_params,
                                                           mirror=cfg.imitation_mirror,
+                                                          saturated_weight=cfg.imitation_saturated_weight,
                                                           fit_steps=cfg.imitation_fit_steps,
                                                           final_fit_steps=cfg.imitation_final_fit_steps),
                                seed=cfg.seed)
