@@ -74,7 +74,7 @@ def package_policy(run_dir: str | Path, name: str, result_jsons: list[str | Path
         f"wall time {stats['wall_time_s'] / 60:.1f} min on this 2-core machine ({stats['steps_per_s']:.0f} steps/s)",
         f"- envs: {json.dumps(config['envs'])}",
         f"- versions: {json.dumps(config['versions'])}",
-        f"- files: " + ", ".join(f"`{k}` ({v / 1024:.0f} KiB)" for k, v in sorted(sizes.items())), "",
+        "- files: " + ", ".join(f"`{k}` ({v / 1024:.0f} KiB)" for k, v in sorted(sizes.items())), "",
         "## Evaluation (`wheelleg benchmark`)", "",
         _table(results) if results else "(no evaluation given)", "",
     ]

@@ -18,7 +18,7 @@ Layouts (all float64 unless said):
 * ``sidx`` (int64, :func:`wheelleg_env.model.RobotIndex.hot_sensor_index`): sensordata addresses, see there.
 * ``out`` (:data:`OUT_SIZE`): one step's results, named by the ``OUT_*`` slices below.
 
-Compiled with ``cache=True`` (the first import on a new machine compiles, ~10 s; later ones load the cache)
+Compiled with ``cache=True`` (the first use on a new machine compiles, a few seconds; later ones load the cache)
 and without ``fastmath``, so the floating-point operations happen in the order written.
 """
 
@@ -337,11 +337,11 @@ def apply_action(action, lag_alpha, lag_state, speed_limit, ctrl_cylinder, clipp
 
 
 @numba.njit(**_JIT)
-def course_drive(ctrl_wheel, ctrl_steer, ctrl_swing, sign_x, speed, yaw, y, speed_ref, wheel_radius):
+def course_drive(ctrl_wheel, ctrl_steer, ctrl_swing, sign_x, speed, yaw, y, speed_ref, wheel_radius):  # pragma: no cover
     """The course env's driver: wheel speed servo with speed feedback, four-wheel steering on yaw and y.
 
     ``speed`` is the sensed forward speed (m/s), ``yaw`` the IMU's (rad), ``y`` the lateral offset (m).
-    """  # pragma: no cover - compiled
+    """
     omega = (speed_ref + 0.5 * (speed_ref - speed)) / wheel_radius
     delta = min(0.2, max(-0.2, -1.0 * yaw - 0.5 * y))
     for i in range(4):

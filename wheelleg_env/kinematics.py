@@ -19,7 +19,6 @@ leg on the last axis (shape ``(..., 4)``), point sets have shape ``(..., 4, 3)``
 from __future__ import annotations
 
 import functools
-import math
 
 import numpy as np
 

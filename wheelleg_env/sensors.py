@@ -10,7 +10,6 @@ saw in training.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
