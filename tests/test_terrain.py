@@ -113,8 +113,9 @@ def test_slope_matches_angles(pitch_deg, roll_deg):
     dzdx, dzdy = t.slope_at(x, y)
     assert np.allclose(dzdx, np.tan(np.radians(pitch_deg))) and np.allclose(dzdy, np.tan(np.radians(roll_deg)))
     assert t.height_at(0.0, 0.0) == pytest.approx(0.0, abs=1e-12)
-    assert np.sign(t.height_at(5.0, 0.0)) == np.sign(pitch_deg)  # pitch > 0 rises toward +x
-    assert np.sign(t.height_at(0.0, 3.0)) == np.sign(roll_deg)  # roll > 0 rises toward +y
+    # pitch > 0 rises toward +x, roll > 0 rises toward +y
+    assert t.height_at(5.0, 0.0) == pytest.approx(5.0 * np.tan(np.radians(pitch_deg)), abs=1e-9)
+    assert t.height_at(0.0, 3.0) == pytest.approx(3.0 * np.tan(np.radians(roll_deg)), abs=1e-9)
 
 
 def test_slope_validates_angles():
@@ -126,9 +127,12 @@ def test_slope_validates_angles():
 
 def test_flat():
     t = T.flat()
-    assert t.heights_m.shape == (81, 601) and not t.heights_m.any()
-    assert t.bounds_m == pytest.approx((-4.0, 56.0, -4.0, 4.0))
-    assert t.start_x_m == 0.0 and t.end_x_m == pytest.approx(53.0)
+    c = T.DEFAULT_CELL_SIZE_M
+    assert t.heights_m.shape == (round(8.0 / c) + 1, round(60.0 / c) + 1) and not t.heights_m.any()
+    assert t.bounds_m == pytest.approx((-4.0, 56.0, -4.0, 4.0), abs=c / 2)
+    assert t.bounds_m[0] == -4.0 and t.bounds_m[2] == -t.bounds_m[3]  # starts at the back margin, centred on y
+    assert t.start_x_m == 0.0 and t.end_x_m == pytest.approx(t.bounds_m[1] - T.END_MARGIN_M)
+    assert T.flat(cell_size_m=0.1).heights_m.shape == (81, 601)
 
 
 def test_hills_deterministic_and_seeded():
@@ -150,7 +154,8 @@ def test_hills_slope_limit(seed, kwargs):
     dzdx, dzdy = t.slope_at(x, y)
     assert np.degrees(np.arctan(np.hypot(dzdx, dzdy))).max() <= limit + 1e-6
     # flat start pad
-    assert np.allclose(t.height_at(np.linspace(x0, T.HILLS_FLAT_PAD_M, 50), np.linspace(y0, y1, 50)), 0.0)
+    pad_end = x0 + t.cell_size_m * np.floor((T.HILLS_FLAT_PAD_M - x0) / t.cell_size_m)  # last sample column <= 3 m
+    assert np.allclose(t.height_at(np.linspace(x0, pad_end, 50), np.linspace(y0, y1, 50)), 0.0)
 
 
 def test_hills_validates_slope_limit():
@@ -301,3 +306,30 @@ def test_build_model_with_paper_course(course):
     for x in np.linspace(10.0, 40.0, 31):
         for y in (-1.7, 0.0, 2.3):
             assert _ground_z(model, data, x, y) == pytest.approx(course.height_at(x, y), abs=0.01)
+
+
+def _held_roll_rms_deg(cell_size_m: float) -> float:
+    """RMS true roll (deg) over 5 s of the paper course's flat run-in with the cylinders held."""
+    import gymnasium as gym
+
+    import wheelleg_env  # noqa: F401 - registers the envs
+
+    env = gym.make("WheelLeg-Course-v0", terrain="paper", terrain_kwargs={"cell_size_m": cell_size_m})
+    env.reset(seed=0)
+    roll = []
+    for _ in range(300):
+        _, _, terminated, truncated, info = env.step(np.zeros(4, np.float32))
+        assert not (terminated or truncated)
+        roll.append(info["true_attitude"][0])
+    env.close()
+    return float(np.degrees(np.sqrt(np.mean(np.square(roll[50:])))))
+
+
+def test_default_cell_puts_no_grid_roll_into_a_course_level_across():
+    """Both wheel tracks cross identical cells at the default cell (track / 7); at 0.1 m they pulse out of
+    phase and the hfield's triangulation alone rolls the body on a course that is level across."""
+    assert T.DEFAULT_CELL_SIZE_M == pytest.approx(0.73 / 7)
+    assert T.paper().cell_size_m == T.hills(seed=0).cell_size_m == T.DEFAULT_CELL_SIZE_M
+    commensurate, off_grid = _held_roll_rms_deg(T.DEFAULT_CELL_SIZE_M), _held_roll_rms_deg(0.1)
+    assert commensurate < 0.002 and off_grid > 0.004
+    assert commensurate < 0.2 * off_grid

@@ -207,3 +207,105 @@ def test_dagger_imitation_smoke(tmp_path):
     obs, _ = env.reset(seed=0)
     action, _ = policy.predict(obs, deterministic=True)
     assert action.shape == (4,) and np.all(np.abs(action) <= 1.0)
+
+
+def _mirror_policy(obs_dim: int = 30):
+    from train.symmetric import MirrorActorCriticPolicy
+
+    space = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+    act = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+    return MirrorActorCriticPolicy(space, act, lambda _: 1e-3, net_arch=dict(pi=[32, 32], vf=[16]))
+
+
+@pytest.mark.parametrize("obs_dim", [30, 42])
+def test_mirror_policy_is_exactly_equivariant(obs_dim):
+    import torch as th
+
+    from wheelleg_env.sensors import mirror_action, mirror_observation
+
+    policy = _mirror_policy(obs_dim)
+    with th.no_grad():
+        for p in policy.parameters():  # break any accidental symmetry of the initialisation
+            p.add_(0.3 * th.randn_like(p))
+    obs = np.random.default_rng(0).normal(size=(256, obs_dim)).astype(np.float32)
+    m_obs = mirror_observation(obs)
+    with th.no_grad():
+        # SB3's distributions are updated in place: read each before the next call
+        actions = th.as_tensor(np.random.default_rng(1).uniform(-1, 1, (256, 4)).astype(np.float32))
+        d = policy.get_distribution(th.as_tensor(obs))
+        mean, lp = d.distribution.mean.numpy().copy(), d.log_prob(actions).numpy()
+        dm = policy.get_distribution(th.as_tensor(m_obs))
+        m_mean, lpm = dm.distribution.mean.numpy().copy(), dm.log_prob(th.as_tensor(mirror_action(actions.numpy()))).numpy()
+        values = policy.predict_values(th.as_tensor(obs)).numpy()
+        m_values = policy.predict_values(th.as_tensor(m_obs)).numpy()
+    np.testing.assert_array_equal(m_mean, mirror_action(mean))
+    np.testing.assert_array_equal(m_values, values)
+    np.testing.assert_allclose(lpm, lp, rtol=1e-6)
+    assert np.abs(mean - mirror_action(mean)).max() > 1e-3  # equivariant, not constant-symmetric
+    # a mirror-symmetric state (roll 0, left = right) gets a symmetric action
+    sym = 0.5 * (obs + m_obs)
+    with th.no_grad():
+        a = policy.get_distribution(th.as_tensor(sym)).distribution.mean.numpy()
+    np.testing.assert_array_equal(a, mirror_action(a))
+
+
+def test_symmetrised_statistics_commute_with_the_mirror():
+    from stable_baselines3.common.running_mean_std import RunningMeanStd
+
+    from train.symmetric import symmetrise_rms
+    from wheelleg_env.sensors import mirror_observation
+
+    rng = np.random.default_rng(2)
+    data = rng.normal(rng.normal(size=30), rng.uniform(0.1, 3, 30), size=(5000, 30))
+    rms = RunningMeanStd(shape=(30,))
+    rms.update(data)
+    symmetrise_rms(rms)
+    both = np.concatenate([data, mirror_observation(data)])
+    np.testing.assert_allclose(rms.mean, both.mean(axis=0), atol=1e-9)
+    np.testing.assert_allclose(rms.var, both.var(axis=0), rtol=1e-6)  # RunningMeanStd starts at count 1e-4
+
+    def norm(o):
+        return (o - rms.mean) / np.sqrt(rms.var + 1e-8)
+
+    o = rng.normal(size=(100, 30))
+    np.testing.assert_array_equal(norm(mirror_observation(o)), mirror_observation(norm(o)))
+
+
+def test_mirror_policy_dagger_saves_loads_and_exports_symmetric(tmp_path):
+    """Through the CLI: DAgger into MirrorMlpPolicy; the zip reloads with its class, the saved statistics are
+    symmetric, and the ONNX export is equivariant on raw observations and matches SB3's predict."""
+    from wheelleg_env.sensors import mirror_action, mirror_observation
+
+    run_root = tmp_path / "mirror"
+    rc = main(["train", "--algo", "ppo", "--env", "WheelLeg-InSitu-v0", "--n-envs", "1", "--no-mix",
+               "--timesteps", "256", "--seed", "0", "--run-dir", str(run_root), "--no-progress",
+               "--eval-freq", "100000", "--checkpoint-freq", "100000",
+               "--env-kwargs", "duration_s=2.0", "--imitate", "exact", "--imitation-rounds", "1",
+               "--imitation-steps", "200", "--imitation-fit-steps", "50", "--imitation-final-fit-steps", "100",
+               "--hyperparams", *SMOKE["ppo"], "policy=MirrorMlpPolicy"])
+    assert rc == 0
+    (run_dir,) = run_root.iterdir()
+    assert json.loads((run_dir / "config.json").read_text())["policy"] == "MirrorMlpPolicy"
+    sb3 = SB3Policy(run_dir / "model.zip")
+    assert type(sb3.model.policy).__name__ == "MirrorActorCriticPolicy"
+    onnx_path = export_onnx(run_dir / "model.zip", tmp_path / "m.onnx")
+    obs = np.random.default_rng(3).normal(size=(500, 30)).astype(np.float32) * 0.1
+    obs[:, 4:8] += 0.5  # cylinder lengths about mid-stroke
+    onx = OnnxPolicy(onnx_path)
+    a, _ = onx.predict(obs)
+    am, _ = onx.predict(mirror_observation(obs))
+    np.testing.assert_allclose(am, mirror_action(a), atol=1e-6)
+    assert parity(run_dir / "model.zip", onnx_path, obs) < 1e-5
+    b, _ = sb3.predict(obs)
+    bm, _ = sb3.predict(mirror_observation(obs))
+    np.testing.assert_allclose(bm, mirror_action(b), atol=1e-6)
+
+
+def test_mirror_policy_is_refused_off_policy():
+    from train.train import resolve_policy
+
+    with pytest.raises(ValueError, match="ppo"):
+        resolve_policy("MirrorMlpPolicy", "sac")
+    with pytest.raises(ValueError, match="allowed"):
+        resolve_policy("MirrorCnnPolicy", "ppo")
+    assert resolve_policy("MlpPolicy", "sac") == "MlpPolicy"

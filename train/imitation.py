@@ -4,9 +4,11 @@ The expert is one of the baselines (``exact`` by default: the closed-form invers
 0 rolls out the expert; each later round rolls out the current policy (its deterministic action, with a
 probability ``beta`` of executing the expert's instead) while the expert labels every observation it sees, and
 the policy is refitted on everything collected so far (DAgger: Ross, Gordon and Bagnell, 2011). The policy is a
-plain SB3 ``MlpPolicy`` and the observation statistics go into a VecNormalize, so the result is an ordinary SB3
+SB3 ``MlpPolicy`` (or the exactly symmetric ``MirrorMlpPolicy`` of ``train.symmetric``) and the
+observation statistics go into a VecNormalize, so the result is an ordinary SB3
 model: PPO can fine-tune it, ``wheelleg export`` exports it, ``policy:PATH`` evaluates it. Every labelled sample
-also enters mirrored left-right (``mirror``), which makes the learnt policy symmetric like the expert.
+also enters mirrored left-right (``mirror``), which makes the learnt policy nearly symmetric like the expert
+(``MirrorMlpPolicy`` is symmetric by construction), and the statistics are made exactly mirror-symmetric.
 """
 
 from __future__ import annotations
@@ -77,6 +79,7 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
     import torch as th
 
     from baselines import make_controller
+    from train.symmetric import MirrorActorCriticPolicy, symmetrise_rms
     from wheelleg_env.sensors import mirror_action, mirror_observation
 
     if not (cfg.saturated_weight > 0 and np.isfinite(cfg.saturated_weight)):
@@ -86,6 +89,7 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
     experts = [make_controller(cfg.expert, robot, **(cfg.expert_params or {})) for _ in range(raw.num_envs)]
     rng = np.random.default_rng(seed)
     policy = model.policy
+    symmetric = cfg.mirror or isinstance(policy, MirrorActorCriticPolicy)
     optimiser = th.optim.Adam(policy.parameters(), lr=cfg.learning_rate)
     X, Y = np.zeros((0, raw.observation_space.shape[0]), np.float32), np.zeros((0, 4), np.float32)
     history = []
@@ -103,6 +107,8 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
         venv_norm.obs_rms.mean = X.mean(axis=0).astype(np.float64)
         venv_norm.obs_rms.var = X.var(axis=0).astype(np.float64) + 1e-8
         venv_norm.obs_rms.count = float(len(X))
+        if symmetric:
+            symmetrise_rms(venv_norm.obs_rms)
         Xn = th.as_tensor(venv_norm.normalize_obs(X), dtype=th.float32)
         Yt = th.as_tensor(Y)
         weights = th.where(Yt.abs().amax(dim=1) > 0.95, float(cfg.saturated_weight), 1.0)

@@ -218,6 +218,39 @@ def FirstRewardsLog(path: Path, n: int = 1000):  # noqa: N802 - a callback facto
     return _Log()
 
 
+def SymmetriseObsRms():  # noqa: N802 - a callback factory
+    """Keeps the VecNormalize observation statistics mirror-symmetric after every step (for
+    ``MirrorMlpPolicy``: its exact equivariance in raw observations needs symmetric statistics). Put it first
+    in the callback list so evaluations and saves see the symmetrised statistics."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from train.symmetric import symmetrise_rms
+
+    class _Sym(BaseCallback):
+        def _on_step(self) -> bool:
+            env = self.model.get_vec_normalize_env()
+            if isinstance(env, VecNormalize):
+                symmetrise_rms(env.obs_rms)
+            return True
+
+    return _Sym()
+
+
+def resolve_policy(name: Any, algo: str) -> Any:
+    """A policy of the YAML (``policy:``): SB3's own aliases as they are, or one of ``train.symmetric``'s."""
+    if isinstance(name, str) and name.startswith("Mirror"):
+        from train.symmetric import POLICY_CLASSES
+
+        if name not in POLICY_CLASSES:
+            raise ValueError(f"unknown policy {name!r}; allowed: MlpPolicy and SB3's aliases, {list(POLICY_CLASSES)}")
+        if algo != "ppo":
+            raise ValueError(f"policy {name!r} is an actor-critic (on-policy) policy: use it with --algo ppo, "
+                             f"not {algo}")
+        return POLICY_CLASSES[name]
+    return name
+
+
 def CriticWarmup(steps: int):  # noqa: N802 - a callback factory
     """Freezes the actor (policy net, action net, log-std) for the first ``steps`` env steps of RL.
 
@@ -263,8 +296,11 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
             specs.append((mix["id"], dict(mix.get("env_kwargs", {})), int(mix.get("n_envs", 1))))
     normalize = _literal(hp.get("normalize", False))
     norm_kwargs = normalize if isinstance(normalize, dict) else ({} if normalize else None)
+    overrides = dict(cfg.hyperparams)
+    if "policy" in overrides:  # --hyperparams policy=NAME chooses the policy class like the YAML's key
+        hp["policy"] = overrides.pop("policy")
     model_kwargs = {k: v for k, v in hp.items() if k not in _NON_MODEL_KEYS}
-    model_kwargs.update(cfg.hyperparams)
+    model_kwargs.update(overrides)
     if "policy_kwargs" in model_kwargs:
         model_kwargs["policy_kwargs"] = _literal(model_kwargs["policy_kwargs"])
 
@@ -284,6 +320,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
 
     config = {
         "train_config": {k: v for k, v in cfg.__dict__.items()},
+        "policy": str(hp.get("policy", "MlpPolicy")),
         "hyperparams": {k: (repr(v) if k == "action_noise" else v) for k, v in model_kwargs.items()},
         "envs": [{"id": e, "env_kwargs": k, "n_envs": n} for e, k, n in specs],
         "normalize": norm_kwargs,
@@ -294,10 +331,12 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
     cmd = command if command is not None else sys.argv
     (run_dir / "command.txt").write_text(shlex.join(cmd) + "\n")
 
-    model = Algo(hp.get("policy", "MlpPolicy"), venv, seed=cfg.seed, verbose=0,
+    policy = resolve_policy(hp.get("policy", "MlpPolicy"), cfg.algo)
+    model = Algo(policy, venv, seed=cfg.seed, verbose=0,
                  tensorboard_log=str(run_dir / "tb") if cfg.tensorboard else None, **model_kwargs)
     total_envs = sum(n for _, _, n in specs)
-    callbacks = [
+    callbacks = [SymmetriseObsRms()] if policy is not hp.get("policy", "MlpPolicy") else []
+    callbacks += [
         EvalCallback(eval_env, best_model_save_path=str(run_dir / "best"), log_path=str(run_dir / "eval"),
                      eval_freq=max(1, cfg.eval_freq // total_envs), n_eval_episodes=cfg.eval_episodes,
                      deterministic=True, verbose=0,

@@ -67,27 +67,38 @@ OBS_LAYOUT = ObservationLayout.default()
 _MIRROR_NEGATED = ("roll", "roll_rate")
 
 
-def mirror_observation(obs: np.ndarray, layout: ObservationLayout = OBS_LAYOUT) -> np.ndarray:
-    """The observation of the left-right mirrored state (batched on leading axes): roll and roll rate change
-    sign, per-leg fields swap rf <-> lf and lr <-> rr. A terrain preview after the layout (4 legs x 3 points,
-    leg-major) is permuted by leg too. With :func:`mirror_action`, this doubles an imitation dataset for free
-    when the expert is mirror-equivariant (``exact`` is, to the last bit; see ``tests/test_train.py``)."""
-    obs = np.asarray(obs)
-    out = obs.copy()
-    legs = list(MIRROR_LEGS)
+def mirror_map(size: int = OBS_LAYOUT.size, layout: ObservationLayout = OBS_LAYOUT) -> tuple[np.ndarray, np.ndarray]:
+    """The left-right mirror of an observation as a signed permutation: ``mirrored = sign * obs[index]``.
+
+    Roll and roll rate change sign; per-leg fields swap rf <-> lf and lr <-> rr; a terrain preview after the
+    layout (``size = layout.size + 12``: 4 legs x 3 points, leg-major) is permuted by leg too. Returns
+    ``(index (size,) int64, sign (size,) float64 of +-1)``; an involution: ``index[index] == arange``. Shared
+    by :func:`mirror_observation` and the symmetric policy (``train.symmetric``), so both mirror alike."""
+    extra = size - layout.size
+    if extra not in (0, 12):
+        raise ValueError(f"observation has {size} values; the mirror knows {layout.size} or "
+                         f"{layout.size + 12} (with the terrain preview)")
+    index, sign = np.arange(size), np.ones(size)
+    legs = np.asarray(MIRROR_LEGS)
     for name, sl in layout.slices.items():
         if name in _MIRROR_NEGATED:
-            out[..., sl] = -obs[..., sl]
+            sign[sl] = -1.0
         elif sl.stop - sl.start == 4:
-            out[..., sl] = obs[..., sl][..., legs]
-    extra = obs.shape[-1] - layout.size
-    if extra == 12:
-        tail = obs[..., layout.size :].reshape(obs.shape[:-1] + (4, 3))
-        out[..., layout.size :] = tail[..., legs, :].reshape(obs.shape[:-1] + (12,))
-    elif extra:
-        raise ValueError(f"observation has {obs.shape[-1]} values; mirror_observation knows {layout.size} or "
-                         f"{layout.size + 12} (with the terrain preview)")
-    return out
+            index[sl] = sl.start + legs
+    if extra:
+        tail = np.arange(layout.size, size).reshape(4, 3)
+        index[layout.size :] = tail[legs].reshape(12)
+    return index, sign
+
+
+def mirror_observation(obs: np.ndarray, layout: ObservationLayout = OBS_LAYOUT) -> np.ndarray:
+    """The observation of the left-right mirrored state (batched on leading axes), by :func:`mirror_map`. With
+    :func:`mirror_action`, this doubles an imitation dataset for free when the expert is mirror-equivariant
+    (``exact`` is, to the last bit; see ``tests/test_train.py``)."""
+    obs = np.asarray(obs)
+    index, sign = mirror_map(obs.shape[-1], layout)
+    out = obs[..., index]
+    return np.where(sign < 0, -out, out)
 
 
 def mirror_action(action: np.ndarray) -> np.ndarray:

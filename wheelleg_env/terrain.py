@@ -19,14 +19,20 @@ field reaches :data:`BACK_MARGIN_M` behind the start and is centred on y = 0):
   at an angle so that pitch and roll are excited together;
 * :func:`from_array`: a user's heightfield (e.g. a DEM), validated; :func:`make_terrain`: by name.
 
-Resolution: the tyre radius is 0.2 m, so a cell much finer than that is not felt; 0.1 m (half a tyre
-radius) is the default for every terrain, the paper courses included: 9-11 samples on each 15 / 30 deg ramp
-(0.87-1.12 m long), corners rounded within one 10 cm cell, less than the tyre itself rounds them. MuJoCo's
-hfield collision visits every cell under each colliding geom's bounding box, so the field's *size* costs only
-memory and compile time, but its *resolution* costs step time: measured on the paper course (2 ms step,
-``wheelleg bench``-style loop), narrow-phase collision takes 49 us per physics step at 5 cm against 18 us at
-10 cm (a plane: 1 us), i.e. 5 cm cells would make the terrain, not the robot, the bulk of the physics. Pass
-``cell_size_m=0.05`` for the finer course.
+Resolution: the tyre radius is 0.2 m, so a cell much finer than that is not felt. The default cell,
+:data:`DEFAULT_CELL_SIZE_M` = track / 7 = 0.1043 m (about half a tyre radius), is the same for every built-in
+terrain: 9-11 samples on each 15 / 30 deg ramp of the paper course (0.87-1.12 m long), corners rounded within one
+cell, less than the tyre itself rounds them. It is a whole fraction of the track (the 0.73 m between the left and
+right wheel mid-planes) so that the left and right wheels cross identical cells: MuJoCo splits each cell into two
+triangle prisms and a tyre touching near a cell edge gets a contact from each, so the contact count - and with it
+the tyre's sink - pulses as a wheel rolls across the grid. With the 0.1 m cell of earlier versions the two sides
+pulsed out of phase and put 0.009 deg RMS of roll (0.016 deg peak) into the body on the paper course, which is
+level across; at track / 7 the same run with the cylinders held shows 0.0003 deg RMS (``tests/test_terrain.py``).
+MuJoCo's hfield collision visits every cell under each colliding geom's bounding box, so the field's *size*
+costs only memory and compile time, but its *resolution* costs step time: measured on the paper course (2 ms
+step, ``wheelleg bench``-style loop), narrow-phase collision takes 49 us per physics step at 5 cm against 18 us
+at 10 cm (a plane: 1 us), i.e. 5 cm cells would make the terrain, not the robot, the bulk of the physics. Pass
+``cell_size_m=0.73 / 14`` for a finer course that keeps the property.
 
 Interpolation: :meth:`Terrain.height_at` is bilinear over the grid cell. MuJoCo splits each cell into two
 triangles; the two agree exactly on the grid lines and on any terrain that varies along one axis only
@@ -42,6 +48,8 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
+from wheelleg_env.geometry import GEOMETRY
+
 #: Every built-in field reaches this far behind the start (x = 0), so the rear wheels start on the field.
 BACK_MARGIN_M = 4.0
 #: A course ends this far before the field's +x edge (the robot is 1.9 m long: its nose stays on the field).
@@ -49,6 +57,8 @@ END_MARGIN_M = 3.0
 #: Limits checked on every Terrain (and so on :func:`from_array`).
 MIN_CELL_SIZE_M = 0.005  # exclusive
 MAX_CELL_SIZE_M = 10.0  # inclusive
+#: Default cell of every built-in terrain: the track (left to right wheel mid-plane) / 7, see the module docstring.
+DEFAULT_CELL_SIZE_M = 2.0 * GEOMETRY.leg_origin_y_m / 7.0
 MIN_SAMPLES_PER_SIDE = 2
 MAX_SAMPLES_PER_SIDE = 10_000
 MAX_CELLS = 4_000_000  # 16 MB of float32 hfield data; build_model() compiles 2000 x 2000 in ~0.1 s
@@ -275,7 +285,7 @@ def _end_x(x_grid: np.ndarray) -> float:
 # simple terrains
 
 
-def flat(length_m: float = 60.0, width_m: float = 8.0, cell_size_m: float = 0.1) -> Terrain:
+def flat(length_m: float = 60.0, width_m: float = 8.0, cell_size_m: float = DEFAULT_CELL_SIZE_M) -> Terrain:
     """Level ground at z = 0; the field spans x in [-4, length_m - 4] m and y in +-width_m / 2."""
     x, _, origin = _grid(length_m, width_m, cell_size_m)
     return Terrain(
@@ -294,7 +304,7 @@ def slope(
     roll_deg: float,
     length_m: float = 30.0,
     width_m: float = 8.0,
-    cell_size_m: float = 0.1,
+    cell_size_m: float = DEFAULT_CELL_SIZE_M,
 ) -> Terrain:
     """A tilted plane through z = 0 at the start (0, 0): z = x tan(pitch) + y tan(roll).
 
@@ -411,7 +421,7 @@ def _paper_description(cell_size_m: float) -> str:
 
 
 def paper(
-    cell_size_m: float = 0.1,
+    cell_size_m: float = DEFAULT_CELL_SIZE_M,
     width_m: float = 6.0,
     run_in_m: float = PAPER_RUN_IN_M,
     gap_m: float = PAPER_GAP_M,
@@ -440,7 +450,7 @@ def paper(
 
 def paper_diagonal(
     angle_deg: float = 30.0,
-    cell_size_m: float = 0.1,
+    cell_size_m: float = DEFAULT_CELL_SIZE_M,
     width_m: float = 8.0,
     run_in_m: float = PAPER_RUN_IN_M,
     gap_m: float = PAPER_GAP_M,
@@ -489,7 +499,7 @@ def hills(
     wavelength_m: float = 6.0,
     length_m: float = 60.0,
     width_m: float = 10.0,
-    cell_size_m: float = 0.1,
+    cell_size_m: float = DEFAULT_CELL_SIZE_M,
     max_slope_deg: float = 25.0,
 ) -> Terrain:
     """Smooth random hills, deterministic per ``seed`` (``np.random.default_rng(seed)``).

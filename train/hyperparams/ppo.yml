@@ -1,10 +1,11 @@
-# PPO hyper-parameters, rl-baselines3-zoo format: keyed by env id.
+# PPO hyper-parameters, rl-baselines3-zoo format: keyed by env id. `MirrorMlpPolicy` (train/symmetric.py) is
+# MlpPolicy made exactly left-right symmetric; `policy: MlpPolicy` gives the plain one.
 # `mix_envs` (our extension) adds workers of other env ids to the same VecEnv, so one policy learns the
 # course and the in-situ leveling together; `n_envs` counts the workers of the keyed env only.
 WheelLeg-Course-v0:
   n_envs: 2
   n_timesteps: !!float 1.5e6
-  policy: MlpPolicy
+  policy: MirrorMlpPolicy
   normalize: "{'norm_obs': True, 'norm_reward': True}"
   n_steps: 1024
   batch_size: 512
@@ -30,7 +31,7 @@ WheelLeg-Course-v0:
 WheelLeg-InSitu-v0:
   n_envs: 4
   n_timesteps: !!float 5e5
-  policy: MlpPolicy
+  policy: MirrorMlpPolicy
   normalize: "{'norm_obs': True, 'norm_reward': True}"
   n_steps: 512
   batch_size: 256

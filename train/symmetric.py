@@ -1,0 +1,114 @@
+"""A left-right symmetric actor-critic policy for PPO: exactly mirror-equivariant by construction.
+
+The robot is symmetric about its x-z plane (``wheelleg_env.geometry.MIRROR_LEGS``), and so is every scripted
+baseline: on the mirror image of a state they command the mirror image of their action. An MLP trained on
+mirrored samples is only nearly so, and on a course that is level across (the paper's) a small asymmetry of
+its output rolls the body by a few tenths of a degree where the baselines hold it to hundredths. This policy
+removes the asymmetry by construction (symmetrisation, as in symmetric locomotion policies):
+
+    mean(s) = (mu(s) + M_a mu(M_s s)) / 2,   value(s) = (v(s) + v(M_s s)) / 2,   log_std = (l + M_a l) / 2
+
+where ``mu``, ``v`` are SB3's usual MLP heads, ``M_s`` the observation mirror (a signed permutation,
+``wheelleg_env.sensors.mirror_map``) and ``M_a`` the action mirror (a leg permutation). Then
+``mean(M_s s) = M_a mean(s)`` holds to the last bit (float addition commutes), and on a mirror-symmetric
+state the action is itself symmetric. The mirror acts on the *normalised* observation, which is the mirror
+of the raw one when the VecNormalize statistics are themselves mirror-symmetric: :func:`symmetrise_rms`
+makes them so (``train.imitation`` calls it). Costs one more forward pass (a batch twice as long).
+
+Use it as ``policy: MirrorMlpPolicy`` in ``train/hyperparams/ppo.yml`` (or ``--hyperparams
+policy=MirrorMlpPolicy``); it saves, loads and exports (``wheelleg export``) like ``MlpPolicy``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.distributions import DiagGaussianDistribution
+from stable_baselines3.common.policies import ActorCriticPolicy
+
+from wheelleg_env.geometry import MIRROR_LEGS
+from wheelleg_env.sensors import mirror_map
+
+
+class MirrorActorCriticPolicy(ActorCriticPolicy):
+    """SB3's ``ActorCriticPolicy`` (MLP, shared flatten extractor, Gaussian actions) symmetrised left-right."""
+
+    def __init__(self, observation_space: Any, action_space: Any, *args: Any, **kwargs: Any):
+        super().__init__(observation_space, action_space, *args, **kwargs)
+        if not self.share_features_extractor:
+            raise ValueError("MirrorActorCriticPolicy needs share_features_extractor=True (the default)")
+        if not isinstance(self.action_dist, DiagGaussianDistribution):
+            raise ValueError("MirrorActorCriticPolicy needs a Box action space with a diagonal Gaussian "
+                             f"(use_sde=False); got {type(self.action_dist).__name__}")
+        if observation_space.shape is None or len(observation_space.shape) != 1 or action_space.shape != (4,):
+            raise ValueError(f"MirrorActorCriticPolicy needs (n,) observations and 4 cylinder actions; got "
+                             f"{observation_space.shape} -> {action_space.shape}")
+        if self.features_dim != observation_space.shape[0]:
+            raise ValueError(f"MirrorActorCriticPolicy needs the flatten features extractor; got "
+                             f"{type(self.features_extractor).__name__} with {self.features_dim} features")
+        index, sign = mirror_map(observation_space.shape[0])
+        self.register_buffer("obs_index", th.as_tensor(index, dtype=th.long), persistent=False)
+        self.register_buffer("obs_sign", th.as_tensor(sign, dtype=th.float32), persistent=False)
+        self.register_buffer("act_index", th.as_tensor(MIRROR_LEGS, dtype=th.long), persistent=False)
+
+    def mirror_obs(self, obs: th.Tensor) -> th.Tensor:
+        return obs[..., self.obs_index] * self.obs_sign
+
+    def mirror_act(self, act: th.Tensor) -> th.Tensor:
+        return act[..., self.act_index]
+
+    def _heads(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Symmetrised (action mean, value) for a batch of normalised observations."""
+        features = self.extract_features(obs)
+        n = features.shape[0]
+        latent_pi, latent_vf = self.mlp_extractor(th.cat([features, self.mirror_obs(features)]))
+        mean = self.action_net(latent_pi)
+        values = self.value_net(latent_vf)
+        return 0.5 * (mean[:n] + self.mirror_act(mean[n:])), 0.5 * (values[:n] + values[n:])
+
+    def _distribution(self, mean: th.Tensor) -> DiagGaussianDistribution:
+        log_std = 0.5 * (self.log_std + self.mirror_act(self.log_std))
+        return self.action_dist.proba_distribution(mean, log_std)
+
+    def forward(self, obs: th.Tensor, deterministic: bool = False):
+        mean, values = self._heads(obs)
+        distribution = self._distribution(mean)
+        actions = distribution.get_actions(deterministic=deterministic)
+        log_prob = distribution.log_prob(actions)
+        return actions.reshape((-1, *self.action_space.shape)), values, log_prob
+
+    def evaluate_actions(self, obs: th.Tensor, actions: th.Tensor):
+        mean, values = self._heads(obs)
+        distribution = self._distribution(mean)
+        return values, distribution.log_prob(actions), distribution.entropy()
+
+    def get_distribution(self, obs: th.Tensor) -> DiagGaussianDistribution:
+        return self._distribution(self._heads(obs)[0])
+
+    def predict_values(self, obs: th.Tensor) -> th.Tensor:
+        return self._heads(obs)[1]
+
+
+#: Policy names the YAML / ``--hyperparams policy=...`` may use beyond SB3's own aliases.
+POLICY_CLASSES = {"MirrorMlpPolicy": MirrorActorCriticPolicy}
+
+
+def symmetrise_rms(rms: Any, size: int | None = None) -> None:
+    """Make a RunningMeanStd (``obs_rms`` of a VecNormalize) mirror-symmetric in place, bit-exactly.
+
+    The result is the mean and variance of the data together with its mirror image, so that normalising
+    commutes with the mirror: ``normalize(mirror(o)) == mirror(normalize(o))`` exactly.
+    """
+    mean, var = np.asarray(rms.mean, dtype=np.float64), np.asarray(rms.var, dtype=np.float64)
+    index, sign = mirror_map(mean.shape[-1] if size is None else size)
+    m_mean = sign * mean[index]
+    sym_mean = 0.5 * (mean + m_mean)
+    # variance of the union: mean of the two variances plus the spread of the two means
+    sym_var = 0.5 * (var + var[index]) + (0.5 * (mean - m_mean)) ** 2
+    # write each mirror pair from one computed value so the symmetry is exact to the bit
+    second = index < np.arange(index.size)
+    sym_mean[second] = sign[second] * sym_mean[index[second]]
+    sym_var[second] = sym_var[index[second]]
+    rms.mean, rms.var = sym_mean, sym_var
