@@ -309,3 +309,70 @@ def test_mirror_policy_is_refused_off_policy():
     with pytest.raises(ValueError, match="allowed"):
         resolve_policy("MirrorCnnPolicy", "ppo")
     assert resolve_policy("MlpPolicy", "sac") == "MlpPolicy"
+
+
+def test_observation_filter_is_an_exponential_average_restarted_per_episode():
+    from train.history import FilterSpec, ObservationFilter
+
+    spec = FilterSpec((0.2, 0.5), 0.02)
+    f = ObservationFilter(spec, 30, 2)
+    o = np.random.default_rng(4).normal(size=(50, 2, 30))
+    feats = [f(o[k]) for k in range(50)]
+    np.testing.assert_allclose(feats[0][:, 30:60], o[0], rtol=1e-6)  # starts at the first observation
+    z = o[0].copy()
+    for k in range(1, 50):
+        z += (0.02 / 0.22) * (o[k] - z)
+    np.testing.assert_allclose(feats[-1][:, 30:60], z, rtol=1e-5, atol=1e-6)
+    assert feats[-1].shape == (2, 90) and f.size == 90
+    f.reset([1])
+    out = f(o[0])
+    np.testing.assert_allclose(out[1, 60:], o[0, 1], rtol=1e-6)  # stream 1 restarted
+    assert not np.allclose(out[0, 60:], o[0, 0])
+    with pytest.raises(ValueError, match="> 0"):
+        FilterSpec((0.0,), 0.02)
+
+
+def test_history_policy_trains_exports_and_runs_with_its_filters(tmp_path):
+    """--obs-history through the CLI: the model sees 90 values, the filter spec travels beside the zip and
+    inside the ONNX, both loaders run the filters on 30-value observations, parity holds, and the symmetric
+    policy stays equivariant on whole mirrored episodes (the filters commute with the mirror)."""
+    from train.history import FILTER_FILE, FilterSpec
+    from wheelleg_env.sensors import mirror_action, mirror_observation
+
+    run_root = tmp_path / "hist"
+    rc = main(["train", "--algo", "ppo", "--env", "WheelLeg-InSitu-v0", "--n-envs", "1", "--no-mix",
+               "--timesteps", "256", "--seed", "0", "--run-dir", str(run_root), "--no-progress",
+               "--eval-freq", "100000", "--checkpoint-freq", "100000", "--obs-history", "0.2", "0.5",
+               "--env-kwargs", "duration_s=2.0", "--imitate", "exact", "--imitation-rounds", "1",
+               "--imitation-steps", "200", "--imitation-fit-steps", "50", "--imitation-final-fit-steps", "100",
+               "--hyperparams", *SMOKE["ppo"]])
+    assert rc == 0
+    (run_dir,) = run_root.iterdir()
+    assert FilterSpec.beside(run_dir / "model.zip") == FilterSpec((0.2, 0.5), 0.02)
+    assert (run_dir / "best" / FILTER_FILE).exists()
+    sb3 = SB3Policy(run_dir / "model.zip")
+    assert sb3.model.observation_space.shape == (90,)
+    onnx_path = export_onnx(run_dir / "model.zip", tmp_path / "h.onnx")
+    onx = OnnxPolicy(onnx_path)
+    assert onx.filter_spec == sb3.filter_spec
+    env = gym.make("WheelLeg-InSitu-v0", case="table3-2", duration_s=1.0)
+    obs, _ = env.reset(seed=0)
+    episode = [obs]
+    for _ in range(30):
+        a, _ = onx.predict(obs)
+        b, _ = sb3.predict(obs)
+        np.testing.assert_allclose(a, b, atol=1e-5)
+        obs, *_ = env.step(a)
+        episode.append(obs)
+    onx.reset()
+    sb3.reset()
+    first, _ = onx.predict(episode[0])
+    onx.reset()
+    np.testing.assert_array_equal(onx.predict(episode[0])[0], first)  # reset restarts the filters
+    seq = np.stack(episode)[:, None, :]
+    onx.reset()
+    plain = [onx.predict(o)[0] for o in seq]
+    onx.reset()
+    mirrored = [onx.predict(mirror_observation(o))[0] for o in seq]
+    np.testing.assert_allclose(np.concatenate(mirrored), mirror_action(np.concatenate(plain)), atol=1e-6)
+    assert parity(run_dir / "model.zip", onnx_path, np.stack(episode)) < 1e-5

@@ -23,6 +23,8 @@ def _train(args: argparse.Namespace) -> int:
         imitation_final_fit_steps=args.imitation_final_fit_steps,
         imitation_expert_params=parse_kv(args.imitation_expert_params, "imitation-expert-params"),
         imitation_saturated_weight=args.imitation_saturated_weight,
+        imitation_bound_loss=not args.no_imitation_bound_loss,
+        obs_history_s=tuple(args.obs_history) if args.obs_history else None,
         init_from=args.init_from, critic_warmup_steps=args.critic_warmup_steps,
     )
     run_dir = train(cfg, command=getattr(args, "argv", ["wheelleg", *sys.argv[1:]]))
@@ -71,12 +73,18 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="keyword parameters of the imitated baseline, e.g. twist_integral_s=None")
     p.add_argument("--imitation-saturated-weight", type=float, default=1.0, metavar="W",
                    help="loss weight of imitation samples where the expert saturates a cylinder (default 1)")
+    p.add_argument("--no-imitation-bound-loss", action="store_true",
+                   help="plain squared error also where the expert's command sits at a speed limit (default: "
+                        "overshooting a limit the expert sits at costs nothing, since the cylinder clips)")
     p.add_argument("--imitation-fit-steps", type=int, default=3000, metavar="N",
                    help="gradient steps per intermediate DAgger refit")
     p.add_argument("--imitation-final-fit-steps", type=int, default=20_000, metavar="N",
                    help="gradient steps of the last DAgger refit (cosine learning-rate decay)")
     p.add_argument("--no-imitation-mirror", action="store_true",
                    help="do not add the left-right mirror image of each imitation sample")
+    p.add_argument("--obs-history", type=float, nargs="+", metavar="TAU_S",
+                   help="append exponential filters of the observation with these time constants (s) to the "
+                        "policy input, e.g. 0.2 0.5 (train/history.py); saved beside the model and in its ONNX")
     p.add_argument("--init-from", metavar="MODEL.zip", help="start from this PPO model (and its vecnormalize.pkl)")
     p.add_argument("--critic-warmup-steps", type=int, default=0, help="RL steps with the actor frozen at the start")
     p.set_defaults(func=_train)

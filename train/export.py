@@ -1,7 +1,8 @@
 """Export of a trained SB3 policy to ONNX, deterministic, with the observation normalisation folded in.
 
-The graph maps raw observations (n, 30) float32 to cylinder commands (n, 4) in [-1, 1] (the env's action
-units): ``clip((obs - mean) / sqrt(var + eps), -clip_obs, clip_obs)`` -> actor -> deterministic action ->
+The graph maps raw observations (n, 30) float32 (with observation history, ``train.history``: the
+observation and its filtered copies, (n, 30 x (1 + filters)), the filters' time constants in the metadata
+``wheelleg.obs_filter``) to cylinder commands (n, 4) in [-1, 1] (the env's action units): ``clip((obs - mean) / sqrt(var + eps), -clip_obs, clip_obs)`` -> actor -> deterministic action ->
 clip to [-1, 1]. Uses torch's classic exporter (``dynamo=False``), which handles SB3's policies.
 """
 
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from train.policy import OBS_DIM, SB3Policy
+from train.policy import SB3Policy
 
 
 def _module(policy: SB3Policy):
@@ -23,7 +24,8 @@ def _module(policy: SB3Policy):
         std = th.as_tensor(np.sqrt(policy.obs_rms.var + policy.epsilon), dtype=th.float32)
         clip = float(policy.clip_obs)
     else:
-        mean, std, clip = th.zeros(OBS_DIM), th.ones(OBS_DIM), float("inf")
+        n = model.observation_space.shape[0]
+        mean, std, clip = th.zeros(n), th.ones(n), float("inf")
 
     class Exported(th.nn.Module):
         def __init__(self):
@@ -59,11 +61,20 @@ def export_onnx(policy_path: str | Path, onnx_path: str | Path) -> Path:
     module = _module(policy)
     onnx_path = Path(onnx_path)
     onnx_path.parent.mkdir(parents=True, exist_ok=True)
-    dummy = th.zeros(1, OBS_DIM, dtype=th.float32)
+    dummy = th.zeros(1, policy.model.observation_space.shape[0], dtype=th.float32)
     with th.no_grad():
         th.onnx.export(module, dummy, str(onnx_path), input_names=["obs"], output_names=["action"],
                        dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}}, opset_version=17,
                        dynamo=False)
+    if policy.filter_spec is not None:  # the observation filters travel in the file's metadata
+        import onnx
+
+        from train.history import ONNX_METADATA_KEY
+
+        graph = onnx.load(str(onnx_path))
+        entry = graph.metadata_props.add()
+        entry.key, entry.value = ONNX_METADATA_KEY, policy.filter_spec.to_json()
+        onnx.save(graph, str(onnx_path))
     return onnx_path
 
 

@@ -41,20 +41,38 @@ class ImitationConfig:
     saturated_weight: float = 1.0
     """Loss weight of the samples where the expert saturates a cylinder (|action| > 0.95): the rare moments when
     the terrain asks for more than the speed limit, where how the speed is shared decides the peak tilt."""
+    bound_loss: bool = True
+    """Where the expert's command sits exactly at a speed limit (+-1), an output beyond that limit costs nothing:
+    the env clips every action to [-1, 1], so the clipped output is what runs, and the fit need not spend its
+    precision on landing exactly on 1.0 (an output of 0.97 there loses 3% of the speed the expert asked for)."""
     mirror: bool = True
     """Add the left-right mirror image of every labelled sample (the robot and the expert are symmetric), so
     the policy is symmetric too and does not roll the body on a symmetric course."""
 
 
+def imitation_error(mean: Any, label: Any, bound_loss: bool = True) -> Any:
+    """The fitted error (torch): ``mean - label``, zero where the label sits at a limit (|label| = 1) and the
+    output lies beyond it, since the env clips that output to the same limit (``bound_loss``)."""
+    import torch as th
+
+    err = mean - label
+    if not bound_loss:
+        return err
+    return th.where((label.abs() >= 1.0) & (err * label > 0), th.zeros_like(err), err)
+
+
 def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.Generator):
-    """Roll out ``policy_fn`` (None = the expert) in the raw (unnormalised) VecEnv; expert labels every obs."""
+    """Roll out ``policy_fn`` (None = the expert) in the raw (unnormalised) VecEnv; expert labels every obs.
+    With an observation filter (``train.history``) the expert reads the env's own observation, the first
+    ``base_size`` values."""
+    base = getattr(venv, "base_size", venv.observation_space.shape[0])
     obs_buf, act_buf = [], []
     obs = venv.reset()
     for e in experts:
         e.reset()
     n = venv.num_envs
     for _ in range(steps // n):
-        labels = np.stack([e.predict(o, deterministic=True)[0] for e, o in zip(experts, obs)])
+        labels = np.stack([e.predict(o[:base], deterministic=True)[0] for e, o in zip(experts, obs)])
         obs_buf.append(obs.copy())
         act_buf.append(labels)
         if policy_fn is None:
@@ -123,7 +141,7 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
                     group["lr"] = lr
             idx = th.randint(len(Xn), (cfg.batch_size,), generator=gen)
             mean = policy.get_distribution(Xn[idx]).distribution.mean
-            loss = th.mean(weights[idx, None] * (mean - Yt[idx]) ** 2)
+            loss = th.mean(weights[idx, None] * imitation_error(mean, Yt[idx], cfg.bound_loss) ** 2)
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
@@ -131,5 +149,6 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
             full = th.mean((th.clamp(policy.get_distribution(Xn).distribution.mean, -1, 1) - Yt) ** 2).item()
         history.append({"round": rnd, "samples": int(len(X)), "mse": full})
         log(f"imitation round {rnd}: {len(X)} samples, action mse {full:.5f}")
-    return {"expert": cfg.expert, "expert_params": cfg.expert_params or {}, "env_steps": (cfg.rounds + 1) * (cfg.steps_per_round // raw.num_envs) * raw.num_envs,
+    return {"expert": cfg.expert, "expert_params": cfg.expert_params or {}, "mirror": cfg.mirror,
+            "saturated_weight": cfg.saturated_weight, "bound_loss": cfg.bound_loss, "env_steps": (cfg.rounds + 1) * (cfg.steps_per_round // raw.num_envs) * raw.num_envs,
             "rounds": history}

@@ -27,7 +27,29 @@ def _last_dim(shape: Any) -> int | None:
     return d if isinstance(d, int) else None
 
 
-class OnnxPolicy:
+class _History:
+    """The observation filters of a policy with history (``train.history``), one stream per batch row: a new
+    batch size starts fresh streams, ``reset()`` starts a new episode. Without a spec, observations pass as
+    they are."""
+
+    filter_spec: Any = None
+    _filter: Any = None
+
+    def _features(self, batch: np.ndarray) -> np.ndarray:
+        if self.filter_spec is None:
+            return batch
+        from train.history import ObservationFilter
+
+        if self._filter is None or self._filter.n != batch.shape[0]:
+            self._filter = ObservationFilter(self.filter_spec, OBS_DIM, batch.shape[0])
+        return self._filter(batch)
+
+    def reset(self) -> None:
+        if self._filter is not None:
+            self._filter.reset()
+
+
+class OnnxPolicy(_History):
     """An exported policy (normalisation folded in): ``obs`` float32 (n, 30) -> actions (n, 4) in [-1, 1].
 
     onnxruntime only parses the graph: no code runs on load. The graph must have one float32 input named
@@ -54,9 +76,19 @@ class OnnxPolicy:
             )
         if inputs[0].type != "tensor(float)":
             raise PolicyLoadError(f"{self.path}: input 'obs' must be float32; got {inputs[0].type}")
-        if len(inputs[0].shape) != 2 or _last_dim(inputs[0].shape) != OBS_DIM:
+        from train.history import ONNX_METADATA_KEY, FilterSpec
+
+        meta = self.session.get_modelmeta().custom_metadata_map
+        try:
+            self.filter_spec = FilterSpec.from_json(meta[ONNX_METADATA_KEY]) if ONNX_METADATA_KEY in meta else None
+        except ValueError as exc:
+            raise PolicyLoadError(f"{self.path}: bad {ONNX_METADATA_KEY} metadata: {exc}") from None
+        want = OBS_DIM if self.filter_spec is None else self.filter_spec.features(OBS_DIM)
+        if len(inputs[0].shape) != 2 or _last_dim(inputs[0].shape) != want:
             raise PolicyLoadError(
                 f"{self.path}: input 'obs' has shape {inputs[0].shape}; the robot gives (n, {OBS_DIM}) observations"
+                + ("" if self.filter_spec is None else f" and the policy's {len(self.filter_spec.taus_s)} "
+                   f"observation filters make (n, {want})")
             )
         if not outputs or len(outputs[0].shape) != 2 or _last_dim(outputs[0].shape) not in (ACT_DIM, None):
             raise PolicyLoadError(
@@ -68,24 +100,22 @@ class OnnxPolicy:
         self.observation_shape = (OBS_DIM,)
         self.action_shape = (ACT_DIM,)
 
-    def reset(self) -> None:
-        pass
-
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True):
         obs = np.asarray(observation, dtype=np.float32)
         single = obs.ndim == 1
         batch = obs.reshape(1, -1) if single else obs
         if batch.shape[-1] != OBS_DIM:
             raise ValueError(f"observation must have {OBS_DIM} values; got shape {obs.shape}")
-        act = self.session.run([self.output_name], {self.input_name: batch})[0]
+        act = self.session.run([self.output_name], {self.input_name: self._features(batch)})[0]
         if act.shape[-1] != ACT_DIM:
             raise PolicyLoadError(f"{self.path}: the graph returned {act.shape[-1]} actions; the robot takes {ACT_DIM}")
         act = np.clip(act, -1.0, 1.0).astype(np.float32)
         return (act[0] if single else act), state
 
 
-class SB3Policy:
-    """An SB3 model (zip) with its VecNormalize observation statistics applied, if any."""
+class SB3Policy(_History):
+    """An SB3 model (zip) with its VecNormalize observation statistics applied, if any, and its observation
+    filters (``obs_filter.json`` beside the zip, ``train.history``) run on the observations, if it has them."""
 
     def __init__(self, path: str | Path, vecnormalize_path: str | Path | None = None):
         from train.train import ALGOS, algo_class
@@ -111,10 +141,18 @@ class SB3Policy:
                 venv = pickle.load(fh)  # noqa: S301 - allowed explicitly by the caller
             self.obs_rms, self.clip_obs, self.epsilon = venv.obs_rms, venv.clip_obs, venv.epsilon
             self.norm_obs = venv.norm_obs
+        from train.history import FilterSpec
+
+        try:
+            self.filter_spec = FilterSpec.beside(self.path)
+        except ValueError as exc:
+            raise PolicyLoadError(f"{self.path}: bad observation filter file beside it: {exc}") from None
         obs_dim = self.model.observation_space.shape[0]
-        if obs_dim != OBS_DIM or self.model.action_space.shape[0] != ACT_DIM:
+        want = OBS_DIM if self.filter_spec is None else self.filter_spec.features(OBS_DIM)
+        if obs_dim != want or self.model.action_space.shape[0] != ACT_DIM:
             raise PolicyLoadError(f"{path}: policy spaces ({obs_dim} -> {self.model.action_space.shape[0]}) do not "
-                                  f"match the robot ({OBS_DIM} -> {ACT_DIM})")
+                                  f"match the robot ({want} -> {ACT_DIM}"
+                                  + ("" if self.filter_spec is None else " with its observation filters") + ")")
         self.observation_space = self.model.observation_space
         self.action_space = self.model.action_space
 
@@ -124,11 +162,11 @@ class SB3Policy:
         return np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon),
                        -self.clip_obs, self.clip_obs).astype(np.float32)
 
-    def reset(self) -> None:
-        pass
-
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True):
-        obs = self.normalize(np.asarray(observation, dtype=np.float32))
+        raw = np.asarray(observation, dtype=np.float32)
+        if raw.shape[-1] != OBS_DIM:
+            raise ValueError(f"observation must have {OBS_DIM} values; got shape {raw.shape}")
+        obs = self.normalize(self._features(raw.reshape(-1, OBS_DIM)).reshape(*raw.shape[:-1], -1))
         act, state = self.model.predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
         return np.clip(act, -1.0, 1.0).astype(np.float32), state
 

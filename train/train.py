@@ -25,7 +25,7 @@ HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
 ALGOS = ("ppo", "sac", "td3", "tqc")
 #: zoo keys that are not model kwargs
 _NON_MODEL_KEYS = {"n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "mix_envs", "noise_type",
-                   "noise_std", "frame_stack", "env_wrapper", "callback"}
+                   "obs_history_s", "noise_std", "frame_stack", "env_wrapper", "callback"}
 
 
 def algo_class(algo: str):
@@ -121,12 +121,17 @@ class TrainConfig:
     """Keyword parameters of the imitated baseline."""
     imitation_saturated_weight: float = 1.0
     """Loss weight of imitation samples where the expert saturates a cylinder."""
+    imitation_bound_loss: bool = True
+    """Where the expert's command sits at a speed limit (+-1), overshooting it costs nothing (actions clip)."""
     imitation_fit_steps: int = 3000
     """Gradient steps per intermediate DAgger refit."""
     imitation_final_fit_steps: int = 20_000
     """Gradient steps of the last DAgger refit (cosine learning-rate decay)."""
     log_std_after_imitation: float = -2.5
     """PPO's action log-std after imitation (the exploration noise RL fine-tuning starts from)."""
+    obs_history_s: tuple[float, ...] | None = None
+    """Time constants (s) of exponential filters of the observation appended to it (``train.history``); None =
+    the YAML's ``obs_history_s`` (default none: the policy sees the observation alone)."""
     init_from: str | None = None
     """Start from this SB3 PPO model zip (its vecnormalize.pkl beside it), e.g. an imitation run."""
     critic_warmup_steps: int = 0
@@ -310,6 +315,16 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
 
     venv = make_vec_env(specs, cfg.seed, cfg.vec_env)
     eval_env = make_vec_env([(cfg.env_id, env_kwargs, 1)], cfg.seed + 10_000, "dummy")
+    history = cfg.obs_history_s if cfg.obs_history_s is not None else hp.get("obs_history_s")
+    filter_spec = None
+    if history:
+        from train.history import FILTER_FILE, FilterSpec, VecObservationFilter
+
+        filter_spec = FilterSpec(tuple(history), float(venv.get_attr("dt")[0]))
+        venv, eval_env = VecObservationFilter(venv, filter_spec), VecObservationFilter(eval_env, filter_spec)
+        for d in (run_dir, run_dir / "best"):
+            d.mkdir(parents=True, exist_ok=True)
+            (d / FILTER_FILE).write_text(filter_spec.to_json() + "\n")
     if norm_kwargs is not None:
         venv = VecNormalize(venv, gamma=float(model_kwargs.get("gamma", 0.99)), **norm_kwargs)
         eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
@@ -324,6 +339,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
         "hyperparams": {k: (repr(v) if k == "action_noise" else v) for k, v in model_kwargs.items()},
         "envs": [{"id": e, "env_kwargs": k, "n_envs": n} for e, k, n in specs],
         "normalize": norm_kwargs,
+        "obs_history": None if filter_spec is None else json.loads(filter_spec.to_json()),
         "timesteps": timesteps,
         "versions": versions(),
     }
@@ -366,6 +382,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
                                                           expert_params=cfg.imitation_expert_params,
                                                           mirror=cfg.imitation_mirror,
                                                           saturated_weight=cfg.imitation_saturated_weight,
+                                                          bound_loss=cfg.imitation_bound_loss,
                                                           fit_steps=cfg.imitation_fit_steps,
                                                           final_fit_steps=cfg.imitation_final_fit_steps),
                                seed=cfg.seed)

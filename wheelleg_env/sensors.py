@@ -72,22 +72,27 @@ def mirror_map(size: int = OBS_LAYOUT.size, layout: ObservationLayout = OBS_LAYO
 
     Roll and roll rate change sign; per-leg fields swap rf <-> lf and lr <-> rr; a terrain preview after the
     layout (``size = layout.size + 12``: 4 legs x 3 points, leg-major) is permuted by leg too. Returns
-    ``(index (size,) int64, sign (size,) float64 of +-1)``; an involution: ``index[index] == arange``. Shared
-    by :func:`mirror_observation` and the symmetric policy (``train.symmetric``), so both mirror alike."""
-    extra = size - layout.size
-    if extra not in (0, 12):
+    ``(index (size,) int64, sign (size,) float64 of +-1)``, an involution (``index[index] == arange``). A whole
+    multiple of either size is mirrored block by block (the observation followed by its filtered copies,
+    ``train.history``). Shared by :func:`mirror_observation` and the symmetric policy (``train.symmetric``)."""
+    base = next((b for b in (layout.size, layout.size + 12) if size >= b and size % b == 0), None)
+    if base is None:
         raise ValueError(f"observation has {size} values; the mirror knows {layout.size} or "
-                         f"{layout.size + 12} (with the terrain preview)")
-    index, sign = np.arange(size), np.ones(size)
+                         f"{layout.size + 12} (with the terrain preview), or whole multiples of them "
+                         "(an observation followed by its filtered copies, train.history)")
+    index, sign = np.arange(base), np.ones(base)
     legs = np.asarray(MIRROR_LEGS)
     for name, sl in layout.slices.items():
         if name in _MIRROR_NEGATED:
             sign[sl] = -1.0
         elif sl.stop - sl.start == 4:
             index[sl] = sl.start + legs
-    if extra:
-        tail = np.arange(layout.size, size).reshape(4, 3)
+    if base > layout.size:
+        tail = np.arange(layout.size, base).reshape(4, 3)
         index[layout.size :] = tail[legs].reshape(12)
+    blocks = size // base  # each block (the observation, then each filtered copy) mirrors alike
+    index = np.concatenate([index + k * base for k in range(blocks)])
+    sign = np.tile(sign, blocks)
     return index, sign
 
 

@@ -1,0 +1,141 @@
+"""Observation history for learned policies: exponential filters of the observation appended to it.
+
+A policy that sees one observation cannot reproduce a controller with internal state. ``exact`` carries two
+filters (a 0.5 s twist integral and a 0.2 s low-passed tilt feedforward); without them it levels the hills'
+hardest seeds ~1 deg worse, which is where its DAgger students land. :class:`ObservationFilter` gives the
+policy that memory in a compact, generic form: for each time constant ``tau`` an exponential moving average of
+the whole observation,
+
+    z_k = z_(k-1) + alpha (o_k - z_(k-1)),   alpha = dt / (tau + dt),   z_0 = o_0 (at every episode start),
+
+so the policy input is ``[o_k, z_k(tau_1), ...]`` (30 x (1 + len(taus)) values). The filter is linear and acts
+per value, so it commutes with the left-right mirror (``wheelleg_env.sensors.mirror_map`` mirrors each block).
+
+The same class runs everywhere the policy does: :class:`VecObservationFilter` in training (before
+VecNormalize), ``train.policy.SB3Policy`` / ``OnnxPolicy`` at evaluation and deployment (their ``reset()``
+starts a new episode). The time constants and the control period travel with the policy: ``obs_filter.json``
+beside an SB3 zip, metadata ``wheelleg.obs_filter`` in an exported ONNX file.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: File beside an SB3 model zip; ONNX metadata key.
+FILTER_FILE = "obs_filter.json"
+ONNX_METADATA_KEY = "wheelleg.obs_filter"
+
+
+@dataclass(frozen=True)
+class FilterSpec:
+    """Time constants (s, each > 0) of the observation filters and the control period (s) they run at."""
+
+    taus_s: tuple[float, ...]
+    dt_s: float
+
+    def __post_init__(self) -> None:
+        taus = tuple(float(t) for t in self.taus_s)
+        if not taus or not all(np.isfinite(t) and t > 0 for t in taus):
+            raise ValueError(f"observation filter time constants must be finite numbers > 0 s; got {self.taus_s}")
+        if not (np.isfinite(self.dt_s) and self.dt_s > 0):
+            raise ValueError(f"observation filter control period must be > 0 s; got {self.dt_s}")
+        object.__setattr__(self, "taus_s", taus)
+        object.__setattr__(self, "dt_s", float(self.dt_s))
+
+    @property
+    def alphas(self) -> np.ndarray:
+        return np.array([self.dt_s / (t + self.dt_s) for t in self.taus_s])
+
+    def features(self, base_size: int) -> int:
+        return base_size * (1 + len(self.taus_s))
+
+    def to_json(self) -> str:
+        return json.dumps({"taus_s": list(self.taus_s), "dt_s": self.dt_s})
+
+    @classmethod
+    def from_json(cls, text: str) -> "FilterSpec":
+        try:
+            d = json.loads(text)
+            return cls(tuple(d["taus_s"]), float(d["dt_s"]))
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ValueError(f"observation filter spec must be JSON {{'taus_s': [..], 'dt_s': ..}}; got {text!r} "
+                             f"({exc})") from None
+
+    @classmethod
+    def beside(cls, model_path: str | Path) -> "FilterSpec | None":
+        """The spec saved beside a model (``obs_filter.json``), or None if the model has no history."""
+        p = Path(model_path).parent / FILTER_FILE
+        return cls.from_json(p.read_text()) if p.exists() else None
+
+
+class ObservationFilter:
+    """The filters of a :class:`FilterSpec` over ``n`` parallel streams of ``base_size`` observations."""
+
+    def __init__(self, spec: FilterSpec, base_size: int, n: int = 1):
+        self.spec, self.base_size, self.n = spec, int(base_size), int(n)
+        self._alpha = spec.alphas[:, None, None]  # (m, 1, 1)
+        self._z = np.zeros((len(spec.taus_s), self.n, self.base_size))
+        self._fresh = np.ones(self.n, dtype=bool)
+
+    @property
+    def size(self) -> int:
+        return self.spec.features(self.base_size)
+
+    def reset(self, which: Any = None) -> None:
+        """Start a new episode on every stream (``which`` None) or on the streams selected by ``which``."""
+        if which is None:
+            self._fresh[:] = True
+        else:
+            self._fresh[which] = True
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Advance one control period with ``obs`` (n, base_size) and return the features (n, size) float32."""
+        o = np.asarray(obs, dtype=np.float64).reshape(self.n, self.base_size)
+        fresh = self._fresh
+        self._z = np.where(fresh[None, :, None], o[None], self._z + self._alpha * (o[None] - self._z))
+        self._fresh = np.zeros(self.n, dtype=bool)
+        return self.peek(o)
+
+    def peek(self, obs: np.ndarray) -> np.ndarray:
+        """The features of ``obs`` with the filter state as it is (no update)."""
+        o = np.asarray(obs, dtype=np.float64).reshape(self.n, self.base_size)
+        return np.concatenate([o, *self._z], axis=1).astype(np.float32)
+
+
+def VecObservationFilter(venv: Any, spec: FilterSpec):  # noqa: N802 - a wrapper factory (SB3 is imported late)
+    """An SB3 VecEnvWrapper that appends the filters to every observation; each worker's filter restarts with
+    its episode. A terminal observation (``info["terminal_observation"]``, used to bootstrap time-outs) gets
+    the features of the episode it ends."""
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    class _Filter(VecEnvWrapper):
+        def __init__(self) -> None:
+            base = venv.observation_space
+            if not isinstance(base, gym.spaces.Box) or len(base.shape) != 1:
+                raise ValueError(f"the observation filter needs flat Box observations; got {base}")
+            self.base_size = int(base.shape[0])
+            self.filter = ObservationFilter(spec, self.base_size, venv.num_envs)
+            space = gym.spaces.Box(-np.inf, np.inf, (self.filter.size,), np.float32)
+            super().__init__(venv, observation_space=space)
+
+        def reset(self):
+            self.filter.reset()
+            return self.filter(self.venv.reset())
+
+        def step_wait(self):
+            obs, rewards, dones, infos = self.venv.step_wait()
+            for i in np.flatnonzero(dones):
+                term = infos[i].get("terminal_observation")
+                if term is not None:  # the last step of the episode, through the episode's own filter state
+                    z = self.filter._z[:, i] + self.filter._alpha[:, 0] * (np.asarray(term, float)[None] - self.filter._z[:, i])
+                    infos[i]["terminal_observation"] = np.concatenate([term, *z]).astype(np.float32)
+            self.filter.reset(dones.astype(bool))
+            return self.filter(obs), rewards, dones, infos
+
+    return _Filter()
