@@ -376,3 +376,29 @@ def test_history_policy_trains_exports_and_runs_with_its_filters(tmp_path):
     mirrored = [onx.predict(mirror_observation(o))[0] for o in seq]
     np.testing.assert_allclose(np.concatenate(mirrored), mirror_action(np.concatenate(plain)), atol=1e-6)
     assert parity(run_dir / "model.zip", onnx_path, np.stack(episode)) < 1e-5
+    from train.model_card import package_policy
+
+    out = package_policy(run_dir, "hist", root=tmp_path / "policies")
+    assert (out / FILTER_FILE).exists() and OnnxPolicy(out / "model.onnx").filter_spec == sb3.filter_spec
+    assert '"taus_s": [0.2, 0.5]' in (out / "MODEL_CARD.md").read_text()
+
+
+def test_imitation_error_terms():
+    import torch as th
+
+    from train.imitation import imitation_error, imitation_squared_error
+
+    label = th.tensor([[1.0, -1.0, 0.5, 0.0]])
+    mean = th.tensor([[1.3, -0.8, 0.7, -0.1]])
+    # overshooting a limit the label sits at costs nothing; undershooting it and every other error count
+    np.testing.assert_allclose(imitation_error(mean, label).numpy(), [[0.0, 0.2, 0.2, -0.1]], atol=1e-6)
+    np.testing.assert_allclose(imitation_error(mean, label, bound_loss=False).numpy(), [[0.3, 0.2, 0.2, -0.1]],
+                               atol=1e-6)
+    e = th.tensor(np.random.default_rng(5).normal(size=(64, 4)), dtype=th.float32)
+    zero = th.zeros_like(e)
+    plain = imitation_squared_error(e, zero, False, 1.0)
+    np.testing.assert_allclose(plain.numpy(), (e**2).numpy())
+    w = imitation_squared_error(e, zero, False, 10.0)
+    sym, anti = 0.5 * (e + e[:, [1, 0, 3, 2]]), 0.5 * (e - e[:, [1, 0, 3, 2]])
+    np.testing.assert_allclose(w.sum().item(), ((sym**2).sum() + 10 * (anti**2).sum()).item(), rtol=1e-5)
+    np.testing.assert_allclose(plain.sum().item(), ((sym**2).sum() + (anti**2).sum()).item(), rtol=1e-5)

@@ -24,6 +24,7 @@ def _train(args: argparse.Namespace) -> int:
         imitation_expert_params=parse_kv(args.imitation_expert_params, "imitation-expert-params"),
         imitation_saturated_weight=args.imitation_saturated_weight,
         imitation_bound_loss=not args.no_imitation_bound_loss,
+        imitation_antisymmetric_weight=args.imitation_antisymmetric_weight,
         obs_history_s=tuple(args.obs_history) if args.obs_history else None,
         init_from=args.init_from, critic_warmup_steps=args.critic_warmup_steps,
     )
@@ -73,6 +74,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="keyword parameters of the imitated baseline, e.g. twist_integral_s=None")
     p.add_argument("--imitation-saturated-weight", type=float, default=1.0, metavar="W",
                    help="loss weight of imitation samples where the expert saturates a cylinder (default 1)")
+    p.add_argument("--imitation-antisymmetric-weight", type=float, default=1.0, metavar="W",
+                   help="loss weight of the left-right antisymmetric part of the imitation error (default 1)")
     p.add_argument("--no-imitation-bound-loss", action="store_true",
                    help="plain squared error also where the expert's command sits at a speed limit (default: "
                         "overshooting a limit the expert sits at costs nothing, since the cylinder clips)")

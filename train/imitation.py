@@ -45,6 +45,11 @@ class ImitationConfig:
     """Where the expert's command sits exactly at a speed limit (+-1), an output beyond that limit costs nothing:
     the env clips every action to [-1, 1], so the clipped output is what runs, and the fit need not spend its
     precision on landing exactly on 1.0 (an output of 0.97 there loses 3% of the speed the expert asked for)."""
+    antisymmetric_weight: float = 1.0
+    """Loss weight of the left-right antisymmetric part of the error, ``(e - M e) / 2`` with ``M`` the action
+    mirror (the symmetric part ``(e + M e) / 2`` keeps weight 1; the two are orthogonal, so 1 is the plain
+    squared error). The antisymmetric part drives roll on a course that is level across: small in the labels,
+    it is what the paper course's roll depends on."""
     mirror: bool = True
     """Add the left-right mirror image of every labelled sample (the robot and the expert are symmetric), so
     the policy is symmetric too and does not roll the body on a symmetric course."""
@@ -59,6 +64,18 @@ def imitation_error(mean: Any, label: Any, bound_loss: bool = True) -> Any:
     if not bound_loss:
         return err
     return th.where((label.abs() >= 1.0) & (err * label > 0), th.zeros_like(err), err)
+
+
+def imitation_squared_error(mean: Any, label: Any, bound_loss: bool = True, antisymmetric_weight: float = 1.0) -> Any:
+    """Per-element squared error (torch, (n, 4)) of :func:`imitation_error`, its left-right antisymmetric part
+    ``(e - M e) / 2`` weighted by ``antisymmetric_weight`` (the parts are orthogonal: weight 1 is ``e ** 2``)."""
+    from wheelleg_env.geometry import MIRROR_LEGS
+
+    err = imitation_error(mean, label, bound_loss)
+    if antisymmetric_weight == 1.0:
+        return err**2
+    anti = 0.5 * (err - err[:, list(MIRROR_LEGS)])
+    return (err - anti) ** 2 + antisymmetric_weight * anti**2
 
 
 def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.Generator):
@@ -102,6 +119,8 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
 
     if not (cfg.saturated_weight > 0 and np.isfinite(cfg.saturated_weight)):
         raise ValueError(f"saturated_weight must be a finite number > 0; got {cfg.saturated_weight}")
+    if not (cfg.antisymmetric_weight > 0 and np.isfinite(cfg.antisymmetric_weight)):
+        raise ValueError(f"antisymmetric_weight must be a finite number > 0; got {cfg.antisymmetric_weight}")
     raw = venv_norm.venv
     robot = raw.get_attr("robot")[0]
     experts = [make_controller(cfg.expert, robot, **(cfg.expert_params or {})) for _ in range(raw.num_envs)]
@@ -141,7 +160,8 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
                     group["lr"] = lr
             idx = th.randint(len(Xn), (cfg.batch_size,), generator=gen)
             mean = policy.get_distribution(Xn[idx]).distribution.mean
-            loss = th.mean(weights[idx, None] * imitation_error(mean, Yt[idx], cfg.bound_loss) ** 2)
+            err2 = imitation_squared_error(mean, Yt[idx], cfg.bound_loss, cfg.antisymmetric_weight)
+            loss = th.mean(weights[idx, None] * err2)
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
@@ -150,5 +170,6 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
         history.append({"round": rnd, "samples": int(len(X)), "mse": full})
         log(f"imitation round {rnd}: {len(X)} samples, action mse {full:.5f}")
     return {"expert": cfg.expert, "expert_params": cfg.expert_params or {}, "mirror": cfg.mirror,
-            "saturated_weight": cfg.saturated_weight, "bound_loss": cfg.bound_loss, "env_steps": (cfg.rounds + 1) * (cfg.steps_per_round // raw.num_envs) * raw.num_envs,
+            "saturated_weight": cfg.saturated_weight, "bound_loss": cfg.bound_loss,
+            "antisymmetric_weight": cfg.antisymmetric_weight, "env_steps": (cfg.rounds + 1) * (cfg.steps_per_round // raw.num_envs) * raw.num_envs,
             "rounds": history}

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from train.export import export_onnx
+from train.history import FILTER_FILE
 
 CARD_METRICS = (
     ("max_abs_pitch_deg", "max pitch"), ("max_abs_roll_deg", "max roll"), ("rms_pitch_deg", "RMS pitch"),
@@ -58,6 +59,11 @@ def package_policy(run_dir: str | Path, name: str, result_jsons: list[str | Path
     shutil.copy(model_src, out / "model.zip")
     if (src / "vecnormalize.pkl").exists():
         shutil.copy(src / "vecnormalize.pkl", out / "vecnormalize.pkl")
+    filt = src / FILTER_FILE if (src / FILTER_FILE).exists() else run_dir / FILTER_FILE
+    if filt.exists():  # the observation filters the model was trained with travel beside it
+        shutil.copy(filt, out / FILTER_FILE)
+    elif (out / FILTER_FILE).exists():  # a stale one from an earlier policy of this name
+        (out / FILTER_FILE).unlink()
     export_onnx(out / "model.zip", out / "model.onnx")
     command = (run_dir / "command.txt").read_text().strip()
     config = json.loads((run_dir / "config.json").read_text())
@@ -69,7 +75,9 @@ def package_policy(run_dir: str | Path, name: str, result_jsons: list[str | Path
         notes, "",
         "## Training", "",
         f"- command: `{command}`",
-        f"- seed: {config['train_config']['seed']}; algorithm: {config['train_config']['algo']}",
+        f"- seed: {config['train_config']['seed']}; algorithm: {config['train_config']['algo']}; "
+        f"policy: {config.get('policy', 'MlpPolicy')}; observation history: "
+        + (json.dumps(config["obs_history"]) if config.get("obs_history") else "none"),
         f"- env steps: {stats.get('env_steps_total', stats['timesteps'])} (of which RL: {stats['timesteps']}); "
         f"wall time {stats['wall_time_s'] / 60:.1f} min on this 2-core machine ({stats['steps_per_s']:.0f} steps/s)",
         f"- envs: {json.dumps(config['envs'])}",

@@ -123,6 +123,8 @@ class TrainConfig:
     """Loss weight of imitation samples where the expert saturates a cylinder."""
     imitation_bound_loss: bool = True
     """Where the expert's command sits at a speed limit (+-1), overshooting it costs nothing (actions clip)."""
+    imitation_antisymmetric_weight: float = 1.0
+    """Loss weight of the left-right antisymmetric part of the imitation error (roll on a level-across course)."""
     imitation_fit_steps: int = 3000
     """Gradient steps per intermediate DAgger refit."""
     imitation_final_fit_steps: int = 20_000
@@ -383,6 +385,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
                                                           mirror=cfg.imitation_mirror,
                                                           saturated_weight=cfg.imitation_saturated_weight,
                                                           bound_loss=cfg.imitation_bound_loss,
+                                                          antisymmetric_weight=cfg.imitation_antisymmetric_weight,
                                                           fit_steps=cfg.imitation_fit_steps,
                                                           final_fit_steps=cfg.imitation_final_fit_steps),
                                seed=cfg.seed)
