@@ -144,6 +144,11 @@ def test_committed_policy_onnx_matches_its_sb3_zip():
         if te or tr:
             obs, _ = env.reset()
     assert parity(COMMITTED / "model.zip", COMMITTED / "model.onnx", np.asarray(observations, np.float32)) <= 1e-5
+    # one stream, step by step: observation filters (if the policy has them) carry their state in both
+    sb3, onx = SB3Policy(COMMITTED / "model.zip"), OnnxPolicy(COMMITTED / "model.onnx")
+    assert sb3.filter_spec == onx.filter_spec
+    worst = max(float(np.abs(sb3.predict(o)[0] - onx.predict(o)[0]).max()) for o in observations)
+    assert worst <= 1e-5
     assert (COMMITTED / "MODEL_CARD.md").exists()
     assert (COMMITTED / "model.onnx").stat().st_size < 5 * 2**20
 
@@ -402,3 +407,22 @@ def test_imitation_error_terms():
     sym, anti = 0.5 * (e + e[:, [1, 0, 3, 2]]), 0.5 * (e - e[:, [1, 0, 3, 2]])
     np.testing.assert_allclose(w.sum().item(), ((sym**2).sum() + 10 * (anti**2).sum()).item(), rtol=1e-5)
     np.testing.assert_allclose(plain.sum().item(), ((sym**2).sum() + (anti**2).sum()).item(), rtol=1e-5)
+
+
+def test_history_policy_refuses_another_control_period(tmp_path):
+    import dataclasses
+
+    from train.history import FILTER_FILE, FilterSpec
+    from train.policy import PolicyLoadError, _check_period
+    from wheelleg_env.robot import RobotSpec
+
+    class _P:
+        path = tmp_path / "m.onnx"
+        filter_spec = FilterSpec((0.2,), 0.02)
+
+    assert _check_period(_P(), RobotSpec()) is not None
+    with pytest.raises(PolicyLoadError, match="20 ms control period; this robot runs at 10 ms"):
+        _check_period(_P(), dataclasses.replace(RobotSpec(), control_period_s=0.01))
+    (tmp_path / FILTER_FILE).write_text("{not json")
+    with pytest.raises(ValueError, match="taus_s"):
+        FilterSpec.beside(tmp_path / "model.zip")

@@ -183,16 +183,26 @@ def resolve_policy_path(path: str | Path) -> Path:
     return p
 
 
+def _check_period(policy: Any, robot: Any) -> Any:
+    """A policy with observation filters runs them at the control period it was trained at: refuse another."""
+    spec = policy.filter_spec
+    period = getattr(robot, "control_period_s", None)
+    if spec is not None and period is not None and abs(spec.dt_s - float(period)) > 1e-9:
+        raise PolicyLoadError(f"{policy.path}: its observation filters were trained at a {spec.dt_s * 1000:g} ms "
+                              f"control period; this robot runs at {float(period) * 1000:g} ms")
+    return policy
+
+
 def load_policy(path: str | Path, robot: Any = None, allow_pickle: bool = False):
     """A predict-style controller from an ONNX file, an SB3 zip (``allow_pickle=True`` only) or a directory."""
     p = resolve_policy_path(path)
     if p.suffix == ".onnx":
-        return OnnxPolicy(p)
+        return _check_period(OnnxPolicy(p), robot)
     if p.suffix == ".zip":
         if not allow_pickle:
             raise PolicyLoadError(
                 f"{p} is a Stable-Baselines3 zip, which is a pickle: loading it runs code from the file. Export it "
                 f"to ONNX (`wheelleg export`) or pass --allow-pickle (allow_pickle=True) if you trust it"
             )
-        return SB3Policy(p)
+        return _check_period(SB3Policy(p), robot)
     raise PolicyLoadError(f"unknown policy format {p.suffix!r}; allowed: .onnx (safe), .zip (SB3, --allow-pickle)")
