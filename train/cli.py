@@ -25,7 +25,7 @@ def _train(args: argparse.Namespace) -> int:
         imitation_saturated_weight=args.imitation_saturated_weight,
         imitation_bound_loss=not args.no_imitation_bound_loss,
         imitation_antisymmetric_weight=args.imitation_antisymmetric_weight,
-        obs_history_s=tuple(args.obs_history) if args.obs_history else None,
+        obs_history_s=() if args.no_obs_history else (tuple(args.obs_history) if args.obs_history else None),
         init_from=args.init_from, critic_warmup_steps=args.critic_warmup_steps,
     )
     run_dir = train(cfg, command=getattr(args, "argv", ["wheelleg", *sys.argv[1:]]))
@@ -88,6 +88,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--obs-history", type=float, nargs="+", metavar="TAU_S",
                    help="append exponential filters of the observation with these time constants (s) to the "
                         "policy input, e.g. 0.2 0.5 (train/history.py); saved beside the model and in its ONNX")
+    p.add_argument("--no-obs-history", action="store_true",
+                   help="no observation filters, whatever the YAML's obs_history_s says")
     p.add_argument("--init-from", metavar="MODEL.zip", help="start from this PPO model (and its vecnormalize.pkl)")
     p.add_argument("--critic-warmup-steps", type=int, default=0, help="RL steps with the actor frozen at the start")
     p.set_defaults(func=_train)

@@ -133,7 +133,7 @@ class TrainConfig:
     """PPO's action log-std after imitation (the exploration noise RL fine-tuning starts from)."""
     obs_history_s: tuple[float, ...] | None = None
     """Time constants (s) of exponential filters of the observation appended to it (``train.history``); None =
-    the YAML's ``obs_history_s`` (default none: the policy sees the observation alone)."""
+    the YAML's ``obs_history_s`` (none if it has none), () = none."""
     init_from: str | None = None
     """Start from this SB3 PPO model zip (its vecnormalize.pkl beside it), e.g. an imitation run."""
     critic_warmup_steps: int = 0
