@@ -333,6 +333,10 @@ def test_observation_filter_is_an_exponential_average_restarted_per_episode():
     out = f(o[0])
     np.testing.assert_allclose(out[1, 60:], o[0, 1], rtol=1e-6)  # stream 1 restarted
     assert not np.allclose(out[0, 60:], o[0, 0])
+    # peek: the features one more observation would give on one stream (a terminal observation), state kept
+    nxt = np.random.default_rng(6).normal(size=(2, 30))
+    peeked = f.peek(nxt[1], 1)
+    np.testing.assert_array_equal(f(nxt)[1], peeked)
     with pytest.raises(ValueError, match="> 0"):
         FilterSpec((0.0,), 0.02)
 

@@ -2,7 +2,8 @@
 
 The graph maps raw observations (n, 30) float32 (with observation history, ``train.history``: the
 observation and its filtered copies, (n, 30 x (1 + filters)), the filters' time constants in the metadata
-``wheelleg.obs_filter``) to cylinder commands (n, 4) in [-1, 1] (the env's action units): ``clip((obs - mean) / sqrt(var + eps), -clip_obs, clip_obs)`` -> actor -> deterministic action ->
+``wheelleg.obs_filter``) to cylinder commands (n, 4) in [-1, 1] (the env's action units):
+``clip((obs - mean) / sqrt(var + eps), -clip_obs, clip_obs)`` -> actor -> deterministic action ->
 clip to [-1, 1]. Uses torch's classic exporter (``dynamo=False``), which handles SB3's policies.
 """
 

@@ -93,18 +93,21 @@ class ObservationFilter:
         else:
             self._fresh[which] = True
 
+    def _advanced(self, o: np.ndarray) -> np.ndarray:
+        """The filter state (m, n, base_size) after one period with ``o`` (n, base_size); nothing is stored."""
+        return np.where(self._fresh[None, :, None], o[None], self._z + self._alpha * (o[None] - self._z))
+
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Advance one control period with ``obs`` (n, base_size) and return the features (n, size) float32."""
         o = np.asarray(obs, dtype=np.float64).reshape(self.n, self.base_size)
-        fresh = self._fresh
-        self._z = np.where(fresh[None, :, None], o[None], self._z + self._alpha * (o[None] - self._z))
+        self._z = self._advanced(o)
         self._fresh = np.zeros(self.n, dtype=bool)
-        return self.peek(o)
-
-    def peek(self, obs: np.ndarray) -> np.ndarray:
-        """The features of ``obs`` with the filter state as it is (no update)."""
-        o = np.asarray(obs, dtype=np.float64).reshape(self.n, self.base_size)
         return np.concatenate([o, *self._z], axis=1).astype(np.float32)
+
+    def peek(self, obs: np.ndarray, stream: int) -> np.ndarray:
+        """The features (size,) that ``obs`` (base_size,) would give on ``stream``, without advancing anything."""
+        o = np.broadcast_to(np.asarray(obs, dtype=np.float64), (self.n, self.base_size))
+        return np.concatenate([o[stream], *self._advanced(o)[:, stream]]).astype(np.float32)
 
 
 def VecObservationFilter(venv: Any, spec: FilterSpec):  # noqa: N802 - a wrapper factory (SB3 is imported late)
@@ -133,8 +136,7 @@ def VecObservationFilter(venv: Any, spec: FilterSpec):  # noqa: N802 - a wrapper
             for i in np.flatnonzero(dones):
                 term = infos[i].get("terminal_observation")
                 if term is not None:  # the last step of the episode, through the episode's own filter state
-                    z = self.filter._z[:, i] + self.filter._alpha[:, 0] * (np.asarray(term, float)[None] - self.filter._z[:, i])
-                    infos[i]["terminal_observation"] = np.concatenate([term, *z]).astype(np.float32)
+                    infos[i]["terminal_observation"] = self.filter.peek(term, int(i))
             self.filter.reset(dones.astype(bool))
             return self.filter(obs), rewards, dones, infos
 

@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from wheelleg_env.geometry import MIRROR_LEGS
+
 
 @dataclass
 class ImitationConfig:
@@ -69,8 +71,6 @@ def imitation_error(mean: Any, label: Any, bound_loss: bool = True) -> Any:
 def imitation_squared_error(mean: Any, label: Any, bound_loss: bool = True, antisymmetric_weight: float = 1.0) -> Any:
     """Per-element squared error (torch, (n, 4)) of :func:`imitation_error`, its left-right antisymmetric part
     ``(e - M e) / 2`` weighted by ``antisymmetric_weight`` (the parts are orthogonal: weight 1 is ``e ** 2``)."""
-    from wheelleg_env.geometry import MIRROR_LEGS
-
     err = imitation_error(mean, label, bound_loss)
     if antisymmetric_weight == 1.0:
         return err**2

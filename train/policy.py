@@ -35,6 +35,11 @@ class _History:
     filter_spec: Any = None
     _filter: Any = None
 
+    @property
+    def input_size(self) -> int:
+        """Values the model itself takes: the observation, and its filtered copies if it has filters."""
+        return OBS_DIM if self.filter_spec is None else self.filter_spec.features(OBS_DIM)
+
     def _features(self, batch: np.ndarray) -> np.ndarray:
         if self.filter_spec is None:
             return batch
@@ -83,7 +88,7 @@ class OnnxPolicy(_History):
             self.filter_spec = FilterSpec.from_json(meta[ONNX_METADATA_KEY]) if ONNX_METADATA_KEY in meta else None
         except ValueError as exc:
             raise PolicyLoadError(f"{self.path}: bad {ONNX_METADATA_KEY} metadata: {exc}") from None
-        want = OBS_DIM if self.filter_spec is None else self.filter_spec.features(OBS_DIM)
+        want = self.input_size
         if len(inputs[0].shape) != 2 or _last_dim(inputs[0].shape) != want:
             raise PolicyLoadError(
                 f"{self.path}: input 'obs' has shape {inputs[0].shape}; the robot gives (n, {OBS_DIM}) observations"
@@ -148,7 +153,7 @@ class SB3Policy(_History):
         except ValueError as exc:
             raise PolicyLoadError(f"{self.path}: bad observation filter file beside it: {exc}") from None
         obs_dim = self.model.observation_space.shape[0]
-        want = OBS_DIM if self.filter_spec is None else self.filter_spec.features(OBS_DIM)
+        want = self.input_size
         if obs_dim != want or self.model.action_space.shape[0] != ACT_DIM:
             raise PolicyLoadError(f"{path}: policy spaces ({obs_dim} -> {self.model.action_space.shape[0]}) do not "
                                   f"match the robot ({want} -> {ACT_DIM}"
