@@ -161,6 +161,18 @@ class Controller:
         """Shorthand for ``predict(observation)[0]``."""
         return self.predict(observation)[0]
 
+    def counterfactual(self, observation: np.ndarray) -> np.ndarray:
+        """The action (4,) this controller would give for one ``observation`` now, without advancing its state
+        (integrators, filters): a copy of the controller answers it. An imitation label for an observation the
+        rollout did not visit (``train.imitation``). Its solve time is not recorded."""
+        obs = np.asarray(observation, dtype=np.float64)
+        if obs.ndim != 1 or obs.shape[0] < self._obs_size:
+            raise ValueError(f"observation must have shape ({self._obs_size},) (extra trailing values allowed); "
+                             f"got {obs.shape}")
+        twin = copy.deepcopy(self, memo={id(self.robot): self.robot, id(self.solve_times_s): [],
+                                         id(self._workers): []})
+        return twin._act(obs)
+
     # -- measurement ----------------------------------------------------------------------------------------
     def solve_time_stats(self) -> dict[str, float]:
         """p50 / p95 / max / mean of :attr:`solve_times_s` (s)."""

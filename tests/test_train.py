@@ -411,6 +411,15 @@ def test_imitation_error_terms():
     sym, anti = 0.5 * (e + e[:, [1, 0, 3, 2]]), 0.5 * (e - e[:, [1, 0, 3, 2]])
     np.testing.assert_allclose(w.sum().item(), ((sym**2).sum() + 10 * (anti**2).sum()).item(), rtol=1e-5)
     np.testing.assert_allclose(plain.sum().item(), ((sym**2).sum() + (anti**2).sum()).item(), rtol=1e-5)
+    # the roll mode (right legs against left) weighted apart from the twist mode (the diagonals)
+    modes = {name: th.tensor(v, dtype=th.float32) / 2 for name, v in
+             {"heave": [1, 1, 1, 1], "pitch": [1, 1, -1, -1], "roll": [1, -1, -1, 1], "twist": [1, -1, 1, -1]}.items()}
+    rw = imitation_squared_error(e, zero, False, 10.0, roll_weight=50.0)
+    want = (e @ modes["heave"]) ** 2 + (e @ modes["pitch"]) ** 2 + 10 * (e @ modes["twist"]) ** 2 \
+        + 50 * (e @ modes["roll"]) ** 2
+    np.testing.assert_allclose(rw.sum(dim=1).numpy(), want.numpy(), rtol=1e-5)
+    # None (the default) and a roll weight equal to the antisymmetric weight are the same loss
+    np.testing.assert_allclose(imitation_squared_error(e, zero, False, 10.0, roll_weight=10.0).numpy(), w.numpy())
 
 
 def test_history_policy_refuses_another_control_period(tmp_path):
@@ -430,3 +439,70 @@ def test_history_policy_refuses_another_control_period(tmp_path):
     (tmp_path / FILTER_FILE).write_text("{not json")
     with pytest.raises(ValueError, match="taus_s"):
         FilterSpec.beside(tmp_path / "model.zip")
+
+
+@pytest.mark.parametrize("field, value", [("saturated_weight", 0.0), ("antisymmetric_weight", -1.0),
+                                          ("roll_weight", float("nan")), ("roll_weight", 0.0)])
+def test_imitation_refuses_bad_loss_weights(field, value):
+    from train.imitation import ImitationConfig, pretrain
+
+    with pytest.raises(ValueError, match=f"{field} must be a finite number > 0"):
+        pretrain(None, None, ImitationConfig(**{field: value}))
+
+
+def test_counterfactual_label_leaves_the_expert_state_alone():
+    """``Controller.counterfactual`` answers from the controller's current state (twist integral, filters)
+    without advancing it: the rollout that follows is the same as without it."""
+    from baselines import make_controller
+
+    env = gym.make("WheelLeg-Course-v0", terrain="paper-diagonal", max_episode_s=4.0)
+    obs, _ = env.reset(seed=0)
+    probed, plain = (make_controller("exact", env.unwrapped.robot) for _ in range(2))
+    rng = np.random.default_rng(0)
+    for _ in range(150):
+        poked = probed.counterfactual(obs + rng.normal(0.0, 0.01, obs.shape))
+        again = probed.counterfactual(obs)
+        action = probed.predict(obs)[0]
+        np.testing.assert_array_equal(action, plain.predict(obs)[0])
+        np.testing.assert_array_equal(again, action)
+        assert poked.shape == (4,)
+        obs = env.step(action)[0]
+    assert len(probed.solve_times_s) == 150  # counterfactual answers are not timed
+    with pytest.raises(ValueError, match=r"observation must have shape \(30,\)"):
+        probed.counterfactual(obs[:10])
+
+
+def test_counterfactual_samples_are_antisymmetric_and_labelled_by_the_expert():
+    """Each counterfactual sample is the visited observation (and its filtered copies, by their filter's share)
+    plus a perturbation the mirror negates, labelled as the expert would answer it; with prob 1 every step has
+    one; bad settings are refused."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from baselines import make_controller
+    from train.history import FilterSpec, VecObservationFilter
+    from train.imitation import ImitationConfig, _collect, counterfactual_sd_vector, pretrain
+    from wheelleg_env.sensors import mirror_observation
+
+    venv = VecObservationFilter(DummyVecEnv([lambda: gym.make("WheelLeg-Course-v0", max_episode_s=2.0)]),
+                                FilterSpec((0.2, 0.5), 0.02))
+    robot = venv.get_attr("robot")[0]
+    expert, twin = make_controller("exact", robot), make_controller("exact", robot)
+    sd = counterfactual_sd_vector()
+    X, Y = _collect(venv, None, [expert], 40, 0.0, np.random.default_rng(1), 1.0, sd)
+    assert X.shape == (80, 90) and Y.shape == (80, 4)
+    cf, real = X[0::2], X[1::2]  # each step: its counterfactual sample, then the visited one
+    delta = cf[:, :30] - real[:, :30]
+    assert np.abs(delta).max() > 0
+    tol = 1e-7 + 3e-7 * np.abs(real).max(axis=0)  # float32 rounding of each value
+    assert np.all(np.abs(mirror_observation(delta) + delta) <= 2 * tol[:30])
+    alphas = FilterSpec((0.2, 0.5), 0.02).alphas
+    for k, a in enumerate(alphas, start=1):
+        block = slice(30 * k, 30 * (k + 1))
+        assert np.all(np.abs(cf[:, block] - real[:, block] - a * delta) <= 2 * (tol[block] + tol[:30]))
+    for x_cf, y_cf, x, y in zip(cf, Y[0::2], real, Y[1::2]):  # a twin expert replays the rollout
+        np.testing.assert_allclose(y_cf, twin.counterfactual(x_cf[:30]), atol=1e-6)
+        np.testing.assert_allclose(y, twin.predict(x[:30])[0], atol=1e-6)
+    with pytest.raises(ValueError, match="counterfactual_prob must be in"):
+        pretrain(None, None, ImitationConfig(counterfactual_prob=1.5))
+    with pytest.raises(ValueError, match="unknown observation fields"):
+        counterfactual_sd_vector({"rol": 0.1})

@@ -25,6 +25,8 @@ def _train(args: argparse.Namespace) -> int:
         imitation_saturated_weight=args.imitation_saturated_weight,
         imitation_bound_loss=not args.no_imitation_bound_loss,
         imitation_antisymmetric_weight=args.imitation_antisymmetric_weight,
+        imitation_roll_weight=args.imitation_roll_weight,
+        imitation_counterfactual=args.imitation_counterfactual,
         obs_history_s=() if args.no_obs_history else (tuple(args.obs_history) if args.obs_history else None),
         init_from=args.init_from, critic_warmup_steps=args.critic_warmup_steps,
     )
@@ -76,6 +78,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="loss weight of imitation samples where the expert saturates a cylinder (default 1)")
     p.add_argument("--imitation-antisymmetric-weight", type=float, default=1.0, metavar="W",
                    help="loss weight of the left-right antisymmetric part of the imitation error (default 1)")
+    p.add_argument("--imitation-roll-weight", type=float, default=None, metavar="W",
+                   help="loss weight of the roll mode (right legs against left) of that antisymmetric part, apart "
+                        "from its twist mode (default: the antisymmetric weight)")
+    p.add_argument("--imitation-counterfactual", type=float, default=0.0, metavar="P",
+                   help="probability per worker step of one more imitation sample: the observation with a random "
+                        "left-right antisymmetric perturbation, labelled by what the expert would answer to it "
+                        "(default 0)")
     p.add_argument("--no-imitation-bound-loss", action="store_true",
                    help="plain squared error also where the expert's command sits at a speed limit (default: "
                         "overshooting a limit the expert sits at costs nothing, since the cylinder clips)")

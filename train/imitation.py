@@ -52,6 +52,17 @@ class ImitationConfig:
     mirror (the symmetric part ``(e + M e) / 2`` keeps weight 1; the two are orthogonal, so 1 is the plain
     squared error). The antisymmetric part drives roll on a course that is level across: small in the labels,
     it is what the paper course's roll depends on."""
+    roll_weight: float | None = None
+    """Loss weight of the roll mode of the antisymmetric error (right legs against left), apart from its twist
+    mode (which keeps ``antisymmetric_weight``); None = ``antisymmetric_weight``. Roll on the paper course
+    comes from this mode; the twist mode only shifts load between the diagonals."""
+    counterfactual_prob: float = 0.0
+    """Per worker and env step, the probability of one sample more: the observation with a random left-right
+    antisymmetric perturbation (:data:`COUNTERFACTUAL_SD`), labelled by what the expert would answer to it in
+    the same state (``Controller.counterfactual``). Rollouts seldom show the student the asymmetries of a
+    course that is level across, and the fit then picks up asymmetric answers the expert never gives (to the
+    wheel loads' diagonal swings, say, which the expert answers by twist alone); these samples show it both how
+    the expert answers and what it ignores."""
     mirror: bool = True
     """Add the left-right mirror image of every labelled sample (the robot and the expert are symmetric), so
     the policy is symmetric too and does not roll the body on a symmetric course."""
@@ -68,27 +79,95 @@ def imitation_error(mean: Any, label: Any, bound_loss: bool = True) -> Any:
     return th.where((label.abs() >= 1.0) & (err * label > 0), th.zeros_like(err), err)
 
 
-def imitation_squared_error(mean: Any, label: Any, bound_loss: bool = True, antisymmetric_weight: float = 1.0) -> Any:
+#: Unit vector of the roll mode of the four cylinder commands (rf, lf, lr, rr): right legs against left. With the
+#: twist mode (``DIAGONAL_SIGN / 2``) it spans the left-right antisymmetric actions.
+ROLL_MODE = np.array([0.5, -0.5, -0.5, 0.5])
+
+
+def imitation_squared_error(
+    mean: Any, label: Any, bound_loss: bool = True, antisymmetric_weight: float = 1.0, roll_weight: float | None = None
+) -> Any:
     """Per-element squared error (torch, (n, 4)) of :func:`imitation_error`, its left-right antisymmetric part
-    ``(e - M e) / 2`` weighted by ``antisymmetric_weight`` (the parts are orthogonal: weight 1 is ``e ** 2``)."""
+    ``(e - M e) / 2`` weighted by ``antisymmetric_weight`` (the parts are orthogonal: weight 1 is ``e ** 2``).
+    ``roll_weight`` (None = ``antisymmetric_weight``) weights the roll mode of that part (:data:`ROLL_MODE`,
+    right legs against left) on its own; the rest of it is the twist mode. The rows sum to the weighted squared
+    norm."""
+    import torch as th
+
     err = imitation_error(mean, label, bound_loss)
-    if antisymmetric_weight == 1.0:
+    roll_w = antisymmetric_weight if roll_weight is None else roll_weight
+    if antisymmetric_weight == 1.0 and roll_w == 1.0:
         return err**2
     anti = 0.5 * (err - err[:, list(MIRROR_LEGS)])
-    return (err - anti) ** 2 + antisymmetric_weight * anti**2
+    if roll_w == antisymmetric_weight:
+        return (err - anti) ** 2 + antisymmetric_weight * anti**2
+    mode = th.as_tensor(ROLL_MODE, dtype=err.dtype)
+    roll = (anti @ mode)[:, None] * mode
+    return (err - anti) ** 2 + antisymmetric_weight * (anti - roll) ** 2 + roll_w * roll**2
 
 
-def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.Generator):
+#: Standard deviations (SI units) of the counterfactual perturbations (``ImitationConfig.counterfactual_prob``),
+#: by observation field, before the left-right antisymmetric part is taken: a few times the asymmetry of a
+#: course that is level across (its wheel loads swing by hundreds of newtons between the diagonals at a step).
+COUNTERFACTUAL_SD: dict[str, float] = {
+    "roll": math.radians(0.05),
+    "roll_rate": math.radians(0.5),
+    "cylinder_length": 2e-4,
+    "cylinder_speed": 1e-3,
+    "arm_angle": 3e-4,
+    "wheel_force": 150.0,
+}
+
+
+def antisymmetric_perturbation(rng: np.random.Generator, sd: np.ndarray) -> np.ndarray:
+    """A random observation perturbation (base size) that the left-right mirror negates: the antisymmetric part
+    ``(n - M n) / 2`` of gaussian noise ``n`` with per-value standard deviations ``sd``."""
+    from wheelleg_env.sensors import mirror_observation
+
+    n = rng.normal(0.0, 1.0, sd.shape) * sd
+    return 0.5 * (n - mirror_observation(n))
+
+
+def counterfactual_sd_vector(sd: dict[str, float] | None = None) -> np.ndarray:
+    """:data:`COUNTERFACTUAL_SD` (or ``sd``) laid out as one observation (zero for fields not named)."""
+    from wheelleg_env.sensors import OBS_LAYOUT
+
+    sd = COUNTERFACTUAL_SD if sd is None else sd
+    unknown = set(sd) - set(OBS_LAYOUT.slices)
+    if unknown:
+        raise ValueError(f"unknown observation fields {sorted(unknown)}; fields: {list(OBS_LAYOUT.slices)}")
+    out = np.zeros(OBS_LAYOUT.size)
+    for name, value in sd.items():
+        if not (value >= 0 and np.isfinite(value)):
+            raise ValueError(f"counterfactual sd of {name!r} must be a finite number >= 0; got {value}")
+        out[OBS_LAYOUT.slices[name]] = value
+    return out
+
+
+def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.Generator,
+             counterfactual_prob: float = 0.0, counterfactual_sd: np.ndarray | None = None):
     """Roll out ``policy_fn`` (None = the expert) in the raw (unnormalised) VecEnv; expert labels every obs.
     With an observation filter (``train.history``) the expert reads the env's own observation, the first
-    ``base_size`` values."""
+    ``base_size`` values. With ``counterfactual_prob`` > 0, each worker's step adds, with that probability, one
+    sample more: the observation with an :func:`antisymmetric_perturbation` (``counterfactual_sd``), entered as
+    if it had just been measured (each filtered copy moves by its filter's share of it), labelled by the
+    expert's ``counterfactual`` (the expert's state stays that of the real rollout)."""
     base = getattr(venv, "base_size", venv.observation_space.shape[0])
+    filt = getattr(venv, "filter", None)
+    lift = np.concatenate([[1.0], filt.spec.alphas]) if filt is not None else np.ones(1)
     obs_buf, act_buf = [], []
     obs = venv.reset()
     for e in experts:
         e.reset()
     n = venv.num_envs
     for _ in range(steps // n):
+        if counterfactual_prob > 0:
+            for i in np.flatnonzero(rng.random(n) < counterfactual_prob):
+                delta = antisymmetric_perturbation(rng, counterfactual_sd)
+                x = obs[i].copy()
+                x[: len(lift) * base] += np.kron(lift, delta)
+                obs_buf.append(x[None])
+                act_buf.append(experts[i].counterfactual(x[:base])[None])
         labels = np.stack([e.predict(o[:base], deterministic=True)[0] for e, o in zip(experts, obs)])
         obs_buf.append(obs.copy())
         act_buf.append(labels)
@@ -119,8 +198,12 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
 
     if not (cfg.saturated_weight > 0 and np.isfinite(cfg.saturated_weight)):
         raise ValueError(f"saturated_weight must be a finite number > 0; got {cfg.saturated_weight}")
-    if not (cfg.antisymmetric_weight > 0 and np.isfinite(cfg.antisymmetric_weight)):
-        raise ValueError(f"antisymmetric_weight must be a finite number > 0; got {cfg.antisymmetric_weight}")
+    for label, w in (("antisymmetric_weight", cfg.antisymmetric_weight), ("roll_weight", cfg.roll_weight)):
+        if w is not None and not (w > 0 and np.isfinite(w)):
+            raise ValueError(f"{label} must be a finite number > 0; got {w}")
+    if not (0.0 <= cfg.counterfactual_prob <= 1.0):
+        raise ValueError(f"counterfactual_prob must be in [0, 1]; got {cfg.counterfactual_prob}")
+    sd = counterfactual_sd_vector()
     raw = venv_norm.venv
     robot = raw.get_attr("robot")[0]
     experts = [make_controller(cfg.expert, robot, **(cfg.expert_params or {})) for _ in range(raw.num_envs)]
@@ -137,7 +220,8 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
             return np.clip(policy.get_distribution(o).distribution.mean.numpy(), -1, 1)
 
     for rnd in range(cfg.rounds + 1):
-        x, y = _collect(raw, None if rnd == 0 else policy_fn, experts, cfg.steps_per_round, cfg.beta, rng)
+        x, y = _collect(raw, None if rnd == 0 else policy_fn, experts, cfg.steps_per_round, cfg.beta, rng,
+                        cfg.counterfactual_prob, sd)
         if cfg.mirror:
             x, y = np.concatenate([x, mirror_observation(x)]), np.concatenate([y, mirror_action(y)])
         X, Y = np.concatenate([X, x.astype(np.float32)]), np.concatenate([Y, y.astype(np.float32)])
@@ -160,7 +244,7 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
                     group["lr"] = lr
             idx = th.randint(len(Xn), (cfg.batch_size,), generator=gen)
             mean = policy.get_distribution(Xn[idx]).distribution.mean
-            err2 = imitation_squared_error(mean, Yt[idx], cfg.bound_loss, cfg.antisymmetric_weight)
+            err2 = imitation_squared_error(mean, Yt[idx], cfg.bound_loss, cfg.antisymmetric_weight, cfg.roll_weight)
             loss = th.mean(weights[idx, None] * err2)
             optimiser.zero_grad()
             loss.backward()
@@ -171,5 +255,8 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
         log(f"imitation round {rnd}: {len(X)} samples, action mse {full:.5f}")
     return {"expert": cfg.expert, "expert_params": cfg.expert_params or {}, "mirror": cfg.mirror,
             "saturated_weight": cfg.saturated_weight, "bound_loss": cfg.bound_loss,
-            "antisymmetric_weight": cfg.antisymmetric_weight, "env_steps": (cfg.rounds + 1) * (cfg.steps_per_round // raw.num_envs) * raw.num_envs,
+            "antisymmetric_weight": cfg.antisymmetric_weight, "roll_weight": cfg.roll_weight,
+            "counterfactual_prob": cfg.counterfactual_prob,
+            "counterfactual_sd": COUNTERFACTUAL_SD if cfg.counterfactual_prob > 0 else None,
+            "env_steps": (cfg.rounds + 1) * (cfg.steps_per_round // raw.num_envs) * raw.num_envs,
             "rounds": history}

@@ -125,6 +125,10 @@ class TrainConfig:
     """Where the expert's command sits at a speed limit (+-1), overshooting it costs nothing (actions clip)."""
     imitation_antisymmetric_weight: float = 1.0
     """Loss weight of the left-right antisymmetric part of the imitation error (roll on a level-across course)."""
+    imitation_roll_weight: float | None = None
+    """Loss weight of the roll mode of that part alone (None: the antisymmetric weight)."""
+    imitation_counterfactual: float = 0.0
+    """Probability per worker step of a counterfactual imitation sample (``ImitationConfig.counterfactual_prob``)."""
     imitation_fit_steps: int = 3000
     """Gradient steps per intermediate DAgger refit."""
     imitation_final_fit_steps: int = 20_000
@@ -386,6 +390,8 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
                                                           saturated_weight=cfg.imitation_saturated_weight,
                                                           bound_loss=cfg.imitation_bound_loss,
                                                           antisymmetric_weight=cfg.imitation_antisymmetric_weight,
+                                                          roll_weight=cfg.imitation_roll_weight,
+                                                          counterfactual_prob=cfg.imitation_counterfactual,
                                                           fit_steps=cfg.imitation_fit_steps,
                                                           final_fit_steps=cfg.imitation_final_fit_steps),
                                seed=cfg.seed)

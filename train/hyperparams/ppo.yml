@@ -30,6 +30,15 @@ WheelLeg-Course-v0:
       env_kwargs:
         case: random
         domain_randomization: true
+    # one worker on the same terrains without randomisation: the clean, near-symmetric states the benchmark
+    # scores (sensor noise alone is 0.1 deg of roll, ten times the paper course's)
+    - id: WheelLeg-Course-v0
+      n_envs: 1
+      env_kwargs:
+        terrain: mix
+        random_start: true
+        max_episode_s: 20.0
+        domain_randomization: false
 WheelLeg-InSitu-v0:
   n_envs: 4
   n_timesteps: !!float 5e5
