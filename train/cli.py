@@ -27,6 +27,7 @@ def _train(args: argparse.Namespace) -> int:
         imitation_antisymmetric_weight=args.imitation_antisymmetric_weight,
         imitation_roll_weight=args.imitation_roll_weight,
         imitation_counterfactual=args.imitation_counterfactual,
+        imitation_counterfactual_held=args.imitation_counterfactual_held,
         obs_history_s=() if args.no_obs_history else (tuple(args.obs_history) if args.obs_history else None),
         init_from=args.init_from, critic_warmup_steps=args.critic_warmup_steps,
     )
@@ -85,6 +86,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="probability per worker step of one more imitation sample: the observation with a random "
                         "left-right antisymmetric perturbation, labelled by what the expert would answer to it "
                         "(default 0)")
+    p.add_argument("--imitation-counterfactual-held", type=float, default=0.0, metavar="F",
+                   help="share of those samples whose perturbation also moves the filtered copies by its whole "
+                        "size, as if it had lasted (default 0: they move by their filter's share)")
     p.add_argument("--no-imitation-bound-loss", action="store_true",
                    help="plain squared error also where the expert's command sits at a speed limit (default: "
                         "overshooting a limit the expert sits at costs nothing, since the cylinder clips)")

@@ -63,6 +63,10 @@ class ImitationConfig:
     course that is level across, and the fit then picks up asymmetric answers the expert never gives (to the
     wheel loads' diagonal swings, say, which the expert answers by twist alone); these samples show it both how
     the expert answers and what it ignores."""
+    counterfactual_held: float = 0.0
+    """Share of the counterfactual samples whose perturbation also moves the filtered copies of the observation
+    by its whole size (an asymmetry that has lasted); the others enter as just measured (each filtered copy
+    moves by its filter's share)."""
     mirror: bool = True
     """Add the left-right mirror image of every labelled sample (the robot and the expert are symmetric), so
     the policy is symmetric too and does not roll the body on a symmetric course."""
@@ -115,7 +119,7 @@ COUNTERFACTUAL_SD: dict[str, float] = {
     "cylinder_length": 2e-4,
     "cylinder_speed": 1e-3,
     "arm_angle": 3e-4,
-    "wheel_force": 150.0,
+    "wheel_force": 300.0,
 }
 
 
@@ -145,16 +149,20 @@ def counterfactual_sd_vector(sd: dict[str, float] | None = None) -> np.ndarray:
 
 
 def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.Generator,
-             counterfactual_prob: float = 0.0, counterfactual_sd: np.ndarray | None = None):
+             counterfactual_prob: float = 0.0, counterfactual_sd: np.ndarray | None = None,
+             counterfactual_held: float = 0.0):
     """Roll out ``policy_fn`` (None = the expert) in the raw (unnormalised) VecEnv; expert labels every obs.
     With an observation filter (``train.history``) the expert reads the env's own observation, the first
     ``base_size`` values. With ``counterfactual_prob`` > 0, each worker's step adds, with that probability, one
     sample more: the observation with an :func:`antisymmetric_perturbation` (``counterfactual_sd``), entered as
     if it had just been measured (each filtered copy moves by its filter's share of it), labelled by the
-    expert's ``counterfactual`` (the expert's state stays that of the real rollout)."""
+    expert's ``counterfactual`` (the expert's state stays that of the real rollout). A share
+    ``counterfactual_held`` of them moves the filtered copies by the whole perturbation instead, as if it had
+    lasted."""
     base = getattr(venv, "base_size", venv.observation_space.shape[0])
     filt = getattr(venv, "filter", None)
     lift = np.concatenate([[1.0], filt.spec.alphas]) if filt is not None else np.ones(1)
+    held = np.ones_like(lift)
     obs_buf, act_buf = [], []
     obs = venv.reset()
     for e in experts:
@@ -165,7 +173,7 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
             for i in np.flatnonzero(rng.random(n) < counterfactual_prob):
                 delta = antisymmetric_perturbation(rng, counterfactual_sd)
                 x = obs[i].copy()
-                x[: len(lift) * base] += np.kron(lift, delta)
+                x[: len(lift) * base] += np.kron(held if rng.random() < counterfactual_held else lift, delta)
                 obs_buf.append(x[None])
                 act_buf.append(experts[i].counterfactual(x[:base])[None])
         labels = np.stack([e.predict(o[:base], deterministic=True)[0] for e, o in zip(experts, obs)])
@@ -201,8 +209,9 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
     for label, w in (("antisymmetric_weight", cfg.antisymmetric_weight), ("roll_weight", cfg.roll_weight)):
         if w is not None and not (w > 0 and np.isfinite(w)):
             raise ValueError(f"{label} must be a finite number > 0; got {w}")
-    if not (0.0 <= cfg.counterfactual_prob <= 1.0):
-        raise ValueError(f"counterfactual_prob must be in [0, 1]; got {cfg.counterfactual_prob}")
+    for label, p in (("counterfactual_prob", cfg.counterfactual_prob), ("counterfactual_held", cfg.counterfactual_held)):
+        if not (0.0 <= p <= 1.0):
+            raise ValueError(f"{label} must be in [0, 1]; got {p}")
     sd = counterfactual_sd_vector()
     raw = venv_norm.venv
     robot = raw.get_attr("robot")[0]
@@ -221,7 +230,7 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
 
     for rnd in range(cfg.rounds + 1):
         x, y = _collect(raw, None if rnd == 0 else policy_fn, experts, cfg.steps_per_round, cfg.beta, rng,
-                        cfg.counterfactual_prob, sd)
+                        cfg.counterfactual_prob, sd, cfg.counterfactual_held)
         if cfg.mirror:
             x, y = np.concatenate([x, mirror_observation(x)]), np.concatenate([y, mirror_action(y)])
         X, Y = np.concatenate([X, x.astype(np.float32)]), np.concatenate([Y, y.astype(np.float32)])
@@ -256,7 +265,7 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
     return {"expert": cfg.expert, "expert_params": cfg.expert_params or {}, "mirror": cfg.mirror,
             "saturated_weight": cfg.saturated_weight, "bound_loss": cfg.bound_loss,
             "antisymmetric_weight": cfg.antisymmetric_weight, "roll_weight": cfg.roll_weight,
-            "counterfactual_prob": cfg.counterfactual_prob,
+            "counterfactual_prob": cfg.counterfactual_prob, "counterfactual_held": cfg.counterfactual_held,
             "counterfactual_sd": COUNTERFACTUAL_SD if cfg.counterfactual_prob > 0 else None,
             "env_steps": (cfg.rounds + 1) * (cfg.steps_per_round // raw.num_envs) * raw.num_envs,
             "rounds": history}

@@ -129,6 +129,8 @@ class TrainConfig:
     """Loss weight of the roll mode of that part alone (None: the antisymmetric weight)."""
     imitation_counterfactual: float = 0.0
     """Probability per worker step of a counterfactual imitation sample (``ImitationConfig.counterfactual_prob``)."""
+    imitation_counterfactual_held: float = 0.0
+    """Share of them held in the filtered copies too (``ImitationConfig.counterfactual_held``)."""
     imitation_fit_steps: int = 3000
     """Gradient steps per intermediate DAgger refit."""
     imitation_final_fit_steps: int = 20_000
@@ -392,6 +394,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
                                                           antisymmetric_weight=cfg.imitation_antisymmetric_weight,
                                                           roll_weight=cfg.imitation_roll_weight,
                                                           counterfactual_prob=cfg.imitation_counterfactual,
+                                                          counterfactual_held=cfg.imitation_counterfactual_held,
                                                           fit_steps=cfg.imitation_fit_steps,
                                                           final_fit_steps=cfg.imitation_final_fit_steps),
                                seed=cfg.seed)
