@@ -9,6 +9,8 @@ observation statistics go into a VecNormalize, so the result is an ordinary SB3
 model: PPO can fine-tune it, ``wheelleg export`` exports it, ``policy:PATH`` evaluates it. Every labelled sample
 also enters mirrored left-right (``mirror``), which makes the learnt policy nearly symmetric like the expert
 (``MirrorMlpPolicy`` is symmetric by construction), and the statistics are made exactly mirror-symmetric.
+Optionally, counterfactual samples (``counterfactual_prob``) add visited observations with a random left-right
+asymmetry, labelled by what the expert would answer from the same state (``Controller.counterfactual``).
 """
 
 from __future__ import annotations
