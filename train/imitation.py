@@ -105,8 +105,6 @@ def imitation_squared_error(
     if antisymmetric_weight == 1.0 and roll_w == 1.0:
         return err**2
     anti = 0.5 * (err - err[:, list(MIRROR_LEGS)])
-    if roll_w == antisymmetric_weight:
-        return (err - anti) ** 2 + antisymmetric_weight * anti**2
     mode = th.as_tensor(ROLL_MODE, dtype=err.dtype)
     roll = (anti @ mode)[:, None] * mode
     return (err - anti) ** 2 + antisymmetric_weight * (anti - roll) ** 2 + roll_w * roll**2
@@ -206,9 +204,8 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
     from train.symmetric import MirrorActorCriticPolicy, symmetrise_rms
     from wheelleg_env.sensors import mirror_action, mirror_observation
 
-    if not (cfg.saturated_weight > 0 and np.isfinite(cfg.saturated_weight)):
-        raise ValueError(f"saturated_weight must be a finite number > 0; got {cfg.saturated_weight}")
-    for label, w in (("antisymmetric_weight", cfg.antisymmetric_weight), ("roll_weight", cfg.roll_weight)):
+    for label, w in (("saturated_weight", cfg.saturated_weight), ("antisymmetric_weight", cfg.antisymmetric_weight),
+                     ("roll_weight", cfg.roll_weight)):
         if w is not None and not (w > 0 and np.isfinite(w)):
             raise ValueError(f"{label} must be a finite number > 0; got {w}")
     for label, p in (("counterfactual_prob", cfg.counterfactual_prob), ("counterfactual_held", cfg.counterfactual_held)):
