@@ -45,6 +45,8 @@ def test_ppo_run_dir_contents(ppo_run):
     assert {"hyperparams", "envs", "versions", "timesteps"} <= set(cfg)
     stats = json.loads((ppo_run / "train_stats.json").read_text())
     assert stats["timesteps"] >= 1024 and stats["steps_per_s"] > 0
+    progress = (ppo_run / "logs" / "progress.csv").read_text().splitlines()
+    assert "time/total_timesteps" in progress[0] and len(progress) >= 2  # SB3's log, in the run dir
 
 
 @pytest.mark.parametrize("algo", ["sac", "td3", "tqc"])
@@ -442,7 +444,8 @@ def test_history_policy_refuses_another_control_period(tmp_path):
 
 
 @pytest.mark.parametrize("field, value", [("saturated_weight", 0.0), ("antisymmetric_weight", -1.0),
-                                          ("roll_weight", float("nan")), ("roll_weight", 0.0)])
+                                          ("roll_weight", float("nan")), ("roll_weight", 0.0),
+                                          ("pair_weight", float("inf"))])
 def test_imitation_refuses_bad_loss_weights(field, value):
     from train.imitation import ImitationConfig, pretrain
 
@@ -488,7 +491,8 @@ def test_counterfactual_samples_are_antisymmetric_and_labelled_by_the_expert():
     robot = venv.get_attr("robot")[0]
     expert, twin = make_controller("exact", robot), make_controller("exact", robot)
     sd = counterfactual_sd_vector()
-    X, Y = _collect(venv, None, [expert], 40, 0.0, np.random.default_rng(1), 1.0, sd)
+    X, Y, pairs = _collect(venv, None, [expert], 40, 0.0, np.random.default_rng(1), 1.0, sd)
+    assert len(pairs[0]) == 0  # none asked for
     assert X.shape == (80, 90) and Y.shape == (80, 4)
     cf, real = X[0::2], X[1::2]  # each step: its counterfactual sample, then the visited one
     delta = cf[:, :30] - real[:, :30]
@@ -506,3 +510,68 @@ def test_counterfactual_samples_are_antisymmetric_and_labelled_by_the_expert():
         pretrain(None, None, ImitationConfig(counterfactual_prob=1.5))
     with pytest.raises(ValueError, match="unknown observation fields"):
         counterfactual_sd_vector({"rol": 0.1})
+
+
+def test_counterfactual_pairs_hold_the_expert_change_and_skip_the_speed_limits():
+    """Each pair is a visited observation and a copy with an antisymmetric perturbation of a scale inside
+    ``[pair_scale_min, 1]``, and holds the change of the expert's answer between them (a twin expert replays
+    it); pairs where the expert commands near a limit (levelling in situ, at first) are left out; bad settings
+    are refused."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from baselines import make_controller
+    from train.history import FilterSpec, VecObservationFilter
+    from train.imitation import ImitationConfig, _collect, counterfactual_sd_vector, pretrain
+    from wheelleg_env.sensors import mirror_observation
+
+    venv = VecObservationFilter(DummyVecEnv([lambda: gym.make("WheelLeg-InSitu-v0", duration_s=3.0)]),
+                                FilterSpec((0.2, 0.5), 0.02))
+    robot = venv.get_attr("robot")[0]
+    expert, twin = make_controller("exact", robot), make_controller("exact", robot)
+    sd = counterfactual_sd_vector()
+    X, Y, (x0, x1, dy, scale) = _collect(venv, None, [expert], 120, 0.0, np.random.default_rng(2), 0.0, sd,
+                                         counterfactual_held=0.5, pair_prob=1.0, pair_scale_min=0.1)
+    assert X.shape == (120, 90) and 0 < len(x0) <= 120 and x1.shape == x0.shape and dy.shape == (len(x0), 4)
+    assert np.all((scale >= 0.1) & (scale <= 1.0)) and scale.min() < 0.5 < scale.max()
+    delta = x1[:, :30] - x0[:, :30]
+    assert np.all(np.abs(delta).max(axis=1) > 0)
+    tol = 1e-7 + 3e-7 * np.abs(x0[:, :30]).max(axis=0)  # float32 rounding of each value
+    assert np.all(np.abs(mirror_observation(delta) + delta) <= 4 * tol)
+    # the perturbation is at most a few sd of its scale: sd 300 N of wheel load, 0.05 deg of roll
+    assert np.all(np.abs(delta[:, 0]) <= 5 * scale * sd[0]) and np.all(np.abs(delta[:, 16:20]).max(axis=1)
+                                                                        <= 5 * scale * 300.0)
+    k = 0
+    saturated = 0
+    for x, y in zip(X, Y):  # the twin replays the rollout; each pair's change is the expert's, from that state
+        if k < len(x0) and np.array_equal(x0[k], x):
+            np.testing.assert_allclose(dy[k], twin.counterfactual(x1[k][:30]) - twin.counterfactual(x[:30]),
+                                       atol=1e-6)
+            assert max(np.abs(y).max(), np.abs(dy[k] + y).max()) <= 0.95
+            k += 1
+        else:
+            saturated += np.abs(y).max() > 0.95
+        np.testing.assert_allclose(y, twin.predict(x[:30])[0], atol=1e-6)
+    assert k == len(x0)
+    assert len(x0) < 120 and saturated > 0  # levelling in situ saturates the cylinders at first: left out
+    for cfg, match in ((ImitationConfig(pair_prob=-0.1), "pair_prob must be in"),
+                       (ImitationConfig(pair_scale_min=0.0), "pair_scale_min must be in")):
+        with pytest.raises(ValueError, match=match):
+            pretrain(None, None, cfg)
+
+
+def test_pair_squared_error_is_the_derivative_error():
+    import torch as th
+
+    from train.imitation import pair_squared_error
+
+    m0 = th.tensor([[0.1, 0.2, 0.3, 0.4], [0.0, 0.0, 0.0, 0.0]])
+    m1 = m0 + th.tensor([[0.01, -0.01, 0.0, 0.0], [0.5, -0.5, 0.5, -0.5]])
+    change = th.tensor([[0.01, -0.01, 0.0, 0.0], [0.4, -0.4, 0.4, -0.4]])
+    got = pair_squared_error(m0, m1, change, th.tensor([0.1, 0.5]))
+    np.testing.assert_allclose(got.numpy(), [[0, 0, 0, 0], [0.04, 0.04, 0.04, 0.04]], atol=1e-7)
+
+
+def test_imitation_options_without_imitate_are_refused(capsys):
+    """An --imitation-* option without --imitate is an error that names it, not silently dropped."""
+    rc = main(["train", "--algo", "ppo", "--timesteps", "0", "--imitation-pairs", "0.5"])
+    assert rc == 2 and "--imitation-pairs needs --imitate" in capsys.readouterr().err

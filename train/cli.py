@@ -8,6 +8,32 @@ import sys
 from train.train import ALGOS, TrainConfig, parse_kv
 
 
+#: Defaults of the ``wheelleg train`` options (filled by :func:`add_parser`).
+_TRAIN_DEFAULTS: dict[str, object] = {}
+
+
+def _imitation_config(args: argparse.Namespace):
+    """The ``--imitation-*`` options as an ``ImitationConfig`` (None without ``--imitate``)."""
+    from train.imitation import ImitationConfig
+
+    if not args.imitate:
+        given = [k for k in vars(args) if "imitation" in k and getattr(args, k) != _TRAIN_DEFAULTS.get(k)]
+        if given:  # not silently dropped
+            raise ValueError(f"--{given[0].replace('_', '-')} needs --imitate CONTROLLER")
+        return None
+    return ImitationConfig(
+        expert=args.imitate, rounds=args.imitation_rounds, steps_per_round=args.imitation_steps,
+        mirror=not args.no_imitation_mirror, fit_steps=args.imitation_fit_steps,
+        final_fit_steps=args.imitation_final_fit_steps,
+        expert_params=parse_kv(args.imitation_expert_params, "imitation-expert-params"),
+        saturated_weight=args.imitation_saturated_weight, bound_loss=not args.no_imitation_bound_loss,
+        antisymmetric_weight=args.imitation_antisymmetric_weight, roll_weight=args.imitation_roll_weight,
+        counterfactual_prob=args.imitation_counterfactual, counterfactual_held=args.imitation_counterfactual_held,
+        pair_prob=args.imitation_pairs, pair_weight=args.imitation_pair_weight,
+        pair_scale_min=args.imitation_pair_scale_min,
+    )
+
+
 def _train(args: argparse.Namespace) -> int:
     from train.train import train
 
@@ -18,16 +44,7 @@ def _train(args: argparse.Namespace) -> int:
         seed=args.seed, n_envs=args.n_envs, vec_env=args.vec_env, run_dir=args.run_dir, eval_freq=args.eval_freq,
         eval_episodes=args.eval_episodes, checkpoint_freq=args.checkpoint_freq, tensorboard=args.tensorboard,
         progress_bar=not args.no_progress, no_mix=args.no_mix, hyperparams=parse_kv(args.hyperparams, "hyperparams"),
-        imitate=args.imitate, imitation_rounds=args.imitation_rounds, imitation_steps=args.imitation_steps,
-        imitation_mirror=not args.no_imitation_mirror, imitation_fit_steps=args.imitation_fit_steps,
-        imitation_final_fit_steps=args.imitation_final_fit_steps,
-        imitation_expert_params=parse_kv(args.imitation_expert_params, "imitation-expert-params"),
-        imitation_saturated_weight=args.imitation_saturated_weight,
-        imitation_bound_loss=not args.no_imitation_bound_loss,
-        imitation_antisymmetric_weight=args.imitation_antisymmetric_weight,
-        imitation_roll_weight=args.imitation_roll_weight,
-        imitation_counterfactual=args.imitation_counterfactual,
-        imitation_counterfactual_held=args.imitation_counterfactual_held,
+        imitation=_imitation_config(args),
         obs_history_s=() if args.no_obs_history else (tuple(args.obs_history) if args.obs_history else None),
         init_from=args.init_from, critic_warmup_steps=args.critic_warmup_steps,
     )
@@ -89,6 +106,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--imitation-counterfactual-held", type=float, default=0.0, metavar="F",
                    help="share of those samples whose perturbation also moves the filtered copies by its whole "
                         "size, as if it had lasted (default 0: they move by their filter's share)")
+    p.add_argument("--imitation-pairs", type=float, default=0.0, metavar="P",
+                   help="probability per worker step of one counterfactual pair: the visited observation and a "
+                        "copy with a small antisymmetric perturbation; the fit matches how the policy's answer "
+                        "changes between them to how the expert's does (default 0)")
+    p.add_argument("--imitation-pair-weight", type=float, default=10.0, metavar="W",
+                   help="loss weight of the pairs' derivative error (default 10)")
+    p.add_argument("--imitation-pair-scale-min", type=float, default=0.05, metavar="S",
+                   help="smallest scale of a pair's perturbation, as a share of the counterfactual sd "
+                        "(log-uniform in [S, 1]; default 0.05)")
     p.add_argument("--no-imitation-bound-loss", action="store_true",
                    help="plain squared error also where the expert's command sits at a speed limit (default: "
                         "overshooting a limit the expert sits at costs nothing, since the cylinder clips)")
@@ -106,6 +132,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--init-from", metavar="MODEL.zip", help="start from this PPO model (and its vecnormalize.pkl)")
     p.add_argument("--critic-warmup-steps", type=int, default=0, help="RL steps with the actor frozen at the start")
     p.set_defaults(func=_train)
+    _TRAIN_DEFAULTS.update(vars(p.parse_args([])))
     e = subparsers.add_parser("export", help="export an SB3 policy to ONNX (normalisation folded in)")
     e.add_argument("--policy", required=True, help="SB3 model zip (vecnormalize.pkl beside it is folded in)")
     e.add_argument("--onnx", required=True, help="output .onnx file")

@@ -10,7 +10,9 @@ model: PPO can fine-tune it, ``wheelleg export`` exports it, ``policy:PATH`` eva
 also enters mirrored left-right (``mirror``), which makes the learnt policy nearly symmetric like the expert
 (``MirrorMlpPolicy`` is symmetric by construction), and the statistics are made exactly mirror-symmetric.
 Optionally, counterfactual samples (``counterfactual_prob``) add visited observations with a random left-right
-asymmetry, labelled by what the expert would answer from the same state (``Controller.counterfactual``).
+asymmetry, labelled by what the expert would answer from the same state (``Controller.counterfactual``), and
+counterfactual pairs (``pair_prob``) fit how the policy's answer changes with such an asymmetry to how the
+expert's does.
 """
 
 from __future__ import annotations
@@ -66,9 +68,23 @@ class ImitationConfig:
     wheel loads' diagonal swings, say, which the expert answers by twist alone); these samples show it both how
     the expert answers and what it ignores."""
     counterfactual_held: float = 0.0
-    """Share of the counterfactual samples whose perturbation also moves the filtered copies of the observation
-    by its whole size (an asymmetry that has lasted); the others enter as just measured (each filtered copy
-    moves by its filter's share)."""
+    """Share of the counterfactual samples (and pairs) whose perturbation also moves the filtered copies of the
+    observation by its whole size (an asymmetry that has lasted); the others enter as just measured (each
+    filtered copy moves by its filter's share)."""
+    pair_prob: float = 0.0
+    """Per worker and env step, the probability of one counterfactual *pair*: the visited observation and a
+    copy with an antisymmetric perturbation of random scale ``s`` (log-uniform in ``[pair_scale_min, 1]`` times
+    :data:`COUNTERFACTUAL_SD`). The loss fits the change of the policy's answer between the two to the change
+    of the expert's, divided by ``s`` (:func:`pair_squared_error`): a match of the derivatives (Sobolev training,
+    Czarnecki et al., 2017). A plain sample's error holds the error at the visited state as well, which
+    swamps a small perturbation's effect; the difference cancels it, so the fit learns how the expert answers
+    small asymmetries (the paper course's) and what it ignores (wheel-load differences inside its twist
+    deadband). Pairs where the expert commands near a speed limit (|action| > 0.95) are left out: the limit
+    cuts its answer there."""
+    pair_weight: float = 10.0
+    """Loss weight of the pairs' derivative error (the samples' squared error has weight 1)."""
+    pair_scale_min: float = 0.05
+    """Smallest scale of a pair's perturbation, as a share of :data:`COUNTERFACTUAL_SD` (in (0, 1])."""
     mirror: bool = True
     """Add the left-right mirror image of every labelled sample (the robot and the expert are symmetric), so
     the policy is symmetric too and does not roll the body on a symmetric course."""
@@ -123,6 +139,13 @@ COUNTERFACTUAL_SD: dict[str, float] = {
 }
 
 
+def pair_squared_error(mean0: Any, mean1: Any, label_change: Any, scale: Any) -> Any:
+    """Per-element squared error (torch, (n, 4)) of a counterfactual pair (``ImitationConfig.pair_prob``): the
+    change of the policy's answer ``mean1 - mean0`` against the expert's ``label_change``, divided by the
+    perturbation's scale ``scale`` (n,), so a small perturbation weighs as much as a large one."""
+    return (((mean1 - mean0) - label_change) / scale[:, None]) ** 2
+
+
 def antisymmetric_perturbation(rng: np.random.Generator, sd: np.ndarray) -> np.ndarray:
     """A random observation perturbation (base size) that the left-right mirror negates: the antisymmetric part
     ``(n - M n) / 2`` of gaussian noise ``n`` with per-value standard deviations ``sd``."""
@@ -150,7 +173,7 @@ def counterfactual_sd_vector(sd: dict[str, float] | None = None) -> np.ndarray:
 
 def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.Generator,
              counterfactual_prob: float = 0.0, counterfactual_sd: np.ndarray | None = None,
-             counterfactual_held: float = 0.0):
+             counterfactual_held: float = 0.0, pair_prob: float = 0.0, pair_scale_min: float = 0.05):
     """Roll out ``policy_fn`` (None = the expert) in the raw (unnormalised) VecEnv; expert labels every obs.
     With an observation filter (``train.history``) the expert reads the env's own observation, the first
     ``base_size`` values. With ``counterfactual_prob`` > 0, each worker's step adds, with that probability, one
@@ -158,12 +181,18 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
     if it had just been measured (each filtered copy moves by its filter's share of it), labelled by the
     expert's ``counterfactual`` (the expert's state stays that of the real rollout). A share
     ``counterfactual_held`` of them moves the filtered copies by the whole perturbation instead, as if it had
-    lasted."""
+    lasted.
+
+    With ``pair_prob`` > 0, each worker's step adds, with that probability, one counterfactual pair (lifted and
+    held alike, its perturbation scaled by ``s``, log-uniform in ``[pair_scale_min, 1]``) where the expert
+    commands below 0.95 of the limits at both ends. Returns the observations, their labels and the pairs
+    ``(x0, x1, label_change, scale)``."""
     base = getattr(venv, "base_size", venv.observation_space.shape[0])
     filt = getattr(venv, "filter", None)
     lift = np.concatenate([[1.0], filt.spec.alphas]) if filt is not None else np.ones(1)
     held = np.ones_like(lift)
     obs_buf, act_buf = [], []
+    pairs: tuple[list, list, list, list] = ([], [], [], [])
     obs = venv.reset()
     for e in experts:
         e.reset()
@@ -176,7 +205,19 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
                 x[: len(lift) * base] += np.kron(held if rng.random() < counterfactual_held else lift, delta)
                 obs_buf.append(x[None])
                 act_buf.append(experts[i].counterfactual(x[:base])[None])
+        pending = []
+        if pair_prob > 0:
+            for i in np.flatnonzero(rng.random(n) < pair_prob):
+                scale = pair_scale_min ** rng.random()  # log-uniform in [pair_scale_min, 1]
+                delta = scale * antisymmetric_perturbation(rng, counterfactual_sd)
+                x = obs[i].copy()
+                x[: len(lift) * base] += np.kron(held if rng.random() < counterfactual_held else lift, delta)
+                pending.append((i, x, experts[i].counterfactual(x[:base]), scale))
         labels = np.stack([e.predict(o[:base], deterministic=True)[0] for e, o in zip(experts, obs)])
+        for i, x, label, scale in pending:
+            if max(np.abs(label).max(), np.abs(labels[i]).max()) <= 0.95:
+                for buf, value in zip(pairs, (obs[i].copy(), x, label - labels[i], scale)):
+                    buf.append(value)
         obs_buf.append(obs.copy())
         act_buf.append(labels)
         if policy_fn is None:
@@ -189,7 +230,10 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
         for e, d in zip(experts, dones):
             if d:
                 e.reset()
-    return np.concatenate(obs_buf), np.concatenate(act_buf)
+    width = obs.shape[1]
+    x0, x1, dy, sc = (np.asarray(b, np.float64).reshape(-1, *shape)
+                      for b, shape in zip(pairs, ((width,), (width,), (4,), ())))
+    return np.concatenate(obs_buf), np.concatenate(act_buf), (x0, x1, dy, sc)
 
 
 def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, log: Any = print) -> dict:
@@ -205,12 +249,15 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
     from wheelleg_env.sensors import mirror_action, mirror_observation
 
     for label, w in (("saturated_weight", cfg.saturated_weight), ("antisymmetric_weight", cfg.antisymmetric_weight),
-                     ("roll_weight", cfg.roll_weight)):
+                     ("roll_weight", cfg.roll_weight), ("pair_weight", cfg.pair_weight)):
         if w is not None and not (w > 0 and np.isfinite(w)):
             raise ValueError(f"{label} must be a finite number > 0; got {w}")
-    for label, p in (("counterfactual_prob", cfg.counterfactual_prob), ("counterfactual_held", cfg.counterfactual_held)):
+    for label, p in (("counterfactual_prob", cfg.counterfactual_prob), ("counterfactual_held", cfg.counterfactual_held),
+                     ("pair_prob", cfg.pair_prob)):
         if not (0.0 <= p <= 1.0):
             raise ValueError(f"{label} must be in [0, 1]; got {p}")
+    if not (0.0 < cfg.pair_scale_min <= 1.0):
+        raise ValueError(f"pair_scale_min must be in (0, 1]; got {cfg.pair_scale_min}")
     sd = counterfactual_sd_vector()
     raw = venv_norm.venv
     robot = raw.get_attr("robot")[0]
@@ -219,7 +266,9 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
     policy = model.policy
     symmetric = cfg.mirror or isinstance(policy, MirrorActorCriticPolicy)
     optimiser = th.optim.Adam(policy.parameters(), lr=cfg.learning_rate)
-    X, Y = np.zeros((0, raw.observation_space.shape[0]), np.float32), np.zeros((0, 4), np.float32)
+    width = raw.observation_space.shape[0]
+    X, Y = np.zeros((0, width), np.float32), np.zeros((0, 4), np.float32)
+    P0, P1, PY, PS = (np.zeros((0, *shape), np.float32) for shape in ((width,), (width,), (4,), ()))
     history = []
 
     def policy_fn(obs: np.ndarray) -> np.ndarray:
@@ -228,11 +277,16 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
             return np.clip(policy.get_distribution(o).distribution.mean.numpy(), -1, 1)
 
     for rnd in range(cfg.rounds + 1):
-        x, y = _collect(raw, None if rnd == 0 else policy_fn, experts, cfg.steps_per_round, cfg.beta, rng,
-                        cfg.counterfactual_prob, sd, cfg.counterfactual_held)
+        x, y, (x0, x1, dy, sc) = _collect(raw, None if rnd == 0 else policy_fn, experts, cfg.steps_per_round,
+                                          cfg.beta, rng, cfg.counterfactual_prob, sd, cfg.counterfactual_held,
+                                          cfg.pair_prob, cfg.pair_scale_min)
         if cfg.mirror:
             x, y = np.concatenate([x, mirror_observation(x)]), np.concatenate([y, mirror_action(y)])
+            x0, x1 = np.concatenate([x0, mirror_observation(x0)]), np.concatenate([x1, mirror_observation(x1)])
+            dy, sc = np.concatenate([dy, mirror_action(dy)]), np.concatenate([sc, sc])
         X, Y = np.concatenate([X, x.astype(np.float32)]), np.concatenate([Y, y.astype(np.float32)])
+        P0, P1 = np.concatenate([P0, x0.astype(np.float32)]), np.concatenate([P1, x1.astype(np.float32)])
+        PY, PS = np.concatenate([PY, dy.astype(np.float32)]), np.concatenate([PS, sc.astype(np.float32)])
         venv_norm.obs_rms.mean = X.mean(axis=0).astype(np.float64)
         venv_norm.obs_rms.var = X.var(axis=0).astype(np.float64) + 1e-8
         venv_norm.obs_rms.count = float(len(X))
@@ -240,6 +294,9 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
             symmetrise_rms(venv_norm.obs_rms)
         Xn = th.as_tensor(venv_norm.normalize_obs(X), dtype=th.float32)
         Yt = th.as_tensor(Y)
+        P0n, P1n = (th.as_tensor(venv_norm.normalize_obs(p), dtype=th.float32) for p in (P0, P1))
+        PYt, PSt = th.as_tensor(PY), th.as_tensor(PS)
+        pair_batch = max(1, cfg.batch_size // 4)
         weights = th.where(Yt.abs().amax(dim=1) > 0.95, float(cfg.saturated_weight), 1.0)
         policy.train()
         final = rnd == cfg.rounds
@@ -254,17 +311,30 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
             mean = policy.get_distribution(Xn[idx]).distribution.mean
             err2 = imitation_squared_error(mean, Yt[idx], cfg.bound_loss, cfg.antisymmetric_weight, cfg.roll_weight)
             loss = th.mean(weights[idx, None] * err2)
+            if len(P0n):
+                pidx = th.randint(len(P0n), (pair_batch,), generator=gen)
+                mean0 = policy.get_distribution(P0n[pidx]).distribution.mean
+                mean1 = policy.get_distribution(P1n[pidx]).distribution.mean
+                loss = loss + cfg.pair_weight * th.mean(pair_squared_error(mean0, mean1, PYt[pidx], PSt[pidx]))
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
         with th.no_grad():
             full = th.mean((th.clamp(policy.get_distribution(Xn).distribution.mean, -1, 1) - Yt) ** 2).item()
-        history.append({"round": rnd, "samples": int(len(X)), "mse": full})
-        log(f"imitation round {rnd}: {len(X)} samples, action mse {full:.5f}")
+            entry = {"round": rnd, "samples": int(len(X)), "mse": full}
+            if len(P0n):
+                entry["pairs"] = int(len(P0n))
+                entry["pair_mse"] = th.mean(pair_squared_error(policy.get_distribution(P0n).distribution.mean,
+                                                               policy.get_distribution(P1n).distribution.mean,
+                                                               PYt, PSt)).item()
+        history.append(entry)
+        log(f"imitation round {rnd}: {len(X)} samples, action mse {full:.5f}"
+            + (f", {entry['pairs']} pairs, derivative mse {entry['pair_mse']:.5f}" if len(P0n) else ""))
     return {"expert": cfg.expert, "expert_params": cfg.expert_params or {}, "mirror": cfg.mirror,
             "saturated_weight": cfg.saturated_weight, "bound_loss": cfg.bound_loss,
             "antisymmetric_weight": cfg.antisymmetric_weight, "roll_weight": cfg.roll_weight,
             "counterfactual_prob": cfg.counterfactual_prob, "counterfactual_held": cfg.counterfactual_held,
-            "counterfactual_sd": COUNTERFACTUAL_SD if cfg.counterfactual_prob > 0 else None,
+            "counterfactual_sd": COUNTERFACTUAL_SD if cfg.counterfactual_prob > 0 or cfg.pair_prob > 0 else None,
+            "pair_prob": cfg.pair_prob, "pair_weight": cfg.pair_weight, "pair_scale_min": cfg.pair_scale_min,
             "env_steps": (cfg.rounds + 1) * (cfg.steps_per_round // raw.num_envs) * raw.num_envs,
             "rounds": history}

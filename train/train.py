@@ -9,6 +9,7 @@ checkpoints, the exact command, the resolved config, package versions, and wall 
 from __future__ import annotations
 
 import ast
+import dataclasses
 import json
 import platform
 import shlex
@@ -20,6 +21,8 @@ from typing import Any
 
 import numpy as np
 import yaml
+
+from train.imitation import ImitationConfig
 
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
 ALGOS = ("ppo", "sac", "td3", "tqc")
@@ -102,39 +105,16 @@ class TrainConfig:
     checkpoint_freq: int = 100_000
     """Env steps between checkpoints."""
     tensorboard: bool = False
-    """Write TensorBoard logs into the run dir."""
+    """Write TensorBoard logs into the run dir's ``logs/`` (beside ``progress.csv``, always written)."""
     progress_bar: bool = True
     """SB3's progress bar."""
     no_mix: bool = False
     """Ignore the YAML's mix_envs (train on the main env only)."""
     hyperparams: dict[str, Any] = field(default_factory=dict)
     """Overrides of model hyper-parameters (key=value)."""
-    imitate: str | None = None
-    """Pre-train by DAgger imitation of this baseline (e.g. exact) before RL; PPO only."""
-    imitation_rounds: int = 4
-    """DAgger rounds after the expert round."""
-    imitation_steps: int = 20_000
-    """Env steps collected per DAgger round."""
-    imitation_mirror: bool = True
-    """Add the left-right mirror image of every imitation sample (a symmetric policy)."""
-    imitation_expert_params: dict[str, Any] = field(default_factory=dict)
-    """Keyword parameters of the imitated baseline."""
-    imitation_saturated_weight: float = 1.0
-    """Loss weight of imitation samples where the expert saturates a cylinder."""
-    imitation_bound_loss: bool = True
-    """Where the expert's command sits at a speed limit (+-1), overshooting it costs nothing (actions clip)."""
-    imitation_antisymmetric_weight: float = 1.0
-    """Loss weight of the left-right antisymmetric part of the imitation error (roll on a level-across course)."""
-    imitation_roll_weight: float | None = None
-    """Loss weight of the roll mode of that part alone (None: the antisymmetric weight)."""
-    imitation_counterfactual: float = 0.0
-    """Probability per worker step of a counterfactual imitation sample (``ImitationConfig.counterfactual_prob``)."""
-    imitation_counterfactual_held: float = 0.0
-    """Share of them held in the filtered copies too (``ImitationConfig.counterfactual_held``)."""
-    imitation_fit_steps: int = 3000
-    """Gradient steps per intermediate DAgger refit."""
-    imitation_final_fit_steps: int = 20_000
-    """Gradient steps of the last DAgger refit (cosine learning-rate decay)."""
+    imitation: ImitationConfig | None = None
+    """DAgger imitation of a baseline before RL (``train.imitation.ImitationConfig``; PPO only); None = none.
+    Recorded in ``config.json`` under ``train_config.imitation``."""
     log_std_after_imitation: float = -2.5
     """PPO's action log-std after imitation (the exploration noise RL fine-tuning starts from)."""
     obs_history_s: tuple[float, ...] | None = None
@@ -295,6 +275,7 @@ def CriticWarmup(steps: int):  # noqa: N802 - a callback factory
 def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
     """Train one policy; returns the run directory."""
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
+    from stable_baselines3.common.logger import configure as configure_logger
     from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -342,7 +323,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
         model_kwargs["action_noise"] = NormalActionNoise(mean=[0.0] * n_act, sigma=[float(hp["noise_std"])] * n_act)
 
     config = {
-        "train_config": {k: v for k, v in cfg.__dict__.items()},
+        "train_config": dataclasses.asdict(cfg),
         "policy": str(hp.get("policy", "MlpPolicy")),
         "hyperparams": {k: (repr(v) if k == "action_noise" else v) for k, v in model_kwargs.items()},
         "envs": [{"id": e, "env_kwargs": k, "n_envs": n} for e, k, n in specs],
@@ -356,8 +337,10 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
     (run_dir / "command.txt").write_text(shlex.join(cmd) + "\n")
 
     policy = resolve_policy(hp.get("policy", "MlpPolicy"), cfg.algo)
-    model = Algo(policy, venv, seed=cfg.seed, verbose=0,
-                 tensorboard_log=str(run_dir / "tb") if cfg.tensorboard else None, **model_kwargs)
+    model = Algo(policy, venv, seed=cfg.seed, verbose=0, **model_kwargs)
+    # training logs (progress.csv, TensorBoard events) go to the run dir; SB3's default logger would make a fresh
+    # SB3-<time> folder in the system's temp dir on every learn()
+    model.set_logger(configure_logger(str(run_dir / "logs"), ["csv", "tensorboard"] if cfg.tensorboard else ["csv"]))
     total_envs = sum(n for _, _, n in specs)
     callbacks = [SymmetriseObsRms()] if policy is not hp.get("policy", "MlpPolicy") else []
     callbacks += [
@@ -380,24 +363,12 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
         callbacks.append(CriticWarmup(cfg.critic_warmup_steps))
     t0 = time.perf_counter()
     imitation = None
-    if cfg.imitate:
-        from train.imitation import ImitationConfig, pretrain
+    if cfg.imitation is not None:
+        from train.imitation import pretrain
 
         if cfg.algo != "ppo" or not isinstance(venv, VecNormalize):
-            raise ValueError("--imitate needs --algo ppo and a normalised env (normalize in the YAML)")
-        imitation = pretrain(model, venv, ImitationConfig(expert=cfg.imitate, rounds=cfg.imitation_rounds,
-                                                          steps_per_round=cfg.imitation_steps,
-                                                          expert_params=cfg.imitation_expert_params,
-                                                          mirror=cfg.imitation_mirror,
-                                                          saturated_weight=cfg.imitation_saturated_weight,
-                                                          bound_loss=cfg.imitation_bound_loss,
-                                                          antisymmetric_weight=cfg.imitation_antisymmetric_weight,
-                                                          roll_weight=cfg.imitation_roll_weight,
-                                                          counterfactual_prob=cfg.imitation_counterfactual,
-                                                          counterfactual_held=cfg.imitation_counterfactual_held,
-                                                          fit_steps=cfg.imitation_fit_steps,
-                                                          final_fit_steps=cfg.imitation_final_fit_steps),
-                               seed=cfg.seed)
+            raise ValueError("imitation needs --algo ppo and a normalised env (normalize in the YAML)")
+        imitation = pretrain(model, venv, cfg.imitation, seed=cfg.seed)
         import torch as th
 
         with th.no_grad():
