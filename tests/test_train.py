@@ -170,7 +170,7 @@ def test_mirror_observation_is_an_involution_that_swaps_legs():
     preview = rng.normal(size=OBS_LAYOUT.size + 12)
     mp = mirror_observation(preview)
     np.testing.assert_array_equal(mp[OBS_LAYOUT.size :].reshape(4, 3), preview[OBS_LAYOUT.size :].reshape(4, 3)[[1, 0, 3, 2]])
-    with pytest.raises(ValueError, match="knows 30 or 42"):
+    with pytest.raises(ValueError, match="known are 30 or 42"):
         mirror_observation(np.zeros(31))
 
 
@@ -254,6 +254,51 @@ def test_mirror_policy_is_exactly_equivariant(obs_dim):
     with th.no_grad():
         a = policy.get_distribution(th.as_tensor(sym)).distribution.mean.numpy()
     np.testing.assert_array_equal(a, mirror_action(a))
+
+
+@pytest.mark.parametrize("obs_dim", [90, 126])
+def test_mirror_policy_ignores_the_fields_it_is_told_to(tmp_path, obs_dim):
+    """``ignore_fields`` hides whole fields, filtered copies included, from the networks; the rest still counts,
+    the symmetry stays exact, the setting survives save/load, and unknown fields are refused."""
+    import torch as th
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from train.symmetric import MirrorActorCriticPolicy
+    from wheelleg_env.sensors import OBS_LAYOUT, mirror_action, mirror_observation
+
+    space = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+    act = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+    fields = ("cylinder_speed", "roll_rate")
+    policy = MirrorActorCriticPolicy(space, act, lambda _: 1e-3, net_arch=dict(pi=[32, 32], vf=[16]),
+                                     ignore_fields=fields)
+    base = obs_dim // 3
+    obs = np.random.default_rng(0).normal(size=(64, obs_dim)).astype(np.float32)
+
+    def mean(x):
+        with th.no_grad():
+            return policy.get_distribution(th.as_tensor(x)).distribution.mean.numpy().copy()
+
+    poked = obs.copy()
+    for start in range(0, obs_dim, base):
+        for name in fields:
+            sl = OBS_LAYOUT.slices[name]
+            poked[:, start + sl.start: start + sl.stop] += 5.0
+    np.testing.assert_array_equal(mean(poked), mean(obs))
+    other = obs.copy()
+    other[:, base + OBS_LAYOUT.slices["wheel_force"].start] += 5.0  # a field it reads, in a filtered copy
+    assert np.abs(mean(other) - mean(obs)).max() > 1e-4
+    np.testing.assert_array_equal(mean(mirror_observation(obs)), mirror_action(mean(obs)))
+    with pytest.raises(ValueError, match="ignore_fields must be a tuple of observation fields"):
+        MirrorActorCriticPolicy(space, act, lambda _: 1e-3, ignore_fields=("cylinder_sped",))
+    with pytest.raises(ValueError, match="ignore_fields must be a tuple"):
+        MirrorActorCriticPolicy(space, act, lambda _: 1e-3, ignore_fields="roll_rate")
+    if obs_dim == 90:  # through an SB3 save and load
+        env = make_vec_env(lambda: gym.make("WheelLeg-InSitu-v0", duration_s=1.0), n_envs=1)
+        model = PPO(MirrorActorCriticPolicy, env, n_steps=64, batch_size=64,
+                    policy_kwargs=dict(net_arch=dict(pi=[16], vf=[16]), ignore_fields=fields))
+        model.save(tmp_path / "m.zip")
+        assert PPO.load(tmp_path / "m.zip", device="cpu").policy.ignore_fields == fields
 
 
 def test_symmetrised_statistics_commute_with_the_mirror():

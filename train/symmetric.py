@@ -17,6 +17,13 @@ makes them so (``train.imitation`` calls it). Costs one more forward pass (a bat
 
 Use it as ``policy: MirrorMlpPolicy`` in ``train/hyperparams/ppo.yml`` (or ``--hyperparams
 policy=MirrorMlpPolicy``); it saves, loads and exports (``wheelleg export``) like ``MlpPolicy``.
+
+``policy_kwargs=dict(ignore_fields=("cylinder_speed", ...))`` hides whole observation fields (and their filtered
+copies) from the networks: their normalised values enter as 0, the mean. An imitation student should not see
+what its expert does not read: the measured cylinder speeds are mostly the expert's previous command, and a
+student that reads them learns to copy its own last action (the "copycat" problem of behaviour cloning from
+histories: Wen et al., 2020), which in closed loop feeds its own twist and roll back. The mask is
+mirror-invariant (whole fields), so the symmetry stays exact.
 """
 
 from __future__ import annotations
@@ -29,14 +36,20 @@ from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from wheelleg_env.geometry import MIRROR_LEGS
-from wheelleg_env.sensors import mirror_map
+from wheelleg_env.sensors import OBS_LAYOUT, mirror_map, observation_block
 
 
 class MirrorActorCriticPolicy(ActorCriticPolicy):
     """SB3's ``ActorCriticPolicy`` (MLP, shared flatten extractor, Gaussian actions) symmetrised left-right."""
 
-    def __init__(self, observation_space: Any, action_space: Any, *args: Any, **kwargs: Any):
+    def __init__(self, observation_space: Any, action_space: Any, *args: Any, ignore_fields: tuple[str, ...] = (),
+                 **kwargs: Any):
         super().__init__(observation_space, action_space, *args, **kwargs)
+        self.ignore_fields = tuple(ignore_fields)
+        unknown = [f for f in self.ignore_fields if f not in OBS_LAYOUT.slices]
+        if unknown or isinstance(ignore_fields, str):
+            raise ValueError(f"ignore_fields must be a tuple of observation fields; got {ignore_fields!r} "
+                             f"(unknown: {unknown}); fields: {list(OBS_LAYOUT.slices)}")
         if not self.share_features_extractor:
             raise ValueError("MirrorActorCriticPolicy needs share_features_extractor=True (the default)")
         if not isinstance(self.action_dist, DiagGaussianDistribution):
@@ -52,6 +65,11 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
         self.register_buffer("obs_index", th.as_tensor(index, dtype=th.long), persistent=False)
         self.register_buffer("obs_sign", th.as_tensor(sign, dtype=th.float32), persistent=False)
         self.register_buffer("act_index", th.as_tensor(MIRROR_LEGS, dtype=th.long), persistent=False)
+        self.register_buffer("input_mask", th.as_tensor(input_mask(observation_space.shape[0], self.ignore_fields),
+                                                        dtype=th.float32), persistent=False)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {**super()._get_constructor_parameters(), "ignore_fields": self.ignore_fields}
 
     def mirror_obs(self, obs: th.Tensor) -> th.Tensor:
         return obs[..., self.obs_index] * self.obs_sign
@@ -62,6 +80,8 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
     def _heads(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Symmetrised (action mean, value) for a batch of normalised observations."""
         features = self.extract_features(obs)
+        if self.ignore_fields:
+            features = features * self.input_mask
         n = features.shape[0]
         latent_pi, latent_vf = self.mlp_extractor(th.cat([features, self.mirror_obs(features)]))
         mean = self.action_net(latent_pi)
@@ -89,6 +109,18 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
 
     def predict_values(self, obs: th.Tensor) -> th.Tensor:
         return self._heads(obs)[1]
+
+
+def input_mask(size: int, fields: tuple[str, ...]) -> np.ndarray:
+    """1 per policy input of ``size`` values, 0 for the observation ``fields`` in the observation and in each
+    filtered copy of it (``wheelleg_env.sensors.observation_block``)."""
+    base = observation_block(size)
+    mask = np.ones(size)
+    for name in fields:
+        sl = OBS_LAYOUT.slices[name]
+        for start in range(0, size, base):
+            mask[start + sl.start: start + sl.stop] = 0.0
+    return mask
 
 
 #: Policy names the YAML / ``--hyperparams policy=...`` may use beyond SB3's own aliases.

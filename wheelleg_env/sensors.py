@@ -67,6 +67,18 @@ OBS_LAYOUT = ObservationLayout.default()
 _MIRROR_NEGATED = ("roll", "roll_rate")
 
 
+def observation_block(size: int, layout: ObservationLayout = OBS_LAYOUT) -> int:
+    """The size of one observation inside a policy input of ``size`` values: ``layout.size``, or
+    ``layout.size + 12`` with the terrain preview; the input is a whole multiple of it (the observation followed
+    by its filtered copies, ``train.history``)."""
+    base = next((b for b in (layout.size, layout.size + 12) if size >= b and size % b == 0), None)
+    if base is None:
+        raise ValueError(f"observation has {size} values; known are {layout.size} or "
+                         f"{layout.size + 12} (with the terrain preview), or whole multiples of them "
+                         "(an observation followed by its filtered copies, train.history)")
+    return base
+
+
 def mirror_map(size: int = OBS_LAYOUT.size, layout: ObservationLayout = OBS_LAYOUT) -> tuple[np.ndarray, np.ndarray]:
     """The left-right mirror of an observation as a signed permutation: ``mirrored = sign * obs[index]``.
 
@@ -75,11 +87,7 @@ def mirror_map(size: int = OBS_LAYOUT.size, layout: ObservationLayout = OBS_LAYO
     ``(index (size,) int64, sign (size,) float64 of +-1)``, an involution (``index[index] == arange``). A whole
     multiple of either size is mirrored block by block (the observation followed by its filtered copies,
     ``train.history``). Shared by :func:`mirror_observation` and the symmetric policy (``train.symmetric``)."""
-    base = next((b for b in (layout.size, layout.size + 12) if size >= b and size % b == 0), None)
-    if base is None:
-        raise ValueError(f"observation has {size} values; the mirror knows {layout.size} or "
-                         f"{layout.size + 12} (with the terrain preview), or whole multiples of them "
-                         "(an observation followed by its filtered copies, train.history)")
+    base = observation_block(size, layout)
     index, sign = np.arange(base), np.ones(base)
     legs = np.asarray(MIRROR_LEGS)
     for name, sl in layout.slices.items():
