@@ -95,6 +95,7 @@ precomputed: well under 0.2 ms per step (:attr:`Controller.solve_times_s`).
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import numpy as np
@@ -283,6 +284,10 @@ class ExactController(Controller):
     ``allocation`` ("priority"): how a saturated command is shared (module docstring): "priority" (twist, tilt,
     heave; :func:`allocate_speeds`) or "uniform" (the straight line scaled down, the twist reserved up front).
     ``twist_integral_s`` (0.5; None = off): integral time (s) of the load-balancing twist.
+    ``twist_integral_leak_s`` (None = none): time constant (s) over which that integral decays (a leaky
+    integrator), so it forgets an old twist rate instead of holding it inside the deadband. Its state then
+    depends only on the last few time constants of the loads, which an imitation student with observation
+    filters of similar time constants can read (``train.history``); a pure integral's held value it cannot.
     ``tilt_feedforward_tau_s`` (0.2; None = off): low-pass time constant (s) of the tilt feedforward ("priority"
     only).
     ``landing_ramp_s`` (0.1; None = at once): airborne time (s) over which the landing twist ramps up to its share.
@@ -306,6 +311,7 @@ class ExactController(Controller):
         recentre_speed_m_s: float = 0.006,
         allocation: Allocation = "priority",
         twist_integral_s: float | None = 0.5,
+        twist_integral_leak_s: float | None = None,
         tilt_feedforward_tau_s: float | None = 0.2,
         landing_ramp_s: float | None = 0.1,
     ) -> None:
@@ -332,6 +338,7 @@ class ExactController(Controller):
             raise ValueError(f"unknown allocation {allocation!r}; allowed: {list(ALLOCATIONS)}")
         for label, value in (
             ("twist_integral_s", twist_integral_s),
+            ("twist_integral_leak_s", twist_integral_leak_s),
             ("tilt_feedforward_tau_s", tilt_feedforward_tau_s),
             ("landing_ramp_s", landing_ramp_s),
         ):
@@ -339,6 +346,7 @@ class ExactController(Controller):
                 raise ValueError(f"{label} must be > 0 or None; got {value}")
         self.allocation: Allocation = allocation
         self.twist_integral_s = twist_integral_s
+        self.twist_integral_leak_s = twist_integral_leak_s
         self.tilt_feedforward_tau_s = tilt_feedforward_tau_s
         self.landing_ramp_s = landing_ramp_s
         g = self.robot.geometry
@@ -416,9 +424,10 @@ class ExactController(Controller):
             # integral action on the diagonal load: learns the terrain's twist rate (module docstring)
             q = float(DIAGONAL_SIGN @ twist) * 0.25
             cap = self.twist_share * self.speed_limit_m_s
-            self.twist_integral_m_s = min(
-                max(self.twist_integral_m_s + self.dt_s / self.twist_integral_s * q, -cap), cap
-            )
+            held = self.twist_integral_m_s
+            if self.twist_integral_leak_s is not None:
+                held *= math.exp(-self.dt_s / self.twist_integral_leak_s)
+            self.twist_integral_m_s = min(max(held + self.dt_s / self.twist_integral_s * q, -cap), cap)
             twist = twist + self.twist_integral_m_s * DIAGONAL_SIGN
         # the straight line in P_z (heights), converted to cylinder length at the current leg slopes
         d = (target - pz_now) / k

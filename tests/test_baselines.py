@@ -477,6 +477,23 @@ def test_exact_twist_integral_ramps_under_a_steady_load_difference(level_obs):
     assert twist[0.5][-1] < 1.5 * twist[0.5][0]  # grows (more negative) by half at least
 
 
+def test_exact_leaky_twist_integral_forgets_inside_the_deadband(level_obs):
+    """With ``twist_integral_leak_s`` the integral decays by exp(-dt / leak) a period while the diagonal load
+    stays inside the deadband; a pure integral holds its value there."""
+    balanced = with_fields(level_obs, wheel_force=[900.0, 900.0, 900.0, 900.0])
+    held = {}
+    for leak in (None, 1.0):
+        ctrl = make_controller("exact", ROBOT, twist_integral_leak_s=leak)
+        ctrl.twist_integral_m_s = 0.004
+        for _ in range(25):
+            ctrl.predict(balanced)
+        held[leak] = ctrl.twist_integral_m_s
+    assert held[None] == 0.004
+    assert held[1.0] == pytest.approx(0.004 * math.exp(-25 * ROBOT.control_period_s / 1.0), rel=1e-9)
+    with pytest.raises(ValueError, match="twist_integral_leak_s"):
+        make_controller("exact", ROBOT, twist_integral_leak_s=-1.0)
+
+
 def test_exact_landing_twist_ramps_with_the_airborne_time(level_obs):
     ctrl = make_controller("exact", ROBOT, twist_integral_s=None)
     k = kinematics.dpz_dlength(LAYOUT.get(level_obs, "cylinder_length"))
