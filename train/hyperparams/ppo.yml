@@ -7,7 +7,7 @@ WheelLeg-Course-v0:
   n_timesteps: !!float 1.5e6
   policy: MirrorMlpPolicy
   # exponential filters of the observation appended to the policy input (train/history.py)
-  obs_history_s: [0.2, 0.5]
+  obs_history_s: [0.2, 0.5, 1.0]
   normalize: "{'norm_obs': True, 'norm_reward': True}"
   n_steps: 1024
   batch_size: 512
