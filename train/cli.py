@@ -110,8 +110,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="probability per worker step of one counterfactual pair: the visited observation and a "
                         "copy with a small antisymmetric perturbation; the fit matches how the policy's answer "
                         "changes between them to how the expert's does (default 0)")
-    p.add_argument("--imitation-pair-weight", type=float, default=10.0, metavar="W",
-                   help="loss weight of the pairs' derivative error (default 10)")
+    p.add_argument("--imitation-pair-weight", type=float, default=3.0, metavar="W",
+                   help="loss weight of the pairs' derivative error (default 3)")
     p.add_argument("--imitation-pair-scale-min", type=float, default=0.05, metavar="S",
                    help="smallest scale of a pair's perturbation, as a share of the counterfactual sd "
                         "(log-uniform in [S, 1]; default 0.05)")

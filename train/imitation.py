@@ -81,7 +81,7 @@ class ImitationConfig:
     small asymmetries (the paper course's) and what it ignores (wheel-load differences inside its twist
     deadband). Pairs where the expert commands near a speed limit (|action| > 0.95) are left out: the limit
     cuts its answer there."""
-    pair_weight: float = 10.0
+    pair_weight: float = 3.0
     """Loss weight of the pairs' derivative error (the samples' squared error has weight 1)."""
     pair_scale_min: float = 0.05
     """Smallest scale of a pair's perturbation, as a share of :data:`COUNTERFACTUAL_SD` (in (0, 1])."""
