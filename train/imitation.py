@@ -197,21 +197,24 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
     for e in experts:
         e.reset()
     n = venv.num_envs
+
+    def perturbed(x: np.ndarray, delta: np.ndarray) -> np.ndarray:
+        """A copy of ``x`` with ``delta`` added, lifted into the filtered copies (or held, ``counterfactual_held``)."""
+        x = x.copy()
+        x[: len(lift) * base] += np.kron(held if rng.random() < counterfactual_held else lift, delta)
+        return x
+
     for _ in range(steps // n):
         if counterfactual_prob > 0:
             for i in np.flatnonzero(rng.random(n) < counterfactual_prob):
-                delta = antisymmetric_perturbation(rng, counterfactual_sd)
-                x = obs[i].copy()
-                x[: len(lift) * base] += np.kron(held if rng.random() < counterfactual_held else lift, delta)
+                x = perturbed(obs[i], antisymmetric_perturbation(rng, counterfactual_sd))
                 obs_buf.append(x[None])
                 act_buf.append(experts[i].counterfactual(x[:base])[None])
         pending = []
         if pair_prob > 0:
             for i in np.flatnonzero(rng.random(n) < pair_prob):
                 scale = pair_scale_min ** rng.random()  # log-uniform in [pair_scale_min, 1]
-                delta = scale * antisymmetric_perturbation(rng, counterfactual_sd)
-                x = obs[i].copy()
-                x[: len(lift) * base] += np.kron(held if rng.random() < counterfactual_held else lift, delta)
+                x = perturbed(obs[i], scale * antisymmetric_perturbation(rng, counterfactual_sd))
                 pending.append((i, x, experts[i].counterfactual(x[:base]), scale))
         labels = np.stack([e.predict(o[:base], deterministic=True)[0] for e, o in zip(experts, obs)])
         for i, x, label, scale in pending:
@@ -271,10 +274,14 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
     P0, P1, PY, PS = (np.zeros((0, *shape), np.float32) for shape in ((width,), (width,), (4,), ()))
     history = []
 
+    def action_mean(x: Any) -> Any:
+        """The policy's deterministic action (torch) for a batch of normalised observations."""
+        return policy.get_distribution(x).distribution.mean
+
     def policy_fn(obs: np.ndarray) -> np.ndarray:
         with th.no_grad():
             o = th.as_tensor(venv_norm.normalize_obs(obs), dtype=th.float32)
-            return np.clip(policy.get_distribution(o).distribution.mean.numpy(), -1, 1)
+            return np.clip(action_mean(o).numpy(), -1, 1)
 
     for rnd in range(cfg.rounds + 1):
         x, y, (x0, x1, dy, sc) = _collect(raw, None if rnd == 0 else policy_fn, experts, cfg.steps_per_round,
@@ -308,25 +315,22 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
                 for group in optimiser.param_groups:
                     group["lr"] = lr
             idx = th.randint(len(Xn), (cfg.batch_size,), generator=gen)
-            mean = policy.get_distribution(Xn[idx]).distribution.mean
+            mean = action_mean(Xn[idx])
             err2 = imitation_squared_error(mean, Yt[idx], cfg.bound_loss, cfg.antisymmetric_weight, cfg.roll_weight)
             loss = th.mean(weights[idx, None] * err2)
             if len(P0n):
                 pidx = th.randint(len(P0n), (pair_batch,), generator=gen)
-                mean0 = policy.get_distribution(P0n[pidx]).distribution.mean
-                mean1 = policy.get_distribution(P1n[pidx]).distribution.mean
-                loss = loss + cfg.pair_weight * th.mean(pair_squared_error(mean0, mean1, PYt[pidx], PSt[pidx]))
+                loss = loss + cfg.pair_weight * th.mean(
+                    pair_squared_error(action_mean(P0n[pidx]), action_mean(P1n[pidx]), PYt[pidx], PSt[pidx]))
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
         with th.no_grad():
-            full = th.mean((th.clamp(policy.get_distribution(Xn).distribution.mean, -1, 1) - Yt) ** 2).item()
+            full = th.mean((th.clamp(action_mean(Xn), -1, 1) - Yt) ** 2).item()
             entry = {"round": rnd, "samples": int(len(X)), "mse": full}
             if len(P0n):
                 entry["pairs"] = int(len(P0n))
-                entry["pair_mse"] = th.mean(pair_squared_error(policy.get_distribution(P0n).distribution.mean,
-                                                               policy.get_distribution(P1n).distribution.mean,
-                                                               PYt, PSt)).item()
+                entry["pair_mse"] = th.mean(pair_squared_error(action_mean(P0n), action_mean(P1n), PYt, PSt)).item()
         history.append(entry)
         log(f"imitation round {rnd}: {len(X)} samples, action mse {full:.5f}"
             + (f", {entry['pairs']} pairs, derivative mse {entry['pair_mse']:.5f}" if len(P0n) else ""))
