@@ -216,6 +216,42 @@ def test_dagger_imitation_smoke(tmp_path):
     assert action.shape == (4,) and np.all(np.abs(action) <= 1.0)
 
 
+def test_dagger_final_fits_are_candidates_and_the_model_keeps_the_first(tmp_path):
+    def run(root, *extra):
+        rc = main(["train", "--algo", "ppo", "--env", "WheelLeg-InSitu-v0", "--n-envs", "1", "--no-mix",
+                   "--timesteps", "0", "--seed", "3", "--run-dir", str(root), "--no-progress",
+                   "--env-kwargs", "duration_s=1.0", "--imitate", "exact", "--imitation-rounds", "1",
+                   "--imitation-steps", "200", "--imitation-fit-steps", "50", "--imitation-final-fit-steps", "100",
+                   "--obs-history", "0.2", *extra, "--hyperparams", *SMOKE["ppo"]])
+        assert rc == 0
+        (run_dir,) = root.iterdir()
+        return run_dir
+
+    single = run(tmp_path / "single")
+    many = run(tmp_path / "many", "--imitation-final-fits", "2")
+    assert not (single / "candidates").exists()
+    fits = json.loads((many / "imitation.json").read_text())["rounds"][-1]["final_fits"]
+    assert [f["fit"] for f in fits] == [0, 1] and all(f["mse"] < 0.1 for f in fits)
+    env = gym.make("WheelLeg-InSitu-v0", duration_s=1.0)
+    obs, _ = env.reset(seed=1)
+    act = {name: load_policy(path, allow_pickle=True).predict(obs, deterministic=True)[0]
+           for name, path in [("single", single / "model.zip"), ("model", many / "model.zip"),
+                              *((f"fit-{j}", many / "candidates" / f"fit-{j}" / "model.zip") for j in range(2))]}
+    # fit 0 is the fit a single final fit makes, and the run's model; the others differ by minibatch order
+    np.testing.assert_allclose(act["model"], act["fit-0"], atol=1e-6)
+    np.testing.assert_allclose(act["single"], act["fit-0"], atol=1e-5)
+    assert np.abs(act["fit-1"] - act["fit-0"]).max() > 1e-6
+    onnx = load_policy(many / "candidates" / "fit-1" / "model.onnx")
+    np.testing.assert_allclose(onnx.predict(obs, deterministic=True)[0], act["fit-1"], atol=1e-5)
+
+
+def test_imitation_refuses_bad_final_fits():
+    from train.imitation import ImitationConfig, pretrain
+
+    with pytest.raises(ValueError, match="final_fits must be an integer >= 1; got 0"):
+        pretrain(None, None, ImitationConfig(final_fits=0))
+
+
 def _mirror_policy(obs_dim: int = 30):
     from train.symmetric import MirrorActorCriticPolicy
 

@@ -24,7 +24,7 @@ def _imitation_config(args: argparse.Namespace):
     return ImitationConfig(
         expert=args.imitate, rounds=args.imitation_rounds, steps_per_round=args.imitation_steps,
         mirror=not args.no_imitation_mirror, fit_steps=args.imitation_fit_steps,
-        final_fit_steps=args.imitation_final_fit_steps,
+        final_fit_steps=args.imitation_final_fit_steps, final_fits=args.imitation_final_fits,
         expert_params=parse_kv(args.imitation_expert_params, "imitation-expert-params"),
         saturated_weight=args.imitation_saturated_weight, bound_loss=not args.no_imitation_bound_loss,
         antisymmetric_weight=args.imitation_antisymmetric_weight, roll_weight=args.imitation_roll_weight,
@@ -122,6 +122,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="gradient steps per intermediate DAgger refit")
     p.add_argument("--imitation-final-fit-steps", type=int, default=20_000, metavar="N",
                    help="gradient steps of the last DAgger refit (cosine learning-rate decay)")
+    p.add_argument("--imitation-final-fits", type=int, default=1, metavar="K",
+                   help="K final refits from the same start, each with its own minibatch order, each saved as a "
+                        "candidate policy in <run>/candidates/fit-<j>/ (with its ONNX) to choose among by "
+                        "wheelleg benchmark; the run's model is fit 0 (default 1: no candidates)")
     p.add_argument("--no-imitation-mirror", action="store_true",
                    help="do not add the left-right mirror image of each imitation sample")
     p.add_argument("--obs-history", type=float, nargs="+", metavar="TAU_S",

@@ -368,9 +368,24 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
 
         if cfg.algo != "ppo" or not isinstance(venv, VecNormalize):
             raise ValueError("imitation needs --algo ppo and a normalised env (normalize in the YAML)")
-        imitation = pretrain(model, venv, cfg.imitation, seed=cfg.seed)
         import torch as th
 
+        def save_candidate(j: int) -> None:
+            """Final refit ``j`` as a policy of its own: ``candidates/fit-<j>/`` (model, statistics, filters,
+            ONNX), ready for ``wheelleg benchmark --controllers policy:<dir>/model.onnx``."""
+            from train.export import export_onnx
+
+            out = run_dir / "candidates" / f"fit-{j}"
+            out.mkdir(parents=True, exist_ok=True)
+            with th.no_grad():
+                model.policy.log_std.fill_(cfg.log_std_after_imitation)
+            model.save(out / "model.zip")
+            venv.save(str(out / "vecnormalize.pkl"))
+            if filter_spec is not None:
+                (out / FILTER_FILE).write_text(filter_spec.to_json() + "\n")
+            export_onnx(out / "model.zip", out / "model.onnx")
+
+        imitation = pretrain(model, venv, cfg.imitation, seed=cfg.seed, on_candidate=save_candidate)
         with th.no_grad():
             model.policy.log_std.fill_(cfg.log_std_after_imitation)
         model.save(run_dir / "imitation_model.zip")
