@@ -89,8 +89,9 @@ class ImitationConfig:
     """Number of final refits. Each starts from the same weights (the last round's, with its optimiser state)
     on the same samples, and only its minibatch order differs; the first one is the order a single fit uses.
     Every one is a candidate policy (``pretrain``'s ``on_candidate``), and the model keeps the first. The
-    paper course's roll peaks come from single wheel impacts, so a tiny change of the weights changes them:
-    candidates at a fifth of a run's cost each, to be chosen among by the benchmark."""
+    paper course's roll peaks come from single wheel impacts, so a tiny change of the weights changes them
+    (four refits of one run's last round rolled it 0.0039-0.0152 deg at most): candidates at about a fifth of a
+    run's cost each, to be chosen among by the benchmark."""
     mirror: bool = True
     """Add the left-right mirror image of every labelled sample (the robot and the expert are symmetric), so
     the policy is symmetric too and does not roll the body on a symmetric course."""
