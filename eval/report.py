@@ -7,6 +7,7 @@ as ``n/a``. The paper's numbers are quoted from DIGEST.md sections 5 and 6.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -41,9 +42,24 @@ def fmt(value: Any, digits: int = 2) -> str:
     return str(value)
 
 
-def with_bound(value: Any, bound: Any, digits: int = 2) -> str:
-    """``value (bound)``; the bracket is left out when the bound is unknown."""
-    return fmt(value, digits) if bound is None else f"{fmt(value, digits)} ({fmt(bound, digits)})"
+def fmt_deg(value: Any, digits: int = 2) -> str:
+    """An attitude error: like :func:`fmt`, with ``digits`` decimals from 0.1 deg up and three significant digits
+    below (at most six decimals), so the hundredths of a degree a level course rolls stay comparable (0.0136
+    against 0.0137, not 0.01 against 0.01)."""
+    if isinstance(value, float) and not isinstance(value, bool) and 0.0 < abs(value) < 0.1:
+        return fmt(value, min(6, 2 - math.floor(math.log10(abs(value)))))
+    return fmt(value, digits)
+
+
+def with_bound(value: Any, bound: Any, digits: int = 2, angle: bool = False) -> str:
+    """``value (bound)``; the bracket is left out when the bound is unknown. ``angle``: both as :func:`fmt_deg`."""
+    f = fmt_deg if angle else fmt
+    return f(value, digits) if bound is None else f"{f(value, digits)} ({f(bound, digits)})"
+
+
+def _deg(key: str) -> Callable[[dict[str, Any]], str]:
+    """The column cell of attitude error ``key`` with its stroke bound ``bound_<key>`` beside it."""
+    return lambda m: with_bound(m.get(key), m.get(f"bound_{key}"), angle=True)
 
 
 def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
@@ -78,10 +94,10 @@ def _ended(m: dict[str, Any]) -> str:
 
 #: Course tables: one row per controller, the bound beside every attitude error.
 COURSE_COLUMNS: tuple[Column, ...] = (
-    ("max abs pitch deg (bound)", lambda m: with_bound(m.get("max_abs_pitch_deg"), m.get("bound_max_abs_pitch_deg"))),
-    ("max abs roll deg (bound)", lambda m: with_bound(m.get("max_abs_roll_deg"), m.get("bound_max_abs_roll_deg"))),
-    ("RMS pitch deg (bound)", lambda m: with_bound(m.get("rms_pitch_deg"), m.get("bound_rms_pitch_deg"))),
-    ("RMS roll deg (bound)", lambda m: with_bound(m.get("rms_roll_deg"), m.get("bound_rms_roll_deg"))),
+    ("max abs pitch deg (bound)", _deg("max_abs_pitch_deg")),
+    ("max abs roll deg (bound)", _deg("max_abs_roll_deg")),
+    ("RMS pitch deg (bound)", _deg("rms_pitch_deg")),
+    ("RMS roll deg (bound)", _deg("rms_roll_deg")),
     ("virtual leg s (count)", _virtual_legs),
     ("min wheel force N", lambda m: fmt(m.get("min_wheel_force_n"), 0)),
     ("max CoM height m", lambda m: fmt(m.get("max_com_height_m"), 3)),
@@ -94,8 +110,8 @@ COURSE_COLUMNS: tuple[Column, ...] = (
 INSITU_COLUMNS: tuple[Column, ...] = (
     ("settle 1 deg s (min)", lambda m: _settle(m, "1deg")),
     ("settle 0.2 deg s (min)", lambda m: _settle(m, "0p2deg")),
-    ("final abs pitch deg", lambda m: fmt(m.get("final_abs_pitch_deg"))),
-    ("final abs roll deg", lambda m: fmt(m.get("final_abs_roll_deg"))),
+    ("final abs pitch deg", lambda m: fmt_deg(m.get("final_abs_pitch_deg"))),
+    ("final abs roll deg", lambda m: fmt_deg(m.get("final_abs_roll_deg"))),
     ("virtual leg s (count)", _virtual_legs),
     ("min wheel force N", lambda m: fmt(m.get("min_wheel_force_n"), 0)),
     ("cylinder travel mm", lambda m: fmt(m.get("cylinder_travel_mm"), 0)),
@@ -162,8 +178,9 @@ def episode_table(result: EvalResult) -> str:
 COMPARISON_COLUMNS: tuple[Column, ...] = (
     ("max abs pitch deg (bound)", COURSE_COLUMNS[0][1]),
     ("max abs roll deg (bound)", COURSE_COLUMNS[1][1]),
+    ("RMS pitch / roll deg", lambda m: f"{fmt_deg(m.get('rms_pitch_deg'))} / {fmt_deg(m.get('rms_roll_deg'))}"),
     ("settle 1 deg s (min)", lambda m: _settle(m, "1deg") if "settle_time_1deg_s" in m else "-"),
-    ("final abs pitch / roll deg", lambda m: f"{fmt(m['final_abs_pitch_deg'])} / {fmt(m['final_abs_roll_deg'])}"
+    ("final abs pitch / roll deg", lambda m: f"{fmt_deg(m['final_abs_pitch_deg'])} / {fmt_deg(m['final_abs_roll_deg'])}"
      if "final_abs_pitch_deg" in m else "-"),
     ("virtual leg s", lambda m: fmt(m.get("virtual_leg_time_s"))),
     ("step p95 ms", lambda m: fmt(m.get("step_time_p95_ms"), 3)),

@@ -396,3 +396,13 @@ def test_cli_eval_with_policy_writes_json_plot_rerun(tmp_path, capsys):
     assert doc["summary"]["cylinder_travel_mm"] > 1.0  # the policy moved the cylinders
     assert out_png.read_bytes().startswith(PNG_MAGIC)
     assert "/plots/attitude/pitch_deg" in entity_paths(out_rrd)
+
+
+def test_attitude_errors_keep_three_significant_digits_below_a_tenth_of_a_degree():
+    from eval.report import fmt_deg, with_bound
+
+    assert fmt_deg(5.2715) == "5.27" and fmt_deg(0.9035) == "0.90" and fmt_deg(0.1) == "0.10"
+    assert fmt_deg(0.0137) == "0.0137" and fmt_deg(0.00945) == "0.00945" and fmt_deg(0.000533) == "0.000533"
+    assert fmt_deg(-0.0137) == "-0.0137" and fmt_deg(0.0) == "0.00" and fmt_deg(-0.0) == "0.00"
+    assert fmt_deg(2.9e-9) == "0.000000" and fmt_deg(None) == "n/a" and fmt_deg(3) == "3"
+    assert with_bound(0.0137, 0.0, angle=True) == "0.0137 (0.00)" and with_bound(0.0137, 0.0) == "0.01 (0.00)"
