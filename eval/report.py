@@ -46,7 +46,7 @@ def fmt_deg(value: Any, digits: int = 2) -> str:
     """An attitude error: like :func:`fmt`, with ``digits`` decimals from 0.1 deg up and three significant digits
     below (at most six decimals), so the hundredths of a degree a level course rolls stay comparable (0.0136
     against 0.0137, not 0.01 against 0.01)."""
-    if isinstance(value, float) and not isinstance(value, bool) and 0.0 < abs(value) < 0.1:
+    if isinstance(value, float) and 0.0 < abs(value) < 0.1:
         return fmt(value, min(6, 2 - math.floor(math.log10(abs(value)))))
     return fmt(value, digits)
 

@@ -66,6 +66,10 @@ class FilterSpec:
             raise ValueError(f"observation filter spec must be JSON {{'taus_s': [..], 'dt_s': ..}}; got {text!r} "
                              f"({exc})") from None
 
+    def write_to(self, directory: str | Path) -> None:
+        """Save the spec as ``directory/obs_filter.json``, where :meth:`beside` finds it for a model there."""
+        (Path(directory) / FILTER_FILE).write_text(self.to_json() + "\n")
+
     @classmethod
     def beside(cls, model_path: str | Path) -> "FilterSpec | None":
         """The spec saved beside a model (``obs_filter.json``), or None if the model has no history."""

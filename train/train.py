@@ -307,13 +307,13 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
     history = cfg.obs_history_s if cfg.obs_history_s is not None else hp.get("obs_history_s")
     filter_spec = None
     if history:
-        from train.history import FILTER_FILE, FilterSpec, VecObservationFilter
+        from train.history import FilterSpec, VecObservationFilter
 
         filter_spec = FilterSpec(tuple(history), float(venv.get_attr("dt")[0]))
         venv, eval_env = VecObservationFilter(venv, filter_spec), VecObservationFilter(eval_env, filter_spec)
         for d in (run_dir, run_dir / "best"):
             d.mkdir(parents=True, exist_ok=True)
-            (d / FILTER_FILE).write_text(filter_spec.to_json() + "\n")
+            filter_spec.write_to(d)
     if norm_kwargs is not None:
         venv = VecNormalize(venv, gamma=float(model_kwargs.get("gamma", 0.99)), **norm_kwargs)
         eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
@@ -382,7 +382,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
             model.save(out / "model.zip")
             venv.save(str(out / "vecnormalize.pkl"))
             if filter_spec is not None:
-                (out / FILTER_FILE).write_text(filter_spec.to_json() + "\n")
+                filter_spec.write_to(out)
             export_onnx(out / "model.zip", out / "model.onnx")
 
         imitation = pretrain(model, venv, cfg.imitation, seed=cfg.seed, on_candidate=save_candidate)
