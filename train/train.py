@@ -8,8 +8,8 @@ checkpoints, the exact command, the resolved config, package versions, and wall 
 
 from __future__ import annotations
 
-import ast
 import dataclasses
+import re
 import json
 import platform
 import shlex
@@ -23,8 +23,11 @@ import numpy as np
 import yaml
 
 from train.imitation import ImitationConfig
+from train.literal import LiteralError, parse_literal
 
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
+#: a command-line value that is taken as a plain string when it is not a literal (a name, a path, a dotted id)
+_BARE_WORD = re.compile(r"[A-Za-z0-9_.:/+-]+")
 ALGOS = ("ppo", "sac", "td3", "tqc")
 #: zoo keys that are not model kwargs
 _NON_MODEL_KEYS = {"n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "mix_envs", "noise_type",
@@ -44,12 +47,20 @@ def algo_class(algo: str):
     return {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
 
 
-def parse_value(text: str) -> Any:
-    """A command-line value: Python literal when it parses (1, 0.5, True, 'x', [1, 2]), else the string."""
+def parse_value(text: str, what: str = "value") -> Any:
+    """A command-line value: a literal when it parses (1, 0.5, True, 'x', [1, 2], dict(a=1)), else a bare word.
+
+    Never evaluated as code (:func:`train.literal.parse_literal`). A word without brackets or quotes
+    (``MirrorMlpPolicy``, ``paper``) is the string itself; anything else that is not a literal is refused with
+    an error naming ``what``.
+    """
     try:
-        return ast.literal_eval(text)
-    except (ValueError, SyntaxError):
-        return {"true": True, "false": False, "none": None}.get(text.lower(), text)
+        return parse_literal(text, what)
+    except LiteralError:
+        word = {"true": True, "false": False, "none": None}.get(text.lower(), text)
+        if isinstance(word, str) and not _BARE_WORD.fullmatch(text):
+            raise
+        return word
 
 
 def parse_kv(items: list[str] | None, what: str = "env-kwargs") -> dict[str, Any]:
@@ -58,7 +69,7 @@ def parse_kv(items: list[str] | None, what: str = "env-kwargs") -> dict[str, Any
         if "=" not in item:
             raise ValueError(f"--{what} takes key=value pairs; got {item!r}")
         k, v = item.split("=", 1)
-        out[k.strip()] = parse_value(v.strip())
+        out[k.strip()] = parse_value(v.strip(), f"--{what} {k.strip()}")
     return out
 
 
@@ -71,10 +82,10 @@ def load_hyperparams(algo: str, env_id: str) -> dict[str, Any]:
     return dict(table[env_id])
 
 
-def _literal(value: Any) -> Any:
-    """zoo writes some values as Python source strings (policy_kwargs, normalize)."""
+def _literal(value: Any, what: str) -> Any:
+    """zoo writes some values as Python source strings (policy_kwargs, normalize): parsed as literals, never run."""
     if isinstance(value, str):
-        return eval(value, {"dict": dict, "__builtins__": {}})  # noqa: S307 - our own YAML, no builtins
+        return parse_literal(value, what)
     return value
 
 
@@ -288,7 +299,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
     if not cfg.no_mix:
         for mix in hp.get("mix_envs", []) or []:
             specs.append((mix["id"], dict(mix.get("env_kwargs", {})), int(mix.get("n_envs", 1))))
-    normalize = _literal(hp.get("normalize", False))
+    normalize = _literal(hp.get("normalize", False), f"{cfg.algo}.yml {cfg.env_id} normalize")
     norm_kwargs = normalize if isinstance(normalize, dict) else ({} if normalize else None)
     overrides = dict(cfg.hyperparams)
     if "policy" in overrides:  # --hyperparams policy=NAME chooses the policy class like the YAML's key
@@ -296,7 +307,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
     model_kwargs = {k: v for k, v in hp.items() if k not in _NON_MODEL_KEYS}
     model_kwargs.update(overrides)
     if "policy_kwargs" in model_kwargs:
-        model_kwargs["policy_kwargs"] = _literal(model_kwargs["policy_kwargs"])
+        model_kwargs["policy_kwargs"] = _literal(model_kwargs["policy_kwargs"], "policy_kwargs")
 
     stamp = time.strftime("%Y%m%d-%H%M%S")
     run_dir = Path(cfg.run_dir) / f"{cfg.env_id}__{cfg.algo}__{cfg.seed}__{stamp}"
