@@ -47,6 +47,7 @@ def _train(args: argparse.Namespace) -> int:
         imitation=_imitation_config(args),
         obs_history_s=() if args.no_obs_history else (tuple(args.obs_history) if args.obs_history else None),
         init_from=args.init_from, critic_warmup_steps=args.critic_warmup_steps,
+        run_name=args.run_name, resume=args.resume, torch_threads=args.torch_threads,
     )
     run_dir = train(cfg, command=getattr(args, "argv", ["wheelleg", *sys.argv[1:]]))
     stats = json.loads((run_dir / "train_stats.json").read_text())
@@ -135,6 +136,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="no observation filters, whatever the YAML's obs_history_s says")
     p.add_argument("--init-from", metavar="MODEL.zip", help="start from this PPO model (and its vecnormalize.pkl)")
     p.add_argument("--critic-warmup-steps", type=int, default=0, help="RL steps with the actor frozen at the start")
+    p.add_argument("--run-name", help="name of the run directory under --run-dir (default {env}__{algo}__{seed}__{time})")
+    p.add_argument("--resume", action="store_true",
+                   help="continue --run-dir/--run-name from its latest checkpoint to the same --timesteps")
+    p.add_argument("--torch-threads", type=int, help="torch intra-op threads (default: torch's, one per core)")
     p.set_defaults(func=_train)
     _TRAIN_DEFAULTS.update(vars(p.parse_args([])))
     e = subparsers.add_parser("export", help="export an SB3 policy to ONNX (normalisation folded in)")

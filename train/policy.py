@@ -138,6 +138,13 @@ class SB3Policy(_History):
         if self.model is None:
             raise PolicyLoadError(f"{path} is not an SB3 model of any of {list(ALGOS)} ({'; '.join(errors)})")
         vn = Path(vecnormalize_path) if vecnormalize_path else self.path.parent / "vecnormalize.pkl"
+        zoo_spec = None
+        if not vecnormalize_path and not vn.exists():  # an rl_zoo3 run keeps them in <run>/<env>/ (train.zoo)
+            from train.zoo import zoo_policy_files
+            from wheelleg_env.geometry import GEOMETRY
+
+            zoo_vn, zoo_spec = zoo_policy_files(self.path, GEOMETRY.control_period_s)
+            vn = zoo_vn or vn
         self.obs_rms = None
         if vn.exists():
             import pickle
@@ -149,7 +156,7 @@ class SB3Policy(_History):
         from train.history import FilterSpec
 
         try:
-            self.filter_spec = FilterSpec.beside(self.path)
+            self.filter_spec = FilterSpec.beside(self.path) or zoo_spec
         except ValueError as exc:
             raise PolicyLoadError(f"{self.path}: bad observation filter file beside it: {exc}") from None
         obs_dim = self.model.observation_space.shape[0]

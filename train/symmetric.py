@@ -125,6 +125,8 @@ def input_mask(size: int, fields: tuple[str, ...]) -> np.ndarray:
 
 #: Policy names the YAML / ``--hyperparams policy=...`` may use beyond SB3's own aliases.
 POLICY_CLASSES = {"MirrorMlpPolicy": MirrorActorCriticPolicy}
+#: The same policies by the dotted class path rl-baselines3-zoo imports (``policy:`` in the YAML), to the alias.
+DOTTED_POLICY_CLASSES = {f"{__name__}.{cls.__name__}": alias for alias, cls in POLICY_CLASSES.items()}
 
 
 def symmetrise_rms(rms: Any, size: int | None = None) -> None:

@@ -31,7 +31,9 @@ _BARE_WORD = re.compile(r"[A-Za-z0-9_.:/+-]+")
 ALGOS = ("ppo", "sac", "td3", "tqc")
 #: zoo keys that are not model kwargs
 _NON_MODEL_KEYS = {"n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "mix_envs", "noise_type",
-                   "obs_history_s", "noise_std", "frame_stack", "env_wrapper", "callback"}
+                   "obs_history_s", "noise_std", "frame_stack", "env_wrapper", "vec_env_wrapper", "callback"}
+#: the keys of the project file beside zoo's (``<algo>.extras.yml``, :mod:`train.zoo`)
+EXTRA_KEYS = {"mix_envs", "obs_history_s"}
 
 
 def algo_class(algo: str):
@@ -73,13 +75,26 @@ def parse_kv(items: list[str] | None, what: str = "env-kwargs") -> dict[str, Any
     return out
 
 
-def load_hyperparams(algo: str, env_id: str) -> dict[str, Any]:
-    path = HYPERPARAMS_DIR / f"{algo}.yml"
+def load_hyperparams(algo: str, env_id: str, directory: Path | None = None) -> dict[str, Any]:
+    """The entry of ``env_id`` in ``<algo>.yml`` (zoo's file) updated by its entry in ``<algo>.extras.yml`` (the
+    project's keys zoo has none for: :data:`EXTRA_KEYS`), if that file has one."""
+    directory = HYPERPARAMS_DIR if directory is None else Path(directory)
+    path = directory / f"{algo}.yml"
     with open(path) as fh:
         table = yaml.safe_load(fh)
     if env_id not in table:
         raise ValueError(f"{path} has no entry for {env_id!r}; entries: {sorted(table)}")
-    return dict(table[env_id])
+    hp = dict(table[env_id])
+    extras_path = directory / f"{algo}.extras.yml"
+    if extras_path.exists():
+        with open(extras_path) as fh:
+            extras = (yaml.safe_load(fh) or {}).get(env_id) or {}
+        unknown = sorted(set(extras) - EXTRA_KEYS)
+        if unknown:
+            raise ValueError(f"{extras_path} {env_id}: unknown key(s) {unknown}; allowed: {sorted(EXTRA_KEYS)} "
+                             f"(everything else belongs in {path.name})")
+        hp.update(extras)
+    return hp
 
 
 def _literal(value: Any, what: str) -> Any:
@@ -135,6 +150,14 @@ class TrainConfig:
     """Start from this SB3 PPO model zip (its vecnormalize.pkl beside it), e.g. an imitation run."""
     critic_warmup_steps: int = 0
     """Env steps of RL with the actor frozen (value function only) at the start; for fine-tuning."""
+    run_name: str | None = None
+    """Name of the run directory under ``run_dir`` (default ``{env}__{algo}__{seed}__{time}``)."""
+    resume: bool = False
+    """Continue the run in ``run_dir/run_name`` from its latest checkpoint to ``timesteps`` (a run finished at
+    that many is left as it is; one finished at fewer goes on from its last checkpoint). Needs ``run_name``; RL
+    from scratch or ``init_from`` only (not imitation)."""
+    torch_threads: int | None = None
+    """torch intra-op threads (None: torch's default, one per core)."""
 
 
 def _env_factory(env_id: str, kwargs: dict[str, Any], seed: int, rank: int):
@@ -242,7 +265,15 @@ def SymmetriseObsRms():  # noqa: N802 - a callback factory
 
 
 def resolve_policy(name: Any, algo: str) -> Any:
-    """A policy of the YAML (``policy:``): SB3's own aliases as they are, or one of ``train.symmetric``'s."""
+    """A policy of the YAML (``policy:``): SB3's own aliases as they are, or one of ``train.symmetric``'s, by its
+    alias (``MirrorMlpPolicy``) or its dotted class path (``train.symmetric.MirrorActorCriticPolicy``, the
+    spelling zoo imports). Nothing is imported by name."""
+    if isinstance(name, str) and "." in name:
+        from train.symmetric import DOTTED_POLICY_CLASSES
+
+        if name not in DOTTED_POLICY_CLASSES:
+            raise ValueError(f"unknown policy {name!r}; allowed dotted paths: {sorted(DOTTED_POLICY_CLASSES)}")
+        name = DOTTED_POLICY_CLASSES[name]
     if isinstance(name, str) and name.startswith("Mirror"):
         from train.symmetric import POLICY_CLASSES
 
@@ -283,8 +314,9 @@ def CriticWarmup(steps: int):  # noqa: N802 - a callback factory
     return _Warmup()
 
 
-def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
-    """Train one policy; returns the run directory."""
+def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = None) -> Path:
+    """Train one policy; returns the run directory. ``after_eval``: an SB3 callback run after each evaluation
+    (its ``parent`` is the EvalCallback; returning False stops training), e.g. ``wheelleg tune``'s pruning."""
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
     from stable_baselines3.common.logger import configure as configure_logger
     from stable_baselines3.common.noise import NormalActionNoise
@@ -292,6 +324,25 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
 
     Algo = algo_class(cfg.algo)
     hp = load_hyperparams(cfg.algo, cfg.env_id)
+    where = f"{cfg.algo}.yml {cfg.env_id}"
+    from train import zoo
+
+    zoo.check_callbacks(hp.get("callback"), where)
+    zoo.check_env_wrapper(hp.get("env_wrapper"), where)
+    if hp.get("frame_stack"):
+        raise ValueError(f"{where}: frame_stack is not supported by wheelleg train; use obs_history_s / "
+                         f"{zoo.OBSERVATION_HISTORY} (exponential filters of the observation)")
+    wrapper_history = zoo.history_from_wrappers(hp.get("vec_env_wrapper"), where)
+    if wrapper_history is not None and hp.get("obs_history_s") is not None:
+        raise ValueError(f"{where}: observation filters given twice (obs_history_s and {zoo.OBSERVATION_HISTORY})")
+    if wrapper_history is not None:
+        hp["obs_history_s"] = list(wrapper_history)
+    if cfg.torch_threads is not None:
+        import torch as th
+
+        th.set_num_threads(int(cfg.torch_threads))
+    if cfg.resume and (cfg.run_name is None or cfg.imitation is not None):
+        raise ValueError("resume needs a run name (the run directory to continue) and no imitation")
     n_envs = cfg.n_envs or int(hp.get("n_envs", 1))
     timesteps = int(hp["n_timesteps"] if cfg.timesteps is None else cfg.timesteps)
     env_kwargs = {**hp.get("env_kwargs", {}), **cfg.env_kwargs}
@@ -310,7 +361,15 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
         model_kwargs["policy_kwargs"] = _literal(model_kwargs["policy_kwargs"], "policy_kwargs")
 
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    run_dir = Path(cfg.run_dir) / f"{cfg.env_id}__{cfg.algo}__{cfg.seed}__{stamp}"
+    run_dir = Path(cfg.run_dir) / (cfg.run_name or f"{cfg.env_id}__{cfg.algo}__{cfg.seed}__{stamp}")
+    resume_from = None
+    if cfg.resume:
+        done = run_dir / "train_stats.json"
+        if done.exists() and (run_dir / "model.zip").exists():
+            if int(json.loads(done.read_text())["timesteps"]) >= timesteps:
+                return run_dir  # finished: nothing to continue
+        # interrupted, or finished at fewer steps than asked (then it goes on from its last checkpoint)
+        resume_from = latest_checkpoint(run_dir / "checkpoints")
     run_dir.mkdir(parents=True, exist_ok=True)
 
     venv = make_vec_env(specs, cfg.seed, cfg.vec_env)
@@ -349,21 +408,31 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
 
     policy = resolve_policy(hp.get("policy", "MlpPolicy"), cfg.algo)
     model = Algo(policy, venv, seed=cfg.seed, verbose=0, **model_kwargs)
+    if resume_from is not None:
+        model = resume_model(Algo, resume_from, venv, cfg.seed)
     # training logs (progress.csv, TensorBoard events) go to the run dir; SB3's default logger would make a fresh
     # SB3-<time> folder in the system's temp dir on every learn()
-    model.set_logger(configure_logger(str(run_dir / "logs"), ["csv", "tensorboard"] if cfg.tensorboard else ["csv"]))
+    logs = run_dir / ("logs" if resume_from is None else f"logs-from-{resume_from.steps}")  # one per segment
+    model.set_logger(configure_logger(str(logs), ["csv", "tensorboard"] if cfg.tensorboard else ["csv"]))
     total_envs = sum(n for _, _, n in specs)
-    callbacks = [SymmetriseObsRms()] if policy is not hp.get("policy", "MlpPolicy") else []
+    callbacks = [SymmetriseObsRms()] if not isinstance(policy, str) else []
+    evaluation = EvalCallback(eval_env, best_model_save_path=str(run_dir / "best"), log_path=str(run_dir / "eval"),
+                              eval_freq=max(1, cfg.eval_freq // total_envs), n_eval_episodes=cfg.eval_episodes,
+                              deterministic=True, verbose=0, callback_after_eval=after_eval,
+                              callback_on_new_best=SaveVecNormalizeOnBest(run_dir / "best" / "vecnormalize.pkl"))
+    prior_wall_s = 0.0
+    if resume_from is not None:
+        prior_wall_s = _restore_history(evaluation, run_dir, resume_from)
+    if filter_spec is not None:  # the checkpoints are policies too (rl-benchmark's learning curves load them)
+        (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+        filter_spec.write_to(run_dir / "checkpoints")
     callbacks += [
-        EvalCallback(eval_env, best_model_save_path=str(run_dir / "best"), log_path=str(run_dir / "eval"),
-                     eval_freq=max(1, cfg.eval_freq // total_envs), n_eval_episodes=cfg.eval_episodes,
-                     deterministic=True, verbose=0,
-                     callback_on_new_best=SaveVecNormalizeOnBest(run_dir / "best" / "vecnormalize.pkl")),
-        CheckpointCallback(save_freq=max(1, cfg.checkpoint_freq // total_envs), save_path=str(run_dir / "checkpoints"),
-                           save_vecnormalize=True, verbose=0),
+        evaluation,
+        TimedCheckpoint(save_freq=max(1, cfg.checkpoint_freq // total_envs), save_path=str(run_dir / "checkpoints"),
+                        prior_wall_s=prior_wall_s),
         FirstRewardsLog(run_dir / "first_rewards.npy"),
     ]
-    if cfg.init_from:
+    if cfg.init_from and resume_from is None:  # a resumed run has its own parameters
         init = Path(cfg.init_from)
         model.set_parameters(str(init), exact_match=True, device="cpu")
         stats_path = init.parent / "vecnormalize.pkl"
@@ -402,16 +471,111 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
         model.save(run_dir / "imitation_model.zip")
         venv.save(str(run_dir / "imitation_vecnormalize.pkl"))
         (run_dir / "imitation.json").write_text(json.dumps(imitation, indent=2))
-    if timesteps > 0:
+    if resume_from is not None:
+        model.learn(total_timesteps=max(0, timesteps - int(model.num_timesteps)), callback=CallbackList(callbacks),
+                    progress_bar=cfg.progress_bar, reset_num_timesteps=False)
+    elif timesteps > 0:
         model.learn(total_timesteps=timesteps, callback=CallbackList(callbacks), progress_bar=cfg.progress_bar)
-    wall_s = time.perf_counter() - t0
+    wall_s = time.perf_counter() - t0 + prior_wall_s
     model.save(run_dir / "model.zip")
     if isinstance(venv, VecNormalize):
         venv.save(str(run_dir / "vecnormalize.pkl"))
     env_steps = int(model.num_timesteps) + (imitation["env_steps"] if imitation else 0)
     stats = {"wall_time_s": wall_s, "timesteps": int(model.num_timesteps), "imitation": imitation,
-             "env_steps_total": env_steps, "steps_per_s": env_steps / wall_s, "n_envs": total_envs}
+             "env_steps_total": env_steps, "steps_per_s": env_steps / wall_s, "n_envs": total_envs,
+             "resumed_from_steps": None if resume_from is None else resume_from.steps}
     (run_dir / "train_stats.json").write_text(json.dumps(stats, indent=2))
     venv.close()
     eval_env.close()
     return run_dir
+
+
+# --------------------------------------------------------------------------------------------------
+# checkpoints and resuming
+# --------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Checkpoint:
+    """One checkpoint of a run: the model, its VecNormalize statistics, replay buffer (off-policy), and the
+    wall time the run had spent when it was written."""
+
+    steps: int
+    model: Path
+    vecnormalize: Path | None
+    replay_buffer: Path | None
+    wall_time_s: float
+
+
+_CHECKPOINT = re.compile(r"rl_model_(\d+)_steps\.zip")
+
+
+def checkpoints(directory: Path) -> list[Checkpoint]:
+    """The checkpoints in ``directory`` (SB3's ``rl_model_<N>_steps.zip`` names), by step count."""
+    out = []
+    for p in sorted(Path(directory).glob("rl_model_*_steps.zip")):
+        m = _CHECKPOINT.fullmatch(p.name)
+        if not m:
+            continue
+        n = int(m.group(1))
+        vn = p.parent / f"rl_model_vecnormalize_{n}_steps.pkl"
+        rb = p.parent / f"rl_model_replay_buffer_{n}_steps.pkl"
+        wall = p.parent / f"rl_model_{n}_steps.json"
+        wall_s = float(json.loads(wall.read_text())["wall_time_s"]) if wall.exists() else float("nan")
+        out.append(Checkpoint(n, p, vn if vn.exists() else None, rb if rb.exists() else None, wall_s))
+    return sorted(out, key=lambda c: c.steps)
+
+
+def latest_checkpoint(directory: Path) -> Checkpoint | None:
+    found = [c for c in checkpoints(directory) if np.isfinite(c.wall_time_s)]
+    return found[-1] if found else None
+
+
+def TimedCheckpoint(save_freq: int, save_path: str, prior_wall_s: float = 0.0):  # noqa: N802 - a callback factory
+    """SB3's CheckpointCallback (model, VecNormalize statistics, replay buffer for off-policy algorithms) that
+    also writes ``rl_model_<N>_steps.json`` with the run's wall time so far, last: a checkpoint with its json
+    is complete, and a resumed run adds its own time to that."""
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
+    class _Timed(CheckpointCallback):
+        def _on_training_start(self) -> None:
+            self._t0 = time.perf_counter()
+
+        def _on_step(self) -> bool:
+            if self.n_calls % self.save_freq == 0:
+                super()._on_step()
+                wall = prior_wall_s + time.perf_counter() - self._t0
+                Path(self._checkpoint_path(extension="json")).write_text(
+                    json.dumps({"steps": int(self.num_timesteps), "wall_time_s": wall}) + "\n")
+            return True
+
+    return _Timed(save_freq=save_freq, save_path=save_path, save_vecnormalize=True, save_replay_buffer=True,
+                  verbose=0)
+
+
+def resume_model(Algo: Any, ckpt: Checkpoint, venv: Any, seed: int) -> Any:  # noqa: N803 - a class
+    """The model of ``ckpt`` on ``venv``, with its normalisation statistics and replay buffer restored."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    model = Algo.load(str(ckpt.model), env=venv, device="cpu")
+    model.set_random_seed(seed + ckpt.steps)  # a fresh stream from here: a resumed run is not bit-identical
+    if isinstance(venv, VecNormalize):
+        if ckpt.vecnormalize is None:
+            raise ValueError(f"{ckpt.model}: no VecNormalize statistics beside this checkpoint to resume with")
+        loaded = VecNormalize.load(str(ckpt.vecnormalize), venv.venv)
+        venv.obs_rms, venv.ret_rms = loaded.obs_rms, loaded.ret_rms
+    if ckpt.replay_buffer is not None and hasattr(model, "load_replay_buffer"):
+        model.load_replay_buffer(str(ckpt.replay_buffer))
+    return model
+
+
+def _restore_history(evaluation: Any, run_dir: Path, ckpt: Checkpoint) -> float:
+    """Carry the evaluations up to the checkpoint into a resumed run's EvalCallback; the wall time spent."""
+    path = run_dir / "eval" / "evaluations.npz"
+    if path.exists():
+        data = np.load(path)
+        keep = data["timesteps"] <= ckpt.steps
+        evaluation.evaluations_timesteps = data["timesteps"][keep].tolist()
+        evaluation.evaluations_results = data["results"][keep].tolist()
+        evaluation.evaluations_length = data["ep_lengths"][keep].tolist()
+        if keep.any():
+            evaluation.best_mean_reward = float(np.max(np.mean(data["results"][keep], axis=1)))
+    return ckpt.wall_time_s

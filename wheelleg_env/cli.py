@@ -15,6 +15,9 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "wheelleg_env.bench",  # bench
     "eval.cli",  # eval, benchmark
     "train.cli",  # train, export
+    "train.rl_benchmark",  # rl-benchmark
+    "train.tune",  # tune
+    "train.rl_speed",  # rl-speed
     "wheelleg_env.deploy.cli",  # sim-robot, deploy
 )
 

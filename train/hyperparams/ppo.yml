@@ -1,13 +1,20 @@
-# PPO hyper-parameters, rl-baselines3-zoo format: keyed by env id. `MirrorMlpPolicy` (train/symmetric.py) is
-# MlpPolicy made exactly left-right symmetric; `policy: MlpPolicy` gives the plain one.
-# `mix_envs` (our extension) adds workers of other env ids to the same VecEnv, so one policy learns the
-# course and the in-situ leveling together; `n_envs` counts the workers of the keyed env only.
+# PPO hyper-parameters, rl-baselines3-zoo format (loads in `python -m rl_zoo3.train -conf` unchanged), keyed by
+# env id. The project's extras are spelt in zoo's own keys (train/zoo.py):
+# - `policy: train.symmetric.MirrorActorCriticPolicy` is MlpPolicy made exactly left-right symmetric
+#   (`policy: MlpPolicy` gives the plain one); its `callback` keeps the normalisation statistics symmetric;
+# - `vec_env_wrapper: train.zoo.ObservationHistory` appends exponential filters of the observation
+#   (train/history.py) to the policy input.
+# Workers of other env ids in the same VecEnv (`mix_envs`) have no zoo key: they are in ppo.extras.yml,
+# which only `wheelleg train` reads.
 WheelLeg-Course-v0:
   n_envs: 2
   n_timesteps: !!float 1.5e6
-  policy: MirrorMlpPolicy
+  policy: train.symmetric.MirrorActorCriticPolicy
+  callback: train.zoo.SymmetriseObsRms
   # exponential filters of the observation appended to the policy input (train/history.py)
-  obs_history_s: [0.2, 0.5, 1.0]
+  vec_env_wrapper:
+    - train.zoo.ObservationHistory:
+        taus_s: [0.2, 0.5, 1.0]
   normalize: "{'norm_obs': True, 'norm_reward': True}"
   n_steps: 1024
   batch_size: 512
@@ -24,25 +31,11 @@ WheelLeg-Course-v0:
     random_start: true
     max_episode_s: 20.0
     domain_randomization: true
-  mix_envs:
-    - id: WheelLeg-InSitu-v0
-      n_envs: 2
-      env_kwargs:
-        case: random
-        domain_randomization: true
-    # one worker on the same terrains without randomisation: the clean, near-symmetric states the benchmark
-    # scores (sensor noise alone is 0.1 deg of roll, ten times the paper course's)
-    - id: WheelLeg-Course-v0
-      n_envs: 1
-      env_kwargs:
-        terrain: mix
-        random_start: true
-        max_episode_s: 20.0
-        domain_randomization: false
 WheelLeg-InSitu-v0:
   n_envs: 4
   n_timesteps: !!float 5e5
-  policy: MirrorMlpPolicy
+  policy: train.symmetric.MirrorActorCriticPolicy
+  callback: train.zoo.SymmetriseObsRms
   normalize: "{'norm_obs': True, 'norm_reward': True}"
   n_steps: 512
   batch_size: 256

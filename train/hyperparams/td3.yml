@@ -1,4 +1,5 @@
-# TD3 hyper-parameters, rl-baselines3-zoo format: keyed by env id.
+# TD3 hyper-parameters, rl-baselines3-zoo format (loads in `rl_zoo3.train -conf` unchanged): keyed by
+# env id; the course's mix_envs workers are in td3.extras.yml (`wheelleg train` only).
 # Set up to be practical on a 2-core CPU: one gradient step every 8 env steps on 4 workers
 # (train_freq 2 per worker x 4 workers = 8 transitions per update), small batch, small nets.
 WheelLeg-Course-v0:
@@ -22,12 +23,6 @@ WheelLeg-Course-v0:
     random_start: true
     max_episode_s: 20.0
     domain_randomization: true
-  mix_envs:
-    - id: WheelLeg-InSitu-v0
-      n_envs: 2
-      env_kwargs:
-        case: random
-        domain_randomization: true
 WheelLeg-InSitu-v0:
   n_envs: 4
   n_timesteps: !!float 1e5

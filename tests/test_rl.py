@@ -1,0 +1,219 @@
+"""RL from scratch: zoo round trip, resume, rl-benchmark results schema, Optuna workers on shared storage."""
+
+import copy
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wheelleg_env.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY_PPO = ["n_steps=64", "batch_size=64", "n_epochs=1"]
+
+
+def _env() -> dict:
+    return {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+
+
+# --------------------------------------------------------------------------------------------------
+# zoo
+# --------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("env_id", ["WheelLeg-InSitu-v0", "WheelLeg-Course-v0"])
+def test_zoo_trains_on_the_shipped_yaml_and_wheelleg_eval_runs_its_model(tmp_path, env_id, capsys):
+    """rl_zoo3.train on train/hyperparams/ppo.yml unchanged (a few hundred steps), then wheelleg eval on the zip:
+    it finds zoo's VecNormalize statistics in <run>/<env>/ and the observation filters from zoo's config."""
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", env_id, "--gym-packages", "wheelleg_env",
+           "-conf", str(ROOT / "train/hyperparams/ppo.yml"), "-n", "256", "--eval-freq", "-1", "-f", str(tmp_path),
+           "--seed", "0", "-params", "n_steps:64", "batch_size:64", "n_epochs:1", "n_envs:2"]
+    proc = subprocess.run(cmd, cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    run = tmp_path / "ppo" / f"{env_id}_1"
+    model = run / f"{env_id}.zip"
+    assert model.exists() and (run / env_id / "vecnormalize.pkl").exists()
+
+    from train.policy import SB3Policy
+
+    policy = SB3Policy(model)
+    assert policy.obs_rms is not None  # zoo's statistics found and applied
+    assert type(policy.model.policy).__name__ == "MirrorActorCriticPolicy"
+    if env_id == "WheelLeg-Course-v0":  # ppo.yml gives the course three observation filters
+        assert policy.filter_spec is not None and policy.filter_spec.taus_s == (0.2, 0.5, 1.0)
+    scenario = "insitu-table3" if "InSitu" in env_id else "course-paper"
+    rc = main(["eval", "--controller", f"policy:{model}", "--allow-pickle", "--scenario", scenario, "--episodes", "1",
+               "--max-episode-s", "1.0", "--no-progress"])
+    assert rc == 0
+    assert "1 episode(s)" in capsys.readouterr().out
+
+
+def test_zoo_model_without_its_statistics_is_refused(tmp_path):
+    from train.zoo import zoo_policy_files
+
+    params = tmp_path / "WheelLeg-InSitu-v0"
+    params.mkdir()
+    (params / "config.yml").write_text("!!python/object/apply:collections.OrderedDict\n- - - normalize\n"
+                                       "    - '{''norm_obs'': True}'\n  - - policy\n    - MlpPolicy\n")
+    with pytest.raises(FileNotFoundError, match="vecnormalize.pkl is missing"):
+        zoo_policy_files(tmp_path / "WheelLeg-InSitu-v0.zip", 0.02)
+
+
+def test_zoo_keys_are_read_by_wheelleg_train_and_other_wrappers_refused(tmp_path):
+    from train.train import load_hyperparams, resolve_policy
+    from train.symmetric import MirrorActorCriticPolicy
+    from train.zoo import history_from_wrappers
+
+    hp = load_hyperparams("ppo", "WheelLeg-Course-v0")
+    assert history_from_wrappers(hp["vec_env_wrapper"], "x") == (0.2, 0.5, 1.0)
+    assert hp["mix_envs"][0]["id"] == "WheelLeg-InSitu-v0"  # from ppo.extras.yml
+    assert resolve_policy(hp["policy"], "ppo") is MirrorActorCriticPolicy
+    with pytest.raises(ValueError, match="allowed dotted paths"):
+        resolve_policy("os.system", "ppo")
+    with pytest.raises(ValueError, match="not supported by wheelleg train"):
+        history_from_wrappers(["rl_zoo3.wrappers.TimeFeatureWrapper"], "x")
+    (tmp_path / "ppo.yml").write_text("E-v0:\n  n_timesteps: 10\n")
+    (tmp_path / "ppo.extras.yml").write_text("E-v0:\n  learning_rate: 0.1\n")
+    with pytest.raises(ValueError, match="unknown key"):
+        load_hyperparams("ppo", "E-v0", tmp_path)
+
+
+# --------------------------------------------------------------------------------------------------
+# resume
+# --------------------------------------------------------------------------------------------------
+def _tiny_train(run_root: Path, timesteps: int, resume: bool) -> int:
+    return main(["train", "--algo", "ppo", "--env", "WheelLeg-InSitu-v0", "--n-envs", "1", "--timesteps",
+                 str(timesteps), "--run-dir", str(run_root), "--run-name", "r", "--no-progress", "--eval-freq", "64",
+                 "--eval-episodes", "1", "--checkpoint-freq", "128", "--env-kwargs", "duration_s=0.5",
+                 "--torch-threads", "1", *(["--resume"] if resume else []), "--hyperparams", *TINY_PPO])
+
+
+def test_resume_continues_from_the_latest_checkpoint_to_the_same_step_count(tmp_path):
+    assert _tiny_train(tmp_path, 256, resume=True) == 0  # nothing to resume: a fresh run
+    run = tmp_path / "r"
+    full = json.loads((run / "train_stats.json").read_text())
+    assert full["timesteps"] == 256 and full["resumed_from_steps"] is None
+    # interrupt it after its first checkpoint: the later checkpoint and the final files never got written
+    for p in [run / "model.zip", run / "train_stats.json", *run.glob("checkpoints/*256_steps*")]:
+        p.unlink()
+    assert _tiny_train(tmp_path, 256, resume=True) == 0
+    resumed = json.loads((run / "train_stats.json").read_text())
+    assert resumed["timesteps"] == 256 and resumed["resumed_from_steps"] == 128
+    evals = np.load(run / "eval" / "evaluations.npz")["timesteps"]
+    assert evals.tolist() == [64, 128, 192, 256]  # the evaluations before the checkpoint are kept
+    assert resumed["wall_time_s"] > 0
+    assert _tiny_train(tmp_path, 256, resume=True) == 0  # finished: kept as it is
+    assert json.loads((run / "train_stats.json").read_text()) == resumed
+
+
+# --------------------------------------------------------------------------------------------------
+# rl-benchmark
+# --------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def tiny_benchmark(tmp_path_factory):
+    from train.rl_benchmark import BenchmarkConfig, run_benchmark
+
+    tmp = tmp_path_factory.mktemp("rlb")
+    cfg = BenchmarkConfig(algos=("ppo",), env_ids=("WheelLeg-InSitu-v0",), seeds=(0, 1), timesteps=256,
+                          root=str(tmp / "runs"), out=str(tmp / "out"), eval_freq=128, eval_episodes=1,
+                          checkpoint_freq=128, final_episodes=1,
+                          hyperparams={"n_steps": 64, "batch_size": 64, "n_epochs": 1}, env_kwargs={"duration_s": 0.5})
+    return cfg, run_benchmark(cfg, log=lambda *_: None)
+
+
+def test_rl_benchmark_writes_results_that_match_the_schema(tiny_benchmark):
+    from train.rl_benchmark import validate
+
+    cfg, results = tiny_benchmark
+    on_disk = json.loads((Path(cfg.out) / "results.json").read_text())
+    validate(on_disk)
+    assert [(r["algo"], r["seed"], r["imitation"], r["env_steps"]) for r in on_disk["runs"]] == [
+        ("ppo", 0, None, 256), ("ppo", 1, None, 256)]
+    run = on_disk["runs"][0]
+    assert set(run["final"]) == {"insitu-table3", "insitu-random"}
+    assert run["final"]["insitu-table3"]["episodes_count"] == 5  # the fixed list is run whole
+    assert [p["env_steps"] for p in run["curve"] if "insitu-table3/final_abs_pitch_max_deg" in p] == [128, 256]
+    agg = on_disk["aggregates"]["ppo"]["WheelLeg-InSitu-v0"]["insitu-table3/final_abs_pitch_max_deg"]
+    assert agg["n_seeds"] == 2 and agg["ci_low"] <= agg["iqm"] <= agg["ci_high"]
+    assert (Path(cfg.out) / "README.md").read_text().count("| WheelLeg-InSitu-v0 |") >= 5
+    assert (Path(cfg.out) / "curves-WheelLeg-InSitu-v0.png").stat().st_size > 0
+
+
+def test_results_schema_refuses_a_run_without_its_fields(tiny_benchmark):
+    import jsonschema
+
+    from train.rl_benchmark import validate
+
+    _, results = tiny_benchmark
+    for breaks in (lambda r: r["runs"][0].pop("env_steps"), lambda r: r["runs"][0].update(algo="dqn"),
+                   lambda r: r["aggregates"]["ppo"]["WheelLeg-InSitu-v0"]["eval_return"].pop("ci_low")):
+        bad = copy.deepcopy(results)
+        breaks(bad)
+        with pytest.raises(jsonschema.ValidationError):
+            validate(bad)
+
+
+def test_committed_results_match_the_schema():
+    from train.rl_benchmark import validate
+
+    path = ROOT / "docs" / "rl-benchmark" / "results.json"
+    if not path.exists():
+        pytest.skip("no committed rl-benchmark results")
+    validate(json.loads(path.read_text()))
+
+
+def test_iqm_and_its_interval():
+    from train.rl_benchmark import iqm_ci
+
+    a = iqm_ci([1.0, 2.0, 3.0, 4.0, 100.0])
+    assert a["iqm"] == pytest.approx(3.0) and a["n_seeds"] == 5  # the middle half: 2, 3, 4
+    assert a["ci_low"] <= a["iqm"] <= a["ci_high"]
+    assert iqm_ci([None, float("nan")]) == {"iqm": None, "ci_low": None, "ci_high": None, "n_seeds": 0}
+
+
+# --------------------------------------------------------------------------------------------------
+# tune
+# --------------------------------------------------------------------------------------------------
+def test_two_tune_workers_join_one_study_on_a_journal_file(tmp_path):
+    import optuna
+
+    from train.tune import make_storage
+
+    storage = tmp_path / "study.log"
+    cmd = [sys.executable, "-m", "wheelleg_env.cli", "tune", "--algo", "ppo", "--env", "WheelLeg-InSitu-v0",
+           "--storage", str(storage), "--study-name", "s", "--trials", "1", "--timesteps", "128", "--n-envs", "1",
+           "--eval-freq", "64", "--eval-episodes", "1", "--run-dir", str(tmp_path / "runs"), "--env-kwargs",
+           "duration_s=0.5", "--hyperparams", *TINY_PPO]
+    workers = [subprocess.Popen(cmd, cwd=tmp_path, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                text=True) for _ in range(2)]
+    outs = [w.communicate(timeout=600)[0] for w in workers]
+    assert all(w.returncode == 0 for w in workers), outs
+    study = optuna.load_study(study_name="s", storage=make_storage(str(storage)))
+    done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(done) == 2 and len({t.user_attrs["worker"] for t in done}) == 2  # one trial from each worker
+    assert {t.number for t in done} == {0, 1}
+    assert all(np.isfinite(t.value) for t in done)
+
+
+def test_tune_refuses_a_storage_that_is_neither_a_journal_nor_a_url():
+    from train.tune import make_storage
+
+    with pytest.raises(ValueError, match="neither a journal file"):
+        make_storage("study.db")
+
+
+# --------------------------------------------------------------------------------------------------
+# learning
+# --------------------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_ppo_from_scratch_improves_its_eval_return_in_situ(tmp_path):
+    """The shipped in-situ YAML, 40k steps from scratch: the deterministic eval return rises."""
+    rc = main(["train", "--algo", "ppo", "--env", "WheelLeg-InSitu-v0", "--timesteps", "40960", "--run-dir",
+               str(tmp_path), "--run-name", "r", "--no-progress", "--eval-freq", "8192", "--eval-episodes", "4",
+               "--checkpoint-freq", "1000000", "--torch-threads", "1"])
+    assert rc == 0
+    data = np.load(tmp_path / "r" / "eval" / "evaluations.npz")
+    returns = data["results"].mean(axis=1)
+    assert returns[-1] > returns[0] + 50.0, returns

@@ -1,0 +1,473 @@
+"""``wheelleg rl-benchmark``: N seeds per algorithm and env, from scratch, scored by the project's scenarios.
+
+For every (algorithm, env, seed) it trains a run with ``train/hyperparams/<algo>.yml`` (:func:`train.train.train`)
+in ``<root>/<algo>/<env>/seed-<s>/``, or **resumes** it from its latest checkpoint to the same step count when it
+was interrupted (a finished run is kept); then it scores
+
+- the final policy on every scenario of its env (:data:`FINAL_SCENARIOS`: in situ, ``insitu-table3`` and
+  ``insitu-random``; the course, ``course-paper``, ``course-diagonal`` and ``hills``), through ``eval.runner``;
+- every checkpoint on the env's curve scenario (:data:`CURVE_SCENARIO`), for the learning curves of the domain
+  metrics, beside the deterministic eval return the training's EvalCallback logged;
+
+and writes ``<out>/results.json`` (schema: ``train/rl_benchmark_schema.json``, described in
+``docs/rl-benchmark/SCHEMA.md``), ``<out>/README.md`` (the final table: IQM [95% CI] over seeds per metric, wall
+time and env steps/s per run) and ``<out>/curves-<env>.png``. Evaluations are cached in each run folder
+(``final_eval.json``, ``curve.json``), keyed by the model's step count, so a rerun of the same command only does
+what is missing.
+
+Aggregates are the interquartile mean across seeds with a 95% stratified bootstrap interval (rliable; each
+metric is one task, so the bootstrap resamples seeds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+SCHEMA_PATH = Path(__file__).parent / "rl_benchmark_schema.json"
+FINAL_SCENARIOS: dict[str, tuple[str, ...]] = {
+    "WheelLeg-InSitu-v0": ("insitu-table3", "insitu-random"),
+    "WheelLeg-Course-v0": ("course-paper", "course-diagonal", "hills"),
+}
+#: The scenarios whose episode count is a number of seeds (the fixed lists are always run whole).
+SEEDED = ("hills", "insitu-random")
+CURVE_SCENARIO: dict[str, str] = {"WheelLeg-InSitu-v0": "insitu-table3", "WheelLeg-Course-v0": "course-paper"}
+#: The metrics of each scenario kind that are aggregated across seeds and tabled (keys of the eval summary, and
+#: ``settle_ratio_0p2deg``, see :func:`settle_ratio`).
+INSITU_METRICS = ("final_abs_pitch_max_deg", "final_abs_roll_max_deg", "settle_ratio_0p2deg", "settle_time_0p2deg_s",
+                  "unsettled_0p2deg_count")
+COURSE_METRICS = ("max_abs_pitch_deg", "rms_pitch_deg", "max_abs_roll_deg", "rms_roll_deg", "virtual_leg_time_s")
+RUN_METRICS = ("eval_return", "steps_per_s", "wall_time_s")
+BOOTSTRAP_REPS = 5000
+
+
+def scenario_metrics(scenario: str) -> tuple[str, ...]:
+    return INSITU_METRICS if scenario.startswith("insitu") else COURSE_METRICS
+
+
+@dataclass
+class BenchmarkConfig:
+    """One ``wheelleg rl-benchmark`` invocation."""
+
+    algos: tuple[str, ...] = ("ppo",)
+    env_ids: tuple[str, ...] = ("WheelLeg-InSitu-v0",)
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    timesteps: int | None = None
+    """Env steps per run (default: the YAML's n_timesteps)."""
+    root: str = "runs/rl-benchmark"
+    out: str = "docs/rl-benchmark"
+    eval_freq: int = 10_240
+    eval_episodes: int = 4
+    checkpoint_freq: int = 20_480
+    """Env steps between checkpoints: the resume points and the learning curves' points. Keep it a multiple of
+    PPO's rollout (n_steps x workers) so a resumed run ends at the same step count."""
+    final_episodes: int | None = None
+    """Episodes of the seeded final scenarios (hills, insitu-random); default theirs (20)."""
+    train: bool = True
+    """False: only evaluate and report the runs that exist."""
+    curves: bool = True
+    vec_env: str = "dummy"
+    torch_threads: int | None = 1
+    hyperparams: dict[str, Any] = field(default_factory=dict)
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+
+
+def run_dir(cfg: BenchmarkConfig, algo: str, env_id: str, seed: int) -> Path:
+    return Path(cfg.root) / algo / env_id / f"seed-{seed}"
+
+
+def train_run(cfg: BenchmarkConfig, algo: str, env_id: str, seed: int) -> Path:
+    """Train (or resume, or keep) one run."""
+    from train.train import TrainConfig, train
+
+    d = run_dir(cfg, algo, env_id, seed)
+    tc = TrainConfig(algo=algo, env_id=env_id, seed=seed, timesteps=cfg.timesteps, run_dir=str(d.parent),
+                     run_name=d.name, resume=True, eval_freq=cfg.eval_freq, eval_episodes=cfg.eval_episodes,
+                     checkpoint_freq=cfg.checkpoint_freq, progress_bar=False, vec_env=cfg.vec_env,
+                     torch_threads=cfg.torch_threads, hyperparams=dict(cfg.hyperparams),
+                     env_kwargs=dict(cfg.env_kwargs))
+    return train(tc, command=["wheelleg", "rl-benchmark", f"({algo}, {env_id}, seed {seed})"])
+
+
+# --------------------------------------------------------------------------------------------------
+# evaluation
+# --------------------------------------------------------------------------------------------------
+def settle_ratio(result: Any) -> float | None:
+    """The episodes' summed time to settle within 0.2 deg over their summed speed-limit minimum times (1.0: as
+    fast as the cylinders allow); an episode that never settles counts with its whole duration (a lower bound of
+    its settle time). A ratio of sums, so a start that is nearly level (minimum near 0) cannot dominate it. None
+    without in-situ data."""
+    settle, least = 0.0, 0.0
+    for ep in result.episodes:
+        m = ep.metrics
+        if m.get("min_time_s") is None:
+            return None
+        t = m.get("settle_time_0p2deg_s")
+        settle += m["duration_s"] if t is None else t
+        least += m["min_time_s"]
+    return float(settle / least) if least > 0 else None
+
+
+def _policy(model: Path, vecnormalize: Path | None):
+    from train.policy import SB3Policy
+
+    return SB3Policy(model, vecnormalize)
+
+
+def evaluate_model(model: Path, vecnormalize: Path | None, scenario: str, episodes: int | None = None) -> dict:
+    """The eval summary of an SB3 model (its statistics applied) on a scenario, with ``settle_ratio_0p2deg``."""
+    from eval.runner import evaluate
+
+    result = evaluate(_policy(model, vecnormalize), scenario, episodes=episodes, progress=False,
+                      name=str(model))
+    summary = dict(result.summary)
+    if scenario.startswith("insitu"):
+        summary["settle_ratio_0p2deg"] = settle_ratio(result)
+    summary["wall_time_s"] = result.wall_time_s
+    return _json_safe(summary)
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return None if not math.isfinite(float(x)) else float(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+def _cached(path: Path, key: dict, compute) -> Any:
+    if path.exists():
+        data = json.loads(path.read_text())
+        if data.get("key") == key:
+            return data["value"]
+    value = compute()
+    path.write_text(json.dumps({"key": key, "value": value}, indent=1))
+    return value
+
+
+def final_evaluation(d: Path, env_id: str, steps: int, episodes: int | None) -> dict[str, dict]:
+    key = {"steps": steps, "episodes": episodes, "scenarios": list(FINAL_SCENARIOS[env_id])}
+    vn = d / "vecnormalize.pkl"
+    return _cached(d / "final_eval.json", key, lambda: {  # episodes: of the seeded scenarios only
+        sc: evaluate_model(d / "model.zip", vn if vn.exists() else None, sc, episodes if sc in SEEDED else None)
+        for sc in FINAL_SCENARIOS[env_id]})
+
+
+def curve(d: Path, env_id: str, steps: int, with_checkpoints: bool = True) -> list[dict]:
+    """Learning-curve points: the EvalCallback's mean return at each evaluation, and the curve scenario's metrics
+    at each checkpoint and the final model (``env_steps`` ascending)."""
+    from train.train import checkpoints
+
+    sc = CURVE_SCENARIO[env_id]
+    points: dict[int, dict] = {}
+    ev = d / "eval" / "evaluations.npz"
+    if ev.exists():
+        data = np.load(ev)
+        for t, r in zip(data["timesteps"], data["results"]):
+            points.setdefault(int(t), {"env_steps": int(t)})["eval_return"] = float(np.mean(r))
+    if with_checkpoints:
+        cache_path = d / "curve.json"
+        cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
+        models = [(c.steps, c.model, c.vecnormalize) for c in checkpoints(d / "checkpoints")]
+        vn = d / "vecnormalize.pkl"
+        if not any(s == steps for s, _, _ in models):
+            models.append((steps, d / "model.zip", vn if vn.exists() else None))
+        for s, model, stats in models:
+            k = f"{sc}@{s}"
+            if k not in cache:
+                cache[k] = evaluate_model(model, stats, sc)
+                cache_path.write_text(json.dumps(cache, indent=1))
+            summary = cache[k]
+            points.setdefault(s, {"env_steps": s}).update(
+                {f"{sc}/{m}": summary.get(m) for m in scenario_metrics(sc)})
+    return [points[s] for s in sorted(points)]
+
+
+# --------------------------------------------------------------------------------------------------
+# aggregation
+# --------------------------------------------------------------------------------------------------
+def iqm_ci(values: Sequence[float], reps: int = BOOTSTRAP_REPS, seed: int = 0) -> dict[str, Any]:
+    """IQM and 95% stratified bootstrap interval (rliable) of per-seed values; None entries are dropped."""
+    vals = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if vals.size == 0:
+        return {"iqm": None, "ci_low": None, "ci_high": None, "n_seeds": 0}
+    import warnings
+
+    from rliable import library as rly
+    from rliable import metrics
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # arch's RandomState notice
+        point, interval = rly.get_interval_estimates(
+            {"x": vals[:, None]}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
+            random_state=np.random.RandomState(seed))
+    return {"iqm": float(point["x"][0]), "ci_low": float(interval["x"][0][0]), "ci_high": float(interval["x"][1][0]),
+            "n_seeds": int(vals.size)}
+
+
+def run_values(run: dict) -> dict[str, float | None]:
+    """The aggregated metrics of one run record: ``<scenario>/<metric>`` and :data:`RUN_METRICS`."""
+    out: dict[str, float | None] = {k: run.get(k) for k in ("steps_per_s", "wall_time_s")}
+    out["eval_return"] = run.get("final_eval_return")
+    for sc, summary in run["final"].items():
+        for m in scenario_metrics(sc):
+            out[f"{sc}/{m}"] = summary.get(m)
+    return out
+
+
+def aggregate(runs: list[dict]) -> dict[str, dict[str, dict[str, dict]]]:
+    out: dict[str, dict[str, dict[str, dict]]] = {}
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in runs:
+        groups.setdefault((r["algo"], r["env_id"]), []).append(r)
+    for (algo, env_id), group in sorted(groups.items()):
+        values = [run_values(r) for r in group]
+        keys = sorted({k for v in values for k in v})
+        out.setdefault(algo, {})[env_id] = {k: iqm_ci([v.get(k) for v in values]) for k in keys}
+    return out
+
+
+def run_record(cfg: BenchmarkConfig, algo: str, env_id: str, seed: int) -> dict | None:
+    """The results.json record of a finished run (evaluating what is not cached), or None if it has not finished."""
+    d = run_dir(cfg, algo, env_id, seed)
+    stats_path = d / "train_stats.json"
+    if not stats_path.exists():
+        return None
+    stats = json.loads(stats_path.read_text())
+    steps = int(stats["timesteps"])
+    points = curve(d, env_id, steps, cfg.curves)
+    returns = [p["eval_return"] for p in points if "eval_return" in p]
+    return {
+        "algo": algo, "env_id": env_id, "seed": seed, "imitation": stats.get("imitation"),
+        "env_steps": int(stats["env_steps_total"]), "wall_time_s": float(stats["wall_time_s"]),
+        "steps_per_s": float(stats["steps_per_s"]), "resumed_from_steps": stats.get("resumed_from_steps"),
+        "run_dir": d.as_posix(),
+        "final_eval_return": returns[-1] if returns else None,
+        "final": final_evaluation(d, env_id, steps, cfg.final_episodes),
+        "curve": points,
+    }
+
+
+def validate(results: dict) -> None:
+    """Raise jsonschema's ValidationError if ``results`` does not match ``train/rl_benchmark_schema.json``."""
+    import jsonschema
+
+    jsonschema.validate(results, json.loads(SCHEMA_PATH.read_text()))
+
+
+def run_benchmark(cfg: BenchmarkConfig, log=print) -> dict:
+    from train.train import ALGOS
+
+    for algo in cfg.algos:
+        if algo not in ALGOS:
+            raise ValueError(f"unknown algorithm {algo!r}; allowed: {list(ALGOS)}")
+    for env_id in cfg.env_ids:
+        if env_id not in FINAL_SCENARIOS:
+            raise ValueError(f"unknown env {env_id!r}; allowed: {sorted(FINAL_SCENARIOS)}")
+    if not cfg.seeds:
+        raise ValueError("give at least one seed")
+    t0 = time.perf_counter()
+    runs = []
+    for algo in cfg.algos:
+        for env_id in cfg.env_ids:
+            for seed in cfg.seeds:
+                if cfg.train:
+                    log(f"train {algo} {env_id} seed {seed} (resumes a checkpoint if there is one)")
+                    train_run(cfg, algo, env_id, seed)
+                rec = run_record(cfg, algo, env_id, seed)
+                if rec is None:
+                    log(f"  {algo} {env_id} seed {seed}: not finished, left out")
+                    continue
+                log(f"  {algo} {env_id} seed {seed}: {rec['env_steps']} steps, {rec['wall_time_s']:.0f} s, "
+                    f"{rec['steps_per_s']:.0f} steps/s")
+                runs.append(rec)
+    results = {
+        "schema_version": 1,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "config": _json_safe({k: v for k, v in vars(cfg).items()}),
+        "runs": runs,
+        "aggregates": aggregate(runs),
+        "wall_time_s": time.perf_counter() - t0,
+    }
+    validate(results)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    write_report(results, out)
+    return results
+
+
+# --------------------------------------------------------------------------------------------------
+# report
+# --------------------------------------------------------------------------------------------------
+def _fmt(a: dict) -> str:
+    if a["iqm"] is None:
+        return "n/a"
+    digits = 3 if abs(a["iqm"]) < 10 else 1
+    return f"{a['iqm']:.{digits}f} [{a['ci_low']:.{digits}f}, {a['ci_high']:.{digits}f}]"
+
+
+def final_table(results: dict) -> str:
+    """Markdown: one row per (env, scenario, metric), one column per algorithm: IQM [95% CI] (seeds)."""
+    algos = sorted(results["aggregates"])
+    rows = ["| env | metric | " + " | ".join(algos) + " |", "|---|---|" + "---|" * len(algos)]
+    envs = sorted({e for a in algos for e in results["aggregates"][a]})
+    for env_id in envs:
+        keys = sorted({k for a in algos for k in results["aggregates"][a].get(env_id, {})},
+                      key=lambda k: (k in RUN_METRICS, k))
+        for k in keys:
+            cells = []
+            for a in algos:
+                agg = results["aggregates"][a].get(env_id, {}).get(k)
+                cells.append("-" if agg is None else f"{_fmt(agg)} ({agg['n_seeds']})")
+            rows.append(f"| {env_id} | {k} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def runs_table(results: dict) -> str:
+    rows = ["| algo | env | seed | env steps | wall time s | steps/s | resumed from | final eval return |",
+            "|---|---|---|---|---|---|---|---|"]
+    for r in results["runs"]:
+        ret = r["final_eval_return"]
+        rows.append(f"| {r['algo']} | {r['env_id']} | {r['seed']} | {r['env_steps']} | {r['wall_time_s']:.0f} | "
+                    f"{r['steps_per_s']:.0f} | {r['resumed_from_steps'] or '-'} | "
+                    f"{'n/a' if ret is None else f'{ret:.1f}'} |")
+    return "\n".join(rows)
+
+
+def _band(series: list[list[float | None]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per x: IQM and its 95% interval over seeds (seeds missing a value are left out)."""
+    mid, lo, hi = [], [], []
+    for vals in series:
+        a = iqm_ci(vals, reps=500)
+        mid.append(np.nan if a["iqm"] is None else a["iqm"])
+        lo.append(np.nan if a["ci_low"] is None else a["ci_low"])
+        hi.append(np.nan if a["ci_high"] is None else a["ci_high"])
+    return np.array(mid), np.array(lo), np.array(hi)
+
+
+def plot_curves(results: dict, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    envs = sorted({r["env_id"] for r in results["runs"]})
+    for env_id in envs:
+        sc = CURVE_SCENARIO[env_id]
+        keys = ["eval_return"] + [f"{sc}/{m}" for m in scenario_metrics(sc)[:4]]
+        fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.2))
+        for algo in sorted({r["algo"] for r in results["runs"] if r["env_id"] == env_id}):
+            group = [r for r in results["runs"] if r["env_id"] == env_id and r["algo"] == algo]
+            for ax, key in zip(axes, keys):
+                xs = sorted({p["env_steps"] for r in group for p in r["curve"] if p.get(key) is not None})
+                if not xs:
+                    continue
+                per_x = [[next((p.get(key) for p in r["curve"] if p["env_steps"] == x), None) for r in group]
+                         for x in xs]
+                mid, lo, hi = _band(per_x)
+                ax.plot(xs, mid, label=f"{algo} ({len(group)} seeds)")
+                ax.fill_between(xs, lo, hi, alpha=0.25)
+        for ax, key in zip(axes, keys):
+            ax.set_title(key, fontsize=9)
+            ax.set_xlabel("env steps")
+            ax.grid(alpha=0.3)
+        axes[0].legend(fontsize=8)
+        fig.suptitle(f"{env_id}: IQM over seeds, 95% bootstrap interval", fontsize=10)
+        fig.tight_layout()
+        path = out / f"curves-{env_id}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def write_report(results: dict, out: Path) -> Path:
+    plots = plot_curves(results, out)
+    cfg = results["config"]
+    text = [
+        "# RL benchmark: SB3 algorithms from scratch",
+        "",
+        f"Written by `wheelleg rl-benchmark` ({results['created']}); the data is in [`results.json`](results.json) "
+        "(schema: [`SCHEMA.md`](SCHEMA.md)). Each cell: the interquartile mean over seeds [95% stratified "
+        "bootstrap interval] (number of seeds). Final policies are scored on every scenario of their env "
+        f"({', '.join(f'{e}: ' + ', '.join(s) for e, s in FINAL_SCENARIOS.items())}); "
+        "`settle_ratio_0p2deg` is the episodes' summed time to settle within 0.2 deg over their summed speed-limit "
+        "minimum times (1.0 is the fastest possible; an episode that never settles counts its whole duration).",
+        "",
+        f"Configuration: algorithms {cfg['algos']}, envs {cfg['env_ids']}, seeds {cfg['seeds']}, "
+        f"{cfg['timesteps'] or 'the YAML n_timesteps'} env steps per run, hyper-parameter overrides "
+        f"{cfg['hyperparams'] or 'none'}, env overrides {cfg['env_kwargs'] or 'none'}.",
+        "",
+        "## Final table",
+        "",
+        final_table(results),
+        "",
+        "## Runs",
+        "",
+        runs_table(results),
+        "",
+        "## Learning curves",
+        "",
+        *[f"![{p.stem}]({p.name})" for p in plots],
+        "",
+    ]
+    path = out / "README.md"
+    path.write_text("\n".join(text))
+    return path
+
+
+# --------------------------------------------------------------------------------------------------
+# CLI
+# --------------------------------------------------------------------------------------------------
+def _cli(args: argparse.Namespace) -> int:
+    from train.train import parse_kv
+
+    cfg = BenchmarkConfig(
+        algos=tuple(args.algos), env_ids=tuple(args.envs), seeds=tuple(args.seeds), timesteps=args.timesteps,
+        root=args.root, out=args.out, eval_freq=args.eval_freq, eval_episodes=args.eval_episodes,
+        checkpoint_freq=args.checkpoint_freq, final_episodes=args.final_episodes, train=not args.no_train,
+        curves=not args.no_curves, vec_env=args.vec_env, torch_threads=args.torch_threads,
+        hyperparams=parse_kv(args.hyperparams, "hyperparams"), env_kwargs=parse_kv(args.env_kwargs, "env-kwargs"),
+    )
+    results = run_benchmark(cfg)
+    print(final_table(results))
+    print(f"wrote {Path(cfg.out) / 'results.json'} and {Path(cfg.out) / 'README.md'}")
+    return 0
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("rl-benchmark", help="seeds x algorithms x envs from scratch, IQM with intervals")
+    p.add_argument("--algos", nargs="+", default=["ppo"], metavar="ALGO", help="ppo, sac, td3, tqc (default ppo)")
+    p.add_argument("--envs", nargs="+", default=["WheelLeg-InSitu-v0"], metavar="ENV",
+                   help=f"env ids (default WheelLeg-InSitu-v0); allowed: {', '.join(FINAL_SCENARIOS)}")
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4], help="training seeds (default 0-4)")
+    p.add_argument("--timesteps", type=int, help="env steps per run (default: the YAML's n_timesteps)")
+    p.add_argument("--root", default="runs/rl-benchmark", help="where the runs live (default runs/rl-benchmark)")
+    p.add_argument("--out", default="docs/rl-benchmark", help="report folder (default docs/rl-benchmark)")
+    p.add_argument("--eval-freq", type=int, default=10_240, help="env steps between eval-return points")
+    p.add_argument("--eval-episodes", type=int, default=4, help="episodes per eval-return point")
+    p.add_argument("--checkpoint-freq", type=int, default=20_480,
+                   help="env steps between checkpoints (resume points, curve points); a multiple of PPO's rollout")
+    p.add_argument("--final-episodes", type=int, help="episodes of hills / insitu-random at the end (default 20)")
+    p.add_argument("--no-train", action="store_true", help="only evaluate and report the runs there are")
+    p.add_argument("--no-curves", action="store_true", help="no checkpoint evaluations (eval return only)")
+    p.add_argument("--vec-env", choices=["dummy", "subproc"], default="dummy")
+    p.add_argument("--torch-threads", type=int, default=1, help="torch threads per run (default 1)")
+    p.add_argument("--hyperparams", nargs="*", metavar="K=V", help="model hyper-parameters over the YAML's")
+    p.add_argument("--env-kwargs", nargs="*", metavar="K=V", help="env kwargs over the YAML's (training env)")
+    p.set_defaults(func=_cli)

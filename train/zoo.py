@@ -1,0 +1,181 @@
+"""rl-baselines3-zoo compatibility: the names ``train/hyperparams/<algo>.yml`` gives zoo, and zoo's run layout.
+
+The YAML files are zoo's format and load in ``rl_zoo3.train`` unchanged::
+
+    python -m rl_zoo3.train --algo ppo --env WheelLeg-Course-v0 --gym-packages wheelleg_env \\
+        -conf train/hyperparams/ppo.yml
+
+The project's extras are spelt in keys zoo understands:
+
+=================================  ===========================================================================
+what                               zoo key (and what ``wheelleg train`` makes of it)
+=================================  ===========================================================================
+the symmetric policy               ``policy: train.symmetric.MirrorActorCriticPolicy`` (zoo imports a dotted
+                                   class path; ``wheelleg train`` maps the name, it imports nothing)
+observation filters                ``vec_env_wrapper: [{train.zoo.ObservationHistory: {taus_s: [..]}}]``
+                                   (``train.history``; zoo wraps before its VecNormalize, as we do)
+symmetric normalisation            ``callback: train.zoo.SymmetriseObsRms`` (``MirrorActorCriticPolicy``'s exact
+                                   equivariance needs mirror-symmetric VecNormalize statistics)
+=================================  ===========================================================================
+
+Workers of other env ids in the same VecEnv (``mix_envs``) have no zoo key: zoo builds one env id per VecEnv.
+They live in the project file beside zoo's, ``train/hyperparams/<algo>.extras.yml`` (same keys by env id),
+which only ``wheelleg train`` reads; under zoo the run trains on the keyed env alone.
+
+A zoo run keeps its files as ``logs/<algo>/<env>_<n>/{<env>.zip, best_model.zip, rl_model_*_steps.zip}`` and
+its VecNormalize statistics and config in the sub-folder ``<env>/`` (``vecnormalize.pkl``, ``config.yml``).
+:func:`zoo_run_files` finds both for a model zip, so ``wheelleg eval``/``deploy``/``export`` run a zoo model
+with the normalisation and the filters it was trained with.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+#: The dotted names the YAML files use (zoo imports them; ``wheelleg train`` recognises them by name).
+OBSERVATION_HISTORY = "train.zoo.ObservationHistory"
+SYMMETRISE_CALLBACK = "train.zoo.SymmetriseObsRms"
+#: zoo writes its config.yml with ``yaml.dump`` of an OrderedDict: this tag, a list of [key, value] pairs
+_ORDERED_DICT_TAG = "tag:yaml.org,2002:python/object/apply:collections.OrderedDict"
+
+
+def ObservationHistory(venv: Any, taus_s: list[float] | tuple[float, ...]):  # noqa: N802 - zoo calls it a class
+    """zoo's ``vec_env_wrapper``: the observation filters of ``train.history`` with these time constants (s),
+    at the control period of the wrapped envs."""
+    from train.history import FilterSpec, VecObservationFilter
+
+    return VecObservationFilter(venv, FilterSpec(tuple(taus_s), float(venv.get_attr("dt")[0])))
+
+
+def SymmetriseObsRms():  # noqa: N802 - zoo calls it a class
+    """zoo's ``callback``: keeps the VecNormalize observation statistics mirror-symmetric (``train.train``)."""
+    from train.train import SymmetriseObsRms as make
+
+    return make()
+
+
+# --------------------------------------------------------------------------------------------------
+# reading the zoo keys (wheelleg train)
+# --------------------------------------------------------------------------------------------------
+def _entries(value: Any) -> list[tuple[str, dict[str, Any]]]:
+    """zoo's wrapper / callback value (a name, {name: kwargs}, or a list of those) as (name, kwargs) pairs."""
+    if value is None:
+        return []
+    out = []
+    for item in value if isinstance(value, list) else [value]:
+        if isinstance(item, str):
+            out.append((item, {}))
+        elif isinstance(item, dict) and len(item) == 1:
+            name, kwargs = next(iter(item.items()))
+            out.append((str(name), dict(kwargs or {})))
+        else:
+            raise ValueError(f"a zoo wrapper/callback entry must be a dotted name or {{name: kwargs}}; got {item!r}")
+    return out
+
+
+def history_from_wrappers(value: Any, where: str) -> tuple[float, ...] | None:
+    """The filter time constants of a zoo ``vec_env_wrapper`` value; other wrappers are refused (``wheelleg
+    train`` builds its envs itself and supports only the project's)."""
+    taus = None
+    for name, kwargs in _entries(value):
+        if name != OBSERVATION_HISTORY:
+            raise ValueError(f"{where}: vec_env_wrapper {name!r} is not supported by wheelleg train; allowed: "
+                             f"{OBSERVATION_HISTORY} (or train with rl_zoo3)")
+        if set(kwargs) != {"taus_s"}:
+            raise ValueError(f"{where}: {OBSERVATION_HISTORY} takes exactly taus_s; got {sorted(kwargs)}")
+        taus = tuple(float(t) for t in kwargs["taus_s"])
+    return taus
+
+
+def check_callbacks(value: Any, where: str) -> None:
+    """``wheelleg train`` adds the symmetrising callback itself for a mirror policy; any other zoo callback is
+    refused rather than silently dropped."""
+    for name, _ in _entries(value):
+        if name != SYMMETRISE_CALLBACK:
+            raise ValueError(f"{where}: callback {name!r} is not supported by wheelleg train; allowed: "
+                             f"{SYMMETRISE_CALLBACK}")
+
+
+def check_env_wrapper(value: Any, where: str) -> None:
+    if _entries(value):
+        raise ValueError(f"{where}: env_wrapper is not supported by wheelleg train (train with rl_zoo3)")
+
+
+# --------------------------------------------------------------------------------------------------
+# zoo's run layout (the policy loaders)
+# --------------------------------------------------------------------------------------------------
+class _ConfigLoader(yaml.SafeLoader):
+    """A safe loader that reads zoo's OrderedDict config as a plain list of pairs (nothing is constructed)."""
+
+
+_ConfigLoader.add_constructor(_ORDERED_DICT_TAG, lambda loader, node: loader.construct_sequence(node, deep=True))
+
+
+def read_zoo_config(path: str | Path) -> dict[str, Any]:
+    """zoo's ``config.yml`` (the hyper-parameters a run used) as a dict, read safely."""
+    with open(path) as fh:
+        data = yaml.load(fh, Loader=_ConfigLoader)  # noqa: S506 - a SafeLoader subclass with one data-only tag
+    if isinstance(data, list) and len(data) == 1 and isinstance(data[0], list):  # OrderedDict's one argument
+        data = data[0]
+    if isinstance(data, list):  # [[key, value], ...]
+        data = {str(k): v for k, v in data}
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: not a zoo config (a mapping of hyper-parameters); got {type(data).__name__}")
+    return data
+
+
+@dataclass(frozen=True)
+class ZooRun:
+    """The files of a zoo run that belong to a model: its params folder, VecNormalize statistics (if the run
+    normalised), filter time constants (if it had ``ObservationHistory``)."""
+
+    params_dir: Path
+    vecnormalize: Path | None
+    history_taus_s: tuple[float, ...] | None
+    normalize: bool
+
+
+def zoo_run_files(model_path: str | Path) -> ZooRun | None:
+    """zoo's params folder for a model zip in a zoo run folder (``<run>/<env>/config.yml`` beside the zip's
+    folder), or None when the zip is not in one. Several env folders: the one named like the zip, else refused."""
+    model = Path(model_path)
+    candidates = sorted(p.parent for p in model.parent.glob("*/config.yml"))
+    if not candidates:
+        return None
+    if len(candidates) > 1:
+        named = [c for c in candidates if c.name == model.stem]
+        if len(named) != 1:
+            raise ValueError(f"{model}: several zoo params folders beside it ({[c.name for c in candidates]}) and "
+                             "none named like the model")
+        candidates = named
+    params = candidates[0]
+    cfg = read_zoo_config(params / "config.yml")
+    normalize = cfg.get("normalize", False)
+    if isinstance(normalize, str):  # zoo's Python-source spelling, read as a literal (train.literal)
+        from train.literal import parse_literal
+
+        normalize = parse_literal(normalize, f"{params / 'config.yml'} normalize")
+    normalize = bool(normalize)
+    vn = params / "vecnormalize.pkl"
+    taus = history_from_wrappers(cfg.get("vec_env_wrapper"), str(params / "config.yml")) \
+        if cfg.get("vec_env_wrapper") else None
+    return ZooRun(params, vn if vn.exists() else None, taus, normalize)
+
+
+def zoo_policy_files(model_path: str | Path, dt_s: float) -> tuple[Path | None, Any]:
+    """(VecNormalize statistics, observation FilterSpec or None) of a model zip in a zoo run folder, or (None,
+    None) when it is not in one. A run that normalised but whose statistics are missing is refused: the model
+    would run unnormalised."""
+    run = zoo_run_files(model_path)
+    if run is None:
+        return None, None
+    if run.normalize and run.vecnormalize is None:
+        raise FileNotFoundError(f"{model_path}: its zoo run normalised observations ({run.params_dir / 'config.yml'}) "
+                                f"but {run.params_dir / 'vecnormalize.pkl'} is missing")
+    from train.history import FilterSpec
+
+    return run.vecnormalize, None if run.history_taus_s is None else FilterSpec(run.history_taus_s, dt_s)
