@@ -13,8 +13,9 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 from wheelleg_env.cli import main
-from wheelleg_env.deploy.dbc import load_dbc
-from wheelleg_env.deploy.policy import PolicyLoadError, check_controller, load_policy, nominal_observation
+from deploy.dbc import load_dbc
+from deploy.controller import check_controller, nominal_observation
+from train.policy import PolicyLoadError, load_policy
 from wheelleg_env.geometry import LEG_SIGN_X, LEG_SIGN_Y
 from wheelleg_env.robot import RobotSpec
 from wheelleg_env.sensors import OBS_LAYOUT

@@ -17,17 +17,17 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from wheelleg_env.deploy.clock import LockstepClock
-from wheelleg_env.deploy.dbc import CMD_MESSAGE, SPEED_COMMAND_SIGNALS, FrameRejected, load_dbc
-from wheelleg_env.deploy.runner import Runner, RunnerConfig
-from wheelleg_env.deploy.safety import (
+from deploy.clock import LockstepClock
+from deploy.dbc import CMD_MESSAGE, SPEED_COMMAND_SIGNALS, FrameRejected, load_dbc
+from deploy.runner import Runner, RunnerConfig
+from deploy.safety import (
     CommandLimiter,
     CounterTracker,
     Plausibility,
     StalenessMonitor,
     quantize_toward_zero,
 )
-from wheelleg_env.deploy.sim_robot import SimRobot
+from deploy.sim_robot import SimRobot
 from wheelleg_env.robot import RobotSpec
 from wheelleg_env.sensors import SensorFrame, static_wheel_load_n
 

@@ -158,7 +158,11 @@ class SB3Policy(_History):
             raise PolicyLoadError(f"{path}: policy spaces ({obs_dim} -> {self.model.action_space.shape[0]}) do not "
                                   f"match the robot ({want} -> {ACT_DIM}"
                                   + ("" if self.filter_spec is None else " with its observation filters") + ")")
-        self.observation_space = self.model.observation_space
+        # what predict() takes: the robot's observations (the filters above make the model's wider input)
+        from gymnasium import spaces
+
+        self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
+        self.observation_shape = (OBS_DIM,)
         self.action_space = self.model.action_space
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:

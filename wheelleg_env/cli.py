@@ -15,7 +15,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "wheelleg_env.bench",  # bench
     "eval.cli",  # eval, benchmark
     "train.cli",  # train, export
-    "wheelleg_env.deploy.cli",  # sim-robot, deploy
+    "deploy.cli",  # sim-robot, deploy
 )
 
 

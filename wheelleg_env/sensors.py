@@ -2,7 +2,7 @@
 
 The robot senses (paper Fig. 16): the IMU's attitude and rates, each cylinder's length and speed, each arm's
 angle sensor, and the four wheel loads. :class:`SensorFrame` holds those raw readings in SI units, whether
-they come from MuJoCo (:func:`read_mujoco`) or from decoded CAN frames (``wheelleg_env.deploy``).
+they come from MuJoCo (:func:`read_mujoco`) or from decoded CAN frames (``deploy``).
 :class:`ObservationBuilder` turns a stream of frames into the observation vector, adding the derived signals
 (virtual-leg flags and airborne times, centre-of-mass height), so a policy sees in deployment exactly what it
 saw in training.

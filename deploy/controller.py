@@ -1,18 +1,13 @@
-"""Controllers for deployment: the baselines by name, learned policies from ONNX (safe) or an SB3 zip (pickle).
+"""The controller a deployment runs: any ``Predictor`` that the caller builds and hands in, checked against the bus.
 
-``make_deploy_controller(spec, robot)`` is the evaluation's resolver (:func:`eval.controllers.make_predictor`,
-with the policy loader :func:`train.policy.load_policy`): one code path from a spec to a controller. It accepts
-
-- ``pid``, ``nsga2``, ``paper``, ``exact``: :func:`baselines.make_controller` (built for ``robot``);
-- ``policy:PATH.onnx``: an ONNX graph with input ``obs`` float32 ``(n, 30)`` and one output ``(n, 4)`` in
-  [-1, 1] (normalisation folded in). onnxruntime only parses the graph: **no code runs on load**;
-- ``policy:PATH.zip``: a Stable-Baselines3 model (PPO, SAC, TD3, or sb3_contrib's TQC, tried in that order),
-  with ``vecnormalize.pkl`` beside it applied to the observation when present. Both files are **pickles
-  that run code when loaded**, so this needs ``allow_pickle=True`` (``--allow-pickle``).
+Deployment imports nothing from evaluation or training: ``wheelleg deploy`` builds the predictor from its
+``--controller`` spec with the controllers' own resolver (``make_predictor``: the baselines by name, ONNX
+policies, SB3 zips behind ``--allow-pickle``, each with its observation filters) and hands it to the runner.
 
 Every controller answers ``predict(obs, state=None, episode_start=None, deterministic=True) -> (action,
-state)``. :func:`check_controller` refuses one whose observation or action space does not match the bus
-(30 observations in :data:`wheelleg_env.sensors.OBSERVATION_FIELDS` order, 4 cylinder speeds).
+state)`` on the bus's 30 observations (:data:`wheelleg_env.sensors.OBSERVATION_FIELDS` order). A learned
+policy with observation history runs its filters inside its loader, so it too takes the 30 robot observations.
+:func:`check_controller` refuses one whose observation or action space does not match the bus.
 """
 
 from __future__ import annotations
@@ -21,17 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from eval.controllers import POLICY_PREFIX, make_predictor
-from train.policy import PolicyLoadError, load_policy
 from wheelleg_env.robot import RobotSpec
 from wheelleg_env.sensors import ObservationBuilder, SensorFrame, static_wheel_load_n
 
 ACTION_SIZE = 4
-
-
-def make_deploy_controller(spec: str, robot: RobotSpec | None = None, allow_pickle: bool = False):
-    """``policy:PATH`` or a baseline name -> a controller for ``robot`` (the evaluation's own resolver)."""
-    return make_predictor(spec, robot or RobotSpec(), allow_pickle=allow_pickle)
 
 
 def nominal_observation(robot: RobotSpec) -> np.ndarray:
@@ -80,5 +68,4 @@ def check_controller(controller: Any, robot: RobotSpec | None = None) -> None:
         reset()
 
 
-__all__ = ["POLICY_PREFIX", "PolicyLoadError", "check_controller", "load_policy", "make_deploy_controller",
-           "nominal_observation"]
+__all__ = ["ACTION_SIZE", "check_controller", "nominal_observation"]

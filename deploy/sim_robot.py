@@ -31,9 +31,9 @@ from typing import Any, Protocol
 import can
 import numpy as np
 
-from wheelleg_env.deploy.bus import BusLike
-from wheelleg_env.deploy.clock import Clock
-from wheelleg_env.deploy.dbc import (
+from deploy.bus import BusLike
+from deploy.clock import Clock
+from deploy.dbc import (
     CMD_MESSAGE,
     CONTROL_MESSAGE,
     HEARTBEAT_MESSAGE,
@@ -48,7 +48,7 @@ from wheelleg_env.deploy.dbc import (
     cylinder_message,
     load_dbc,
 )
-from wheelleg_env.deploy.safety import STALE_CYCLES, CounterTracker
+from deploy.safety import STALE_CYCLES, CounterTracker
 from wheelleg_env.sensors import SensorFrame
 
 #: A cylinder this close to a stroke end reports AtMin / AtMax (m).

@@ -106,10 +106,10 @@ def _json_default(o: Any) -> Any:
 
 # --------------------------------------------------------------------------------------------------
 def _run_sim_robot(args: argparse.Namespace) -> int:
-    from wheelleg_env.deploy.bus import make_bus
-    from wheelleg_env.deploy.clock import MonotonicClock
-    from wheelleg_env.deploy.recording import BusRecorder
-    from wheelleg_env.deploy.sim_robot import EnvPlant, SimRobot
+    from deploy.bus import make_bus
+    from deploy.clock import MonotonicClock
+    from deploy.recording import BusRecorder
+    from deploy.sim_robot import EnvPlant, SimRobot
 
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration must be > 0 s; got {args.duration}")
@@ -142,10 +142,11 @@ def _main_thread() -> bool:
 
 
 def _run_deploy(args: argparse.Namespace) -> int:
-    from wheelleg_env.deploy.clock import MonotonicClock
-    from wheelleg_env.deploy.policy import POLICY_PREFIX, check_controller, make_deploy_controller
-    from wheelleg_env.deploy.recording import BusRecorder, RerunRecorder
-    from wheelleg_env.deploy.runner import Runner, RunnerConfig
+    from deploy.clock import MonotonicClock
+    from deploy.controller import check_controller
+    from eval.controllers import POLICY_PREFIX, make_predictor
+    from deploy.recording import BusRecorder, RerunRecorder
+    from deploy.runner import Runner, RunnerConfig
     from wheelleg_env.robot import RobotSpec
 
     robot = RobotSpec()
@@ -159,12 +160,12 @@ def _run_deploy(args: argparse.Namespace) -> int:
                 f"period in the observation; use --rate {native_hz:g}"
             )
         robot = dataclasses.replace(robot, control_period_s=1.0 / args.rate)
-    controller = make_deploy_controller(args.controller, robot, allow_pickle=args.allow_pickle)
+    controller = make_predictor(args.controller, robot, allow_pickle=args.allow_pickle)
     check_controller(controller, robot)
     config = RunnerConfig(rate_hz=args.rate, duration_s=args.duration, arm_timeout_s=args.arm_timeout)
 
     if args.sim:
-        from wheelleg_env.deploy.sil import sil_session
+        from deploy.sil import sil_session
 
         with sil_session(
             controller, channel=args.channel, interface=args.interface, robot=robot, case=args.sim_case,
@@ -172,7 +173,7 @@ def _run_deploy(args: argparse.Namespace) -> int:
         ) as session:
             report = session.run()
     else:
-        from wheelleg_env.deploy.bus import make_bus
+        from deploy.bus import make_bus
 
         bus = make_bus(args.interface, args.channel, bitrate=args.bitrate)
         recorder = rerun = None

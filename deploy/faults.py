@@ -14,9 +14,9 @@ from collections.abc import Callable, Sequence
 
 import can
 
-from wheelleg_env.deploy.bus import BusLike
-from wheelleg_env.deploy.clock import Clock
-from wheelleg_env.deploy.dbc import CHECKSUM_BYTE, frame_checksum
+from deploy.bus import BusLike
+from deploy.clock import Clock
+from deploy.dbc import CHECKSUM_BYTE, frame_checksum
 
 Rule = Callable[[can.Message, float], "can.Message | None"]
 

@@ -1,5 +1,8 @@
 """Deployment over CAN: the DBC, the simulated robot on the bus, and the controller runner with its safety layer.
 
+Floor 5 of ``ARCHITECTURE.md``, beside ``eval`` and ``train``: it imports the env and the floors below it, never
+evaluation or training; the controller comes in as a ``Predictor`` that the caller (``wheelleg deploy``) builds.
+
 | module        | what                                                                                   |
 |---------------|----------------------------------------------------------------------------------------|
 | `wheelleg.dbc`| the bus: IDs, signals with unit / scale / range, cycle times (GenMsgCycleTime)          |
@@ -9,7 +12,7 @@
 | `safety`      | staleness, alive counters, plausibility, the command limiter                            |
 | `sim_robot`   | MuJoCo as the robot and its vehicle controller on the bus                               |
 | `runner`      | the fixed-rate loop: frames -> observation -> controller -> limited commands, safe stops |
-| `policy`      | controllers by name, ONNX policies (no code on load), SB3 zips (pickle, opt-in)         |
+| `controller`  | the Predictor the caller hands in, checked against the bus (no evaluation or training import) |
 | `sil`         | runner + simulated robot in one process (lock-step or real time)                        |
 | `faults`      | fault injection for tests (drop, silence, corrupt, out-of-range, bus errors)            |
 | `recording`   | candump-compatible bus logs (ASC / BLF / candump) and optional rerun recordings          |

@@ -1,6 +1,6 @@
 """The deploy runner: bus frames -> the controller's observation -> limited speed commands, at a fixed rate.
 
-One :meth:`Runner.tick` per control period, on an injected clock (:mod:`wheelleg_env.deploy.clock`):
+One :meth:`Runner.tick` per control period, on an injected clock (:mod:`deploy.clock`):
 
 1. drain the bus: decode and validate each frame (checksum, range, alive counter, the sender's validity flag,
    plausibility); a bad frame is rejected and counted, never used; a bus error or an error frame is a fault;
@@ -11,7 +11,7 @@ One :meth:`Runner.tick` per control period, on an injected clock (:mod:`wheelleg
    :class:`~wheelleg_env.sensors.SensorFrame` (the env's own code path, so a policy sees what it was trained on);
 4. arming: zero commands while waiting for every sensor message, then ENABLE, then ARM once the VCU reports
    ENABLED; the controller runs only after the VCU reports ARMED;
-5. the controller's action, through :class:`~wheelleg_env.deploy.safety.CommandLimiter` (speed limit, stroke
+5. the controller's action, through :class:`~deploy.safety.CommandLimiter` (speed limit, stroke
    ends, NaN/inf), rounded towards zero onto the DBC's step and strictly encoded.
 
 A tick that ends after the next deadline counts as a loop overrun; missed deadlines are skipped (the next tick
@@ -32,9 +32,9 @@ from typing import Any
 import can
 import numpy as np
 
-from wheelleg_env.deploy.bus import BusLike
-from wheelleg_env.deploy.clock import Clock
-from wheelleg_env.deploy.dbc import (
+from deploy.bus import BusLike
+from deploy.clock import Clock
+from deploy.dbc import (
     CMD_MESSAGE,
     CONTROL_MESSAGE,
     HEARTBEAT_MESSAGE,
@@ -54,7 +54,7 @@ from wheelleg_env.deploy.dbc import (
     cylinder_message,
     load_dbc,
 )
-from wheelleg_env.deploy.safety import (
+from deploy.safety import (
     STALE_CYCLES,
     CommandLimiter,
     CounterTracker,
