@@ -18,7 +18,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "train.rl_benchmark",  # rl-benchmark
     "train.tune",  # tune
     "train.rl_speed",  # rl-speed
-    "wheelleg_env.deploy.cli",  # sim-robot, deploy
+    "deploy.cli",  # sim-robot, deploy
 )
 
 
