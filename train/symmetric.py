@@ -28,6 +28,7 @@ mirror-invariant (whole fields), so the symmetry stays exact.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -136,13 +137,24 @@ def symmetrise_rms(rms: Any, size: int | None = None) -> None:
     commutes with the mirror: ``normalize(mirror(o)) == mirror(normalize(o))`` exactly.
     """
     mean, var = np.asarray(rms.mean, dtype=np.float64), np.asarray(rms.var, dtype=np.float64)
-    index, sign = mirror_map(mean.shape[-1] if size is None else size)
+    index, sign, second = _rms_mirror(mean.shape[-1] if size is None else size)
     m_mean = sign * mean[index]
     sym_mean = 0.5 * (mean + m_mean)
     # variance of the union: mean of the two variances plus the spread of the two means
     sym_var = 0.5 * (var + var[index]) + (0.5 * (mean - m_mean)) ** 2
     # write each mirror pair from one computed value so the symmetry is exact to the bit
-    second = index < np.arange(index.size)
     sym_mean[second] = sign[second] * sym_mean[index[second]]
     sym_var[second] = sym_var[index[second]]
     rms.mean, rms.var = sym_mean, sym_var
+
+
+@lru_cache(maxsize=8)
+def _rms_mirror(size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``mirror_map(size)`` and the mask of the second value of each mirror pair, built once per size:
+    :func:`symmetrise_rms` runs at every training step (``train.train.SymmetriseObsRms``), and building the map
+    cost more than the rest of it (``wheelleg rl-speed``). Read-only arrays, since they are shared."""
+    index, sign = mirror_map(size)
+    second = index < np.arange(index.size)
+    for a in (index, sign, second):
+        a.setflags(write=False)
+    return index, sign, second
