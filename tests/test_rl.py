@@ -141,6 +141,19 @@ def test_rl_benchmark_writes_results_that_match_the_schema(tiny_benchmark):
     assert (Path(cfg.out) / "curves-WheelLeg-InSitu-v0.png").stat().st_size > 0
 
 
+def test_rl_benchmark_scores_a_common_budget_from_the_checkpoints(tiny_benchmark):
+    import dataclasses
+
+    from train.rl_benchmark import run_record
+
+    cfg, _ = tiny_benchmark
+    at = dataclasses.replace(cfg, at_steps=128, curves=False)
+    rec = run_record(at, "ppo", "WheelLeg-InSitu-v0", 0)
+    assert rec["env_steps"] == 128 and rec["final"]["insitu-table3"]["episodes_count"] == 5
+    assert max(p["env_steps"] for p in rec["curve"]) == 128
+    assert run_record(dataclasses.replace(at, at_steps=192), "ppo", "WheelLeg-InSitu-v0", 0) is None  # no such one
+
+
 def test_results_schema_refuses_a_run_without_its_fields(tiny_benchmark):
     import jsonschema
 

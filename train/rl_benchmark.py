@@ -13,7 +13,8 @@ and writes ``<out>/results.json`` (schema: ``train/rl_benchmark_schema.json``, d
 ``docs/rl-benchmark/SCHEMA.md``), ``<out>/README.md`` (the final table: IQM [95% CI] over seeds per metric, wall
 time and env steps/s per run) and ``<out>/curves-<env>.png``. Evaluations are cached in each run folder
 (``final_eval.json``, ``curve.json``), keyed by the model's step count, so a rerun of the same command only does
-what is missing.
+what is missing. ``--at-steps N`` scores every run at its checkpoint of N steps instead (a common budget for
+runs of different lengths, or still going).
 
 Aggregates are the interquartile mean across seeds with a 95% stratified bootstrap interval (rliable; each
 metric is one task, so the bootstrap resamples seeds).
@@ -72,6 +73,9 @@ class BenchmarkConfig:
     """Episodes of the seeded final scenarios (hills, insitu-random); default theirs (20)."""
     train: bool = True
     """False: only evaluate and report the runs that exist."""
+    at_steps: int | None = None
+    """Score each run at its checkpoint of this many env steps instead of its final model (runs that have not
+    reached it are left out): a common budget for runs of different lengths or still going."""
     curves: bool = True
     vec_env: str = "dummy"
     torch_threads: int | None = 1
@@ -158,15 +162,21 @@ def _cached(path: Path, key: dict, compute) -> Any:
     return value
 
 
-def final_evaluation(d: Path, env_id: str, steps: int, episodes: int | None) -> dict[str, dict]:
+def final_evaluation(d: Path, env_id: str, steps: int, episodes: int | None, model: Path | None = None,
+                     vecnormalize: Path | None = None) -> dict[str, dict]:
+    """Every scenario of the env for the final model (or ``model`` with its ``vecnormalize``, a checkpoint),
+    cached in the run folder by step count."""
     key = {"steps": steps, "episodes": episodes, "scenarios": list(FINAL_SCENARIOS[env_id])}
-    vn = d / "vecnormalize.pkl"
-    return _cached(d / "final_eval.json", key, lambda: {  # episodes: of the seeded scenarios only
-        sc: evaluate_model(d / "model.zip", vn if vn.exists() else None, sc, episodes if sc in SEEDED else None)
+    if model is None:
+        model, vn = d / "model.zip", d / "vecnormalize.pkl"
+        vecnormalize = vn if vn.exists() else None
+    name = "final_eval.json" if model == d / "model.zip" else f"eval_at_{steps}.json"
+    return _cached(d / name, key, lambda: {  # episodes: of the seeded scenarios only
+        sc: evaluate_model(model, vecnormalize, sc, episodes if sc in SEEDED else None)
         for sc in FINAL_SCENARIOS[env_id]})
 
 
-def curve(d: Path, env_id: str, steps: int, with_checkpoints: bool = True) -> list[dict]:
+def curve(d: Path, env_id: str, steps: int, with_checkpoints: bool = True, final: bool = True) -> list[dict]:
     """Learning-curve points: the EvalCallback's mean return at each evaluation, and the curve scenario's metrics
     at each checkpoint and the final model (``env_steps`` ascending)."""
     from train.train import checkpoints
@@ -181,9 +191,9 @@ def curve(d: Path, env_id: str, steps: int, with_checkpoints: bool = True) -> li
     if with_checkpoints:
         cache_path = d / "curve.json"
         cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
-        models = [(c.steps, c.model, c.vecnormalize) for c in checkpoints(d / "checkpoints")]
+        models = [(c.steps, c.model, c.vecnormalize) for c in checkpoints(d / "checkpoints") if c.steps <= steps]
         vn = d / "vecnormalize.pkl"
-        if not any(s == steps for s, _, _ in models):
+        if final and not any(s == steps for s, _, _ in models):
             models.append((steps, d / "model.zip", vn if vn.exists() else None))
         for s, model, stats in models:
             k = f"{sc}@{s}"
@@ -193,7 +203,7 @@ def curve(d: Path, env_id: str, steps: int, with_checkpoints: bool = True) -> li
             summary = cache[k]
             points.setdefault(s, {"env_steps": s}).update(
                 {f"{sc}/{m}": summary.get(m) for m in scenario_metrics(sc)})
-    return [points[s] for s in sorted(points)]
+    return [points[s] for s in sorted(points) if s <= steps]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -242,21 +252,32 @@ def aggregate(runs: list[dict]) -> dict[str, dict[str, dict[str, dict]]]:
 
 def run_record(cfg: BenchmarkConfig, algo: str, env_id: str, seed: int) -> dict | None:
     """The results.json record of a finished run (evaluating what is not cached), or None if it has not finished."""
+    from train.train import checkpoints
+
     d = run_dir(cfg, algo, env_id, seed)
     stats_path = d / "train_stats.json"
-    if not stats_path.exists():
-        return None
-    stats = json.loads(stats_path.read_text())
-    steps = int(stats["timesteps"])
-    points = curve(d, env_id, steps, cfg.curves)
+    if cfg.at_steps is not None:  # the checkpoint at the common budget, finished run or not
+        found = [c for c in checkpoints(d / "checkpoints") if c.steps == cfg.at_steps and math.isfinite(c.wall_time_s)]
+        if not found:
+            return None
+        ckpt = found[0]
+        steps, wall, resumed = ckpt.steps, ckpt.wall_time_s, None
+        final = final_evaluation(d, env_id, steps, cfg.final_episodes, ckpt.model, ckpt.vecnormalize)
+        points = curve(d, env_id, steps, cfg.curves, final=False)
+    else:
+        if not stats_path.exists():
+            return None
+        stats = json.loads(stats_path.read_text())
+        steps, wall, resumed = int(stats["timesteps"]), float(stats["wall_time_s"]), stats.get("resumed_from_steps")
+        final = final_evaluation(d, env_id, steps, cfg.final_episodes)
+        points = curve(d, env_id, steps, cfg.curves)
     returns = [p["eval_return"] for p in points if "eval_return" in p]
     return {
-        "algo": algo, "env_id": env_id, "seed": seed, "imitation": stats.get("imitation"),
-        "env_steps": int(stats["env_steps_total"]), "wall_time_s": float(stats["wall_time_s"]),
-        "steps_per_s": float(stats["steps_per_s"]), "resumed_from_steps": stats.get("resumed_from_steps"),
+        "algo": algo, "env_id": env_id, "seed": seed, "imitation": None,  # rl-benchmark trains from scratch
+        "env_steps": steps, "wall_time_s": wall, "steps_per_s": steps / wall, "resumed_from_steps": resumed,
         "run_dir": d.as_posix(),
         "final_eval_return": returns[-1] if returns else None,
-        "final": final_evaluation(d, env_id, steps, cfg.final_episodes),
+        "final": final,
         "curve": points,
     }
 
@@ -410,7 +431,9 @@ def write_report(results: dict, out: Path) -> Path:
         "minimum times (1.0 is the fastest possible; an episode that never settles counts its whole duration).",
         "",
         f"Configuration: algorithms {cfg['algos']}, envs {cfg['env_ids']}, seeds {cfg['seeds']}, "
-        f"{cfg['timesteps'] or 'the YAML n_timesteps'} env steps per run, hyper-parameter overrides "
+        f"{cfg['timesteps'] or 'the YAML n_timesteps'} env steps per run"
+        + (f", each scored at its checkpoint of {cfg['at_steps']} env steps" if cfg.get("at_steps") else "")
+        + ", hyper-parameter overrides "
         f"{cfg['hyperparams'] or 'none'}, env overrides {cfg['env_kwargs'] or 'none'}.",
         "",
         "## Final table",
@@ -441,7 +464,7 @@ def _cli(args: argparse.Namespace) -> int:
         algos=tuple(args.algos), env_ids=tuple(args.envs), seeds=tuple(args.seeds), timesteps=args.timesteps,
         root=args.root, out=args.out, eval_freq=args.eval_freq, eval_episodes=args.eval_episodes,
         checkpoint_freq=args.checkpoint_freq, final_episodes=args.final_episodes, train=not args.no_train,
-        curves=not args.no_curves, vec_env=args.vec_env, torch_threads=args.torch_threads,
+        curves=not args.no_curves, vec_env=args.vec_env, torch_threads=args.torch_threads, at_steps=args.at_steps,
         hyperparams=parse_kv(args.hyperparams, "hyperparams"), env_kwargs=parse_kv(args.env_kwargs, "env-kwargs"),
     )
     results = run_benchmark(cfg)
@@ -465,6 +488,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="env steps between checkpoints (resume points, curve points); a multiple of PPO's rollout")
     p.add_argument("--final-episodes", type=int, help="episodes of hills / insitu-random at the end (default 20)")
     p.add_argument("--no-train", action="store_true", help="only evaluate and report the runs there are")
+    p.add_argument("--at-steps", type=int, metavar="N",
+                   help="score every run at its checkpoint of N env steps (a common budget; runs short of it are "
+                        "left out), not its final model")
     p.add_argument("--no-curves", action="store_true", help="no checkpoint evaluations (eval return only)")
     p.add_argument("--vec-env", choices=["dummy", "subproc"], default="dummy")
     p.add_argument("--torch-threads", type=int, default=1, help="torch threads per run (default 1)")
