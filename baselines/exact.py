@@ -287,7 +287,7 @@ class ExactController(Controller):
     ``twist_integral_leak_s`` (None = none): time constant (s) over which that integral decays (a leaky
     integrator), so it forgets an old twist rate instead of holding it inside the deadband. Its state then
     depends only on the last few time constants of the loads, which an imitation student with observation
-    filters of similar time constants can read (``train.history``); a pure integral's held value it cannot.
+    filters of similar time constants can read (``baselines.history``); a pure integral's held value it cannot.
     ``tilt_feedforward_tau_s`` (0.2; None = off): low-pass time constant (s) of the tilt feedforward ("priority"
     only).
     ``landing_ramp_s`` (0.1; None = at once): airborne time (s) over which the landing twist ramps up to its share.

@@ -31,7 +31,7 @@ from typing import Any, Literal, Sequence
 
 import numpy as np
 
-from eval.controllers import BASELINE_NAMES, ControllerSpec, check_spec, controller_name, discover_policies
+from baselines.predictor import BASELINE_NAMES, ControllerSpec, check_spec, controller_name, discover_policies
 from eval.plots import plot_attitude
 from eval.report import PAPER_TABLE3_MEAN, comparison_table, scenario_table, table3_comparison
 from eval.runner import Bounds, EvalResult, evaluate, expected_steps, versions
@@ -86,7 +86,7 @@ class BenchmarkResult:
 
 
 def default_controllers(include_policies: bool = True, policies_root: Path | str = "policies") -> list[str]:
-    """The baselines (:data:`~eval.controllers.BASELINE_NAMES`) and, unless told not to, committed policies."""
+    """The baselines (:data:`~baselines.predictor.BASELINE_NAMES`) and, unless told not to, committed policies."""
     return list(BASELINE_NAMES) + (discover_policies(policies_root) if include_policies else [])
 
 

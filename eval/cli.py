@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from eval.controllers import ALLOWED_TEXT, check_spec
+from baselines.predictor import ALLOWED_TEXT, check_spec
 
 
 def _common(p: argparse.ArgumentParser) -> None:

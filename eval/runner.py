@@ -39,7 +39,7 @@ from tqdm.auto import tqdm
 
 import wheelleg_env
 from baselines import bound
-from eval.controllers import ControllerSpec, Predictor, check_spec, controller_name, make_predictor
+from baselines.predictor import ControllerSpec, Predictor, check_spec, controller_name, make_predictor
 from eval.metrics import AGGREGATION, episode_metrics, summarize
 from eval.scenarios import EpisodeSpec, Scenario, get_scenario
 from eval.trace import Trace, TraceRecorder
@@ -271,7 +271,7 @@ def evaluate(
     ``scenario``: a name of :data:`eval.scenarios.SCENARIO_NAMES` (built with ``episodes``, ``seed`` and
     ``max_episode_s``) or a :class:`Scenario`. ``name`` labels the controller in tables (default: the spec).
     ``bounds`` defaults to :meth:`Bounds.from_baselines`. ``controller_params``: keyword arguments of
-    :func:`~eval.controllers.make_predictor` (a baseline's parameters, or ``allow_pickle`` for a policy). The
+    :func:`~baselines.predictor.make_predictor` (a baseline's parameters, or ``allow_pickle`` for a policy). The
     predictor is built once, on the first episode's env, and reset at every episode start.
     """
     check_spec(controller_spec)

@@ -12,7 +12,7 @@ import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
-from wheelleg_env.cli import main
+from wheelleg.cli import main
 from wheelleg_env.deploy.dbc import load_dbc
 from wheelleg_env.deploy.policy import PolicyLoadError, check_controller, load_policy, nominal_observation
 from wheelleg_env.geometry import LEG_SIGN_X, LEG_SIGN_Y

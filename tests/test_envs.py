@@ -245,7 +245,7 @@ def test_climbs_the_30_degree_slope_at_full_load():
 def test_bench_reports_the_issue_keys():
     import json
 
-    from wheelleg_env.bench import bench_env
+    from eval.bench import bench_env
 
     r = bench_env("WheelLeg-Course-v0", steps=20, blocks=2)
     for key in ("env_overhead_ratio", "env_steps_per_s", "raw_physics_steps_per_s", "python_only_us_per_step"):

@@ -14,14 +14,14 @@ import pytest
 
 from eval import metrics as M
 from eval.benchmark import run_benchmark
-from eval.controllers import check_spec
+from baselines.predictor import check_spec
 from eval.plots import plot_attitude
 from eval.rerun_log import entity_paths, log_result
 from eval.report import PAPER_TABLE3, PAPER_TABLE3_MEAN
 from eval.runner import Bounds, evaluate
 from eval.scenarios import EVAL_SEED_BASE, SCENARIO_NAMES, get_scenario
 from eval.trace import Trace
-from wheelleg_env.cli import main as wheelleg_main
+from wheelleg.cli import main as wheelleg_main
 from wheelleg_env.geometry import LEG_SIGN_X, LEG_SIGN_Y
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -378,7 +378,7 @@ def _tiny_onnx_policy(path) -> None:
 
 def test_cli_eval_with_policy_writes_json_plot_rerun(tmp_path, capsys):
     pytest.importorskip("onnxruntime")
-    pytest.importorskip("train.policy")
+    pytest.importorskip("baselines.policy")
     policy = tmp_path / "run" / "model.onnx"
     policy.parent.mkdir()
     _tiny_onnx_policy(policy)

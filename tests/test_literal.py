@@ -43,7 +43,7 @@ def test_cli_values_keep_bare_words_and_refuse_code():
 
 def test_the_payload_does_not_run_through_the_cli(tmp_path):
     marker = tmp_path / "pwned"
-    cmd = [sys.executable, "-m", "wheelleg_env.cli", "train", "--algo", "ppo", "--env", "WheelLeg-InSitu-v0",
+    cmd = [sys.executable, "-m", "wheelleg.cli", "train", "--algo", "ppo", "--env", "WheelLeg-InSitu-v0",
            "--timesteps", "64", "--run-dir", str(tmp_path / "runs"), "--no-progress",
            "--hyperparams", f"policy_kwargs={ESCAPE.format(marker=marker)}"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=Path(__file__).parents[1])

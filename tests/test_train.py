@@ -9,8 +9,8 @@ import pytest
 
 import wheelleg_env  # noqa: F401
 from train.export import export_onnx, parity
-from train.policy import OnnxPolicy, SB3Policy, load_policy
-from wheelleg_env.cli import main
+from baselines.policy import OnnxPolicy, SB3Policy, load_policy
+from wheelleg.cli import main
 
 SMOKE = {
     "ppo": ["n_steps=256", "batch_size=128", "n_epochs=2"],
@@ -400,7 +400,7 @@ def test_mirror_policy_is_refused_off_policy():
 
 
 def test_observation_filter_is_an_exponential_average_restarted_per_episode():
-    from train.history import FilterSpec, ObservationFilter
+    from baselines.history import FilterSpec, ObservationFilter
 
     spec = FilterSpec((0.2, 0.5), 0.02)
     f = ObservationFilter(spec, 30, 2)
@@ -428,7 +428,7 @@ def test_history_policy_trains_exports_and_runs_with_its_filters(tmp_path):
     """--obs-history through the CLI: the model sees 90 values, the filter spec travels beside the zip and
     inside the ONNX, both loaders run the filters on 30-value observations, parity holds, and the symmetric
     policy stays equivariant on whole mirrored episodes (the filters commute with the mirror)."""
-    from train.history import FILTER_FILE, FilterSpec
+    from baselines.history import FILTER_FILE, FilterSpec
     from wheelleg_env.sensors import mirror_action, mirror_observation
 
     run_root = tmp_path / "hist"
@@ -508,8 +508,8 @@ def test_imitation_error_terms():
 def test_history_policy_refuses_another_control_period(tmp_path):
     import dataclasses
 
-    from train.history import FILTER_FILE, FilterSpec
-    from train.policy import PolicyLoadError, _check_period
+    from baselines.history import FILTER_FILE, FilterSpec
+    from baselines.policy import PolicyLoadError, _check_period
     from wheelleg_env.robot import RobotSpec
 
     class _P:
@@ -563,7 +563,7 @@ def test_counterfactual_samples_are_antisymmetric_and_labelled_by_the_expert():
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from baselines import make_controller
-    from train.history import FilterSpec, VecObservationFilter
+    from baselines.history import FilterSpec, VecObservationFilter
     from train.imitation import ImitationConfig, _collect, counterfactual_sd_vector, pretrain
     from wheelleg_env.sensors import mirror_observation
 
@@ -601,7 +601,7 @@ def test_counterfactual_pairs_hold_the_expert_change_and_skip_the_speed_limits()
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from baselines import make_controller
-    from train.history import FilterSpec, VecObservationFilter
+    from baselines.history import FilterSpec, VecObservationFilter
     from train.imitation import ImitationConfig, _collect, counterfactual_sd_vector, pretrain
     from wheelleg_env.sensors import mirror_observation
 

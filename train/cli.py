@@ -130,7 +130,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="do not add the left-right mirror image of each imitation sample")
     p.add_argument("--obs-history", type=float, nargs="+", metavar="TAU_S",
                    help="append exponential filters of the observation with these time constants (s) to the "
-                        "policy input, e.g. 0.2 0.5 (train/history.py); saved beside the model and in its ONNX")
+                        "policy input, e.g. 0.2 0.5 (baselines/history.py); saved beside the model and in its ONNX")
     p.add_argument("--no-obs-history", action="store_true",
                    help="no observation filters, whatever the YAML's obs_history_s says")
     p.add_argument("--init-from", metavar="MODEL.zip", help="start from this PPO model (and its vecnormalize.pkl)")

@@ -182,7 +182,7 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
              counterfactual_prob: float = 0.0, counterfactual_sd: np.ndarray | None = None,
              counterfactual_held: float = 0.0, pair_prob: float = 0.0, pair_scale_min: float = 0.05):
     """Roll out ``policy_fn`` (None = the expert) in the raw (unnormalised) VecEnv; expert labels every obs.
-    With an observation filter (``train.history``) the expert reads the env's own observation, the first
+    With an observation filter (``baselines.history``) the expert reads the env's own observation, the first
     ``base_size`` values. With ``counterfactual_prob`` > 0, each worker's step adds, with that probability, one
     sample more: the observation with an :func:`antisymmetric_perturbation` (``counterfactual_sd``), entered as
     if it had just been measured (each filtered copy moves by its filter's share of it), labelled by the

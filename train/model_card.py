@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from train.export import export_onnx
-from train.history import FILTER_FILE
+from baselines.history import FILTER_FILE
 
 CARD_METRICS = (
     ("max_abs_pitch_deg", "max pitch"), ("max_abs_roll_deg", "max roll"), ("rms_pitch_deg", "RMS pitch"),

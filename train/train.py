@@ -22,29 +22,16 @@ from typing import Any
 import numpy as np
 import yaml
 
+from baselines.policy import ALGOS, algo_class
 from train.imitation import ImitationConfig
 from train.literal import LiteralError, parse_literal
 
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
 #: a command-line value that is taken as a plain string when it is not a literal (a name, a path, a dotted id)
 _BARE_WORD = re.compile(r"[A-Za-z0-9_.:/+-]+")
-ALGOS = ("ppo", "sac", "td3", "tqc")
 #: zoo keys that are not model kwargs
 _NON_MODEL_KEYS = {"n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "mix_envs", "noise_type",
                    "obs_history_s", "noise_std", "frame_stack", "env_wrapper", "callback"}
-
-
-def algo_class(algo: str):
-    algo = algo.lower()
-    if algo not in ALGOS:
-        raise ValueError(f"unknown algorithm {algo!r}; allowed: {list(ALGOS)}")
-    if algo == "tqc":
-        from sb3_contrib import TQC
-
-        return TQC
-    import stable_baselines3 as sb3
-
-    return {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
 
 
 def parse_value(text: str, what: str = "value") -> Any:
@@ -129,7 +116,7 @@ class TrainConfig:
     log_std_after_imitation: float = -2.5
     """PPO's action log-std after imitation (the exploration noise RL fine-tuning starts from)."""
     obs_history_s: tuple[float, ...] | None = None
-    """Time constants (s) of exponential filters of the observation appended to it (``train.history``); None =
+    """Time constants (s) of exponential filters of the observation appended to it (``baselines.history``); None =
     the YAML's ``obs_history_s`` (none if it has none), () = none."""
     init_from: str | None = None
     """Start from this SB3 PPO model zip (its vecnormalize.pkl beside it), e.g. an imitation run."""
@@ -318,7 +305,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None) -> Path:
     history = cfg.obs_history_s if cfg.obs_history_s is not None else hp.get("obs_history_s")
     filter_spec = None
     if history:
-        from train.history import FilterSpec, VecObservationFilter
+        from baselines.history import FilterSpec, VecObservationFilter
 
         filter_spec = FilterSpec(tuple(history), float(venv.get_attr("dt")[0]))
         venv, eval_env = VecObservationFilter(venv, filter_spec), VecObservationFilter(eval_env, filter_spec)

@@ -14,7 +14,6 @@ who want the MJCF itself; a test checks that the file and the generator agree.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
@@ -23,6 +22,7 @@ import numpy as np
 from wheelleg_env import kinematics
 from wheelleg_env import names as N
 from wheelleg_env.geometry import GEOMETRY, LEG_NAMES, LEG_SIGN_X, RobotGeometry
+from wheelleg_env.terrain import HeightfieldSpec
 
 ASSET_DIR = Path(__file__).parent / "assets" / "wheelleg"
 
@@ -285,21 +285,6 @@ def scene_xml(geometry: RobotGeometry = GEOMETRY, heightfield: "HeightfieldSpec 
     robot = robot.replace("  <asset>\n", f"  <asset>\n    {ground_assets}\n    {hasset}\n", 1)
     light = '<light name="sun" pos="0 0 20" dir="0.3 0.3 -1" directional="true" castshadow="true"/>'
     return robot.replace("  <worldbody>\n", f"  <worldbody>\n    {light}\n    {ground}\n", 1)
-
-
-@dataclass(frozen=True)
-class HeightfieldSpec:
-    """Where and how large the MuJoCo hfield is (filled from a :class:`wheelleg_env.terrain.Terrain`)."""
-
-    nrow: int
-    ncol: int
-    half_x_m: float
-    half_y_m: float
-    elevation_m: float
-    depth_m: float
-    centre_x_m: float
-    centre_y_m: float
-    base_z_m: float
 
 
 def build_model(geometry: RobotGeometry = GEOMETRY, terrain=None) -> mujoco.MjModel:

@@ -70,12 +70,12 @@ _MIRROR_NEGATED = ("roll", "roll_rate")
 def observation_block(size: int, layout: ObservationLayout = OBS_LAYOUT) -> int:
     """The size of one observation inside a policy input of ``size`` values: ``layout.size``, or
     ``layout.size + 12`` with the terrain preview; the input is a whole multiple of it (the observation followed
-    by its filtered copies, ``train.history``)."""
+    by its filtered copies, ``baselines.history``)."""
     base = next((b for b in (layout.size, layout.size + 12) if size >= b and size % b == 0), None)
     if base is None:
         raise ValueError(f"observation has {size} values; known are {layout.size} or "
                          f"{layout.size + 12} (with the terrain preview), or whole multiples of them "
-                         "(an observation followed by its filtered copies, train.history)")
+                         "(an observation followed by its filtered copies, baselines.history)")
     return base
 
 
@@ -86,7 +86,7 @@ def mirror_map(size: int = OBS_LAYOUT.size, layout: ObservationLayout = OBS_LAYO
     layout (``size = layout.size + 12``: 4 legs x 3 points, leg-major) is permuted by leg too. Returns
     ``(index (size,) int64, sign (size,) float64 of +-1)``, an involution (``index[index] == arange``). A whole
     multiple of either size is mirrored block by block (the observation followed by its filtered copies,
-    ``train.history``). Shared by :func:`mirror_observation` and the symmetric policy (``train.symmetric``)."""
+    ``baselines.history``). Shared by :func:`mirror_observation` and the symmetric policy (``train.symmetric``)."""
     base = observation_block(size, layout)
     index, sign = np.arange(base), np.ones(base)
     legs = np.asarray(MIRROR_LEGS)

@@ -50,6 +50,23 @@ import numpy as np
 
 from wheelleg_env.geometry import GEOMETRY
 
+
+@dataclass(frozen=True)
+class HeightfieldSpec:
+    """Where and how large the MuJoCo hfield is (filled from a :class:`Terrain` by
+    :meth:`Terrain.hfield_spec`; read by ``wheelleg_env.model.scene_xml``, the floor above)."""
+
+    nrow: int
+    ncol: int
+    half_x_m: float
+    half_y_m: float
+    elevation_m: float
+    depth_m: float
+    centre_x_m: float
+    centre_y_m: float
+    base_z_m: float
+
+
 #: Every built-in field reaches this far behind the start (x = 0), so the rear wheels start on the field.
 BACK_MARGIN_M = 4.0
 #: A course ends this far before the field's +x edge (the robot is 1.9 m long: its nose stays on the field).
@@ -225,8 +242,6 @@ class Terrain:
         MuJoCo's hfield spans [-half_x, half_x] x [-half_y, half_y] around its geom with vertices on both
         edges, so half_x = (ncol - 1) * cell / 2; the geom sits at the field's centre, at z = min height.
         """
-        from wheelleg_env.model import HeightfieldSpec
-
         x_min, x_max, y_min, y_max = self.bounds_m
         return HeightfieldSpec(
             nrow=self.nrow,

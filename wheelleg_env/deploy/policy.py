@@ -1,7 +1,7 @@
 """Controllers for deployment: the baselines by name, learned policies from ONNX (safe) or an SB3 zip (pickle).
 
-``make_deploy_controller(spec, robot)`` is the evaluation's resolver (:func:`eval.controllers.make_predictor`,
-with the policy loader :func:`train.policy.load_policy`): one code path from a spec to a controller. It accepts
+``make_deploy_controller(spec, robot)`` is the evaluation's resolver (:func:`baselines.predictor.make_predictor`,
+with the policy loader :func:`baselines.policy.load_policy`): one code path from a spec to a controller. It accepts
 
 - ``pid``, ``nsga2``, ``paper``, ``exact``: :func:`baselines.make_controller` (built for ``robot``);
 - ``policy:PATH.onnx``: an ONNX graph with input ``obs`` float32 ``(n, 30)`` and one output ``(n, 4)`` in
@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from eval.controllers import POLICY_PREFIX, make_predictor
-from train.policy import PolicyLoadError, load_policy
+from baselines.predictor import POLICY_PREFIX, make_predictor
+from baselines.policy import PolicyLoadError, load_policy
 from wheelleg_env.robot import RobotSpec
 from wheelleg_env.sensors import ObservationBuilder, SensorFrame, static_wheel_load_n
 

@@ -16,6 +16,21 @@ from wheelleg_env.sensors import OBS_LAYOUT
 
 OBS_DIM = OBS_LAYOUT.size
 ACT_DIM = 4
+#: The Stable-Baselines3 algorithms a policy zip may come from (training uses the same list).
+ALGOS = ("ppo", "sac", "td3", "tqc")
+
+
+def algo_class(algo: str):
+    algo = algo.lower()
+    if algo not in ALGOS:
+        raise ValueError(f"unknown algorithm {algo!r}; allowed: {list(ALGOS)}")
+    if algo == "tqc":
+        from sb3_contrib import TQC
+
+        return TQC
+    import stable_baselines3 as sb3
+
+    return {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
 
 
 class PolicyLoadError(ValueError):
@@ -28,7 +43,7 @@ def _last_dim(shape: Any) -> int | None:
 
 
 class _History:
-    """The observation filters of a policy with history (``train.history``), one stream per batch row: a new
+    """The observation filters of a policy with history (``baselines.history``), one stream per batch row: a new
     batch size starts fresh streams, ``reset()`` starts a new episode. Without a spec, observations pass as
     they are."""
 
@@ -43,7 +58,7 @@ class _History:
     def _features(self, batch: np.ndarray) -> np.ndarray:
         if self.filter_spec is None:
             return batch
-        from train.history import ObservationFilter
+        from baselines.history import ObservationFilter
 
         if self._filter is None or self._filter.n != batch.shape[0]:
             self._filter = ObservationFilter(self.filter_spec, OBS_DIM, batch.shape[0])
@@ -81,7 +96,7 @@ class OnnxPolicy(_History):
             )
         if inputs[0].type != "tensor(float)":
             raise PolicyLoadError(f"{self.path}: input 'obs' must be float32; got {inputs[0].type}")
-        from train.history import ONNX_METADATA_KEY, FilterSpec
+        from baselines.history import ONNX_METADATA_KEY, FilterSpec
 
         meta = self.session.get_modelmeta().custom_metadata_map
         try:
@@ -120,11 +135,9 @@ class OnnxPolicy(_History):
 
 class SB3Policy(_History):
     """An SB3 model (zip) with its VecNormalize observation statistics applied, if any, and its observation
-    filters (``obs_filter.json`` beside the zip, ``train.history``) run on the observations, if it has them."""
+    filters (``obs_filter.json`` beside the zip, ``baselines.history``) run on the observations, if it has them."""
 
     def __init__(self, path: str | Path, vecnormalize_path: str | Path | None = None):
-        from train.train import ALGOS, algo_class
-
         self.path = Path(path)
         self.model = None
         errors = []
@@ -146,7 +159,7 @@ class SB3Policy(_History):
                 venv = pickle.load(fh)  # noqa: S301 - allowed explicitly by the caller
             self.obs_rms, self.clip_obs, self.epsilon = venv.obs_rms, venv.clip_obs, venv.epsilon
             self.norm_obs = venv.norm_obs
-        from train.history import FilterSpec
+        from baselines.history import FilterSpec
 
         try:
             self.filter_spec = FilterSpec.beside(self.path)

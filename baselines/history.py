@@ -12,7 +12,7 @@ so the policy input is ``[o_k, z_k(tau_1), ...]`` (30 x (1 + len(taus)) values).
 per value, so it commutes with the left-right mirror (``wheelleg_env.sensors.mirror_map`` mirrors each block).
 
 The same class runs everywhere the policy does: :class:`VecObservationFilter` in training (before
-VecNormalize), ``train.policy.SB3Policy`` / ``OnnxPolicy`` at evaluation and deployment (their ``reset()``
+VecNormalize), ``baselines.policy.SB3Policy`` / ``OnnxPolicy`` at evaluation and deployment (their ``reset()``
 starts a new episode). The time constants and the control period travel with the policy: ``obs_filter.json``
 beside an SB3 zip, metadata ``wheelleg.obs_filter`` in an exported ONNX file.
 """

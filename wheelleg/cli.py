@@ -11,8 +11,8 @@ import sys
 
 #: (module, description) of every subcommand provider, in the order ``wheelleg --help`` lists them.
 SUBCOMMAND_MODULES: tuple[str, ...] = (
-    "wheelleg_env.verify",  # verify-model
-    "wheelleg_env.bench",  # bench
+    "eval.verify",  # verify-model
+    "eval.bench",  # bench
     "eval.cli",  # eval, benchmark
     "train.cli",  # train, export
     "wheelleg_env.deploy.cli",  # sim-robot, deploy

@@ -2,7 +2,7 @@
 
 Everything the runner scores answers the same ``predict(obs, state, episode_start, deterministic)`` call
 (STYLE point 4). The scripted controllers come from ``baselines.make_controller``; learned policies from
-``train.policy.load_policy``, imported only when a ``policy:`` spec is built (it pulls in onnxruntime). Specs
+``baselines.policy.load_policy``, imported only when a ``policy:`` spec is built (it pulls in onnxruntime). Specs
 are checked (:func:`check_spec`) before anything runs, so a typo fails at once.
 """
 
@@ -74,7 +74,7 @@ def controller_name(spec: ControllerSpec) -> str:
 def make_predictor(spec: ControllerSpec, robot: RobotSpec, allow_pickle: bool = False, **params: Any) -> Predictor:
     """The predictor for ``spec`` on ``robot``.
 
-    ``params`` go to ``baselines.make_controller``; ``allow_pickle`` to ``train.policy.load_policy`` (an SB3 zip
+    ``params`` go to ``baselines.make_controller``; ``allow_pickle`` to ``baselines.policy.load_policy`` (an SB3 zip
     is a pickle: loading it runs code from the file, so it is refused unless asked for).
     """
     check_spec(spec)
@@ -83,12 +83,8 @@ def make_predictor(spec: ControllerSpec, robot: RobotSpec, allow_pickle: bool = 
     if not isinstance(spec, str):
         return spec(robot)
     if spec.startswith(POLICY_PREFIX):
-        try:
-            from train.policy import load_policy
-        except ModuleNotFoundError as exc:
-            raise ModuleNotFoundError(
-                f"controller {spec!r} needs train.policy.load_policy, which this checkout does not have ({exc})"
-            ) from exc
+        from baselines.policy import load_policy  # late: it pulls in onnxruntime
+
         return load_policy(Path(spec[len(POLICY_PREFIX) :]), robot, allow_pickle=allow_pickle)
     return make_controller(spec, robot, **params)
 
