@@ -15,6 +15,7 @@ Controllers never import the env (ARCHITECTURE.md): they sit on ``wheelleg_env.g
 from __future__ import annotations
 
 import copy
+import dataclasses
 import importlib
 import inspect
 import time
@@ -40,6 +41,13 @@ _REGISTRY: dict[str, str] = {
 #: symmetric stance (orthogonal to heave, pitch and roll) and only shifts load between the diagonals.
 DIAGONAL_SIGN: np.ndarray = np.array([1.0, -1.0, 1.0, -1.0])
 
+#: Diagonal load stiffness of the simulated stance: N of diagonal load difference per m of P_z twist
+#: ``sum_i DIAGONAL_SIGN_i * dP_z_i``. Measured on WheelLeg-InSitu-v0 standing level: a commanded twist of
+#: 0.24 mm of cylinder length (0.88 mm of P_z) moved about 970 N between the diagonals within one period (the
+#: cylinder servo is the compliance; the ground is rigid). A real tyre is softer; an overestimate only slows
+#: the load balancing down.
+TWIST_STIFFNESS_N_M: float = 1.1e6
+
 
 def controller_class(name: str) -> type["Controller"]:
     """The class registered under ``name``, or a ValueError listing the allowed names."""
@@ -56,11 +64,15 @@ def make_controller(name: str, robot: RobotSpec | None = None, **params: Any) ->
     env built with other limits. Unknown names or parameters raise ValueError listing what is allowed.
     """
     cls = controller_class(name)
-    allowed = [
-        p.name
-        for p in inspect.signature(cls.__init__).parameters.values()
-        if p.name not in ("self", "robot") and p.kind is inspect.Parameter.KEYWORD_ONLY
-    ]
+    params_class = getattr(cls, "Params", None)  # a controller whose parameters are one frozen dataclass
+    if params_class is not None:
+        allowed = [f.name for f in dataclasses.fields(params_class)]
+    else:
+        allowed = [
+            p.name
+            for p in inspect.signature(cls.__init__).parameters.values()
+            if p.name not in ("self", "robot") and p.kind is inspect.Parameter.KEYWORD_ONLY
+        ]
     unknown = sorted(set(params) - set(allowed))
     if unknown:
         raise ValueError(f"unknown parameter(s) {unknown} for controller {name!r}; allowed: {allowed}")

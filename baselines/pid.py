@@ -28,30 +28,11 @@ The plant from loop output to angle is an integrator (cylinder speed -> angle ra
 without steady-state error; the I term only matters against a ramp disturbance (driving onto a slope), and it is
 what over-levels into the opposite tilt when it winds up (the behaviour the paper criticises).
 
-Tuning (defaults), a grid on the paper's scenarios, roll gains at half the pitch gains (the track is about half
-the wheelbase, so the roll plant is about twice as fast): ``kp_pitch in {10, 20, 40, 80}`` (then 120, 160),
-``ki/kp in {0, 0.25, 0.5, 1}`` (1/s), ``kd = kp * Td`` with ``Td in {0, 0.05 s}``; each scored on
-WheelLeg-InSitu-v0 (all five Table 3 cases, 6 s: mean time to stay within 0.2 deg, overshoot, final error) and on
-WheelLeg-Course-v0 ``terrain="paper"`` (RMS pitch over the course). Selected results (in situ t_0.2 / course
-RMS pitch):
-
-==========================  ===============  ================
-kp_pitch, ki/kp, Td          in situ t_0.2    course RMS pitch
-==========================  ===============  ================
-10, 0, 0                     3.18 s           2.23 deg
-20, 0.5, 0                   1.99 s           1.40 deg
-40, 0.5, 0                   1.82 s           1.10 deg
-80, 0, 0                     1.73 s           0.98 deg
-**80, 1, 0** (chosen)        **1.73 s**       **0.96 deg**
-80, 1, 0.05                  1.78 s           0.94 deg
-160, 1, 0                    1.72 s           0.90 deg
-==========================  ===============  ================
-
-No case overshot by more than 0.06 deg; higher ``kp`` keeps improving the course a little, but under the env's
-worst domain randomisation (2 periods of observation delay, 60 ms cylinder lag) ``kp_pitch = 160`` limit-cycles
-at +-0.45 deg while 80 settles within 0.1 deg; ``Td > 0`` slows the final approach in situ for a 2 % gain on the
-course. Chosen: ``kp_pitch = 80``, ``ki_pitch = 80`` (1/s), ``kd_pitch = 0``; ``kp_roll = 40``,
-``ki_roll = 40``, ``kd_roll = 0``.
+Tuning (defaults): a grid on the paper's scenarios, roll gains at half the pitch gains (the track is about half
+the wheelbase, so the roll plant is about twice as fast), scored in situ (Table 3) and on the paper course;
+higher ``kp`` limit-cycles under the env's worst domain randomisation and ``Td > 0`` slows the final approach
+(the grid's results: docs/baselines.md). Chosen: ``kp_pitch = 80``, ``ki_pitch = 80`` (1/s), ``kd_pitch = 0``;
+``kp_roll = 40``, ``ki_roll = 40``, ``kd_roll = 0``.
 """
 
 from __future__ import annotations

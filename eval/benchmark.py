@@ -5,15 +5,12 @@ Two presets (``--quick`` is the default):
 * **quick** - ``insitu-table3`` for every controller, then ``course-paper`` and ``course-diagonal`` for every
   controller whose predict time makes a course affordable: the mean predict time measured in situ times the
   course's steps must stay under ``course_budget_s`` (default :data:`QUICK_COURSE_BUDGET_S`). A course is
-  ~6,200 (paper) or ~7,200 (diagonal) control steps; the env alone takes ~5 s for one on this machine, NSGA-II
-  (~5 ms mean, ~15 ms p95 per step) ~40-55 s. A controller over budget is listed as skipped, with the
-  estimate, and ``--full`` runs it.
+  ~6,200 (paper) or ~7,200 (diagonal) control steps, so a controller of a few ms per step (NSGA-II) spends most
+  of a minute on one. A controller over budget is listed as skipped, with the estimate, and ``--full`` runs it.
 * **full** - all five scenarios with their default episode counts (hills: 20 terrain seeds, insitu-random: 20
   starts), no budget.
 
-Measured on the 2-core development machine (shared): the quick preset with pid, nsga2, paper and exact takes
-~4 min (NSGA-II's two courses ~2 min of it); the full preset ~40 min (one hills episode: pid 5 s, paper 29 s,
-nsga2 62 s).
+How long each preset takes here is in the README (the quick one) and docs/benchmark/REPORT.md.
 
 Committed policies (``policies/*/model.onnx``) join the controllers automatically unless ``include_policies``
 is off. Output in ``out_dir``: ``REPORT.md``, one PNG per scenario (controllers overlaid), ``benchmark.json``.

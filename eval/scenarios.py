@@ -25,9 +25,10 @@ import gymnasium as gym
 
 import wheelleg_env  # noqa: F401  (registers the envs)
 from eval.metrics import ScenarioKind
+from wheelleg_env.envs.course_v0 import TRAIN_SEEDS_BELOW
 
 #: First seed used by evaluation; training stays below it.
-EVAL_SEED_BASE = 1000
+EVAL_SEED_BASE = TRAIN_SEEDS_BELOW
 #: Default number of episodes of the seeded scenarios.
 DEFAULT_SEEDED_EPISODES = 20
 #: The five in-situ cases of the paper's Table 3, in order.

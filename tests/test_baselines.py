@@ -17,16 +17,10 @@ from baselines import CONTROLLER_NAMES, make_controller
 from baselines import bound
 from baselines.base import DIAGONAL_SIGN, Controller
 from baselines.exact import RISE_MODES, allocate_speeds, level_lengths
-from baselines.nsga2 import (
-    LevelingProblem,
-    attitude_jacobian,
-    crowding_distance,
-    nondominated_rank,
-    nsga2_minimize,
-    predicted_attitude,
-    pymoo_minimize,
-    select_compromise,
-)
+from baselines.ablations import UniformTrackerExact
+from baselines.attitude_prediction import attitude_jacobian, predicted_attitude
+from baselines.leveling import LevelingProblem, select_compromise
+from baselines.nsga2_algorithm import crowding_distance, nondominated_rank, nsga2_minimize, pymoo_minimize
 from wheelleg_env import kinematics
 from wheelleg_env.geometry import GEOMETRY
 from wheelleg_env.robot import RobotSpec
@@ -498,25 +492,27 @@ def test_exact_landing_twist_ramps_with_the_airborne_time(level_obs):
     ctrl = make_controller("exact", ROBOT, twist_integral_s=None)
     k = kinematics.dpz_dlength(LAYOUT.get(level_obs, "cylinder_length"))
     force = np.array([1500.0, 0.0, 1500.0, 900.0])  # lf off the ground
-    cap = ctrl.twist_share * ROBOT.cylinder_speed_limit_m_s
+    cap = ctrl.params.twist_share * ROBOT.cylinder_speed_limit_m_s
     early = ctrl.twist_speed_m_s(force, k, airborne_time_s=0.02)
     late = ctrl.twist_speed_m_s(force, k, airborne_time_s=0.15)
     np.testing.assert_allclose(late, -DIAGONAL_SIGN * cap)  # extend lf (and rr), retract rf and lr, at the share
-    np.testing.assert_allclose(early, late * 0.02 / ctrl.landing_ramp_s)
+    np.testing.assert_allclose(early, late * 0.02 / ctrl.params.landing_ramp_s)
     np.testing.assert_allclose(ctrl.twist_speed_m_s(force, k), late)  # no airborne time given: no ramp
 
 
 def test_exact_rejects_bad_new_parameters():
-    with pytest.raises(ValueError, match="allocation"):
+    with pytest.raises(ValueError, match="unknown parameter.*allocation"):
         make_controller("exact", ROBOT, allocation="greedy")
     with pytest.raises(ValueError, match="twist_integral_s"):
         make_controller("exact", ROBOT, twist_integral_s=0.0)
 
 
-def _course_peaks(terrain: str, **params) -> tuple[float, float, float]:
-    """Max |pitch|, max |roll| (deg) and virtual-leg time (s) of exact over one course episode."""
+def _course_peaks(terrain: str, controller=None, **params) -> tuple[float, float, float]:
+    """Max |pitch|, max |roll| (deg) and virtual-leg time (s) of exact (or ``controller(robot, **params)``) over
+    one course episode."""
     env = gym.make("WheelLeg-Course-v0", terrain=terrain, terrain_kwargs={"seed": 1010} if terrain == "hills" else {})
-    ctrl = make_controller("exact", env.unwrapped.robot, **params)
+    robot = env.unwrapped.robot
+    ctrl = make_controller("exact", robot, **params) if controller is None else controller(robot, **params)
     obs, info = env.reset(seed=0)
     pitch = roll = vl = 0.0
     start = True
@@ -541,7 +537,7 @@ def test_exact_on_hills_seed_1010_beats_the_uniform_tracker_and_nsga2():
     there, without a virtual leg; the earlier uniform tracker reached 5.56 / 2.16 deg."""
     pitch, roll, vl = _course_peaks("hills")
     old = _course_peaks(
-        "hills", allocation="uniform", twist_integral_s=None, tilt_feedforward_tau_s=None, landing_ramp_s=None
+        "hills", UniformTrackerExact, twist_integral_s=None, tilt_feedforward_tau_s=None, landing_ramp_s=None
     )
     assert pitch < 4.2 and roll < 1.7 and vl == 0.0, (pitch, roll, vl)
     assert old[0] > 5.0 and old[1] > 2.0, old

@@ -9,6 +9,7 @@ import pytest
 import wheelleg_env  # noqa: F401
 from wheelleg_env import hotpath
 from wheelleg_env import kinematics as K
+from wheelleg_env.envs.base import reward_terms
 from wheelleg_env.geometry import GEOMETRY as G
 from wheelleg_env.sensors import (
     OBS_LAYOUT,
@@ -163,10 +164,58 @@ def test_env_reward_terms_follow_their_formulas():
         assert info["reward_action_rate"] == pytest.approx(-0.2 * float((a - prev) @ (a - prev)), rel=1e-12)
         assert info["reward_com_height"] == pytest.approx(-max(0.0, info["com_height"] - 0.4) / 0.1, abs=1e-12)
         assert info["reward_virtual_leg"] == -0.5 * info["virtual_leg"].sum()
+        terms = reward_terms(roll, pitch, info["virtual_leg"], info["com_height"], a, prev,
+                             env.unwrapped._reward_params)
+        for name, value in terms.items():
+            assert info[f"reward_{name}"] == pytest.approx(value, rel=1e-12, abs=1e-15)
+        assert reward == pytest.approx(sum(terms.values()), rel=1e-12, abs=1e-15)
         seen_com_penalty |= info["reward_com_height"] < 0
         prev = a
     assert seen_com_penalty
     env.close()
+
+
+def test_reward_kernel_equals_the_readable_reward_terms():
+    """hotpath.reward (compiled) against envs.base.reward_terms (numpy) on random states, past every limit."""
+    rng = np.random.default_rng(5)
+    rp = hotpath.reward_params(1.0, 0.1, 0.5, 1.0, 0.05, math.radians(1.5), 0.75, 0.07, math.radians(45.0))
+    seen_tip = seen_com = False
+    for _ in range(500):
+        roll, pitch = rng.uniform(-1.0, 1.0, 2)
+        obs = np.zeros(OBS_LAYOUT.size)
+        obs[OBS_LAYOUT.slices["virtual_leg"]] = rng.integers(0, 2, 4)
+        com = rng.uniform(0.5, 1.0)
+        action, prev = rng.uniform(-1, 1, 4), rng.uniform(-1, 1, 4)
+        out = np.full(hotpath.OUT_SIZE, np.nan)
+        hotpath.reward(roll, pitch, obs, com, action, prev, rp, out)
+        terms = reward_terms(roll, pitch, OBS_LAYOUT.get(obs, "virtual_leg"), com, action, prev, rp)
+        assert list(terms) == list(hotpath.REWARD_TERMS)
+        np.testing.assert_allclose(out[hotpath.OUT_REWARD_TERMS], list(terms.values()), rtol=1e-12, atol=1e-15)
+        assert out[hotpath.OUT_REWARD] == pytest.approx(sum(terms.values()), rel=1e-12, abs=1e-15)
+        tipped = max(abs(roll), abs(pitch)) > math.radians(45.0)
+        assert out[hotpath.OUT_TERMINATION] == (1.0 if tipped else 0.0)
+        seen_tip |= tipped
+        seen_com |= terms["com_height"] < 0
+    assert seen_tip and seen_com
+
+
+def test_kernel_offsets_name_the_layouts_they_index():
+    """The kernels' OBS_* offsets are the observation layout's; the OUT_* slices tile the out vector."""
+    sl = OBS_LAYOUT.slices
+    assert hotpath.OBS_SIZE == OBS_LAYOUT.size
+    assert hotpath.OBS_RAW_COPIED == sl["wheel_force"].stop == hotpath.RAW_FORCE + 4
+    assert (hotpath.OBS_VIRTUAL_LEG, hotpath.OBS_AIRBORNE) == (sl["virtual_leg"].start, sl["airborne_time"].start)
+    assert (hotpath.OBS_COM_HEIGHT, hotpath.OBS_FORWARD) == (sl["com_height"].start, sl["forward_speed"].start)
+    for name, at in (("cylinder_length", hotpath.RAW_LENGTH), ("cylinder_speed", hotpath.RAW_SPEED),
+                     ("arm_angle", hotpath.RAW_ARM), ("wheel_force", hotpath.RAW_FORCE)):
+        assert sl[name].start == at
+    covered = []
+    for sl_out in (hotpath.OUT_TRUE_ATTITUDE, hotpath.OUT_ATTITUDE_MODEL, hotpath.OUT_WHEEL_FORCE,
+                   hotpath.OUT_VIRTUAL_LEG, hotpath.OUT_AIRBORNE, hotpath.OUT_COM_HEIGHT, hotpath.OUT_REWARD_TERMS,
+                   hotpath.OUT_REWARD, hotpath.OUT_TERMINATION, hotpath.OUT_FORWARD_SPEED):
+        covered += list(range(hotpath.OUT_SIZE))[sl_out] if isinstance(sl_out, slice) else [sl_out]
+    assert covered == list(range(hotpath.OUT_SIZE))
+    assert hotpath.reward_params(*range(9)).shape == (hotpath.RP_SIZE,)
 
 
 def test_info_arrays_are_not_overwritten_by_later_steps():

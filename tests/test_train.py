@@ -510,6 +510,7 @@ def test_history_policy_refuses_another_control_period(tmp_path):
 
     from baselines.history import FILTER_FILE, FilterSpec
     from baselines.policy import PolicyLoadError, _check_period
+    from wheelleg_env.geometry import GEOMETRY
     from wheelleg_env.robot import RobotSpec
 
     class _P:
@@ -518,7 +519,7 @@ def test_history_policy_refuses_another_control_period(tmp_path):
 
     assert _check_period(_P(), RobotSpec()) is not None
     with pytest.raises(PolicyLoadError, match="20 ms control period; this robot runs at 10 ms"):
-        _check_period(_P(), dataclasses.replace(RobotSpec(), control_period_s=0.01))
+        _check_period(_P(), RobotSpec(geometry=GEOMETRY.replace(control_period_s=0.01)))
     (tmp_path / FILTER_FILE).write_text("{not json")
     with pytest.raises(ValueError, match="taus_s"):
         FilterSpec.beside(tmp_path / "model.zip")
@@ -654,5 +655,60 @@ def test_pair_squared_error_is_the_derivative_error():
 
 def test_imitation_options_without_imitate_are_refused(capsys):
     """An --imitation-* option without --imitate is an error that names it, not silently dropped."""
-    rc = main(["train", "--algo", "ppo", "--timesteps", "0", "--imitation-pairs", "0.5"])
-    assert rc == 2 and "--imitation-pairs needs --imitate" in capsys.readouterr().err
+    rc = main(["train", "--algo", "ppo", "--timesteps", "0", "--imitation-pair-prob", "0.5"])
+    assert rc == 2 and "--imitation-pair-prob needs --imitate" in capsys.readouterr().err
+
+
+def _resolved(argv):
+    from train.cli import train_config
+    from wheelleg.cli import build_parser
+
+    return train_config(build_parser().parse_args(["train", *argv]))
+
+
+def test_recipe_reproduces_the_committed_policys_config():
+    """``wheelleg train --recipe ppo-dagger-exact --seed 11`` resolves to the train_config the committed policy
+    recorded (less where that run's output went and its progress bar; fields added since keep their defaults)."""
+    import dataclasses
+
+    from train.imitation import ImitationConfig
+    from train.train import TrainConfig
+
+    got = json.loads(json.dumps(dataclasses.asdict(_resolved(["--recipe", "ppo-dagger-exact", "--seed", "11"]))))
+    want = json.loads((COMMITTED / "config.json").read_text())["train_config"]
+    assert (COMMITTED / "command.txt").read_text().split()[:2] == ["wheelleg", "train"]
+    for key in ("run_dir", "progress_bar"):
+        got.pop(key), want.pop(key)
+    defaults = {"": dataclasses.asdict(TrainConfig()), "imitation": dataclasses.asdict(ImitationConfig())}
+    for section, g, w in (("", got, want), ("imitation", got["imitation"], want["imitation"])):
+        for key in set(g) - set(w):
+            assert g.pop(key) == defaults[section][key], key
+    assert got == want
+
+
+def test_flags_override_the_recipe_and_come_from_the_dataclasses(capsys):
+    cfg = _resolved(["--recipe", "ppo-dagger-exact", "--imitation-rounds", "2", "--hyperparams", "n_steps=64",
+                     "--obs-history", "--env", "WheelLeg-InSitu-v0", "--no-progress"])
+    assert cfg.imitation.rounds == 2 and cfg.imitation.steps_per_round == 40_000  # the recipe's, one overridden
+    assert cfg.hyperparams == {"policy_kwargs": "dict(net_arch=dict(pi=[256, 256], vf=[128, 128]), log_std_init=-1.0)",
+                               "n_steps": 64}
+    assert cfg.obs_history_s == () and cfg.env_id == "WheelLeg-InSitu-v0" and cfg.progress_bar is False
+    assert _resolved([]).imitation is None and _resolved(["--imitate", "pid"]).imitation.expert == "pid"
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    # each help is the field's docstring, each default the field's
+    assert "Env steps collected per DAgger round (over all workers). (default: 20000)" in text
+    assert "--imitation-pair-prob" in text and "--log-std-after-imitation" in text
+
+
+def test_a_bad_recipe_is_a_clear_error(tmp_path, capsys):
+    bad = tmp_path / "bad.yml"
+    bad.write_text("imitation: {expert: exact, round: 3}\n")
+    assert main(["train", "--recipe", str(bad)]) == 2
+    assert "unknown key(s) ['round'] in config.imitation; allowed:" in capsys.readouterr().err
+    bad.write_text("timesteps: lots\n")
+    assert main(["train", "--recipe", str(bad)]) == 2
+    assert "config.timesteps must be int" in capsys.readouterr().err
+    assert main(["train", "--recipe", "no-such-recipe"]) == 2
+    assert "ppo-dagger-exact" in capsys.readouterr().err

@@ -18,7 +18,7 @@ expert's does.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
@@ -28,11 +28,14 @@ from wheelleg_env.geometry import MIRROR_LEGS
 
 @dataclass
 class ImitationConfig:
-    expert: str = "exact"
-    """Baseline controller to imitate."""
+    """DAgger imitation of a baseline before RL; each field is a ``wheelleg train --imitation-<field>`` flag and a
+    key of a recipe's ``imitation`` section."""
+
+    expert: str = field(default="exact", metadata={"aliases": ("--imitate",)})
+    """Baseline controller to imitate (giving it turns DAgger imitation on; PPO only)."""
     expert_params: dict | None = None
     """Keyword parameters of the expert (``baselines.make_controller``), e.g. ``{"twist_integral_s": None}``."""
-    steps_per_round: int = 20_000
+    steps_per_round: int = field(default=20_000, metadata={"aliases": ("--imitation-steps",)})
     """Env steps collected per DAgger round (over all workers)."""
     rounds: int = 4
     """DAgger rounds after the expert round."""
@@ -43,7 +46,9 @@ class ImitationConfig:
     final_fit_steps: int = 20_000
     """Gradient steps of the last refit, with the learning rate decayed (cosine) to 1% for a precise fit."""
     batch_size: int = 1024
+    """Minibatch size of the imitation fits."""
     learning_rate: float = 1e-3
+    """Adam learning rate of the imitation fits (decayed in the last one)."""
     saturated_weight: float = 1.0
     """Loss weight of the samples where the expert saturates a cylinder (|action| > 0.95): the rare moments when
     the terrain asks for more than the speed limit, where how the speed is shared decides the peak tilt."""

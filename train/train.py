@@ -78,11 +78,12 @@ def _literal(value: Any, what: str) -> Any:
 
 @dataclass
 class TrainConfig:
-    """Everything a run needs; each field is a ``wheelleg train`` flag."""
+    """Everything a run needs; each field is a ``wheelleg train`` flag (``train.flags``: its docstring is the
+    flag's help) and a key of a recipe (``train/recipes/<name>.yml``)."""
 
     algo: str = "ppo"
     """SB3 algorithm: ppo, sac, td3 or tqc (sb3-contrib)."""
-    env_id: str = "WheelLeg-Course-v0"
+    env_id: str = field(default="WheelLeg-Course-v0", metadata={"aliases": ("--env",)})
     """Gymnasium id of the main env (its hyper-parameter entry is used)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Overrides of the YAML env_kwargs for the main env."""
@@ -92,7 +93,7 @@ class TrainConfig:
     """Seed of the run (envs, policy init)."""
     n_envs: int | None = None
     """Workers of the main env (default: YAML); mix_envs workers come on top."""
-    vec_env: str = "dummy"
+    vec_env: str = field(default="dummy", metadata={"choices": ("dummy", "subproc")})
     """dummy (one process) or subproc (one process per worker)."""
     run_dir: str = "runs"
     """Parent folder of the run directory."""
@@ -104,7 +105,7 @@ class TrainConfig:
     """Env steps between checkpoints."""
     tensorboard: bool = False
     """Write TensorBoard logs into the run dir's ``logs/`` (beside ``progress.csv``, always written)."""
-    progress_bar: bool = True
+    progress_bar: bool = field(default=True, metadata={"aliases": ("--progress",)})
     """SB3's progress bar."""
     no_mix: bool = False
     """Ignore the YAML's mix_envs (train on the main env only)."""
@@ -115,9 +116,10 @@ class TrainConfig:
     Recorded in ``config.json`` under ``train_config.imitation``."""
     log_std_after_imitation: float = -2.5
     """PPO's action log-std after imitation (the exploration noise RL fine-tuning starts from)."""
-    obs_history_s: tuple[float, ...] | None = None
-    """Time constants (s) of exponential filters of the observation appended to it (``baselines.history``); None =
-    the YAML's ``obs_history_s`` (none if it has none), () = none."""
+    obs_history_s: tuple[float, ...] | None = field(default=None, metadata={"aliases": ("--obs-history",)})
+    """Time constants (s) of exponential filters of the observation appended to it (``baselines.history``),
+    saved beside the model and in its ONNX; None = the YAML's ``obs_history_s`` (none if it has none), () (the
+    flag with no value) = none."""
     init_from: str | None = None
     """Start from this SB3 PPO model zip (its vecnormalize.pkl beside it), e.g. an imitation run."""
     critic_warmup_steps: int = 0

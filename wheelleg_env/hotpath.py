@@ -1,8 +1,8 @@
 """The per-control-step arithmetic, compiled with numba: sensing, the observation, the attitude model G, reward.
 
-A control step of ``WheelLeg-Course-v0`` costs about 330 us of MuJoCo physics; the same step written as numpy
-calls on 4-element arrays cost 150 us more (each numpy call has a fixed cost of about a microsecond). These
-kernels do the same arithmetic as the readable numpy reference in :mod:`wheelleg_env.kinematics` and
+A control step of ``WheelLeg-Course-v0`` is ten physics steps; the same step's arithmetic written as numpy calls
+on 4-element arrays cost half as much again as the physics (each numpy call has a fixed cost of about a
+microsecond; ``wheelleg bench`` measures what is left, README "Results"). These kernels do the same arithmetic as the readable numpy reference in :mod:`wheelleg_env.kinematics` and
 :mod:`wheelleg_env.sensors` in one compiled call, and ``tests/test_hotpath.py`` holds the two to 1e-12.
 
 They are the one code path: :class:`wheelleg_env.sensors.ObservationBuilder` (the CAN runner's observation)
@@ -34,9 +34,27 @@ from wheelleg_env.geometry import LEG_SIGN_X, LEG_SIGN_Y, RobotGeometry
 _JIT = {"cache": True, "nogil": True}
 
 RAW_SIZE = 21
-#: raw-vector offsets
+#: raw-vector offsets (a 4-value field starts at its offset, legs rf, lf, lr, rr)
 RAW_ROLL, RAW_PITCH, RAW_ROLL_RATE, RAW_PITCH_RATE = 0, 1, 2, 3
 RAW_LENGTH, RAW_SPEED, RAW_ARM, RAW_FORCE, RAW_FORWARD = 4, 8, 12, 16, 20
+
+#: observation offsets (``wheelleg_env.sensors.OBS_LAYOUT``, held equal by ``tests/test_hotpath.py``): the raw
+#: readings roll .. wheel loads (the first ``OBS_RAW_COPIED`` values, as in ``raw``), then the derived signals
+OBS_RAW_COPIED = RAW_FORCE + 4
+OBS_VIRTUAL_LEG, OBS_AIRBORNE, OBS_COM_HEIGHT, OBS_FORWARD = 20, 24, 28, 29
+OBS_SIZE = 30
+
+#: ``sidx`` offsets (:attr:`wheelleg_env.model.RobotIndex.hot_sensor_index`): IMU quaternion, gyro, forward
+#: velocity, then per leg the cylinder lengths, speeds, arm angles, wheel contact forces and wheel centres, then
+#: the body's contact sensor
+SIDX_QUAT, SIDX_GYRO, SIDX_FORWARD = 0, 1, 2
+SIDX_LENGTH, SIDX_SPEED, SIDX_ARM, SIDX_CONTACT, SIDX_WHEEL_POS = 3, 7, 11, 15, 19
+SIDX_BASE_CONTACT = 23
+SIDX_SIZE = 24
+
+#: ``xmat_base`` (the body's rotation matrix, 9 values row-major): the body z axis is its third column, the
+#: entries at this offset and 3 and 6 after it
+XMAT_BODY_Z = 2
 
 #: geometry-parameter vector, in order
 GP_FIELDS = (
@@ -52,16 +70,42 @@ GP_FIELDS = (
     "force_threshold_n",
     "airborne_time_limit_s",
 )
-_GP_SIZE = len(GP_FIELDS) + 12 + 8  # + leg origins (4 x 3) + leg signs x, y (4 + 4)
+#: ``gp`` offsets: the scalars of :data:`GP_FIELDS`, then the leg origins (4 x 3, leg-major) and leg signs x, y
+(
+    GP_LINK_CH,
+    GP_LINK_HE,
+    GP_ANCHOR_C,
+    GP_ARM_AH,
+    GP_FORK_EG,
+    GP_CYLINDER_MIN,
+    GP_CYLINDER_MAX,
+    GP_ARM_RANGE,
+    GP_WHEEL_RADIUS,
+    GP_FORCE_THRESHOLD,
+    GP_AIRBORNE_LIMIT,
+) = range(len(GP_FIELDS))
+GP_LEG_ORIGIN = len(GP_FIELDS)
+GP_SIGN_X = GP_LEG_ORIGIN + 12
+GP_SIGN_Y = GP_SIGN_X + 4
+_GP_SIZE = GP_SIGN_Y + 4
 
-#: ``out`` vector slices
-OUT_TRUE_ATTITUDE = slice(0, 3)
-OUT_ATTITUDE_MODEL = slice(3, 6)
-OUT_WHEEL_FORCE = slice(6, 10)
-OUT_VIRTUAL_LEG = slice(10, 14)
-OUT_AIRBORNE = slice(14, 18)
+#: ``reward_params`` offsets (:func:`reward_params`): the five term weights in :data:`REWARD_TERMS` order, then
+#: the level term's scale squared (rad^2), the CoM danger height (m), the CoM term's scale (m), the tip-over
+#: angle (rad)
+RP_LEVEL, RP_TILT, RP_VIRTUAL_LEG, RP_COM_HEIGHT, RP_ACTION_RATE = 0, 1, 2, 3, 4
+RP_LEVEL_SCALE2, RP_COM_DANGER, RP_COM_SCALE, RP_TIP_OVER = 5, 6, 7, 8
+RP_SIZE = 9
+
+#: ``out`` vector: offsets of its fields (``OUT_AT_*``, what the kernels index by), their slices (``OUT_*``)
+OUT_AT_TRUE_ATTITUDE, OUT_AT_ATTITUDE_MODEL, OUT_AT_WHEEL_FORCE, OUT_AT_VIRTUAL_LEG, OUT_AT_AIRBORNE = 0, 3, 6, 10, 14
+OUT_AT_REWARD_TERMS = 19
+OUT_TRUE_ATTITUDE = slice(OUT_AT_TRUE_ATTITUDE, OUT_AT_TRUE_ATTITUDE + 3)  # roll, pitch, yaw
+OUT_ATTITUDE_MODEL = slice(OUT_AT_ATTITUDE_MODEL, OUT_AT_ATTITUDE_MODEL + 3)
+OUT_WHEEL_FORCE = slice(OUT_AT_WHEEL_FORCE, OUT_AT_WHEEL_FORCE + 4)
+OUT_VIRTUAL_LEG = slice(OUT_AT_VIRTUAL_LEG, OUT_AT_VIRTUAL_LEG + 4)
+OUT_AIRBORNE = slice(OUT_AT_AIRBORNE, OUT_AT_AIRBORNE + 4)
 OUT_COM_HEIGHT = 18
-OUT_REWARD_TERMS = slice(19, 24)  # level, tilt, virtual_leg, com_height, action_rate
+OUT_REWARD_TERMS = slice(OUT_AT_REWARD_TERMS, OUT_AT_REWARD_TERMS + 5)  # level, tilt, virtual_leg, com_height, action_rate
 OUT_REWARD = 24
 OUT_TERMINATION = 25  # 0 running, 1 tip-over, 2 body strike
 OUT_FORWARD_SPEED = 26
@@ -79,6 +123,26 @@ def geometry_params(geometry: RobotGeometry, force_threshold_n: float, airborne_
     return gp
 
 
+def reward_params(
+    level_weight: float,
+    tilt_weight: float,
+    virtual_leg_weight: float,
+    com_height_weight: float,
+    action_rate_weight: float,
+    level_scale_rad: float,
+    com_height_danger_m: float,
+    com_height_scale_m: float,
+    tip_over_rad: float,
+) -> np.ndarray:
+    """The ``reward_params`` vector :func:`env_outputs` and :func:`reward` read (``RP_*`` layout)."""
+    rp = np.empty(RP_SIZE)
+    rp[RP_LEVEL], rp[RP_TILT], rp[RP_VIRTUAL_LEG] = level_weight, tilt_weight, virtual_leg_weight
+    rp[RP_COM_HEIGHT], rp[RP_ACTION_RATE] = com_height_weight, action_rate_weight
+    rp[RP_LEVEL_SCALE2] = level_scale_rad**2
+    rp[RP_COM_DANGER], rp[RP_COM_SCALE], rp[RP_TIP_OVER] = com_height_danger_m, com_height_scale_m, tip_over_rad
+    return rp
+
+
 # --------------------------------------------------------------------------------------------------
 # kernels
 # --------------------------------------------------------------------------------------------------
@@ -86,8 +150,8 @@ def geometry_params(geometry: RobotGeometry, force_threshold_n: float, airborne_
 def wheel_centres(raw, gp, centres):  # pragma: no cover - compiled
     """Body-frame wheel centres (4, 3) from the sensed lengths and arm angles, clipped to their ranges
     (eqs. 1-6; :func:`wheelleg_env.kinematics.wheel_centres_body`)."""
-    a, b, anchor, ah, eg = gp[0], gp[1], gp[2], gp[3], gp[4]
-    lo, hi, arm = gp[5], gp[6], gp[7]
+    a, b, anchor, ah, eg = gp[GP_LINK_CH], gp[GP_LINK_HE], gp[GP_ANCHOR_C], gp[GP_ARM_AH], gp[GP_FORK_EG]
+    lo, hi, arm = gp[GP_CYLINDER_MIN], gp[GP_CYLINDER_MAX], gp[GP_ARM_RANGE]
     for i in range(4):
         L = min(max(raw[RAW_LENGTH + i], lo), hi)
         th = min(max(raw[RAW_ARM + i], -arm), arm)
@@ -95,9 +159,10 @@ def wheel_centres(raw, gp, centres):  # pragma: no cover - compiled
         phi = anchor - math.acos(cos_che)
         px = ah + b * math.cos(phi)
         pz = eg - b * math.sin(phi)
-        centres[i, 0] = gp[11 + 3 * i] + gp[23 + i] * px * math.cos(th)
-        centres[i, 1] = gp[12 + 3 * i] + gp[27 + i] * px * math.sin(th)
-        centres[i, 2] = gp[13 + 3 * i] - pz
+        o = GP_LEG_ORIGIN + 3 * i
+        centres[i, 0] = gp[o] + gp[GP_SIGN_X + i] * px * math.cos(th)
+        centres[i, 1] = gp[o + 1] + gp[GP_SIGN_Y + i] * px * math.sin(th)
+        centres[i, 2] = gp[o + 2] - pz
 
 
 @numba.njit(**_JIT)
@@ -107,7 +172,7 @@ def observe(raw, airborne, gp, dt, obs, centres):  # pragma: no cover - compiled
     Advances the virtual-leg detector (``airborne``: per-wheel airborne time, updated in place) by ``dt``,
     writes the body-frame wheel centres into ``centres`` and returns the centre-of-mass height.
     """
-    threshold, limit = gp[9], gp[10]
+    threshold, limit = gp[GP_FORCE_THRESHOLD], gp[GP_AIRBORNE_LIMIT]
     wheel_centres(raw, gp, centres)
     roll, pitch = raw[RAW_ROLL], raw[RAW_PITCH]
     cp = math.cos(pitch)
@@ -115,16 +180,16 @@ def observe(raw, airborne, gp, dt, obs, centres):  # pragma: no cover - compiled
     h = 0.0
     for i in range(4):  # heights in the gravity-aligned frame (kinematics.heights_level_frame)
         h += s0 * centres[i, 0] + s1 * centres[i, 1] + s2 * centres[i, 2]
-    com = gp[8] - h / 4.0
-    for k in range(20):  # roll .. wheel loads: the raw readings
+    com = gp[GP_WHEEL_RADIUS] - h / 4.0
+    for k in range(OBS_RAW_COPIED):  # roll .. wheel loads: the raw readings
         obs[k] = raw[k]
     for i in range(4):
         t = airborne[i] + dt if raw[RAW_FORCE + i] < threshold else 0.0
         airborne[i] = t
-        obs[20 + i] = 1.0 if t > limit else 0.0
-        obs[24 + i] = t
-    obs[28] = com
-    obs[29] = raw[RAW_FORWARD]
+        obs[OBS_VIRTUAL_LEG + i] = 1.0 if t > limit else 0.0
+        obs[OBS_AIRBORNE + i] = t
+    obs[OBS_COM_HEIGHT] = com
+    obs[OBS_FORWARD] = raw[RAW_FORWARD]
     return com
 
 
@@ -144,9 +209,9 @@ def sense_mujoco(sd, xmat_base, sidx, raw):  # pragma: no cover - compiled
     ``xmat_base`` is the body's rotation matrix (9 values, row-major): the load cells measure along the fork,
     the body's z axis, and the contact sensors report the force on the tyre in the world frame.
     """
-    q = sidx[0]
+    q = sidx[SIDX_QUAT]
     roll, pitch, yaw = quat_to_euler(sd[q], sd[q + 1], sd[q + 2], sd[q + 3])
-    g = sidx[1]
+    g = sidx[SIDX_GYRO]
     p, qr, r = sd[g], sd[g + 1], sd[g + 2]
     sr, cr = math.sin(roll), math.cos(roll)
     tp = math.tan(max(-1.5, min(1.5, pitch)))
@@ -154,14 +219,14 @@ def sense_mujoco(sd, xmat_base, sidx, raw):  # pragma: no cover - compiled
     raw[RAW_PITCH] = pitch
     raw[RAW_ROLL_RATE] = p + (qr * sr + r * cr) * tp  # Euler-angle rates from body rates
     raw[RAW_PITCH_RATE] = qr * cr - r * sr
-    bx, by, bz = xmat_base[2], xmat_base[5], xmat_base[8]
+    bx, by, bz = xmat_base[XMAT_BODY_Z], xmat_base[XMAT_BODY_Z + 3], xmat_base[XMAT_BODY_Z + 6]
     for i in range(4):
-        raw[RAW_LENGTH + i] = sd[sidx[3 + i]]
-        raw[RAW_SPEED + i] = sd[sidx[7 + i]]
-        raw[RAW_ARM + i] = sd[sidx[11 + i]]
-        f = sidx[15 + i]
+        raw[RAW_LENGTH + i] = sd[sidx[SIDX_LENGTH + i]]
+        raw[RAW_SPEED + i] = sd[sidx[SIDX_SPEED + i]]
+        raw[RAW_ARM + i] = sd[sidx[SIDX_ARM + i]]
+        f = sidx[SIDX_CONTACT + i]
         raw[RAW_FORCE + i] = -(sd[f] * bx + sd[f + 1] * by + sd[f + 2] * bz)
-    raw[RAW_FORWARD] = sd[sidx[2]]
+    raw[RAW_FORWARD] = sd[sidx[SIDX_FORWARD]]
     return roll, pitch, yaw
 
 
@@ -258,14 +323,40 @@ def kabsch_attitude(A, B, out):  # pragma: no cover - compiled
 
 
 @numba.njit(**_JIT)
+def reward(roll, pitch, obs, com, action, prev_action, rp, out):  # pragma: no cover - compiled
+    """The reward terms (:data:`REWARD_TERMS` order) into ``out[OUT_REWARD_TERMS]``, their sum into
+    ``out[OUT_REWARD]``, and the termination (tip-over past ``rp[RP_TIP_OVER]``) into ``out[OUT_TERMINATION]``.
+
+    The compiled form of :func:`wheelleg_env.envs.base.reward_terms` (the readable one, which
+    ``tests/test_hotpath.py`` holds this to). ``obs`` is the step's observation (its virtual-leg flags count).
+    """
+    n_virtual = 0.0
+    for i in range(4):
+        n_virtual += obs[OBS_VIRTUAL_LEG + i]
+    tilt2 = roll * roll + pitch * pitch
+    da2 = 0.0
+    for i in range(4):
+        da = action[i] - prev_action[i]
+        da2 += da * da
+    t = OUT_AT_REWARD_TERMS
+    out[t] = rp[RP_LEVEL] * math.exp(-tilt2 / rp[RP_LEVEL_SCALE2])
+    out[t + 1] = -rp[RP_TILT] * math.degrees(math.sqrt(tilt2))
+    out[t + 2] = -rp[RP_VIRTUAL_LEG] * n_virtual
+    out[t + 3] = -rp[RP_COM_HEIGHT] * max(0.0, com - rp[RP_COM_DANGER]) / rp[RP_COM_SCALE]
+    out[t + 4] = -rp[RP_ACTION_RATE] * da2
+    out[OUT_REWARD] = out[t] + out[t + 1] + out[t + 2] + out[t + 3] + out[t + 4]
+    tip = rp[RP_TIP_OVER]
+    out[OUT_TERMINATION] = 1.0 if abs(roll) > tip or abs(pitch) > tip else 0.0
+
+
+@numba.njit(**_JIT)
 def env_outputs(
-    sd, xmat_base, sidx, noise, airborne, gp, dt, action, prev_action, weights, raw, centres, obs64, obs32, out
+    sd, xmat_base, sidx, noise, airborne, gp, dt, action, prev_action, rp, raw, centres, obs64, obs32, out
 ):  # pragma: no cover - compiled
     """Everything an env step returns after the physics: observation, attitudes, reward terms, termination.
 
-    ``noise`` (21, added to the raw frame: domain randomisation's sensor noise, zeros without it);
-    ``weights``: level, tilt, virtual_leg, com_height, action_rate weights, then level_scale^2 (rad^2), the CoM
-    danger height (m) and the tip-over angle (rad). The true attitude is the IMU's without noise.
+    ``noise`` (21, added to the raw frame: domain randomisation's sensor noise, zeros without it); ``rp``: the
+    reward parameters (:func:`reward_params`). The true attitude is the IMU's without noise.
     """
     roll, pitch, yaw = sense_mujoco(sd, xmat_base, sidx, raw)
     for k in range(RAW_SIZE):
@@ -273,37 +364,22 @@ def env_outputs(
     com = observe(raw, airborne, gp, dt, obs64, centres)
     for k in range(obs64.shape[0]):
         obs32[k] = obs64[k]
-    out[0], out[1], out[2] = roll, pitch, yaw
+    a = OUT_AT_TRUE_ATTITUDE
+    out[a], out[a + 1], out[a + 2] = roll, pitch, yaw
     W = np.empty((4, 3))
     for i in range(4):
-        w = sidx[19 + i]
+        w = sidx[SIDX_WHEEL_POS + i]
         for j in range(3):
             W[i, j] = sd[w + j]
-    kabsch_attitude(centres, W, out[3:6])
-    n_virtual = 0.0
+    kabsch_attitude(centres, W, out[OUT_AT_ATTITUDE_MODEL : OUT_AT_ATTITUDE_MODEL + 3])
     for i in range(4):
-        out[6 + i] = raw[RAW_FORCE + i]
-        out[10 + i] = obs64[20 + i]
-        out[14 + i] = obs64[24 + i]
-        n_virtual += obs64[20 + i]
+        out[OUT_AT_WHEEL_FORCE + i] = raw[RAW_FORCE + i]
+        out[OUT_AT_VIRTUAL_LEG + i] = obs64[OBS_VIRTUAL_LEG + i]
+        out[OUT_AT_AIRBORNE + i] = obs64[OBS_AIRBORNE + i]
     out[OUT_COM_HEIGHT] = com
-    tilt2 = roll * roll + pitch * pitch
-    da2 = 0.0
-    for i in range(4):
-        da = action[i] - prev_action[i]
-        da2 += da * da
-    out[19] = weights[0] * math.exp(-tilt2 / weights[5])
-    out[20] = -weights[1] * math.degrees(math.sqrt(tilt2))
-    out[21] = -weights[2] * n_virtual
-    out[22] = -weights[3] * max(0.0, com - weights[6]) / 0.1
-    out[23] = -weights[4] * da2
-    out[OUT_REWARD] = out[19] + out[20] + out[21] + out[22] + out[23]
-    if abs(roll) > weights[7] or abs(pitch) > weights[7]:
-        out[OUT_TERMINATION] = 1.0
-    elif sd[sidx[23]] > 0.0:
+    reward(roll, pitch, obs64, com, action, prev_action, rp, out)
+    if out[OUT_TERMINATION] == 0.0 and sd[sidx[SIDX_BASE_CONTACT]] > 0.0:
         out[OUT_TERMINATION] = 2.0
-    else:
-        out[OUT_TERMINATION] = 0.0
     out[OUT_FORWARD_SPEED] = raw[RAW_FORWARD]
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from wheelleg_env import kinematics
+from wheelleg_env import hotpath, kinematics
 from wheelleg_env import names as N
 from wheelleg_env.geometry import GEOMETRY, LEG_NAMES, LEG_SIGN_X, RobotGeometry
 from wheelleg_env.terrain import HeightfieldSpec
@@ -390,3 +390,4 @@ class RobotIndex:
             + [self.base_contact.start],
             dtype=np.int64,
         )
+        assert self.hot_sensor_index.shape == (hotpath.SIDX_SIZE,)

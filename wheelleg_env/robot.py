@@ -11,20 +11,39 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from wheelleg_env.geometry import GEOMETRY, RobotGeometry
-from wheelleg_env.sensors import OBS_LAYOUT, ObservationLayout, static_wheel_load_n
+from wheelleg_env.sensors import (
+    AIRBORNE_FORCE_FRACTION,
+    AIRBORNE_TIME_LIMIT_S,
+    COM_HEIGHT_DANGER_M,
+    OBS_LAYOUT,
+    ObservationLayout,
+    static_wheel_load_n,
+)
 
 
 @dataclass(frozen=True)
 class RobotSpec:
-    """The robot as a controller sees it. Actions are cylinder speeds normalised to [-1, 1] of the limit."""
+    """The robot as a controller sees it. Actions are cylinder speeds normalised to [-1, 1] of the limit.
+
+    The control period and the speed limit are the geometry's (one home for each number): a robot with other
+    ones is ``RobotSpec(geometry=GEOMETRY.replace(...))``.
+    """
 
     geometry: RobotGeometry = GEOMETRY
-    control_period_s: float = GEOMETRY.control_period_s
-    cylinder_speed_limit_m_s: float = GEOMETRY.cylinder_speed_limit_m_s
-    force_threshold_n: float = 0.1 * static_wheel_load_n(GEOMETRY)
-    airborne_time_limit_s: float = 0.2
-    com_height_danger_m: float = 0.75
+    force_threshold_n: float = AIRBORNE_FORCE_FRACTION * static_wheel_load_n(GEOMETRY)
+    airborne_time_limit_s: float = AIRBORNE_TIME_LIMIT_S
+    com_height_danger_m: float = COM_HEIGHT_DANGER_M
     layout: ObservationLayout = field(default=OBS_LAYOUT)
+
+    @property
+    def control_period_s(self) -> float:
+        """The control period (s): ``geometry.control_period_s``."""
+        return self.geometry.control_period_s
+
+    @property
+    def cylinder_speed_limit_m_s(self) -> float:
+        """The cylinder speed limit (m/s) that an action of 1 means: ``geometry.cylinder_speed_limit_m_s``."""
+        return self.geometry.cylinder_speed_limit_m_s
 
     @property
     def stroke_m(self) -> tuple[float, float]:

@@ -63,18 +63,29 @@ class ObservationLayout:
 
 OBS_LAYOUT = ObservationLayout.default()
 
+#: The virtual-leg detector (section 3.1 gives the rule, not its values; these are ours): a wheel whose load is
+#: below this fraction of the static wheel load is airborne; airborne longer than this time, a virtual leg.
+AIRBORNE_FORCE_FRACTION = 0.1
+AIRBORNE_TIME_LIMIT_S = 0.2
+#: The centre-of-mass height danger limit (m) of the paper's CoM controller (section 3; the value is ours), which
+#: the env's ``com_height`` reward term reads too.
+COM_HEIGHT_DANGER_M = 0.75
+#: The course env's privileged terrain preview: ground height this far ahead of each wheel (m), leg-major.
+PREVIEW_AHEAD_M = (0.25, 0.5, 1.0)
+PREVIEW_SIZE = 4 * len(PREVIEW_AHEAD_M)
+
 #: Fields that change sign in the left-right mirror image; every 4-value field is per leg and is permuted.
 _MIRROR_NEGATED = ("roll", "roll_rate")
 
 
 def observation_block(size: int, layout: ObservationLayout = OBS_LAYOUT) -> int:
     """The size of one observation inside a policy input of ``size`` values: ``layout.size``, or
-    ``layout.size + 12`` with the terrain preview; the input is a whole multiple of it (the observation followed
+    ``layout.size + PREVIEW_SIZE`` with the terrain preview; the input is a whole multiple of it (the observation followed
     by its filtered copies, ``baselines.history``)."""
-    base = next((b for b in (layout.size, layout.size + 12) if size >= b and size % b == 0), None)
+    base = next((b for b in (layout.size, layout.size + PREVIEW_SIZE) if size >= b and size % b == 0), None)
     if base is None:
         raise ValueError(f"observation has {size} values; known are {layout.size} or "
-                         f"{layout.size + 12} (with the terrain preview), or whole multiples of them "
+                         f"{layout.size + PREVIEW_SIZE} (with the terrain preview), or whole multiples of them "
                          "(an observation followed by its filtered copies, baselines.history)")
     return base
 
@@ -83,7 +94,7 @@ def mirror_map(size: int = OBS_LAYOUT.size, layout: ObservationLayout = OBS_LAYO
     """The left-right mirror of an observation as a signed permutation: ``mirrored = sign * obs[index]``.
 
     Roll and roll rate change sign; per-leg fields swap rf <-> lf and lr <-> rr; a terrain preview after the
-    layout (``size = layout.size + 12``: 4 legs x 3 points, leg-major) is permuted by leg too. Returns
+    layout (``size = layout.size + PREVIEW_SIZE``: 4 legs x ``PREVIEW_AHEAD_M``, leg-major) is permuted by leg too. Returns
     ``(index (size,) int64, sign (size,) float64 of +-1)``, an involution (``index[index] == arange``). A whole
     multiple of either size is mirrored block by block (the observation followed by its filtered copies,
     ``baselines.history``). Shared by :func:`mirror_observation` and the symmetric policy (``train.symmetric``)."""
@@ -96,8 +107,8 @@ def mirror_map(size: int = OBS_LAYOUT.size, layout: ObservationLayout = OBS_LAYO
         elif sl.stop - sl.start == 4:
             index[sl] = sl.start + legs
     if base > layout.size:
-        tail = np.arange(layout.size, base).reshape(4, 3)
-        index[layout.size :] = tail[legs].reshape(12)
+        tail = np.arange(layout.size, base).reshape(4, len(PREVIEW_AHEAD_M))
+        index[layout.size :] = tail[legs].reshape(PREVIEW_SIZE)
     blocks = size // base  # each block (the observation, then each filtered copy) mirrors alike
     index = np.concatenate([index + k * base for k in range(blocks)])
     sign = np.tile(sign, blocks)
@@ -179,12 +190,14 @@ class ObservationBuilder:
         self,
         geometry: RobotGeometry = GEOMETRY,
         force_threshold_n: float | None = None,
-        airborne_time_limit_s: float = 0.2,
+        airborne_time_limit_s: float = AIRBORNE_TIME_LIMIT_S,
         layout: ObservationLayout = OBS_LAYOUT,
     ):
         self.geometry = geometry
         self.layout = layout
-        self.force_threshold_n = 0.1 * static_wheel_load_n(geometry) if force_threshold_n is None else force_threshold_n
+        self.force_threshold_n = (
+            AIRBORNE_FORCE_FRACTION * static_wheel_load_n(geometry) if force_threshold_n is None else force_threshold_n
+        )
         self.airborne_time_limit_s = airborne_time_limit_s
         self.params = hotpath.geometry_params(geometry, self.force_threshold_n, airborne_time_limit_s)
         #: per-wheel airborne time (s), the detector's state; updated in place
@@ -214,6 +227,34 @@ class ObservationBuilder:
             self._raw, self.airborne_state_s, self.params, dt_s, self._obs, self.last_wheel_centres_m
         )
         return self._obs.astype(np.float32)
+
+    def step_mujoco(
+        self,
+        sensordata: np.ndarray,
+        xmat_base: np.ndarray,
+        sensor_index: np.ndarray,
+        noise: np.ndarray,
+        dt_s: float,
+        action: np.ndarray,
+        prev_action: np.ndarray,
+        reward_params: np.ndarray,
+        raw: np.ndarray,
+        obs: np.ndarray,
+        out: np.ndarray,
+    ) -> None:
+        """An env step's sensing, observation and score in one compiled call (:func:`hotpath.env_outputs`).
+
+        The same detector and arithmetic as :meth:`__call__`, read straight from MuJoCo's ``sensordata``
+        (``sensor_index``: :attr:`wheelleg_env.model.RobotIndex.hot_sensor_index`) with ``noise`` added to the
+        raw frame, which lands in ``raw``. Writes the float32 observation into ``obs`` and the step's results
+        (``hotpath.OUT_*``: attitudes, reward terms with ``reward_params``, termination) into ``out``; the
+        builder's ``last_*`` read-outs follow it as they follow :meth:`__call__`.
+        """
+        hotpath.env_outputs(
+            sensordata, xmat_base, sensor_index, noise, self.airborne_state_s, self.params, dt_s, action,
+            prev_action, reward_params, raw, self.last_wheel_centres_m, self._obs, obs, out,
+        )  # fmt: skip
+        self.last_com_height_m = float(out[hotpath.OUT_COM_HEIGHT])
 
 
 def frame_to_raw(frame: SensorFrame, raw: np.ndarray | None = None) -> np.ndarray:

@@ -25,6 +25,8 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from wheelleg_env.geometry import GEOMETRY
+
 #: Exit status when a fault ended the run in a safe stop.
 EXIT_SAFE_STOP = 3
 DEFAULT_CHANNEL = "wheelleg"
@@ -62,7 +64,8 @@ def add_parser(subparsers: Any) -> None:
         help="pid | nsga2 | paper | exact (the baselines) or policy:PATH (.onnx; .zip = SB3, needs --allow-pickle)",
     )
     _bus_args(d)
-    d.add_argument("--rate", type=float, default=50.0, metavar="HZ", help="control rate (Hz); 50 = the robot's")
+    rate = 1.0 / GEOMETRY.control_period_s
+    d.add_argument("--rate", type=float, default=rate, metavar="HZ", help=f"control rate (Hz); {rate:g} = the robot's")
     d.add_argument("--sim", action="store_true", help="start the simulated robot on the same bus, in this process")
     d.add_argument("--sim-case", default="table3-1", help="--sim start: table3-1..table3-5 or random")
     d.add_argument("--sim-realtime", action="store_true", help="--sim on its own thread in real time, not lock-step")
@@ -158,7 +161,7 @@ def _run_deploy(args: argparse.Namespace) -> int:
                 f"--rate {args.rate:g} Hz: a learned policy was trained at the env's {native_hz:g} Hz and sees its "
                 f"period in the observation; use --rate {native_hz:g}"
             )
-        robot = dataclasses.replace(robot, control_period_s=1.0 / args.rate)
+        robot = dataclasses.replace(robot, geometry=robot.geometry.replace(control_period_s=1.0 / args.rate))
     controller = make_deploy_controller(args.controller, robot, allow_pickle=args.allow_pickle)
     check_controller(controller, robot)
     config = RunnerConfig(rate_hz=args.rate, duration_s=args.duration, arm_timeout_s=args.arm_timeout)

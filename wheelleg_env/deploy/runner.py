@@ -62,6 +62,7 @@ from wheelleg_env.deploy.safety import (
     StalenessMonitor,
     quantize_toward_zero,
 )
+from wheelleg_env.geometry import GEOMETRY
 from wheelleg_env.robot import RobotSpec
 from wheelleg_env.sensors import ObservationBuilder, SensorFrame
 
@@ -87,7 +88,7 @@ _BUS_ERRORS = (can.CanError, OSError)
 class RunnerConfig:
     """How the runner runs (all times in s)."""
 
-    rate_hz: float = 50.0  # control rate; the period is the observation's dt
+    rate_hz: float = 1.0 / GEOMETRY.control_period_s  # control rate; the period is the observation's dt
     duration_s: float | None = None  # seconds of control after arming; None: until stopped
     arm_timeout_s: float = 2.0  # from start to ARMED
     stale_cycles: float = STALE_CYCLES  # staleness limit of every required message, in its cycle times

@@ -18,9 +18,19 @@ from gymnasium.envs.mujoco import MujocoEnv
 
 from wheelleg_env import hotpath, kinematics
 from wheelleg_env import model as robot_model
+from wheelleg_env import names as N
 from wheelleg_env.geometry import GEOMETRY, LEG_NAMES, RobotGeometry
 from wheelleg_env.robot import RobotSpec
-from wheelleg_env.sensors import OBS_LAYOUT, ObservationBuilder, static_wheel_load_n
+from wheelleg_env.sensors import (
+    AIRBORNE_FORCE_FRACTION,
+    AIRBORNE_TIME_LIMIT_S,
+    COM_HEIGHT_DANGER_M,
+    OBS_LAYOUT,
+    PREVIEW_AHEAD_M,
+    PREVIEW_SIZE,
+    ObservationBuilder,
+    static_wheel_load_n,
+)
 
 DEFAULT_CAMERA_CONFIG = {"trackbodyid": 1, "distance": 6.0, "elevation": -18.0, "azimuth": 125.0}
 
@@ -69,24 +79,52 @@ def _quat_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
     )
 
 
+def reward_terms(
+    roll_rad: float,
+    pitch_rad: float,
+    virtual_leg: np.ndarray,
+    com_height_m: float,
+    action: np.ndarray,
+    prev_action: np.ndarray,
+    reward_params: np.ndarray,
+) -> dict[str, float]:
+    """The reward terms of one step, readably (the env's manual, "Rewards"): what ``hotpath.reward`` computes.
+
+    ``virtual_leg`` the observation's 0/1 flags, ``action``/``prev_action`` this and the last clipped action,
+    ``reward_params`` the env's (:func:`wheelleg_env.hotpath.reward_params`). The env's step runs the compiled
+    kernel; ``tests/test_hotpath.py`` holds the two equal. The reward is the sum of the terms.
+    """
+    p = np.asarray(reward_params, dtype=float)
+    tilt = math.hypot(roll_rad, pitch_rad)
+    excess = max(0.0, com_height_m - p[hotpath.RP_COM_DANGER])
+    return {
+        "level": p[hotpath.RP_LEVEL] * math.exp(-(tilt**2) / p[hotpath.RP_LEVEL_SCALE2]),
+        "tilt": -p[hotpath.RP_TILT] * math.degrees(tilt),
+        "virtual_leg": -p[hotpath.RP_VIRTUAL_LEG] * float(np.sum(virtual_leg)),
+        "com_height": -p[hotpath.RP_COM_HEIGHT] * excess / p[hotpath.RP_COM_SCALE],
+        "action_rate": -p[hotpath.RP_ACTION_RATE] * float(np.sum((np.asarray(action) - prev_action) ** 2)),
+    }
+
+
 class WheelLegBaseEnv(MujocoEnv):
     """Base class; see :class:`wheelleg_env.envs.course_v0.WheelLegCourseEnv` for the manual."""
 
-    metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 50}
+    metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": round(1.0 / GEOMETRY.control_period_s)}
 
     def __init__(
         self,
         terrain: Any = "flat",
         terrain_kwargs: dict[str, Any] | None = None,
-        cylinder_speed_limit_mm_s: float = 30.0,
-        airborne_force_fraction: float = 0.1,
-        airborne_time_limit_s: float = 0.2,
-        com_height_danger_m: float = 0.75,
+        cylinder_speed_limit_mm_s: float = GEOMETRY.cylinder_speed_limit_m_s * 1e3,
+        airborne_force_fraction: float = AIRBORNE_FORCE_FRACTION,
+        airborne_time_limit_s: float = AIRBORNE_TIME_LIMIT_S,
+        com_height_danger_m: float = COM_HEIGHT_DANGER_M,
         level_weight: float = 1.0,
         level_scale_deg: float = 1.0,
         tilt_weight: float = 0.1,
         virtual_leg_weight: float = 0.5,
         com_height_weight: float = 1.0,
+        com_height_scale_m: float = 0.1,
         action_rate_weight: float = 0.05,
         terrain_preview: bool = False,
         domain_randomization: bool | DomainRandomization = False,
@@ -111,8 +149,6 @@ class WheelLegBaseEnv(MujocoEnv):
         self.terrain = None if is_flat else make_terrain(terrain, **(terrain_kwargs or {}))
         self.robot = RobotSpec(
             geometry=self.geometry,
-            control_period_s=self.geometry.control_period_s,
-            cylinder_speed_limit_m_s=self.geometry.cylinder_speed_limit_m_s,
             force_threshold_n=airborne_force_fraction * static_wheel_load_n(self.geometry),
             airborne_time_limit_s=airborne_time_limit_s,
             com_height_danger_m=com_height_danger_m,
@@ -124,11 +160,13 @@ class WheelLegBaseEnv(MujocoEnv):
             "com_height": com_height_weight,
             "action_rate": action_rate_weight,
         }
-        # the reward kernel's weight vector (hotpath.env_outputs): the five weights, level_scale^2, CoM danger
-        # height, tip-over angle
-        self._reward_params = np.array(
-            [*self._weights.values(), math.radians(level_scale_deg) ** 2, com_height_danger_m, TIP_OVER_RAD]
-        )
+        if not com_height_scale_m > 0.0:
+            raise ValueError(f"com_height_scale_m must be > 0; got {com_height_scale_m}")
+        # the reward kernel's parameters (hotpath.reward, read by reward_terms too)
+        self._reward_params = hotpath.reward_params(
+            *self._weights.values(), math.radians(level_scale_deg), com_height_danger_m, com_height_scale_m,
+            TIP_OVER_RAD,
+        )  # fmt: skip
         self._terrain_preview = bool(terrain_preview)
         if domain_randomization is True:
             domain_randomization = DomainRandomization()
@@ -136,7 +174,7 @@ class WheelLegBaseEnv(MujocoEnv):
         self._max_episode_s = max_episode_s
         self._settle_s = settle_s
         frame_skip = int(round(self.geometry.control_period_s / robot_model.PHYSICS_TIMESTEP_S))
-        obs_size = OBS_LAYOUT.size + (12 if self._terrain_preview else 0)
+        obs_size = OBS_LAYOUT.size + (PREVIEW_SIZE if self._terrain_preview else 0)
         observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_size,), dtype=np.float32)
         MujocoEnv.__init__(
             self,
@@ -156,10 +194,10 @@ class WheelLegBaseEnv(MujocoEnv):
         )
         self.observation_structure = dict(OBS_LAYOUT.structure())
         if self._terrain_preview:
-            self.observation_structure["terrain_preview"] = 12
+            self.observation_structure["terrain_preview"] = PREVIEW_SIZE
         self._nominal = self._model_nominals()
         self._tyre_geoms = np.array(
-            [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"{leg}_tyre") for leg in LEG_NAMES]
+            [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, N.wheel_geom(leg)) for leg in LEG_NAMES]
         )
         self._prev_action = np.zeros(4)
         self._lag_state = np.zeros(4)
@@ -351,14 +389,12 @@ class WheelLegBaseEnv(MujocoEnv):
         """
         if self._dr is not None:
             self._draw_sensor_noise()
-        b = self.builder
         out = np.empty(hotpath.OUT_SIZE)
         obs = np.empty(OBS_LAYOUT.size, dtype=np.float32)
-        hotpath.env_outputs(
-            self._sd, self._xmat_base, self._sidx, self._noise, b.airborne_state_s, b.params, self.dt, action,
-            self._prev_action, self._reward_params, self._raw, b.last_wheel_centres_m, b._obs, obs, out,
+        self.builder.step_mujoco(
+            self._sd, self._xmat_base, self._sidx, self._noise, self.dt, action, self._prev_action,
+            self._reward_params, self._raw, obs, out,
         )  # fmt: skip
-        b.last_com_height_m = float(out[hotpath.OUT_COM_HEIGHT])
         self._out = out
         if self._terrain_preview:
             obs = np.concatenate([obs, self._preview()]).astype(np.float32)
@@ -388,7 +424,7 @@ class WheelLegBaseEnv(MujocoEnv):
         ground under it (m), in the body's heading."""
         W = self.data.site_xpos[self.index.wheel_sites]
         c, s = math.cos(self._yaw), math.sin(self._yaw)
-        ahead = np.array([0.25, 0.5, 1.0])
+        ahead = np.array(PREVIEW_AHEAD_M)
         x = W[:, 0:1] + c * ahead
         y = W[:, 1:2] + s * ahead
         here = self.ground_height(W[:, 0], W[:, 1])[:, None]

@@ -10,6 +10,10 @@ from wheelleg_env import hotpath
 from wheelleg_env.envs.base import WheelLegBaseEnv
 from wheelleg_env.geometry import LEG_SIGN_X
 
+#: Training draws terrain and start seeds below this; evaluation (``eval.scenarios.EVAL_SEED_BASE``) scores
+#: from it up, so a policy is scored on hills and starts it never saw.
+TRAIN_SEEDS_BELOW = 1000
+
 
 class WheelLegCourseEnv(WheelLegBaseEnv):
     """
@@ -52,11 +56,13 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     | 30-41 | terrain preview (opt-in)        | length (m)  | ground 0.25/0.5/1 m ahead of each wheel     |
 
     ## Rewards
-    `reward = level + tilt + virtual_leg + com_height + action_rate`, each in `info["reward_<term>"]`:
+    `reward = level + tilt + virtual_leg + com_height + action_rate`, each in `info["reward_<term>"]`
+    (`wheelleg_env.envs.base.reward_terms` computes them readably; the compiled step, `hotpath.reward`, is
+    held to it):
     - *level*: `level_weight * exp(-(roll^2 + pitch^2) / level_scale^2)`, in (0, 1] per step.
     - *tilt*: `-tilt_weight * sqrt(roll^2 + pitch^2)` in degrees (a gradient far from level).
     - *virtual_leg*: `-virtual_leg_weight * (number of virtual legs)`.
-    - *com_height*: `-com_height_weight * max(0, com_height - com_height_danger_m) / 0.1 m`.
+    - *com_height*: `-com_height_weight * max(0, com_height - com_height_danger_m) / com_height_scale_m`.
     - *action_rate*: `-action_rate_weight * |a_t - a_{t-1}|^2`.
 
     ## Starting State
@@ -78,6 +84,7 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     | `airborne_time_limit_s`    | float         | `0.2`     | airborne longer than this (s) = virtual leg          |
     | `com_height_danger_m`      | float         | `0.75`    | CoM height danger limit (m)                          |
     | `level_weight`, `level_scale_deg`, `tilt_weight`, `virtual_leg_weight`, `com_height_weight`, `action_rate_weight` | float | 1, 1, 0.1, 0.5, 1, 0.05 | reward weights |
+    | `com_height_scale_m`       | float         | `0.1`     | CoM height excess (m) that costs `com_height_weight` |
     | `terrain_preview`          | bool          | `False`   | privileged terrain preview in the observation        |
     | `domain_randomization`     | bool/obj      | `False`   | mass, CoM, friction, sensor noise, delay, cylinder lag |
     | `max_episode_s`            | float         | course    | time limit (s)                                       |
@@ -129,7 +136,7 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
         elif choice == 1:
             terrain = make_terrain("paper-diagonal")
         else:
-            terrain = make_terrain("hills", seed=int(self.np_random.integers(1000)))
+            terrain = make_terrain("hills", seed=int(self.np_random.integers(TRAIN_SEEDS_BELOW)))
         self.set_terrain(terrain)
         self._set_course_limits()
 
