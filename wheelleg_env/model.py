@@ -22,7 +22,7 @@ import numpy as np
 from wheelleg_env import hotpath, kinematics
 from wheelleg_env import names as N
 from wheelleg_env.geometry import GEOMETRY, LEG_NAMES, LEG_SIGN_X, RobotGeometry
-from wheelleg_env.terrain import HeightfieldSpec
+from wheelleg_env.terrain.grid import HeightfieldSpec  # the terrain floor fills it; re-exported here
 
 ASSET_DIR = Path(__file__).parent / "assets" / "wheelleg"
 
