@@ -108,7 +108,9 @@ def add_dataclass_arguments(
             kw["choices"] = f.metadata["choices"]
         inner, optional = _unwrap_optional(tp)
         origin = typing.get_origin(inner)
-        if inner is bool:
+        if inner is bool and f.name.startswith("no_") and f.default is False:
+            parser.add_argument(*names, action="store_true", **kw)  # already a negation: --no-mix
+        elif inner is bool:
             parser.add_argument(*names, action=argparse.BooleanOptionalAction, **kw)
         elif origin is tuple:
             item = typing.get_args(inner)[0]
