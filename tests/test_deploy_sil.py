@@ -103,7 +103,7 @@ COMMITTED_POLICY = Path(__file__).resolve().parents[1] / "policies" / "ppo-dagge
 
 
 def _controllers():
-    from eval.controllers import make_predictor
+    from baselines.predictor import make_predictor
     from wheelleg_env.robot import RobotSpec
 
     def make_deploy_controller(spec):

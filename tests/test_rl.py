@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from wheelleg_env.cli import main
+from wheelleg.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_PPO = ["n_steps=64", "batch_size=64", "n_epochs=1"]
@@ -36,7 +36,7 @@ def test_zoo_trains_on_the_shipped_yaml_and_wheelleg_eval_runs_its_model(tmp_pat
     model = run / f"{env_id}.zip"
     assert model.exists() and (run / env_id / "vecnormalize.pkl").exists()
 
-    from train.policy import SB3Policy
+    from baselines.policy import SB3Policy
 
     policy = SB3Policy(model)
     assert policy.obs_rms is not None  # zoo's statistics found and applied
@@ -51,7 +51,7 @@ def test_zoo_trains_on_the_shipped_yaml_and_wheelleg_eval_runs_its_model(tmp_pat
 
 
 def test_zoo_model_without_its_statistics_is_refused(tmp_path):
-    from train.zoo import zoo_policy_files
+    from baselines.zoo_run import zoo_policy_files
 
     params = tmp_path / "WheelLeg-InSitu-v0"
     params.mkdir()
@@ -195,7 +195,7 @@ def test_two_tune_workers_join_one_study_on_a_journal_file(tmp_path):
     from train.tune import make_storage
 
     storage = tmp_path / "study.log"
-    cmd = [sys.executable, "-m", "wheelleg_env.cli", "tune", "--algo", "ppo", "--env", "WheelLeg-InSitu-v0",
+    cmd = [sys.executable, "-m", "wheelleg", "tune", "--algo", "ppo", "--env", "WheelLeg-InSitu-v0",
            "--storage", str(storage), "--study-name", "s", "--trials", "1", "--timesteps", "128", "--n-envs", "1",
            "--eval-freq", "64", "--eval-episodes", "1", "--run-dir", str(tmp_path / "runs"), "--env-kwargs",
            "duration_s=0.5", "--hyperparams", *TINY_PPO]

@@ -120,7 +120,7 @@ def settle_ratio(result: Any) -> float | None:
 
 
 def _policy(model: Path, vecnormalize: Path | None):
-    from train.policy import SB3Policy
+    from baselines.policy import SB3Policy
 
     return SB3Policy(model, vecnormalize)
 

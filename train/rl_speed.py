@@ -86,7 +86,7 @@ def measure(algo: str, env_id: str, steps: int, n_envs: int | None, vec_env: str
 
     from train.train import (_NON_MODEL_KEYS, _literal, algo_class, load_hyperparams, make_vec_env,
                              resolve_policy)
-    from train.history import FilterSpec, VecObservationFilter
+    from baselines.history import FilterSpec, VecObservationFilter
     from train.zoo import history_from_wrappers
 
     default_threads = th.get_num_threads()

@@ -151,7 +151,7 @@ def symmetrise_rms(rms: Any, size: int | None = None) -> None:
 @lru_cache(maxsize=8)
 def _rms_mirror(size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``mirror_map(size)`` and the mask of the second value of each mirror pair, built once per size:
-    :func:`symmetrise_rms` runs at every training step (``train.train.SymmetriseObsRms``), and building the map
+    :func:`symmetrise_rms` runs at every training step (``train.zoo.SymmetriseObsRms``), and building the map
     cost more than the rest of it (``wheelleg rl-speed``). Read-only arrays, since they are shared."""
     index, sign = mirror_map(size)
     second = index < np.arange(index.size)

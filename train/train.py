@@ -22,31 +22,19 @@ from typing import Any
 import numpy as np
 import yaml
 
+from baselines.policy import ALGOS, algo_class
 from train.imitation import ImitationConfig
+from train.zoo import SymmetriseObsRms
 from train.literal import LiteralError, parse_literal
 
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
 #: a command-line value that is taken as a plain string when it is not a literal (a name, a path, a dotted id)
 _BARE_WORD = re.compile(r"[A-Za-z0-9_.:/+-]+")
-ALGOS = ("ppo", "sac", "td3", "tqc")
 #: zoo keys that are not model kwargs
 _NON_MODEL_KEYS = {"n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "mix_envs", "noise_type",
                    "obs_history_s", "noise_std", "frame_stack", "env_wrapper", "vec_env_wrapper", "callback"}
 #: the keys of the project file beside zoo's (``<algo>.extras.yml``, :mod:`train.zoo`)
 EXTRA_KEYS = {"mix_envs", "obs_history_s"}
-
-
-def algo_class(algo: str):
-    algo = algo.lower()
-    if algo not in ALGOS:
-        raise ValueError(f"unknown algorithm {algo!r}; allowed: {list(ALGOS)}")
-    if algo == "tqc":
-        from sb3_contrib import TQC
-
-        return TQC
-    import stable_baselines3 as sb3
-
-    return {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
 
 
 def parse_value(text: str, what: str = "value") -> Any:
@@ -106,11 +94,12 @@ def _literal(value: Any, what: str) -> Any:
 
 @dataclass
 class TrainConfig:
-    """Everything a run needs; each field is a ``wheelleg train`` flag."""
+    """Everything a run needs; each field is a ``wheelleg train`` flag (``train.flags``: its docstring is the
+    flag's help) and a key of a recipe (``train/recipes/<name>.yml``)."""
 
     algo: str = "ppo"
     """SB3 algorithm: ppo, sac, td3 or tqc (sb3-contrib)."""
-    env_id: str = "WheelLeg-Course-v0"
+    env_id: str = field(default="WheelLeg-Course-v0", metadata={"aliases": ("--env",)})
     """Gymnasium id of the main env (its hyper-parameter entry is used)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Overrides of the YAML env_kwargs for the main env."""
@@ -120,7 +109,7 @@ class TrainConfig:
     """Seed of the run (envs, policy init)."""
     n_envs: int | None = None
     """Workers of the main env (default: YAML); mix_envs workers come on top."""
-    vec_env: str = "dummy"
+    vec_env: str = field(default="dummy", metadata={"choices": ("dummy", "subproc")})
     """dummy (one process) or subproc (one process per worker)."""
     run_dir: str = "runs"
     """Parent folder of the run directory."""
@@ -132,7 +121,7 @@ class TrainConfig:
     """Env steps between checkpoints."""
     tensorboard: bool = False
     """Write TensorBoard logs into the run dir's ``logs/`` (beside ``progress.csv``, always written)."""
-    progress_bar: bool = True
+    progress_bar: bool = field(default=True, metadata={"aliases": ("--progress",)})
     """SB3's progress bar."""
     no_mix: bool = False
     """Ignore the YAML's mix_envs (train on the main env only)."""
@@ -143,9 +132,10 @@ class TrainConfig:
     Recorded in ``config.json`` under ``train_config.imitation``."""
     log_std_after_imitation: float = -2.5
     """PPO's action log-std after imitation (the exploration noise RL fine-tuning starts from)."""
-    obs_history_s: tuple[float, ...] | None = None
-    """Time constants (s) of exponential filters of the observation appended to it (``train.history``); None =
-    the YAML's ``obs_history_s`` (none if it has none), () = none."""
+    obs_history_s: tuple[float, ...] | None = field(default=None, metadata={"aliases": ("--obs-history",)})
+    """Time constants (s) of exponential filters of the observation appended to it (``baselines.history``),
+    saved beside the model and in its ONNX; None = the YAML's ``obs_history_s`` (none if it has none), () (the
+    flag with no value) = none."""
     init_from: str | None = None
     """Start from this SB3 PPO model zip (its vecnormalize.pkl beside it), e.g. an imitation run."""
     critic_warmup_steps: int = 0
@@ -243,25 +233,6 @@ def FirstRewardsLog(path: Path, n: int = 1000):  # noqa: N802 - a callback facto
             return True
 
     return _Log()
-
-
-def SymmetriseObsRms():  # noqa: N802 - a callback factory
-    """Keeps the VecNormalize observation statistics mirror-symmetric after every step (for
-    ``MirrorMlpPolicy``: its exact equivariance in raw observations needs symmetric statistics). Put it first
-    in the callback list so evaluations and saves see the symmetrised statistics."""
-    from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    from train.symmetric import symmetrise_rms
-
-    class _Sym(BaseCallback):
-        def _on_step(self) -> bool:
-            env = self.model.get_vec_normalize_env()
-            if isinstance(env, VecNormalize):
-                symmetrise_rms(env.obs_rms)
-            return True
-
-    return _Sym()
 
 
 def resolve_policy(name: Any, algo: str) -> Any:
@@ -377,7 +348,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
     history = cfg.obs_history_s if cfg.obs_history_s is not None else hp.get("obs_history_s")
     filter_spec = None
     if history:
-        from train.history import FilterSpec, VecObservationFilter
+        from baselines.history import FilterSpec, VecObservationFilter
 
         filter_spec = FilterSpec(tuple(history), float(venv.get_attr("dt")[0]))
         venv, eval_env = VecObservationFilter(venv, filter_spec), VecObservationFilter(eval_env, filter_spec)

@@ -3,7 +3,7 @@
 # - `policy: train.symmetric.MirrorActorCriticPolicy` is MlpPolicy made exactly left-right symmetric
 #   (`policy: MlpPolicy` gives the plain one); its `callback` keeps the normalisation statistics symmetric;
 # - `vec_env_wrapper: train.zoo.ObservationHistory` appends exponential filters of the observation
-#   (train/history.py) to the policy input.
+#   (baselines/history.py) to the policy input.
 # Workers of other env ids in the same VecEnv (`mix_envs`) have no zoo key: they are in ppo.extras.yml,
 # which only `wheelleg train` reads.
 WheelLeg-Course-v0:
@@ -11,7 +11,7 @@ WheelLeg-Course-v0:
   n_timesteps: !!float 1.5e6
   policy: train.symmetric.MirrorActorCriticPolicy
   callback: train.zoo.SymmetriseObsRms
-  # exponential filters of the observation appended to the policy input (train/history.py)
+  # exponential filters of the observation appended to the policy input (baselines/history.py)
   vec_env_wrapper:
     - train.zoo.ObservationHistory:
         taus_s: [0.2, 0.5, 1.0]
