@@ -108,6 +108,7 @@ def _json_default(o: Any) -> Any:
 def _run_sim_robot(args: argparse.Namespace) -> int:
     from deploy.bus import make_bus
     from deploy.clock import MonotonicClock
+    from deploy.realtime import TickGc
     from deploy.recording import BusRecorder
     from deploy.sim_robot import EnvPlant, SimRobot
 
@@ -120,10 +121,11 @@ def _run_sim_robot(args: argparse.Namespace) -> int:
     recorder = BusRecorder(args.log, args.interface, args.channel) if args.log else None
     previous = signal.signal(signal.SIGINT, lambda *_: stop.set()) if _main_thread() else None
     try:
-        sim = SimRobot(bus, plant, start_time_s=clock.now_s())
-        sim.start()
-        print(f"sim-robot: {args.case} on {args.interface}:{args.channel}; Ctrl-C to stop", file=sys.stderr)
-        sim.run_realtime(clock, stop, args.duration, on_step=recorder.drain if recorder else None)
+        with TickGc():  # start-up is over: freeze what is alive before the robot's clock starts
+            sim = SimRobot(bus, plant, start_time_s=clock.now_s())
+            sim.start()
+            print(f"sim-robot: {args.case} on {args.interface}:{args.channel}; Ctrl-C to stop", file=sys.stderr)
+            sim.run_realtime(clock, stop, args.duration, on_step=recorder.drain if recorder else None)
         report = sim.report()
     finally:
         if previous is not None:

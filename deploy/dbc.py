@@ -145,7 +145,14 @@ class FrameRejected(Exception):
 #: Why a frame can be rejected (decode here; counter and plausibility in safety.py; the flag in the runner).
 REJECT_REASONS: tuple[str, ...] = (
     "length", "checksum", "decode", "out_of_range", "nonfinite", "counter_repeat", "implausible", "remote",
-    "flagged_invalid",
+    "flagged_invalid", "extended_id", "fd", "unknown_id",
+)
+#: Why a received frame is ignored (not this node's to read): counted, never decoded, never a fault.
+IGNORE_REASONS: tuple[str, ...] = (
+    "extended_id",  # a 29-bit ID (the bus uses 11-bit IDs only; python-can's Message() defaults to extended)
+    "fd",  # a CAN FD frame (the bus is classic CAN)
+    "unknown_id",  # an 11-bit ID that is not in the database
+    "not_addressed",  # a database message this node does not receive (its own messages, or another node's)
 )
 #: Messages whose sender flags its own data: message -> signal that is 1 when the values are valid.
 VALIDITY_SIGNALS: dict[str, str] = {"IMU_Attitude": "IMU_AttitudeValid"}
@@ -295,6 +302,23 @@ class WheelLegDbc:
             if (node is None or node in m.senders) and (exclude is None or exclude not in m.senders)
         )
 
+    def ignore_reason(self, msg: can.Message, *, pc: bool) -> str | None:
+        """Why this node ignores ``msg`` (one of :data:`IGNORE_REASONS`), or None when it is one to decode.
+
+        ``pc=True``: the robot's computer, which reads every message but its own; ``pc=False``: the robot's
+        nodes, which read only the PC's messages. Error frames are the caller's (a bus fault, not a frame).
+        """
+        if msg.is_extended_id:
+            return "extended_id"
+        if getattr(msg, "is_fd", False):
+            return "fd"
+        m = self._by_id.get(msg.arbitration_id)
+        if m is None:
+            return "unknown_id"
+        if (PC_NODE in m.senders) == pc:
+            return "not_addressed"
+        return None
+
     # ----------------------------------------------------------------------------------------------
     # encode / decode
     # ----------------------------------------------------------------------------------------------
@@ -342,11 +366,13 @@ class WheelLegDbc:
     def decode(self, msg: can.Message) -> Decoded:
         """Decode and validate a received frame; raises :class:`FrameRejected` (never returns bad values).
 
-        Raises KeyError for an ID that is not in the database (the caller counts it as ignored).
+        A frame that :meth:`ignore_reason` ignores (extended ID, FD, unknown ID) is rejected here too, with
+        that reason, so no frame can make decoding raise anything else.
         """
         m = self._by_id.get(msg.arbitration_id)
-        if m is None or msg.is_extended_id:
-            raise KeyError(msg.arbitration_id)
+        if m is None or msg.is_extended_id or getattr(msg, "is_fd", False):
+            reason = "extended_id" if msg.is_extended_id else "fd" if getattr(msg, "is_fd", False) else "unknown_id"
+            raise FrameRejected(reason, f"0x{msg.arbitration_id:X}", "not a frame of this database")
         if msg.is_remote_frame:
             raise FrameRejected("remote", m.name, "remote frame where data was expected")
         data = bytes(msg.data)

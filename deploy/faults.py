@@ -140,3 +140,59 @@ def fail(from_s: float, error: type[Exception] = can.CanOperationError, frame_id
         return msg
 
     return rule
+
+
+# --------------------------------------------------------------------------------------------------
+# random frames (fuzzing)
+# --------------------------------------------------------------------------------------------------
+#: The kinds of frame :func:`random_frames` draws, in equal shares.
+FUZZ_KINDS: tuple[str, ...] = (
+    "dbc_id_random_payload",  # an 11-bit ID of the DBC, random DLC 0-8 and bytes (checksum almost never right)
+    "dbc_id_valid_checksum",  # the same with a correct checksum (and so a random alive counter)
+    "dbc_id_extended",  # a DBC ID, the PC's 0x050-0x052 included, as a 29-bit ID (python-can's default)
+    "random_standard_id",  # any 11-bit ID
+    "random_extended_id",  # any 29-bit ID
+    "valid_frame",  # a well-formed frame of a DBC message: in-range random values, counter and checksum right
+)
+
+
+def random_frames(n: int, seed: int = 0, dbc=None, remote_share: float = 0.05, fd_share: float = 0.05):
+    """``n`` random frames for fuzzing (:data:`FUZZ_KINDS`; a share of them remote or CAN FD) as a list of
+    ``(kind, can.Message)``. Deterministic for a seed."""
+    from deploy.dbc import load_dbc
+
+    dbc = dbc or load_dbc()
+    rng = random.Random(seed)
+    messages = dbc.messages
+    ids = [m.frame_id for m in messages]
+    counters = {m.name: rng.randrange(16) for m in messages}
+    out = []
+    for i in range(n):
+        kind = FUZZ_KINDS[i % len(FUZZ_KINDS)]
+        extended, remote, fd = False, False, False
+        if kind == "valid_frame":
+            m = rng.choice(messages)
+            values = {s.name: rng.uniform(float(s.minimum), float(s.maximum)) for s in dbc.payload_signals(m.name)}
+            values = {k: round(v / dbc.resolution(m.name, k)) * dbc.resolution(m.name, k) for k, v in values.items()}
+            values = dbc.saturate(m.name, values)
+            counters[m.name] = (counters[m.name] + 1) % 16
+            msg = dbc.encode(m.name, values, counters[m.name])
+        else:
+            if kind == "random_standard_id":
+                frame_id = rng.randrange(0x800)
+            elif kind == "random_extended_id":
+                frame_id, extended = rng.randrange(1 << 29), True
+            else:
+                frame_id = rng.choice(ids + [0x050, 0x051, 0x052] * 2)
+                extended = kind == "dbc_id_extended"
+            dlc = rng.randrange(9)
+            data = bytearray(rng.randrange(256) for _ in range(dlc))
+            if kind == "dbc_id_valid_checksum" and dlc > CHECKSUM_BYTE:
+                data[CHECKSUM_BYTE] = frame_checksum(frame_id, data)
+            r = rng.random()
+            remote = r < remote_share
+            fd = remote_share <= r < remote_share + fd_share
+            msg = can.Message(arbitration_id=frame_id, is_extended_id=extended, is_remote_frame=remote, is_fd=fd,
+                              dlc=dlc, data=None if remote else bytes(data), check=False)
+        out.append((kind, msg))
+    return out

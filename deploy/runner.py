@@ -16,6 +16,21 @@ One :meth:`Runner.tick` per control period, on an injected clock (:mod:`deploy.c
 
 A tick that ends after the next deadline counts as a loop overrun; missed deadlines are skipped (the next tick
 runs at once, back on the grid).
+
+Frames that are not the PC's to read (29-bit IDs, CAN FD, IDs not in the DBC, the PC's own messages) are
+ignored and counted by reason (:data:`deploy.dbc.IGNORE_REASONS`); every received frame is counted exactly
+once as ignored, rejected, accepted or an error frame. **Any exception** raised inside the loop (a tick, or
+the clock, which in lock-step runs the simulated robot) ends in a safe stop ``internal_error`` with the
+exception and where it was raised in the report: the loop never dies with the robot armed.
+
+A controller whose action has a non-finite component is sent zero for that component; when that happens in
+:attr:`RunnerConfig.nonfinite_limit_ticks` consecutive ticks (3 by default: 60 ms at 50 Hz, the VCU's own
+command timeout) the run safe-stops with ``controller_fault``.
+
+Real time: the collector is frozen after start-up and run between ticks (:class:`deploy.realtime.TickGc`), and
+the report gives the tick period, its jitter, the lateness against the deadline and the compute time
+(p50 / p99 / max, ``timing``). Memory is bounded in runs of any length: the commands (and, for tests, the
+observations) of the last :attr:`RunnerConfig.history_ticks` ticks are kept, the timing is a fixed histogram.
 """
 
 from __future__ import annotations
@@ -24,8 +39,10 @@ import math
 import signal
 import threading
 import time
+import traceback
+from collections import deque
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -54,6 +71,7 @@ from deploy.dbc import (
     cylinder_message,
     load_dbc,
 )
+from deploy.realtime import TickGc, TickTiming
 from deploy.safety import (
     STALE_CYCLES,
     CommandLimiter,
@@ -76,6 +94,8 @@ SAFE_STOP_CAUSES: tuple[str, ...] = (
     "send_failed",  # a frame could not be sent
     "encode_refused",  # a command could not be encoded (never expected: the limiter keeps it in range)
     "controller_error",  # predict raised or returned something that is not four numbers
+    "controller_fault",  # the action was non-finite in nonfinite_limit_ticks consecutive ticks
+    "internal_error",  # an exception inside the loop (the runner's own code, the clock, a recorder)
     "arm_timeout",  # no data or no arming within the arming timeout
     "sigint",  # Ctrl-C
     "stop_requested",  # Runner.request_stop()
@@ -93,10 +113,17 @@ class RunnerConfig:
     stale_cycles: float = STALE_CYCLES  # staleness limit of every required message, in its cycle times
     post_stop_s: float = 0.1  # after a stop, keep sending zero commands and DISABLE this long
     stroke_lookahead_s: float | None = None  # stroke-end look-ahead; default one control period
-    record_observations: bool = False  # keep (time, observation) of every tick (tests)
+    record_observations: bool = False  # keep (time, observation) of the last history_ticks ticks (tests)
     handle_sigint: bool = True  # install a SIGINT handler (main thread only) that safe-stops
+    nonfinite_limit_ticks: int = 3  # this many consecutive ticks with a non-finite action: controller_fault
+    history_ticks: int = 3000  # commands (and recorded observations) kept: the last 60 s at 50 Hz
+    gc_between_ticks: bool = True  # freeze the collector after start-up and collect between ticks
 
     def __post_init__(self) -> None:
+        for name in ("nonfinite_limit_ticks", "history_ticks"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an int >= 1; got {v!r}")
         if not (1.0 <= self.rate_hz <= 1000.0):
             raise ValueError(f"rate_hz must be in [1, 1000] Hz; got {self.rate_hz}")
         if self.duration_s is not None and not self.duration_s > 0:
@@ -119,9 +146,11 @@ class RunStats:
     ticks: int = 0
     frames_sent: int = 0
     frames_received: int = 0
+    frames_accepted: int = 0  # decoded, checked and used
     frames_rejected: int = 0
     rejected_by_reason: dict[str, int] = field(default_factory=dict)
-    frames_ignored: int = 0  # IDs not in the DBC, or our own messages from another node
+    frames_ignored: int = 0  # not the PC's to read: extended or FD frames, IDs not in the DBC, the PC's own
+    ignored_by_reason: dict[str, int] = field(default_factory=dict)
     frames_lost: int = 0  # gaps in alive counters (dropped on the wire, or rejected)
     error_frames: int = 0
     send_failures: int = 0
@@ -129,6 +158,8 @@ class RunStats:
     missed_ticks: int = 0
     invalid_actions: int = 0  # ticks whose action was not four numbers
     nonfinite_components: int = 0  # NaN/inf action components (sent as zero)
+    nonfinite_ticks: int = 0  # ticks with at least one such component
+    internal_errors: int = 0  # exceptions caught inside the loop (each ends or has ended the run)
     saturated_components: int = 0  # components clamped to the speed limit
     stroke_limited_components: int = 0  # components cut at a stroke end
     tick_compute_s_max: float = 0.0  # wall time of the slowest tick (measurement only)
@@ -180,6 +211,7 @@ class Runner:
         self._next_due = {CONTROL_MESSAGE: -math.inf, HEARTBEAT_MESSAGE: -math.inf}
         self._fault: tuple[str, str] | None = None  # raised while draining, acted on in the same tick
         self._stop_request: tuple[str, str] | None = None
+        self._errors_after_stop: list[str] = []
         self._ctrl_state: Any = None
         self._episode_start = True
         self._t_start: float | None = None
@@ -194,8 +226,13 @@ class Runner:
         self.last_frame: SensorFrame | None = None
         self.last_obs: np.ndarray | None = None
         self.last_speeds_m_s = np.zeros(4)
-        self.observations: list[tuple[float, np.ndarray]] = []
-        self.commands: list[tuple[float, np.ndarray]] = []  # (time, speeds in m/s) of every command sent
+        # (time, observation) and (time, speeds in m/s) of the last history_ticks ticks: bounded in long runs
+        self.observations: deque[tuple[float, np.ndarray]] = deque(maxlen=self.config.history_ticks)
+        self.commands: deque[tuple[float, np.ndarray]] = deque(maxlen=self.config.history_ticks)
+        self.commands_sent = 0  # every speed command frame sent (the deque keeps the last ones)
+        self._nonfinite_streak = 0
+        self.timing = TickTiming(self.period_s)
+        self.gc: TickGc | None = None
 
     # ----------------------------------------------------------------------------------------------
     # the loop
@@ -218,17 +255,29 @@ class Runner:
             signal.signal(signal.SIGINT, previous)
 
     def run(self) -> dict[str, Any]:
-        """Tick at the fixed rate until the duration has passed or a safe stop has been sent; the report."""
-        t0 = self.clock.now_s()
-        self._t_start = t0
-        k = 0
-        with self._sigint():
+        """Tick at the fixed rate until the duration has passed or a safe stop has been sent; the report.
+
+        Never raises from inside the loop: an exception there safe-stops the run (``internal_error``).
+        """
+        self.gc = TickGc() if self.config.gc_between_ticks else None
+        with self._sigint(), (self.gc if self.gc is not None else nullcontext()):
+            t0 = self.clock.now_s()  # after the collector's start-up pass
+            self._t_start = t0
+            k = 0
             while True:
+                start = self.clock.now_s()
                 c0 = time.perf_counter()
-                self.tick(self.clock.now_s())
-                self.stats.tick_compute_s_max = max(self.stats.tick_compute_s_max, time.perf_counter() - c0)
+                try:
+                    self.tick(start)
+                except Exception as exc:  # noqa: BLE001 - whatever it is, the robot must stop
+                    self._internal_error(start, "tick", exc)
+                compute = time.perf_counter() - c0
+                self.stats.tick_compute_s_max = max(self.stats.tick_compute_s_max, compute)
+                self.timing.tick(start, t0 + k * self.period_s, compute)
                 if self.finished:
                     break
+                if self.gc is not None:
+                    self.gc.between_ticks()
                 k += 1
                 now = self.clock.now_s()
                 if now > t0 + k * self.period_s + 1e-9:
@@ -236,10 +285,30 @@ class Runner:
                     late = int(math.floor((now - t0) / self.period_s + 1e-9))
                     self.stats.missed_ticks += max(0, late - k)
                     k = max(k, late)
-                self.clock.sleep_until(t0 + k * self.period_s)
+                try:
+                    self.clock.sleep_until(t0 + k * self.period_s)
+                except Exception as exc:  # noqa: BLE001 - e.g. the lock-step simulated robot raising
+                    self._internal_error(self.clock.now_s(), "clock", exc)
+                    if self.finished:
+                        break
         if self.recorder is not None:
-            self.recorder.drain()
+            try:
+                self.recorder.drain()
+            except Exception as exc:  # noqa: BLE001 - the run is over; the report must still come back
+                self.stats.internal_errors += 1
+                self._errors_after_stop.append(_describe("recorder", exc))
         return self.report()
+
+    def _internal_error(self, now: float, where: str, exc: BaseException) -> None:
+        """An exception inside the loop: a safe stop the first time; raised again while stopping: the run ends
+        (the zero commands and DISABLE have gone out at the stop)."""
+        self.stats.internal_errors += 1
+        detail = _describe(where, exc)
+        if self.state in (RunnerState.SAFE_STOP, RunnerState.DONE):
+            self._errors_after_stop.append(detail)
+            self.finished = True
+            return
+        self._safe_stop(now, "internal_error", detail)
 
     def tick(self, now: float) -> None:
         """One control period at time ``now`` (s, on the runner's clock)."""
@@ -327,6 +396,16 @@ class Runner:
         s.nonfinite_components += res.nonfinite
         s.saturated_components += res.saturated
         s.stroke_limited_components += res.stroke_limited
+        if res.nonfinite:
+            s.nonfinite_ticks += 1
+            self._nonfinite_streak += 1
+            n = self.config.nonfinite_limit_ticks
+            if self._nonfinite_streak >= n:
+                self._safe_stop(now, "controller_fault", f"the controller's action was non-finite in {n} consecutive "
+                                f"ticks (last: {np.asarray(action).ravel().tolist()})")
+                return None
+        else:
+            self._nonfinite_streak = 0
         return res.speeds_m_s
 
     # ----------------------------------------------------------------------------------------------
@@ -350,9 +429,10 @@ class Runner:
                 self.stats.error_frames += 1
                 self._fault = self._fault or ("bus_error", f"error frame 0x{msg.arbitration_id:X} received")
                 continue
-            m = None if msg.is_extended_id else self.dbc.message_by_id(msg.arbitration_id)
-            if m is None or PC_NODE in m.senders:
+            ignored = self.dbc.ignore_reason(msg, pc=True)
+            if ignored is not None:
                 self.stats.frames_ignored += 1
+                self.stats.ignored_by_reason[ignored] = self.stats.ignored_by_reason.get(ignored, 0) + 1
                 continue
             try:
                 d = self.dbc.decode(msg)
@@ -364,6 +444,7 @@ class Runner:
             except FrameRejected as rej:
                 self._reject(rej.reason)
                 continue
+            self.stats.frames_accepted += 1
             self.stats.frames_lost += self.counters.accept(d.message, d.counter)
             self.plausibility.accept(d.message, d.values, now)
             self.latest[d.message] = d.values
@@ -431,6 +512,7 @@ class Runner:
         sent = np.array([values[s] for s in SPEED_COMMAND_SIGNALS]) * self._si_speed
         self.last_speeds_m_s = sent
         self.commands.append((now, sent))
+        self.commands_sent += 1
 
     def _send_control(self, now: float, force: bool = False) -> None:
         if force or self.mode_request != self._sent_request or now >= self._next_due[CONTROL_MESSAGE] - 1e-9:
@@ -465,7 +547,7 @@ class Runner:
         ):
             try:
                 send()
-            except _BUS_ERRORS:
+            except Exception:  # noqa: BLE001 - a bus error, or anything else: the next frame is still tried
                 self.stats.send_failures += 1
 
     def _safe_stop(self, now: float, cause: str, detail: str) -> None:
@@ -511,4 +593,22 @@ class Runner:
             {**asdict(st), "time_s": st.time_s - (self._t_start or 0.0)} for st in s.safe_stops
         ]
         out.update(stats)
+        out["errors_after_stop"] = list(self._errors_after_stop)
+        out["commands_sent"] = self.commands_sent
+        out["nonfinite_limit_ticks"] = self.config.nonfinite_limit_ticks
+        out["timing"] = {
+            **self.timing.report(),
+            "gc": None if self.gc is None else {
+                "mode": "frozen after start-up, collected between ticks",
+                "collect_ms": self.gc.collect_s.summary_ms(),
+                "objects_collected": self.gc.collected,
+            },
+        }
         return out
+
+
+def _describe(where: str, exc: BaseException) -> str:
+    """``where: Type: message (at file:line in function)`` of the innermost frame of the exception."""
+    tb = traceback.extract_tb(exc.__traceback__)
+    at = f" (at {tb[-1].filename.rsplit('/', 1)[-1]}:{tb[-1].lineno} in {tb[-1].name})" if tb else ""
+    return f"{where}: {type(exc).__name__}: {exc}{at}"

@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable, Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack, contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from deploy.bus import BusLike, make_bus
 from deploy.clock import Clock, LockstepClock, MonotonicClock
+from deploy.realtime import TickGc
 from deploy.recording import BusRecorder, RerunRecorder
 from deploy.runner import Runner, RunnerConfig
 from deploy.sim_robot import EnvPlant, Plant, SimRobot
@@ -48,12 +49,14 @@ class SilSession:
             thread = threading.Thread(
                 target=self.sim.run_realtime, args=(self.clock, stop), name="wheelleg-sim-robot", daemon=True
             )
-            thread.start()
-            try:
-                report = self.runner.run()
-            finally:
-                stop.set()
-                thread.join(timeout=5.0)
+            # one process, two loops: the collector is frozen once, here, before either starts
+            with TickGc() if self.runner.config.gc_between_ticks else nullcontext():
+                thread.start()
+                try:
+                    report = self.runner.run()
+                finally:
+                    stop.set()
+                    thread.join(timeout=5.0)
         report["sim"] = self.sim.report()
         report["sim_mode"] = "realtime" if self.realtime else "lockstep"
         return report

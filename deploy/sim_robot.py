@@ -13,7 +13,10 @@ the robot's vehicle controller would:
 - its own heartbeat: ``VCU_Status`` cyclically and on every change.
 
 Command frames are validated exactly as the runner validates sensor frames (checksum, counter, range); a
-bad one is ignored, counted and flagged (``VCU_FaultBadFrame``).
+bad one is ignored, counted and flagged (``VCU_FaultBadFrame``). Frames that are not the robot's to read
+(29-bit IDs, including the PC's IDs 0x050-0x052 sent as extended IDs, CAN FD, IDs not in the DBC, the robot's
+own messages, error frames) are ignored and counted by reason; every received frame is counted once as
+ignored, rejected or accepted.
 
 The physics is a :class:`Plant`: :class:`EnvPlant` wraps a Gymnasium env (``WheelLeg-InSitu-v0`` by default)
 and steps it one control period at a time with the commanded speeds, exactly as ``env.step`` would in
@@ -25,6 +28,8 @@ from __future__ import annotations
 
 import math
 import threading
+import time
+from contextlib import nullcontext as _NoGc
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -48,6 +53,7 @@ from deploy.dbc import (
     cylinder_message,
     load_dbc,
 )
+from deploy.realtime import TickGc, TickTiming
 from deploy.safety import STALE_CYCLES, CounterTracker
 from wheelleg_env.sensors import SensorFrame
 
@@ -130,8 +136,10 @@ class EnvPlant:
 class SimStats:
     frames_sent: int = 0
     frames_received: int = 0
+    frames_accepted: int = 0
     frames_rejected: int = 0
     frames_ignored: int = 0
+    ignored_by_reason: dict[str, int] = field(default_factory=dict)
     send_failures: int = 0
     receive_failures: int = 0
     rejected_by_reason: dict[str, int] = field(default_factory=dict)
@@ -213,18 +221,40 @@ class SimRobot:
             self._publish_due(self.time_s)
 
     def run_realtime(
-        self, clock: Clock, stop: threading.Event, duration_s: float | None = None, on_step: Any = None
+        self, clock: Clock, stop: threading.Event, duration_s: float | None = None, on_step: Any = None,
+        gc_between_steps: bool = True,
     ) -> None:
-        """Run on a real clock until ``stop`` is set or ``duration_s`` has passed."""
-        t0 = self.time_s
-        while not stop.is_set():
-            now = clock.now_s()
-            if duration_s is not None and now - t0 >= duration_s:
-                break
-            self.advance_to(now)
-            if on_step is not None:
-                on_step()
-            clock.sleep_until(min(self.time_s + self.plant.dt_s, now + 0.005))
+        """Run on a real clock until ``stop`` is set or ``duration_s`` has passed.
+
+        The collector is frozen after start-up and run between steps (:class:`deploy.realtime.TickGc`), and
+        the loop's timing is kept for the report (``timing``).
+        """
+        self.timing = TickTiming(self.plant.dt_s)
+        tick_gc = TickGc() if gc_between_steps else None
+        with tick_gc if tick_gc is not None else _NoGc():
+            if self.stats.steps == 0:
+                # nothing stepped yet: the robot's time starts now, after the collector's start-up pass (else
+                # its first step would catch up on that pass, and judge the PC's first heartbeat stale)
+                shift = max(0.0, clock.now_s() - self.time_s)
+                self.time_s += shift
+                self._t0 += shift
+                self._next_due = {name: due + shift for name, due in self._next_due.items()}
+            t0 = self.time_s
+            while not stop.is_set():
+                now = clock.now_s()
+                if duration_s is not None and now - t0 >= duration_s:
+                    break
+                steps = self.stats.steps
+                c0 = time.perf_counter()
+                self.advance_to(now)
+                if on_step is not None:
+                    on_step()
+                if self.stats.steps > steps:  # a control period was stepped: time it against its grid point
+                    self.timing.tick(now, self.time_s, time.perf_counter() - c0)
+                if tick_gc is not None:
+                    tick_gc.between_ticks()
+                clock.sleep_until(min(self.time_s + self.plant.dt_s, now + 0.005))
+        self.gc = tick_gc
 
     # ----------------------------------------------------------------------------------------------
     # the VCU
@@ -289,9 +319,10 @@ class SimRobot:
             if msg is None:
                 return
             self.stats.frames_received += 1
-            m = None if msg.is_error_frame else self.dbc.message_by_id(msg.arbitration_id)
-            if m is None or PC_NODE not in m.senders:
+            ignored = "error_frame" if msg.is_error_frame else self.dbc.ignore_reason(msg, pc=False)
+            if ignored is not None:
                 self.stats.frames_ignored += 1
+                self.stats.ignored_by_reason[ignored] = self.stats.ignored_by_reason.get(ignored, 0) + 1
                 continue
             try:
                 d = self.dbc.decode(msg)
@@ -302,6 +333,7 @@ class SimRobot:
                 self._status_dirty |= not self.faults["bad_frame"]
                 self.faults["bad_frame"] = 1
                 continue
+            self.stats.frames_accepted += 1
             if d.message == CMD_MESSAGE:
                 self.cmd_speed_m_s = np.array([d.values[s] for s in SPEED_COMMAND_SIGNALS]) * self._si_speed
                 self._t_cmd = t
@@ -374,9 +406,11 @@ class SimRobot:
             "faults": dict(self.faults),
             "frames_sent": s.frames_sent,
             "frames_received": s.frames_received,
+            "frames_accepted": s.frames_accepted,
             "frames_rejected": s.frames_rejected,
             "rejected_by_reason": dict(s.rejected_by_reason),
             "frames_ignored": s.frames_ignored,
+            "ignored_by_reason": dict(s.ignored_by_reason),
             "send_failures": s.send_failures,
             "commands_applied": s.commands_applied,
             "cmd_timeouts": s.cmd_timeouts,
@@ -384,6 +418,11 @@ class SimRobot:
             "steps": s.steps,
             "state_changes": [{"time_s": t, "state": st} for t, st in s.state_changes],
         }
+        timing = getattr(self, "timing", None)
+        if timing is not None:
+            out["timing"] = timing.report()
+            gc_ = getattr(self, "gc", None)
+            out["timing"]["gc"] = None if gc_ is None else {"collect_ms": gc_.collect_s.summary_ms()}
         true = getattr(self.plant, "true_attitude_rad", None)
         if true is not None:
             out["true_final_roll_deg"] = math.degrees(float(true[0]))

@@ -104,8 +104,34 @@ def test_decode_rejects_corruption_length_and_out_of_range_raw_values():
     with pytest.raises(FrameRejected) as exc:
         DBC.decode(can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, data=raw))
     assert exc.value.reason == "out_of_range" and "CYL_RF_Length" in exc.value.detail
-    with pytest.raises(KeyError):
-        DBC.decode(can.Message(arbitration_id=0x7AB, is_extended_id=False, data=bytes(8)))
+    # frames of no message of the database: rejected with the reason, never another exception
+    for frame, reason in (
+        (can.Message(arbitration_id=0x7AB, is_extended_id=False, data=bytes(8)), "unknown_id"),
+        (can.Message(arbitration_id=0x051, is_extended_id=True, data=bytes(8)), "extended_id"),  # python-can's default
+        (can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, is_fd=True, data=msg.data), "fd"),
+    ):
+        with pytest.raises(FrameRejected) as exc:
+            DBC.decode(frame)
+        assert exc.value.reason == reason
+
+
+@pytest.mark.parametrize(
+    "frame_id, extended, fd, pc_reason, robot_reason",
+    [
+        (0x050, True, False, "extended_id", "extended_id"),  # the PC's own IDs as 29-bit IDs
+        (0x051, True, False, "extended_id", "extended_id"),
+        (0x052, True, False, "extended_id", "extended_id"),
+        (0x0A0, True, False, "extended_id", "extended_id"),
+        (0x0A0, False, True, "fd", "fd"),
+        (0x7AB, False, False, "unknown_id", "unknown_id"),
+        (0x050, False, False, "not_addressed", None),  # the PC's command: the robot reads it, the PC does not
+        (0x0A0, False, False, None, "not_addressed"),  # the IMU: the PC reads it, the robot does not
+    ],
+)
+def test_each_end_says_why_it_ignores_a_frame(frame_id, extended, fd, pc_reason, robot_reason):
+    msg = can.Message(arbitration_id=frame_id, is_extended_id=extended, is_fd=fd, data=bytes(8))
+    assert DBC.ignore_reason(msg, pc=True) == pc_reason
+    assert DBC.ignore_reason(msg, pc=False) == robot_reason
 
 
 def test_sensor_frame_round_trip_in_si():

@@ -451,7 +451,11 @@ def test_sigint_safe_stops():
 
 @pytest.mark.parametrize(
     "output, cause",
-    [(np.array([math.nan, math.inf, -math.inf, 1e300]), None), (np.zeros(3), "controller_error"), (RuntimeError, "controller_error")],
+    [
+        (np.array([math.nan, math.inf, -math.inf, 1e300]), "controller_fault"),
+        (np.zeros(3), "controller_error"),
+        (RuntimeError, "controller_error"),
+    ],
     ids=["nan-inf-huge", "wrong-shape", "raises"],
 )
 def test_controller_misbehaving(output, cause):
@@ -462,11 +466,30 @@ def test_controller_misbehaving(output, cause):
             return output, state
 
     report, session = run_sil(Bad(), duration_s=0.3)
-    if cause is None:
-        assert report["safe_stops"] == [] and report["nonfinite_components"] == 3 * report["controlled_ticks"]
+    t_stop = _assert_safe_stopped(report, session, cause)
+    if cause == "controller_fault":  # non-finite in N consecutive ticks: the stop comes in the N-th
+        n = report["nonfinite_limit_ticks"]
+        assert n == RunnerConfig().nonfinite_limit_ticks == 3
+        assert t_stop == pytest.approx(report["armed_at_s"] + (n - 1) * PERIOD_S)
+        assert report["nonfinite_ticks"] == n and report["nonfinite_components"] == 3 * n
+        assert "3 consecutive ticks" in report["safe_stops"][0]["detail"]
         assert all(np.all(np.abs(v) <= 0.03 + 1e-12) for _, v in session.runner.commands)
-    else:
-        _assert_safe_stopped(report, session, cause)
+
+
+def test_an_occasional_nonfinite_action_is_zeroed_and_counted_without_a_stop():
+    class Flaky(PLeveler):
+        n = 0
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            self.n += 1
+            action, state = super().predict(obs, state)
+            if self.n % 3 == 0:  # two good ticks between bad ones: the streak never reaches 3
+                action = np.array([math.nan, 0.1, 0.1, 0.1])
+            return action, state
+
+    report, _ = run_sil(Flaky(), duration_s=0.6)
+    assert report["end_reason"] == "duration" and report["safe_stops"] == []
+    assert report["nonfinite_ticks"] == report["controlled_ticks"] // 3 == report["nonfinite_components"]
 
 
 def test_loop_overruns_are_counted():

@@ -1,0 +1,149 @@
+"""Real-time helpers of the fixed-rate loops: the garbage collector kept out of the ticks, and timing figures.
+
+**The collector.** CPython's cyclic collector runs whenever allocations pass a threshold, in whatever code is
+running then; a full collection over the ~10^6 objects of a process that has imported torch, MuJoCo and
+gymnasium takes tens of milliseconds (39 ms was measured in a tick), which is two control periods and most of
+the 40 ms staleness slack. :class:`TickGc` therefore
+
+1. collects once and ``gc.freeze()``\\ s everything alive after start-up (imports, the model, the env), so no
+   later collection scans it;
+2. turns automatic collection off;
+3. collects between ticks (:meth:`TickGc.between_ticks`, called by the loop after its tick's work, before it
+   sleeps): the youngest generation every tick, the older ones every ``full_every`` ticks. What is left to
+   scan is only what the loop has allocated since start-up, so these collections are short; their times are
+   reported (``gc_ms``).
+
+It is a process-wide, reference-counted switch: the runner and a simulated robot on another thread of the same
+process may both hold it; the collector is restored when the last one leaves.
+
+**Timing.** :class:`Histogram` keeps a fixed-size histogram (bounded memory, any run length) of the tick
+period, the lateness of each tick against its deadline and the compute time of each tick, from which the run
+report gives p50 / p99 / max.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+
+class TickGc:
+    """The collector frozen after start-up and run between ticks (see the module docstring)."""
+
+    _lock = threading.Lock()
+    _holders = 0
+    _was_enabled = True
+
+    def __init__(self, full_every: int = 250):
+        if not (isinstance(full_every, int) and full_every >= 1):
+            raise ValueError(f"full_every must be an int >= 1 (ticks); got {full_every!r}")
+        self.full_every = full_every
+        self._ticks = 0
+        self.collect_s = Histogram(bin_s=1e-5, max_s=0.2)
+        self.collected = 0
+
+    def __enter__(self) -> "TickGc":
+        cls = type(self)
+        with cls._lock:
+            if cls._holders == 0:
+                cls._was_enabled = gc.isenabled()
+                gc.collect()
+                gc.freeze()
+                gc.disable()
+            cls._holders += 1
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        cls = type(self)
+        with cls._lock:
+            cls._holders -= 1
+            if cls._holders == 0:
+                gc.unfreeze()
+                if cls._was_enabled:
+                    gc.enable()
+
+    def between_ticks(self) -> None:
+        """Collect the young generation (every ``full_every`` ticks: all of them) and time it."""
+        self._ticks += 1
+        generation = 2 if self._ticks % self.full_every == 0 else 0
+        t0 = time.perf_counter()
+        self.collected += gc.collect(generation)
+        self.collect_s.add(time.perf_counter() - t0)
+
+
+class Histogram:
+    """Non-negative durations (s) in fixed bins of ``bin_s`` up to ``max_s`` (larger ones in the last bin),
+    with the exact maximum: bounded memory for a run of any length; quantiles to one bin."""
+
+    def __init__(self, bin_s: float = 1e-5, max_s: float = 1.0):
+        self.bin_s = float(bin_s)
+        self.counts = np.zeros(int(math.ceil(max_s / bin_s)) + 1, dtype=np.int64)
+        self.n = 0
+        self.max_s = 0.0
+        self.sum_s = 0.0
+
+    def add(self, value_s: float) -> None:
+        v = max(0.0, float(value_s))
+        self.counts[min(int(v / self.bin_s), self.counts.size - 1)] += 1
+        self.n += 1
+        self.sum_s += v
+        if v > self.max_s:
+            self.max_s = v
+
+    def quantile(self, q: float) -> float | None:
+        """The upper edge of the bin holding the ``q`` quantile (s), capped at the maximum; None if empty."""
+        if self.n == 0:
+            return None
+        k = int(np.searchsorted(np.cumsum(self.counts), math.ceil(q * self.n)))
+        return min((k + 1) * self.bin_s, self.max_s)
+
+    def summary_ms(self) -> dict[str, float | int | None]:
+        """``{"n", "p50", "p99", "max", "mean"}`` in ms (None when empty)."""
+        def ms(v: float | None) -> float | None:
+            return None if v is None else round(v * 1e3, 4)
+
+        return {
+            "n": self.n,
+            "p50": ms(self.quantile(0.5)),
+            "p99": ms(self.quantile(0.99)),
+            "max": ms(self.max_s) if self.n else None,
+            "mean": ms(self.sum_s / self.n) if self.n else None,
+        }
+
+
+class TickTiming:
+    """Per-tick timing of a fixed-rate loop: period between tick starts, lateness against the deadline, compute."""
+
+    def __init__(self, period_s: float):
+        self.period_s = float(period_s)
+        self.period = Histogram(bin_s=1e-5, max_s=0.5)
+        self.period_error = Histogram(bin_s=1e-5, max_s=0.5)  # |period - nominal|: the jitter
+        self.lateness = Histogram(bin_s=1e-5, max_s=0.5)
+        self.compute = Histogram(bin_s=1e-5, max_s=0.5)
+        self._last_start: float | None = None
+
+    def tick(self, start_s: float, deadline_s: float, compute_s: float) -> None:
+        if self._last_start is not None:
+            p = start_s - self._last_start
+            self.period.add(p)
+            self.period_error.add(abs(p - self.period_s))
+        self._last_start = start_s
+        self.lateness.add(start_s - deadline_s)
+        self.compute.add(compute_s)
+
+    def report(self) -> dict[str, Any]:
+        return {
+            "nominal_period_ms": round(self.period_s * 1e3, 4),
+            "tick_period_ms": self.period.summary_ms(),
+            "tick_jitter_ms": self.period_error.summary_ms(),
+            "tick_lateness_ms": self.lateness.summary_ms(),
+            "compute_ms": self.compute.summary_ms(),
+        }
+
+
+__all__ = ["Histogram", "TickGc", "TickTiming"]
