@@ -1,12 +1,15 @@
 """Opening a CAN bus by interface and channel (python-can), as a context manager.
 
 ``virtual`` is python-can's in-process bus: every bus opened on the same channel *in the same process* sees
-the others' frames (tests, ``wheelleg deploy --sim``). Between processes use ``socketcan`` on a ``vcan``
-device (``ip link add dev vcan0 type vcan``) or python-can's ``udp_multicast`` interface.
+the others' frames (tests, ``wheelleg deploy --sim``). Between processes use python-can's ``udp_multicast``
+interface (any machine; needs ``msgpack``), or ``socketcan`` on a ``vcan`` device where the kernel has it
+(``ip link add dev vcan0 type vcan``). A bus that cannot be opened raises :class:`BusOpenError` (a
+``ValueError``) with one line saying why.
 """
 
 from __future__ import annotations
 
+import ipaddress
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any, Protocol
@@ -24,6 +27,20 @@ class BusLike(Protocol):
     def shutdown(self) -> None: ...
 
 
+#: The channel each interface gets when none is given: any name for the in-process virtual bus, python-can's
+#: multicast group for udp_multicast (two processes on one machine or a LAN), the first vcan device.
+DEFAULT_CHANNELS: dict[str, str] = {"virtual": "wheelleg", "udp_multicast": "239.74.163.2", "socketcan": "vcan0"}
+
+
+def default_channel(interface: str) -> str:
+    """The channel :func:`make_bus` uses for ``interface`` when none is given."""
+    return DEFAULT_CHANNELS.get(interface, "can0")
+
+
+class BusOpenError(ValueError):
+    """A bus that could not be opened (one line: the interface, the channel, the reason, what to try)."""
+
+
 def _check_interface(interface: str) -> None:
     known = sorted(can.VALID_INTERFACES)
     if interface not in known:
@@ -32,7 +49,7 @@ def _check_interface(interface: str) -> None:
 
 def make_bus(
     interface: str,
-    channel: str,
+    channel: str | None,
     *,
     bitrate: int | None = None,
     preserve_timestamps: bool = False,
@@ -41,13 +58,33 @@ def make_bus(
     """A python-can bus. ``preserve_timestamps`` (virtual only) keeps the sender's timestamps, so a lock-step
     run logs simulated time."""
     _check_interface(interface)
+    if channel is None:
+        channel = default_channel(interface)
     if not channel:
         raise ValueError("a CAN channel is required (e.g. vcan0, can0, or any name for the virtual bus)")
+    if interface == "udp_multicast":
+        try:
+            group_ok = ipaddress.ip_address(channel).is_multicast
+        except ValueError:
+            group_ok = False
+        if not group_ok:
+            raise BusOpenError(f"udp_multicast channel {channel!r} is not an IP multicast group; e.g. "
+                               f"{DEFAULT_CHANNELS['udp_multicast']} (the default)")
     if interface == "virtual":
         kwargs["preserve_timestamps"] = preserve_timestamps
     if bitrate is not None:
         kwargs["bitrate"] = int(bitrate)
-    return can.Bus(interface=interface, channel=channel, **kwargs)
+    try:
+        return can.Bus(interface=interface, channel=channel, **kwargs)
+    except ImportError as exc:
+        raise BusOpenError(f"CAN interface {interface!r} needs a package that is not installed: {exc}") from None
+    except (can.CanError, OSError, ValueError, TypeError) as exc:
+        hint = {
+            "socketcan": "; socketcan needs Linux with CAN support (modprobe vcan; ip link add dev vcan0 type vcan; "
+            "ip link set up vcan0); without it use --interface udp_multicast",
+            "udp_multicast": f"; the channel must be a multicast group, e.g. {DEFAULT_CHANNELS['udp_multicast']}",
+        }.get(interface, "")
+        raise BusOpenError(f"cannot open CAN bus {interface}:{channel}: {type(exc).__name__}: {exc}{hint}") from None
 
 
 @contextmanager

@@ -5,9 +5,10 @@ Examples::
     # the whole loop in one process, lock-step (deterministic, faster than real time), Table 3 case 1
     wheelleg deploy --controller policy:policies/insitu.onnx --sim --duration 3 --json run.json --log run.asc
 
-    # two processes on a virtual CAN device (socketcan vcan0), in real time
-    wheelleg sim-robot --interface socketcan --channel vcan0 --case table3-2
-    wheelleg deploy --controller exact --interface socketcan --channel vcan0 --duration 5
+    # real time: two processes over UDP multicast (any Linux / macOS machine; socketcan vcan0 where the kernel
+    # has it), each loop under SCHED_FIFO where permitted
+    wheelleg sim-robot --interface udp_multicast --case table3-2 --rt-priority 50 &
+    wheelleg deploy --controller exact --interface udp_multicast --duration 5 --arm-timeout 10 --rt-priority 50
 
 Exit status of ``deploy``: 0 when the run ended at ``--duration`` or by SIGINT (both end with zero speeds and
 DISABLE), 3 when a fault caused a safe stop, 2 on a usage error (e.g. a policy that does not fit the bus).
@@ -25,9 +26,12 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from wheelleg_env.outputs import output_file
+
+#: Bus log formats (python-can's can.Logger picks the writer by suffix).
+LOG_SUFFIXES = (".asc", ".blf", ".log")
 #: Exit status when a fault ended the run in a safe stop.
 EXIT_SAFE_STOP = 3
-DEFAULT_CHANNEL = "wheelleg"
 
 
 def add_parser(subparsers: Any) -> None:
@@ -44,8 +48,10 @@ def add_parser(subparsers: Any) -> None:
     s.add_argument("--case", default="table3-1", help="WheelLeg-InSitu-v0 start: table3-1..table3-5 or random")
     s.add_argument("--seed", type=int, default=0, help="reset seed of the simulation")
     s.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds (default: SIGINT)")
-    s.add_argument("--log", type=Path, default=None, metavar="FILE", help="bus log (.asc, .blf, .log = candump)")
-    s.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the simulated robot's report")
+    s.add_argument("--log", type=output_file("--log", LOG_SUFFIXES), default=None, metavar="FILE",
+                   help="bus log (.asc, .blf, .log = candump)")
+    s.add_argument("--json", type=output_file("--json"), default=None, metavar="FILE",
+                   help="write the simulated robot's report")
     s.set_defaults(func=_run_sim_robot)
 
     d = subparsers.add_parser(
@@ -69,9 +75,12 @@ def add_parser(subparsers: Any) -> None:
     d.add_argument("--seed", type=int, default=0, help="--sim reset seed")
     d.add_argument("--duration", type=float, default=None, metavar="S", help="seconds of control after arming (default: until SIGINT)")
     d.add_argument("--arm-timeout", type=float, default=2.0, metavar="S", help="give up (safe stop) when not armed after S s")
-    d.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the run report (final attitude, frames, safe stops)")
-    d.add_argument("--log", type=Path, default=None, metavar="FILE", help="bus log: .asc or .blf (Vector), .log (candump -L)")
-    d.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd", help="rerun recording of attitude and commands")
+    d.add_argument("--json", type=output_file("--json"), default=None, metavar="FILE",
+                   help="write the run report (final attitude, frames, safe stops, timing)")
+    d.add_argument("--log", type=output_file("--log", LOG_SUFFIXES), default=None, metavar="FILE",
+                   help="bus log: .asc or .blf (Vector), .log (candump -L)")
+    d.add_argument("--rerun", type=output_file("--rerun", (".rrd",)), default=None, metavar="FILE.rrd",
+                   help="rerun recording of attitude and commands")
     d.add_argument(
         "--allow-pickle", action="store_true",
         help="allow loading an SB3 .zip policy: unpickling RUNS CODE from the file; only for files you trust",
@@ -80,8 +89,15 @@ def add_parser(subparsers: Any) -> None:
 
 
 def _bus_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--interface", default="virtual", help="python-can interface: virtual, socketcan, pcan, ...")
-    p.add_argument("--channel", default=DEFAULT_CHANNEL, help="bus channel (vcan0, can0, or any name for virtual)")
+    p.add_argument("--rt-priority", type=int, default=None, metavar="P",
+                   help="run the loop under SCHED_FIFO at priority P (1-99; Linux, needs root or CAP_SYS_NICE): "
+                   "other processes on the cores cannot preempt it")
+    p.add_argument("--interface", default="virtual",
+                   help="python-can interface: virtual (one process), udp_multicast (processes on one machine or LAN), "
+                   "socketcan (vcan0, can0), pcan, ...")
+    p.add_argument("--channel", default=None,
+                   help="bus channel (default: 'wheelleg' for virtual, 239.74.163.2 for udp_multicast, vcan0 for "
+                   "socketcan)")
     p.add_argument("--bitrate", type=int, default=None, help="bit rate (b/s) for hardware interfaces")
 
 
@@ -106,18 +122,25 @@ def _json_default(o: Any) -> Any:
 
 # --------------------------------------------------------------------------------------------------
 def _run_sim_robot(args: argparse.Namespace) -> int:
-    from deploy.bus import make_bus
+    from deploy.bus import default_channel, make_bus
     from deploy.clock import MonotonicClock
-    from deploy.realtime import TickGc
+    from deploy.realtime import TickGc, set_realtime_priority
     from deploy.recording import BusRecorder
     from deploy.sim_robot import EnvPlant, SimRobot
 
-    if args.duration is not None and not args.duration > 0:
-        raise ValueError(f"--duration must be > 0 s; got {args.duration}")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ValueError(f"--duration must be a finite number > 0 s; got {args.duration}")
+    args.channel = args.channel or default_channel(args.interface)
+    if args.rt_priority is not None:
+        set_realtime_priority(args.rt_priority)
     clock = MonotonicClock()
     stop = threading.Event()
-    plant = EnvPlant(case=args.case, seed=args.seed)
-    bus = make_bus(args.interface, args.channel, bitrate=args.bitrate)
+    bus = make_bus(args.interface, args.channel, bitrate=args.bitrate)  # first: a bus that will not open fails fast
+    try:
+        plant = EnvPlant(case=args.case, seed=args.seed)
+    except BaseException:
+        bus.shutdown()
+        raise
     recorder = BusRecorder(args.log, args.interface, args.channel) if args.log else None
     previous = signal.signal(signal.SIGINT, lambda *_: stop.set()) if _main_thread() else None
     try:
@@ -151,8 +174,14 @@ def _run_deploy(args: argparse.Namespace) -> int:
     from deploy.runner import Runner, RunnerConfig
     from wheelleg_env.robot import RobotSpec
 
+    from deploy.bus import default_channel
+
+    args.channel = args.channel or default_channel(args.interface)
     robot = RobotSpec()
     native_hz = 1.0 / robot.control_period_s
+    for flag, value in (("--duration", args.duration), ("--arm-timeout", args.arm_timeout)):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{flag} must be a finite number > 0 s; got {value}")
     if not (1.0 <= args.rate <= 1000.0):
         raise ValueError(f"--rate must be in [1, 1000] Hz; got {args.rate}")
     if abs(args.rate - native_hz) > 1e-9:
@@ -163,6 +192,10 @@ def _run_deploy(args: argparse.Namespace) -> int:
             )
         robot = dataclasses.replace(robot, control_period_s=1.0 / args.rate)
     controller = make_predictor(args.controller, robot, allow_pickle=args.allow_pickle)
+    if args.rt_priority is not None:  # after start-up; the simulated robot's thread inherits it
+        from deploy.realtime import set_realtime_priority
+
+        set_realtime_priority(args.rt_priority)
     check_controller(controller, robot)
     config = RunnerConfig(rate_hz=args.rate, duration_s=args.duration, arm_timeout_s=args.arm_timeout)
 

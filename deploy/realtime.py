@@ -9,9 +9,11 @@ the 40 ms staleness slack. :class:`TickGc` therefore
    later collection scans it;
 2. turns automatic collection off;
 3. collects between ticks (:meth:`TickGc.between_ticks`, called by the loop after its tick's work, before it
-   sleeps): the youngest generation every tick, the older ones every ``full_every`` ticks. What is left to
-   scan is only what the loop has allocated since start-up, so these collections are short; their times are
-   reported (``gc_ms``).
+   sleeps): the youngest generation every tick, all of them every ``full_every`` ticks, and freezes what
+   survives a full collection (objects made while warming up, e.g. compiled kernels on the first step, would
+   otherwise be rescanned by every full collection: ~25 ms each was measured). What is left to scan is only
+   what the loop allocated since the last full pass, so these collections are short; their times are
+   reported (``timing.gc.collect_ms``).
 
 It is a process-wide, reference-counted switch: the runner and a simulated robot on another thread of the same
 process may both hold it; the collector is restored when the last one leaves.
@@ -70,9 +72,11 @@ class TickGc:
     def between_ticks(self) -> None:
         """Collect the young generation (every ``full_every`` ticks: all of them) and time it."""
         self._ticks += 1
-        generation = 2 if self._ticks % self.full_every == 0 else 0
+        full = self._ticks % self.full_every == 0
         t0 = time.perf_counter()
-        self.collected += gc.collect(generation)
+        self.collected += gc.collect(2 if full else 0)
+        if full:
+            gc.freeze()  # what survived a full collection is long-lived (warm-up, caches): no later pass rescans it
         self.collect_s.add(time.perf_counter() - t0)
 
 
@@ -146,4 +150,23 @@ class TickTiming:
         }
 
 
-__all__ = ["Histogram", "TickGc", "TickTiming"]
+
+
+
+def set_realtime_priority(priority: int) -> None:
+    """Run this thread (and the threads it starts later) under ``SCHED_FIFO`` at ``priority`` (1-99), so
+    ordinary processes on the same cores cannot preempt the control loop. Needs root, ``CAP_SYS_NICE`` or an
+    ``rtprio`` limit (``ulimit -r``) of at least ``priority``; the loops sleep between ticks, so they take only
+    their compute time from the other processes (and the kernel keeps 5% for them: ``sched_rt_runtime_us``)."""
+    import os
+
+    if isinstance(priority, bool) or not isinstance(priority, int) or not 1 <= priority <= 99:
+        raise ValueError(f"--rt-priority must be an int in [1, 99] (SCHED_FIFO); got {priority!r}")
+    if not hasattr(os, "sched_setscheduler"):
+        raise ValueError("--rt-priority needs Linux (os.sched_setscheduler, SCHED_FIFO)")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        raise ValueError(f"--rt-priority {priority}: not permitted (needs root, CAP_SYS_NICE or `ulimit -r` >= "
+                         f"{priority}); run without it, or under `chrt -f {priority}`") from None
+__all__ = ["Histogram", "TickGc", "TickTiming", "set_realtime_priority"]

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from eval.controllers import ALLOWED_TEXT, check_spec
+from wheelleg_env.outputs import output_dir, output_file
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -40,9 +41,10 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--controller", required=True, metavar="NAME", help=f"one of: {ALLOWED_TEXT}")
     p.add_argument("--scenario", required=True, choices=SCENARIO_NAMES)
     _common(p)
-    p.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the result as JSON")
-    p.add_argument("--plot", type=Path, default=None, metavar="FILE.png", help="write the pitch / roll plot")
-    p.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd", help="write an episode as a rerun recording")
+    p.add_argument("--json", type=output_file("--json"), default=None, metavar="FILE", help="write the result as JSON")
+    p.add_argument("--plot", type=output_file("--plot"), default=None, metavar="FILE.png", help="write the pitch / roll plot")
+    p.add_argument("--rerun", type=output_file("--rerun", (".rrd",)), default=None, metavar="FILE.rrd",
+                   help="write an episode as a rerun recording")
     p.add_argument("--rerun-episode", type=int, default=0, metavar="I", help="which episode --rerun writes (default 0)")
     p.add_argument("--allow-pickle", action="store_true",
                    help="allow policy:PATH to load an SB3 .zip (a pickle: it runs code from the file)")
@@ -64,9 +66,9 @@ def add_parser(subparsers: Any) -> None:
     mode.add_argument("--full", dest="mode", action="store_const", const="full", help="the full preset")
     b.set_defaults(mode="quick")
     _common(b)
-    b.add_argument("--out", type=Path, default=Path("runs/benchmark"), metavar="DIR",
+    b.add_argument("--out", type=output_dir("--out"), default=Path("runs/benchmark"), metavar="DIR",
                    help="output directory (default runs/benchmark)")
-    b.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the results JSON here")
+    b.add_argument("--json", type=output_file("--json"), default=None, metavar="FILE", help="also write the results JSON here")
     b.add_argument("--no-policies", action="store_true", help="leave out the committed policies/*/model.onnx")
     b.add_argument("--course-budget-s", type=float, default=None, metavar="S",
                    help="skip a course for a controller whose estimated predict time exceeds S (quick default 60)")

@@ -277,3 +277,48 @@ def test_tick_gc_freezes_disables_and_restores():
         assert outer.collect_s.n == 1
     assert gc.isenabled() and gc.get_freeze_count() == 0
 
+
+
+# --------------------------------------------------------------------------------------------------
+# the committed zip deploys, with the observation filters of evaluation; pickle failures say the code ran
+# --------------------------------------------------------------------------------------------------
+COMMITTED = os.path.join(os.path.dirname(__file__), "..", "policies", "ppo-dagger-exact")
+
+
+def test_the_committed_zip_deploys_like_its_onnx(tmp_path):
+    from wheelleg_env.cli import main
+
+    reports = {}
+    for name, extra in (("zip", ["--allow-pickle"]), ("onnx", [])):
+        out = tmp_path / f"{name}.json"
+        rc = main(["deploy", "--controller", f"policy:{COMMITTED}/model.{name}", *extra, "--sim", "--duration", "1",
+                   "--channel", channel(), "--json", str(out)])
+        reports[name] = json.loads(out.read_text())
+        assert rc == 0 and reports[name]["end_reason"] == "duration"
+    # the same filters on the same bus observations: the same attitude to the bus's resolution
+    for key in ("final_pitch_deg", "final_roll_deg"):
+        assert reports["zip"][key] == pytest.approx(reports["onnx"][key], abs=2e-3)
+
+
+def test_pickle_failures_say_the_files_code_has_run(tmp_path):
+    import pickle
+    import zipfile
+
+    from train.policy import PolicyLoadError, load_policy
+
+    bogus = tmp_path / "bogus" / "model.zip"
+    bogus.parent.mkdir()
+    with zipfile.ZipFile(bogus, "w") as z:
+        z.writestr("data", "{}")
+    with pytest.raises(PolicyLoadError, match="HAS ALREADY RUN"):
+        load_policy(bogus, allow_pickle=True)
+    # a real model beside a vecnormalize.pkl that is no VecNormalize (the AttributeError on an int)
+    run = tmp_path / "run"
+    run.mkdir()
+    import shutil
+
+    for f in ("model.zip", "obs_filter.json"):
+        shutil.copy(os.path.join(COMMITTED, f), run / f)
+    (run / "vecnormalize.pkl").write_bytes(pickle.dumps(42))
+    with pytest.raises(PolicyLoadError, match="not an SB3 VecNormalize.*HAS ALREADY RUN"):
+        load_policy(run / "model.zip", allow_pickle=True)

@@ -5,7 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
+
 from train.train import ALGOS, TrainConfig, parse_kv
+from wheelleg_env.outputs import output_dir, output_file
 
 
 #: Defaults of the ``wheelleg train`` options (filled by :func:`add_parser`).
@@ -39,9 +42,16 @@ def _train(args: argparse.Namespace) -> int:
 
     if args.algo not in ALGOS:
         raise ValueError(f"unknown algorithm {args.algo!r}; allowed: {list(ALGOS)}")
+    if args.init_from:
+        stats = Path(args.init_from).parent / "vecnormalize.pkl"
+        if not Path(args.init_from).is_file():
+            raise FileNotFoundError(f"--init-from {args.init_from}: no such model file")
+        if stats.exists() and not args.allow_pickle:
+            raise ValueError(f"--init-from {args.init_from}: {stats} beside it is a pickle: loading it runs code from "
+                             "the file; pass --allow-pickle if you trust it")
     cfg = TrainConfig(
         algo=args.algo, env_id=args.env, env_kwargs=parse_kv(args.env_kwargs), timesteps=args.timesteps,
-        seed=args.seed, n_envs=args.n_envs, vec_env=args.vec_env, run_dir=args.run_dir, eval_freq=args.eval_freq,
+        seed=args.seed, n_envs=args.n_envs, vec_env=args.vec_env, run_dir=str(args.run_dir), eval_freq=args.eval_freq,
         eval_episodes=args.eval_episodes, checkpoint_freq=args.checkpoint_freq, tensorboard=args.tensorboard,
         progress_bar=not args.no_progress, no_mix=args.no_mix, hyperparams=parse_kv(args.hyperparams, "hyperparams"),
         imitation=_imitation_config(args),
@@ -61,6 +71,9 @@ def _export(args: argparse.Namespace) -> int:
 
     from train.export import export_onnx, parity
 
+    if not args.allow_pickle:
+        raise ValueError(f"--policy {args.policy}: an SB3 zip (and its vecnormalize.pkl) is a pickle: loading it runs "
+                         "code from the file; pass --allow-pickle if you trust it (e.g. your own run)")
     out = export_onnx(args.policy, args.onnx)
     rng = np.random.default_rng(0)
     from wheelleg_env.sensors import OBS_LAYOUT
@@ -80,7 +93,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--n-envs", type=int, help="workers of the main env (mix_envs come on top)")
     p.add_argument("--vec-env", choices=["dummy", "subproc"], default="dummy")
-    p.add_argument("--run-dir", default="runs", help="parent of the run directory")
+    p.add_argument("--run-dir", default=Path("runs"), type=output_dir("--run-dir"), help="parent of the run directory")
     p.add_argument("--eval-freq", type=int, default=25_000, help="env steps between evaluations")
     p.add_argument("--eval-episodes", type=int, default=4)
     p.add_argument("--checkpoint-freq", type=int, default=100_000)
@@ -133,11 +146,18 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         "policy input, e.g. 0.2 0.5 (train/history.py); saved beside the model and in its ONNX")
     p.add_argument("--no-obs-history", action="store_true",
                    help="no observation filters, whatever the YAML's obs_history_s says")
-    p.add_argument("--init-from", metavar="MODEL.zip", help="start from this PPO model (and its vecnormalize.pkl)")
+    p.add_argument("--init-from", metavar="MODEL.zip", help="start from this PPO model (and its vecnormalize.pkl, "
+                   "a pickle: needs --allow-pickle)")
+    p.add_argument("--allow-pickle", action="store_true",
+                   help="allow --init-from to load the vecnormalize.pkl beside the model (unpickling RUNS CODE from "
+                   "the file; the model's parameters themselves load without pickle)")
     p.add_argument("--critic-warmup-steps", type=int, default=0, help="RL steps with the actor frozen at the start")
     p.set_defaults(func=_train)
     _TRAIN_DEFAULTS.update(vars(p.parse_args([])))
     e = subparsers.add_parser("export", help="export an SB3 policy to ONNX (normalisation folded in)")
     e.add_argument("--policy", required=True, help="SB3 model zip (vecnormalize.pkl beside it is folded in)")
-    e.add_argument("--onnx", required=True, help="output .onnx file")
+    e.add_argument("--onnx", required=True, type=output_file("--onnx", (".onnx",)), help="output .onnx file")
+    e.add_argument("--allow-pickle", action="store_true",
+                   help="required: an SB3 zip and its vecnormalize.pkl are pickles, loading them RUNS CODE from the "
+                   "files; only for files you trust (your own runs)")
     e.set_defaults(func=_export)

@@ -22,6 +22,11 @@ class PolicyLoadError(ValueError):
     """A policy file that cannot be used on this robot (with what was wrong and what is allowed)."""
 
 
+#: Said by every load failure after a pickle was opened: by then the file's code has run.
+RAN_WARNING = ("note: it was unpickled (--allow-pickle), so any code the file carried HAS ALREADY RUN in this "
+               "process; do not trust it")
+
+
 def _last_dim(shape: Any) -> int | None:
     d = shape[-1] if shape else None
     return d if isinstance(d, int) else None
@@ -136,16 +141,21 @@ class SB3Policy(_History):
             except Exception as exc:  # noqa: BLE001 - try the next algorithm class
                 errors.append(f"{algo}: {type(exc).__name__}")
         if self.model is None:
-            raise PolicyLoadError(f"{path} is not an SB3 model of any of {list(ALGOS)} ({'; '.join(errors)})")
+            raise PolicyLoadError(f"{path} is not an SB3 model of any of {list(ALGOS)} ({'; '.join(errors)}); "
+                                  f"{RAN_WARNING}")
         vn = Path(vecnormalize_path) if vecnormalize_path else self.path.parent / "vecnormalize.pkl"
         self.obs_rms = None
         if vn.exists():
             import pickle
 
-            with open(vn, "rb") as fh:
-                venv = pickle.load(fh)  # noqa: S301 - allowed explicitly by the caller
-            self.obs_rms, self.clip_obs, self.epsilon = venv.obs_rms, venv.clip_obs, venv.epsilon
-            self.norm_obs = venv.norm_obs
+            try:
+                with open(vn, "rb") as fh:
+                    venv = pickle.load(fh)  # noqa: S301 - allowed explicitly by the caller
+                self.obs_rms, self.clip_obs, self.epsilon = venv.obs_rms, venv.clip_obs, venv.epsilon
+                self.norm_obs = bool(venv.norm_obs)
+            except Exception as exc:  # noqa: BLE001 - whatever the pickle was, say what it did
+                raise PolicyLoadError(f"{vn} is not an SB3 VecNormalize ({type(exc).__name__}: {exc}); "
+                                      f"{RAN_WARNING}") from None
         from train.history import FilterSpec
 
         try:
@@ -157,7 +167,8 @@ class SB3Policy(_History):
         if obs_dim != want or self.model.action_space.shape[0] != ACT_DIM:
             raise PolicyLoadError(f"{path}: policy spaces ({obs_dim} -> {self.model.action_space.shape[0]}) do not "
                                   f"match the robot ({want} -> {ACT_DIM}"
-                                  + ("" if self.filter_spec is None else " with its observation filters") + ")")
+                                  + ("" if self.filter_spec is None else " with its observation filters") + f"); "
+                                  f"{RAN_WARNING}")
         # what predict() takes: the robot's observations (the filters above make the model's wider input)
         from gymnasium import spaces
 

@@ -20,6 +20,8 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from wheelleg_env.outputs import output_file
+
 
 def bench_env(env_id: str = "WheelLeg-Course-v0", steps: int = 500, blocks: int = 5, **env_kwargs: Any) -> dict:
     import wheelleg_env  # noqa: F401  (registers the envs)
@@ -175,6 +177,7 @@ def _run(args: argparse.Namespace) -> int:
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("bench", help="measure env throughput against raw MuJoCo, and hot-path timings",
                               description=__doc__.split("\n\n")[0])
-    p.add_argument("--json", nargs="?", const="-", metavar="FILE", help="JSON to FILE (or stdout)")
+    p.add_argument("--json", nargs="?", const="-", metavar="FILE", type=output_file("--json", stdout=True),
+                   help="JSON to FILE (or stdout)")
     p.add_argument("--quick", action="store_true", help="fewer, shorter blocks")
     p.set_defaults(func=_run)

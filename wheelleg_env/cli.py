@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+from typing import NoReturn
 
 #: (module, description) of every subcommand provider, in the order ``wheelleg --help`` lists them.
 SUBCOMMAND_MODULES: tuple[str, ...] = (
@@ -19,8 +21,19 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
 )
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """Usage errors as one line (``wheelleg deploy: error: ...``) and exit 2; the subcommands inherit it."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {_one_line(message)} (see {self.prog} --help)\n")
+
+
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="wheelleg",
         description="Posture control of wheel-legged agricultural robots: model checks, evaluation, training, "
         "deployment.",
@@ -38,15 +51,40 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Exit status of a usage error (bad argument, missing file, a bus that will not open) and of an unexpected one.
+EXIT_USAGE = 2
+EXIT_INTERNAL = 1
+#: Set to 1 to see the traceback of an unexpected error.
+TRACEBACK_ENV = "WHEELLEG_TRACEBACK"
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one subcommand. Every error ends in one line on stderr, never a traceback: exit 2 for what the user
+    can fix (a bad value, a missing or unwritable file, a bus that will not open), 1 for anything else."""
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = ["wheelleg", *(sys.argv[1:] if argv is None else argv)]  # the exact command, for run records
+    where = f"wheelleg {args.command}"
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError, KeyError) as exc:
-        print(f"wheelleg {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+    except KeyboardInterrupt:
+        print(f"{where}: interrupted", file=sys.stderr)
+        return 130
+    except KeyError as exc:  # str(KeyError) quotes its message
+        print(f"{where}: error: {_one_line(exc.args[0] if exc.args else exc)}", file=sys.stderr)
+        return EXIT_USAGE
+    except (ValueError, OSError, LookupError, ImportError) as exc:
+        text = _one_line(exc)
+        if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in text:
+            text = f"{exc.filename}: {text}"
+        print(f"{where}: error: {text}", file=sys.stderr)
+        return EXIT_USAGE
+    except Exception as exc:  # noqa: BLE001 - a bug: still one line, the traceback on request
+        if os.environ.get(TRACEBACK_ENV) == "1":
+            raise
+        print(f"{where}: internal error: {type(exc).__name__}: {_one_line(exc)} (set {TRACEBACK_ENV}=1 for the "
+              "traceback)", file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":  # pragma: no cover

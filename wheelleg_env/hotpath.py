@@ -142,7 +142,10 @@ def sense_mujoco(sd, xmat_base, sidx, raw):  # pragma: no cover - compiled
     """Fill ``raw`` from MuJoCo's sensordata; returns the IMU's (roll, pitch, yaw).
 
     ``xmat_base`` is the body's rotation matrix (9 values, row-major): the load cells measure along the fork,
-    the body's z axis, and the contact sensors report the force on the tyre in the world frame.
+    the body's z axis, and the contact sensors report the force on the tyre in the world frame. A load cell
+    measures compression only: the reading is the tyre's contact force projected on the fork's axis (up),
+    clipped at 0 (a contact force with a component along the fork pulling the wheel down, e.g. friction on a
+    pothole's rim, cannot show as a negative load).
     """
     q = sidx[0]
     roll, pitch, yaw = quat_to_euler(sd[q], sd[q + 1], sd[q + 2], sd[q + 3])
@@ -160,7 +163,8 @@ def sense_mujoco(sd, xmat_base, sidx, raw):  # pragma: no cover - compiled
         raw[RAW_SPEED + i] = sd[sidx[7 + i]]
         raw[RAW_ARM + i] = sd[sidx[11 + i]]
         f = sidx[15 + i]
-        raw[RAW_FORCE + i] = -(sd[f] * bx + sd[f + 1] * by + sd[f + 2] * bz)
+        # a load cell along the fork reads compression only: a force pulling the tyre away reads 0
+        raw[RAW_FORCE + i] = max(0.0, -(sd[f] * bx + sd[f + 1] * by + sd[f + 2] * bz))
     raw[RAW_FORWARD] = sd[sidx[2]]
     return roll, pitch, yaw
 

@@ -27,6 +27,7 @@ from wheelleg_env import kinematics
 from wheelleg_env import model as robot_model
 from wheelleg_env.geometry import GEOMETRY, TABLE2_CLEARANCE_MM, TABLE2_EXTENSION_MM, RobotGeometry
 from wheelleg_env.sensors import quat_to_euler_zyx
+from wheelleg_env.outputs import output_file
 
 #: Section 2.4's cylinder moves from the nominal length, mm, legs rf, lf, lr, rr.
 VALIDATION_MOVES_MM = (100.0, 70.0, -20.0, -50.0)
@@ -287,7 +288,7 @@ def _run(args: argparse.Namespace) -> int:
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("verify-model", help="check the robot model and attitude model against the paper",
                               description=__doc__.split("\n\n")[0])
-    p.add_argument("--json", nargs="?", const="-", metavar="FILE",
+    p.add_argument("--json", nargs="?", const="-", metavar="FILE", type=output_file("--json", stdout=True),
                    help="write the result as JSON to FILE (or stdout when no FILE is given)")
-    p.add_argument("--plot", metavar="FILE.png", help="write a figure of both experiments")
+    p.add_argument("--plot", metavar="FILE.png", type=output_file("--plot"), help="write a figure of both experiments")
     p.set_defaults(func=_run)

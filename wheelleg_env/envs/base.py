@@ -18,6 +18,8 @@ from gymnasium.envs.mujoco import MujocoEnv
 
 from wheelleg_env import hotpath, kinematics
 from wheelleg_env import model as robot_model
+from wheelleg_env.envs.checks import check_arguments, check_seed
+from wheelleg_env.envs.mujoco_log import install_warning_handler, warning_count
 from wheelleg_env.geometry import GEOMETRY, LEG_NAMES, RobotGeometry
 from wheelleg_env.robot import RobotSpec
 from wheelleg_env.sensors import OBS_LAYOUT, ObservationBuilder, static_wheel_load_n
@@ -97,12 +99,7 @@ class WheelLegBaseEnv(MujocoEnv):
         height: int = 480,
         geometry: RobotGeometry = GEOMETRY,
     ):
-        if not (0.0 < cylinder_speed_limit_mm_s <= 200.0):
-            raise ValueError(f"cylinder_speed_limit_mm_s must be in (0, 200]; got {cylinder_speed_limit_mm_s}")
-        if not (0.0 < airborne_force_fraction < 1.0):
-            raise ValueError(f"airborne_force_fraction must be in (0, 1); got {airborne_force_fraction}")
-        if airborne_time_limit_s < 0:
-            raise ValueError(f"airborne_time_limit_s must be >= 0; got {airborne_time_limit_s}")
+        check_arguments("base", {k: v for k, v in locals().items() if k not in ("self", "terrain")})
         from wheelleg_env.terrain import make_terrain  # floor 1; imported here to keep module import light
 
         self.geometry = geometry.replace(cylinder_speed_limit_m_s=cylinder_speed_limit_mm_s / 1e3)
@@ -135,6 +132,7 @@ class WheelLegBaseEnv(MujocoEnv):
         self._dr: DomainRandomization | None = domain_randomization or None
         self._max_episode_s = max_episode_s
         self._settle_s = settle_s
+        install_warning_handler()  # MuJoCo's warnings to Python's, never a MUJOCO_LOG.TXT in the cwd
         frame_skip = int(round(self.geometry.control_period_s / robot_model.PHYSICS_TIMESTEP_S))
         obs_size = OBS_LAYOUT.size + (12 if self._terrain_preview else 0)
         observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_size,), dtype=np.float32)
@@ -269,6 +267,13 @@ class WheelLegBaseEnv(MujocoEnv):
     # ------------------------------------------------------------------------------------------
     # gymnasium API
     # ------------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Gymnasium's reset; this env takes no options (WheelLeg-InSitu-v0 takes its own), so any is refused."""
+        check_seed(seed)
+        if options:
+            raise ValueError(f"unknown reset option(s) {sorted(options)}; {type(self).__name__} takes none")
+        return super().reset(seed=seed)
+
     def reset_model(self) -> np.ndarray:
         self._place_for_episode()
         self._apply_randomization()
@@ -416,6 +421,8 @@ class WheelLegBaseEnv(MujocoEnv):
             "x_position": float(self._qpos[0]),
             "time": float(self.data.time),
             "termination": reason,
+            # MuJoCo warnings raised in this process so far (each also a Python MujocoWarning and a log record)
+            "mujoco_warnings": warning_count(),
         }
         terms = out[hotpath.OUT_REWARD_TERMS].tolist() if with_reward else [0.0] * len(_REWARD_KEYS)
         info.update(zip(_REWARD_KEYS, terms))

@@ -8,6 +8,7 @@ import numpy as np
 
 from wheelleg_env import hotpath
 from wheelleg_env.envs.base import WheelLegBaseEnv
+from wheelleg_env.envs.checks import check_arguments
 from wheelleg_env.geometry import LEG_SIGN_X
 
 
@@ -44,7 +45,7 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     | 4-7   | cylinder lengths rf, lf, lr, rr | length (m)  | cylinder feedback                           |
     | 8-11  | cylinder speeds                 | (m/s)       | cylinder feedback                           |
     | 12-15 | arm angles                      | angle (rad) | arm angle sensors                           |
-    | 16-19 | wheel ground loads              | force (N)   | contact sensors, along the fork             |
+    | 16-19 | wheel ground loads              | force (N)   | load cells along the fork: compression >= 0 |
     | 20-23 | virtual-leg flags               | 0 or 1      | airborne longer than the time limit         |
     | 24-27 | airborne times                  | time (s)    | since the load fell below the threshold     |
     | 28    | centre-of-mass height           | length (m)  | attitude model, above the contact plane     |
@@ -83,6 +84,18 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     | `max_episode_s`            | float         | course    | time limit (s)                                       |
     | `random_start`             | bool          | `False`   | start at a random x along the course (training)      |
 
+    Every argument is checked at construction by type and range (the table:
+    `wheelleg_env.envs.checks.env_arguments("course")`); a bad one raises `EnvArgumentError` (a `ValueError`)
+    naming the argument, its value and what is allowed. `reset()` takes no options here.
+
+    Wheel loads (16-19) are what a load cell along each fork would read: the tyre's contact force projected on
+    the fork's axis, compression only (never negative; a contact force pulling along the fork, e.g. friction on
+    a pothole's rim, reads 0).
+
+    MuJoCo's warnings (e.g. a non-finite state) become Python `wheelleg_env.envs.mujoco_log.MujocoWarning`s and
+    records of the `wheelleg_env.mujoco` logger, counted in `info["mujoco_warnings"]`; no `MUJOCO_LOG.TXT` is
+    written.
+
     `terrain="mix"` draws, at every reset, one of `paper`, `paper-diagonal` or `hills` with a seed below 1000
     (for training; evaluation's `hills` scenario uses seeds from 1000 up).
 
@@ -98,8 +111,7 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
         random_start: bool = False,
         **kwargs: Any,
     ):
-        if not (0.0 < speed_kmh <= 10.0):
-            raise ValueError(f"speed_kmh must be in (0, 10] km/h; got {speed_kmh}")
+        check_arguments("course", {"speed_kmh": speed_kmh, "max_episode_s": max_episode_s, "random_start": random_start})
         self.speed_m_s = speed_kmh / 3.6
         self._mix = isinstance(terrain, str) and terrain == "mix"
         self._random_start = bool(random_start)

@@ -9,6 +9,7 @@ import numpy as np
 
 from wheelleg_env import kinematics
 from wheelleg_env.envs.base import WheelLegBaseEnv
+from wheelleg_env.envs.checks import START_ANGLE, Choice, EnvArgumentError, check_arguments, check_value
 from wheelleg_env.geometry import GEOMETRY, RobotGeometry
 
 #: Table 3 of the paper: starting (pitch, roll) in degrees of the five in-situ leveling trials.
@@ -94,15 +95,19 @@ class WheelLegInSituEnv(WheelLegBaseEnv):
     | `duration_s`  | float | `6.0`      | episode duration (s)                           |
     | others        |       |            | as `WheelLeg-Course-v0` (terrain is flat)      |
 
+    Arguments are checked at construction by type and range (`wheelleg_env.envs.checks.env_arguments("insitu")`),
+    and so are the reset options: `case` one of the cases, `pitch_deg` / `roll_deg` finite numbers in
+    [-45, 45] deg (or None); a start the stroke cannot make on flat ground is refused with the numbers.
+
     ## Version History
     - v0: initial release.
     """
 
     def __init__(self, case: str = "random", duration_s: float = 6.0, **kwargs):
-        if case not in CASES:
-            raise ValueError(f"unknown in-situ case {case!r}; allowed: {list(CASES)}")
-        if not (0.0 < duration_s <= 120.0):
-            raise ValueError(f"duration_s must be in (0, 120] s; got {duration_s}")
+        check_arguments("insitu", {"case": case, "duration_s": duration_s})
+        if "max_episode_s" in kwargs:
+            raise EnvArgumentError(f"argument max_episode_s={kwargs['max_episode_s']!r}: WheelLeg-InSitu-v0 takes its "
+                                   "time limit as duration_s (s); allowed a finite number in (0, 120]")
         kwargs.setdefault("terrain", "flat")
         super().__init__(max_episode_s=duration_s, **kwargs)
         self.case = case
@@ -110,13 +115,17 @@ class WheelLegInSituEnv(WheelLegBaseEnv):
         self.start_attitude_deg = (0.0, 0.0)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if options is not None and not isinstance(options, dict):
+            raise ValueError(f"reset options must be a dict or None; got {type(options).__name__}")
         options = dict(options or {})
-        self._episode_case = options.pop("case", self.case)
-        if self._episode_case not in CASES:
-            raise ValueError(f"unknown in-situ case {self._episode_case!r}; allowed: {list(CASES)}")
-        self._requested = (options.pop("pitch_deg", None), options.pop("roll_deg", None))
+        case = options.pop("case", self.case)
+        check_value("case", case, Choice(tuple(CASES)), "reset option")
+        requested = (options.pop("pitch_deg", None), options.pop("roll_deg", None))
+        for name, v in zip(("pitch_deg", "roll_deg"), requested):
+            check_value(name, v, START_ANGLE, "reset option")
         if options:
             raise ValueError(f"unknown reset option(s) {sorted(options)}; allowed: case, pitch_deg, roll_deg")
+        self._episode_case, self._requested = case, requested
         return super().reset(seed=seed)
 
     def _draw_start(self) -> tuple[float, float]:
