@@ -63,13 +63,19 @@ def make_bus(
     if not channel:
         raise ValueError("a CAN channel is required (e.g. vcan0, can0, or any name for the virtual bus)")
     if interface == "udp_multicast":
+        # GROUP or GROUP:PORT (IPv4): Linux delivers a port's datagrams of every group joined on the host to
+        # every socket bound to that port, so separate set-ups on one machine need separate ports
+        group, _, port = channel.partition(":") if channel.count(":") == 1 else (channel, "", "")
         try:
-            group_ok = ipaddress.ip_address(channel).is_multicast
+            group_ok = ipaddress.ip_address(group).is_multicast
         except ValueError:
             group_ok = False
-        if not group_ok:
-            raise BusOpenError(f"udp_multicast channel {channel!r} is not an IP multicast group; e.g. "
-                               f"{DEFAULT_CHANNELS['udp_multicast']} (the default)")
+        if not group_ok or (port and not (port.isdigit() and 1024 <= int(port) <= 65535)):
+            raise BusOpenError(f"udp_multicast channel {channel!r} is not an IP multicast group (optionally "
+                               f":PORT, 1024-65535); e.g. {DEFAULT_CHANNELS['udp_multicast']} (the default)")
+        channel = group
+        if port:
+            kwargs["port"] = int(port)
     if interface == "virtual":
         kwargs["preserve_timestamps"] = preserve_timestamps
     if bitrate is not None:

@@ -96,7 +96,7 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
                    help="python-can interface: virtual (one process), udp_multicast (processes on one machine or LAN), "
                    "socketcan (vcan0, can0), pcan, ...")
     p.add_argument("--channel", default=None,
-                   help="bus channel (default: 'wheelleg' for virtual, 239.74.163.2 for udp_multicast, vcan0 for "
+                   help="bus channel (default: 'wheelleg' for virtual, 239.74.163.2 (GROUP[:PORT]) for udp_multicast, vcan0 for "
                    "socketcan)")
     p.add_argument("--bitrate", type=int, default=None, help="bit rate (b/s) for hardware interfaces")
 

@@ -130,10 +130,16 @@ class TickTiming:
         self.lateness = Histogram(bin_s=1e-5, max_s=0.5)
         self.compute = Histogram(bin_s=1e-5, max_s=0.5)
         self._last_start: float | None = None
+        self._first_start: float | None = None
+        self.longest_period_at_s: float | None = None  # when the longest period began, from the first tick
 
     def tick(self, start_s: float, deadline_s: float, compute_s: float) -> None:
+        if self._first_start is None:
+            self._first_start = start_s
         if self._last_start is not None:
             p = start_s - self._last_start
+            if p > self.period.max_s:
+                self.longest_period_at_s = self._last_start - self._first_start
             self.period.add(p)
             self.period_error.add(abs(p - self.period_s))
         self._last_start = start_s
@@ -147,6 +153,7 @@ class TickTiming:
             "tick_jitter_ms": self.period_error.summary_ms(),
             "tick_lateness_ms": self.lateness.summary_ms(),
             "compute_ms": self.compute.summary_ms(),
+            "longest_period_at_s": None if self.longest_period_at_s is None else round(self.longest_period_at_s, 3),
         }
 
 

@@ -244,13 +244,13 @@ class SimRobot:
                 now = clock.now_s()
                 if duration_s is not None and now - t0 >= duration_s:
                     break
-                steps = self.stats.steps
+                steps, first_due = self.stats.steps, self.time_s + self.plant.dt_s
                 c0 = time.perf_counter()
                 self.advance_to(now)
                 if on_step is not None:
                     on_step()
-                if self.stats.steps > steps:  # a control period was stepped: time it against its grid point
-                    self.timing.tick(now, self.time_s, time.perf_counter() - c0)
+                if self.stats.steps > steps:  # stepped: lateness against the first period that fell due
+                    self.timing.tick(now, first_due, time.perf_counter() - c0)
                 if tick_gc is not None:
                     tick_gc.between_ticks()
                 clock.sleep_until(min(self.time_s + self.plant.dt_s, now + 0.005))
