@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from wheelleg_env.cli import main
+from wheelleg.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 ZIP = ROOT / "policies" / "ppo-dagger-exact" / "model.zip"

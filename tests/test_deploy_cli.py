@@ -12,10 +12,10 @@ import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
-from wheelleg_env.cli import main
-from deploy.dbc import load_dbc
+from baselines.policy import PolicyLoadError, load_policy
 from deploy.controller import check_controller, nominal_observation
-from train.policy import PolicyLoadError, load_policy
+from deploy.dbc import load_dbc
+from wheelleg.cli import main
 from wheelleg_env.geometry import LEG_SIGN_X, LEG_SIGN_Y
 from wheelleg_env.robot import RobotSpec
 from wheelleg_env.sensors import OBS_LAYOUT

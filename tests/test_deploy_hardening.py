@@ -286,7 +286,7 @@ COMMITTED = os.path.join(os.path.dirname(__file__), "..", "policies", "ppo-dagge
 
 
 def test_the_committed_zip_deploys_like_its_onnx(tmp_path):
-    from wheelleg_env.cli import main
+    from wheelleg.cli import main
 
     reports = {}
     for name, extra in (("zip", ["--allow-pickle"]), ("onnx", [])):
@@ -304,7 +304,7 @@ def test_pickle_failures_say_the_files_code_has_run(tmp_path):
     import pickle
     import zipfile
 
-    from train.policy import PolicyLoadError, load_policy
+    from baselines.policy import PolicyLoadError, load_policy
 
     bogus = tmp_path / "bogus" / "model.zip"
     bogus.parent.mkdir()

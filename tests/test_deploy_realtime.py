@@ -35,12 +35,12 @@ def test_two_processes_over_udp_multicast(tmp_path):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     sim_json = tmp_path / "sim.json"
     sim = subprocess.Popen(
-        [sys.executable, "-m", "wheelleg_env.cli", "sim-robot", "--interface", "udp_multicast", "--channel", group,
+        [sys.executable, "-m", "wheelleg", "sim-robot", "--interface", "udp_multicast", "--channel", group,
          "--case", "table3-2", "--duration", "60", "--json", str(sim_json)],
         cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:
-        from wheelleg_env.cli import main
+        from wheelleg.cli import main
 
         time.sleep(1.0)
         run_json = tmp_path / "run.json"

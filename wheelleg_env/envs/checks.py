@@ -110,6 +110,7 @@ def _base_arguments() -> dict[str, Any]:
         "tilt_weight": weight,
         "virtual_leg_weight": weight,
         "com_height_weight": weight,
+        "com_height_scale_m": Real(0.0, 10.0, lo_open=True, unit="m"),
         "action_rate_weight": weight,
         "terrain_preview": Flag(),
         "domain_randomization": Flag(also=DomainRandomization),
