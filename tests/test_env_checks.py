@@ -21,7 +21,8 @@ from hypothesis import strategies as st
 import wheelleg_env  # noqa: F401  (registers the envs)
 from wheelleg_env import terrain as T
 from wheelleg_env.envs.base import DomainRandomization
-from wheelleg_env.envs.checks import EnvArgumentError, Real, env_arguments
+from wheelleg_env.envs import insitu_v0
+from wheelleg_env.envs.checks import EnvArgumentError, Real
 from wheelleg_env.envs.mujoco_log import MujocoWarning
 
 BAD_VALUES = [math.nan, math.inf, -math.inf, -1.0, 0, 1e9, "2", None, True, [1.0], {"a": 1}, object()]
@@ -45,8 +46,8 @@ def _valid(rule):
 #: Arguments the property test varies: cheap to build (no rendering, the geometry and terrain left out).
 VARIED = ("cylinder_speed_limit_mm_s", "airborne_force_fraction", "airborne_time_limit_s", "com_height_danger_m",
           "level_weight", "level_scale_deg", "tilt_weight", "virtual_leg_weight", "com_height_weight",
-          "action_rate_weight", "terrain_preview", "domain_randomization", "settle_s", "case", "duration_s")
-RULES = env_arguments("insitu")
+          "com_height_scale_m", "action_rate_weight", "terrain_preview", "domain_randomization", "settle_s", "case", "duration_s")
+RULES = insitu_v0.ARGUMENTS
 
 
 @st.composite

@@ -19,7 +19,7 @@ from gymnasium.envs.mujoco import MujocoEnv
 from wheelleg_env import hotpath, kinematics
 from wheelleg_env import model as robot_model
 from wheelleg_env import names as N
-from wheelleg_env.envs.checks import check_arguments, check_seed
+from wheelleg_env.envs.checks import Choice, Flag, Instance, Real, check_arguments, check_seed
 from wheelleg_env.envs.mujoco_log import install_warning_handler, warning_count
 from wheelleg_env.geometry import GEOMETRY, LEG_NAMES, RobotGeometry
 from wheelleg_env.robot import RobotSpec
@@ -108,10 +108,38 @@ def reward_terms(
     }
 
 
+#: Gymnasium render modes of the envs.
+RENDER_MODES: tuple[str, ...] = ("human", "rgb_array", "depth_array")
+_WEIGHT = Real(0.0, 1e3)
+#: What each argument of the base env may be (checked at construction; the terrain by make_terrain).
+ARGUMENTS: dict[str, Any] = {
+    "terrain_kwargs": Instance(dict, optional=True),
+    "cylinder_speed_limit_mm_s": Real(0.0, 200.0, lo_open=True, unit="mm/s"),
+    "airborne_force_fraction": Real(0.0, 1.0, lo_open=True, hi_open=True),
+    "airborne_time_limit_s": Real(0.0, 10.0, unit="s"),
+    "com_height_danger_m": Real(0.0, 3.0, lo_open=True, unit="m"),
+    "level_weight": _WEIGHT,
+    "level_scale_deg": Real(0.0, 90.0, lo_open=True, unit="deg"),
+    "tilt_weight": _WEIGHT,
+    "virtual_leg_weight": _WEIGHT,
+    "com_height_weight": _WEIGHT,
+    "com_height_scale_m": Real(0.0, 10.0, lo_open=True, unit="m"),
+    "action_rate_weight": _WEIGHT,
+    "terrain_preview": Flag(),
+    "domain_randomization": Flag(also=DomainRandomization),
+    "max_episode_s": Real(0.0, 86400.0, lo_open=True, unit="s", optional=True),
+    "settle_s": Real(0.0, 10.0, unit="s"),
+    "render_mode": Choice((None, *RENDER_MODES)),
+    "width": Real(1, 8192, unit="px", integer=True),
+    "height": Real(1, 8192, unit="px", integer=True),
+    "geometry": Instance(RobotGeometry),
+}
+
+
 class WheelLegBaseEnv(MujocoEnv):
     """Base class; see :class:`wheelleg_env.envs.course_v0.WheelLegCourseEnv` for the manual."""
 
-    metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": round(1.0 / GEOMETRY.control_period_s)}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": round(1.0 / GEOMETRY.control_period_s)}
 
     def __init__(
         self,
@@ -137,7 +165,7 @@ class WheelLegBaseEnv(MujocoEnv):
         height: int = 480,
         geometry: RobotGeometry = GEOMETRY,
     ):
-        check_arguments("base", {k: v for k, v in locals().items() if k not in ("self", "terrain")})
+        check_arguments(ARGUMENTS, {k: v for k, v in locals().items() if k not in ("self", "terrain")})
         from wheelleg_env.terrain import make_terrain  # floor 1; imported here to keep module import light
 
         self.geometry = geometry.replace(cylinder_speed_limit_m_s=cylinder_speed_limit_mm_s / 1e3)

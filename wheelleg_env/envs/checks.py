@@ -1,6 +1,7 @@
 """Every argument of the wheel-leg envs, and every reset option, checked by type and range at the door.
 
-:data:`ENV_ARGUMENTS` is the one table of what each constructor argument may be; the envs call
+Each env module holds the one table of what each of its constructor arguments may be (``ARGUMENTS`` in
+``envs/base.py``, ``envs/course_v0.py``, ``envs/insitu_v0.py``, built from the rules here); the envs call
 :func:`check_arguments` first thing in ``__init__``, so a bad value raises :class:`EnvArgumentError` (a
 ``ValueError`` and a ``TypeError``) whose one-line message names the argument, the value and what is
 allowed, before any model is built, instead of a ``ZeroDivisionError`` at ``reset()`` or a NaN reward at
@@ -94,59 +95,15 @@ class Instance:
         return (v is None and self.optional) or isinstance(v, self.cls)
 
 
-def _base_arguments() -> dict[str, Any]:
-    from wheelleg_env.envs.base import DomainRandomization, WheelLegBaseEnv
-    from wheelleg_env.geometry import RobotGeometry
-
-    weight = Real(0.0, 1e3)
-    return {
-        "terrain_kwargs": Instance(dict, optional=True),
-        "cylinder_speed_limit_mm_s": Real(0.0, 200.0, lo_open=True, unit="mm/s"),
-        "airborne_force_fraction": Real(0.0, 1.0, lo_open=True, hi_open=True),
-        "airborne_time_limit_s": Real(0.0, 10.0, unit="s"),
-        "com_height_danger_m": Real(0.0, 3.0, lo_open=True, unit="m"),
-        "level_weight": weight,
-        "level_scale_deg": Real(0.0, 90.0, lo_open=True, unit="deg"),
-        "tilt_weight": weight,
-        "virtual_leg_weight": weight,
-        "com_height_weight": weight,
-        "com_height_scale_m": Real(0.0, 10.0, lo_open=True, unit="m"),
-        "action_rate_weight": weight,
-        "terrain_preview": Flag(),
-        "domain_randomization": Flag(also=DomainRandomization),
-        "max_episode_s": Real(0.0, 86400.0, lo_open=True, unit="s", optional=True),
-        "settle_s": Real(0.0, 10.0, unit="s"),
-        "render_mode": Choice((None, *WheelLegBaseEnv.metadata["render_modes"])),
-        "width": Real(1, 8192, unit="px", integer=True),
-        "height": Real(1, 8192, unit="px", integer=True),
-        "geometry": Instance(RobotGeometry),
-    }
-
-
-def env_arguments(env: str) -> dict[str, Any]:
-    """The checks of ``"base"``, ``"course"`` or ``"insitu"``'s own arguments and the base's."""
-    base = _base_arguments()
-    if env == "base":
-        return base
-    if env == "course":
-        return {**base, "speed_kmh": Real(0.0, 10.0, lo_open=True, unit="km/h"), "random_start": Flag()}
-    if env == "insitu":
-        from wheelleg_env.envs.insitu_v0 import CASES
-
-        return {**base, "case": Choice(tuple(CASES)), "duration_s": Real(0.0, 120.0, lo_open=True, unit="s")}
-    raise ValueError(f"unknown env {env!r}; allowed: base, course, insitu")
-
-
 def check_value(name: str, value: Any, rule: Any, what: str = "argument") -> None:
     """Raise :class:`EnvArgumentError` when ``value`` does not satisfy ``rule``."""
     if not rule.ok(value):
         raise EnvArgumentError(f"{what} {name}={value!r} ({type(value).__name__}): allowed {rule.allowed()}")
 
 
-def check_arguments(env: str, values: Mapping[str, Any]) -> None:
-    """Check each of ``values`` (argument name -> value) against ``env``'s table; unknown names are left to
-    Python (``TypeError: unexpected keyword argument``)."""
-    rules = env_arguments(env)
+def check_arguments(rules: Mapping[str, Any], values: Mapping[str, Any]) -> None:
+    """Check each of ``values`` (argument name -> value) against its rule in ``rules`` (an env's
+    ``ARGUMENTS``); names without a rule are left to Python (``TypeError: unexpected keyword argument``)."""
     for name, value in values.items():
         rule = rules.get(name)
         if rule is not None:

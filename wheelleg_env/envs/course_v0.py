@@ -7,8 +7,12 @@ from typing import Any
 import numpy as np
 
 from wheelleg_env import hotpath
+from wheelleg_env.envs import base
 from wheelleg_env.envs.base import WheelLegBaseEnv
-from wheelleg_env.envs.checks import check_arguments
+from wheelleg_env.envs.checks import Flag, Real, check_arguments
+
+#: What each argument may be: the base env's and these (checked at construction).
+ARGUMENTS = {**base.ARGUMENTS, "speed_kmh": Real(0.0, 10.0, lo_open=True, unit="km/h"), "random_start": Flag()}
 from wheelleg_env.geometry import LEG_SIGN_X
 
 #: Training draws terrain and start seeds below this; evaluation (``eval.scenarios.EVAL_SEED_BASE``) scores
@@ -92,7 +96,7 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     | `random_start`             | bool          | `False`   | start at a random x along the course (training)      |
 
     Every argument is checked at construction by type and range (the table:
-    `wheelleg_env.envs.checks.env_arguments("course")`); a bad one raises `EnvArgumentError` (a `ValueError`)
+    `wheelleg_env.envs.course_v0.ARGUMENTS`); a bad one raises `EnvArgumentError` (a `ValueError`)
     naming the argument, its value and what is allowed. `reset()` takes no options here.
 
     Wheel loads (16-19) are what a load cell along each fork would read: the tyre's contact force projected on
@@ -118,7 +122,7 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
         random_start: bool = False,
         **kwargs: Any,
     ):
-        check_arguments("course", {"speed_kmh": speed_kmh, "max_episode_s": max_episode_s, "random_start": random_start})
+        check_arguments(ARGUMENTS, {"speed_kmh": speed_kmh, "max_episode_s": max_episode_s, "random_start": random_start})
         self.speed_m_s = speed_kmh / 3.6
         self._mix = isinstance(terrain, str) and terrain == "mix"
         self._random_start = bool(random_start)

@@ -8,8 +8,9 @@ from typing import Any
 import numpy as np
 
 from wheelleg_env import kinematics
+from wheelleg_env.envs import base
 from wheelleg_env.envs.base import WheelLegBaseEnv
-from wheelleg_env.envs.checks import START_ANGLE, Choice, EnvArgumentError, check_arguments, check_value
+from wheelleg_env.envs.checks import START_ANGLE, Choice, EnvArgumentError, Real, check_arguments, check_value
 from wheelleg_env.geometry import GEOMETRY, RobotGeometry
 
 #: Table 3 of the paper: starting (pitch, roll) in degrees of the five in-situ leveling trials.
@@ -68,6 +69,10 @@ def stance_lengths(
     return L
 
 
+#: What each argument may be: the base env's and these (checked at construction).
+ARGUMENTS = {**base.ARGUMENTS, "case": Choice(tuple(CASES)), "duration_s": Real(0.0, 120.0, lo_open=True, unit="s")}
+
+
 class WheelLegInSituEnv(WheelLegBaseEnv):
     """
     ## Description
@@ -95,7 +100,7 @@ class WheelLegInSituEnv(WheelLegBaseEnv):
     | `duration_s`  | float | `6.0`      | episode duration (s)                           |
     | others        |       |            | as `WheelLeg-Course-v0` (terrain is flat)      |
 
-    Arguments are checked at construction by type and range (`wheelleg_env.envs.checks.env_arguments("insitu")`),
+    Arguments are checked at construction by type and range (`wheelleg_env.envs.insitu_v0.ARGUMENTS`),
     and so are the reset options: `case` one of the cases, `pitch_deg` / `roll_deg` finite numbers in
     [-45, 45] deg (or None); a start the stroke cannot make on flat ground is refused with the numbers.
 
@@ -104,7 +109,7 @@ class WheelLegInSituEnv(WheelLegBaseEnv):
     """
 
     def __init__(self, case: str = "random", duration_s: float = 6.0, **kwargs):
-        check_arguments("insitu", {"case": case, "duration_s": duration_s})
+        check_arguments(ARGUMENTS, {"case": case, "duration_s": duration_s})
         if "max_episode_s" in kwargs:
             raise EnvArgumentError(f"argument max_episode_s={kwargs['max_episode_s']!r}: WheelLeg-InSitu-v0 takes its "
                                    "time limit as duration_s (s); allowed a finite number in (0, 120]")
