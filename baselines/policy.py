@@ -75,10 +75,14 @@ class _History:
 
 
 class OnnxPolicy(_History):
-    """An exported policy (normalisation folded in): ``obs`` float32 (n, 30) -> actions (n, 4) in [-1, 1].
+    """An exported policy (normalisation folded in): :meth:`predict` takes the robot's 30 observations (n, 30)
+    and returns actions (n, 4) in [-1, 1].
 
     onnxruntime only parses the graph: no code runs on load. The graph must have one float32 input named
-    ``obs`` of shape (n, 30) and an output of shape (n, 4), as ``wheelleg export`` writes it.
+    ``obs`` and an output of shape (n, 4), as ``wheelleg export`` writes it. Its input is (n, 30) for a policy
+    without observation history; with history (metadata ``wheelleg.obs_filter``, e.g. the committed policy)
+    it is (n, 30 x (1 + k)), the observation and its k filtered copies, which this loader computes from the 30
+    observations it is given (the same filters as evaluation and deployment).
     """
 
     def __init__(self, path: str | Path):

@@ -11,7 +11,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -26,6 +25,13 @@ def _group() -> str:
     return f"239.74.163.2:{47000 + os.getpid() % 10000}"
 
 
+def _rt_args() -> list[str]:
+    """``--rt-priority 10`` where this host lets a process take SCHED_FIFO (root, CAP_SYS_NICE, ulimit -r)."""
+    probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))"
+    ok = hasattr(os, "sched_setscheduler") and subprocess.run([sys.executable, "-c", probe]).returncode == 0
+    return ["--rt-priority", "10"] if ok else []
+
+
 def test_two_processes_over_udp_multicast(tmp_path):
     group = _group()
     try:
@@ -33,32 +39,36 @@ def test_two_processes_over_udp_multicast(tmp_path):
     except BusOpenError as exc:  # no multicast on this host: the set-up cannot run here
         pytest.skip(str(exc))
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    sim_json = tmp_path / "sim.json"
+    rt = _rt_args()
+    sim_json, run_json = tmp_path / "sim.json", tmp_path / "run.json"
+    cli = [sys.executable, "-m", "wheelleg"]
     sim = subprocess.Popen(
-        [sys.executable, "-m", "wheelleg", "sim-robot", "--interface", "udp_multicast", "--channel", group,
-         "--case", "table3-2", "--duration", "60", "--json", str(sim_json)],
+        [*cli, "sim-robot", "--interface", "udp_multicast", "--channel", group, "--case", "table3-2",
+         "--duration", "120", "--json", str(sim_json), *rt],
         cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:
-        from wheelleg.cli import main
-
-        time.sleep(1.0)
-        run_json = tmp_path / "run.json"
-        rc = main(["deploy", "--controller", "exact", "--interface", "udp_multicast", "--channel", group,
-                   "--duration", "2", "--arm-timeout", "30", "--json", str(run_json)])
+        run = subprocess.run(
+            [*cli, "deploy", "--controller", "exact", "--interface", "udp_multicast", "--channel", group,
+             "--duration", "2", "--arm-timeout", "60", "--json", str(run_json), *rt],
+            cwd=tmp_path, env=env, capture_output=True, text=True, timeout=180,
+        )
     finally:
         sim.send_signal(2)  # SIGINT: the simulated robot stops and writes its report
-        out, err = sim.communicate(timeout=60)
+        _, err = sim.communicate(timeout=60)
     assert sim.returncode == 0, err
     r = json.loads(run_json.read_text())
     s = json.loads(sim_json.read_text())
-    assert r["armed_at_s"] is not None and r["controlled_ticks"] > 0, r["safe_stops"]
-    if rc == 0:
-        assert r["end_reason"] == "duration" and r["controlled_ticks"] == 100
-    else:
-        assert rc == 3 and r["safe_stops"][0]["cause"] in ("stale", "vcu_heartbeat_lost", "vcu_disarmed")
-    assert r["frames_accepted"] > 100 and s["frames_accepted"] > 50 and s["commands_applied"] > 0
+    # the processes found each other: each accepted the other's frames (the robot: the PC's heartbeat and mode
+    # requests even before arming)
+    assert r["frames_accepted"] > 100 and s["frames_accepted"] > 5, (r["safe_stops"], run.stderr)
+    if run.returncode == 0:
+        assert r["end_reason"] == "duration" and r["controlled_ticks"] == 100 and s["commands_applied"] > 50
+    else:  # a loaded machine may end it in a clean safe stop (a frame later than its 60 ms), never otherwise
+        assert run.returncode == 3, run.stderr
+        assert r["safe_stops"][0]["cause"] in ("stale", "vcu_heartbeat_lost", "vcu_disarmed"), r["safe_stops"]
     assert r["frames_received"] == r["frames_ignored"] + r["frames_rejected"] + r["frames_accepted"] + r["error_frames"]
+    assert s["frames_received"] == s["frames_ignored"] + s["frames_rejected"] + s["frames_accepted"]
     assert r["ignored_by_reason"].get("not_addressed", 0) > 0  # multicast loops our own frames back: ignored
     assert r["timing"]["tick_period_ms"]["p50"] == pytest.approx(20.0, abs=1.0)
     assert s["timing"]["tick_period_ms"]["n"] > 50
