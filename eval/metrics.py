@@ -12,6 +12,10 @@ Per episode (:func:`episode_metrics`), for every scenario:
 ``bound_max_abs_pitch_deg`` ...    the same two statistics of the tilt bound (the smallest |pitch|, |roll| the
                                    stroke allows on the ground under the wheels, ``baselines.bound``)
 ``max_pitch_above_bound_deg`` ...  largest (|pitch| - bound) over the episode: the error the controller adds
+``bound_speed_max_abs_pitch_deg``  course episodes: the speed-and-stroke bound of the whole run, the smallest max
+ ``..roll``, ``bound_speed_rms_*`` |pitch| / |roll| (and RMS with the maxima held) over all cylinder trajectories
+                                   within the speed limit and the stroke (``baselines.speed_bound``, computed by
+                                   ``eval.speed_bound`` and added by the runner; None where infeasible)
 ``virtual_leg_time_s``             time during which at least one leg is a virtual leg
 ``virtual_leg_count``              number of virtual-leg events (0 -> 1 edges of the flags, summed over legs)
 ``min_wheel_force_n``              smallest wheel load of any wheel
@@ -64,6 +68,10 @@ AGGREGATION: dict[str, str] = {
     "bound_rms_roll_deg": "mean",
     "max_pitch_above_bound_deg": "max",
     "max_roll_above_bound_deg": "max",
+    "bound_speed_max_abs_pitch_deg": "max",
+    "bound_speed_max_abs_roll_deg": "max",
+    "bound_speed_rms_pitch_deg": "mean",
+    "bound_speed_rms_roll_deg": "mean",
     "virtual_leg_time_s": "mean",
     "virtual_leg_count": "mean",
     "min_wheel_force_n": "min",

@@ -2,7 +2,8 @@
 
 Course scenarios plot against the distance driven, in-situ scenarios against time. Each controller is one line;
 the band shaded grey is +-bound (the smallest |pitch| or |roll| the cylinder stroke allows on the ground under
-the wheels, from the first controller's run); course features (``Terrain.features``) are marked as spans, and
+the wheels, from the first controller's run), and on a course the band shaded blue the attitude of the
+speed-and-stroke bound's best trajectory (``eval.speed_bound``); course features (``Terrain.features``) are marked as spans, and
 in situ the +-1 deg leveling tolerance as dotted lines. Uses matplotlib's object API on the Agg canvas (no
 pyplot, no global backend change), so it runs headless.
 """
@@ -63,6 +64,13 @@ def plot_attitude(
             bound = np.degrees(getattr(tr, bound_attr))
             if np.any(np.isfinite(bound)):
                 ax.fill_between(x, -bound, bound, color="0.8", alpha=0.7, lw=0, label="+-bound (stroke)")
+            sb = getattr(ref, "speed_bound", None)
+            if course and sb is not None and len(sb.pitch_rad):
+                # the speed-and-stroke bound's plan: the |pitch| / |roll| of the best trajectory, on its time grid
+                t_plan = tr.time_s[0] + tr.dt_s * np.arange(len(sb.pitch_rad))
+                band = np.abs(np.degrees(sb.pitch_rad if row == 0 else sb.roll_rad))
+                xb = np.interp(t_plan, tr.time_s, x)
+                ax.fill_between(xb, -band, band, color="tab:blue", alpha=0.18, lw=0, label="+-bound (speed and stroke)")
             if course:
                 for k, feat in enumerate(ref.features):
                     ax.axvspan(feat.x_start_m, feat.x_end_m, color=FEATURE_COLORS[k % 2], alpha=0.35, lw=0)

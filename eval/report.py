@@ -1,7 +1,9 @@
 """Text and markdown tables of evaluation results, beside the paper's own numbers (Fig. 15 and Table 3).
 
 Every error is shown with the bound beside it: ``1.23 (0.85)`` is the controller's value and, in brackets, what
-the hardware allows (the tilt bound on the course; the speed-limit minimum time in situ). Missing values print
+the hardware allows (the tilt bound on the course; the speed-limit minimum time in situ). On a course with its
+speed-and-stroke bound computed, ``1.23 (0.85 / 1.10)`` has both: the stroke bound, then the bound of the whole
+run with the cylinder speed limit in it (``baselines.speed_bound``). Missing values print
 as ``n/a``. The paper's numbers are quoted from DIGEST.md sections 5 and 6.
 """
 
@@ -58,8 +60,16 @@ def with_bound(value: Any, bound: Any, digits: int = 2, angle: bool = False) -> 
 
 
 def _deg(key: str) -> Callable[[dict[str, Any]], str]:
-    """The column cell of attitude error ``key`` with its stroke bound ``bound_<key>`` beside it."""
-    return lambda m: with_bound(m.get(key), m.get(f"bound_{key}"), angle=True)
+    """The column cell of attitude error ``key`` with its stroke bound ``bound_<key>`` beside it, and, where there
+    is one, the speed-and-stroke bound ``bound_speed_<key>``: ``value (stroke / speed)``."""
+
+    def cell(m: dict[str, Any]) -> str:
+        stroke, speed = m.get(f"bound_{key}"), m.get(f"bound_speed_{key}")
+        if speed is None:
+            return with_bound(m.get(key), stroke, angle=True)
+        return f"{fmt_deg(m.get(key))} ({fmt_deg(stroke)} / {fmt_deg(speed)})"
+
+    return cell
 
 
 def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
@@ -92,12 +102,12 @@ def _ended(m: dict[str, Any]) -> str:
     return f"{fmt(m.get('tip_over'))} / {fmt(m.get('body_strike'))}"
 
 
-#: Course tables: one row per controller, the bound beside every attitude error.
+#: Course tables: one row per controller, the bounds beside every attitude error (stroke / speed-and-stroke).
 COURSE_COLUMNS: tuple[Column, ...] = (
-    ("max abs pitch deg (bound)", _deg("max_abs_pitch_deg")),
-    ("max abs roll deg (bound)", _deg("max_abs_roll_deg")),
-    ("RMS pitch deg (bound)", _deg("rms_pitch_deg")),
-    ("RMS roll deg (bound)", _deg("rms_roll_deg")),
+    ("max abs pitch deg (stroke / speed bound)", _deg("max_abs_pitch_deg")),
+    ("max abs roll deg (stroke / speed bound)", _deg("max_abs_roll_deg")),
+    ("RMS pitch deg (stroke / speed bound)", _deg("rms_pitch_deg")),
+    ("RMS roll deg (stroke / speed bound)", _deg("rms_roll_deg")),
     ("virtual leg s (count)", _virtual_legs),
     ("min wheel force N", lambda m: fmt(m.get("min_wheel_force_n"), 0)),
     ("max CoM height m", lambda m: fmt(m.get("max_com_height_m"), 3)),
@@ -176,8 +186,8 @@ def episode_table(result: EvalResult) -> str:
 
 #: The final comparison of ``wheelleg benchmark``: a few headline numbers per controller and scenario.
 COMPARISON_COLUMNS: tuple[Column, ...] = (
-    ("max abs pitch deg (bound)", COURSE_COLUMNS[0][1]),
-    ("max abs roll deg (bound)", COURSE_COLUMNS[1][1]),
+    ("max abs pitch deg (stroke / speed bound)", COURSE_COLUMNS[0][1]),
+    ("max abs roll deg (stroke / speed bound)", COURSE_COLUMNS[1][1]),
     ("RMS pitch / roll deg", lambda m: f"{fmt_deg(m.get('rms_pitch_deg'))} / {fmt_deg(m.get('rms_roll_deg'))}"),
     ("settle 1 deg s (min)", lambda m: _settle(m, "1deg") if "settle_time_1deg_s" in m else "-"),
     ("final abs pitch / roll deg", lambda m: f"{fmt_deg(m['final_abs_pitch_deg'])} / {fmt_deg(m['final_abs_roll_deg'])}"

@@ -55,24 +55,38 @@ JSON_SCHEMA = "wheelleg-eval/1"
 TiltBoundFn = Callable[[np.ndarray, np.ndarray, RobotGeometry], tuple[np.ndarray, np.ndarray]]
 #: (cylinder lengths at the start (4,) m, cylinder speed limit m/s) -> shortest leveling time (s).
 MinTimeFn = Callable[[np.ndarray, float], float]
+#: (course scenario, episode) -> its speed-and-stroke bound (``eval.speed_bound.EpisodeBound``).
+SpeedBoundFn = Callable[[Scenario, EpisodeSpec], Any]
 
 
 @dataclass(frozen=True)
 class Bounds:
-    """What the hardware allows: the tilt bound per step and the in-situ minimum time (None = not computed)."""
+    """What the hardware allows: the tilt bound per step, the in-situ minimum time and, on courses, the
+    speed-and-stroke bound of the whole run (None = not computed)."""
 
     tilt: TiltBoundFn | None = None
     insitu_min_time: MinTimeFn | None = None
+    speed: SpeedBoundFn | None = None
 
     @classmethod
-    def from_baselines(cls) -> "Bounds":
-        """The bounds of ``baselines.bound``: ``min_tilt_rad`` and ``insitu_min_time_s``."""
+    def from_baselines(cls, speed: bool = True) -> "Bounds":
+        """The bounds of ``baselines.bound`` (``min_tilt_rad``, ``insitu_min_time_s``) and, unless ``speed`` is
+        False, the speed-and-stroke bound of ``baselines.speed_bound`` (cached, ``eval.speed_bound``)."""
 
         def tilt(ground_m: np.ndarray, wheel_body_m: np.ndarray, geometry: RobotGeometry):
             pitch, roll, _feasible = bound.min_tilt_rad(ground_m, wheel_body_m[..., :2], geometry)
             return pitch, roll
 
-        return cls(tilt=tilt, insitu_min_time=lambda lengths_m, v: float(bound.insitu_min_time_s(lengths_m, v)))
+        speed_fn = None
+        if speed:
+            from eval.speed_bound import episode_bound
+
+            speed_fn = episode_bound
+        return cls(
+            tilt=tilt,
+            insitu_min_time=lambda lengths_m, v: float(bound.insitu_min_time_s(lengths_m, v)),
+            speed=speed_fn,
+        )
 
 
 @dataclass
@@ -83,6 +97,7 @@ class EpisodeResult:
     trace: Trace
     metrics: dict[str, Any]
     terrain: Any = None  # wheelleg_env.terrain.Terrain or None
+    speed_bound: Any = None  # eval.speed_bound.EpisodeBound of a course episode, or None
 
     @property
     def features(self) -> tuple[Any, ...]:
@@ -98,6 +113,7 @@ class EpisodeResult:
             "termination": self.trace.termination,
             "truncated": self.trace.truncated,
             **self.metrics,
+            **({"speed_bound": self.speed_bound.summary} if self.speed_bound is not None else {}),
         }
 
 
@@ -270,7 +286,8 @@ def evaluate(
 
     ``scenario``: a name of :data:`eval.scenarios.SCENARIO_NAMES` (built with ``episodes``, ``seed`` and
     ``max_episode_s``) or a :class:`Scenario`. ``name`` labels the controller in tables (default: the spec).
-    ``bounds`` defaults to :meth:`Bounds.from_baselines`. ``controller_params``: keyword arguments of
+    ``bounds`` defaults to :meth:`Bounds.from_baselines` (the speed bound of a course episode is computed on a
+    cache miss: minutes per course). ``controller_params``: keyword arguments of
     :func:`~eval.controllers.make_predictor` (a baseline's parameters, or ``allow_pickle`` for a policy). The
     predictor is built once, on the first episode's env, and reset at every episode start.
     """
@@ -302,7 +319,11 @@ def evaluate(
             if sc.kind == "insitu" and bounds.insitu_min_time is not None:
                 min_time_s = float(bounds.insitu_min_time(trace.cylinder_length_m[0], robot.cylinder_speed_limit_m_s))
             metrics = episode_metrics(trace, sc.kind, min_time_s)
-            results.append(EpisodeResult(ep, trace, metrics, env.unwrapped.terrain))
+            speed_b = None
+            if sc.kind == "course" and bounds.speed is not None:
+                speed_b = bounds.speed(sc, ep)
+                metrics.update(speed_b.metrics())
+            results.append(EpisodeResult(ep, trace, metrics, env.unwrapped.terrain, speed_b))
     finally:
         bar.close()
         if env is not None:

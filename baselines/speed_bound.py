@@ -1,0 +1,460 @@
+"""The speed-and-stroke bound: the smallest max |pitch| and |roll| that any cylinder trajectory allows on a known course.
+
+:mod:`baselines.bound` asks, one instant at a time, which attitude the **stroke** allows over the ground under the
+wheels; it ignores how fast the legs can get there. On the paper course that bound is 2.9 deg while every controller
+sits above 5 deg, because the 30 mm/s cylinder speed, not the stroke, decides. This module answers the question
+with the speed limit in it: over **all** cylinder trajectories ``L(t)`` with ``|dL/dt| <= v_max``, inside the
+stroke, keeping all four wheels on the ground, and knowing the whole terrain in advance, what is the smallest
+max |pitch| and max |roll| along one course run, and (second objective, the maxima held) the smallest RMS?
+
+The model (every approximation, numbered; each is checked by the MuJoCo replay, ``eval.speed_bound``):
+
+1. **The path is given**: the body origin's world (x, y, yaw) over time, ``path`` (the built-in driver's path at
+   the scenario speed, measured on a run; it depends on the legs only through the driver's speed servo, which
+   holds the speed within a few per cent, so one path serves every cylinder trajectory).
+2. **The project's attitude model**: body-frame wheel centres ``w_i(L_i)`` (eqs. 5-6, arm angles 0 as the driver
+   holds them), the forward model ``W_i = R(roll, pitch, yaw) w_i + T`` (eqs. 7-11), and the attitude function G
+   (the Kabsch fit, eqs. 12-20) for the nonlinear check, all from :mod:`wheelleg_env.kinematics`.
+3. **Contact**: the tyre collides as a sphere of the wheel radius (``wheelleg_env.model``), so a wheel on the
+   ground has its centre on the *envelope* of that sphere rolled over the heightfield,
+   ``c(x, y) = max_{u^2 + s^2 <= r^2} h(x + u, y + s) + sqrt(r^2 - u^2 - s^2)`` (:func:`wheel_envelope_height`),
+   sampled on a grid of ``r / 10``; ``h`` is the terrain's bilinear height (MuJoCo's triangles differ by at most
+   the cell's twist / 4, sub-millimetre on the built-ins). The tyre is rigid: MuJoCo's soft contact sinks it a
+   few millimetres, more under more load, which the model ignores.
+4. **All four wheels on the ground** is the equality ``W_z,i = c(W_x,i, W_y,i)`` for every wheel at every knot:
+   4 equations on 7 unknowns (4 lengths, roll, pitch, body height), so the twist of the stance follows the
+   terrain's. The load distribution is not modelled (a wheel "on the ground" may carry little load).
+5. **Time grid**: knots every ``knot_s`` (default the 0.02 s control period) with the lengths linear in between,
+   so the speed limit holds exactly between knots; the contact is imposed at the knots and the nonlinear check
+   runs on the control-period grid. (Knots of 0.1 s solve three times faster but leave up to 0.3 deg of pitch
+   between knots unmodelled at the paper course's ramp corners.)
+6. **Linearisation (sequential convex programming)**: at each iteration the contact equations are linearised
+   about the last plan (Jacobians of F and of the envelope's slope by central differences), the convex programs
+   below are solved (Clarabel through cvxpy) inside a trust region, and the nonlinear model (G on the envelope,
+   :func:`pose_on_ground`) is evaluated at the new plan. It stops when the linear model's pitch and roll agree with
+   the nonlinear model's to ``tol_deg`` (0.05 deg) at every control period.
+7. **Start state**: the lengths at the first knot are the run's start lengths (the env starts every cylinder at
+   472 mm).
+
+The programs, at one linearisation: (a) minimise ``t_p`` with ``|pitch_k| <= t_p``: the smallest max |pitch|,
+roll free; (b) the same for roll; (c) the smallest common excess ``s`` with ``|pitch| <= t_p* + s`` and
+``|roll| <= t_r* + s`` (0 when the two axes do not compete for the legs' speed); (d) with those maxima held,
+minimise ``sum(pitch^2 + roll^2)``: the plan that is reported and replayed. (a)-(c) are LPs, (d) a QP.
+
+It is a bound of the model, local to SCP's start (the problem is nonconvex only through the small terms above);
+``eval.speed_bound`` replays plan (d) open-loop in MuJoCo to show it is achievable.
+
+A course on which no trajectory keeps all four wheels on the ground (the terrain twists more than the stroke
+allows, or faster than the speed limit can follow) gives a result with ``feasible=False`` and a one-line
+``message`` saying where, not a solver traceback.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from baselines import bound
+from wheelleg_env import kinematics
+from wheelleg_env.geometry import GEOMETRY, RobotGeometry
+
+#: Solver of the convex programs (cvxpy's interface name).
+SOLVER = "CLARABEL"
+#: Agreement of the linear and nonlinear models at which SCP stops (deg).
+DEFAULT_TOL_DEG = 0.05
+#: Knot spacing of the planned trajectory (s).
+DEFAULT_KNOT_S = 0.02
+#: Sample spacing of the tyre sphere in the envelope, as a fraction of the wheel radius.
+ENVELOPE_SAMPLE_FRACTION = 0.1
+
+
+@dataclass(frozen=True)
+class Path:
+    """The body origin's path in the world: time (s), x, y (m) and yaw (rad), each (T,), time increasing."""
+
+    time_s: np.ndarray
+    x_m: np.ndarray
+    y_m: np.ndarray
+    yaw_rad: np.ndarray
+
+    def __post_init__(self) -> None:
+        arrays = [np.asarray(a, dtype=float).ravel() for a in (self.time_s, self.x_m, self.y_m, self.yaw_rad)]
+        n = arrays[0].size
+        if n < 2 or any(a.size != n for a in arrays):
+            raise ValueError(f"path needs time_s, x_m, y_m, yaw_rad of one length >= 2; got {[a.size for a in arrays]}")
+        if not all(np.all(np.isfinite(a)) for a in arrays) or np.any(np.diff(arrays[0]) <= 0):
+            raise ValueError("path must be finite with strictly increasing time_s")
+        for name, a in zip(("time_s", "x_m", "y_m", "yaw_rad"), arrays):
+            object.__setattr__(self, name, a)
+
+    def at(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x, y, yaw) at times ``t_s``, linear in between."""
+        return tuple(np.interp(t_s, self.time_s, a) for a in (self.x_m, self.y_m, self.yaw_rad))  # type: ignore
+
+    @classmethod
+    def straight(cls, x0_m: float, speed_m_s: float, duration_s: float, dt_s: float = 0.02) -> "Path":
+        """A straight path along +x at constant speed from ``x0_m`` (y = 0, yaw = 0)."""
+        t = np.arange(0.0, duration_s + 0.5 * dt_s, dt_s)
+        return cls(t, x0_m + speed_m_s * t, np.zeros_like(t), np.zeros_like(t))
+
+
+@dataclass
+class SpeedBoundResult:
+    """The bound of one course run (see the module docstring). Angles in degrees at the edges, rad in arrays.
+
+    ``max_abs_pitch_deg`` / ``max_abs_roll_deg``: the smallest max |pitch| (roll free) and max |roll| (pitch
+    free), each in the nonlinear model at its own plan: no trajectory does better on that axis. ``joint_excess_deg``:
+    how much both must give up to be reached by one trajectory (0 when they do not compete). ``rms_*``: of the
+    reported plan (d). Arrays on the control-period grid: ``time_s``, ``lengths_m`` (T, 4) of plan (d), and its
+    ``pitch_rad`` / ``roll_rad`` in the nonlinear model.
+    """
+
+    feasible: bool
+    message: str
+    max_abs_pitch_deg: float | None = None
+    max_abs_roll_deg: float | None = None
+    rms_pitch_deg: float | None = None
+    rms_roll_deg: float | None = None
+    joint_excess_deg: float | None = None
+    plan_max_abs_pitch_deg: float | None = None
+    plan_max_abs_roll_deg: float | None = None
+    model_error_deg: float | None = None
+    twist_residual_mm: float | None = None
+    iterations: int = 0
+    solve_time_s: float = 0.0
+    solver: str = SOLVER
+    time_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    lengths_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    pitch_rad: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    roll_rad: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def summary(self) -> dict[str, Any]:
+        """The scalar fields, JSON-ready."""
+        return {k: v for k, v in asdict(self).items() if not isinstance(v, np.ndarray)}
+
+
+# --------------------------------------------------------------------------------------------------
+# contact: the tyre sphere's envelope over the terrain
+# --------------------------------------------------------------------------------------------------
+def _sphere_offsets(radius_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    step = ENVELOPE_SAMPLE_FRACTION * radius_m
+    g = np.arange(-radius_m, radius_m + 0.5 * step, step)
+    u, s = np.meshgrid(g, g, indexing="ij")
+    inside = u * u + s * s <= radius_m * radius_m + 1e-15
+    u, s = u[inside], s[inside]
+    return u, s, np.sqrt(np.maximum(radius_m * radius_m - u * u - s * s, 0.0))
+
+
+def wheel_envelope_height(terrain: Any, x_m: np.ndarray, y_m: np.ndarray, radius_m: float) -> np.ndarray:
+    """Height (m) of a sphere's centre of radius ``radius_m`` resting on the terrain at world (x, y) (item 3).
+
+    ``terrain``: a :class:`wheelleg_env.terrain.Terrain` or None (flat ground at height 0).
+    """
+    x, y = np.broadcast_arrays(np.asarray(x_m, dtype=float), np.asarray(y_m, dtype=float))
+    if terrain is None:
+        return np.full(x.shape, float(radius_m))
+    u, s, dz = _sphere_offsets(radius_m)
+    flat_x, flat_y = x.ravel(), y.ravel()
+    out = np.empty(flat_x.size)
+    chunk = max(1, 200_000 // u.size)
+    for a in range(0, flat_x.size, chunk):
+        xs = flat_x[a : a + chunk, None] + u
+        ys = flat_y[a : a + chunk, None] + s
+        out[a : a + chunk] = (np.asarray(terrain.height_at(xs, ys)) + dz).max(axis=1)
+    return out.reshape(x.shape)
+
+
+def _envelope_slope(terrain: Any, x: np.ndarray, y: np.ndarray, r: float, d: float = 0.005) -> tuple[np.ndarray, ...]:
+    if terrain is None:
+        z = np.zeros(x.shape)
+        return z, z
+    cx = (wheel_envelope_height(terrain, x + d, y, r) - wheel_envelope_height(terrain, x - d, y, r)) / (2 * d)
+    cy = (wheel_envelope_height(terrain, x, y + d, r) - wheel_envelope_height(terrain, x, y - d, r)) / (2 * d)
+    return cx, cy
+
+
+# --------------------------------------------------------------------------------------------------
+# the nonlinear model: the pose of the body on the ground for given cylinder lengths (G on the envelope)
+# --------------------------------------------------------------------------------------------------
+def pose_on_ground(
+    terrain: Any,
+    path: Path,
+    time_s: np.ndarray,
+    lengths_m: np.ndarray,
+    geometry: RobotGeometry = GEOMETRY,
+    iterations: int = 4,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Roll, pitch (rad), body height Z (m) and the wheels' height residual (m, (T, 4)) for lengths (T, 4).
+
+    The attitude function G (Kabsch, eqs. 12-20) fitted to the four wheel centres on the envelope under them, the
+    wheels' horizontal positions taken from the forward model at the last pose (fixed point, ``iterations``
+    rounds). The residual is each wheel centre's fitted height less the envelope's: the twist the rigid body
+    cannot follow (positive = that wheel would hang above the ground).
+    """
+    L = np.asarray(lengths_m, dtype=float)
+    x0, y0, yaw = path.at(time_s)
+    w = kinematics.wheel_centres_body(L, np.zeros_like(L), geometry, check=False)
+    r = geometry.wheel_radius_m
+    roll = np.zeros(len(time_s))
+    pitch = np.zeros(len(time_s))
+    z = np.zeros(len(time_s))
+    # a first Z: the body's height with level attitude over the mean envelope
+    R = kinematics.rotation_zyx(roll, pitch, yaw)
+    for _ in range(iterations):
+        W = np.einsum("tij,tkj->tki", R, w) + np.stack([x0, y0, z], axis=-1)[:, None, :]
+        c = wheel_envelope_height(terrain, W[..., 0], W[..., 1], r)
+        target = np.concatenate([W[..., :2], c[..., None]], axis=-1)
+        R, T = kinematics.kabsch(w, target)
+        att = kinematics.euler_zyx(R)
+        roll, pitch = att[:, 0], att[:, 1]
+        z = T[:, 2]
+    W = np.einsum("tij,tkj->tki", R, w) + T[:, None, :]
+    c = wheel_envelope_height(terrain, W[..., 0], W[..., 1], r)
+    return roll, pitch, z, W[..., 2] - c
+
+
+# --------------------------------------------------------------------------------------------------
+# the linearised contact equations
+# --------------------------------------------------------------------------------------------------
+def _contact_linearisation(
+    terrain: Any, x0: np.ndarray, y0: np.ndarray, yaw: np.ndarray, L: np.ndarray, roll: np.ndarray,
+    pitch: np.ndarray, z: np.ndarray, geometry: RobotGeometry,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Residual e (K, 4) and its partials along L_i, roll, pitch, Z (each (K, 4)) at the given knots."""
+    r_w = geometry.wheel_radius_m
+    zeros = np.zeros_like(L)
+
+    def world(L_, roll_, pitch_, z_):
+        w = kinematics.wheel_centres_body(L_, zeros, geometry, check=False)
+        R = kinematics.rotation_zyx(roll_, pitch_, yaw)
+        return np.einsum("tij,tkj->tki", R, w) + np.stack([x0, y0, z_], axis=-1)[:, None, :]
+
+    W = world(L, roll, pitch, z)
+    c = wheel_envelope_height(terrain, W[..., 0], W[..., 1], r_w)
+    cx, cy = _envelope_slope(terrain, W[..., 0], W[..., 1], r_w)
+    e = W[..., 2] - c
+
+    def de(dW: np.ndarray) -> np.ndarray:
+        return dW[..., 2] - cx * dW[..., 0] - cy * dW[..., 1]
+
+    hL, ha = 1e-5, 1e-6
+    dW_L = (world(L + hL, roll, pitch, z) - world(L - hL, roll, pitch, z)) / (2 * hL)  # wheel i moves with L_i only
+    dW_r = (world(L, roll + ha, pitch, z) - world(L, roll - ha, pitch, z)) / (2 * ha)
+    dW_p = (world(L, roll, pitch + ha, z) - world(L, roll, pitch - ha, z)) / (2 * ha)
+    return e, de(dW_L), de(dW_r), de(dW_p), np.ones_like(e)
+
+
+# --------------------------------------------------------------------------------------------------
+# the bound
+# --------------------------------------------------------------------------------------------------
+def _stroke_check(terrain: Any, path: Path, t: np.ndarray, L0: np.ndarray, geometry: RobotGeometry) -> str:
+    """'' when the stroke alone can keep four wheels down at every knot, else a sentence saying where not."""
+    x0, y0, yaw = path.at(t)
+    w = kinematics.wheel_centres_body(np.broadcast_to(L0, (len(t), 4)), np.zeros((len(t), 4)), geometry, check=False)
+    R = kinematics.rotation_zyx(np.zeros_like(t), np.zeros_like(t), yaw)
+    W = np.einsum("tij,tkj->tki", R, w) + np.stack([x0, y0, np.zeros_like(t)], axis=-1)[:, None, :]
+    c = wheel_envelope_height(terrain, W[..., 0], W[..., 1], geometry.wheel_radius_m) - geometry.wheel_radius_m
+    _, _, ok = bound.min_tilt_rad(c, None, geometry)
+    if np.all(ok):
+        return ""
+    k = int(np.flatnonzero(~ok)[0])
+    return (
+        f"infeasible: at t = {t[k]:.1f} s (body x = {x0[k]:.2f} m) the ground under the wheels twists more than the "
+        f"{geometry.stroke_m * 1e3:.0f} mm stroke can follow ({int((~ok).sum())} of {len(t)} knots): no trajectory "
+        "keeps all four wheels on the ground"
+    )
+
+
+def speed_bound(
+    terrain: Any,
+    path: Path,
+    geometry: RobotGeometry = GEOMETRY,
+    *,
+    speed_limit_m_s: float | None = None,
+    start_lengths_m: np.ndarray | None = None,
+    knot_s: float = DEFAULT_KNOT_S,
+    fine_dt_s: float | None = None,
+    tol_deg: float = DEFAULT_TOL_DEG,
+    max_iterations: int = 8,
+    stroke_margin_m: float = 0.001,
+    trust_length_m: float = 0.06,
+    trust_angle_rad: float = math.radians(6.0),
+    initial_lengths_m: np.ndarray | None = None,
+    log: Any = None,
+) -> SpeedBoundResult:
+    """The speed-and-stroke bound of one run along ``path`` over ``terrain`` (module docstring).
+
+    ``speed_limit_m_s`` defaults to the geometry's cylinder speed limit; ``start_lengths_m`` to the nominal
+    472 mm; ``fine_dt_s`` (the nonlinear check's grid) to the control period. ``initial_lengths_m`` (T, 4) on
+    ``path.time_s``: where SCP starts (e.g. a controller's run; it saves iterations), default the start lengths
+    held. ``log``: a callable that gets one line per SCP iteration.
+    """
+    import cvxpy as cp
+
+    t0_wall = time.perf_counter()
+    v_max = float(geometry.cylinder_speed_limit_m_s if speed_limit_m_s is None else speed_limit_m_s)
+    if not v_max > 0:
+        raise ValueError(f"speed_limit_m_s must be > 0; got {speed_limit_m_s}")
+    if not knot_s > 0:
+        raise ValueError(f"knot_s must be > 0; got {knot_s}")
+    fine_dt = float(geometry.control_period_s if fine_dt_s is None else fine_dt_s)
+    L_start = np.full(4, geometry.cylinder_nominal_m) if start_lengths_m is None else np.asarray(start_lengths_m, float)
+    t_end = float(path.time_s[-1] - path.time_s[0])
+    n_knots = max(2, int(round(t_end / knot_s)) + 1)
+    tk = path.time_s[0] + np.linspace(0.0, t_end, n_knots)
+    tf = path.time_s[0] + np.arange(0.0, t_end + 0.5 * fine_dt, fine_dt)
+    tf = tf[tf <= tk[-1] + 1e-9]
+    msg = _stroke_check(terrain, path, tk, L_start, geometry)
+    if msg:
+        return SpeedBoundResult(False, msg, solve_time_s=time.perf_counter() - t0_wall)
+    K = n_knots
+    lo = geometry.cylinder_min_m + stroke_margin_m
+    hi = geometry.cylinder_max_m - stroke_margin_m
+    dt_k = np.diff(tk)
+    x0, y0, yaw = path.at(tk)
+    # start: the held start lengths, the body as the nonlinear model puts it
+    L = np.broadcast_to(L_start, (K, 4)).copy()
+    if initial_lengths_m is not None:
+        L0 = np.asarray(initial_lengths_m, dtype=float)
+        if L0.shape != (len(path.time_s), 4):
+            raise ValueError(f"initial_lengths_m must have shape ({len(path.time_s)}, 4) (path.time_s, legs); got {L0.shape}")
+        L = np.stack([np.interp(tk, path.time_s, L0[:, i]) for i in range(4)], axis=1)
+        L = np.clip(L, geometry.cylinder_min_m, geometry.cylinder_max_m)
+        L[0] = L_start
+    roll, pitch, z, _ = pose_on_ground(terrain, path, tk, L, geometry)
+    nL, iR, iP, iZ = 4 * K, 4 * K, 5 * K, 6 * K
+    n = 7 * K
+    rows = np.repeat(np.arange(4 * K), 4)
+    # the speed limit: L[k+1, i] - L[k, i] in +-v dt_k
+    Dl = sp.kron(sp.diags([-np.ones(K - 1), np.ones(K - 1)], [0, 1], shape=(K - 1, K)), sp.eye(4), format="csr")
+    Dl = sp.hstack([Dl, sp.csr_matrix((4 * (K - 1), 3 * K))], format="csr")
+    dmax = np.repeat(v_max * dt_k, 4)
+    Sp = sp.hstack([sp.csr_matrix((K, iP)), sp.eye(K), sp.csr_matrix((K, K))], format="csr")
+    Sr = sp.hstack([sp.csr_matrix((K, iR)), sp.eye(K), sp.csr_matrix((K, 2 * K))], format="csr")
+    lb = np.r_[np.full(nL, lo), np.full(2 * K, -np.inf), np.full(K, -np.inf)]
+    ub = np.r_[np.full(nL, hi), np.full(2 * K, np.inf), np.full(K, np.inf)]
+    lb[:4], ub[:4] = L_start, L_start
+    error_deg = math.inf
+    P_star = R_star = s_star = math.nan
+    plans: dict[str, np.ndarray] = {}
+    it = 0
+    for it in range(1, max_iterations + 1):
+        e, jL, jr, jp, jz = _contact_linearisation(terrain, x0, y0, yaw, L, roll, pitch, z, geometry)
+        k_idx = np.repeat(np.arange(K), 4)
+        cols = np.stack(
+            [np.arange(4 * K), iR + k_idx, iP + k_idx, iZ + k_idx], axis=1
+        ).ravel()
+        vals = np.stack([jL.ravel(), jr.ravel(), jp.ravel(), jz.ravel()], axis=1).ravel()
+        A = sp.csr_matrix((vals, (rows, cols)), shape=(4 * K, n))
+        q0 = np.r_[L.ravel(), roll, pitch, z]
+        b = A @ q0 - e.ravel()
+        xv = cp.Variable(n)
+        trust_lo = q0 - np.r_[np.full(nL, trust_length_m), np.full(2 * K, trust_angle_rad), np.full(K, 10 * trust_length_m)]
+        trust_hi = q0 + np.r_[np.full(nL, trust_length_m), np.full(2 * K, trust_angle_rad), np.full(K, 10 * trust_length_m)]
+        box_lo, box_hi = np.maximum(lb, trust_lo), np.minimum(ub, trust_hi)
+        # the start knot is pinned even if the trust region would not contain it
+        box_lo[:4], box_hi[:4] = L_start, L_start
+        base = [A @ xv == b, Dl @ xv <= dmax, Dl @ xv >= -dmax, xv >= box_lo, xv <= box_hi]
+
+        def solve(objective, extra) -> np.ndarray | None:
+            prob = cp.Problem(objective, base + extra)
+            try:
+                prob.solve(solver=SOLVER)
+            except cp.SolverError:
+                return None
+            if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or xv.value is None:
+                return None
+            return np.asarray(xv.value, dtype=float).copy()
+
+        tp, tr, s = cp.Variable(), cp.Variable(), cp.Variable()
+        xp = solve(cp.Minimize(tp), [Sp @ xv <= tp, Sp @ xv >= -tp])
+        if xp is None:
+            return SpeedBoundResult(
+                False,
+                f"infeasible: no cylinder trajectory within +-{v_max * 1e3:.0f} mm/s and the stroke keeps all four "
+                f"wheels on the ground along this run (SCP iteration {it}; the terrain twists faster than the "
+                "speed limit can follow)",
+                iterations=it,
+                solve_time_s=time.perf_counter() - t0_wall,
+            )
+        P_lin = float(np.abs(xp[iP : iP + K]).max())
+        xr = solve(cp.Minimize(tr), [Sr @ xv <= tr, Sr @ xv >= -tr])
+        R_lin = float(np.abs(xr[iR : iR + K]).max()) if xr is not None else float(np.abs(xp[iR : iR + K]).max())
+        slack = 1e-6
+        xs = solve(
+            cp.Minimize(s),
+            [Sp @ xv <= P_lin + slack + s, Sp @ xv >= -P_lin - slack - s,
+             Sr @ xv <= R_lin + slack + s, Sr @ xv >= -R_lin - slack - s, s >= 0],
+        )
+        s_lin = float(max(0.0, np.abs(xs[iP : iP + K]).max() - P_lin, np.abs(xs[iR : iR + K]).max() - R_lin)) if xs is not None else 0.0
+        cap_p, cap_r = P_lin + s_lin + 2 * slack, R_lin + s_lin + 2 * slack
+        # the RMS stage, with a small penalty on the speed so that the plan is smooth where nothing binds
+        smooth = 1e-4 / max(v_max * knot_s, 1e-9) ** 2 * math.radians(1.0) ** 2
+        xd = solve(
+            cp.Minimize(cp.sum_squares(Sp @ xv) + cp.sum_squares(Sr @ xv) + smooth * cp.sum_squares(Dl @ xv)),
+            [Sp @ xv <= cap_p, Sp @ xv >= -cap_p, Sr @ xv <= cap_r, Sr @ xv >= -cap_r],
+        )
+        if xd is None:
+            xd = xs if xs is not None else xp
+        plans = {"pitch": xp, "roll": xr if xr is not None else xp, "plan": xd}
+        L_new = xd[:nL].reshape(K, 4)
+        L_new = np.clip(L_new, geometry.cylinder_min_m, geometry.cylinder_max_m)
+        roll_n, pitch_n, z_n, _ = pose_on_ground(terrain, path, tk, L_new, geometry)
+        error_deg = float(
+            np.degrees(max(np.abs(roll_n - xd[iR : iR + K]).max(), np.abs(pitch_n - xd[iP : iP + K]).max()))
+        )
+        L, roll, pitch, z = L_new, roll_n, pitch_n, z_n
+        P_star, R_star, s_star = P_lin, R_lin, s_lin
+        if log is not None:
+            log(
+                f"SCP {it}: linear max |pitch| {math.degrees(P_lin):.3f}, |roll| {math.degrees(R_lin):.3f}, excess "
+                f"{math.degrees(s_lin):.3f} deg; models agree to {error_deg:.3f} deg ({time.perf_counter() - t0_wall:.1f} s)"
+            )
+        if error_deg <= tol_deg:
+            break
+
+    # the nonlinear model on the control-period grid, for each plan
+    def fine(xplan: np.ndarray) -> tuple[np.ndarray, ...]:
+        Lk = np.clip(xplan[:nL].reshape(K, 4), geometry.cylinder_min_m, geometry.cylinder_max_m)
+        Lf = np.stack([np.interp(tf, tk, Lk[:, i]) for i in range(4)], axis=1)
+        r_, p_, _, res = pose_on_ground(terrain, path, tf, Lf, geometry)
+        err_p = np.abs(np.interp(tf, tk, xplan[iP : iP + K]) - p_)
+        err_r = np.abs(np.interp(tf, tk, xplan[iR : iR + K]) - r_)
+        return Lf, r_, p_, res, err_p, err_r
+
+    # each plan is held to the model on the axis it reports
+    _, _, p_only, _, err_p, _ = fine(plans["pitch"])
+    _, r_only, _, _, _, err_r = fine(plans["roll"])
+    Lf, r_f, p_f, res_f, err_fp, err_fr = fine(plans["plan"])
+    model_err = float(np.degrees(max(err_p.max(), err_r.max(), err_fp.max(), err_fr.max())))
+    deg = math.degrees
+    converged = error_deg <= tol_deg
+    return SpeedBoundResult(
+        feasible=True,
+        message=(
+            f"converged in {it} SCP iteration(s): linear and nonlinear models agree to {error_deg:.3f} deg at the "
+            f"knots, {model_err:.3f} deg on the control grid"
+            if converged
+            else f"not converged after {it} SCP iterations: models agree to {error_deg:.3f} deg (tolerance {tol_deg})"
+        ),
+        max_abs_pitch_deg=deg(float(np.abs(p_only).max())),
+        max_abs_roll_deg=deg(float(np.abs(r_only).max())),
+        rms_pitch_deg=deg(float(np.sqrt(np.mean(p_f**2)))),
+        rms_roll_deg=deg(float(np.sqrt(np.mean(r_f**2)))),
+        joint_excess_deg=deg(s_star),
+        plan_max_abs_pitch_deg=deg(float(np.abs(p_f).max())),
+        plan_max_abs_roll_deg=deg(float(np.abs(r_f).max())),
+        model_error_deg=model_err,
+        twist_residual_mm=float(np.abs(res_f).max() * 1e3),
+        iterations=it,
+        solve_time_s=time.perf_counter() - t0_wall,
+        time_s=tf - path.time_s[0],
+        lengths_m=Lf,
+        pitch_rad=p_f,
+        roll_rad=r_f,
+    )

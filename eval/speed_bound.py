@@ -1,0 +1,256 @@
+"""The speed-and-stroke bound of an evaluation episode: its path, the cache, and the open-loop MuJoCo replay.
+
+:func:`baselines.speed_bound.speed_bound` needs the course (the env's terrain), the path the built-in driver
+follows and the limits; this module gets them from an episode of a course scenario and proves the plan:
+
+1. **Path**: one reference run of the episode with the ``exact`` controller (it keeps four wheels down), whose body
+   (x, y, yaw) over time is the driver's path at the scenario's speed.
+2. **Bound**: the SCP on that path (``baselines.speed_bound``).
+3. **Replay**: the plan's cylinder trajectory fed open-loop to the same env (:class:`ReplayPredictor`: each step's
+   command is the plan's next length less its last, over the control period); the simulated max |pitch| / |roll|
+   must come within 0.3 deg of the bound (:data:`ACHIEVABILITY_TOL_DEG`). The replay's own path becomes the path
+   of one more SCP round when it differs from the reference path by more than :data:`PATH_TOL_M`.
+
+The result is cached per terrain, speed and limits (never per controller): a JSON file named by the SHA-256 of the
+terrain's heights and placement, the driving speed, the episode limit, the robot's geometry and limits and the
+solver settings, in ``$WHEELLEG_CACHE_DIR`` (default ``~/.cache/wheelleg/speed_bound``). The built-in courses'
+results are committed in ``eval/speed_bound_cache/`` and read first; a miss anywhere recomputes (minutes: the
+paper course is ~2.5 min of SCP on this machine).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path as FilePath
+from typing import Any
+
+import numpy as np
+
+from baselines import speed_bound as sb
+from eval.metrics import virtual_leg_time_s
+from eval.scenarios import EpisodeSpec, Scenario
+
+#: The replay must reach the bound within this (deg) for the plan to count as achieved (issue #16).
+ACHIEVABILITY_TOL_DEG = 0.3
+#: The replay's path must match the path the plan was made for within this (m), or one more round is run.
+PATH_TOL_M = 0.05
+#: Bumped whenever the model or the cache layout changes: old cache files then miss.
+CACHE_VERSION = "speed-bound/1"
+#: Committed results of the built-in courses.
+COMMITTED_CACHE_DIR = FilePath(__file__).with_name("speed_bound_cache")
+
+
+def cache_dir() -> FilePath:
+    """The user's cache of speed bounds: ``$WHEELLEG_CACHE_DIR`` or ``$XDG_CACHE_HOME/wheelleg/speed_bound``."""
+    env = os.environ.get("WHEELLEG_CACHE_DIR")
+    if env:
+        return FilePath(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return FilePath(base) / "wheelleg" / "speed_bound"
+
+
+class ReplayPredictor:
+    """Open-loop replay of planned cylinder lengths (T, 4) on the control grid: step k commands
+    ``(L[k+1] - L[k]) / dt`` as a fraction of the speed limit, whatever the observation says."""
+
+    name = "speed-bound-replay"
+
+    def __init__(self, lengths_m: np.ndarray, dt_s: float, speed_limit_m_s: float) -> None:
+        L = np.asarray(lengths_m, dtype=float)
+        self._actions = np.clip(np.diff(L, axis=0) / dt_s / speed_limit_m_s, -1.0, 1.0).astype(np.float32)
+        self._k = 0
+
+    def reset(self) -> None:
+        self._k = 0
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True):
+        if episode_start is not None and bool(np.any(episode_start)):
+            self._k = 0
+        a = self._actions[min(self._k, len(self._actions) - 1)] if self._k < len(self._actions) else np.zeros(4, np.float32)
+        self._k += 1
+        return a.copy(), state
+
+
+@dataclass
+class EpisodeBound:
+    """The bound of one episode, its replay in MuJoCo, and where it came from."""
+
+    key: str
+    summary: dict[str, Any]  # SpeedBoundResult.summary() plus the replay's numbers
+    lengths_m: np.ndarray  # (T, 4) the plan on the control grid
+    pitch_rad: np.ndarray  # (T,) the plan's pitch in the model
+    roll_rad: np.ndarray
+
+    def metrics(self) -> dict[str, Any]:
+        """The four ``bound_speed_*`` metrics of ``eval.metrics`` (None where infeasible)."""
+        s = self.summary
+        return {
+            "bound_speed_max_abs_pitch_deg": s.get("max_abs_pitch_deg"),
+            "bound_speed_max_abs_roll_deg": s.get("max_abs_roll_deg"),
+            "bound_speed_rms_pitch_deg": s.get("rms_pitch_deg"),
+            "bound_speed_rms_roll_deg": s.get("rms_roll_deg"),
+        }
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "version": CACHE_VERSION,
+            "key": self.key,
+            "summary": self.summary,
+            "lengths_mm": np.round(self.lengths_m * 1e3, 4).tolist(),
+            "pitch_deg": np.round(np.degrees(self.pitch_rad), 5).tolist(),
+            "roll_deg": np.round(np.degrees(self.roll_rad), 5).tolist(),
+        }
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> "EpisodeBound":
+        return cls(
+            key=d["key"],
+            summary=d["summary"],
+            lengths_m=np.asarray(d["lengths_mm"], dtype=float).reshape(-1, 4) * 1e-3,
+            pitch_rad=np.radians(np.asarray(d["pitch_deg"], dtype=float)),
+            roll_rad=np.radians(np.asarray(d["roll_deg"], dtype=float)),
+        )
+
+
+def cache_key(env: Any, settings: dict[str, Any]) -> str:
+    """SHA-256 over what the bound depends on: terrain, driving speed, episode limit, geometry, limits, settings."""
+    u = env.unwrapped
+    h = hashlib.sha256()
+    h.update(CACHE_VERSION.encode())
+    t = u.terrain
+    if t is None:
+        h.update(b"flat")
+    else:
+        h.update(np.ascontiguousarray(t.heights_m, dtype=np.float64).tobytes())
+        h.update(repr((t.cell_size_m, tuple(t.origin_xy_m), t.start_x_m, t.end_x_m)).encode())
+    h.update(repr(sorted(vars(u.geometry).items())).encode())
+    h.update(repr((getattr(u, "speed_m_s", None), u.max_episode_s, u.robot.cylinder_speed_limit_m_s)).encode())
+    h.update(repr(sorted(settings.items())).encode())
+    return h.hexdigest()[:24]
+
+
+def _load(key: str) -> EpisodeBound | None:
+    for d in (cache_dir(), COMMITTED_CACHE_DIR):
+        f = d / f"{key}.json"
+        if f.is_file():
+            try:
+                data = json.loads(f.read_text())
+            except (OSError, ValueError):
+                continue
+            if data.get("version") == CACHE_VERSION and data.get("key") == key:
+                return EpisodeBound.from_json(data)
+    return None
+
+
+def _store(b: EpisodeBound, directory: FilePath | None = None) -> FilePath | None:
+    d = directory or cache_dir()
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        f = d / f"{b.key}.json"
+        f.write_text(json.dumps(_json_safe(b.to_json())))
+        return f
+    except OSError:
+        return None  # a read-only cache only costs recomputation
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
+        return x.item()
+    return x
+
+
+def _path_of(trace: Any) -> sb.Path:
+    return sb.Path(trace.time_s, trace.body_position_m[:, 0], trace.body_position_m[:, 1], trace.yaw_rad)
+
+
+def episode_bound(
+    scenario: Scenario,
+    episode: EpisodeSpec,
+    *,
+    use_cache: bool = True,
+    log: Any = None,
+    max_rounds: int = 2,
+    **settings: Any,
+) -> EpisodeBound:
+    """The speed-and-stroke bound of ``episode`` of a course scenario, replayed in MuJoCo (module docstring).
+
+    ``settings`` go to :func:`baselines.speed_bound.speed_bound` (e.g. ``knot_s``, ``tol_deg``) and into the key.
+    """
+    from eval.runner import Bounds, run_episode
+
+    if scenario.kind != "course":
+        raise ValueError(f"the speed bound is for course scenarios; {scenario.name!r} is {scenario.kind!r}")
+    env = scenario.make_env(episode)
+    try:
+        key = cache_key(env, settings)
+        if use_cache:
+            hit = _load(key)
+            if hit is not None:
+                return hit
+        u = env.unwrapped
+        from baselines import make_controller
+
+        ref = run_episode(env, make_controller("exact", u.robot), episode, Bounds())
+        path = _path_of(ref)
+        start = ref.cylinder_length_m[0]
+        v_lim = u.robot.cylinder_speed_limit_m_s
+        summary: dict[str, Any] = {}
+        result = None
+        init = ref.cylinder_length_m  # SCP starts from exact's run, then from the last plan
+        for rnd in range(1, max_rounds + 1):
+            result = sb.speed_bound(
+                u.terrain, path, u.geometry, speed_limit_m_s=v_lim, start_lengths_m=start, log=log,
+                initial_lengths_m=init, **settings
+            )
+            summary = result.summary()
+            summary["path_rounds"] = rnd
+            if not result.feasible:
+                break
+            replay = run_episode(env, ReplayPredictor(result.lengths_m, u.dt, v_lim), episode, Bounds())
+            n = min(len(replay.time_s), len(result.pitch_rad))
+            summary.update(
+                replay_max_abs_pitch_deg=float(np.degrees(np.abs(replay.pitch_rad[:n]).max())),
+                replay_max_abs_roll_deg=float(np.degrees(np.abs(replay.roll_rad[:n]).max())),
+                replay_rms_pitch_deg=float(np.degrees(np.sqrt(np.mean(replay.pitch_rad[:n] ** 2)))),
+                replay_rms_roll_deg=float(np.degrees(np.sqrt(np.mean(replay.roll_rad[:n] ** 2)))),
+                replay_min_wheel_force_n=float(replay.wheel_force_n[1:n].min()),
+                replay_termination=replay.termination,
+                replay_virtual_leg_time_s=virtual_leg_time_s(replay.time_s, replay.virtual_leg),
+            )
+            summary["replay_gap_deg"] = max(
+                summary["replay_max_abs_pitch_deg"] - summary["plan_max_abs_pitch_deg"],
+                summary["replay_max_abs_roll_deg"] - summary["plan_max_abs_roll_deg"],
+            )
+            summary["achieved"] = bool(abs(summary["replay_gap_deg"]) <= ACHIEVABILITY_TOL_DEG)
+            new_path = _path_of(replay)
+            t_common = path.time_s[path.time_s <= new_path.time_s[-1]]
+            drift = float(np.abs(np.interp(t_common, new_path.time_s, new_path.x_m) - np.interp(t_common, path.time_s, path.x_m)).max())
+            summary["path_drift_m"] = drift
+            if log is not None:
+                log(f"round {rnd}: plan {summary['plan_max_abs_pitch_deg']:.3f} / {summary['plan_max_abs_roll_deg']:.3f}, "
+                    f"replay {summary['replay_max_abs_pitch_deg']:.3f} / {summary['replay_max_abs_roll_deg']:.3f} deg, "
+                    f"path drift {drift * 1e3:.0f} mm")
+            if drift <= PATH_TOL_M:
+                break
+            init = np.stack(
+                [np.interp(new_path.time_s, path.time_s[0] + result.time_s, result.lengths_m[:, i]) for i in range(4)],
+                axis=1,
+            )
+            path = new_path
+        assert result is not None
+        b = EpisodeBound(key, summary, result.lengths_m, result.pitch_rad, result.roll_rad)
+        if use_cache:
+            _store(b)
+        return b
+    finally:
+        env.close()
