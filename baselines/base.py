@@ -25,7 +25,7 @@ import numpy as np
 from wheelleg_env.robot import RobotSpec
 
 #: Controllers :func:`make_controller` knows, in the order the evaluation reports them.
-CONTROLLER_NAMES: tuple[str, ...] = ("pid", "nsga2", "paper", "exact")
+CONTROLLER_NAMES: tuple[str, ...] = ("pid", "nsga2", "paper", "exact", "mpc")
 
 #: name -> "module:Class", imported on demand so that ``import baselines`` stays light (no pymoo import).
 _REGISTRY: dict[str, str] = {
@@ -33,6 +33,7 @@ _REGISTRY: dict[str, str] = {
     "nsga2": "baselines.nsga2:NSGA2Controller",
     "paper": "baselines.paper:PaperController",
     "exact": "baselines.exact:ExactController",
+    "mpc": "baselines.mpc:MPCController",
 }
 
 #: Legs' diagonal pattern (rf, lf, lr, rr): +1 on the rf-lr diagonal, -1 on the lf-rr one. A leg extension in
@@ -118,6 +119,15 @@ class Controller:
         """Forget all internal state (integrators, previous population, timers)."""
         for w in self._workers:
             w.reset()
+
+    @classmethod
+    def env_requirements(cls, **params: Any) -> dict[str, Any]:
+        """Env arguments this controller needs beyond a scenario's (e.g. the terrain preview); none by default."""
+        return {}
+
+    def run_stats(self) -> dict[str, int]:
+        """Counts of the episode so far that the evaluation adds to its metrics (e.g. solver fall-backs)."""
+        return {}
 
     # -- the predict protocol -------------------------------------------------------------------------------
     def predict(

@@ -31,15 +31,17 @@ The model (every approximation, numbered; each is checked by the MuJoCo replay, 
 6. **Linearisation (sequential convex programming)**: at each iteration the contact equations are linearised
    about the last plan (Jacobians of F and of the envelope's slope by central differences), the convex programs
    below are solved (Clarabel through cvxpy) inside a trust region, and the nonlinear model (G on the envelope,
-   :func:`pose_on_ground`) is evaluated at the new plan. It stops when the linear model's pitch and roll agree with
-   the nonlinear model's to ``tol_deg`` (0.05 deg) at every control period.
+   :func:`pose_on_ground`) is evaluated at the new plan; while they disagree by more than ``tol_deg`` (0.05 deg)
+   at some knot, the trust region is halved and the next iteration linearises about the new plan.
 7. **Start state**: the lengths at the first knot are the run's start lengths (the env starts every cylinder at
    472 mm).
 
-The programs, at one linearisation: (a) minimise ``t_p`` with ``|pitch_k| <= t_p``: the smallest max |pitch|,
-roll free; (b) the same for roll; (c) the smallest common excess ``s`` with ``|pitch| <= t_p* + s`` and
-``|roll| <= t_r* + s`` (0 when the two axes do not compete for the legs' speed); (d) with those maxima held,
-minimise ``sum(pitch^2 + roll^2)``: the plan that is reported and replayed. (a)-(c) are LPs, (d) a QP.
+The programs, each its own SCP run (linearised about its own plan): (a) minimise ``t_p`` with ``|pitch_k| <= t_p``:
+the smallest max |pitch|, roll free; (b) the same for roll; (c) the smallest common excess ``s`` with
+``|pitch| <= t_p* + s`` and ``|roll| <= t_r* + s`` (0 when the two axes do not compete for the legs' speed), then,
+with those maxima held, the least ``sum(pitch^2 + roll^2)``: the plan that is reported and replayed. (a), (b) and
+the first step of (c) are LPs, the second a QP. The reported maxima are (a) and (b), each a lower bound for its
+axis alone; (c) says what one trajectory reaches on both (``plan_max_abs_*``).
 
 It is a bound of the model, local to SCP's start (the problem is nonconvex only through the small terms above);
 ``eval.speed_bound`` replays plan (d) open-loop in MuJoCo to show it is achievable.
@@ -305,121 +307,115 @@ def speed_bound(
     fine_dt = float(geometry.control_period_s if fine_dt_s is None else fine_dt_s)
     L_start = np.full(4, geometry.cylinder_nominal_m) if start_lengths_m is None else np.asarray(start_lengths_m, float)
     t_end = float(path.time_s[-1] - path.time_s[0])
-    n_knots = max(2, int(round(t_end / knot_s)) + 1)
-    tk = path.time_s[0] + np.linspace(0.0, t_end, n_knots)
+    K = max(2, int(round(t_end / knot_s)) + 1)
+    tk = path.time_s[0] + np.linspace(0.0, t_end, K)
     tf = path.time_s[0] + np.arange(0.0, t_end + 0.5 * fine_dt, fine_dt)
     tf = tf[tf <= tk[-1] + 1e-9]
     msg = _stroke_check(terrain, path, tk, L_start, geometry)
     if msg:
         return SpeedBoundResult(False, msg, solve_time_s=time.perf_counter() - t0_wall)
-    K = n_knots
     lo = geometry.cylinder_min_m + stroke_margin_m
     hi = geometry.cylinder_max_m - stroke_margin_m
     dt_k = np.diff(tk)
     x0, y0, yaw = path.at(tk)
-    # start: the held start lengths, the body as the nonlinear model puts it
-    L = np.broadcast_to(L_start, (K, 4)).copy()
+    L_init = np.broadcast_to(L_start, (K, 4)).copy()
     if initial_lengths_m is not None:
         L0 = np.asarray(initial_lengths_m, dtype=float)
         if L0.shape != (len(path.time_s), 4):
             raise ValueError(f"initial_lengths_m must have shape ({len(path.time_s)}, 4) (path.time_s, legs); got {L0.shape}")
-        L = np.stack([np.interp(tk, path.time_s, L0[:, i]) for i in range(4)], axis=1)
-        L = np.clip(L, geometry.cylinder_min_m, geometry.cylinder_max_m)
-        L[0] = L_start
-    roll, pitch, z, _ = pose_on_ground(terrain, path, tk, L, geometry)
+        L_init = np.stack([np.interp(tk, path.time_s, L0[:, i]) for i in range(4)], axis=1)
+        L_init = np.clip(L_init, geometry.cylinder_min_m, geometry.cylinder_max_m)
+        L_init[0] = L_start
     nL, iR, iP, iZ = 4 * K, 4 * K, 5 * K, 6 * K
     n = 7 * K
     rows = np.repeat(np.arange(4 * K), 4)
+    k_idx = np.repeat(np.arange(K), 4)
+    cols = np.stack([np.arange(4 * K), iR + k_idx, iP + k_idx, iZ + k_idx], axis=1).ravel()
     # the speed limit: L[k+1, i] - L[k, i] in +-v dt_k
     Dl = sp.kron(sp.diags([-np.ones(K - 1), np.ones(K - 1)], [0, 1], shape=(K - 1, K)), sp.eye(4), format="csr")
     Dl = sp.hstack([Dl, sp.csr_matrix((4 * (K - 1), 3 * K))], format="csr")
     dmax = np.repeat(v_max * dt_k, 4)
     Sp = sp.hstack([sp.csr_matrix((K, iP)), sp.eye(K), sp.csr_matrix((K, K))], format="csr")
     Sr = sp.hstack([sp.csr_matrix((K, iR)), sp.eye(K), sp.csr_matrix((K, 2 * K))], format="csr")
-    lb = np.r_[np.full(nL, lo), np.full(2 * K, -np.inf), np.full(K, -np.inf)]
-    ub = np.r_[np.full(nL, hi), np.full(2 * K, np.inf), np.full(K, np.inf)]
-    lb[:4], ub[:4] = L_start, L_start
-    error_deg = math.inf
-    P_star = R_star = s_star = math.nan
-    plans: dict[str, np.ndarray] = {}
-    it = 0
-    for it in range(1, max_iterations + 1):
-        e, jL, jr, jp, jz = _contact_linearisation(terrain, x0, y0, yaw, L, roll, pitch, z, geometry)
-        k_idx = np.repeat(np.arange(K), 4)
-        cols = np.stack(
-            [np.arange(4 * K), iR + k_idx, iP + k_idx, iZ + k_idx], axis=1
-        ).ravel()
-        vals = np.stack([jL.ravel(), jr.ravel(), jp.ravel(), jz.ravel()], axis=1).ravel()
-        A = sp.csr_matrix((vals, (rows, cols)), shape=(4 * K, n))
-        q0 = np.r_[L.ravel(), roll, pitch, z]
-        b = A @ q0 - e.ravel()
-        xv = cp.Variable(n)
-        trust_lo = q0 - np.r_[np.full(nL, trust_length_m), np.full(2 * K, trust_angle_rad), np.full(K, 10 * trust_length_m)]
-        trust_hi = q0 + np.r_[np.full(nL, trust_length_m), np.full(2 * K, trust_angle_rad), np.full(K, 10 * trust_length_m)]
-        box_lo, box_hi = np.maximum(lb, trust_lo), np.minimum(ub, trust_hi)
-        # the start knot is pinned even if the trust region would not contain it
-        box_lo[:4], box_hi[:4] = L_start, L_start
-        base = [A @ xv == b, Dl @ xv <= dmax, Dl @ xv >= -dmax, xv >= box_lo, xv <= box_hi]
+    lb = np.r_[np.full(nL, lo), np.full(3 * K, -np.inf)]
+    ub = np.r_[np.full(nL, hi), np.full(3 * K, np.inf)]
+    smooth = 1e-4 / max(v_max * knot_s, 1e-9) ** 2 * math.radians(1.0) ** 2
 
-        def solve(objective, extra) -> np.ndarray | None:
-            prob = cp.Problem(objective, base + extra)
-            try:
-                prob.solve(solver=SOLVER)
-            except cp.SolverError:
-                return None
-            if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or xv.value is None:
-                return None
-            return np.asarray(xv.value, dtype=float).copy()
+    def scp(stage: str, caps: tuple[float, float] | None, L: np.ndarray):
+        """One SCP run: ``stage`` "pitch" / "roll" (the smallest max of that axis, the other free), or "joint" (the
+        smallest common excess over ``caps`` = (pitch, roll) minima, then the least squares with it held).
+        Returns (plan vector, linear objective values, models' disagreement deg, iterations) or None if infeasible."""
+        roll, pitch, z, _ = pose_on_ground(terrain, path, tk, L, geometry)
+        tl, ta = trust_length_m, trust_angle_rad
+        out = None
+        for it in range(1, max_iterations + 1):
+            e, jL, jr, jp, jz = _contact_linearisation(terrain, x0, y0, yaw, L, roll, pitch, z, geometry)
+            vals = np.stack([jL.ravel(), jr.ravel(), jp.ravel(), jz.ravel()], axis=1).ravel()
+            A = sp.csr_matrix((vals, (rows, cols)), shape=(4 * K, n))
+            q0 = np.r_[L.ravel(), roll, pitch, z]
+            b = A @ q0 - e.ravel()
+            xv = cp.Variable(n)
+            tr_w = np.r_[np.full(nL, tl), np.full(2 * K, ta), np.full(K, 10 * tl)]
+            box_lo, box_hi = np.maximum(lb, q0 - tr_w), np.minimum(ub, q0 + tr_w)
+            box_lo[:4], box_hi[:4] = L_start, L_start  # the start knot is pinned
+            base = [A @ xv == b, Dl @ xv <= dmax, Dl @ xv >= -dmax, xv >= box_lo, xv <= box_hi]
 
-        tp, tr, s = cp.Variable(), cp.Variable(), cp.Variable()
-        xp = solve(cp.Minimize(tp), [Sp @ xv <= tp, Sp @ xv >= -tp])
-        if xp is None:
-            return SpeedBoundResult(
-                False,
-                f"infeasible: no cylinder trajectory within +-{v_max * 1e3:.0f} mm/s and the stroke keeps all four "
-                f"wheels on the ground along this run (SCP iteration {it}; the terrain twists faster than the "
-                "speed limit can follow)",
-                iterations=it,
-                solve_time_s=time.perf_counter() - t0_wall,
-            )
-        P_lin = float(np.abs(xp[iP : iP + K]).max())
-        xr = solve(cp.Minimize(tr), [Sr @ xv <= tr, Sr @ xv >= -tr])
-        R_lin = float(np.abs(xr[iR : iR + K]).max()) if xr is not None else float(np.abs(xp[iR : iR + K]).max())
-        slack = 1e-6
-        xs = solve(
-            cp.Minimize(s),
-            [Sp @ xv <= P_lin + slack + s, Sp @ xv >= -P_lin - slack - s,
-             Sr @ xv <= R_lin + slack + s, Sr @ xv >= -R_lin - slack - s, s >= 0],
-        )
-        s_lin = float(max(0.0, np.abs(xs[iP : iP + K]).max() - P_lin, np.abs(xs[iR : iR + K]).max() - R_lin)) if xs is not None else 0.0
-        cap_p, cap_r = P_lin + s_lin + 2 * slack, R_lin + s_lin + 2 * slack
-        # the RMS stage, with a small penalty on the speed so that the plan is smooth where nothing binds
-        smooth = 1e-4 / max(v_max * knot_s, 1e-9) ** 2 * math.radians(1.0) ** 2
-        xd = solve(
-            cp.Minimize(cp.sum_squares(Sp @ xv) + cp.sum_squares(Sr @ xv) + smooth * cp.sum_squares(Dl @ xv)),
-            [Sp @ xv <= cap_p, Sp @ xv >= -cap_p, Sr @ xv <= cap_r, Sr @ xv >= -cap_r],
-        )
-        if xd is None:
-            xd = xs if xs is not None else xp
-        plans = {"pitch": xp, "roll": xr if xr is not None else xp, "plan": xd}
-        L_new = xd[:nL].reshape(K, 4)
-        L_new = np.clip(L_new, geometry.cylinder_min_m, geometry.cylinder_max_m)
-        roll_n, pitch_n, z_n, _ = pose_on_ground(terrain, path, tk, L_new, geometry)
-        error_deg = float(
-            np.degrees(max(np.abs(roll_n - xd[iR : iR + K]).max(), np.abs(pitch_n - xd[iP : iP + K]).max()))
-        )
-        L, roll, pitch, z = L_new, roll_n, pitch_n, z_n
-        P_star, R_star, s_star = P_lin, R_lin, s_lin
-        if log is not None:
-            log(
-                f"SCP {it}: linear max |pitch| {math.degrees(P_lin):.3f}, |roll| {math.degrees(R_lin):.3f}, excess "
-                f"{math.degrees(s_lin):.3f} deg; models agree to {error_deg:.3f} deg ({time.perf_counter() - t0_wall:.1f} s)"
-            )
-        if error_deg <= tol_deg:
-            break
+            def solve(objective, extra) -> np.ndarray | None:
+                prob = cp.Problem(objective, base + extra)
+                try:
+                    prob.solve(solver=SOLVER)
+                except cp.SolverError:
+                    return None
+                if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or xv.value is None:
+                    return None
+                return np.asarray(xv.value, dtype=float).copy()
 
-    # the nonlinear model on the control-period grid, for each plan
+            t_ = cp.Variable()
+            if stage == "pitch":
+                xd = solve(cp.Minimize(t_), [Sp @ xv <= t_, Sp @ xv >= -t_])
+                objective = None if xd is None else (float(np.abs(xd[iP : iP + K]).max()),)
+            elif stage == "roll":
+                xd = solve(cp.Minimize(t_), [Sr @ xv <= t_, Sr @ xv >= -t_])
+                objective = None if xd is None else (float(np.abs(xd[iR : iR + K]).max()),)
+            else:
+                cp_, cr_ = caps  # type: ignore[misc]
+                xs = solve(
+                    cp.Minimize(t_),
+                    [Sp @ xv <= cp_ + t_, Sp @ xv >= -cp_ - t_, Sr @ xv <= cr_ + t_, Sr @ xv >= -cr_ - t_, t_ >= 0],
+                )
+                if xs is None:
+                    xd, objective = None, None
+                else:
+                    s_ = max(0.0, float(np.abs(xs[iP : iP + K]).max()) - cp_, float(np.abs(xs[iR : iR + K]).max()) - cr_)
+                    hp, hr = cp_ + s_ + 1e-6, cr_ + s_ + 1e-6
+                    xd = solve(
+                        cp.Minimize(cp.sum_squares(Sp @ xv) + cp.sum_squares(Sr @ xv) + smooth * cp.sum_squares(Dl @ xv)),
+                        [Sp @ xv <= hp, Sp @ xv >= -hp, Sr @ xv <= hr, Sr @ xv >= -hr],
+                    )
+                    xd = xs if xd is None else xd
+                    objective = (s_,)
+            if xd is None:
+                return None if out is None else out
+            L_new = np.clip(xd[:nL].reshape(K, 4), geometry.cylinder_min_m, geometry.cylinder_max_m)
+            roll_n, pitch_n, z_n, _ = pose_on_ground(terrain, path, tk, L_new, geometry)
+            err = float(np.degrees(max(np.abs(roll_n - xd[iR : iR + K]).max(), np.abs(pitch_n - xd[iP : iP + K]).max())))
+            L, roll, pitch, z = L_new, roll_n, pitch_n, z_n
+            out = (xd, objective, err, it)
+            if log is not None:
+                log(
+                    f"SCP {stage} {it}: objective {math.degrees(objective[0]):.3f} deg, nonlinear max |pitch| "
+                    f"{math.degrees(float(np.abs(pitch_n).max())):.3f}, |roll| {math.degrees(float(np.abs(roll_n).max())):.3f}; "
+                    f"models agree to {err:.3f} deg ({time.perf_counter() - t0_wall:.1f} s)"
+                )
+            if err <= tol_deg:
+                break
+            # the plan moved further than the linearisation holds: a smaller step next time (SCP's trust region)
+            tl, ta = 0.5 * tl, 0.5 * ta
+        return out
+
     def fine(xplan: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The plan on the control-period grid: lengths, the nonlinear model's roll and pitch, the wheels' height
+        residual, and the linear model's disagreement with it per axis."""
         Lk = np.clip(xplan[:nL].reshape(K, 4), geometry.cylinder_min_m, geometry.cylinder_max_m)
         Lf = np.stack([np.interp(tf, tk, Lk[:, i]) for i in range(4)], axis=1)
         r_, p_, _, res = pose_on_ground(terrain, path, tf, Lf, geometry)
@@ -427,31 +423,52 @@ def speed_bound(
         err_r = np.abs(np.interp(tf, tk, xplan[iR : iR + K]) - r_)
         return Lf, r_, p_, res, err_p, err_r
 
-    # each plan is held to the model on the axis it reports
-    _, _, p_only, _, err_p, _ = fine(plans["pitch"])
-    _, r_only, _, _, _, err_r = fine(plans["roll"])
-    Lf, r_f, p_f, res_f, err_fp, err_fr = fine(plans["plan"])
+    infeasible = SpeedBoundResult(
+        False,
+        f"infeasible: no cylinder trajectory within +-{v_max * 1e3:.0f} mm/s and the stroke keeps all four wheels on "
+        "the ground along this run (the terrain twists faster than the speed limit can follow)",
+        solve_time_s=0.0,
+    )
+    runs = {}
+    for stage in ("pitch", "roll"):
+        r = scp(stage, None, L_init)
+        if r is None:
+            infeasible.solve_time_s = time.perf_counter() - t0_wall
+            return infeasible
+        runs[stage] = r
+    # the per-axis minima in the nonlinear model, each at its own plan
+    _, _, p_only, _, err_p, _ = fine(runs["pitch"][0])
+    _, r_only, _, _, _, err_r = fine(runs["roll"][0])
+    P_star, R_star = float(np.abs(p_only).max()), float(np.abs(r_only).max())
+    joint = scp("joint", (P_star, R_star), runs["pitch"][0][:nL].reshape(K, 4))
+    if joint is None:
+        infeasible.solve_time_s = time.perf_counter() - t0_wall
+        return infeasible
+    Lf, r_f, p_f, res_f, err_fp, err_fr = fine(joint[0])
     model_err = float(np.degrees(max(err_p.max(), err_r.max(), err_fp.max(), err_fr.max())))
+    knot_err = max(runs["pitch"][2], runs["roll"][2], joint[2])
+    iterations = runs["pitch"][3] + runs["roll"][3] + joint[3]
     deg = math.degrees
-    converged = error_deg <= tol_deg
+    converged = knot_err <= tol_deg
     return SpeedBoundResult(
         feasible=True,
         message=(
-            f"converged in {it} SCP iteration(s): linear and nonlinear models agree to {error_deg:.3f} deg at the "
-            f"knots, {model_err:.3f} deg on the control grid"
+            f"converged ({iterations} SCP iterations over the pitch, roll and joint programs): linear and nonlinear "
+            f"models agree to {knot_err:.3f} deg at the knots, {model_err:.3f} deg on the control grid"
             if converged
-            else f"not converged after {it} SCP iterations: models agree to {error_deg:.3f} deg (tolerance {tol_deg})"
+            else f"not converged within {max_iterations} SCP iterations per program: models agree to {knot_err:.3f} deg "
+            f"(tolerance {tol_deg})"
         ),
-        max_abs_pitch_deg=deg(float(np.abs(p_only).max())),
-        max_abs_roll_deg=deg(float(np.abs(r_only).max())),
+        max_abs_pitch_deg=deg(P_star),
+        max_abs_roll_deg=deg(R_star),
         rms_pitch_deg=deg(float(np.sqrt(np.mean(p_f**2)))),
         rms_roll_deg=deg(float(np.sqrt(np.mean(r_f**2)))),
-        joint_excess_deg=deg(s_star),
+        joint_excess_deg=deg(joint[1][0]),
         plan_max_abs_pitch_deg=deg(float(np.abs(p_f).max())),
         plan_max_abs_roll_deg=deg(float(np.abs(r_f).max())),
         model_error_deg=model_err,
         twist_residual_mm=float(np.abs(res_f).max() * 1e3),
-        iterations=it,
+        iterations=iterations,
         solve_time_s=time.perf_counter() - t0_wall,
         time_s=tf - path.time_s[0],
         lengths_m=Lf,

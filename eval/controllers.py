@@ -14,6 +14,7 @@ from typing import Any, Callable, Protocol, Union, runtime_checkable
 import numpy as np
 
 from baselines import CONTROLLER_NAMES, make_controller
+from baselines.base import controller_class
 from wheelleg_env.robot import RobotSpec
 
 #: The scripted controllers of ``baselines`` (its registry is the one list of names).
@@ -96,3 +97,17 @@ def make_predictor(spec: ControllerSpec, robot: RobotSpec, allow_pickle: bool = 
 def discover_policies(root: Path | str = "policies") -> list[str]:
     """``policy:`` specs of every committed ``<root>/*/model.onnx``, sorted."""
     return [f"{POLICY_PREFIX}{p.as_posix()}" for p in sorted(Path(root).glob("*/model.onnx"))]
+
+
+def env_requirements(spec: ControllerSpec, params: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Env arguments the controller needs beyond the scenario's (``mpc``: the terrain preview at its distances).
+
+    A baseline's come from its class (``Controller.env_requirements``), an object's from its own
+    ``env_requirements()`` if it has one; a policy needs none here (its loader checks the observation size).
+    """
+    if isinstance(spec, str):
+        if spec in BASELINE_NAMES:
+            return dict(controller_class(spec).env_requirements(**(params or {})))
+        return {}
+    fn = getattr(spec, "env_requirements", None)
+    return dict(fn()) if callable(fn) else {}

@@ -34,12 +34,13 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from typing import Any, Callable
 
+import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
 import wheelleg_env
 from baselines import bound
-from eval.controllers import ControllerSpec, Predictor, check_spec, controller_name, make_predictor
+from eval.controllers import ControllerSpec, Predictor, check_spec, controller_name, env_requirements, make_predictor
 from eval.metrics import AGGREGATION, episode_metrics, summarize
 from eval.scenarios import EpisodeSpec, Scenario, get_scenario
 from eval.trace import Trace, TraceRecorder
@@ -295,6 +296,8 @@ def evaluate(
     sc = scenario if isinstance(scenario, Scenario) else get_scenario(scenario, episodes, seed, max_episode_s)
     bounds = Bounds.from_baselines() if bounds is None else bounds
     label = name or controller_name(controller_spec)
+    # what the controller needs of the env beyond the scenario (mpc: the terrain preview)
+    extra_kwargs = env_requirements(controller_spec, controller_params)
     t_start = time.perf_counter()
     results: list[EpisodeResult] = []
     env: Any = None
@@ -304,21 +307,23 @@ def evaluate(
     bar = tqdm(total=0, desc=f"{label} on {sc.name}", unit="step", disable=not progress, file=sys.stderr, leave=False)
     try:
         for ep in sc.episodes:
-            kwargs = sc.env_kwargs_for(ep)
+            kwargs = {**sc.env_kwargs_for(ep), **extra_kwargs}
             if env is None or kwargs != env_kwargs:
                 if env is not None:
                     env.close()
-                env, env_kwargs = sc.make_env(ep), kwargs
+                env, env_kwargs = gym.make(sc.env_id, **kwargs), kwargs
             if predictor is None:
                 robot = env.unwrapped.robot
                 predictor = make_predictor(controller_spec, robot, **(controller_params or {}))
                 bar.total = _expected_steps(env) * len(sc.episodes)  # the first episode's length for each
                 bar.refresh()
             trace = run_episode(env, predictor, ep, bounds, bar)
+            stats = predictor.run_stats() if callable(getattr(predictor, "run_stats", None)) else {}
             min_time_s = None
             if sc.kind == "insitu" and bounds.insitu_min_time is not None:
                 min_time_s = float(bounds.insitu_min_time(trace.cylinder_length_m[0], robot.cylinder_speed_limit_m_s))
             metrics = episode_metrics(trace, sc.kind, min_time_s)
+            metrics.update(stats)
             speed_b = None
             if sc.kind == "course" and bounds.speed is not None:
                 speed_b = bounds.speed(sc, ep)

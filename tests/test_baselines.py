@@ -15,7 +15,7 @@ import pytest
 import wheelleg_env  # noqa: F401 - registers the envs
 from baselines import CONTROLLER_NAMES, make_controller
 from baselines import bound
-from baselines.base import DIAGONAL_SIGN, Controller
+from baselines.base import DIAGONAL_SIGN, Controller, controller_class
 from baselines.exact import RISE_MODES, allocate_speeds, level_lengths
 from baselines.nsga2 import (
     LevelingProblem,
@@ -35,7 +35,7 @@ ROBOT = RobotSpec()
 LAYOUT = ROBOT.layout
 TABLE3 = [f"table3-{i}" for i in range(1, 6)]
 #: Final-attitude tolerance (deg) per controller in situ; PID is the comparison baseline.
-TOLERANCE_DEG = {"pid": 1.0, "nsga2": 0.2, "paper": 0.2, "exact": 0.2}
+TOLERANCE_DEG = {"pid": 1.0, "nsga2": 0.2, "paper": 0.2, "exact": 0.2, "mpc": 0.2}
 
 
 # --------------------------------------------------------------------------------------------------
@@ -43,7 +43,7 @@ TOLERANCE_DEG = {"pid": 1.0, "nsga2": 0.2, "paper": 0.2, "exact": 0.2}
 # --------------------------------------------------------------------------------------------------
 def run_insitu(name: str, case: str, duration_s: float = 6.0, controller: Controller | None = None, **params):
     """Level in situ from a Table 3 start; returns times (s), true pitch and roll (deg), last info, controller."""
-    env = gym.make("WheelLeg-InSitu-v0", case=case, duration_s=duration_s)
+    env = gym.make("WheelLeg-InSitu-v0", case=case, duration_s=duration_s, **controller_class(name).env_requirements())
     ctrl = controller if controller is not None else make_controller(name, env.unwrapped.robot, **params)
     obs, info = env.reset(seed=0)
     t, pitch, roll = [], [], []
@@ -67,6 +67,13 @@ def settle_time_s(t: np.ndarray, pitch_deg: np.ndarray, roll_deg: np.ndarray, to
     if bad.size == 0:
         return 0.0
     return float(t[bad[-1] + 1]) if bad[-1] + 1 < t.size else math.nan
+
+
+def obs_for(name: str, obs: np.ndarray) -> np.ndarray:
+    """``obs`` with the level ground's terrain preview appended where the controller needs one (``mpc``)."""
+    req = controller_class(name).env_requirements()
+    n = 4 * len(req["terrain_preview_distances_m"]) if req.get("terrain_preview") else 0
+    return np.concatenate([obs, np.zeros(obs.shape[:-1] + (n,))], axis=-1)
 
 
 def overshoot_deg(angle_deg: np.ndarray) -> float:
@@ -103,7 +110,7 @@ def with_fields(obs: np.ndarray, **fields) -> np.ndarray:
 # registry and the predict protocol
 # --------------------------------------------------------------------------------------------------
 def test_registry_names_and_unknown_name():
-    assert CONTROLLER_NAMES == ("pid", "nsga2", "paper", "exact")
+    assert CONTROLLER_NAMES == ("pid", "nsga2", "paper", "exact", "mpc")
     for name in CONTROLLER_NAMES:
         assert make_controller(name, ROBOT).name == name
     with pytest.raises(ValueError, match=r"unknown controller 'lqr'.*pid.*nsga2.*paper.*exact"):
@@ -119,6 +126,7 @@ def test_unknown_parameter_lists_allowed():
 
 @pytest.mark.parametrize("name", CONTROLLER_NAMES)
 def test_predict_shapes_and_batching(name, tilted_obs, level_obs):
+    tilted_obs, level_obs = obs_for(name, tilted_obs), obs_for(name, level_obs)
     ctrl = make_controller(name, ROBOT)
     action, state = ctrl.predict(tilted_obs)
     assert action.shape == (4,) and action.dtype == np.float32 and state is None
@@ -141,6 +149,7 @@ def test_predict_shapes_and_batching(name, tilted_obs, level_obs):
 
 @pytest.mark.parametrize("name", CONTROLLER_NAMES)
 def test_episode_start_resets_state(name, tilted_obs):
+    tilted_obs = obs_for(name, tilted_obs)
     ctrl = make_controller(name, ROBOT)
     for _ in range(5):
         ctrl.predict(tilted_obs)

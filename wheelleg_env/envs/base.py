@@ -26,6 +26,30 @@ DEFAULT_CAMERA_CONFIG = {"trackbodyid": 1, "distance": 6.0, "elevation": -18.0, 
 
 #: Tip-over: the body past this roll or pitch (rad) ends the episode (terminated).
 TIP_OVER_RAD = math.radians(45.0)
+#: Distances ahead of each wheel (m) of the terrain preview unless ``terrain_preview_distances_m`` says otherwise.
+DEFAULT_PREVIEW_DISTANCES_M: tuple[float, ...] = (0.25, 0.5, 1.0)
+#: Most preview samples per wheel.
+MAX_PREVIEW_POINTS = 200
+
+
+@dataclass(frozen=True)
+class PreviewError:
+    """The error model of the terrain preview (a map and its localisation, not the simulator's ground).
+
+    ``height_sd_m``: gaussian noise on every preview sample, drawn anew each step (m). ``offset_along_m``,
+    ``offset_across_m``: the map sits this far ahead of / to the left of the truth along the heading (m), for the
+    whole episode (a localisation error). Off (all zero) by default.
+    """
+
+    height_sd_m: float = 0.0
+    offset_along_m: float = 0.0
+    offset_across_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("height_sd_m", "offset_along_m", "offset_across_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v)) or (name == "height_sd_m" and v < 0):
+                raise ValueError(f"PreviewError.{name} must be a finite number (height_sd_m >= 0); got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -89,6 +113,8 @@ class WheelLegBaseEnv(MujocoEnv):
         com_height_weight: float = 1.0,
         action_rate_weight: float = 0.05,
         terrain_preview: bool = False,
+        terrain_preview_distances_m: Any = None,
+        preview_error: PreviewError | dict[str, float] | None = None,
         domain_randomization: bool | DomainRandomization = False,
         max_episode_s: float | None = None,
         settle_s: float = 0.5,
@@ -130,13 +156,30 @@ class WheelLegBaseEnv(MujocoEnv):
             [*self._weights.values(), math.radians(level_scale_deg) ** 2, com_height_danger_m, TIP_OVER_RAD]
         )
         self._terrain_preview = bool(terrain_preview)
+        dist = DEFAULT_PREVIEW_DISTANCES_M if terrain_preview_distances_m is None else terrain_preview_distances_m
+        try:
+            d_arr = np.asarray(dist, dtype=float).ravel()
+        except (TypeError, ValueError):
+            d_arr = np.array([np.nan])
+        if not (1 <= d_arr.size <= MAX_PREVIEW_POINTS) or not np.all(np.isfinite(d_arr)) or np.any(np.abs(d_arr) > 10):
+            raise ValueError(
+                f"terrain_preview_distances_m must be 1 to {MAX_PREVIEW_POINTS} finite distances within +-10 m; "
+                f"got {terrain_preview_distances_m!r}"
+            )
+        self.preview_distances_m: np.ndarray = d_arr
+        if isinstance(preview_error, dict):
+            preview_error = PreviewError(**preview_error)
+        if preview_error is not None and not isinstance(preview_error, PreviewError):
+            raise ValueError(f"preview_error must be a PreviewError, a dict of its fields or None; got {preview_error!r}")
+        self._preview_error: PreviewError | None = preview_error
+        n_preview = 4 * d_arr.size if self._terrain_preview else 0
         if domain_randomization is True:
             domain_randomization = DomainRandomization()
         self._dr: DomainRandomization | None = domain_randomization or None
         self._max_episode_s = max_episode_s
         self._settle_s = settle_s
         frame_skip = int(round(self.geometry.control_period_s / robot_model.PHYSICS_TIMESTEP_S))
-        obs_size = OBS_LAYOUT.size + (12 if self._terrain_preview else 0)
+        obs_size = OBS_LAYOUT.size + n_preview
         observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_size,), dtype=np.float32)
         MujocoEnv.__init__(
             self,
@@ -156,7 +199,7 @@ class WheelLegBaseEnv(MujocoEnv):
         )
         self.observation_structure = dict(OBS_LAYOUT.structure())
         if self._terrain_preview:
-            self.observation_structure["terrain_preview"] = 12
+            self.observation_structure["terrain_preview"] = n_preview
         self._nominal = self._model_nominals()
         self._tyre_geoms = np.array(
             [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"{leg}_tyre") for leg in LEG_NAMES]
@@ -384,15 +427,22 @@ class WheelLegBaseEnv(MujocoEnv):
         return float(self._out[2])
 
     def _preview(self) -> np.ndarray:
-        """Privileged terrain preview: ground height 0.25, 0.5 and 1.0 m ahead of each wheel, relative to the
-        ground under it (m), in the body's heading."""
+        """Terrain preview: the ground height at ``preview_distances_m`` ahead of each wheel along the body's
+        heading, relative to the ground under it (m), wheel-major (rf's distances first). It reads the terrain as a
+        map would: through :class:`PreviewError` when one is set (a shifted map, noisy heights)."""
         W = self.data.site_xpos[self.index.wheel_sites]
         c, s = math.cos(self._yaw), math.sin(self._yaw)
-        ahead = np.array([0.25, 0.5, 1.0])
-        x = W[:, 0:1] + c * ahead
-        y = W[:, 1:2] + s * ahead
-        here = self.ground_height(W[:, 0], W[:, 1])[:, None]
-        return (self.ground_height(x, y) - here).ravel()
+        ahead = self.preview_distances_m
+        err = self._preview_error
+        along = err.offset_along_m if err is not None else 0.0
+        across = err.offset_across_m if err is not None else 0.0
+        bx = W[:, 0:1] + c * along - s * across
+        by = W[:, 1:2] + s * along + c * across
+        here = self.ground_height(bx[:, 0], by[:, 0])[:, None]
+        out = (self.ground_height(bx + c * ahead, by + s * ahead) - here).ravel()
+        if err is not None and err.height_sd_m > 0:
+            out = out + self.np_random.normal(0.0, err.height_sd_m, out.shape)
+        return out
 
     @property
     def max_episode_s(self) -> float | None:
@@ -427,4 +477,4 @@ class WheelLegBaseEnv(MujocoEnv):
 
 _REWARD_KEYS = tuple(f"reward_{k}" for k in hotpath.REWARD_TERMS)
 
-__all__ = ["WheelLegBaseEnv", "DomainRandomization"]
+__all__ = ["WheelLegBaseEnv", "DomainRandomization", "PreviewError", "DEFAULT_PREVIEW_DISTANCES_M"]

@@ -32,8 +32,9 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     drives a cylinder past a stroke end.
 
     ## Observation Space
-    `Box(-inf, inf, (30,), float32)` (42 with `terrain_preview=True`); `env.unwrapped.observation_structure`
-    gives the sizes by name and `env.unwrapped.robot.layout` the slices.
+    `Box(-inf, inf, (30,), float32)` (30 + 4 n with `terrain_preview=True` and n preview distances, 42 by
+    default); `env.unwrapped.observation_structure` gives the sizes by name and `env.unwrapped.robot.layout` the
+    slices. The first 30 values are the robot's (what the CAN bus carries, unchanged by the preview).
 
     | Num   | Observation                     | Type (Unit) | Source                                      |
     |-------|---------------------------------|-------------|---------------------------------------------|
@@ -49,7 +50,7 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     | 24-27 | airborne times                  | time (s)    | since the load fell below the threshold     |
     | 28    | centre-of-mass height           | length (m)  | attitude model, above the contact plane     |
     | 29    | forward speed                   | (m/s)       | body velocity                               |
-    | 30-41 | terrain preview (opt-in)        | length (m)  | ground 0.25/0.5/1 m ahead of each wheel     |
+    | 30-(29+4n) | terrain preview (opt-in)   | length (m)  | ground height at each of the n distances of `terrain_preview_distances_m` ahead of each wheel along the heading, relative to the ground under it; wheel-major (rf's n first, then lf, lr, rr); read through `preview_error` |
 
     ## Rewards
     `reward = level + tilt + virtual_leg + com_height + action_rate`, each in `info["reward_<term>"]`:
@@ -78,7 +79,9 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     | `airborne_time_limit_s`    | float         | `0.2`     | airborne longer than this (s) = virtual leg          |
     | `com_height_danger_m`      | float         | `0.75`    | CoM height danger limit (m)                          |
     | `level_weight`, `level_scale_deg`, `tilt_weight`, `virtual_leg_weight`, `com_height_weight`, `action_rate_weight` | float | 1, 1, 0.1, 0.5, 1, 0.05 | reward weights |
-    | `terrain_preview`          | bool          | `False`   | privileged terrain preview in the observation        |
+    | `terrain_preview`          | bool          | `False`   | terrain preview (a map of the ground ahead) in the observation |
+    | `terrain_preview_distances_m` | sequence of float | `(0.25, 0.5, 1.0)` | where the preview samples, m ahead of each wheel (negative = behind); 1-200 values within +-10 m; `mpc` uses -0.2 to 2.0 m every 0.05 m |
+    | `preview_error`            | PreviewError/dict | `None` | the map's error: `height_sd_m` (gaussian per sample and step), `offset_along_m`, `offset_across_m` (map shifted along / across the heading) |
     | `domain_randomization`     | bool/obj      | `False`   | mass, CoM, friction, sensor noise, delay, cylinder lag |
     | `max_episode_s`            | float         | course    | time limit (s)                                       |
     | `random_start`             | bool          | `False`   | start at a random x along the course (training)      |
@@ -87,7 +90,8 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     (for training; evaluation's `hills` scenario uses seeds from 1000 up).
 
     ## Version History
-    - v0: initial release.
+    - v0: initial release; the preview's distances and error model were added later as arguments whose defaults
+      keep the original 12-value preview.
     """
 
     def __init__(

@@ -1,0 +1,364 @@
+"""``mpc``: a receding-horizon leveling controller that sees the terrain ahead of each wheel.
+
+Every other controller here is causal: it reacts once the ground under a wheel has tilted. At 2 km/h the ground
+1 m ahead arrives 1.8 s later, and with 30 mm/s cylinders the legs need seconds to follow a 29 deg bump, so the
+lever left is to start moving before the wheel gets there. Each control period this controller plans the four
+cylinder trajectories over the next ``horizon_s`` (2 s) against the terrain preview and applies the first move.
+
+The model is the one of :mod:`baselines.speed_bound` (the project's attitude model, linearised about the measured
+state, small changes over the horizon):
+
+* wheel-centre heights above the body origin in the level frame, ``h_i(P_z, pitch, roll)``
+  (:func:`wheelleg_env.kinematics.heights_level_frame`, eqs. 5-7), and their partials at the measured state;
+* each wheel on the ground: ``dZ_j + dh_i,j = dc_i(s_j)``, with ``dc_i(s)`` the rise of the tyre sphere's centre
+  (its envelope over the preview, as in :func:`baselines.speed_bound.wheel_envelope_height`, along the track)
+  from where the wheel is to ``s_j = V t_j`` ahead, ``V`` the measured forward speed;
+* the limits: the cylinder speed (``|dL/dt| <= v_max``, as ``|dP_z/dt| <= k_i v_max`` with ``k_i = dP_z/dL`` at the
+  measured length) and the stroke (with ``stroke_margin_m``), hard; the contact hard too except for a twist of the
+  ground that the legs cannot follow, which is a slack with a heavy weight (a noisy preview asks for twists no leg
+  can follow; they must cost, not make the program infeasible).
+
+The program (a QP, solved by OSQP directly: the matrices' pattern is fixed at construction, each step only updates
+values, and OSQP warm-starts from the last solution) minimises the time-weighted squared tilt over the horizon, a
+weight on the horizon's max |pitch| and |roll| (the speed bound's first objective; off by default, see
+``max_weight``), the cylinder accelerations and a pull of the horizon's end back to mid-stroke. Knots: five control periods, then 0.05 s up to 0.5 s, 0.1 s up to
+1 s, 0.2 s beyond (``knot_times_s``).
+
+The twist of the stance is balanced on the measured wheel loads exactly as ``exact`` does it (an embedded
+:class:`~baselines.exact.ExactController` supplies the load-balancing twist speed and its integral), and the
+plan's first move and that twist share the speed box by ``exact``'s priority allocation
+(:func:`~baselines.exact.allocate_speeds`: twist, then tilt, then heave).
+
+Solver failure at run time (OSQP not solved): the move of the last feasible plan at this time is applied instead
+and counted (:attr:`MPCController.fallback_count`, reported by :meth:`run_stats`; the evaluation JSON's
+``mpc_fallback_count``); with no plan yet, ``exact``'s command.
+
+The preview is a real input, not a look into the simulator: the env's ``terrain_preview`` observation block
+(:data:`PREVIEW_DISTANCES_M` ahead of each wheel, relative to the ground under it; :meth:`env_requirements` asks the
+evaluation to build the env with it), or in deployment a height map localised by odometry.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from baselines.base import DIAGONAL_SIGN, Controller
+from baselines.exact import ExactController, allocate_speeds
+from wheelleg_env import kinematics
+from wheelleg_env.robot import RobotSpec
+
+#: Preview samples the controller asks for (m ahead of each wheel; the first behind it, for the tyre's envelope).
+PREVIEW_DISTANCES_M: tuple[float, ...] = tuple(float(v) for v in np.round(np.arange(-0.2, 2.0 + 1e-9, 0.05), 3))
+
+
+def knot_times_s(horizon_s: float, dt_s: float) -> np.ndarray:
+    """The plan's knot times after now (s): 5 control periods, then 0.05 s to 0.5 s, 0.1 s to 1 s, 0.2 s beyond."""
+    t = list(dt_s * np.arange(1, 6))
+    for step, until in ((0.05, 0.5), (0.1, 1.0), (0.2, math.inf)):
+        while t[-1] + step <= min(until, horizon_s) + 1e-9:
+            t.append(t[-1] + step)
+    if t[-1] < horizon_s - 1e-9:
+        t.append(horizon_s)
+    return np.array([v for v in t if v <= horizon_s + 1e-9])
+
+
+class MPCController(Controller):
+    """Receding-horizon leveling with terrain preview (module docstring).
+
+    Parameters (keyword-only): ``horizon_s`` (2.0, in [1, 3]); ``preview_distances_m`` (:data:`PREVIEW_DISTANCES_M`,
+    must match the env's); ``max_weight`` (0 = off): weight of the horizon's max |pitch| + max |roll| against
+    the time-averaged squared tilt (both in rad; at 20, on the first 30 s of the paper course, OSQP hit its
+    iteration cap on 19 of 1500 steps, p95 82 ms, and the max pitch was 3.38 deg against 2.79 deg without it); ``accel_weight`` (1e-3); ``centre_weight`` (1e-3): the horizon end's
+    pull to mid-stroke; ``contact_weight`` (1e4): the soft contact (per m^2 of unfollowed ground twist); ``stroke_margin_m`` (0.002, in P_z);
+    ``max_iter`` (4000): OSQP's iteration cap per step (a cap reached counts as a solver failure).
+    """
+
+    name = "mpc"
+
+    def __init__(
+        self,
+        robot: RobotSpec | None = None,
+        *,
+        horizon_s: float = 2.0,
+        preview_distances_m: tuple[float, ...] = PREVIEW_DISTANCES_M,
+        max_weight: float = 0.0,
+        accel_weight: float = 1e-3,
+        centre_weight: float = 1e-3,
+        contact_weight: float = 1e4,
+        stroke_margin_m: float = 0.002,
+        max_iter: int = 4000,
+    ) -> None:
+        super().__init__(robot)
+        self._params = dict(
+            horizon_s=horizon_s, preview_distances_m=preview_distances_m, max_weight=max_weight,
+            accel_weight=accel_weight, centre_weight=centre_weight, contact_weight=contact_weight,
+            stroke_margin_m=stroke_margin_m, max_iter=max_iter,
+        )
+        if not (1.0 <= horizon_s <= 3.0):
+            raise ValueError(f"horizon_s must be in [1, 3] s; got {horizon_s}")
+        d = np.asarray(preview_distances_m, dtype=float).ravel()
+        if d.size < 2 or np.any(np.diff(d) <= 0) or not np.all(np.isfinite(d)):
+            raise ValueError(f"preview_distances_m must be >= 2 increasing finite distances (m); got {preview_distances_m!r}")
+        for label, v in (("max_weight", max_weight), ("accel_weight", accel_weight), ("centre_weight", centre_weight),
+                         ("contact_weight", contact_weight)):
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{label} must be a finite number >= 0; got {v}")
+        self.horizon_s = float(horizon_s)
+        self.preview_distances_m = d
+        self.max_weight = float(max_weight)
+        self.accel_weight = float(accel_weight)
+        self.centre_weight = float(centre_weight)
+        self.contact_weight = float(contact_weight)
+        self.stroke_margin_m = float(stroke_margin_m)
+        self.max_iter = int(max_iter)
+        g = self.robot.geometry
+        self._pz_lo, self._pz_hi = kinematics.pz_range_m(g)
+        self._radius = g.wheel_radius_m
+        s = self.robot.layout.slices
+        self._s_roll, self._s_pitch = s["roll"].start, s["pitch"].start
+        self._s_len, self._s_arm, self._s_force = s["cylinder_length"], s["arm_angle"], s["wheel_force"]
+        self._s_air, self._s_speed = s["airborne_time"], s["forward_speed"].start
+        self._preview_slice = slice(self.robot.layout.size, self.robot.layout.size + 4 * d.size)
+        self._t = knot_times_s(self.horizon_s, self.dt_s)
+        self._dt_k = np.diff(np.r_[0.0, self._t])
+        u = np.linspace(-self._radius, self._radius, 9)
+        self._env_u, self._env_dz = u, np.sqrt(np.maximum(self._radius**2 - u * u, 0.0))
+        self._exact = ExactController(self.robot)
+        self.reset()
+
+    def __deepcopy__(self, memo: dict) -> "MPCController":
+        """A fresh controller with the same parameters (the OSQP workspace cannot be copied; a copy starts cold)."""
+        return type(self)(self.robot, **self._params)
+
+    # -- the evaluation's hook: which env arguments this controller needs ------------------------------------
+    @classmethod
+    def env_requirements(cls, **params: Any) -> dict[str, Any]:
+        """The env arguments the controller needs: the terrain preview at its distances."""
+        d = params.get("preview_distances_m", PREVIEW_DISTANCES_M)
+        return {"terrain_preview": True, "terrain_preview_distances_m": tuple(float(v) for v in d)}
+
+    def reset(self) -> None:
+        super().reset()
+        if hasattr(self, "_exact"):
+            self._exact.reset()
+            self._build_qp()  # a fresh OSQP workspace: an episode's first solve starts cold, as a new controller's
+        self._plan_t_s: np.ndarray | None = None  # absolute times of the last feasible plan
+        self._plan_pz: np.ndarray | None = None  # (N + 1, 4) its P_z, from now
+        self._clock_s = 0.0
+        #: Steps whose QP was not solved (the last feasible plan's move was applied), and steps solved.
+        self.fallback_count = 0
+        self.solve_count = 0
+
+    def run_stats(self) -> dict[str, int]:
+        """Counts of this episode for the evaluation JSON."""
+        return {"mpc_fallback_count": int(self.fallback_count), "mpc_solve_count": int(self.solve_count)}
+
+    # -- the QP --------------------------------------------------------------------------------------------
+    # x = [per knot j = 1..N: dz_1..4 (P_z change from now), dpitch, droll, dZ] + [twist slack per knot (N)] + [t_p, t_r]
+    def _build_qp(self) -> None:
+        import osqp
+
+        N = len(self._t)
+        self._N = N
+        nk = 7 * N
+        ns = N
+        n = nk + ns + 2
+        self._n = n
+        self._it_p, self._it_r = nk + ns, nk + ns + 1
+        idx = lambda j, f: 7 * j + f  # noqa: E731  (knot j from 0 = first knot after now; f: 0-3 dz, 4 p, 5 r, 6 Z)
+        rows, cols, vals = [], [], []
+        r = 0
+        # contact rows: dZ - cz_i dz_i + a_i dp + b_i dr + sign_i s_j = dc_ij (cz, a, b updated per step); the slack
+        # s_j is a twist of the ground (DIAGONAL_SIGN): the one thing a rigid body on four legs cannot absorb
+        for j in range(N):
+            for i in range(4):
+                for col, val in ((idx(j, 6), 1.0), (idx(j, i), -1.0), (idx(j, 4), 1.0), (idx(j, 5), 1.0),
+                                 (nk + j, float(DIAGONAL_SIGN[i]))):
+                    rows.append(r); cols.append(col); vals.append(val)  # noqa: E702
+                r += 1
+        self._n_contact = r
+        # speed rows: dz_ij - dz_i(j-1)
+        for j in range(N):
+            for i in range(4):
+                rows.append(r); cols.append(idx(j, i)); vals.append(1.0)  # noqa: E702
+                if j > 0:
+                    rows.append(r); cols.append(idx(j - 1, i)); vals.append(-1.0)  # noqa: E702
+                r += 1
+        self._row_speed = slice(self._n_contact, r)
+        # stroke rows: dz_ij
+        s0 = r
+        for j in range(N):
+            for i in range(4):
+                rows.append(r); cols.append(idx(j, i)); vals.append(1.0)  # noqa: E702
+                r += 1
+        self._row_stroke = slice(s0, r)
+        # max rows: dp_j - t_p <= -p0 ; dp_j + t_p >= -p0 ; same for roll
+        m0 = r
+        for j in range(N):
+            for f, it in ((4, self._it_p), (5, self._it_r)):
+                rows += [r, r]; cols += [idx(j, f), it]; vals += [1.0, -1.0]  # noqa: E702
+                r += 1
+                rows += [r, r]; cols += [idx(j, f), it]; vals += [1.0, 1.0]  # noqa: E702
+                r += 1
+        self._row_max = slice(m0, r)
+        self._m = r
+        A = sp.csc_matrix((vals, (rows, cols)), shape=(r, n))
+        A.sort_indices()
+        self._A = A
+        # map the contact coefficients (cz, a, b) to their positions in A.data (column-major storage)
+        coo_rows = np.repeat(np.arange(n), np.diff(A.indptr))  # column of each stored entry
+        col_of = coo_rows
+        row_of = A.indices
+        self._pos_cz = np.empty((N, 4), dtype=int)
+        self._pos_a = np.empty((N, 4), dtype=int)
+        self._pos_b = np.empty((N, 4), dtype=int)
+        lookup = {(int(rr), int(cc)): k for k, (rr, cc) in enumerate(zip(row_of, col_of))}
+        for j in range(N):
+            for i in range(4):
+                rr = 4 * j + i
+                self._pos_cz[j, i] = lookup[(rr, idx(j, i))]
+                self._pos_a[j, i] = lookup[(rr, idx(j, 4))]
+                self._pos_b[j, i] = lookup[(rr, idx(j, 5))]
+        # the cost: time-weighted tilt, accelerations, centring, contact slack, and the max weights (linear)
+        w = self._dt_k / self._dt_k.sum()
+        Pd = np.zeros(n)
+        for j in range(N):
+            Pd[idx(j, 4)] = Pd[idx(j, 5)] = 2.0 * w[j]
+            Pd[idx(j, 6)] = 2e-6
+        Pd[nk : nk + ns] = 2.0 * self.contact_weight
+        P = sp.diags(Pd).tolil()
+        # accelerations: (rate_j - rate_{j-1}) with rate_j = (dz_j - dz_{j-1}) / dt_j, scaled to mm/s per 0.1 s
+        acc = []
+        for j in range(N):
+            for i in range(4):
+                row = np.zeros(n)
+                rate_now = lambda jj: (  # noqa: E731
+                    {idx(jj, i): 1.0 / self._dt_k[jj], **({idx(jj - 1, i): -1.0 / self._dt_k[jj]} if jj > 0 else {})}
+                )
+                for c, v in rate_now(j).items():
+                    row[c] += v
+                if j > 0:
+                    for c, v in rate_now(j - 1).items():
+                        row[c] -= v
+                acc.append(row)
+        Dacc = sp.csr_matrix(np.array(acc))
+        scale = self.accel_weight / (self.speed_limit_m_s * 3.6) ** 2 * 1e-4  # per (k v)^2: dimensionless weight
+        Pacc = 2.0 * scale * (Dacc.T @ Dacc)
+        # centring of the last knot: (pz_i + dz_iN - mid)^2 / stroke^2
+        stroke_pz = self._pz_hi - self._pz_lo
+        Pc = np.zeros(n)
+        for i in range(4):
+            Pc[idx(N - 1, i)] = 2.0 * self.centre_weight / stroke_pz**2
+        P = (P.tocsc() + Pacc + sp.diags(Pc)).tocsc()
+        self._P = sp.triu(P, format="csc")
+        self._q = np.zeros(n)
+        self._q[self._it_p] = self._q[self._it_r] = self.max_weight
+        self._w = w
+        self._l = np.full(self._m, -np.inf)
+        self._u = np.full(self._m, np.inf)
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            P=self._P, q=self._q, A=self._A, l=self._l, u=self._u, verbose=False, warm_starting=True,
+            max_iter=self.max_iter, eps_abs=1e-5, eps_rel=1e-5, polish=False,
+        )
+        self._A_data = self._A.data.copy()
+        self._idx = idx
+
+    def _envelope_rise(self, preview: np.ndarray, ahead_m: np.ndarray) -> np.ndarray:
+        """(4, N) rise (m) of each tyre sphere's centre from where the wheel is to ``ahead_m`` along its track."""
+        d = self.preview_distances_m
+        s = np.r_[0.0, ahead_m]
+        pts = s[:, None] + self._env_u[None, :]  # (N+1, 9)
+        out = np.empty((4, len(s)))
+        for i in range(4):
+            h = np.interp(pts, d, preview[i])
+            out[i] = (h + self._env_dz).max(axis=1)
+        return out[:, 1:] - out[:, :1]
+
+    def compute_speeds(self, obs: np.ndarray) -> np.ndarray:
+        if obs.shape[0] < self._preview_slice.stop:
+            raise ValueError(
+                f"mpc needs the terrain preview in its observation ({self._preview_slice.stop} values: build the env "
+                f"with {self.env_requirements()}); got {obs.shape[0]}"
+            )
+        self._clock_s += self.dt_s
+        roll, pitch = float(obs[self._s_roll]), float(obs[self._s_pitch])
+        g = self.robot.geometry
+        L = np.clip(obs[self._s_len], self.length_min_m, self.length_max_m)
+        theta = obs[self._s_arm]
+        _, pz = kinematics.leg_position(L, g, check=False)
+        k = kinematics.dpz_dlength(L, g)
+        w = kinematics.wheel_centres_body(L, theta, g, check=False)
+        cp, sp_, cr, sr = math.cos(pitch), math.sin(pitch), math.cos(roll), math.sin(roll)
+        a = -cp * w[:, 0] - sp_ * sr * w[:, 1] - sp_ * cr * w[:, 2]  # dh/dpitch
+        b = cp * cr * w[:, 1] - cp * sr * w[:, 2]  # dh/droll
+        cz = cp * cr  # -dh/dP_z
+        preview = obs[self._preview_slice].reshape(4, -1)
+        V = max(float(obs[self._s_speed]), 0.0)
+        rise = self._envelope_rise(preview, V * self._t)  # (4, N)
+        N = self._N
+        data = self._A_data
+        data[self._pos_cz] = -cz
+        data[self._pos_a] = np.broadcast_to(a, (N, 4))
+        data[self._pos_b] = np.broadcast_to(b, (N, 4))
+        l, u = self._l, self._u
+        l[: self._n_contact] = u[: self._n_contact] = rise.T.ravel()
+        step = (k * self.speed_limit_m_s)[None, :] * self._dt_k[:, None]  # (N, 4) P_z per interval
+        l[self._row_speed], u[self._row_speed] = -step.ravel(), step.ravel()
+        lo = np.minimum(self._pz_lo + self.stroke_margin_m - pz, 0.0)
+        hi = np.maximum(self._pz_hi - self.stroke_margin_m - pz, 0.0)
+        l[self._row_stroke], u[self._row_stroke] = np.tile(lo, N), np.tile(hi, N)
+        # rows are, per knot: (p, -), (p, +), (r, -), (r, +)
+        lmax = np.column_stack([np.full(N, -np.inf), np.full(N, -pitch), np.full(N, -np.inf), np.full(N, -roll)])
+        umax = np.column_stack([np.full(N, -pitch), np.full(N, np.inf), np.full(N, -roll), np.full(N, np.inf)])
+        l[self._row_max], u[self._row_max] = lmax.ravel(), umax.ravel()
+        q = self._q
+        idx = self._idx
+        for j in range(N):
+            q[idx(j, 4)] = 2.0 * self._w[j] * pitch
+            q[idx(j, 5)] = 2.0 * self._w[j] * roll
+        stroke_pz = self._pz_hi - self._pz_lo
+        mid = 0.5 * (self._pz_lo + self._pz_hi)
+        for i in range(4):
+            q[idx(N - 1, i)] = 2.0 * self.centre_weight * (pz[i] - mid) / stroke_pz**2
+        self._solver.update(q=q, l=l, u=u, Ax=data)
+        res = self._solver.solve(raise_error=False)
+        status = getattr(res.info, "status_val", None)
+        solved = status in (1, 2) if status is not None else str(res.info.status).startswith("solved")
+        dz_first: np.ndarray
+        if solved and res.x is not None and np.all(np.isfinite(res.x)):
+            self.solve_count += 1
+            x = res.x
+            dz = x[: 7 * N].reshape(N, 7)[:, :4]
+            self._plan_t_s = self._clock_s - self.dt_s + np.r_[0.0, self._t]
+            self._plan_pz = pz[None, :] + np.r_[np.zeros((1, 4)), dz]
+            dz_first = dz[0]
+        else:
+            self.fallback_count += 1
+            if self._plan_t_s is None:
+                return self._exact.compute_speeds(obs)
+            t_next = self._clock_s  # the end of this period
+            target = np.array([np.interp(t_next, self._plan_t_s, self._plan_pz[:, i]) for i in range(4)])
+            dz_first = target - pz
+        # the twist that balances the loads (exact's), then the priority allocation of exact
+        twist = self._exact_twist(obs, k)
+        v = self.speed_limit_m_s
+        lo_s = np.minimum(np.maximum((self.length_min_m - L) / self.dt_s, -v), 0.0)
+        hi_s = np.maximum(np.minimum((self.length_max_m - L) / self.dt_s, v), 0.0)
+        return allocate_speeds(dz_first, k, self.dt_s, lo_s, hi_s, twist * k)
+
+    def _exact_twist(self, obs: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """The load-balancing twist speed (cylinder m/s) of ``exact``, with its integral."""
+        ex = self._exact
+        force = obs[self._s_force]
+        twist = ex.twist_speed_m_s(force, k, float(obs[self._s_air].max()))
+        if ex.twist_integral_s is not None:
+            q = float(DIAGONAL_SIGN @ twist) * 0.25
+            cap = ex.twist_share * self.speed_limit_m_s
+            ex.twist_integral_m_s = min(max(ex.twist_integral_m_s + self.dt_s / ex.twist_integral_s * q, -cap), cap)
+            twist = twist + ex.twist_integral_m_s * DIAGONAL_SIGN
+        return twist

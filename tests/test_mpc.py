@@ -1,0 +1,116 @@
+"""The receding-horizon controller ``mpc``: its knots, its preview input, the limits of its plans, the fall-back on a
+solver failure, and that it moves before the ground does (what no causal controller can)."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import wheelleg_env  # noqa: F401
+from baselines import make_controller
+from baselines.mpc import PREVIEW_DISTANCES_M, MPCController, knot_times_s
+from wheelleg_env import kinematics
+from wheelleg_env.terrain import DEFAULT_CELL_SIZE_M, from_array
+
+pytest.importorskip("osqp")
+
+REQ = MPCController.env_requirements()
+
+
+def ramp(slope_deg: float = 25.0, start_m: float = 2.5, length_m: float = 1.0):
+    cell = DEFAULT_CELL_SIZE_M
+    xs = np.arange(-4.0, 14.0, cell)
+    ys = np.arange(-3 * cell * 7 / 2, 3 * cell * 7 / 2 + 1e-9, cell)
+    h = np.tile(np.tan(math.radians(slope_deg)) * np.clip(xs - start_m, 0.0, length_m), (len(ys), 1))
+    return from_array(h, cell, (xs[0], ys[0]), start_x_m=0.0, end_x_m=9.0)
+
+
+def test_knots_start_at_one_period_and_end_at_the_horizon():
+    t = knot_times_s(2.0, 0.02)
+    assert t[0] == pytest.approx(0.02) and t[-1] == pytest.approx(2.0)
+    assert np.all(np.diff(t) > 0) and np.all(np.diff(t) <= 0.2 + 1e-9)
+    with pytest.raises(ValueError, match="horizon_s"):
+        make_controller("mpc", horizon_s=5.0)
+
+
+def test_needs_the_preview_and_says_how():
+    env = gym.make("WheelLeg-InSitu-v0", case="table3-1")
+    obs, _ = env.reset(seed=0)
+    env.close()
+    with pytest.raises(ValueError, match="terrain_preview"):
+        make_controller("mpc", env.unwrapped.robot).predict(obs)
+
+
+def drive(name: str, terrain, seconds: float, **env_kwargs):
+    env = gym.make("WheelLeg-Course-v0", terrain=terrain, max_episode_s=seconds, **REQ, **env_kwargs)
+    ctrl = make_controller(name, env.unwrapped.robot)
+    obs, info = env.reset(seed=0)
+    rows = []
+    while True:
+        action, _ = ctrl.predict(obs)
+        obs, _, term, trunc, info = env.step(action)
+        rows.append((info["time"], info["x_position"], obs[4:8].copy(), action.copy()))
+        if term or trunc:
+            break
+    env.close()
+    return ctrl, rows
+
+
+def test_moves_before_the_ground_does_and_keeps_its_limits():
+    """A 25 deg ramp asks for more stroke and speed than the legs have once it is under the wheels: before the
+    front tyres touch it (0.2 m short of its foot), mpc is already moving the cylinders hard; exact is not."""
+    terrain = ramp()
+    mpc, rows = drive("mpc", terrain, 4.0)
+    _, rows_exact = drive("exact", terrain, 4.0)
+    front_x = float(kinematics.wheel_centres_body(np.full(4, 0.472), np.zeros(4))[0, 0])
+
+    def action_before(rows, short_m=0.2):
+        for _, x, _, a in rows:
+            if x + front_x >= 2.5 - short_m:
+                return float(np.abs(a).max())
+        raise AssertionError("never got there")
+
+    assert action_before(rows) > 0.5
+    assert action_before(rows_exact) < 0.25  # exact's slow drift back to mid-stroke (6 mm/s = 0.2) at most
+    actions = np.array([a for *_, a in rows])
+    assert np.all(np.abs(actions) <= 1.0)
+    assert mpc.solve_count == len(rows) and mpc.fallback_count == 0
+    # the last plan keeps the speed limit between knots (P_z per knot interval <= k v dt)
+    L = rows[-1][2].astype(float)
+    k = kinematics.dpz_dlength(L)
+    dz = np.diff(mpc._plan_pz, axis=0)
+    dt = np.diff(np.r_[0.0, mpc._t])[:, None]
+    assert np.all(np.abs(dz) <= k * mpc.speed_limit_m_s * dt * 1.001 + 1e-9)
+
+
+def test_a_solver_failure_falls_back_to_the_last_plan_and_is_counted():
+    env = gym.make("WheelLeg-Course-v0", terrain=ramp(), max_episode_s=3.0, **REQ)
+    ctrl = make_controller("mpc", env.unwrapped.robot)
+    obs, _ = env.reset(seed=0)
+    failed = SimpleNamespace(x=None, info=SimpleNamespace(status="maximum iterations reached", status_val=-2))
+    real_solve = ctrl._solver.solve
+    ctrl._solver.solve = lambda **kw: failed  # fails from the first step: exact's command, counted
+    a0, _ = ctrl.predict(obs)
+    assert ctrl.fallback_count == 1 and np.all(np.isfinite(a0))
+    ctrl._solver.solve = real_solve
+    for _ in range(60):
+        obs, *_ = env.step(ctrl.predict(obs)[0])
+    plan_pz = ctrl._plan_pz.copy()
+    ctrl._solver.solve = lambda **kw: failed
+    a, _ = ctrl.predict(obs)
+    assert ctrl.fallback_count == 2 and ctrl.run_stats()["mpc_fallback_count"] == 2
+    assert np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0)
+    np.testing.assert_allclose(ctrl._plan_pz, plan_pz)  # the failed step left the last feasible plan in place
+    env.close()
+
+
+def test_preview_distances_match_the_env():
+    env = gym.make("WheelLeg-Course-v0", terrain="paper", **REQ)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (30 + 4 * len(PREVIEW_DISTANCES_M),)
+    assert env.unwrapped.observation_structure["terrain_preview"] == 4 * len(PREVIEW_DISTANCES_M)
+    env.close()
