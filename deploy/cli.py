@@ -59,7 +59,12 @@ def add_parser(subparsers: Any) -> None:
     )
     d.add_argument(
         "--controller", required=True,
-        help="pid | nsga2 | paper | exact (the baselines) or policy:PATH (.onnx; .zip = SB3, needs --allow-pickle)",
+        help="pid | nsga2 | paper | exact | mpc (the baselines; mpc needs --map) or policy:PATH (.onnx; .zip = SB3, "
+        "needs --allow-pickle)",
+    )
+    d.add_argument(
+        "--map", type=Path, default=None, metavar="FILE.npz",
+        help="height map for a preview controller (mpc), localised by the bus's odometry (deploy/map_preview.py)",
     )
     _bus_args(d)
     d.add_argument("--rate", type=float, default=50.0, metavar="HZ", help="control rate (Hz); 50 = the robot's")
@@ -161,6 +166,7 @@ def _run_deploy(args: argparse.Namespace) -> int:
             )
         robot = dataclasses.replace(robot, control_period_s=1.0 / args.rate)
     controller = make_predictor(args.controller, robot, allow_pickle=args.allow_pickle)
+    controller = _with_map(controller, args, robot)
     check_controller(controller, robot)
     config = RunnerConfig(rate_hz=args.rate, duration_s=args.duration, arm_timeout_s=args.arm_timeout)
 
@@ -192,6 +198,27 @@ def _run_deploy(args: argparse.Namespace) -> int:
     _print_summary(report)
     causes = [s["cause"] for s in report["safe_stops"]]
     return EXIT_SAFE_STOP if any(c != "sigint" for c in causes) else 0
+
+
+def _with_map(controller: Any, args: argparse.Namespace, robot: Any) -> Any:
+    """The controller, wrapped in the map's preview when it needs one (``--map``); refuses a mismatch."""
+    req_fn = getattr(controller, "env_requirements", None)
+    needs = bool(callable(req_fn) and req_fn().get("terrain_preview"))
+    if needs and args.map is None:
+        raise ValueError(
+            f"--controller {args.controller} needs a terrain preview: pass --map FILE.npz (a height map, "
+            "deploy/map_preview.py)"
+        )
+    if args.map is None:
+        return controller
+    if not needs:
+        raise ValueError(f"--map is for a preview controller (mpc); --controller {args.controller} takes no preview")
+    from deploy.map_preview import MapPreview, load_map
+
+    distances = getattr(controller, "preview_distances_m", None)
+    if distances is None:
+        distances = req_fn()["terrain_preview_distances_m"]
+    return MapPreview(controller, load_map(args.map), distances, robot)
 
 
 def _print_summary(r: dict[str, Any]) -> None:

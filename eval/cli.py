@@ -26,6 +26,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-episode-s", type=float, default=None, metavar="S",
                    help="cut every episode at S seconds of sim time (smoke tests)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--no-speed-bound", action="store_true",
+                   help="leave out the speed-and-stroke bound of course episodes (computed on a cache miss: minutes "
+                        "per episode; the built-in courses' are committed)")
 
 
 def add_parser(subparsers: Any) -> None:
@@ -78,7 +81,7 @@ def run_eval(args: argparse.Namespace) -> int:
     from eval.plots import plot_attitude
     from eval.report import episode_table
     from eval.rerun_log import log_result
-    from eval.runner import evaluate
+    from eval.runner import Bounds, evaluate
 
     check_spec(args.controller)
     result = evaluate(
@@ -89,6 +92,7 @@ def run_eval(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         max_episode_s=args.max_episode_s,
         controller_params={"allow_pickle": True} if args.allow_pickle else None,
+        bounds=Bounds.from_baselines(speed=not args.no_speed_bound),
     )
     print(f"{result.controller} on {result.scenario.name} ({result.scenario.description}), "
           f"{len(result.episodes)} episode(s), {result.wall_time_s:.1f} s")
@@ -108,6 +112,7 @@ def run_benchmark_cli(args: argparse.Namespace) -> int:
     """``wheelleg benchmark``: run, write the report, print the comparison table."""
     from eval.benchmark import run_benchmark
     from eval.report import comparison_table
+    from eval.runner import Bounds
 
     for spec in args.controllers or ():
         check_spec(spec)
@@ -121,6 +126,7 @@ def run_benchmark_cli(args: argparse.Namespace) -> int:
         include_policies=not args.no_policies,
         course_budget_s=args.course_budget_s,
         max_episode_s=args.max_episode_s,
+        bounds=Bounds.from_baselines(speed=not args.no_speed_bound),
         progress=not args.no_progress,
     )
     if args.json:

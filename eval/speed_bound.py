@@ -254,3 +254,113 @@ def episode_bound(
         return b
     finally:
         env.close()
+
+
+# --------------------------------------------------------------------------------------------------
+# the sweep over cylinder speed limits and driving speeds, and the `wheelleg speed-bound` command
+# --------------------------------------------------------------------------------------------------
+#: The sweep of issue #16: cylinder speed limits (mm/s) and driving speeds (km/h).
+SWEEP_LIMITS_MM_S: tuple[float, ...] = (30.0, 45.0, 60.0, 90.0)
+SWEEP_SPEEDS_KMH: tuple[float, ...] = (1.0, 2.0, 3.0)
+
+
+def scenario_with(scenario: Scenario, **env_kwargs: Any) -> Scenario:
+    """``scenario`` with some env arguments replaced (e.g. ``speed_kmh``, ``cylinder_speed_limit_mm_s``)."""
+    from dataclasses import replace
+
+    return replace(scenario, env_kwargs={**scenario.env_kwargs, **env_kwargs})
+
+
+def sweep(
+    scenario: Scenario,
+    limits_mm_s: tuple[float, ...] = SWEEP_LIMITS_MM_S,
+    speeds_kmh: tuple[float, ...] = SWEEP_SPEEDS_KMH,
+    log: Any = None,
+    **settings: Any,
+) -> list[dict[str, Any]]:
+    """The bound of the scenario's first episode for every (limit, speed) pair: one row each, cached as any."""
+    rows = []
+    for kmh in speeds_kmh:
+        for lim in limits_mm_s:
+            sc = scenario_with(scenario, speed_kmh=float(kmh), cylinder_speed_limit_mm_s=float(lim))
+            b = episode_bound(sc, sc.episodes[0], log=log, **settings)
+            rows.append({"speed_kmh": kmh, "cylinder_speed_limit_mm_s": lim, **b.summary})
+            if log is not None:
+                log(f"{kmh:g} km/h, {lim:g} mm/s: pitch {b.summary.get('max_abs_pitch_deg')}, roll "
+                    f"{b.summary.get('max_abs_roll_deg')}")
+    return rows
+
+
+def plot_sweep(rows: list[dict[str, Any]], path: Any, title: str = "") -> Any:
+    """The sweep's max |pitch| and |roll| bounds against the speed limit, one line per driving speed (PNG)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9.0, 3.8), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 2)
+    for ax, key, label in zip(axes, ("max_abs_pitch_deg", "max_abs_roll_deg"), ("max |pitch|", "max |roll|")):
+        for kmh in sorted({r["speed_kmh"] for r in rows}):
+            sel = sorted((r for r in rows if r["speed_kmh"] == kmh), key=lambda r: r["cylinder_speed_limit_mm_s"])
+            ax.plot([r["cylinder_speed_limit_mm_s"] for r in sel], [r.get(key) or float("nan") for r in sel],
+                    marker="o", label=f"{kmh:g} km/h")
+        if key == "max_abs_pitch_deg":
+            ax.axhline(1.08, color="0.4", ls=":", lw=1, label="paper NSGA-II 1.08 (pitch)")
+        else:
+            ax.axhline(1.19, color="0.4", ls=":", lw=1, label="paper NSGA-II 1.19 (roll)")
+        ax.set_xlabel("cylinder speed limit (mm/s)")
+        ax.set_ylabel(f"speed-and-stroke bound, {label} (deg)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title or "speed-and-stroke bound")
+    out = FilePath(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    return out
+
+
+def _run(args: Any) -> int:
+    from eval.scenarios import get_scenario
+
+    sc = get_scenario(args.scenario, episodes=1, max_episode_s=args.max_episode_s)
+    if sc.kind != "course":
+        raise ValueError(f"--scenario must be a course scenario (course-paper, course-diagonal, hills); got {args.scenario!r}")
+    log = (lambda m: print(m, flush=True)) if args.verbose else None
+    settings = {} if args.knot_s is None else {"knot_s": float(args.knot_s)}
+    if args.sweep:
+        rows = sweep(sc, log=log, **settings)
+        for r in rows:
+            print(f"{r['speed_kmh']:g} km/h, {r['cylinder_speed_limit_mm_s']:g} mm/s: max |pitch| "
+                  f"{r.get('max_abs_pitch_deg')}, max |roll| {r.get('max_abs_roll_deg')}  ({r['message']})")
+        if args.plot:
+            plot_sweep(rows, args.plot, f"{args.scenario}: speed-and-stroke bound")
+        out: Any = rows
+    else:
+        b = episode_bound(sc, sc.episodes[0], log=log, **settings)
+        s = b.summary
+        print(s["message"] if not s.get("feasible") else
+              f"{args.scenario}: max |pitch| >= {s['max_abs_pitch_deg']:.3f} deg, max |roll| >= {s['max_abs_roll_deg']:.3f} "
+              f"deg; one trajectory reaches {s['plan_max_abs_pitch_deg']:.3f} / {s['plan_max_abs_roll_deg']:.3f} deg "
+              f"(RMS {s['rms_pitch_deg']:.3f} / {s['rms_roll_deg']:.3f}), MuJoCo replay "
+              f"{s['replay_max_abs_pitch_deg']:.3f} / {s['replay_max_abs_roll_deg']:.3f} deg; {s['message']}")
+        out = s
+    if args.json:
+        FilePath(args.json).write_text(json.dumps(_json_safe(out), indent=1))
+    return 0
+
+
+def add_parser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "speed-bound",
+        help="the speed-and-stroke bound of a course run (SCP), replayed in MuJoCo; --sweep over limits and speeds",
+        description=__doc__.split("\n\n")[0],
+    )
+    p.add_argument("--scenario", default="course-paper", help="a course scenario (default course-paper)")
+    p.add_argument("--sweep", action="store_true",
+                   help=f"every cylinder speed limit {SWEEP_LIMITS_MM_S} mm/s x driving speed {SWEEP_SPEEDS_KMH} km/h")
+    p.add_argument("--knot-s", type=float, default=None, help="knot spacing of the plan (s; default the control period)")
+    p.add_argument("--max-episode-s", type=float, default=None, help="shorten the run (s)")
+    p.add_argument("--json", metavar="FILE", help="write the result(s) as JSON")
+    p.add_argument("--plot", metavar="PNG", help="with --sweep: plot the bound against the limit and speed")
+    p.add_argument("--verbose", action="store_true", help="one line per SCP iteration")
+    p.set_defaults(func=_run)

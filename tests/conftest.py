@@ -3,3 +3,8 @@
 import os
 
 os.environ.setdefault("MUJOCO_GL", "osmesa")
+
+import tempfile  # noqa: E402
+
+# the speed bound's cache (eval.speed_bound): a fresh folder per test session, never the user's ~/.cache
+os.environ.setdefault("WHEELLEG_CACHE_DIR", tempfile.mkdtemp(prefix="wheelleg-cache-"))

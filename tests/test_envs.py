@@ -256,3 +256,31 @@ def test_bench_reports_the_issue_keys():
         bench_env("WheelLeg-InSitu-v0", steps=400, blocks=1, duration_s=1.0)
     out = json.loads(json.dumps(r))  # the --json output is plain JSON
     assert set(out) >= {"env_overhead_ratio", "env_steps_per_s", "raw_physics_steps_per_s"}
+
+
+def test_terrain_preview_distances_and_error_model():
+    d = (-0.2, 0.0, 0.5, 1.0, 2.0)
+    env = gym.make("WheelLeg-Course-v0", terrain="paper", terrain_preview=True, terrain_preview_distances_m=d)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (OBS_LAYOUT.size + 4 * len(d),)
+    assert env.unwrapped.observation_structure["terrain_preview"] == 4 * len(d)
+    block = obs[OBS_LAYOUT.size:].reshape(4, len(d))
+    np.testing.assert_allclose(block[:, 1], 0.0, atol=1e-6)  # distance 0 is the ground under the wheel itself
+    # a map shifted along the heading reads the ground that far ahead; noise differs step to step
+    shifted = gym.make("WheelLeg-Course-v0", terrain="paper", terrain_preview=True, terrain_preview_distances_m=(0.0, 1.0),
+                       preview_error={"offset_along_m": 1.0})
+    s_obs, _ = shifted.reset(seed=0)
+    base = gym.make("WheelLeg-Course-v0", terrain="paper", terrain_preview=True, terrain_preview_distances_m=(0.0, 1.0, 2.0))
+    b_obs, _ = base.reset(seed=0)
+    b = b_obs[OBS_LAYOUT.size:].reshape(4, 3)
+    np.testing.assert_allclose(s_obs[OBS_LAYOUT.size:].reshape(4, 2)[:, 1], b[:, 2] - b[:, 1], atol=1e-5)
+    noisy = gym.make("WheelLeg-Course-v0", terrain="paper", terrain_preview=True, preview_error={"height_sd_m": 0.01})
+    n0, _ = noisy.reset(seed=0)
+    n1, *_ = noisy.step(np.zeros(4))
+    assert np.std(n0[OBS_LAYOUT.size:] - n1[OBS_LAYOUT.size:]) > 0.003
+    for bad in ({"terrain_preview_distances_m": []}, {"terrain_preview_distances_m": [np.nan]},
+                {"preview_error": {"height_sd_m": -1.0}}, {"preview_error": {"nonsense": 1.0}}):
+        with pytest.raises((ValueError, TypeError)):
+            gym.make("WheelLeg-Course-v0", terrain="paper", terrain_preview=True, **bad)
+    for e in (env, shifted, base, noisy):
+        e.close()

@@ -202,13 +202,13 @@ def test_paper_table3_means_match_the_stated_means():
 
 
 def test_unknown_controller_and_missing_policy(tmp_path, capsys):
-    with pytest.raises(ValueError, match="allowed: pid, nsga2, paper, exact, policy:PATH"):
+    with pytest.raises(ValueError, match="allowed: pid, nsga2, paper, exact, mpc, policy:PATH"):
         check_spec("pdi")
     with pytest.raises(FileNotFoundError, match="not found"):
         evaluate(f"policy:{tmp_path / 'missing.onnx'}", "insitu-table3", progress=False)
     assert wheelleg_main(["eval", "--controller", "pdi", "--scenario", "insitu-table3"]) == 2
     err = capsys.readouterr().err
-    assert "unknown controller 'pdi'" in err and "pid, nsga2, paper, exact, policy:PATH" in err
+    assert "unknown controller 'pdi'" in err and "pid, nsga2, paper, exact, mpc, policy:PATH" in err
     missing = tmp_path / "nope" / "model.onnx"
     assert wheelleg_main(["eval", "--controller", f"policy:{missing}", "--scenario", "insitu-table3"]) == 2
     assert str(missing) in capsys.readouterr().err
@@ -332,9 +332,9 @@ def test_committed_policies_join_the_controllers(tmp_path):
     (tmp_path / "run-a").mkdir()
     (tmp_path / "run-a" / "notes.txt").write_text("no model here")
     assert default_controllers(policies_root=tmp_path) == [
-        "pid", "nsga2", "paper", "exact", f"policy:{(tmp_path / 'run-b' / 'model.onnx').as_posix()}"
+        "pid", "nsga2", "paper", "exact", "mpc", f"policy:{(tmp_path / 'run-b' / 'model.onnx').as_posix()}"
     ]
-    assert default_controllers(include_policies=False, policies_root=tmp_path) == ["pid", "nsga2", "paper", "exact"]
+    assert default_controllers(include_policies=False, policies_root=tmp_path) == ["pid", "nsga2", "paper", "exact", "mpc"]
 
 
 def test_benchmark_budget_skips_slow_courses(tmp_path):

@@ -136,12 +136,35 @@ def bench_controllers(steps: int = 200) -> dict:
     return out
 
 
+def bench_mpc(steps: int = 1500) -> dict:
+    """Solve time per control step of ``mpc`` (p50/p95, ms) on the paper course's first ``steps`` control periods
+    (the run-in and the arc bump's entry: the plans that work hardest), with the preview it needs."""
+    try:
+        from baselines import make_controller
+        from baselines.mpc import MPCController
+    except ImportError:  # pragma: no cover
+        return {}
+    import wheelleg_env  # noqa: F401
+
+    env = gym.make("WheelLeg-Course-v0", terrain="paper", **MPCController.env_requirements())
+    obs, _ = env.reset(seed=0)
+    ctrl = make_controller("mpc", env.unwrapped.robot)
+    for _ in range(steps):
+        action, _ = ctrl.predict(obs, deterministic=True)
+        obs, *_ = env.step(action)
+    env.close()
+    t = np.asarray(ctrl.solve_times_s) * 1e3
+    return {"mpc_step_time_p50_ms": float(np.percentile(t, 50)), "mpc_step_time_p95_ms": float(np.percentile(t, 95)),
+            "mpc_fallback_count": int(ctrl.fallback_count), "mpc_bench_steps": int(steps)}
+
+
 def run_bench(quick: bool = False) -> dict:
     steps, blocks = (200, 3) if quick else (500, 5)
     result = bench_env("WheelLeg-Course-v0", steps=steps, blocks=blocks)
     result["insitu"] = bench_env("WheelLeg-InSitu-v0", steps=steps, blocks=blocks, case="table3-1", duration_s=120.0)
     result.update(bench_attitude())
     result.update(bench_controllers(steps=100 if quick else 200))
+    result.update(bench_mpc(steps=500 if quick else 1500))
     return result
 
 

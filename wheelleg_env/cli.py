@@ -14,6 +14,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "wheelleg_env.verify",  # verify-model
     "wheelleg_env.bench",  # bench
     "eval.cli",  # eval, benchmark
+    "eval.speed_bound",  # speed-bound
     "train.cli",  # train, export
     "deploy.cli",  # sim-robot, deploy
 )

@@ -168,6 +168,10 @@ class WheelLegBaseEnv(MujocoEnv):
             )
         self.preview_distances_m: np.ndarray = d_arr
         if isinstance(preview_error, dict):
+            unknown = sorted(set(preview_error) - {"height_sd_m", "offset_along_m", "offset_across_m"})
+            if unknown:
+                raise ValueError(f"preview_error has unknown field(s) {unknown}; allowed: height_sd_m, offset_along_m, "
+                                 "offset_across_m")
             preview_error = PreviewError(**preview_error)
         if preview_error is not None and not isinstance(preview_error, PreviewError):
             raise ValueError(f"preview_error must be a PreviewError, a dict of its fields or None; got {preview_error!r}")
