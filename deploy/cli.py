@@ -25,6 +25,8 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from wheelleg_env.geometry import GEOMETRY
+
 #: Exit status when a fault ended the run in a safe stop.
 EXIT_SAFE_STOP = 3
 DEFAULT_CHANNEL = "wheelleg"
@@ -67,7 +69,8 @@ def add_parser(subparsers: Any) -> None:
         help="height map for a preview controller (mpc), localised by the bus's odometry (deploy/map_preview.py)",
     )
     _bus_args(d)
-    d.add_argument("--rate", type=float, default=50.0, metavar="HZ", help="control rate (Hz); 50 = the robot's")
+    rate = 1.0 / GEOMETRY.control_period_s
+    d.add_argument("--rate", type=float, default=rate, metavar="HZ", help=f"control rate (Hz); {rate:g} = the robot's")
     d.add_argument("--sim", action="store_true", help="start the simulated robot on the same bus, in this process")
     d.add_argument("--sim-case", default="table3-1", help="--sim start: table3-1..table3-5 or random")
     d.add_argument("--sim-realtime", action="store_true", help="--sim on its own thread in real time, not lock-step")
@@ -149,7 +152,7 @@ def _main_thread() -> bool:
 def _run_deploy(args: argparse.Namespace) -> int:
     from deploy.clock import MonotonicClock
     from deploy.controller import check_controller
-    from eval.controllers import POLICY_PREFIX, make_predictor
+    from baselines.predictor import POLICY_PREFIX, make_predictor
     from deploy.recording import BusRecorder, RerunRecorder
     from deploy.runner import Runner, RunnerConfig
     from wheelleg_env.robot import RobotSpec
@@ -164,7 +167,7 @@ def _run_deploy(args: argparse.Namespace) -> int:
                 f"--rate {args.rate:g} Hz: a learned policy was trained at the env's {native_hz:g} Hz and sees its "
                 f"period in the observation; use --rate {native_hz:g}"
             )
-        robot = dataclasses.replace(robot, control_period_s=1.0 / args.rate)
+        robot = dataclasses.replace(robot, geometry=robot.geometry.replace(control_period_s=1.0 / args.rate))
     controller = make_predictor(args.controller, robot, allow_pickle=args.allow_pickle)
     controller = _with_map(controller, args, robot)
     check_controller(controller, robot)

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from eval.controllers import ALLOWED_TEXT, check_spec
+from baselines.predictor import ALLOWED_TEXT, check_spec
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -81,7 +81,8 @@ def run_eval(args: argparse.Namespace) -> int:
     from eval.plots import plot_attitude
     from eval.report import episode_table
     from eval.rerun_log import log_result
-    from eval.runner import Bounds, evaluate
+    from eval.runner import evaluate
+    from eval.speed_bound import default_bounds
 
     check_spec(args.controller)
     result = evaluate(
@@ -92,7 +93,7 @@ def run_eval(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         max_episode_s=args.max_episode_s,
         controller_params={"allow_pickle": True} if args.allow_pickle else None,
-        bounds=Bounds.from_baselines(speed=not args.no_speed_bound),
+        bounds=default_bounds(speed=not args.no_speed_bound),
     )
     print(f"{result.controller} on {result.scenario.name} ({result.scenario.description}), "
           f"{len(result.episodes)} episode(s), {result.wall_time_s:.1f} s")
@@ -112,7 +113,7 @@ def run_benchmark_cli(args: argparse.Namespace) -> int:
     """``wheelleg benchmark``: run, write the report, print the comparison table."""
     from eval.benchmark import run_benchmark
     from eval.report import comparison_table
-    from eval.runner import Bounds
+    from eval.speed_bound import default_bounds
 
     for spec in args.controllers or ():
         check_spec(spec)
@@ -126,7 +127,7 @@ def run_benchmark_cli(args: argparse.Namespace) -> int:
         include_policies=not args.no_policies,
         course_budget_s=args.course_budget_s,
         max_episode_s=args.max_episode_s,
-        bounds=Bounds.from_baselines(speed=not args.no_speed_bound),
+        bounds=default_bounds(speed=not args.no_speed_bound),
         progress=not args.no_progress,
     )
     if args.json:

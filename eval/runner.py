@@ -40,7 +40,7 @@ from tqdm.auto import tqdm
 
 import wheelleg_env
 from baselines import bound
-from eval.controllers import ControllerSpec, Predictor, check_spec, controller_name, env_requirements, make_predictor
+from baselines.predictor import ControllerSpec, Predictor, check_spec, controller_name, env_requirements, make_predictor
 from eval.metrics import AGGREGATION, episode_metrics, summarize
 from eval.scenarios import EpisodeSpec, Scenario, get_scenario
 from eval.trace import Trace, TraceRecorder
@@ -70,24 +70,15 @@ class Bounds:
     speed: SpeedBoundFn | None = None
 
     @classmethod
-    def from_baselines(cls, speed: bool = True) -> "Bounds":
-        """The bounds of ``baselines.bound`` (``min_tilt_rad``, ``insitu_min_time_s``) and, unless ``speed`` is
-        False, the speed-and-stroke bound of ``baselines.speed_bound`` (cached, ``eval.speed_bound``)."""
+    def from_baselines(cls) -> "Bounds":
+        """The bounds of ``baselines.bound``: ``min_tilt_rad`` and ``insitu_min_time_s``. The speed-and-stroke
+        bound of course runs is added by :func:`eval.speed_bound.default_bounds` (``wheelleg eval``, ``benchmark``)."""
 
         def tilt(ground_m: np.ndarray, wheel_body_m: np.ndarray, geometry: RobotGeometry):
             pitch, roll, _feasible = bound.min_tilt_rad(ground_m, wheel_body_m[..., :2], geometry)
             return pitch, roll
 
-        speed_fn = None
-        if speed:
-            from eval.speed_bound import episode_bound
-
-            speed_fn = episode_bound
-        return cls(
-            tilt=tilt,
-            insitu_min_time=lambda lengths_m, v: float(bound.insitu_min_time_s(lengths_m, v)),
-            speed=speed_fn,
-        )
+        return cls(tilt=tilt, insitu_min_time=lambda lengths_m, v: float(bound.insitu_min_time_s(lengths_m, v)))
 
 
 @dataclass
@@ -287,9 +278,10 @@ def evaluate(
 
     ``scenario``: a name of :data:`eval.scenarios.SCENARIO_NAMES` (built with ``episodes``, ``seed`` and
     ``max_episode_s``) or a :class:`Scenario`. ``name`` labels the controller in tables (default: the spec).
-    ``bounds`` defaults to :meth:`Bounds.from_baselines` (the speed bound of a course episode is computed on a
-    cache miss: minutes per course). ``controller_params``: keyword arguments of
-    :func:`~eval.controllers.make_predictor` (a baseline's parameters, or ``allow_pickle`` for a policy). The
+    ``bounds`` defaults to :meth:`Bounds.from_baselines` (without the speed-and-stroke bound, which
+    :func:`eval.speed_bound.default_bounds` adds: computed on a cache miss, minutes per course).
+    ``controller_params``: keyword arguments of
+    :func:`~baselines.predictor.make_predictor` (a baseline's parameters, or ``allow_pickle`` for a policy). The
     predictor is built once, on the first episode's env, and reset at every episode start.
     """
     check_spec(controller_spec)

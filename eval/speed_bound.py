@@ -173,6 +173,17 @@ def _path_of(trace: Any) -> sb.Path:
     return sb.Path(trace.time_s, trace.body_position_m[:, 0], trace.body_position_m[:, 1], trace.yaw_rad)
 
 
+def default_bounds(speed: bool = True) -> Any:
+    """The evaluation's bounds (``eval.runner.Bounds.from_baselines``) with, unless ``speed`` is False, the
+    speed-and-stroke bound of every course episode (:func:`episode_bound`, cached)."""
+    from dataclasses import replace
+
+    from eval.runner import Bounds
+
+    b = Bounds.from_baselines()
+    return replace(b, speed=episode_bound) if speed else b
+
+
 def episode_bound(
     scenario: Scenario,
     episode: EpisodeSpec,

@@ -12,7 +12,7 @@ import pytest
 import wheelleg_env  # noqa: F401
 from baselines.mpc import MPCController
 from deploy.map_preview import MapPreview, load_map, save_map
-from wheelleg_env.cli import main
+from wheelleg.cli import main
 from wheelleg_env.terrain import make_terrain
 
 pytest.importorskip("osqp")
