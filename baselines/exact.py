@@ -348,6 +348,21 @@ class ExactController(Controller):
         peak = float(np.abs(speed).max())
         return speed * (cap / peak) if peak > cap else speed
 
+    def balancing_twist_m_s(self, wheel_force_n: np.ndarray, dpz_dl: np.ndarray, airborne_time_s: float) -> np.ndarray:
+        """The load-balancing twist (cylinder m/s per leg) of one control period: :meth:`twist_speed_m_s` plus, with
+        ``twist_integral_s``, its integral (advanced by one period here; ``mpc`` balances its stance with it too)."""
+        twist = self.twist_speed_m_s(wheel_force_n, dpz_dl, airborne_time_s)
+        if self.params.twist_integral_s is not None:
+            # integral action on the diagonal load: learns the terrain's twist rate (module docstring)
+            q = float(DIAGONAL_SIGN @ twist) * 0.25
+            cap = self.params.twist_share * self.speed_limit_m_s
+            held = self.twist_integral_m_s
+            if self.params.twist_integral_leak_s is not None:
+                held *= math.exp(-self.dt_s / self.params.twist_integral_leak_s)
+            self.twist_integral_m_s = min(max(held + self.dt_s / self.params.twist_integral_s * q, -cap), cap)
+            twist = twist + self.twist_integral_m_s * DIAGONAL_SIGN
+        return twist
+
     def compute_speeds(self, obs: np.ndarray) -> np.ndarray:
         roll, pitch = float(obs[self._s_roll]), float(obs[self._s_pitch])
         L = np.clip(obs[self._s_len], self.length_min_m, self.length_max_m)
@@ -371,16 +386,7 @@ class ExactController(Controller):
         )
         self.last_target_pz_m, self.last_rise_m, self.last_feasible = target, rise, feasible
         force = obs[self._s_force]
-        twist = self.twist_speed_m_s(force, k, float(obs[self._s_airborne].max()))
-        if self.params.twist_integral_s is not None:
-            # integral action on the diagonal load: learns the terrain's twist rate (module docstring)
-            q = float(DIAGONAL_SIGN @ twist) * 0.25
-            cap = self.params.twist_share * self.speed_limit_m_s
-            held = self.twist_integral_m_s
-            if self.params.twist_integral_leak_s is not None:
-                held *= math.exp(-self.dt_s / self.params.twist_integral_leak_s)
-            self.twist_integral_m_s = min(max(held + self.dt_s / self.params.twist_integral_s * q, -cap), cap)
-            twist = twist + self.twist_integral_m_s * DIAGONAL_SIGN
+        twist = self.balancing_twist_m_s(force, k, float(obs[self._s_airborne].max()))
         all_down = bool(force.min() >= self.robot.force_threshold_n)
         return self._allocate(target, pz_now, k, L, twist, feasible and all_down)
 

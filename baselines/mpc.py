@@ -345,20 +345,8 @@ class MPCController(Controller):
             target = np.array([np.interp(t_next, self._plan_t_s, self._plan_pz[:, i]) for i in range(4)])
             dz_first = target - pz
         # the twist that balances the loads (exact's), then the priority allocation of exact
-        twist = self._exact_twist(obs, k)
+        twist = self._exact.balancing_twist_m_s(obs[self._s_force], k, float(obs[self._s_air].max()))
         v = self.speed_limit_m_s
         lo_s = np.minimum(np.maximum((self.length_min_m - L) / self.dt_s, -v), 0.0)
         hi_s = np.maximum(np.minimum((self.length_max_m - L) / self.dt_s, v), 0.0)
         return allocate_speeds(dz_first, k, self.dt_s, lo_s, hi_s, twist * k)
-
-    def _exact_twist(self, obs: np.ndarray, k: np.ndarray) -> np.ndarray:
-        """The load-balancing twist speed (cylinder m/s) of ``exact``, with its integral."""
-        ex = self._exact
-        force = obs[self._s_force]
-        twist = ex.twist_speed_m_s(force, k, float(obs[self._s_air].max()))
-        if ex.twist_integral_s is not None:
-            q = float(DIAGONAL_SIGN @ twist) * 0.25
-            cap = ex.twist_share * self.speed_limit_m_s
-            ex.twist_integral_m_s = min(max(ex.twist_integral_m_s + self.dt_s / ex.twist_integral_s * q, -cap), cap)
-            twist = twist + ex.twist_integral_m_s * DIAGONAL_SIGN
-        return twist

@@ -149,12 +149,20 @@ def bench_mpc(steps: int = 1500) -> dict:
     env = gym.make("WheelLeg-Course-v0", terrain="paper", **MPCController.env_requirements())
     obs, _ = env.reset(seed=0)
     ctrl = make_controller("mpc", env.unwrapped.robot)
+    cpu = []
     for _ in range(steps):
+        c0 = time.thread_time()
         action, _ = ctrl.predict(obs, deterministic=True)
+        cpu.append(time.thread_time() - c0)
         obs, *_ = env.step(action)
     env.close()
     t = np.asarray(ctrl.solve_times_s) * 1e3
+    c = np.asarray(cpu) * 1e3
+    # wall time as every controller's; the thread's CPU time too: on a shared machine the wall time also counts
+    # the waits for a core, the CPU time only the work on one
     return {"mpc_step_time_p50_ms": float(np.percentile(t, 50)), "mpc_step_time_p95_ms": float(np.percentile(t, 95)),
+            "mpc_step_cpu_time_p50_ms": float(np.percentile(c, 50)),
+            "mpc_step_cpu_time_p95_ms": float(np.percentile(c, 95)),
             "mpc_fallback_count": int(ctrl.fallback_count), "mpc_bench_steps": int(steps)}
 
 
