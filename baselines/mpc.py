@@ -74,7 +74,9 @@ class MPCController(Controller):
     the time-averaged squared tilt (both in rad; at 20, on the first 30 s of the paper course, OSQP hit its
     iteration cap on 19 of 1500 steps, p95 82 ms, and the max pitch was 3.38 deg against 2.79 deg without it); ``accel_weight`` (1e-3); ``centre_weight`` (1e-3): the horizon end's
     pull to mid-stroke; ``contact_weight`` (1e4): the soft contact (per m^2 of unfollowed ground twist); ``stroke_margin_m`` (0.002, in P_z);
-    ``max_iter`` (4000): OSQP's iteration cap per step (a cap reached counts as a solver failure).
+    ``max_iter`` (4000): OSQP's iteration cap per step (a cap reached counts as a solver failure);
+    ``preview_filter`` (1.0 = off, in (0, 1]): the new preview's weight in a running estimate of the ground ahead,
+    carried along the track by the odometry (:meth:`_filtered_preview`): for a noisy map.
     """
 
     name = "mpc"
@@ -91,12 +93,13 @@ class MPCController(Controller):
         contact_weight: float = 1e4,
         stroke_margin_m: float = 0.002,
         max_iter: int = 4000,
+        preview_filter: float = 1.0,
     ) -> None:
         super().__init__(robot)
         self._params = dict(
             horizon_s=horizon_s, preview_distances_m=preview_distances_m, max_weight=max_weight,
             accel_weight=accel_weight, centre_weight=centre_weight, contact_weight=contact_weight,
-            stroke_margin_m=stroke_margin_m, max_iter=max_iter,
+            stroke_margin_m=stroke_margin_m, max_iter=max_iter, preview_filter=preview_filter,
         )
         if not (1.0 <= horizon_s <= 3.0):
             raise ValueError(f"horizon_s must be in [1, 3] s; got {horizon_s}")
@@ -115,6 +118,9 @@ class MPCController(Controller):
         self.contact_weight = float(contact_weight)
         self.stroke_margin_m = float(stroke_margin_m)
         self.max_iter = int(max_iter)
+        if not (0.0 < preview_filter <= 1.0):
+            raise ValueError(f"preview_filter must be in (0, 1]; got {preview_filter}")
+        self.preview_filter = float(preview_filter)
         g = self.robot.geometry
         self._pz_lo, self._pz_hi = kinematics.pz_range_m(g)
         self._radius = g.wheel_radius_m
@@ -149,6 +155,7 @@ class MPCController(Controller):
         self._plan_t_s: np.ndarray | None = None  # absolute times of the last feasible plan
         self._plan_pz: np.ndarray | None = None  # (N + 1, 4) its P_z, from now
         self._clock_s = 0.0
+        self._preview_est: np.ndarray | None = None  # the filtered preview (4, n), relative to the ground here
         #: Steps whose QP was not solved (the last feasible plan's move was applied), and steps solved.
         self.fallback_count = 0
         self.solve_count = 0
@@ -268,6 +275,25 @@ class MPCController(Controller):
         self._A_data = self._A.data.copy()
         self._idx = idx
 
+    def _filtered_preview(self, preview: np.ndarray, moved_m: float) -> np.ndarray:
+        """The preview blended with the last estimate carried along the track (``preview_filter`` = the new
+        sample's weight; 1 = no filter). The wheels moved ``moved_m`` since: the old profile, re-read at
+        ``d + moved`` and referred to the ground under the wheels now, is where the same ground was seen before;
+        samples beyond the old profile's reach are taken as they come."""
+        a = self.preview_filter
+        if a >= 1.0 or self._preview_est is None:
+            self._preview_est = preview
+            return preview
+        d = self.preview_distances_m
+        shifted = np.empty_like(preview)
+        for i in range(4):
+            old = self._preview_est[i]
+            shifted[i] = np.interp(d + moved_m, d, old) - np.interp(moved_m, d, old)
+        seen = (d + moved_m) <= d[-1]
+        est = np.where(seen[None, :], (1.0 - a) * shifted + a * preview, preview)
+        self._preview_est = est
+        return est
+
     def _envelope_rise(self, preview: np.ndarray, ahead_m: np.ndarray) -> np.ndarray:
         """(4, N) rise (m) of each tyre sphere's centre from where the wheel is to ``ahead_m`` along its track."""
         d = self.preview_distances_m
@@ -297,8 +323,8 @@ class MPCController(Controller):
         a = -cp * w[:, 0] - sp_ * sr * w[:, 1] - sp_ * cr * w[:, 2]  # dh/dpitch
         b = cp * cr * w[:, 1] - cp * sr * w[:, 2]  # dh/droll
         cz = cp * cr  # -dh/dP_z
-        preview = obs[self._preview_slice].reshape(4, -1)
         V = max(float(obs[self._s_speed]), 0.0)
+        preview = self._filtered_preview(obs[self._preview_slice].reshape(4, -1).astype(float), V * self.dt_s)
         rise = self._envelope_rise(preview, V * self._t)  # (4, N)
         N = self._N
         data = self._A_data

@@ -173,6 +173,30 @@ def run_benchmark(
     return bench
 
 
+def speed_bound_lines(group: Sequence[EvalResult]) -> list[str]:
+    """The speed-and-stroke bound of a course scenario's episodes (the same for every controller), in words."""
+    out: list[str] = []
+    for ep in group[0].episodes:
+        b = getattr(ep, "speed_bound", None)
+        if b is None:
+            continue
+        s = b.summary
+        if not s.get("feasible"):
+            out.append(f"- {ep.spec.name}: speed-and-stroke bound: {s.get('message')}")
+            continue
+        out.append(
+            f"- {ep.spec.name}: speed-and-stroke bound (`baselines.speed_bound`, every cylinder trajectory within "
+            f"the speed limit and the stroke, four wheels down, the terrain known): max |pitch| >= "
+            f"{s['max_abs_pitch_deg']:.2f} deg, max |roll| >= {s['max_abs_roll_deg']:.3f} deg (each axis alone); one "
+            f"trajectory reaches {s['plan_max_abs_pitch_deg']:.2f} / {s['plan_max_abs_roll_deg']:.3f} deg (RMS "
+            f"{s['rms_pitch_deg']:.3f} / {s['rms_roll_deg']:.3f}), and replayed open-loop in MuJoCo "
+            f"{s.get('replay_max_abs_pitch_deg', float('nan')):.2f} / {s.get('replay_max_abs_roll_deg', float('nan')):.3f} deg "
+            f"({'within' if s.get('achieved') else 'not within'} 0.3 deg of the plan); model error "
+            f"{s['model_error_deg']:.3f} deg; {s['message']}."
+        )
+    return out + [""] if out else []
+
+
 def write_report(bench: BenchmarkResult, out_dir: Path | str) -> Path:
     """``out_dir/REPORT.md`` (tables, plots, the paper's numbers) and one PNG per scenario; returns the path."""
     out = Path(out_dir)
@@ -184,8 +208,10 @@ def write_report(bench: BenchmarkResult, out_dir: Path | str) -> Path:
         + ", ".join(f"{k} {v}" for k, v in versions().items() if k != "platform")
         + ".",
         "",
-        "Errors are shown with the bound in brackets: on a course, the smallest |pitch| / |roll| the cylinder "
-        "stroke allows on the ground under the wheels (`baselines.bound.min_tilt_rad`); in situ, the shortest "
+        "Errors are shown with the bounds in brackets: on a course, the smallest |pitch| / |roll| the cylinder "
+        "stroke allows on the ground under the wheels (`baselines.bound.min_tilt_rad`), then the smallest max / RMS "
+        "over the whole run that any cylinder trajectory within the 30 mm/s speed limit and the stroke allows "
+        "(`baselines.speed_bound`, shaded blue in the plots); in situ, the shortest "
         "leveling time the 30 mm/s speed limit allows (`baselines.bound.insitu_min_time_s`). Summaries over "
         "episodes: max of maxima, mean of RMS values, times and counts, step-time percentiles over all steps "
         "(see `eval/metrics.py`).",
@@ -195,6 +221,7 @@ def write_report(bench: BenchmarkResult, out_dir: Path | str) -> Path:
         sc = group[0].scenario
         lines += [f"## {scen_name}", "", f"{sc.description}; {len(sc.episodes)} episode(s).", ""]
         lines += [scenario_table(group), ""]
+        lines += speed_bound_lines(group)
         if scen_name == "course-paper":
             lines += [
                 "The paper (Fig. 15, not in our copy) reports NSGA-II's largest errors on its course as 1.08 deg "

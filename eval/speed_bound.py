@@ -12,8 +12,8 @@ follows and the limits; this module gets them from an episode of a course scenar
    of one more SCP round when it differs from the reference path by more than :data:`PATH_TOL_M`.
 
 The result is cached per terrain, speed and limits (never per controller): a JSON file named by the SHA-256 of the
-terrain's heights and placement, the driving speed, the episode limit, the robot's geometry and limits and the
-solver settings, in ``$WHEELLEG_CACHE_DIR`` (default ``~/.cache/wheelleg/speed_bound``). The built-in courses'
+terrain's heights and placement, the driving speed, the episode limit and the robot's geometry and limits (the
+solver settings it was computed with are in its summary), in ``$WHEELLEG_CACHE_DIR`` (default ``~/.cache/wheelleg/speed_bound``). The built-in courses'
 results are committed in ``eval/speed_bound_cache/`` and read first; a miss anywhere recomputes (minutes: the
 paper course is ~2.5 min of SCP on this machine).
 """
@@ -116,8 +116,9 @@ class EpisodeBound:
         )
 
 
-def cache_key(env: Any, settings: dict[str, Any]) -> str:
-    """SHA-256 over what the bound depends on: terrain, driving speed, episode limit, geometry, limits, settings."""
+def cache_key(env: Any) -> str:
+    """SHA-256 over what the bound depends on: terrain, driving speed, episode limit, geometry and limits. The
+    solver settings (knot spacing, tolerance) only set its accuracy: they are stored in the result, not the key."""
     u = env.unwrapped
     h = hashlib.sha256()
     h.update(CACHE_VERSION.encode())
@@ -129,7 +130,6 @@ def cache_key(env: Any, settings: dict[str, Any]) -> str:
         h.update(repr((t.cell_size_m, tuple(t.origin_xy_m), t.start_x_m, t.end_x_m)).encode())
     h.update(repr(sorted(vars(u.geometry).items())).encode())
     h.update(repr((getattr(u, "speed_m_s", None), u.max_episode_s, u.robot.cylinder_speed_limit_m_s)).encode())
-    h.update(repr(sorted(settings.items())).encode())
     return h.hexdigest()[:24]
 
 
@@ -195,7 +195,8 @@ def episode_bound(
 ) -> EpisodeBound:
     """The speed-and-stroke bound of ``episode`` of a course scenario, replayed in MuJoCo (module docstring).
 
-    ``settings`` go to :func:`baselines.speed_bound.speed_bound` (e.g. ``knot_s``, ``tol_deg``) and into the key.
+    ``settings`` go to :func:`baselines.speed_bound.speed_bound` (e.g. ``knot_s``, ``tol_deg``); they are recorded in
+    the summary, not the cache key (a cached result of the same run is used whatever its settings).
     """
     from eval.runner import Bounds, run_episode
 
@@ -203,7 +204,7 @@ def episode_bound(
         raise ValueError(f"the speed bound is for course scenarios; {scenario.name!r} is {scenario.kind!r}")
     env = scenario.make_env(episode)
     try:
-        key = cache_key(env, settings)
+        key = cache_key(env)
         if use_cache:
             hit = _load(key)
             if hit is not None:
@@ -225,6 +226,7 @@ def episode_bound(
             )
             summary = result.summary()
             summary["path_rounds"] = rnd
+            summary["settings"] = {"knot_s": sb.DEFAULT_KNOT_S, "tol_deg": sb.DEFAULT_TOL_DEG, **settings}
             if not result.feasible:
                 break
             replay = run_episode(env, ReplayPredictor(result.lengths_m, u.dt, v_lim), episode, Bounds())
