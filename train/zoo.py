@@ -1,0 +1,82 @@
+"""rl-baselines3-zoo compatibility: the names ``train/hyperparams/<algo>.yml`` gives zoo for the project's extras.
+
+The YAML files are zoo's format and load in ``rl_zoo3.train`` unchanged::
+
+    python -m rl_zoo3.train --algo ppo --env WheelLeg-Course-v0 --gym-packages wheelleg_env \\
+        -conf train/hyperparams/ppo.yml
+
+The project's extras are spelt in keys zoo understands:
+
+=================================  ===========================================================================
+what                               zoo key (and what ``wheelleg train`` makes of it)
+=================================  ===========================================================================
+the symmetric policy               ``policy: train.symmetric.MirrorActorCriticPolicy`` (zoo imports a dotted
+                                   class path; ``wheelleg train`` maps the name, it imports nothing)
+observation filters                ``vec_env_wrapper: [{train.zoo.ObservationHistory: {taus_s: [..]}}]``
+                                   (``baselines.history``; zoo wraps before its VecNormalize, as we do)
+symmetric normalisation            ``callback: train.zoo.SymmetriseObsRms`` (``MirrorActorCriticPolicy``'s exact
+                                   equivariance needs mirror-symmetric VecNormalize statistics)
+=================================  ===========================================================================
+
+Workers of other env ids in the same VecEnv (``mix_envs``) have no zoo key: zoo builds one env id per VecEnv.
+They live in the project file beside zoo's, ``train/hyperparams/<algo>.extras.yml`` (same keys by env id),
+which only ``wheelleg train`` reads; under zoo the run trains on the keyed env alone.
+
+A zoo run keeps its files as ``logs/<algo>/<env>_<n>/{<env>.zip, best_model.zip, rl_model_*_steps.zip}`` and
+its VecNormalize statistics and config in the sub-folder ``<env>/`` (``vecnormalize.pkl``, ``config.yml``).
+:func:`baselines.zoo_run.zoo_policy_files` finds both for a model zip, so ``wheelleg eval``/``deploy``/
+``export`` run a zoo model with the normalisation and the filters it was trained with.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from baselines.zoo_run import OBSERVATION_HISTORY, entries, history_from_wrappers  # noqa: F401 - train.train uses them
+
+#: The dotted name of the symmetrising callback the YAML files use (zoo imports it; ``wheelleg train`` adds it).
+SYMMETRISE_CALLBACK = "train.zoo.SymmetriseObsRms"
+
+
+def ObservationHistory(venv: Any, taus_s: list[float] | tuple[float, ...]):  # noqa: N802 - zoo calls it a class
+    """zoo's ``vec_env_wrapper``: the observation filters of ``baselines.history`` with these time constants (s),
+    at the control period of the wrapped envs."""
+    from baselines.history import FilterSpec, VecObservationFilter
+
+    return VecObservationFilter(venv, FilterSpec(tuple(taus_s), float(venv.get_attr("dt")[0])))
+
+
+def SymmetriseObsRms():  # noqa: N802 - a callback factory (zoo's ``callback`` calls it a class)
+    """Keeps the VecNormalize observation statistics mirror-symmetric after every step (for
+    ``MirrorMlpPolicy``: its exact equivariance in raw observations needs symmetric statistics). Put it first
+    in the callback list so evaluations and saves see the symmetrised statistics."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from train.symmetric import symmetrise_rms
+
+    class _Sym(BaseCallback):
+        def _on_step(self) -> bool:
+            env = self.model.get_vec_normalize_env()
+            if isinstance(env, VecNormalize):
+                symmetrise_rms(env.obs_rms)
+            return True
+
+    return _Sym()
+
+
+# --------------------------------------------------------------------------------------------------
+# reading the zoo keys (wheelleg train)
+# --------------------------------------------------------------------------------------------------
+def check_callbacks(value: Any, where: str) -> None:
+    """``wheelleg train`` adds the symmetrising callback itself for a mirror policy; any other zoo callback is
+    refused rather than silently dropped."""
+    for name, _ in entries(value):
+        if name != SYMMETRISE_CALLBACK:
+            raise ValueError(f"{where}: callback {name!r} is not supported by wheelleg train; allowed: "
+                             f"{SYMMETRISE_CALLBACK}")
+
+
+def check_env_wrapper(value: Any, where: str) -> None:
+    if entries(value):
+        raise ValueError(f"{where}: env_wrapper is not supported by wheelleg train (train with rl_zoo3)")
