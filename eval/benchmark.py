@@ -32,10 +32,11 @@ from typing import Any, Literal, Sequence
 import numpy as np
 
 from eval.controllers import BASELINE_NAMES, ControllerSpec, check_spec, controller_name, discover_policies
+from eval.intervals import interval_table, win_counts, win_table
 from eval.plots import plot_attitude
 from eval.report import PAPER_TABLE3_MEAN, comparison_table, scenario_table, table3_comparison
 from eval.runner import Bounds, EvalResult, evaluate, expected_steps, versions
-from eval.scenarios import SCENARIO_NAMES, get_scenario
+from eval.scenarios import SCENARIO_NAMES, Scenario, get_scenario
 
 Mode = Literal["quick", "full"]
 
@@ -82,6 +83,7 @@ class BenchmarkResult:
             "wall_time_s": self.wall_time_s,
             "skipped": [vars(s) for s in self.skipped],
             "results": [r.to_json() for r in self.results],
+            "win_counts": {name: win_counts(group) for name, group in self.by_scenario().items() if group[0].seeded},
         }
 
 
@@ -98,7 +100,7 @@ def _mean_step_time_s(result: EvalResult) -> float:
 
 def run_benchmark(
     controllers: Sequence[ControllerSpec] | None = None,
-    scenarios: Sequence[str] | None = None,
+    scenarios: Sequence[str | Scenario] | None = None,
     mode: Mode = "quick",
     episodes: int | None = None,
     seed: int = 0,
@@ -112,8 +114,8 @@ def run_benchmark(
 ) -> BenchmarkResult:
     """Run the benchmark and write ``REPORT.md``, the plots and ``benchmark.json`` into ``out_dir``.
 
-    ``controllers`` default to :func:`default_controllers`; ``scenarios`` to the preset's
-    (:data:`PRESET_SCENARIOS`). ``course_budget_s`` applies to course scenarios (default: 60 s in quick mode,
+    ``controllers`` default to :func:`default_controllers`; ``scenarios`` (names, or :class:`Scenario` objects
+    such as :func:`eval.scenarios.file_scenario`'s) to the preset's (:data:`PRESET_SCENARIOS`). ``course_budget_s`` applies to course scenarios (default: 60 s in quick mode,
     none in full mode). ``max_episode_s`` shortens every episode (smoke tests).
     """
     if mode not in PRESET_SCENARIOS:
@@ -123,11 +125,13 @@ def run_benchmark(
         raise ValueError("no controllers to benchmark")
     for spec in specs:
         check_spec(spec)
-    names = list(scenarios) if scenarios is not None else list(PRESET_SCENARIOS[mode])
-    for n in names:
-        if n not in SCENARIO_NAMES:
-            raise ValueError(f"unknown scenario {n!r}; allowed: {', '.join(SCENARIO_NAMES)}")
-    names.sort(key=lambda n: get_scenario(n).kind != "insitu")  # in situ first (stable): it measures predict time
+    chosen: list[str | Scenario] = list(scenarios) if scenarios is not None else list(PRESET_SCENARIOS[mode])
+    for n in chosen:
+        if not isinstance(n, Scenario) and n not in SCENARIO_NAMES:
+            raise ValueError(f"unknown scenario {n!r}; allowed: {', '.join(SCENARIO_NAMES)}, or a Scenario")
+    built = [n if isinstance(n, Scenario) else get_scenario(n, episodes, seed, max_episode_s) for n in chosen]
+    built.sort(key=lambda sc: sc.kind != "insitu")  # in situ first (stable): it measures predict time
+    names = [sc.name for sc in built]
     budget_s = course_budget_s if course_budget_s is not None else (QUICK_COURSE_BUDGET_S if mode == "quick" else None)
     bounds = Bounds.from_baselines() if bounds is None else bounds
     out = Path(out_dir)
@@ -136,8 +140,8 @@ def run_benchmark(
     results: list[EvalResult] = []
     skipped: list[Skipped] = []
     step_time_s: dict[str, float] = {}
-    for scen_name in names:
-        sc = get_scenario(scen_name, episodes, seed, max_episode_s)
+    for sc in built:
+        scen_name = sc.name
         steps = expected_steps(sc) if (budget_s is not None and sc.kind == "course") else 0
         for spec in specs:
             label = controller_name(spec)
@@ -209,6 +213,16 @@ def write_report(bench: BenchmarkResult, out_dir: Path | str) -> Path:
                 f"{p['final_abs_pitch_deg']} deg pitch, about {p['final_abs_roll_deg']} deg roll. Per trial:",
                 "",
                 table3_comparison(group),
+                "",
+            ]
+        if group[0].seeded:
+            lines += [
+                "Over the seeds: mean and 95% bootstrap interval per metric, then per-seed wins between each pair "
+                "of controllers (lower is better; `eval/intervals.py`).",
+                "",
+                interval_table(group),
+                "",
+                win_table(group),
                 "",
             ]
         png = out / f"{scen_name}.png"

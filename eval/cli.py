@@ -1,7 +1,8 @@
 """The ``wheelleg eval`` and ``wheelleg benchmark`` subcommands.
 
 ``wheelleg eval --controller pid --scenario insitu-table3 [--episodes N] [--seed S] [--json FILE]
-[--plot FILE.png] [--rerun FILE.rrd]`` scores one controller on one scenario and prints a table;
+[--plot FILE.png] [--rerun FILE.rrd] [--video FILE.mp4]`` scores one controller on one scenario and prints a
+table; ``--terrain FILE [--cell-size M] [--heading-deg A] [--origin X Y]`` drives a user's field instead;
 ``wheelleg benchmark [--controllers ...] [--scenarios ...] [--quick | --full] [--out DIR]`` scores every
 controller on every scenario and writes ``DIR/REPORT.md``. An unknown controller or a missing policy file
 is reported before anything runs (exit code 2, the message names the allowed values).
@@ -28,6 +29,48 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
+def _terrain_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("a terrain file (wheelleg_env.terrain.files: formats, placement, checks)")
+    g.add_argument("--terrain", type=Path, default=None, metavar="FILE",
+                   help="drive a user's field: .npy / .npz / .csv (rows across, columns along the driving direction) "
+                        "or a GeoTIFF in a projected CRS in metres")
+    g.add_argument("--cell-size", type=float, default=None, metavar="M",
+                   help="spacing of the file's samples in metres (.npy, .csv; a GeoTIFF's transform has it)")
+    g.add_argument("--heading-deg", type=float, default=0.0, metavar="A",
+                   help="driving direction, deg counter-clockwise from the file's x axis (east; default 0)")
+    g.add_argument("--origin", type=float, nargs=2, default=None, metavar=("X", "Y"),
+                   help="where the robot starts, in the file's frame (m; a GeoTIFF's CRS coordinates); default: "
+                        "a 5 m flat run-in before the line through the field's centre enters the file")
+    g.add_argument("--keep-cell", action="store_true",
+                   help="keep the file's cell (default: resample bilinearly onto the env's track / 7 grid)")
+    g.add_argument("--fill-nodata", action="store_true",
+                   help="fill nodata / NaN samples from their nearest valid sample (default: refuse them)")
+
+
+def _file_scenario(args: argparse.Namespace) -> Any:
+    """The ``file:<name>`` scenario of ``--terrain FILE``, or None; a bad file exits 2 with one line."""
+    if args.terrain is None:
+        for flag, value in (("--cell-size", args.cell_size), ("--origin", args.origin)):
+            if value is not None:
+                raise ValueError(f"{flag} goes with --terrain FILE")
+        return None
+    import warnings
+
+    from eval.scenarios import file_scenario
+    from wheelleg_env.terrain import Terrain, TerrainWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", TerrainWarning)
+        terrain = Terrain.from_file(  # a bad file: ValueError, one line naming it (main prints it, exit 2)
+            args.terrain, cell_size_m=args.cell_size, heading_deg=args.heading_deg,
+            origin_xy=None if args.origin is None else tuple(args.origin), resample=not args.keep_cell,
+            fill_nodata=args.fill_nodata,
+        )  # fmt: skip
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
+    return file_scenario(terrain, args.episodes, args.seed, args.max_episode_s)
+
+
 def add_parser(subparsers: Any) -> None:
     """Add ``eval`` and ``benchmark`` to the ``wheelleg`` command."""
     from eval.scenarios import SCENARIO_NAMES
@@ -38,8 +81,12 @@ def add_parser(subparsers: Any) -> None:
         description=f"Score one controller on one scenario. Controllers: {ALLOWED_TEXT}.",
     )
     p.add_argument("--controller", required=True, metavar="NAME", help=f"one of: {ALLOWED_TEXT}")
-    p.add_argument("--scenario", required=True, choices=SCENARIO_NAMES)
+    p.add_argument("--scenario", default=None, choices=SCENARIO_NAMES, help="a built-in scenario (or --terrain FILE)")
     _common(p)
+    _terrain_args(p)
+    p.add_argument("--video", type=Path, default=None, metavar="FILE.mp4",
+                   help="write an episode as a video (tracking camera, headless rendering; see eval/video.py)")
+    p.add_argument("--video-episode", type=int, default=0, metavar="I", help="which episode --video films (default 0)")
     p.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the result as JSON")
     p.add_argument("--plot", type=Path, default=None, metavar="FILE.png", help="write the pitch / roll plot")
     p.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd", help="write an episode as a rerun recording")
@@ -70,7 +117,12 @@ def add_parser(subparsers: Any) -> None:
     b.add_argument("--no-policies", action="store_true", help="leave out the committed policies/*/model.onnx")
     b.add_argument("--course-budget-s", type=float, default=None, metavar="S",
                    help="skip a course for a controller whose estimated predict time exceeds S (quick default 60)")
+    _terrain_args(b)
     b.set_defaults(func=run_benchmark_cli)
+
+    from eval.dataset import add_parser as add_dataset_parser
+
+    add_dataset_parser(subparsers)
 
 
 def run_eval(args: argparse.Namespace) -> int:
@@ -81,18 +133,32 @@ def run_eval(args: argparse.Namespace) -> int:
     from eval.runner import evaluate
 
     check_spec(args.controller)
+    scenario = _file_scenario(args)
+    if (scenario is None) == (args.scenario is None):
+        raise ValueError("give one of --scenario NAME or --terrain FILE")
+    video = None
+    if args.video is not None:
+        from eval.video import VideoRequest
+
+        video = VideoRequest(args.video, episode=args.video_episode)
+        video.check()
     result = evaluate(
         args.controller,
-        args.scenario,
+        scenario if scenario is not None else args.scenario,
         episodes=args.episodes,
         seed=args.seed,
         progress=not args.no_progress,
         max_episode_s=args.max_episode_s,
         controller_params={"allow_pickle": True} if args.allow_pickle else None,
+        video=video,
     )
     print(f"{result.controller} on {result.scenario.name} ({result.scenario.description}), "
           f"{len(result.episodes)} episode(s), {result.wall_time_s:.1f} s")
     print(episode_table(result))
+    if result.seeded:
+        from eval.intervals import interval_table
+
+        print(interval_table([result]))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result.to_json(), indent=1))
@@ -101,6 +167,8 @@ def run_eval(args: argparse.Namespace) -> int:
         print(f"wrote {plot_attitude([result], args.plot)}")
     if args.rerun:
         print(f"wrote {log_result(result, args.rerun, episode=args.rerun_episode)}")
+    if video is not None:
+        print(f"wrote {video.path} ({video.frames} frames)")
     return 0
 
 
@@ -111,9 +179,13 @@ def run_benchmark_cli(args: argparse.Namespace) -> int:
 
     for spec in args.controllers or ():
         check_spec(spec)
+    scenarios: list[Any] | None = args.scenarios
+    file_sc = _file_scenario(args)
+    if file_sc is not None:  # the file alone, or beside the scenarios asked for
+        scenarios = [*(args.scenarios or ()), file_sc]
     bench = run_benchmark(
         controllers=args.controllers,
-        scenarios=args.scenarios,
+        scenarios=scenarios,
         mode=args.mode,
         episodes=args.episodes,
         seed=args.seed,

@@ -20,6 +20,7 @@ JSON (:meth:`EvalResult.to_json`, ``wheelleg eval --json``), schema ``wheelleg-e
      "summary": {<every metric of eval.metrics, aggregated>, "episodes_count", "tip_over_count",
                  "body_strike_count", and in situ "settle_time_*_max_s", "unsettled_*_count",
                  "final_abs_*_max_deg"},
+     "intervals": {<metric>: {"mean", "low", "high", "n"}, ...},   # seeded scenarios only (eval.intervals)
      "episodes": [{"name", "reset_seed", "env_kwargs", "reset_options", "termination", "truncated",
                    <every metric of eval.metrics for this episode>}, ...]}
 """
@@ -41,7 +42,8 @@ import wheelleg_env
 from baselines import bound
 from eval.controllers import ControllerSpec, Predictor, check_spec, controller_name, make_predictor
 from eval.metrics import AGGREGATION, episode_metrics, summarize
-from eval.scenarios import EpisodeSpec, Scenario, get_scenario
+from eval.intervals import intervals
+from eval.scenarios import SEEDED_SCENARIOS, EpisodeSpec, Scenario, get_scenario, jsonable, kwargs_key
 from eval.trace import Trace, TraceRecorder
 from wheelleg_env import kinematics
 from wheelleg_env.geometry import RobotGeometry
@@ -93,7 +95,7 @@ class EpisodeResult:
         return {
             "name": self.spec.name,
             "reset_seed": self.spec.reset_seed,
-            "env_kwargs": dict(self.spec.env_kwargs),
+            "env_kwargs": jsonable(self.spec.env_kwargs),
             "reset_options": None if self.spec.reset_options is None else dict(self.spec.reset_options),
             "termination": self.trace.termination,
             "truncated": self.trace.truncated,
@@ -114,8 +116,14 @@ class EvalResult:
     robot: RobotSpec = field(default_factory=RobotSpec)  # the env's robot (geometry and limits)
     versions: dict[str, str] = field(default_factory=lambda: versions())
 
+    @property
+    def seeded(self) -> bool:
+        """Whether the scenario's episodes are seeds (then the JSON and reports carry bootstrap intervals)."""
+        return self.scenario.name in SEEDED_SCENARIOS
+
     def to_json(self) -> dict[str, Any]:
-        """JSON-ready dict (NaN -> null): schema, controller, scenario, seed, versions, summary, episodes."""
+        """JSON-ready dict (NaN -> null): schema, controller, scenario, seed, versions, summary, episodes; for a
+        seeded scenario also ``intervals`` (per metric mean and 95% bootstrap CI, :mod:`eval.intervals`)."""
         return _json_safe(
             {
                 "schema": JSON_SCHEMA,
@@ -127,6 +135,7 @@ class EvalResult:
                 "wall_time_s": self.wall_time_s,
                 "aggregation": AGGREGATION,
                 "summary": self.summary,
+                **({"intervals": intervals(self)} if self.seeded else {}),
                 "episodes": [e.to_json() for e in self.episodes],
             }
         )
@@ -203,7 +212,7 @@ def expected_steps(scenario: Scenario) -> int:
     """Control steps the scenario's episodes last at most (builds each distinct env once, without stepping)."""
     total, seen = 0, {}
     for ep in scenario.episodes:
-        key = repr(sorted(scenario.env_kwargs_for(ep).items()))
+        key = kwargs_key(scenario.env_kwargs_for(ep))
         if key not in seen:
             env = scenario.make_env(ep)
             seen[key] = _expected_steps(env)
@@ -219,14 +228,19 @@ def run_episode(
     bounds: Bounds,
     bar: Any = None,
     max_steps: int = 1_000_000,
+    on_step: Callable[[Any, int], None] | None = None,
 ) -> Trace:
-    """Run one episode of ``predictor`` in ``env`` and return its trace (bound included)."""
+    """Run one episode of ``predictor`` in ``env`` and return its trace (bound included).
+
+    ``on_step(env, k)`` is called after the reset (k = 0) and after each step k (e.g. to film it)."""
     options = None if episode.reset_options is None else dict(episode.reset_options)
     obs, info = env.reset(seed=episode.reset_seed, options=options)
     if hasattr(predictor, "reset"):
         predictor.reset()
     rec = TraceRecorder()
     _record(rec, env, info, np.full(4, np.nan), math.nan)
+    if on_step is not None:
+        on_step(env, 0)
     state: Any = None
     truncated = False
     for k in range(max_steps):
@@ -235,6 +249,8 @@ def run_episode(
         step_time_s = time.perf_counter() - t0
         obs, _, terminated, truncated, info = env.step(action)
         _record(rec, env, info, np.asarray(action, dtype=float).reshape(4), step_time_s)
+        if on_step is not None:
+            on_step(env, k + 1)
         if bar is not None:
             bar.update(1)
         if terminated or truncated:
@@ -265,6 +281,7 @@ def evaluate(
     bounds: Bounds | None = None,
     max_episode_s: float | None = None,
     controller_params: dict[str, Any] | None = None,
+    video: Any = None,
 ) -> EvalResult:
     """Run ``controller_spec`` on every episode of ``scenario`` and return traces, metrics and their summary.
 
@@ -272,32 +289,38 @@ def evaluate(
     ``max_episode_s``) or a :class:`Scenario`. ``name`` labels the controller in tables (default: the spec).
     ``bounds`` defaults to :meth:`Bounds.from_baselines`. ``controller_params``: keyword arguments of
     :func:`~eval.controllers.make_predictor` (a baseline's parameters, or ``allow_pickle`` for a policy). The
-    predictor is built once, on the first episode's env, and reset at every episode start.
+    predictor is built once, on the first episode's env, and reset at every episode start. ``video``: an
+    :class:`eval.video.VideoRequest` (the envs then render; its episode is filmed).
     """
     check_spec(controller_spec)
     sc = scenario if isinstance(scenario, Scenario) else get_scenario(scenario, episodes, seed, max_episode_s)
     bounds = Bounds.from_baselines() if bounds is None else bounds
+    if video is not None and not 0 <= video.episode < len(sc.episodes):
+        raise ValueError(f"video episode {video.episode} is not one of the {len(sc.episodes)} episode(s) of {sc.name}")
     label = name or controller_name(controller_spec)
     t_start = time.perf_counter()
     results: list[EpisodeResult] = []
     env: Any = None
-    env_kwargs: dict[str, Any] | None = None
+    env_key: str | None = None
     predictor: Predictor | None = None
     robot = RobotSpec()
     bar = tqdm(total=0, desc=f"{label} on {sc.name}", unit="step", disable=not progress, file=sys.stderr, leave=False)
     try:
         for ep in sc.episodes:
-            kwargs = sc.env_kwargs_for(ep)
-            if env is None or kwargs != env_kwargs:
+            key = kwargs_key(sc.env_kwargs_for(ep))  # arrays and terrains compare by content
+            if env is None or key != env_key:
                 if env is not None:
                     env.close()
-                env, env_kwargs = sc.make_env(ep), kwargs
+                env, env_key = sc.make_env(ep, **(video.env_kwargs() if video is not None else {})), key
             if predictor is None:
                 robot = env.unwrapped.robot
                 predictor = make_predictor(controller_spec, robot, **(controller_params or {}))
                 bar.total = _expected_steps(env) * len(sc.episodes)  # the first episode's length for each
                 bar.refresh()
-            trace = run_episode(env, predictor, ep, bounds, bar)
+            filming = video is not None and len(results) == video.episode
+            trace = run_episode(env, predictor, ep, bounds, bar, on_step=video.on_step if filming else None)
+            if filming:
+                video.close()
             min_time_s = None
             if sc.kind == "insitu" and bounds.insitu_min_time is not None:
                 min_time_s = float(bounds.insitu_min_time(trace.cylinder_length_m[0], robot.cylinder_speed_limit_m_s))
@@ -305,6 +328,8 @@ def evaluate(
             results.append(EpisodeResult(ep, trace, metrics, env.unwrapped.terrain))
     finally:
         bar.close()
+        if video is not None:
+            video.close()
         if env is not None:
             env.close()
     summary = summarize([r.metrics for r in results], [r.trace.step_time_s for r in results])

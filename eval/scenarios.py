@@ -6,13 +6,22 @@
 ``hills``                     random hills, one episode per terrain seed; default 20 seeds, 1000 ... 1019
 ``insitu-table3``             ``WheelLeg-InSitu-v0`` from the five starting attitudes of the paper's Table 3
 ``insitu-random``             in situ from random starts (pitch in +-20 deg, roll in +-10 deg); default 20
+``field-suite``               the field suite (``wheelleg_env.terrain.fields``): terraces crossed at an angle,
+                              furrows and ridges, a ditch and a curb at an angle, potholes under one track, a
+                              cross slope with steps or rocks; episode ``i`` is family ``i mod 5`` with field
+                              seed ``1000 + seed + i // 5``; default 10 (two fields of each family)
 ============================  ==============================================================================
+
+A user's field (:func:`file_scenario`, ``wheelleg eval --terrain FILE``) is a course scenario of its own,
+named ``file:<name>``: one episode on a :class:`~wheelleg_env.terrain.Terrain` (from
+:meth:`~wheelleg_env.terrain.Terrain.from_file` or an array). In JSON (:func:`jsonable`) a terrain is recorded by
+its name, shape, cell, extent and sha256, never by its heights.
 
 Seeds: evaluation uses seeds from :data:`EVAL_SEED_BASE` (1000) up; **training uses terrain and start seeds
 below 1000**, so the hills and random starts scored here are never seen in training. ``seed`` shifts them:
 episode ``i`` of ``hills`` drives terrain seed ``1000 + seed + i``; episode ``i`` of ``insitu-random`` resets
 with seed ``1000 + seed + i`` (which draws the start). Every episode's ``reset`` seed is ``seed + i``
-otherwise. ``episodes`` is the number of seeds for ``hills`` and ``insitu-random``; for the fixed lists
+otherwise. ``episodes`` is the number of seeds for ``hills``, ``insitu-random`` and ``field-suite``; for the fixed lists
 (``course-paper``, ``course-diagonal``, ``insitu-table3``) it takes the first ``episodes`` of the list.
 """
 
@@ -21,7 +30,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
+import hashlib
+
 import gymnasium as gym
+import numpy as np
 
 import wheelleg_env  # noqa: F401  (registers the envs)
 from eval.metrics import ScenarioKind
@@ -33,7 +45,14 @@ DEFAULT_SEEDED_EPISODES = 20
 #: The five in-situ cases of the paper's Table 3, in order.
 TABLE3_CASES: tuple[str, ...] = ("table3-1", "table3-2", "table3-3", "table3-4", "table3-5")
 
-SCENARIO_NAMES: tuple[str, ...] = ("course-paper", "course-diagonal", "hills", "insitu-table3", "insitu-random")
+#: Default number of episodes of ``field-suite`` (two fields of each of the five families).
+DEFAULT_FIELD_SUITE_EPISODES = 10
+
+SCENARIO_NAMES: tuple[str, ...] = (
+    "course-paper", "course-diagonal", "hills", "insitu-table3", "insitu-random", "field-suite"
+)
+#: The scenarios whose episodes are seeds (their reports carry bootstrap intervals and per-seed win counts).
+SEEDED_SCENARIOS: tuple[str, ...] = ("hills", "insitu-random", "field-suite")
 
 
 @dataclass(frozen=True)
@@ -61,9 +80,9 @@ class Scenario:
         """The env arguments of one episode (the scenario's, updated by the episode's)."""
         return {**self.env_kwargs, **episode.env_kwargs}
 
-    def make_env(self, episode: EpisodeSpec) -> gym.Env:
-        """A fresh env for ``episode``."""
-        return gym.make(self.env_id, **self.env_kwargs_for(episode))
+    def make_env(self, episode: EpisodeSpec, **overrides: Any) -> gym.Env:
+        """A fresh env for ``episode`` (``overrides``: env arguments over the episode's, e.g. a render mode)."""
+        return gym.make(self.env_id, **{**self.env_kwargs_for(episode), **overrides})
 
     def describe(self) -> dict[str, Any]:
         """JSON-ready description (name, kind, env id and arguments, episode names)."""
@@ -71,10 +90,53 @@ class Scenario:
             "name": self.name,
             "kind": self.kind,
             "env_id": self.env_id,
-            "env_kwargs": dict(self.env_kwargs),
+            "env_kwargs": jsonable(self.env_kwargs),
             "description": self.description,
             "episodes": [e.name for e in self.episodes],
         }
+
+
+def jsonable(value: Any) -> Any:
+    """``value`` with every terrain recorded by name, shape, cell, extent and sha256 and every array by its shape
+    and sha256: what a JSON record of env arguments keeps (never the heights themselves)."""
+    from wheelleg_env.terrain import Terrain
+
+    if isinstance(value, Terrain):
+        return value.describe()
+    if isinstance(value, np.ndarray):
+        data = np.ascontiguousarray(value)
+        return {"array_shape": list(value.shape), "dtype": str(value.dtype),
+                "sha256": hashlib.sha256(data.tobytes()).hexdigest()}
+    if isinstance(value, Mapping):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)) and len(value) > 64:
+        return jsonable(np.asarray(value))
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    return value
+
+
+def kwargs_key(kwargs: Mapping[str, Any]) -> str:
+    """A key that is equal for equal env arguments, arrays and terrains compared by content (sha256)."""
+    return repr(sorted((k, repr(jsonable(v))) for k, v in kwargs.items()))
+
+
+def file_scenario(
+    terrain: Any, episodes: int | None = None, seed: int = 0, max_episode_s: float | None = None
+) -> Scenario:
+    """A course scenario on a user's field (a :class:`~wheelleg_env.terrain.Terrain`, e.g. from
+    ``Terrain.from_file``), named ``file:<terrain name>``: one episode (``episodes`` may only be 1)."""
+    from wheelleg_env.terrain import Terrain
+
+    if not isinstance(terrain, Terrain):
+        raise ValueError(f"file_scenario needs a Terrain (e.g. Terrain.from_file(path)); got {type(terrain).__name__}")
+    _count(episodes, 1)
+    kwargs: dict[str, Any] = {"terrain": terrain}
+    if max_episode_s is not None:
+        kwargs["max_episode_s"] = float(max_episode_s)
+    desc = f"a user's field, {terrain.description}, at 2 km/h"
+    return Scenario(f"file:{terrain.name}", "course", "WheelLeg-Course-v0", kwargs,
+                    (EpisodeSpec(terrain.name, reset_seed=int(seed)),), desc)
 
 
 def _count(episodes: int | None, default: int) -> int:
@@ -122,6 +184,25 @@ def get_scenario(
             for i in range(n)
         )
         desc = f"random hills, terrain seeds {EVAL_SEED_BASE + seed}..{EVAL_SEED_BASE + seed + n - 1}, at 2 km/h"
+        return Scenario(name, "course", "WheelLeg-Course-v0", kwargs, eps, desc)
+    if name == "field-suite":
+        from wheelleg_env.terrain import FIELD_FAMILIES
+
+        kwargs = {"terrain": "field-suite"}  # one env; each episode's reset options choose its field
+        if max_episode_s is not None:
+            kwargs["max_episode_s"] = float(max_episode_s)
+        n = _count(episodes, DEFAULT_FIELD_SUITE_EPISODES)
+        k = len(FIELD_FAMILIES)
+        eps = tuple(
+            EpisodeSpec(
+                f"{FIELD_FAMILIES[i % k]}-{EVAL_SEED_BASE + seed + i // k}",
+                reset_seed=seed + i,
+                reset_options={"family": FIELD_FAMILIES[i % k], "field_seed": EVAL_SEED_BASE + seed + i // k},
+            )
+            for i in range(n)
+        )
+        desc = (f"the field suite ({', '.join(FIELD_FAMILIES)}), field seeds {EVAL_SEED_BASE + seed}.."
+                f"{EVAL_SEED_BASE + seed + (n - 1) // k}, {n} fields, at 2 km/h")
         return Scenario(name, "course", "WheelLeg-Course-v0", kwargs, eps, desc)
     kwargs = {} if max_episode_s is None else {"duration_s": float(max_episode_s)}
     if name == "insitu-table3":

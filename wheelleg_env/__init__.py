@@ -1,9 +1,14 @@
 """wheelleg: simulation benchmark and deployment kit for posture control of wheel-legged robots on hills.
 
-Importing this package registers ``WheelLeg-Course-v0`` and ``WheelLeg-InSitu-v0`` with Gymnasium.
+Importing this package registers ``WheelLeg-Course-v0`` and ``WheelLeg-InSitu-v0`` with Gymnasium, and on a
+machine without a display chooses MuJoCo's headless OpenGL back-end (:mod:`wheelleg_env.headless`).
 """
 
-from gymnasium.envs.registration import register, registry
+from wheelleg_env.headless import choose_gl_backend
+
+choose_gl_backend()  # before anything imports mujoco
+
+from gymnasium.envs.registration import register, registry  # noqa: E402
 
 __version__ = "0.1.0"
 

@@ -11,6 +11,14 @@ from wheelleg_env.envs.base import WheelLegBaseEnv
 from wheelleg_env.geometry import LEG_SIGN_X
 
 
+#: Terrains drawn afresh at every reset, and what each draws (uniformly).
+DRAWN_TERRAINS: dict[str, str] = {
+    "mix": "paper, paper-diagonal, or hills with a seed < 1000",
+    "mix-fields": "paper, paper-diagonal, hills or a field-suite field, seeds < 1000",
+    "field-suite": "a field-suite family with a seed < 1000",
+}
+
+
 class WheelLegCourseEnv(WheelLegBaseEnv):
     """
     ## Description
@@ -70,7 +78,7 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     ## Arguments
     | Parameter                  | Type          | Default   | Description                                          |
     |----------------------------|---------------|-----------|------------------------------------------------------|
-    | `terrain`                  | str/array/obj | `"paper"` | `paper`, `paper-diagonal`, `hills`, `flat`, `slope`, `mix`, a numpy heightfield or a `Terrain` |
+    | `terrain`                  | str/array/obj | `"paper"` | `paper`, `paper-diagonal`, `hills`, `flat`, `slope`, `field`, `mix`, `mix-fields`, `field-suite`, a height file, a numpy heightfield or a `Terrain` |
     | `terrain_kwargs`           | dict          | `None`    | passed to the terrain builder (e.g. `{"seed": 3}`, `{"cell_size_m": 0.1}`) |
     | `speed_kmh`                | float         | `2.0`     | driving speed (km/h)                                 |
     | `cylinder_speed_limit_mm_s`| float         | `30.0`    | cylinder speed limit (mm/s)                          |
@@ -84,7 +92,12 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     | `random_start`             | bool          | `False`   | start at a random x along the course (training)      |
 
     `terrain="mix"` draws, at every reset, one of `paper`, `paper-diagonal` or `hills` with a seed below 1000
-    (for training; evaluation's `hills` scenario uses seeds from 1000 up).
+    (for training; evaluation's `hills` scenario uses seeds from 1000 up); `"field-suite"` draws a field of the
+    field suite (`wheelleg_env.terrain.fields`: terraces, furrows, ditch-curb, potholes, cross-slope) with a seed
+    below 1000; `"mix-fields"` draws one of the four kinds. `terrain="hills"` without a seed in `terrain_kwargs`
+    takes the reset's seed (`reset(seed=7)` drives `hills(seed=7)`; an unseeded reset draws one below 1000).
+    A path to a height file (`.npy`, `.npz`, `.csv`, GeoTIFF; `terrain_kwargs` as `Terrain.from_file`) or a
+    2-D array (`terrain_kwargs={"cell_size_m": M}`, centred across the driving line) is a user's field.
 
     ## Version History
     - v0: initial release.
@@ -101,15 +114,43 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
         if not (0.0 < speed_kmh <= 10.0):
             raise ValueError(f"speed_kmh must be in (0, 10] km/h; got {speed_kmh}")
         self.speed_m_s = speed_kmh / 3.6
-        self._mix = isinstance(terrain, str) and terrain == "mix"
         self._random_start = bool(random_start)
-        if self._mix:
-            if kwargs.get("terrain_kwargs"):
-                raise ValueError("terrain='mix' takes no terrain_kwargs (it draws paper, paper-diagonal, hills)")
-            terrain = "paper"
+        # terrains drawn at every reset: the training mixes, the field suite, and hills without a seed
+        self._draw: str | None = None
+        self._draw_kwargs: dict[str, Any] = {}
+        self._reset_seed: int | None = None
+        self._field_choice: tuple[str, int] | None = None
+        key = terrain.strip().lower() if isinstance(terrain, str) else None
+        if key in DRAWN_TERRAINS:
+            if kwargs.get("terrain_kwargs"):  # (checked before the initial terrain's own are set below)
+                raise ValueError(f"terrain={terrain!r} takes no terrain_kwargs (it draws {DRAWN_TERRAINS[key]})")
+            self._draw, terrain = key, "paper"
+            if key == "field-suite":  # every field of the suite has the same course length
+                terrain = "field"
+                kwargs["terrain_kwargs"] = {"family": "terraces", "seed": 0}
+        elif key == "hills" and "seed" not in (kwargs.get("terrain_kwargs") or {}):
+            # bare hills: the seed comes from reset(seed=...) (or, unseeded, a draw below 1000: training's range)
+            self._draw, self._draw_kwargs = "hills", dict(kwargs.get("terrain_kwargs") or {})
+            kwargs["terrain_kwargs"] = {**self._draw_kwargs, "seed": 0}
         super().__init__(terrain=terrain, max_episode_s=max_episode_s, **kwargs)
+        self._drawn_key: Any = {"hills": ("hills", 0), "field-suite": ("field", "terraces", 0)}.get(self._draw or "")
         self._fixed_max_episode_s = max_episode_s
         self._set_course_limits()
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Gymnasium's reset. With ``terrain="field-suite"``, ``options={"family": F, "field_seed": N}`` drives that
+        field of the suite (``eval``'s ``field-suite`` scenario does); otherwise no options are taken."""
+        options = dict(options or {})
+        self._field_choice = None
+        if options:
+            if self._draw != "field-suite" or set(options) != {"family", "field_seed"}:
+                raise ValueError(
+                    f"unknown reset option(s) {sorted(options)}; allowed: none, or family and field_seed with "
+                    f"terrain='field-suite'"
+                )
+            self._field_choice = (str(options["family"]), int(options["field_seed"]))
+        self._reset_seed = seed
+        return super().reset(seed=seed)
 
     def _set_course_limits(self) -> None:
         t = self.terrain
@@ -118,24 +159,44 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
         if self._fixed_max_episode_s is None:
             self._max_episode_s = 1.5 * (self.end_x_m - self.start_x_m) / self.speed_m_s
 
-    def _draw_mix_terrain(self) -> None:
-        """terrain='mix': a training mix drawn per episode: paper, paper-diagonal, or hills with a seed < 1000
-        (evaluation uses hills seeds >= 1000, so a policy is scored on hills it never saw)."""
-        from wheelleg_env.terrain import make_terrain
+    def _draw_terrain(self) -> None:
+        """A drawn terrain (see :data:`DRAWN_TERRAINS`): a training mix drawn per episode with seeds < 1000
+        (evaluation uses seeds >= 1000, so a policy is scored on fields it never saw), or bare ``hills`` whose
+        seed is the reset seed."""
+        from wheelleg_env.terrain import FIELD_FAMILIES, FIELD_TRAIN_SEED_LIMIT, make_terrain
 
-        choice = int(self.np_random.integers(3))
-        if choice == 0:
-            terrain = make_terrain("paper")
-        elif choice == 1:
-            terrain = make_terrain("paper-diagonal")
+        rng = self.np_random
+        if self._draw == "hills":
+            seed = self._reset_seed if self._reset_seed is not None else int(rng.integers(FIELD_TRAIN_SEED_LIMIT))
+            key: Any = ("hills", int(seed))
+            if key == self._drawn_key:
+                return
+            terrain = make_terrain("hills", seed=int(seed), **self._draw_kwargs)
+        elif self._field_choice is not None:  # a chosen field of the suite (reset options)
+            key = ("field", *self._field_choice)
+            if key == self._drawn_key:
+                return
+            terrain = make_terrain("field", family=key[1], seed=key[2])
         else:
-            terrain = make_terrain("hills", seed=int(self.np_random.integers(1000)))
+            kinds = {"mix": 3, "mix-fields": 4}.get(self._draw)
+            choice = int(rng.integers(kinds)) if kinds else 3  # the same draws as ever for "mix"
+            if choice < 2:
+                key = (("paper",), ("paper-diagonal",))[choice]
+                terrain = make_terrain(key[0])
+            elif choice == 2:
+                key = ("hills", int(rng.integers(FIELD_TRAIN_SEED_LIMIT)))
+                terrain = make_terrain("hills", seed=key[1])
+            else:
+                family = FIELD_FAMILIES[int(rng.integers(len(FIELD_FAMILIES)))]
+                key = ("field", family, int(rng.integers(FIELD_TRAIN_SEED_LIMIT)))
+                terrain = make_terrain("field", family=family, seed=key[2])
+        self._drawn_key = key
         self.set_terrain(terrain)
         self._set_course_limits()
 
     def _place_for_episode(self) -> None:
-        if self._mix:
-            self._draw_mix_terrain()
+        if self._draw is not None:
+            self._draw_terrain()
         x = self.start_x_m
         if self._random_start:
             x = float(self.np_random.uniform(self.start_x_m, max(self.start_x_m, self.end_x_m - 10.0)))

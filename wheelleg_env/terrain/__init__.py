@@ -5,16 +5,18 @@ The package is the terrain floor (it imports only :mod:`wheelleg_env.geometry`):
 * :mod:`~wheelleg_env.terrain.grid`: :class:`Terrain` (the grid, its placement, limits, queries) and
   :class:`HeightfieldSpec` (the MuJoCo hfield it fills); the grid convention and the choice of cell are
   documented there;
-* :mod:`~wheelleg_env.terrain.files`: user heightfields (:func:`from_array`);
+* :mod:`~wheelleg_env.terrain.files`: user heightfields, arrays (:func:`from_array`) and files
+  (:func:`from_file`: .npy, .npz, .csv, GeoTIFF), placed, resampled and checked;
 * :mod:`~wheelleg_env.terrain.courses`: :func:`flat`, :func:`slope`, the paper's course :func:`paper` and
   :func:`paper_diagonal`;
-* :mod:`~wheelleg_env.terrain.fields`: procedural families (:func:`hills`);
+* :mod:`~wheelleg_env.terrain.fields`: procedural families (:func:`hills`, the field suite :func:`field`);
 * here: :func:`make_terrain`, a terrain by name (:data:`TERRAIN_NAMES`), Terrain or array.
 """
 
 from __future__ import annotations
 
 import inspect
+import os
 from typing import Any, Callable
 
 import numpy as np
@@ -32,8 +34,23 @@ from wheelleg_env.terrain.courses import (
     paper_profile,
     slope,
 )
-from wheelleg_env.terrain.fields import HILLS_FLAT_PAD_M, HILLS_WAVES, hills
-from wheelleg_env.terrain.files import from_array
+from wheelleg_env.terrain.fields import (
+    FIELD_COURSE_M,
+    FIELD_FAMILIES,
+    FIELD_TRAIN_SEED_LIMIT,
+    HILLS_FLAT_PAD_M,
+    HILLS_WAVES,
+    field,
+    hills,
+)
+from wheelleg_env.terrain.files import (
+    FILE_SUFFIXES,
+    TerrainFileError,
+    TerrainWarning,
+    field_warnings,
+    from_array,
+    from_file,
+)
 from wheelleg_env.terrain.grid import (
     BACK_MARGIN_M,
     CLIMB_LIMIT_DEG,
@@ -49,9 +66,12 @@ from wheelleg_env.terrain.grid import (
     Feature,
     HeightfieldSpec,
     Terrain,
+    check_height_grid,
+    path_slope,
+    robot_fit_problem,
 )
 
-TERRAIN_NAMES: tuple[str, ...] = ("flat", "slope", "paper", "paper-diagonal", "hills")
+TERRAIN_NAMES: tuple[str, ...] = ("flat", "slope", "paper", "paper-diagonal", "hills", "field")
 
 _CONSTRUCTORS: dict[str, Callable[..., Terrain]] = {
     "flat": flat,
@@ -59,35 +79,49 @@ _CONSTRUCTORS: dict[str, Callable[..., Terrain]] = {
     "paper": paper,
     "paper-diagonal": paper_diagonal,
     "hills": hills,
+    "field": field,
 }
 
 
-def make_terrain(spec: "str | Terrain | np.ndarray", **kwargs: Any) -> Terrain:
-    """A terrain from a name in :data:`TERRAIN_NAMES` (kwargs go to its constructor), a Terrain (returned as
-    is; no kwargs allowed) or a height array (-> :func:`from_array`, e.g. with ``cell_size_m=``)."""
+def make_terrain(spec: "str | os.PathLike | Terrain | np.ndarray", **kwargs: Any) -> Terrain:
+    """A terrain from a name in :data:`TERRAIN_NAMES` (kwargs go to its constructor), a height file's path
+    (.npy, .npz, .csv, .tif: -> :func:`from_file`), a Terrain (returned as is; no kwargs allowed) or a height
+    array (-> :func:`from_array`, with ``cell_size_m=``)."""
     if isinstance(spec, Terrain):
         if kwargs:
             raise ValueError(f"a Terrain is returned as is; unexpected keyword arguments {sorted(kwargs)}")
         return spec
-    if isinstance(spec, str):
+    if isinstance(spec, os.PathLike) or (isinstance(spec, str) and spec.lower().endswith(FILE_SUFFIXES)):
+        builder = from_file
+        kwargs = {"path": spec, **kwargs}
+    elif isinstance(spec, str):
         key = spec.strip().lower().replace("_", "-")
         if key not in _CONSTRUCTORS:
-            raise ValueError(f"unknown terrain {spec!r}; allowed names: {', '.join(TERRAIN_NAMES)}")
+            raise ValueError(
+                f"unknown terrain {spec!r}; allowed names: {', '.join(TERRAIN_NAMES)}, or a height file "
+                f"({', '.join(FILE_SUFFIXES)})"
+            )
         builder = _CONSTRUCTORS[key]
     elif isinstance(spec, (np.ndarray, list, tuple)):
         builder = from_array
         kwargs = {"heights_m": spec, **kwargs}
     else:
         raise ValueError(
-            f"terrain spec must be a name ({', '.join(TERRAIN_NAMES)}), a Terrain or a 2-D height array; "
-            f"got {type(spec).__name__}"
+            f"terrain spec must be a name ({', '.join(TERRAIN_NAMES)}), a height file's path, a Terrain or a 2-D "
+            f"height array; got {type(spec).__name__}"
         )
     params = inspect.signature(builder).parameters
+    hidden = {"heights_m", "path"}
     unknown = sorted(set(kwargs) - set(params))
     if unknown:
-        allowed = [p for p in params if not (builder is from_array and p == "heights_m")]
+        allowed = [p for p in params if p not in hidden]
         raise ValueError(f"{builder.__name__}() got unknown arguments {unknown}; allowed: {allowed}")
     missing = [p for p, v in params.items() if v.default is inspect.Parameter.empty and p not in kwargs]
+    if missing and builder is from_array:
+        raise ValueError(
+            "a height array needs its cell size: terrain_kwargs={'cell_size_m': M} in gym.make (M: the spacing of "
+            "its samples in metres), or make_terrain(array, cell_size_m=M)"
+        )
     if missing:
-        raise ValueError(f"{builder.__name__}() needs {missing}")
+        raise ValueError(f"{builder.__name__}() needs {missing} (in gym.make: terrain_kwargs={{...}})")
     return builder(**kwargs)

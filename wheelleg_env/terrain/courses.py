@@ -44,9 +44,14 @@ def flat(length_m: float = 60.0, width_m: float = 8.0, cell_size_m: float = DEFA
     )
 
 
+#: :func:`slope`'s default angles (deg): both axes tilted, within the 20 deg leveling range.
+SLOPE_DEFAULT_PITCH_DEG = 10.0
+SLOPE_DEFAULT_ROLL_DEG = 5.0
+
+
 def slope(
-    pitch_deg: float,
-    roll_deg: float,
+    pitch_deg: float = SLOPE_DEFAULT_PITCH_DEG,
+    roll_deg: float = SLOPE_DEFAULT_ROLL_DEG,
     length_m: float = 30.0,
     width_m: float = 8.0,
     cell_size_m: float = DEFAULT_CELL_SIZE_M,
@@ -56,6 +61,7 @@ def slope(
     Signs: ``pitch_deg > 0`` -> the ground rises toward +x (the robot, facing +x, stands nose-up);
     ``roll_deg > 0`` -> the ground rises toward +y (the robot's left side is higher). The angles are the
     plane's inclination seen along the x and the y axis (dz/dx = tan pitch, dz/dy = tan roll); |angle| <= 45.
+    Defaults: :data:`SLOPE_DEFAULT_PITCH_DEG` (10) and :data:`SLOPE_DEFAULT_ROLL_DEG` (5).
     """
     for label, a in (("pitch_deg", pitch_deg), ("roll_deg", roll_deg)):
         if not (np.isfinite(a) and abs(a) <= 45.0):

@@ -1,6 +1,26 @@
-"""Procedural field families: :func:`hills` (smooth random hills, slope-capped, one field per seed)."""
+"""Procedural field families: :func:`hills` (smooth random hills, slope-capped, one field per seed) and the
+field suite (:func:`field`, :data:`FIELD_FAMILIES`): shapes of agricultural fields beyond the paper's course.
+
+The field suite's families (each drawn from ``np.random.default_rng(seed)``; every field starts with a flat
+run-in of :data:`FIELD_RUN_IN_M` and ends with a flat run-out, is :data:`FIELD_WIDTH_M` wide, and its course is
+:data:`FIELD_COURSE_M` long):
+
+==================  ============================================================================================
+``terraces``        3-4 terrace steps up then down (rise 0.10-0.22 m, risers at 25-35 deg), crossed at 15-40 deg
+``furrows``         furrows and ridges (period 0.7-1.4 m, depth 0.05-0.12 m), at 0-30 deg to the driving line
+``ditch-curb``      a ditch (0.2-0.35 m deep, 1-1.6 m wide, 30-40 deg walls) and a curb (0.08-0.16 m high, 0.4-0.8
+                    m top), each crossed at 20-40 deg
+``potholes``        4-6 bowl potholes (radius 0.25-0.4 m, depth 0.08-0.18 m) under one wheel track
+``cross-slope``     a cross slope of 5-10 deg (roll) with small steps across the path or scattered rocks
+==================  ============================================================================================
+
+Seeds: evaluation draws fields with seeds >= 1000 (``eval.scenarios``' ``field-suite``), training below 1000
+(``WheelLeg-Course-v0`` with ``terrain="field-suite"`` draws a family and a seed < 1000 at every reset).
+"""
 
 from __future__ import annotations
+
+from typing import Callable
 
 import numpy as np
 
@@ -72,4 +92,161 @@ def hills(
             f"{float(np.abs(h).max()):.3g} m (asked {amplitude_m:g} m), steepest slope <= {max_slope_deg:g} deg; "
             f"flat for x <= {HILLS_FLAT_PAD_M:g} m; {length_m:g} m x {width_m:g} m, {cell_size_m:g} m cells"
         ),
+    )
+
+
+# ------------------------------------------------------------------------------------------------------
+# the field suite
+
+#: The field suite's families, in the order the ``field-suite`` scenario cycles through them.
+FIELD_FAMILIES: tuple[str, ...] = ("terraces", "furrows", "ditch-curb", "potholes", "cross-slope")
+FIELD_RUN_IN_M = 3.0  # flat from the start to the first feature
+FIELD_FEATURES_M = 14.0  # the stretch that holds the features
+FIELD_RUN_OUT_M = 3.0  # flat after the features, before the course's end
+FIELD_COURSE_M = FIELD_RUN_IN_M + FIELD_FEATURES_M + FIELD_RUN_OUT_M
+FIELD_WIDTH_M = 8.0
+#: Training draws field seeds below this; evaluation uses seeds from it up (as for hills).
+FIELD_TRAIN_SEED_LIMIT = 1000
+
+
+def _smoothstep(t: np.ndarray) -> np.ndarray:
+    t = np.clip(t, 0.0, 1.0)
+    return t * t * (3 - 2 * t)
+
+
+def _ramp(s: np.ndarray, at: float, rise: float, slope_deg: float) -> np.ndarray:
+    """A step of ``rise`` (m) centred at ``at`` along ``s``, its riser a smoothstep of peak slope ``slope_deg``."""
+    run = 1.5 * abs(rise) / np.tan(np.radians(slope_deg))  # smoothstep's peak slope is 1.5 x its mean
+    return rise * _smoothstep((s - at) / run + 0.5)
+
+
+def _angle(rng: np.random.Generator, lo: float, hi: float) -> float:
+    return float(rng.choice([-1.0, 1.0]) * rng.uniform(lo, hi))
+
+
+def _terraces(x, y, rng):
+    a = np.radians(_angle(rng, 15.0, 40.0))
+    s = x * np.cos(a) + y * np.sin(a)
+    n = int(rng.integers(3, 5))
+    rises = rng.uniform(0.10, 0.22, n)
+    slope = rng.uniform(25.0, 35.0)
+    first = FIELD_RUN_IN_M + 1.0
+    up = np.linspace(first, first + 5.0, n)
+    down = np.linspace(first + 7.5, first + 12.0, n)
+    h = np.zeros_like(x)
+    for at, r in zip(up, rises):
+        h += _ramp(s, at, r, slope)
+    for at, r in zip(down, rises[::-1]):
+        h -= _ramp(s, at, r, slope)
+    return h, f"{n} terraces of {', '.join(f'{r:.2f}' for r in rises)} m at {np.degrees(a):.0f} deg, risers {slope:.0f} deg"
+
+
+def _window(x, y, a_rad: float = 0.0, edge_m: float = 1.0):
+    """1 over the feature stretch (measured along the rotated coordinate), blending to 0 over ``edge_m``."""
+    s = x * np.cos(a_rad) + y * np.sin(a_rad)
+    lo, hi = FIELD_RUN_IN_M, FIELD_RUN_IN_M + FIELD_FEATURES_M
+    return _smoothstep((s - lo) / edge_m) * _smoothstep((hi - s) / edge_m)
+
+
+def _furrows(x, y, rng):
+    a = np.radians(_angle(rng, 0.0, 30.0))
+    period = rng.uniform(0.7, 1.4)
+    depth = rng.uniform(0.05, 0.12)
+    s = x * np.cos(a) + y * np.sin(a)
+    h = 0.5 * depth * (1 - np.cos(2 * np.pi * (s - FIELD_RUN_IN_M) / period)) * _window(x, y, a)
+    return h, f"furrows {depth:.2f} m deep every {period:.2f} m at {np.degrees(a):.0f} deg"
+
+
+def _trench(s, at, width_top, depth, wall_deg):
+    """A trapezoidal ditch (depth > 0 down) or curb (depth < 0 up) across ``s``: top width, wall slope."""
+    run = abs(depth) / np.tan(np.radians(wall_deg))
+    bottom = max(width_top - 2 * run, 0.05)
+    d = np.abs(s - at)
+    prof = np.clip((bottom / 2 + run - d) / run, 0.0, 1.0)
+    return -depth * _smoothstep(prof)
+
+
+def _ditch_curb(x, y, rng):
+    a1, a2 = np.radians(_angle(rng, 20.0, 40.0)), np.radians(_angle(rng, 20.0, 40.0))
+    depth, width, wall = rng.uniform(0.2, 0.35), rng.uniform(1.0, 1.6), rng.uniform(30.0, 40.0)
+    curb_h, curb_w = rng.uniform(0.08, 0.16), rng.uniform(0.4, 0.8)
+    s1 = x * np.cos(a1) + y * np.sin(a1)
+    s2 = x * np.cos(a2) + y * np.sin(a2)
+    order = rng.permutation(2)
+    at = FIELD_RUN_IN_M + np.array([3.5, 10.0])[order]
+    h = _trench(s1, at[0], width, depth, wall) + _trench(s2, at[1], curb_w + 2 * curb_h, -curb_h, 60.0)
+    return h, (f"ditch {depth:.2f} m deep, {width:.2f} m wide at {np.degrees(a1):.0f} deg; curb {curb_h:.2f} m high "
+               f"at {np.degrees(a2):.0f} deg")
+
+
+def _potholes(x, y, rng):
+    from wheelleg_env.geometry import GEOMETRY
+
+    side = float(rng.choice([-1.0, 1.0]))
+    n = int(rng.integers(4, 7))
+    xs = FIELD_RUN_IN_M + 1.0 + np.sort(rng.uniform(0.0, FIELD_FEATURES_M - 2.0, n))
+    h = np.zeros_like(x)
+    for xc in xs:
+        r, d = rng.uniform(0.25, 0.4), rng.uniform(0.08, 0.18)
+        yc = side * GEOMETRY.leg_origin_y_m + rng.uniform(-0.05, 0.05)
+        rho = np.hypot(x - xc, y - yc) / r
+        h = np.minimum(h, -d * 0.5 * (1 + np.cos(np.pi * np.clip(rho, 0.0, 1.0))))
+    track = "left" if side > 0 else "right"
+    return h, f"{n} potholes under the {track} track"
+
+
+def _cross_slope(x, y, rng):
+    roll = _angle(rng, 5.0, 10.0)
+    h = y * np.tan(np.radians(roll)) * _smoothstep((x - 1.0) / 2.0)
+    if rng.uniform() < 0.5:
+        n = int(rng.integers(3, 6))
+        ats = FIELD_RUN_IN_M + 1.0 + np.sort(rng.uniform(0.0, FIELD_FEATURES_M - 2.0, n))
+        rises = rng.uniform(0.08, 0.15, n) * rng.choice([-1.0, 1.0], n)
+        for at, r in zip(ats, rises):
+            h += _ramp(x, at, r, 30.0)
+        what = f"{n} steps"
+    else:
+        n = int(rng.integers(8, 15))
+        for _ in range(n):
+            xc = FIELD_RUN_IN_M + rng.uniform(0.5, FIELD_FEATURES_M - 0.5)
+            yc = rng.uniform(-0.8, 0.8)
+            r, hr = rng.uniform(0.25, 0.4), rng.uniform(0.08, 0.18)
+            h += hr * np.exp(-0.5 * ((x - xc) ** 2 + (y - yc) ** 2) / (r / 2) ** 2)
+        what = f"{n} rocks"
+    return h, f"cross slope {roll:.1f} deg with {what}"
+
+
+_FAMILY_BUILDERS: dict[str, Callable] = {
+    "terraces": _terraces,
+    "furrows": _furrows,
+    "ditch-curb": _ditch_curb,
+    "potholes": _potholes,
+    "cross-slope": _cross_slope,
+}
+
+
+def field(family: str, seed: int, cell_size_m: float = DEFAULT_CELL_SIZE_M) -> Terrain:
+    """One field of the suite: ``family`` (one of :data:`FIELD_FAMILIES`) drawn from ``seed``.
+
+    Deterministic per (family, seed). Evaluation uses seeds >= :data:`FIELD_TRAIN_SEED_LIMIT`, training below.
+    """
+    key = str(family).strip().lower().replace("_", "-")
+    if key not in _FAMILY_BUILDERS:
+        raise ValueError(f"unknown field family {family!r}; allowed: {', '.join(FIELD_FAMILIES)}")
+    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+        raise ValueError(f"seed must be a whole number >= 0; got {seed!r}")
+    from wheelleg_env.terrain.grid import BACK_MARGIN_M, END_MARGIN_M
+
+    length = BACK_MARGIN_M + FIELD_COURSE_M + END_MARGIN_M
+    x, y, origin = course_grid(length, FIELD_WIDTH_M, cell_size_m)
+    rng = np.random.default_rng([int(seed), FIELD_FAMILIES.index(key)])
+    h, what = _FAMILY_BUILDERS[key](x, y, rng)
+    return Terrain(
+        name=f"{key}-{int(seed)}",
+        heights_m=h,
+        cell_size_m=cell_size_m,
+        origin_xy_m=origin,
+        start_x_m=0.0,
+        end_x_m=course_end_x(x),
+        description=f"field suite, {key} seed {int(seed)}: {what}; {FIELD_COURSE_M:g} m course, {cell_size_m:g} m cells",
     )

@@ -34,8 +34,9 @@ sub-millimetre for the smooth built-ins).
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
@@ -88,7 +89,8 @@ class Feature(NamedTuple):
 class Terrain:
     """A heightfield in the world; see the module docstring for the grid convention.
 
-    ``heights_m`` is stored as a read-only float64 copy. ``start_x_m`` is where an env places the robot's
+    ``heights_m`` is stored as a read-only float64 copy, made after its shape, dtype and size are checked
+    (:func:`check_height_grid`), so a huge array is refused without being copied. ``start_x_m`` is where an env places the robot's
     centre (at y = 0) and ``end_x_m`` where the run ends; ``features`` marks course features for plots.
     """
 
@@ -100,24 +102,13 @@ class Terrain:
     end_x_m: float
     description: str = ""
     features: tuple[Feature, ...] = field(default=())
+    #: Where a user's field came from (file, sha256, cell, heading, ...), JSON-ready; empty for built-ins.
+    source: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        try:
-            h = np.array(self.heights_m, dtype=np.float64)  # a copy, whatever came in
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"heights_m must be a 2-D array of numbers (metres); got {type(self.heights_m)}") from exc
-        if h.ndim != 2:
-            raise ValueError(f"heights_m must be 2-D (nrow along y, ncol along x); got {h.ndim}-D shape {h.shape}")
+        # shape, dtype and size are checked on the array as given (a view, a memmap), before the one copy
+        h = np.array(check_height_grid(self.heights_m), dtype=np.float64)
         nrow, ncol = h.shape
-        if min(nrow, ncol) < MIN_SAMPLES_PER_SIDE:
-            raise ValueError(
-                f"heights_m must be at least {MIN_SAMPLES_PER_SIDE} x {MIN_SAMPLES_PER_SIDE} samples; got {h.shape}"
-            )
-        if max(nrow, ncol) > MAX_SAMPLES_PER_SIDE or nrow * ncol > MAX_CELLS:
-            raise ValueError(
-                f"heights_m is too large: {h.shape} = {nrow * ncol} samples; allowed at most "
-                f"{MAX_SAMPLES_PER_SIDE} per side and {MAX_CELLS} in all (coarsen the grid)"
-            )
         bad = ~np.isfinite(h)
         if bad.any():
             r, c = np.argwhere(bad)[0]
@@ -154,6 +145,7 @@ class Terrain:
         object.__setattr__(self, "start_x_m", start)
         object.__setattr__(self, "end_x_m", end)
         object.__setattr__(self, "features", tuple(Feature(str(n), float(a), float(b)) for n, a, b in self.features))
+        object.__setattr__(self, "source", dict(self.source))
 
     # --- grid -----------------------------------------------------------------------------------------
     @property
@@ -179,6 +171,39 @@ class Terrain:
         """(x_min, x_max, y_min, y_max) of the field."""
         (x0, y0), c = self.origin_xy_m, self.cell_size_m
         return (x0, x0 + (self.ncol - 1) * c, y0, y0 + (self.nrow - 1) * c)
+
+    def sha256(self) -> str:
+        """SHA-256 of the height grid (float64, C order): identifies the field in records without the array."""
+        return hashlib.sha256(np.ascontiguousarray(self.heights_m).tobytes()).hexdigest()
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-ready record of the field (name, shape, cell, extent, course, sha256, source); never the array."""
+        x0, x1, y0, y1 = self.bounds_m
+        return {
+            "name": self.name,
+            "shape": [self.nrow, self.ncol],
+            "cell_size_m": self.cell_size_m,
+            "extent_m": {"x": [x0, x1], "y": [y0, y1]},
+            "start_x_m": self.start_x_m,
+            "end_x_m": self.end_x_m,
+            "height_range_m": [float(self.heights_m.min()), float(self.heights_m.max())],
+            "sha256": self.sha256(),
+            **({"source": dict(self.source)} if self.source else {}),
+        }
+
+    @classmethod
+    def from_file(cls, path: Any, **kwargs: Any) -> "Terrain":
+        """A field from a height file (.npy, .npz, .csv, GeoTIFF): :func:`wheelleg_env.terrain.files.from_file`."""
+        from wheelleg_env.terrain.files import from_file
+
+        return from_file(path, **kwargs)
+
+    @classmethod
+    def from_array(cls, heights_m: Any, cell_size_m: float, **kwargs: Any) -> "Terrain":
+        """A field from a height array: :func:`wheelleg_env.terrain.files.from_array`."""
+        from wheelleg_env.terrain.files import from_array
+
+        return from_array(heights_m, cell_size_m, **kwargs)
 
     # --- queries --------------------------------------------------------------------------------------
     def height_at(self, x_m: Any, y_m: Any) -> Any:
@@ -253,16 +278,122 @@ class Terrain:
 
 
 # ------------------------------------------------------------------------------------------------------
+# checks
+
+
+def check_height_grid(heights: Any, what: str = "heights_m") -> np.ndarray:
+    """``heights`` as an array (no copy where it already is one), with its shape, dtype and size checked.
+
+    Nothing is copied or read here beyond the array's header, so a 12,000 x 12,000 array (or a memmap of one) is
+    refused at once. Allowed: 2-D, an integer or floating dtype (bool and complex are refused), at least
+    :data:`MIN_SAMPLES_PER_SIDE` and at most :data:`MAX_SAMPLES_PER_SIDE` samples per side and
+    :data:`MAX_CELLS` in all. Raises ValueError naming what was wrong and what is allowed.
+    """
+    if isinstance(heights, np.ndarray):
+        h = heights
+    else:
+        try:
+            h = np.asarray(heights)  # a list is already in memory; asarray is its one conversion
+        except (TypeError, ValueError) as exc:
+            raise ValueError(
+                f"{what} must be a 2-D array of numbers (metres); got {type(heights).__name__} ({exc})"
+            ) from exc
+    if h.ndim != 2:
+        raise ValueError(f"{what} must be 2-D (nrow along y, ncol along x); got {h.ndim}-D shape {h.shape}")
+    if h.dtype.kind not in "iuf":
+        raise ValueError(
+            f"{what} must hold real numbers: a 2-D array of numbers (metres) with an integer or floating dtype; "
+            f"got dtype {h.dtype}"
+        )
+    nrow, ncol = h.shape
+    if min(nrow, ncol) < MIN_SAMPLES_PER_SIDE:
+        raise ValueError(
+            f"{what} must be at least {MIN_SAMPLES_PER_SIDE} x {MIN_SAMPLES_PER_SIDE} samples; got {h.shape}"
+        )
+    if max(nrow, ncol) > MAX_SAMPLES_PER_SIDE or nrow * ncol > MAX_CELLS:
+        raise ValueError(
+            f"{what} is too large: {h.shape} = {nrow * ncol} samples; allowed at most "
+            f"{MAX_SAMPLES_PER_SIDE} per side and {MAX_CELLS} in all (coarsen the grid)"
+        )
+    return h
+
+
+def cell_slopes_deg(h: np.ndarray, cell_m: float) -> np.ndarray:
+    """Per grid cell, an upper bound on the surface's slope (deg), shape (nrow - 1, ncol - 1).
+
+    |grad|^2 <= max(edge dz/dx)^2 + max(edge dz/dy)^2 over the cell's four edges (bilinear or MuJoCo's triangles).
+    """
+    return np.degrees(np.arctan(cell_gradients(h, cell_m)))
+
+
+#: The robot's footprint about its centre (overall size, Table 1): half length along x, half width along y.
+ROBOT_HALF_LENGTH_M = GEOMETRY.overall_length_m / 2
+ROBOT_HALF_WIDTH_M = GEOMETRY.overall_width_m / 2
+
+
+def robot_fit_problem(terrain: "Terrain", y_m: float = 0.0) -> str | None:
+    """Why the robot's path does not lie on ``terrain`` (None if it does), with the numbers.
+
+    The path: the robot's footprint (:data:`ROBOT_HALF_LENGTH_M` x :data:`ROBOT_HALF_WIDTH_M` about its centre)
+    at every point from (start_x_m, y_m) to (end_x_m, y_m), the line the course envs drive.
+    """
+    x_lo, x_hi, y_lo, y_hi = terrain.bounds_m
+    a, w = ROBOT_HALF_LENGTH_M, ROBOT_HALF_WIDTH_M
+    out = []
+    if terrain.start_x_m - a < x_lo - 1e-9:
+        out.append(
+            f"the robot's rear at the start (x = {terrain.start_x_m:.3g} - {a:.3g} m) is behind the field's -x edge "
+            f"x = {x_lo:.4g} m"
+        )
+    if terrain.end_x_m + a > x_hi + 1e-9:
+        out.append(
+            f"the robot's nose at the end (x = {terrain.end_x_m:.4g} + {a:.3g} m) is past the field's +x edge "
+            f"x = {x_hi:.4g} m"
+        )
+    if y_m - w < y_lo - 1e-9 or y_m + w > y_hi + 1e-9:
+        out.append(
+            f"the driving line y = {y_m:g} m with the robot's half width {w:.3g} m needs y in "
+            f"[{y_m - w:.3g}, {y_m + w:.3g}] m on the field, which spans y in [{y_lo:.4g}, {y_hi:.4g}] m"
+        )
+    if not out:
+        return None
+    return f"field {terrain.name!r} does not hold the robot's path: " + "; ".join(out)
+
+
+def path_slope(terrain: "Terrain", y_m: float = 0.0) -> tuple[float, float, float]:
+    """The steepest cell slope (deg) under the robot's path, and the world (x, y) of that cell's centre (m).
+
+    Cells whose centre lies within the footprint swept from the start to the end (see :func:`robot_fit_problem`).
+    """
+    slopes = cell_slopes_deg(terrain.heights_m, terrain.cell_size_m)
+    c = terrain.cell_size_m
+    xc = terrain.origin_xy_m[0] + c * (np.arange(terrain.ncol - 1) + 0.5)
+    yc = terrain.origin_xy_m[1] + c * (np.arange(terrain.nrow - 1) + 0.5)
+    cols = (xc >= terrain.start_x_m - ROBOT_HALF_LENGTH_M) & (xc <= terrain.end_x_m + ROBOT_HALF_LENGTH_M)
+    rows = np.abs(yc - y_m) <= ROBOT_HALF_WIDTH_M + c / 2
+    if not cols.any() or not rows.any():
+        return 0.0, float(terrain.start_x_m), float(y_m)
+    sub = slopes[np.ix_(rows, cols)]
+    r, k = np.unravel_index(int(np.argmax(sub)), sub.shape)
+    return float(sub[r, k]), float(xc[cols][k]), float(yc[rows][r])
+
+
+# ------------------------------------------------------------------------------------------------------
 # helpers shared by the built-in terrains
 
 
 def max_gradient(h: np.ndarray, cell_m: float) -> float:
     """Upper bound on |grad h| over the grid's cells (see :meth:`Terrain.max_slope_deg`)."""
+    return float(cell_gradients(h, cell_m).max())
+
+
+def cell_gradients(h: np.ndarray, cell_m: float) -> np.ndarray:
+    """Per cell (nrow - 1, ncol - 1), an upper bound on |grad h| from the edge differences of its four edges."""
     gx = np.abs(np.diff(h, axis=1)) / cell_m  # (nrow, ncol-1): dz/dx along each x edge
     gy = np.abs(np.diff(h, axis=0)) / cell_m  # (nrow-1, ncol): dz/dy along each y edge
     cx = np.maximum(gx[:-1, :], gx[1:, :])  # per cell (nrow-1, ncol-1)
     cy = np.maximum(gy[:, :-1], gy[:, 1:])
-    return float(np.sqrt(cx * cx + cy * cy).max())
+    return np.sqrt(cx * cx + cy * cy)
 
 
 def course_grid(
