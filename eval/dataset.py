@@ -117,8 +117,20 @@ def write_dataset(
     env_kwargs, eps = dataset_plan(sc)
     label = controller_name(controller_spec).replace(":", "-").replace("/", "-").replace(".", "-")
     dataset_id = dataset_id or f"wheelleg/{sc.name}/{label}-v0"
-    if root is not None:
+    saved = os.environ.get("MINARI_DATASETS_PATH")
+    if root is not None:  # Minari takes its folder from the environment only; restored below
         os.environ["MINARI_DATASETS_PATH"] = str(Path(root).resolve())
+    try:
+        return _write(minari, gym, controller_spec, controller_params, sc, env_kwargs, eps, dataset_id, overwrite)
+    finally:
+        if root is not None:
+            if saved is None:
+                os.environ.pop("MINARI_DATASETS_PATH", None)
+            else:
+                os.environ["MINARI_DATASETS_PATH"] = saved
+
+
+def _write(minari, gym, controller_spec, controller_params, sc, env_kwargs, eps, dataset_id, overwrite) -> Any:
     if dataset_id in minari.list_local_datasets():
         if not overwrite:
             raise ValueError(f"dataset {dataset_id!r} exists under {_root()}; allowed: a new --dataset-id, or --overwrite")
@@ -181,6 +193,7 @@ def run_dataset_cli(args: argparse.Namespace) -> int:
         max_episode_s=args.max_episode_s, controller_params={"allow_pickle": True} if args.allow_pickle else None,
         overwrite=args.overwrite,
     )  # fmt: skip
+    where = args.root if args.root is not None else _root()
     print(f"wrote Minari dataset {ds.spec.dataset_id} ({ds.total_episodes} episodes, {ds.total_steps} steps) "
-          f"under {_root()}")
+          f"under {where}")
     return 0

@@ -191,7 +191,8 @@ def test_scenarios():
     assert get_scenario("insitu-random", episodes=3, seed=5).episodes[0].reset_seed == 1005
     assert len(get_scenario("course-paper", episodes=4).episodes) == 1
     assert get_scenario("course-diagonal").env_kwargs["terrain"] == "paper-diagonal"
-    assert set(SCENARIO_NAMES) == {"course-paper", "course-diagonal", "hills", "insitu-table3", "insitu-random"}
+    assert set(SCENARIO_NAMES) == {"course-paper", "course-diagonal", "hills", "insitu-table3", "insitu-random",
+                                   "field-suite"}
 
 
 def test_paper_table3_means_match_the_stated_means():

@@ -167,7 +167,9 @@ def test_hills_validates_slope_limit():
 
 
 def test_height_at_bilinear_and_clamped():
-    t = T.from_array([[0.0, 1.0], [2.0, 5.0]], cell_size_m=1.0, origin_xy_m=(10.0, 20.0))
+    # a 2 x 2 grid is too small for the robot (from_array refuses it), but a Terrain is a plain grid
+    t = T.Terrain("g", [[0.0, 1.0], [2.0, 5.0]], cell_size_m=1.0, origin_xy_m=(10.0, 20.0), start_x_m=10.0,
+                  end_x_m=11.0)
     assert t.height_at(10.5, 20.5) == pytest.approx(2.0)  # mean of the four corners
     assert t.height_at(11.0, 20.0) == pytest.approx(1.0)  # row 0 is the -y edge, column 1 the +x side
     assert t.height_at(10.0, 21.0) == pytest.approx(2.0)
@@ -187,7 +189,8 @@ def test_normalised_heights(course):
 
 
 def test_hfield_spec_matches_grid(course, diagonal):
-    for t in (course, diagonal, T.hills(0), T.from_array(np.ones((3, 7)), 0.5, origin_xy_m=(-1.0, 2.0))):
+    small = T.Terrain("s", np.ones((3, 7)), 0.5, origin_xy_m=(-1.0, 2.0), start_x_m=0.0, end_x_m=1.0)
+    for t in (course, diagonal, T.hills(0), small):
         s = t.hfield_spec()
         x_min, x_max, y_min, y_max = t.bounds_m
         assert (s.nrow, s.ncol) == t.heights_m.shape
@@ -200,7 +203,7 @@ def test_hfield_spec_matches_grid(course, diagonal):
 
 
 def test_terrain_is_frozen_copy():
-    src = np.zeros((4, 5))
+    src = np.zeros((40, 50))
     t = T.from_array(src, 0.1)
     src[0, 0] = 9.0
     assert t.heights_m[0, 0] == 0.0
@@ -245,7 +248,7 @@ def test_from_array_defaults():
 
 
 def test_make_terrain():
-    assert set(T.TERRAIN_NAMES) == {"flat", "slope", "paper", "paper-diagonal", "hills"}
+    assert set(T.TERRAIN_NAMES) == {"flat", "slope", "paper", "paper-diagonal", "hills", "field"}
     with pytest.raises(ValueError) as info:
         T.make_terrain("moon")
     assert all(name in str(info.value) for name in T.TERRAIN_NAMES)
@@ -258,8 +261,8 @@ def test_make_terrain():
     assert T.make_terrain("slope", pitch_deg=5.0, roll_deg=0.0).name == "slope"
     assert T.make_terrain("paper_diagonal", angle_deg=20.0).name == "paper-diagonal"
     assert np.array_equal(T.make_terrain("hills", seed=7).heights_m, T.hills(7).heights_m)
-    arr = T.make_terrain(np.ones((5, 6)), cell_size_m=0.2)
-    assert arr.heights_m.shape == (5, 6) and arr.cell_size_m == 0.2
+    arr = T.make_terrain(np.ones((15, 60)), cell_size_m=0.2)
+    assert arr.heights_m.shape == (15, 60) and arr.cell_size_m == 0.2
 
 
 # --- MuJoCo ----------------------------------------------------------------------------------------------
