@@ -2,18 +2,15 @@
 
 Two presets (``--quick`` is the default):
 
-* **quick** - ``insitu-table3`` for every controller, then ``course-paper`` and ``course-diagonal`` for every
-  controller whose predict time makes a course affordable: the mean predict time measured in situ times the
-  course's steps must stay under ``course_budget_s`` (default :data:`QUICK_COURSE_BUDGET_S`). A course is
-  ~6,200 (paper) or ~7,200 (diagonal) control steps; the env alone takes ~5 s for one on this machine, NSGA-II
-  (~5 ms mean, ~15 ms p95 per step) ~40-55 s. A controller over budget is listed as skipped, with the
-  estimate, and ``--full`` runs it.
-* **full** - all five scenarios with their default episode counts (hills: 20 terrain seeds, insitu-random: 20
-  starts), no budget.
+* **quick** - ``insitu-table3`` for every controller, then ``course-paper``, ``course-diagonal`` and
+  ``field-suite`` (ten fields) for every controller whose predict time makes a course affordable: the mean
+  predict time measured in situ times the scenario's steps must stay under ``course_budget_s`` (default
+  :data:`QUICK_COURSE_BUDGET_S`). A course is ~6,200 (paper) or ~7,200 (diagonal) control steps, the field
+  suite ~18,500 in all. A controller over budget is listed as skipped, with the estimate, and ``--full`` runs it.
+* **full** - all six scenarios with their default episode counts (hills: 20 terrain seeds, insitu-random: 20
+  starts, field-suite: 10 fields), no budget.
 
-Measured on the 2-core development machine (shared): the quick preset with pid, nsga2, paper and exact takes
-~4 min (NSGA-II's two courses ~2 min of it); the full preset ~40 min (one hills episode: pid 5 s, paper 29 s,
-nsga2 62 s).
+Measured times are in ``docs/benchmark/REPORT.md`` (the report states its own wall time).
 
 Committed policies (``policies/*/model.onnx``) join the controllers automatically unless ``include_policies``
 is off. Output in ``out_dir``: ``REPORT.md``, one PNG per scenario (controllers overlaid), ``benchmark.json``.
@@ -42,11 +39,12 @@ Mode = Literal["quick", "full"]
 
 #: Scenarios of each preset, in the order they run (in situ first: it measures the predict time).
 PRESET_SCENARIOS: dict[str, tuple[str, ...]] = {
-    "quick": ("insitu-table3", "course-paper", "course-diagonal"),
-    "full": ("insitu-table3", "insitu-random", "course-paper", "course-diagonal", "hills"),
+    "quick": ("insitu-table3", "course-paper", "course-diagonal", "field-suite"),
+    "full": ("insitu-table3", "insitu-random", "course-paper", "course-diagonal", "hills", "field-suite"),
 }
-#: Quick preset: most predict time (s) a controller may spend on one course scenario.
-QUICK_COURSE_BUDGET_S = 60.0
+#: Quick preset: most predict time (s) a controller may spend on one course scenario (the field suite's ten
+#: fields are ~18,500 control steps: NSGA-II's ~5 ms a step fits, a controller ten times slower does not).
+QUICK_COURSE_BUDGET_S = 240.0
 
 
 @dataclass

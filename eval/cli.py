@@ -100,7 +100,8 @@ def add_parser(subparsers: Any) -> None:
         help="score every controller on every scenario, write a markdown report",
         description="Every controller on every scenario; writes DIR/REPORT.md, a plot per scenario and "
         "DIR/benchmark.json, and prints the comparison table. --quick (default): insitu-table3 for all, the two "
-        "paper courses for controllers fast enough; --full: all five scenarios, 20 seeds where seeded.",
+        "paper courses and the field suite for controllers fast enough; --full: all six scenarios, 20 seeds for "
+        "hills and insitu-random. --terrain FILE adds a user's field (alone unless --scenarios is given).",
     )
     b.add_argument("--controllers", nargs="+", default=None, metavar="NAME",
                    help=f"default: pid nsga2 paper exact and policies/*/model.onnx; each one of: {ALLOWED_TEXT}")
@@ -116,7 +117,7 @@ def add_parser(subparsers: Any) -> None:
     b.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the results JSON here")
     b.add_argument("--no-policies", action="store_true", help="leave out the committed policies/*/model.onnx")
     b.add_argument("--course-budget-s", type=float, default=None, metavar="S",
-                   help="skip a course for a controller whose estimated predict time exceeds S (quick default 60)")
+                   help="skip a course for a controller whose estimated predict time exceeds S (quick default 240)")
     _terrain_args(b)
     b.set_defaults(func=run_benchmark_cli)
 

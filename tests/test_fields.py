@@ -363,3 +363,18 @@ def test_minari_dataset_round_trip(tmp_path, monkeypatch):
     assert env.unwrapped.terrain.name == "terraces-1000"
     with pytest.raises(ValueError, match="exists"):
         write_dataset("pid", "field-suite", episodes=2, root=tmp_path, max_episode_s=0.3)
+
+
+def test_benchmark_report_shows_intervals_and_wins(tmp_path):
+    from eval.benchmark import PRESET_SCENARIOS, run_benchmark
+
+    assert "field-suite" in PRESET_SCENARIOS["quick"] and "field-suite" in PRESET_SCENARIOS["full"]
+    bench = run_benchmark(controllers=["pid", "exact"], scenarios=["field-suite"], episodes=2, out_dir=tmp_path,
+                          include_policies=False, max_episode_s=0.2, progress=False)
+    report = (tmp_path / "REPORT.md").read_text()
+    assert "mean over seeds [95% bootstrap CI]" in report and "| pid vs exact |" in report
+    doc = json.loads((tmp_path / "benchmark.json").read_text())
+    wins = doc["win_counts"]["field-suite"]
+    assert {w["metric"] for w in wins} >= {"max_abs_pitch_deg", "rms_roll_deg"}
+    assert all(w["a_wins"] + w["b_wins"] + w["ties"] == w["seeds"] == 2 for w in wins)
+    assert len(bench.results) == 2

@@ -22,7 +22,10 @@ from wheelleg_env.geometry import GEOMETRY, LEG_NAMES, RobotGeometry
 from wheelleg_env.robot import RobotSpec
 from wheelleg_env.sensors import OBS_LAYOUT, ObservationBuilder, static_wheel_load_n
 
-DEFAULT_CAMERA_CONFIG = {"trackbodyid": 1, "distance": 6.0, "elevation": -18.0, "azimuth": 125.0}
+#: The render camera: it tracks the robot's body (body 1), from behind and to its left.
+DEFAULT_CAMERA_CONFIG = {
+    "type": mujoco.mjtCamera.mjCAMERA_TRACKING, "trackbodyid": 1, "distance": 6.0, "elevation": -18.0, "azimuth": 125.0,
+}
 
 #: Tip-over: the body past this roll or pitch (rad) ends the episode (terminated).
 TIP_OVER_RAD = math.radians(45.0)
@@ -149,6 +152,9 @@ class WheelLegBaseEnv(MujocoEnv):
             camera_name=None,
             default_camera_config=DEFAULT_CAMERA_CONFIG,
         )
+        # Gymnasium's renderer resets its free camera (id -1) to mjCAMERA_FREE at every frame, which drops the
+        # tracking of DEFAULT_CAMERA_CONFIG: with no camera id the configured tracking camera stays
+        self.mujoco_renderer.camera_id = None
         self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self.index = robot_model.RobotIndex(self.model)
         self.builder = ObservationBuilder(
@@ -220,6 +226,7 @@ class WheelLegBaseEnv(MujocoEnv):
             self.mujoco_renderer = MujocoRenderer(
                 self.model, self.data, DEFAULT_CAMERA_CONFIG, self.width, self.height
             )
+            self.mujoco_renderer.camera_id = None  # keep the tracking camera (see __init__)
         mujoco.mj_resetDataKeyframe(self.model, self.data, 0)
 
     def ground_height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
