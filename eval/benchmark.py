@@ -10,7 +10,7 @@ Two presets (``--quick`` is the default):
 * **full** - all six scenarios with their default episode counts (hills: 20 terrain seeds, insitu-random: 20
   starts, field-suite: 10 fields), no budget.
 
-Measured times are in ``docs/benchmark/REPORT.md`` (the report states its own wall time).
+How long each preset takes here is in the README (the quick one) and docs/benchmark/REPORT.md.
 
 Committed policies (``policies/*/model.onnx``) join the controllers automatically unless ``include_policies``
 is off. Output in ``out_dir``: ``REPORT.md``, one PNG per scenario (controllers overlaid), ``benchmark.json``.
@@ -28,7 +28,7 @@ from typing import Any, Literal, Sequence
 
 import numpy as np
 
-from eval.controllers import BASELINE_NAMES, ControllerSpec, check_spec, controller_name, discover_policies
+from baselines.predictor import BASELINE_NAMES, ControllerSpec, check_spec, controller_name, discover_policies
 from eval.intervals import interval_table, win_counts, win_table
 from eval.plots import plot_attitude
 from eval.report import PAPER_TABLE3_MEAN, comparison_table, scenario_table, table3_comparison
@@ -86,7 +86,7 @@ class BenchmarkResult:
 
 
 def default_controllers(include_policies: bool = True, policies_root: Path | str = "policies") -> list[str]:
-    """The baselines (:data:`~eval.controllers.BASELINE_NAMES`) and, unless told not to, committed policies."""
+    """The baselines (:data:`~baselines.predictor.BASELINE_NAMES`) and, unless told not to, committed policies."""
     return list(BASELINE_NAMES) + (discover_policies(policies_root) if include_policies else [])
 
 

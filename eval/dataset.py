@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from eval.controllers import check_spec, controller_name, make_predictor
+from baselines.predictor import check_spec, controller_name, make_predictor
 from eval.scenarios import EpisodeSpec, Scenario, get_scenario, kwargs_key
 
 #: The info keys kept per step (arrays of fixed shape or floats; the string ``termination`` is left out).
@@ -165,7 +165,7 @@ def _root() -> str:
 
 def add_parser(subparsers: Any) -> None:
     """Add ``dataset`` to the ``wheelleg`` command."""
-    from eval.controllers import ALLOWED_TEXT
+    from baselines.predictor import ALLOWED_TEXT
     from eval.scenarios import SCENARIO_NAMES
 
     p = subparsers.add_parser(

@@ -194,7 +194,7 @@ def test_eval_cli_with_a_terrain_file(tmp_path):
     np.save(tmp_path / "f.npy", _ridges())
     out = tmp_path / "e.json"
     code = subprocess.run(
-        [sys.executable, "-m", "wheelleg_env.cli", "eval", "--controller", "pid", "--terrain", str(tmp_path / "f.npy"),
+        [sys.executable, "-m", "wheelleg", "eval", "--controller", "pid", "--terrain", str(tmp_path / "f.npy"),
          "--cell-size", "0.2", "--max-episode-s", "0.5", "--json", str(out), "--no-progress"],
         capture_output=True, text=True, timeout=300, cwd=Path(__file__).resolve().parents[1],
     )
@@ -204,7 +204,7 @@ def test_eval_cli_with_a_terrain_file(tmp_path):
     assert data["scenario"] == "file:f" and len(rec["sha256"]) == 64 and rec["source"]["file_shape"] == [60, 200]
     assert out.stat().st_size < 20_000  # the record, never the array
     bad = subprocess.run(
-        [sys.executable, "-m", "wheelleg_env.cli", "eval", "--controller", "pid", "--terrain", str(tmp_path / "f.npy")],
+        [sys.executable, "-m", "wheelleg", "eval", "--controller", "pid", "--terrain", str(tmp_path / "f.npy")],
         capture_output=True, text=True, timeout=300, cwd=Path(__file__).resolve().parents[1],
     )
     assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0 and "f.npy: no cell size" in bad.stderr
@@ -240,7 +240,7 @@ def test_field_suite_env_draws_training_seeds_and_takes_reset_options():
     env.reset(seed=3)
     name = env.unwrapped.terrain.name
     family, seed = name.rsplit("-", 1)
-    assert family in T.FIELD_FAMILIES and int(seed) < T.FIELD_TRAIN_SEED_LIMIT
+    assert family in T.FIELD_FAMILIES and int(seed) < T.TRAIN_SEEDS_BELOW
     env.reset(seed=0, options={"family": "potholes", "field_seed": 1004})
     assert env.unwrapped.terrain.name == "potholes-1004"
     with pytest.raises(ValueError, match="unknown reset option"):

@@ -9,8 +9,8 @@ import pytest
 
 import wheelleg_env  # noqa: F401
 from train.export import export_onnx, parity
-from train.policy import OnnxPolicy, SB3Policy, load_policy
-from wheelleg_env.cli import main
+from baselines.policy import OnnxPolicy, SB3Policy, load_policy
+from wheelleg.cli import main
 
 SMOKE = {
     "ppo": ["n_steps=256", "batch_size=128", "n_epochs=2"],
@@ -400,7 +400,7 @@ def test_mirror_policy_is_refused_off_policy():
 
 
 def test_observation_filter_is_an_exponential_average_restarted_per_episode():
-    from train.history import FilterSpec, ObservationFilter
+    from baselines.history import FilterSpec, ObservationFilter
 
     spec = FilterSpec((0.2, 0.5), 0.02)
     f = ObservationFilter(spec, 30, 2)
@@ -428,7 +428,7 @@ def test_history_policy_trains_exports_and_runs_with_its_filters(tmp_path):
     """--obs-history through the CLI: the model sees 90 values, the filter spec travels beside the zip and
     inside the ONNX, both loaders run the filters on 30-value observations, parity holds, and the symmetric
     policy stays equivariant on whole mirrored episodes (the filters commute with the mirror)."""
-    from train.history import FILTER_FILE, FilterSpec
+    from baselines.history import FILTER_FILE, FilterSpec
     from wheelleg_env.sensors import mirror_action, mirror_observation
 
     run_root = tmp_path / "hist"
@@ -508,8 +508,9 @@ def test_imitation_error_terms():
 def test_history_policy_refuses_another_control_period(tmp_path):
     import dataclasses
 
-    from train.history import FILTER_FILE, FilterSpec
-    from train.policy import PolicyLoadError, _check_period
+    from baselines.history import FILTER_FILE, FilterSpec
+    from baselines.policy import PolicyLoadError, _check_period
+    from wheelleg_env.geometry import GEOMETRY
     from wheelleg_env.robot import RobotSpec
 
     class _P:
@@ -518,7 +519,7 @@ def test_history_policy_refuses_another_control_period(tmp_path):
 
     assert _check_period(_P(), RobotSpec()) is not None
     with pytest.raises(PolicyLoadError, match="20 ms control period; this robot runs at 10 ms"):
-        _check_period(_P(), dataclasses.replace(RobotSpec(), control_period_s=0.01))
+        _check_period(_P(), RobotSpec(geometry=GEOMETRY.replace(control_period_s=0.01)))
     (tmp_path / FILTER_FILE).write_text("{not json")
     with pytest.raises(ValueError, match="taus_s"):
         FilterSpec.beside(tmp_path / "model.zip")
@@ -563,7 +564,7 @@ def test_counterfactual_samples_are_antisymmetric_and_labelled_by_the_expert():
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from baselines import make_controller
-    from train.history import FilterSpec, VecObservationFilter
+    from baselines.history import FilterSpec, VecObservationFilter
     from train.imitation import ImitationConfig, _collect, counterfactual_sd_vector, pretrain
     from wheelleg_env.sensors import mirror_observation
 
@@ -601,7 +602,7 @@ def test_counterfactual_pairs_hold_the_expert_change_and_skip_the_speed_limits()
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from baselines import make_controller
-    from train.history import FilterSpec, VecObservationFilter
+    from baselines.history import FilterSpec, VecObservationFilter
     from train.imitation import ImitationConfig, _collect, counterfactual_sd_vector, pretrain
     from wheelleg_env.sensors import mirror_observation
 
@@ -654,5 +655,60 @@ def test_pair_squared_error_is_the_derivative_error():
 
 def test_imitation_options_without_imitate_are_refused(capsys):
     """An --imitation-* option without --imitate is an error that names it, not silently dropped."""
-    rc = main(["train", "--algo", "ppo", "--timesteps", "0", "--imitation-pairs", "0.5"])
-    assert rc == 2 and "--imitation-pairs needs --imitate" in capsys.readouterr().err
+    rc = main(["train", "--algo", "ppo", "--timesteps", "0", "--imitation-pair-prob", "0.5"])
+    assert rc == 2 and "--imitation-pair-prob needs --imitate" in capsys.readouterr().err
+
+
+def _resolved(argv):
+    from train.cli import train_config
+    from wheelleg.cli import build_parser
+
+    return train_config(build_parser().parse_args(["train", *argv]))
+
+
+def test_recipe_reproduces_the_committed_policys_config():
+    """``wheelleg train --recipe ppo-dagger-exact --seed 11`` resolves to the train_config the committed policy
+    recorded (less where that run's output went and its progress bar; fields added since keep their defaults)."""
+    import dataclasses
+
+    from train.imitation import ImitationConfig
+    from train.train import TrainConfig
+
+    got = json.loads(json.dumps(dataclasses.asdict(_resolved(["--recipe", "ppo-dagger-exact", "--seed", "11"]))))
+    want = json.loads((COMMITTED / "config.json").read_text())["train_config"]
+    assert (COMMITTED / "command.txt").read_text().split()[:2] == ["wheelleg", "train"]
+    for key in ("run_dir", "progress_bar"):
+        got.pop(key), want.pop(key)
+    defaults = {"": dataclasses.asdict(TrainConfig()), "imitation": dataclasses.asdict(ImitationConfig())}
+    for section, g, w in (("", got, want), ("imitation", got["imitation"], want["imitation"])):
+        for key in set(g) - set(w):
+            assert g.pop(key) == defaults[section][key], key
+    assert got == want
+
+
+def test_flags_override_the_recipe_and_come_from_the_dataclasses(capsys):
+    cfg = _resolved(["--recipe", "ppo-dagger-exact", "--imitation-rounds", "2", "--hyperparams", "n_steps=64",
+                     "--obs-history", "--env", "WheelLeg-InSitu-v0", "--no-progress"])
+    assert cfg.imitation.rounds == 2 and cfg.imitation.steps_per_round == 40_000  # the recipe's, one overridden
+    assert cfg.hyperparams == {"policy_kwargs": "dict(net_arch=dict(pi=[256, 256], vf=[128, 128]), log_std_init=-1.0)",
+                               "n_steps": 64}
+    assert cfg.obs_history_s == () and cfg.env_id == "WheelLeg-InSitu-v0" and cfg.progress_bar is False
+    assert _resolved([]).imitation is None and _resolved(["--imitate", "pid"]).imitation.expert == "pid"
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    # each help is the field's docstring, each default the field's
+    assert "Env steps collected per DAgger round (over all workers). (default: 20000)" in text
+    assert "--imitation-pair-prob" in text and "--log-std-after-imitation" in text
+
+
+def test_a_bad_recipe_is_a_clear_error(tmp_path, capsys):
+    bad = tmp_path / "bad.yml"
+    bad.write_text("imitation: {expert: exact, round: 3}\n")
+    assert main(["train", "--recipe", str(bad)]) == 2
+    assert "unknown key(s) ['round'] in config.imitation; allowed:" in capsys.readouterr().err
+    bad.write_text("timesteps: lots\n")
+    assert main(["train", "--recipe", str(bad)]) == 2
+    assert "config.timesteps must be int" in capsys.readouterr().err
+    assert main(["train", "--recipe", "no-such-recipe"]) == 2
+    assert "ppo-dagger-exact" in capsys.readouterr().err

@@ -9,6 +9,7 @@ import numpy as np
 from wheelleg_env import hotpath
 from wheelleg_env.envs.base import WheelLegBaseEnv
 from wheelleg_env.geometry import LEG_SIGN_X
+from wheelleg_env.terrain.fields import TRAIN_SEEDS_BELOW  # re-exported: eval.scenarios reads it here
 
 
 #: Terrains drawn afresh at every reset, and what each draws (uniformly).
@@ -60,11 +61,13 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     | 30-41 | terrain preview (opt-in)        | length (m)  | ground 0.25/0.5/1 m ahead of each wheel     |
 
     ## Rewards
-    `reward = level + tilt + virtual_leg + com_height + action_rate`, each in `info["reward_<term>"]`:
+    `reward = level + tilt + virtual_leg + com_height + action_rate`, each in `info["reward_<term>"]`
+    (`wheelleg_env.envs.base.reward_terms` computes them readably; the compiled step, `hotpath.reward`, is
+    held to it):
     - *level*: `level_weight * exp(-(roll^2 + pitch^2) / level_scale^2)`, in (0, 1] per step.
     - *tilt*: `-tilt_weight * sqrt(roll^2 + pitch^2)` in degrees (a gradient far from level).
     - *virtual_leg*: `-virtual_leg_weight * (number of virtual legs)`.
-    - *com_height*: `-com_height_weight * max(0, com_height - com_height_danger_m) / 0.1 m`.
+    - *com_height*: `-com_height_weight * max(0, com_height - com_height_danger_m) / com_height_scale_m`.
     - *action_rate*: `-action_rate_weight * |a_t - a_{t-1}|^2`.
 
     ## Starting State
@@ -86,6 +89,7 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     | `airborne_time_limit_s`    | float         | `0.2`     | airborne longer than this (s) = virtual leg          |
     | `com_height_danger_m`      | float         | `0.75`    | CoM height danger limit (m)                          |
     | `level_weight`, `level_scale_deg`, `tilt_weight`, `virtual_leg_weight`, `com_height_weight`, `action_rate_weight` | float | 1, 1, 0.1, 0.5, 1, 0.05 | reward weights |
+    | `com_height_scale_m`       | float         | `0.1`     | CoM height excess (m) that costs `com_height_weight` |
     | `terrain_preview`          | bool          | `False`   | privileged terrain preview in the observation        |
     | `domain_randomization`     | bool/obj      | `False`   | mass, CoM, friction, sensor noise, delay, cylinder lag |
     | `max_episode_s`            | float         | course    | time limit (s)                                       |
@@ -163,11 +167,11 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
         """A drawn terrain (see :data:`DRAWN_TERRAINS`): a training mix drawn per episode with seeds < 1000
         (evaluation uses seeds >= 1000, so a policy is scored on fields it never saw), or bare ``hills`` whose
         seed is the reset seed."""
-        from wheelleg_env.terrain import FIELD_FAMILIES, FIELD_TRAIN_SEED_LIMIT, make_terrain
+        from wheelleg_env.terrain import FIELD_FAMILIES, make_terrain
 
         rng = self.np_random
         if self._draw == "hills":
-            seed = self._reset_seed if self._reset_seed is not None else int(rng.integers(FIELD_TRAIN_SEED_LIMIT))
+            seed = self._reset_seed if self._reset_seed is not None else int(rng.integers(TRAIN_SEEDS_BELOW))
             key: Any = ("hills", int(seed))
             if key == self._drawn_key:
                 return
@@ -184,11 +188,11 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
                 key = (("paper",), ("paper-diagonal",))[choice]
                 terrain = make_terrain(key[0])
             elif choice == 2:
-                key = ("hills", int(rng.integers(FIELD_TRAIN_SEED_LIMIT)))
+                key = ("hills", int(rng.integers(TRAIN_SEEDS_BELOW)))
                 terrain = make_terrain("hills", seed=key[1])
             else:
                 family = FIELD_FAMILIES[int(rng.integers(len(FIELD_FAMILIES)))]
-                key = ("field", family, int(rng.integers(FIELD_TRAIN_SEED_LIMIT)))
+                key = ("field", family, int(rng.integers(TRAIN_SEEDS_BELOW)))
                 terrain = make_terrain("field", family=family, seed=key[2])
         self._drawn_key = key
         self.set_terrain(terrain)

@@ -37,7 +37,7 @@ from wheelleg_env.terrain.courses import (
 from wheelleg_env.terrain.fields import (
     FIELD_COURSE_M,
     FIELD_FAMILIES,
-    FIELD_TRAIN_SEED_LIMIT,
+    TRAIN_SEEDS_BELOW,
     HILLS_FLAT_PAD_M,
     HILLS_WAVES,
     field,
@@ -70,6 +70,10 @@ from wheelleg_env.terrain.grid import (
     path_slope,
     robot_fit_problem,
 )
+
+# the file and array helpers as constructors of Terrain (defined on the files module, which builds on the grid)
+Terrain.from_file = staticmethod(from_file)  # type: ignore[attr-defined]
+Terrain.from_array = staticmethod(from_array)  # type: ignore[attr-defined]
 
 TERRAIN_NAMES: tuple[str, ...] = ("flat", "slope", "paper", "paper-diagonal", "hills", "field")
 

@@ -105,8 +105,9 @@ FIELD_FEATURES_M = 14.0  # the stretch that holds the features
 FIELD_RUN_OUT_M = 3.0  # flat after the features, before the course's end
 FIELD_COURSE_M = FIELD_RUN_IN_M + FIELD_FEATURES_M + FIELD_RUN_OUT_M
 FIELD_WIDTH_M = 8.0
-#: Training draws field seeds below this; evaluation uses seeds from it up (as for hills).
-FIELD_TRAIN_SEED_LIMIT = 1000
+#: Training draws terrain and start seeds below this; evaluation (``eval.scenarios.EVAL_SEED_BASE``) scores
+#: from it up, so a policy is scored on hills, fields and starts it never saw. The one definition.
+TRAIN_SEEDS_BELOW = 1000
 
 
 def _smoothstep(t: np.ndarray) -> np.ndarray:
@@ -228,7 +229,7 @@ _FAMILY_BUILDERS: dict[str, Callable] = {
 def field(family: str, seed: int, cell_size_m: float = DEFAULT_CELL_SIZE_M) -> Terrain:
     """One field of the suite: ``family`` (one of :data:`FIELD_FAMILIES`) drawn from ``seed``.
 
-    Deterministic per (family, seed). Evaluation uses seeds >= :data:`FIELD_TRAIN_SEED_LIMIT`, training below.
+    Deterministic per (family, seed). Evaluation uses seeds >= :data:`TRAIN_SEEDS_BELOW`, training below.
     """
     key = str(family).strip().lower().replace("_", "-")
     if key not in _FAMILY_BUILDERS:

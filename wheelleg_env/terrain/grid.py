@@ -191,20 +191,6 @@ class Terrain:
             **({"source": dict(self.source)} if self.source else {}),
         }
 
-    @classmethod
-    def from_file(cls, path: Any, **kwargs: Any) -> "Terrain":
-        """A field from a height file (.npy, .npz, .csv, GeoTIFF): :func:`wheelleg_env.terrain.files.from_file`."""
-        from wheelleg_env.terrain.files import from_file
-
-        return from_file(path, **kwargs)
-
-    @classmethod
-    def from_array(cls, heights_m: Any, cell_size_m: float, **kwargs: Any) -> "Terrain":
-        """A field from a height array: :func:`wheelleg_env.terrain.files.from_array`."""
-        from wheelleg_env.terrain.files import from_array
-
-        return from_array(heights_m, cell_size_m, **kwargs)
-
     # --- queries --------------------------------------------------------------------------------------
     def height_at(self, x_m: Any, y_m: Any) -> Any:
         """Ground height (m) at world (x, y), bilinear in the grid cell; broadcasts; outside clamps to the edge.

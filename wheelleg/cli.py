@@ -11,9 +11,9 @@ import sys
 
 #: (module, description) of every subcommand provider, in the order ``wheelleg --help`` lists them.
 SUBCOMMAND_MODULES: tuple[str, ...] = (
-    "wheelleg_env.verify",  # verify-model
-    "wheelleg_env.bench",  # bench
-    "eval.cli",  # eval, benchmark
+    "eval.verify",  # verify-model
+    "eval.bench",  # bench
+    "eval.cli",  # eval, benchmark, dataset
     "train.cli",  # train, export
     "deploy.cli",  # sim-robot, deploy
 )
