@@ -8,7 +8,7 @@ run-in of :data:`FIELD_RUN_IN_M` and ends with a flat run-out, is :data:`FIELD_W
 ==================  ============================================================================================
 ``terraces``        3-4 terrace steps up then down (rise 0.10-0.22 m, risers at 25-35 deg), crossed at 15-40 deg
 ``furrows``         furrows and ridges (period 0.7-1.4 m, depth 0.05-0.12 m), at 0-30 deg to the driving line
-``ditch-curb``      a ditch (0.2-0.35 m deep, 1-1.6 m wide, 30-40 deg walls) and a curb (0.08-0.16 m high, 0.4-0.8
+``ditch-curb``      a ditch (0.12-0.22 m deep, 0.8-1.3 m wide, 30-40 deg walls) and a curb (0.08-0.16 m high, 0.4-0.8
                     m top), each crossed at 20-40 deg
 ``potholes``        4-6 bowl potholes (radius 0.25-0.4 m, depth 0.08-0.18 m) under one wheel track
 ``cross-slope``     a cross slope of 5-10 deg (roll) with small steps across the path or scattered rocks
@@ -169,7 +169,7 @@ def _trench(s, at, width_top, depth, wall_deg):
 
 def _ditch_curb(x, y, rng):
     a1, a2 = np.radians(_angle(rng, 20.0, 40.0)), np.radians(_angle(rng, 20.0, 40.0))
-    depth, width, wall = rng.uniform(0.2, 0.35), rng.uniform(1.0, 1.6), rng.uniform(30.0, 40.0)
+    depth, width, wall = rng.uniform(0.12, 0.22), rng.uniform(0.8, 1.3), rng.uniform(30.0, 40.0)
     curb_h, curb_w = rng.uniform(0.08, 0.16), rng.uniform(0.4, 0.8)
     s1 = x * np.cos(a1) + y * np.sin(a1)
     s2 = x * np.cos(a2) + y * np.sin(a2)
