@@ -113,8 +113,10 @@ def run_benchmark(
     """Run the benchmark and write ``REPORT.md``, the plots and ``benchmark.json`` into ``out_dir``.
 
     ``controllers`` default to :func:`default_controllers`; ``scenarios`` (names, or :class:`Scenario` objects
-    such as :func:`eval.scenarios.file_scenario`'s) to the preset's (:data:`PRESET_SCENARIOS`). ``course_budget_s`` applies to course scenarios (default: 60 s in quick mode,
-    none in full mode). ``max_episode_s`` shortens every episode (smoke tests).
+    such as :func:`eval.scenarios.file_scenario`'s) to the preset's (:data:`PRESET_SCENARIOS`).
+    ``course_budget_s`` applies to course scenarios (default: :data:`QUICK_COURSE_BUDGET_S` in quick mode, none
+    in full mode).
+    ``max_episode_s`` shortens every episode (smoke tests).
     """
     if mode not in PRESET_SCENARIOS:
         raise ValueError(f"mode must be one of {list(PRESET_SCENARIOS)}; got {mode!r}")

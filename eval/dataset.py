@@ -1,15 +1,15 @@
 """``wheelleg dataset``: a controller's rollouts on a scenario as a Minari dataset (offline RL and imitation).
 
-``wheelleg dataset --controller exact --scenario field-suite --episodes 10 [--dataset-id ID] [--root DIR]``
-runs the controller on the scenario's episodes (the reset seeds and options of :mod:`eval.scenarios`) and
-writes the episodes with ``minari.create_dataset_from_buffers`` (Arrow format) under ``DIR`` (default: Minari's ``MINARI_DATASETS_PATH`` or
-``~/.minari/datasets``) as ``wheelleg/<scenario>/<controller>-v0`` unless named. Each step stores the
+``wheelleg dataset --controller exact --scenario field-suite --episodes 10 [--dataset-id ID] [--root DIR]`` runs the
+controller on the scenario's episodes (the reset seeds and options of :mod:`eval.scenarios`) and writes the episodes
+with ``minari.create_dataset_from_buffers`` (Arrow format) under ``DIR`` (default: Minari's ``MINARI_DATASETS_PATH``
+or ``~/.minari/datasets``) as ``wheelleg/<scenario>/<controller>-v0`` unless named. Each step stores the
 observation, the action, the reward, termination and truncation, and the env's ``info`` signals (the attitude
 model's and the true attitude, wheel loads, virtual-leg flags, airborne times, CoM height, distance, x, time and
 every ``reward_<term>``, scalars as arrays of one element; the termination reason, a string, is left out:
-``terminations`` carry it). The dataset's
-env spec is the scenario's env, so ``minari.load_dataset(ID).recover_environment()`` builds it again (import
-``wheelleg_env`` first, which registers the ids).
+``terminations`` carry it). The dataset's env spec is the scenario's env, so
+``minari.load_dataset(ID).recover_environment()`` builds it again (import ``wheelleg_env`` first, which registers
+the ids).
 
 What it is for: an **offline-RL and imitation benchmark**. The baselines are experts of different quality
 (``exact`` leads nearly every metric, ``pid`` trails), so a dataset per controller gives expert, medium and
@@ -133,7 +133,9 @@ def write_dataset(
 def _write(minari, gym, controller_spec, controller_params, sc, env_kwargs, eps, dataset_id, overwrite) -> Any:
     if dataset_id in minari.list_local_datasets():
         if not overwrite:
-            raise ValueError(f"dataset {dataset_id!r} exists under {_root()}; allowed: a new --dataset-id, or --overwrite")
+            raise ValueError(
+                f"dataset {dataset_id!r} exists under {_root()}; allowed: a new --dataset-id, or --overwrite"
+            )
         minari.delete_dataset(dataset_id)
     env = gym.make(sc.env_id, **env_kwargs)
     try:

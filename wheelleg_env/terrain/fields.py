@@ -139,7 +139,8 @@ def _terraces(x, y, rng):
         h += _ramp(s, at, r, slope)
     for at, r in zip(down, rises[::-1]):
         h -= _ramp(s, at, r, slope)
-    return h, f"{n} terraces of {', '.join(f'{r:.2f}' for r in rises)} m at {np.degrees(a):.0f} deg, risers {slope:.0f} deg"
+    steps = ", ".join(f"{r:.2f}" for r in rises)
+    return h, f"{n} terraces of {steps} m at {np.degrees(a):.0f} deg, risers {slope:.0f} deg"
 
 
 def _window(x, y, a_rad: float = 0.0, edge_m: float = 1.0):
@@ -249,5 +250,7 @@ def field(family: str, seed: int, cell_size_m: float = DEFAULT_CELL_SIZE_M) -> T
         origin_xy_m=origin,
         start_x_m=0.0,
         end_x_m=course_end_x(x),
-        description=f"field suite, {key} seed {int(seed)}: {what}; {FIELD_COURSE_M:g} m course, {cell_size_m:g} m cells",
+        description=(
+            f"field suite, {key} seed {int(seed)}: {what}; {FIELD_COURSE_M:g} m course, {cell_size_m:g} m cells"
+        ),
     )

@@ -29,14 +29,15 @@ easting / northing for GeoTIFF):
 * Outside the file (the run-in, and corners a heading leaves uncovered) every world sample takes the height of
   the nearest sample on the file's edge: the run-in is flat along a line that meets the edge squarely.
 
-Resampling (``resample=True``, the default): onto the env's grid of :data:`~wheelleg_env.terrain.grid.DEFAULT_CELL_SIZE_M`
-(track / 7, so the left and right wheels cross identical cells), by bilinear interpolation of the file's samples
+Resampling (``resample=True``, the default): onto the env's grid of
+:data:`~wheelleg_env.terrain.grid.DEFAULT_CELL_SIZE_M` (track / 7, so the left and right wheels cross identical cells), by bilinear interpolation of the file's samples
 (``scipy.ndimage.map_coordinates``, order 1); where the file is finer than the target cell by a factor k >= 2,
 it is first averaged over k x k samples (``scipy.ndimage.uniform_filter``) so that no detail finer than a cell
 aliases. ``resample=False`` keeps the file's cell (the world grid is then the file's grid rotated by the heading).
 
 No-data: NaN samples and, in a GeoTIFF, the band's nodata value are refused, naming how many and where; with
-``fill_nodata=True`` each is filled with the height of the nearest valid sample (``scipy.ndimage.distance_transform_edt``).
+``fill_nodata=True`` each is filled with the height of the nearest valid sample
+(``scipy.ndimage.distance_transform_edt``).
 
 Checks (each message names the file, what was wrong, and what is allowed): the file's size is read from its
 header and refused above :data:`MAX_FILE_SAMPLES` before the data is read; the path (the robot's footprint from
@@ -479,14 +480,12 @@ def from_file(
     X, Y = np.meshgrid(xs, ys)
     U = start[0] + X * d[0] + Y * n[0]
     V = start[1] + X * d[1] + Y * n[1]
-    src = heights
-    k = int(round(c_out / c_in))
-    if resample and k >= 2:
-        from scipy import ndimage
-
-        src = ndimage.uniform_filter(heights, size=k, mode="nearest")
     from scipy import ndimage
 
+    src = heights
+    k = int(round(c_out / c_in))
+    if resample and k >= 2:  # average over k x k samples first, so no detail finer than a cell aliases
+        src = ndimage.uniform_filter(heights, size=k, mode="nearest")
     cols = np.clip((U - lo[0]) / c_in, 0.0, ncol - 1)
     rows = np.clip((V - lo[1]) / c_in, 0.0, nrow - 1)
     h_out = ndimage.map_coordinates(src, [rows.ravel(), cols.ravel()], order=1, mode="nearest").reshape(X.shape)

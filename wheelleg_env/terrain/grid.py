@@ -90,8 +90,9 @@ class Terrain:
     """A heightfield in the world; see the module docstring for the grid convention.
 
     ``heights_m`` is stored as a read-only float64 copy, made after its shape, dtype and size are checked
-    (:func:`check_height_grid`), so a huge array is refused without being copied. ``start_x_m`` is where an env places the robot's
-    centre (at y = 0) and ``end_x_m`` where the run ends; ``features`` marks course features for plots.
+    (:func:`check_height_grid`), so a huge array is refused without being copied. ``start_x_m`` is where an env
+    places the robot's centre (at y = 0) and ``end_x_m`` where the run ends; ``features`` marks course features
+    for plots.
     """
 
     name: str
