@@ -17,6 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from baselines.predictor import ALLOWED_TEXT, check_spec
+from eval.video import VIDEO_SUFFIXES
+from wheelleg_env.outputs import output_dir, output_file
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -84,12 +86,13 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--scenario", default=None, choices=SCENARIO_NAMES, help="a built-in scenario (or --terrain FILE)")
     _common(p)
     _terrain_args(p)
-    p.add_argument("--video", type=Path, default=None, metavar="FILE.mp4",
-                   help="write an episode as a video (tracking camera, headless rendering; see eval/video.py)")
+    p.add_argument("--video", type=output_file("--video", VIDEO_SUFFIXES), default=None,
+                   metavar="FILE.mp4", help="write an episode as a video (tracking camera, headless; eval/video.py)")
     p.add_argument("--video-episode", type=int, default=0, metavar="I", help="which episode --video films (default 0)")
-    p.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the result as JSON")
-    p.add_argument("--plot", type=Path, default=None, metavar="FILE.png", help="write the pitch / roll plot")
-    p.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd", help="write an episode as a rerun recording")
+    p.add_argument("--json", type=output_file("--json"), default=None, metavar="FILE", help="write the result as JSON")
+    p.add_argument("--plot", type=output_file("--plot"), default=None, metavar="FILE.png", help="write the pitch / roll plot")
+    p.add_argument("--rerun", type=output_file("--rerun", (".rrd",)), default=None, metavar="FILE.rrd",
+                   help="write an episode as a rerun recording")
     p.add_argument("--rerun-episode", type=int, default=0, metavar="I", help="which episode --rerun writes (default 0)")
     p.add_argument("--allow-pickle", action="store_true",
                    help="allow policy:PATH to load an SB3 .zip (a pickle: it runs code from the file)")
@@ -112,9 +115,9 @@ def add_parser(subparsers: Any) -> None:
     mode.add_argument("--full", dest="mode", action="store_const", const="full", help="the full preset")
     b.set_defaults(mode="quick")
     _common(b)
-    b.add_argument("--out", type=Path, default=Path("runs/benchmark"), metavar="DIR",
+    b.add_argument("--out", type=output_dir("--out"), default=Path("runs/benchmark"), metavar="DIR",
                    help="output directory (default runs/benchmark)")
-    b.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the results JSON here")
+    b.add_argument("--json", type=output_file("--json"), default=None, metavar="FILE", help="also write the results JSON here")
     b.add_argument("--no-policies", action="store_true", help="leave out the committed policies/*/model.onnx")
     b.add_argument("--course-budget-s", type=float, default=None, metavar="S",
                    help="skip a course for a controller whose estimated predict time exceeds S (quick default 240)")

@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from train.train import ALGOS, TrainConfig, parse_kv
+from wheelleg_env.outputs import check_output_dir, output_file
 
 
 def train_config(args: argparse.Namespace) -> TrainConfig:
@@ -31,6 +33,15 @@ def _train(args: argparse.Namespace) -> int:
     cfg = train_config(args)
     if cfg.algo not in ALGOS:
         raise ValueError(f"unknown algorithm {cfg.algo!r}; allowed: {list(ALGOS)}")
+    check_output_dir(cfg.run_dir, "--run-dir")  # before anything is built or trained
+    if cfg.init_from:
+        init = Path(cfg.init_from)
+        if not init.is_file():
+            raise FileNotFoundError(f"--init-from {init}: no such model file")
+        stats = init.parent / "vecnormalize.pkl"
+        if stats.exists() and not args.allow_pickle:
+            raise ValueError(f"--init-from {init}: {stats} beside it is a pickle: loading it runs code from the file; "
+                             "pass --allow-pickle if you trust it (the model's parameters load without pickle)")
     run_dir = train(cfg, command=getattr(args, "argv", ["wheelleg", *sys.argv[1:]]))
     stats = json.loads((run_dir / "train_stats.json").read_text())
     print(f"run dir: {run_dir}")
@@ -44,6 +55,9 @@ def _export(args: argparse.Namespace) -> int:
 
     from train.export import export_onnx, parity
 
+    if not args.allow_pickle:
+        raise ValueError(f"--policy {args.policy}: an SB3 zip (and its vecnormalize.pkl) is a pickle: loading it runs "
+                         "code from the file; pass --allow-pickle if you trust it (e.g. your own run)")
     out = export_onnx(args.policy, args.onnx)
     rng = np.random.default_rng(0)
     from wheelleg_env.sensors import OBS_LAYOUT
@@ -65,8 +79,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--recipe", metavar="NAME", default=None,
                    help=f"a training recipe: train/recipes/NAME.yml ({', '.join(recipe_names())}) or a .yml path")
     add_dataclass_arguments(p, TrainConfig)
+    p.add_argument("--allow-pickle", action="store_true",
+                   help="allow --init-from to load the vecnormalize.pkl beside the model (unpickling RUNS CODE from "
+                   "the file; the model's parameters themselves load without pickle)")
     p.set_defaults(func=_train)
     e = subparsers.add_parser("export", help="export an SB3 policy to ONNX (normalisation folded in)")
     e.add_argument("--policy", required=True, help="SB3 model zip (vecnormalize.pkl beside it is folded in)")
-    e.add_argument("--onnx", required=True, help="output .onnx file")
+    e.add_argument("--onnx", required=True, type=output_file("--onnx", (".onnx",)), help="output .onnx file")
+    e.add_argument("--allow-pickle", action="store_true",
+                   help="required: an SB3 zip and its vecnormalize.pkl are pickles, loading them RUNS CODE from the "
+                   "files; only for files you trust (your own runs)")
     e.set_defaults(func=_export)
