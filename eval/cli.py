@@ -30,8 +30,8 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="cut every episode at S seconds of sim time (smoke tests)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--no-speed-bound", action="store_true",
-                   help="leave out the speed-and-stroke bound of course episodes (computed on a cache miss: minutes "
-                        "per episode; the built-in courses' are committed)")
+                   help="leave out the speed-and-stroke bound of the course-paper and course-diagonal episodes "
+                        "(committed; computed on a cache miss, minutes per episode; `wheelleg speed-bound` for others)")
 
 
 def _terrain_args(p: argparse.ArgumentParser) -> None:

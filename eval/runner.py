@@ -342,7 +342,8 @@ def evaluate(
             speed_b = None
             if sc.kind == "course" and bounds.speed is not None:
                 speed_b = bounds.speed(sc, ep)
-                metrics.update(speed_b.metrics())
+                if speed_b is not None:
+                    metrics.update(speed_b.metrics())
             results.append(EpisodeResult(ep, trace, metrics, env.unwrapped.terrain, speed_b))
     finally:
         bar.close()

@@ -173,15 +173,27 @@ def _path_of(trace: Any) -> sb.Path:
     return sb.Path(trace.time_s, trace.body_position_m[:, 0], trace.body_position_m[:, 1], trace.yaw_rad)
 
 
-def default_bounds(speed: bool = True) -> Any:
+#: Scenarios whose episodes get the speed-and-stroke bound by default (their results are committed); others
+#: (hills, the field suite: minutes of SCP per episode on a miss) when asked for by name.
+DEFAULT_SPEED_BOUND_SCENARIOS: tuple[str, ...] = ("course-paper", "course-diagonal")
+
+
+def default_bounds(speed: bool = True, scenarios: tuple[str, ...] | None = DEFAULT_SPEED_BOUND_SCENARIOS) -> Any:
     """The evaluation's bounds (``eval.runner.Bounds.from_baselines``) with, unless ``speed`` is False, the
-    speed-and-stroke bound of every course episode (:func:`episode_bound`, cached)."""
+    speed-and-stroke bound (:func:`episode_bound`, cached) of the episodes of ``scenarios`` (None = every course
+    scenario)."""
     from dataclasses import replace
 
     from eval.runner import Bounds
 
     b = Bounds.from_baselines()
-    return replace(b, speed=episode_bound) if speed else b
+    if not speed:
+        return b
+
+    def speed_fn(sc: Scenario, ep: EpisodeSpec) -> EpisodeBound | None:
+        return episode_bound(sc, ep) if scenarios is None or sc.name in scenarios else None
+
+    return replace(b, speed=speed_fn)
 
 
 def episode_bound(
