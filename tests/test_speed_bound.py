@@ -108,3 +108,27 @@ def test_bad_arguments_are_refused():
         sb.speed_bound(None, path, speed_limit_m_s=0.0)
     with pytest.raises(ValueError, match="strictly increasing"):
         sb.Path(np.array([0.0, 0.0]), np.zeros(2), np.zeros(2), np.zeros(2))
+
+
+def test_tiny_course_bound_is_achieved_and_no_controller_beats_it():
+    """On a short 15 deg ramp with 15 mm/s cylinders (faster than the legs can follow at 2 km/h): the plan replayed
+    open-loop in MuJoCo comes within 0.3 deg of the bound, and neither exact nor mpc gets below it by more than
+    the model error and that tolerance."""
+    from eval.runner import evaluate
+    from eval.scenarios import EpisodeSpec, Scenario
+    from eval.speed_bound import ACHIEVABILITY_TOL_DEG, default_bounds
+
+    terrain = ramp_terrain(15.0, ramp_start_m=2.5, length_m=12.0, ramp_end_m=4.0)
+    sc = Scenario("tiny-ramp", "course", "WheelLeg-Course-v0",
+                  {"terrain": terrain, "max_episode_s": 9.0, "cylinder_speed_limit_mm_s": 15.0},
+                  (EpisodeSpec("ramp", reset_seed=0),), "a 15 deg ramp, 0.4 m high, 15 mm/s cylinders")
+    bounds = default_bounds(scenarios=None)
+    for name in ("exact", "mpc"):
+        res = evaluate(name, sc, progress=False, bounds=bounds)
+        ep = res.episodes[0]
+        s = ep.speed_bound.summary
+        assert s["feasible"] and s["achieved"], {k: s[k] for k in ("plan_max_abs_pitch_deg", "replay_max_abs_pitch_deg", "replay_gap_deg", "replay_virtual_leg_time_s", "path_drift_m")}
+        assert abs(s["replay_gap_deg"]) <= ACHIEVABILITY_TOL_DEG
+        assert s["max_abs_pitch_deg"] > 0.2  # speed-bound, not trivial
+        slack = s["model_error_deg"] + ACHIEVABILITY_TOL_DEG
+        assert res.summary["max_abs_pitch_deg"] >= res.summary["bound_speed_max_abs_pitch_deg"] - slack, name
