@@ -8,8 +8,8 @@ VecNormalize) and splits the wall time into
 - **policy**: the rest of rollout collection (the forward pass, buffer writes, callbacks);
 - **update**: everything outside rollouts (PPO's epochs; SAC's gradient steps).
 
-Variants run one after another in the same process so their ratios share the machine's load; the speed-up of
-each is given against the first. A JSON report goes to ``--json``.
+Variants run one after another in the same process (after a short unreported warm-up run) so their ratios share
+the machine's load; the speed-up of each is given against the first. A JSON report goes to ``--json``.
 """
 
 from __future__ import annotations
@@ -135,6 +135,10 @@ def _cli(args: argparse.Namespace) -> int:
     if args.variant:
         variants = [("given", args.n_envs, args.vec_env, args.torch_threads, parse_kv(args.hyperparams))]
     rows = []
+    # one short run first, not reported: the first learn() in a process also pays one-off costs (imports, the
+    # compiled hot path's first call, torch's first kernels) that would be charged to the first variant
+    label, n_envs, vec_env, threads, overrides = variants[0]
+    measure(args.algo, args.env, min(args.steps, 512), n_envs, "dummy", threads, overrides)
     for label, n_envs, vec_env, threads, overrides in variants:
         r = measure(args.algo, args.env, args.steps, n_envs, vec_env, threads, overrides)
         r["variant"] = label
