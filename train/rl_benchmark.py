@@ -271,6 +271,12 @@ def run_record(cfg: BenchmarkConfig, algo: str, env_id: str, seed: int) -> dict 
         steps, wall, resumed = int(stats["timesteps"]), float(stats["wall_time_s"]), stats.get("resumed_from_steps")
         final = final_evaluation(d, env_id, steps, cfg.final_episodes)
         points = curve(d, env_id, steps, cfg.curves)
+    sc = CURVE_SCENARIO[env_id]  # the scored policy is a point of its own curve, checkpoints evaluated or not
+    last = next((p for p in points if p["env_steps"] == steps), None)
+    if last is None:
+        last = {"env_steps": steps}
+        points.append(last)
+    last.update({f"{sc}/{m}": final[sc].get(m) for m in scenario_metrics(sc) if sc in final})
     returns = [p["eval_return"] for p in points if "eval_return" in p]
     return {
         "algo": algo, "env_id": env_id, "seed": seed, "imitation": None,  # rl-benchmark trains from scratch
@@ -401,7 +407,7 @@ def plot_curves(results: dict, out: Path) -> list[Path]:
                 per_x = [[next((p.get(key) for p in r["curve"] if p["env_steps"] == x), None) for r in group]
                          for x in xs]
                 mid, lo, hi = _band(per_x)
-                ax.plot(xs, mid, label=f"{algo} ({len(group)} seeds)")
+                ax.plot(xs, mid, marker="o", markersize=3, label=f"{algo} ({len(group)} seeds)")
                 ax.fill_between(xs, lo, hi, alpha=0.25)
         for ax, key in zip(axes, keys):
             ax.set_title(key, fontsize=9)
