@@ -426,11 +426,16 @@ def plot_curves(results: dict, out: Path) -> list[Path]:
 def write_report(results: dict, out: Path) -> Path:
     plots = plot_curves(results, out)
     cfg = results["config"]
+    import os
+
+    schema_doc = Path(__file__).resolve().parents[1] / "docs" / "rl-benchmark" / "SCHEMA.md"
+    schema_link = Path(os.path.relpath(schema_doc, out.resolve())).as_posix() if schema_doc.exists() else None
     text = [
         "# RL benchmark: SB3 algorithms from scratch",
         "",
         f"Written by `wheelleg rl-benchmark` ({results['created']}); the data is in [`results.json`](results.json) "
-        "(schema: [`SCHEMA.md`](SCHEMA.md)). Each cell: the interquartile mean over seeds [95% stratified "
+        + (f"(schema: [`SCHEMA.md`]({schema_link})). " if schema_link else "(schema: train/rl_benchmark_schema.json). ")
+        + "Each cell: the interquartile mean over seeds [95% stratified "
         "bootstrap interval] (number of seeds). Final policies are scored on every scenario of their env "
         f"({', '.join(f'{e}: ' + ', '.join(s) for e, s in FINAL_SCENARIOS.items())}); "
         "`settle_ratio_0p2deg` is the episodes' summed time to settle within 0.2 deg over their summed speed-limit "
