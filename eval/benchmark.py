@@ -2,13 +2,13 @@
 
 Two presets (``--quick`` is the default):
 
-* **quick** - ``insitu-table3`` for every controller, then ``course-paper`` and ``course-diagonal`` for every
-  controller whose predict time makes a course affordable: the mean predict time measured in situ times the
-  course's steps must stay under ``course_budget_s`` (default :data:`QUICK_COURSE_BUDGET_S`). A course is
-  ~6,200 (paper) or ~7,200 (diagonal) control steps, so a controller of a few ms per step (NSGA-II) spends most
-  of a minute on one. A controller over budget is listed as skipped, with the estimate, and ``--full`` runs it.
-* **full** - all five scenarios with their default episode counts (hills: 20 terrain seeds, insitu-random: 20
-  starts), no budget.
+* **quick** - ``insitu-table3`` for every controller, then ``course-paper``, ``course-diagonal`` and
+  ``field-suite`` (ten fields) for every controller whose predict time makes a course affordable: the mean
+  predict time measured in situ times the scenario's steps must stay under ``course_budget_s`` (default
+  :data:`QUICK_COURSE_BUDGET_S`). A course is ~6,200 (paper) or ~7,200 (diagonal) control steps, the field
+  suite ~18,500 in all. A controller over budget is listed as skipped, with the estimate, and ``--full`` runs it.
+* **full** - all six scenarios with their default episode counts (hills: 20 terrain seeds, insitu-random: 20
+  starts, field-suite: 10 fields), no budget.
 
 How long each preset takes here is in the README (the quick one) and docs/benchmark/REPORT.md.
 
@@ -29,20 +29,22 @@ from typing import Any, Literal, Sequence
 import numpy as np
 
 from baselines.predictor import BASELINE_NAMES, ControllerSpec, check_spec, controller_name, discover_policies
+from eval.intervals import interval_table, win_counts, win_table
 from eval.plots import plot_attitude
 from eval.report import PAPER_TABLE3_MEAN, comparison_table, scenario_table, table3_comparison
 from eval.runner import Bounds, EvalResult, evaluate, expected_steps, versions
-from eval.scenarios import SCENARIO_NAMES, get_scenario
+from eval.scenarios import SCENARIO_NAMES, Scenario, get_scenario
 
 Mode = Literal["quick", "full"]
 
 #: Scenarios of each preset, in the order they run (in situ first: it measures the predict time).
 PRESET_SCENARIOS: dict[str, tuple[str, ...]] = {
-    "quick": ("insitu-table3", "course-paper", "course-diagonal"),
-    "full": ("insitu-table3", "insitu-random", "course-paper", "course-diagonal", "hills"),
+    "quick": ("insitu-table3", "course-paper", "course-diagonal", "field-suite"),
+    "full": ("insitu-table3", "insitu-random", "course-paper", "course-diagonal", "hills", "field-suite"),
 }
-#: Quick preset: most predict time (s) a controller may spend on one course scenario.
-QUICK_COURSE_BUDGET_S = 60.0
+#: Quick preset: most predict time (s) a controller may spend on one course scenario (the field suite's ten
+#: fields are ~18,500 control steps: NSGA-II's ~5 ms a step fits, a controller ten times slower does not).
+QUICK_COURSE_BUDGET_S = 240.0
 
 
 @dataclass
@@ -79,6 +81,7 @@ class BenchmarkResult:
             "wall_time_s": self.wall_time_s,
             "skipped": [vars(s) for s in self.skipped],
             "results": [r.to_json() for r in self.results],
+            "win_counts": {name: win_counts(group) for name, group in self.by_scenario().items() if group[0].seeded},
         }
 
 
@@ -95,7 +98,7 @@ def _mean_step_time_s(result: EvalResult) -> float:
 
 def run_benchmark(
     controllers: Sequence[ControllerSpec] | None = None,
-    scenarios: Sequence[str] | None = None,
+    scenarios: Sequence[str | Scenario] | None = None,
     mode: Mode = "quick",
     episodes: int | None = None,
     seed: int = 0,
@@ -109,9 +112,11 @@ def run_benchmark(
 ) -> BenchmarkResult:
     """Run the benchmark and write ``REPORT.md``, the plots and ``benchmark.json`` into ``out_dir``.
 
-    ``controllers`` default to :func:`default_controllers`; ``scenarios`` to the preset's
-    (:data:`PRESET_SCENARIOS`). ``course_budget_s`` applies to course scenarios (default: 60 s in quick mode,
-    none in full mode). ``max_episode_s`` shortens every episode (smoke tests).
+    ``controllers`` default to :func:`default_controllers`; ``scenarios`` (names, or :class:`Scenario` objects
+    such as :func:`eval.scenarios.file_scenario`'s) to the preset's (:data:`PRESET_SCENARIOS`).
+    ``course_budget_s`` applies to course scenarios (default: :data:`QUICK_COURSE_BUDGET_S` in quick mode, none
+    in full mode).
+    ``max_episode_s`` shortens every episode (smoke tests).
     """
     if mode not in PRESET_SCENARIOS:
         raise ValueError(f"mode must be one of {list(PRESET_SCENARIOS)}; got {mode!r}")
@@ -120,21 +125,26 @@ def run_benchmark(
         raise ValueError("no controllers to benchmark")
     for spec in specs:
         check_spec(spec)
-    names = list(scenarios) if scenarios is not None else list(PRESET_SCENARIOS[mode])
-    for n in names:
-        if n not in SCENARIO_NAMES:
-            raise ValueError(f"unknown scenario {n!r}; allowed: {', '.join(SCENARIO_NAMES)}")
-    names.sort(key=lambda n: get_scenario(n).kind != "insitu")  # in situ first (stable): it measures predict time
+    chosen: list[str | Scenario] = list(scenarios) if scenarios is not None else list(PRESET_SCENARIOS[mode])
+    for n in chosen:
+        if not isinstance(n, Scenario) and n not in SCENARIO_NAMES:
+            raise ValueError(f"unknown scenario {n!r}; allowed: {', '.join(SCENARIO_NAMES)}, or a Scenario")
+    built = [n if isinstance(n, Scenario) else get_scenario(n, episodes, seed, max_episode_s) for n in chosen]
+    built.sort(key=lambda sc: sc.kind != "insitu")  # in situ first (stable): it measures predict time
+    names = [sc.name for sc in built]
     budget_s = course_budget_s if course_budget_s is not None else (QUICK_COURSE_BUDGET_S if mode == "quick" else None)
-    bounds = Bounds.from_baselines() if bounds is None else bounds
+    if bounds is None:
+        from eval.speed_bound import default_bounds
+
+        bounds = default_bounds()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     results: list[EvalResult] = []
     skipped: list[Skipped] = []
     step_time_s: dict[str, float] = {}
-    for scen_name in names:
-        sc = get_scenario(scen_name, episodes, seed, max_episode_s)
+    for sc in built:
+        scen_name = sc.name
         steps = expected_steps(sc) if (budget_s is not None and sc.kind == "course") else 0
         for spec in specs:
             label = controller_name(spec)
@@ -170,6 +180,30 @@ def run_benchmark(
     return bench
 
 
+def speed_bound_lines(group: Sequence[EvalResult]) -> list[str]:
+    """The speed-and-stroke bound of a course scenario's episodes (the same for every controller), in words."""
+    out: list[str] = []
+    for ep in group[0].episodes:
+        b = getattr(ep, "speed_bound", None)
+        if b is None:
+            continue
+        s = b.summary
+        if not s.get("feasible"):
+            out.append(f"- {ep.spec.name}: speed-and-stroke bound: {s.get('message')}")
+            continue
+        out.append(
+            f"- {ep.spec.name}: speed-and-stroke bound (`baselines.speed_bound`, every cylinder trajectory within "
+            f"the speed limit and the stroke, four wheels down, the terrain known): max |pitch| >= "
+            f"{s['max_abs_pitch_deg']:.2f} deg, max |roll| >= {s['max_abs_roll_deg']:.3f} deg (each axis alone); one "
+            f"trajectory reaches {s['plan_max_abs_pitch_deg']:.2f} / {s['plan_max_abs_roll_deg']:.3f} deg (RMS "
+            f"{s['rms_pitch_deg']:.3f} / {s['rms_roll_deg']:.3f}), and replayed open-loop in MuJoCo "
+            f"{s.get('replay_max_abs_pitch_deg', float('nan')):.2f} / {s.get('replay_max_abs_roll_deg', float('nan')):.3f} deg "
+            f"({'within' if s.get('achieved') else 'not within'} 0.3 deg of the plan); model error "
+            f"{s['model_error_deg']:.3f} deg; {s['message']}."
+        )
+    return out + [""] if out else []
+
+
 def write_report(bench: BenchmarkResult, out_dir: Path | str) -> Path:
     """``out_dir/REPORT.md`` (tables, plots, the paper's numbers) and one PNG per scenario; returns the path."""
     out = Path(out_dir)
@@ -181,8 +215,10 @@ def write_report(bench: BenchmarkResult, out_dir: Path | str) -> Path:
         + ", ".join(f"{k} {v}" for k, v in versions().items() if k != "platform")
         + ".",
         "",
-        "Errors are shown with the bound in brackets: on a course, the smallest |pitch| / |roll| the cylinder "
-        "stroke allows on the ground under the wheels (`baselines.bound.min_tilt_rad`); in situ, the shortest "
+        "Errors are shown with the bounds in brackets: on a course, the smallest |pitch| / |roll| the cylinder "
+        "stroke allows on the ground under the wheels (`baselines.bound.min_tilt_rad`), then the smallest max / RMS "
+        "over the whole run that any cylinder trajectory within the 30 mm/s speed limit and the stroke allows "
+        "(`baselines.speed_bound`, shaded blue in the plots); in situ, the shortest "
         "leveling time the 30 mm/s speed limit allows (`baselines.bound.insitu_min_time_s`). Summaries over "
         "episodes: max of maxima, mean of RMS values, times and counts, step-time percentiles over all steps "
         "(see `eval/metrics.py`).",
@@ -192,6 +228,7 @@ def write_report(bench: BenchmarkResult, out_dir: Path | str) -> Path:
         sc = group[0].scenario
         lines += [f"## {scen_name}", "", f"{sc.description}; {len(sc.episodes)} episode(s).", ""]
         lines += [scenario_table(group), ""]
+        lines += speed_bound_lines(group)
         if scen_name == "course-paper":
             lines += [
                 "The paper (Fig. 15, not in our copy) reports NSGA-II's largest errors on its course as 1.08 deg "
@@ -206,6 +243,16 @@ def write_report(bench: BenchmarkResult, out_dir: Path | str) -> Path:
                 f"{p['final_abs_pitch_deg']} deg pitch, about {p['final_abs_roll_deg']} deg roll. Per trial:",
                 "",
                 table3_comparison(group),
+                "",
+            ]
+        if group[0].seeded:
+            lines += [
+                "Over the seeds: mean and 95% bootstrap interval per metric, then per-seed wins between each pair "
+                "of controllers (lower is better; `eval/intervals.py`).",
+                "",
+                interval_table(group),
+                "",
+                win_table(group),
                 "",
             ]
         png = out / f"{scen_name}.png"

@@ -15,7 +15,8 @@ from typing import NoReturn
 SUBCOMMAND_MODULES: tuple[str, ...] = (
     "eval.verify",  # verify-model
     "eval.bench",  # bench
-    "eval.cli",  # eval, benchmark
+    "eval.cli",  # eval, benchmark, dataset
+    "eval.speed_bound",  # speed-bound
     "train.cli",  # train, export
     "train.rl_benchmark",  # rl-benchmark
     "train.tune",  # tune

@@ -29,15 +29,41 @@ from wheelleg_env.sensors import (
     COM_HEIGHT_DANGER_M,
     OBS_LAYOUT,
     PREVIEW_AHEAD_M,
-    PREVIEW_SIZE,
     ObservationBuilder,
     static_wheel_load_n,
 )
 
-DEFAULT_CAMERA_CONFIG = {"trackbodyid": 1, "distance": 6.0, "elevation": -18.0, "azimuth": 125.0}
+#: The render camera: it tracks the robot's body (body 1), from behind and to its left.
+DEFAULT_CAMERA_CONFIG = {
+    "type": mujoco.mjtCamera.mjCAMERA_TRACKING, "trackbodyid": 1, "distance": 6.0, "elevation": -18.0, "azimuth": 125.0,
+}
 
 #: Tip-over: the body past this roll or pitch (rad) ends the episode (terminated).
 TIP_OVER_RAD = math.radians(45.0)
+#: Distances ahead of each wheel (m) of the terrain preview unless ``terrain_preview_distances_m`` says otherwise.
+DEFAULT_PREVIEW_DISTANCES_M: tuple[float, ...] = PREVIEW_AHEAD_M
+#: Most preview samples per wheel.
+MAX_PREVIEW_POINTS = 200
+
+
+@dataclass(frozen=True)
+class PreviewError:
+    """The error model of the terrain preview (a map and its localisation, not the simulator's ground).
+
+    ``height_sd_m``: gaussian noise on every preview sample, drawn anew each step (m). ``offset_along_m``,
+    ``offset_across_m``: the map sits this far ahead of / to the left of the truth along the heading (m), for the
+    whole episode (a localisation error). Off (all zero) by default.
+    """
+
+    height_sd_m: float = 0.0
+    offset_along_m: float = 0.0
+    offset_across_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("height_sd_m", "offset_along_m", "offset_across_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v)) or (name == "height_sd_m" and v < 0):
+                raise ValueError(f"PreviewError.{name} must be a finite number (height_sd_m >= 0); got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -157,6 +183,8 @@ class WheelLegBaseEnv(MujocoEnv):
         com_height_scale_m: float = 0.1,
         action_rate_weight: float = 0.05,
         terrain_preview: bool = False,
+        terrain_preview_distances_m: Any = None,
+        preview_error: PreviewError | dict[str, float] | None = None,
         domain_randomization: bool | DomainRandomization = False,
         max_episode_s: float | None = None,
         settle_s: float = 0.5,
@@ -193,6 +221,27 @@ class WheelLegBaseEnv(MujocoEnv):
             TIP_OVER_RAD,
         )  # fmt: skip
         self._terrain_preview = bool(terrain_preview)
+        dist = DEFAULT_PREVIEW_DISTANCES_M if terrain_preview_distances_m is None else terrain_preview_distances_m
+        try:
+            d_arr = np.asarray(dist, dtype=float).ravel()
+        except (TypeError, ValueError):
+            d_arr = np.array([np.nan])
+        if not (1 <= d_arr.size <= MAX_PREVIEW_POINTS) or not np.all(np.isfinite(d_arr)) or np.any(np.abs(d_arr) > 10):
+            raise ValueError(
+                f"terrain_preview_distances_m must be 1 to {MAX_PREVIEW_POINTS} finite distances within +-10 m; "
+                f"got {terrain_preview_distances_m!r}"
+            )
+        self.preview_distances_m: np.ndarray = d_arr
+        if isinstance(preview_error, dict):
+            unknown = sorted(set(preview_error) - {"height_sd_m", "offset_along_m", "offset_across_m"})
+            if unknown:
+                raise ValueError(f"preview_error has unknown field(s) {unknown}; allowed: height_sd_m, offset_along_m, "
+                                 "offset_across_m")
+            preview_error = PreviewError(**preview_error)
+        if preview_error is not None and not isinstance(preview_error, PreviewError):
+            raise ValueError(f"preview_error must be a PreviewError, a dict of its fields or None; got {preview_error!r}")
+        self._preview_error: PreviewError | None = preview_error
+        n_preview = 4 * d_arr.size if self._terrain_preview else 0
         if domain_randomization is True:
             domain_randomization = DomainRandomization()
         self._dr: DomainRandomization | None = domain_randomization or None
@@ -200,7 +249,7 @@ class WheelLegBaseEnv(MujocoEnv):
         self._settle_s = settle_s
         install_warning_handler()  # MuJoCo's warnings to Python's, never a MUJOCO_LOG.TXT in the cwd
         frame_skip = int(round(self.geometry.control_period_s / robot_model.PHYSICS_TIMESTEP_S))
-        obs_size = OBS_LAYOUT.size + (PREVIEW_SIZE if self._terrain_preview else 0)
+        obs_size = OBS_LAYOUT.size + n_preview
         observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_size,), dtype=np.float32)
         MujocoEnv.__init__(
             self,
@@ -213,6 +262,9 @@ class WheelLegBaseEnv(MujocoEnv):
             camera_name=None,
             default_camera_config=DEFAULT_CAMERA_CONFIG,
         )
+        # Gymnasium's renderer resets its free camera (id -1) to mjCAMERA_FREE at every frame, which drops the
+        # tracking of DEFAULT_CAMERA_CONFIG: with no camera id the configured tracking camera stays
+        self.mujoco_renderer.camera_id = None
         self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self.index = robot_model.RobotIndex(self.model)
         self.builder = ObservationBuilder(
@@ -220,7 +272,7 @@ class WheelLegBaseEnv(MujocoEnv):
         )
         self.observation_structure = dict(OBS_LAYOUT.structure())
         if self._terrain_preview:
-            self.observation_structure["terrain_preview"] = PREVIEW_SIZE
+            self.observation_structure["terrain_preview"] = n_preview
         self._nominal = self._model_nominals()
         self._tyre_geoms = np.array(
             [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, N.wheel_geom(leg)) for leg in LEG_NAMES]
@@ -284,6 +336,7 @@ class WheelLegBaseEnv(MujocoEnv):
             self.mujoco_renderer = MujocoRenderer(
                 self.model, self.data, DEFAULT_CAMERA_CONFIG, self.width, self.height
             )
+            self.mujoco_renderer.camera_id = None  # keep the tracking camera (see __init__)
         mujoco.mj_resetDataKeyframe(self.model, self.data, 0)
 
     def ground_height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -453,15 +506,22 @@ class WheelLegBaseEnv(MujocoEnv):
         return float(self._out[2])
 
     def _preview(self) -> np.ndarray:
-        """Privileged terrain preview: ground height 0.25, 0.5 and 1.0 m ahead of each wheel, relative to the
-        ground under it (m), in the body's heading."""
+        """Terrain preview: the ground height at ``preview_distances_m`` ahead of each wheel along the body's
+        heading, relative to the ground under it (m), wheel-major (rf's distances first). It reads the terrain as a
+        map would: through :class:`PreviewError` when one is set (a shifted map, noisy heights)."""
         W = self.data.site_xpos[self.index.wheel_sites]
         c, s = math.cos(self._yaw), math.sin(self._yaw)
-        ahead = np.array(PREVIEW_AHEAD_M)
-        x = W[:, 0:1] + c * ahead
-        y = W[:, 1:2] + s * ahead
-        here = self.ground_height(W[:, 0], W[:, 1])[:, None]
-        return (self.ground_height(x, y) - here).ravel()
+        ahead = self.preview_distances_m
+        err = self._preview_error
+        along = err.offset_along_m if err is not None else 0.0
+        across = err.offset_across_m if err is not None else 0.0
+        bx = W[:, 0:1] + c * along - s * across
+        by = W[:, 1:2] + s * along + c * across
+        here = self.ground_height(bx[:, 0], by[:, 0])[:, None]
+        out = (self.ground_height(bx + c * ahead, by + s * ahead) - here).ravel()
+        if err is not None and err.height_sd_m > 0:
+            out = out + self.np_random.normal(0.0, err.height_sd_m, out.shape)
+        return out
 
     @property
     def max_episode_s(self) -> float | None:
@@ -498,4 +558,4 @@ class WheelLegBaseEnv(MujocoEnv):
 
 _REWARD_KEYS = tuple(f"reward_{k}" for k in hotpath.REWARD_TERMS)
 
-__all__ = ["WheelLegBaseEnv", "DomainRandomization"]
+__all__ = ["WheelLegBaseEnv", "DomainRandomization", "PreviewError", "DEFAULT_PREVIEW_DISTANCES_M"]
