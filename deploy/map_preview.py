@@ -31,7 +31,7 @@ from wheelleg_env import kinematics
 from wheelleg_env.robot import RobotSpec
 from wheelleg_env.terrain import Terrain, from_array
 
-#: Keys of a map file.
+#: Keys of a map file (``end_x_m``, the course's end, is optional).
 MAP_KEYS: tuple[str, ...] = ("heights_m", "cell_size_m", "origin_xy_m", "start_x_m")
 
 
@@ -40,7 +40,7 @@ def save_map(terrain: Terrain, path: Path | str) -> Path:
     out = Path(path)
     np.savez_compressed(
         out, heights_m=terrain.heights_m, cell_size_m=terrain.cell_size_m,
-        origin_xy_m=np.asarray(terrain.origin_xy_m), start_x_m=terrain.start_x_m,
+        origin_xy_m=np.asarray(terrain.origin_xy_m), start_x_m=terrain.start_x_m, end_x_m=terrain.end_x_m,
     )
     return out if out.suffix == ".npz" else out.with_name(out.name + ".npz")
 
@@ -61,8 +61,9 @@ def load_map(path: Path | str) -> Terrain:
     h = data["heights_m"]
     cell = float(data["cell_size_m"])
     origin = tuple(np.asarray(data["origin_xy_m"], dtype=float).ravel())
-    end = origin[0] + (np.shape(h)[-1] - 1) * cell if np.ndim(h) == 2 else start
-    return from_array(h, cell, origin, name=p.stem, start_x_m=start, end_x_m=max(start, end))
+    # the course's end as saved; a map without one (optional key) takes from_array's default, 2 m inside the edge
+    end = float(data["end_x_m"]) if "end_x_m" in data.files else None
+    return from_array(h, cell, origin, name=p.stem, start_x_m=start, end_x_m=end)
 
 
 class MapPreview:
