@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import IntEnum
 from pathlib import Path
 
@@ -130,6 +130,18 @@ SENSOR_BINDINGS: tuple[Binding, ...] = (
 #: The messages an observation needs (each must be fresh for the runner to act).
 SENSOR_MESSAGES: tuple[str, ...] = tuple(dict.fromkeys(b.message for b in SENSOR_BINDINGS))
 _ARRAY_FIELDS = ("cylinder_length_m", "cylinder_speed_m_s", "arm_angle_rad", "wheel_force_n")
+
+
+@dataclass
+class IgnoredFrames:
+    """Frames a bus end read but left alone (not its to read: :meth:`WheelLegDbc.ignore_reason`), by reason."""
+
+    frames_ignored: int = 0
+    ignored_by_reason: dict[str, int] = field(default_factory=dict)
+
+    def ignore(self, reason: str) -> None:
+        self.frames_ignored += 1
+        self.ignored_by_reason[reason] = self.ignored_by_reason.get(reason, 0) + 1
 
 
 class FrameRejected(Exception):

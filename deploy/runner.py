@@ -64,6 +64,7 @@ from deploy.dbc import (
     VCU_STATUS_MESSAGE,
     EncodeRefused,
     FrameRejected,
+    IgnoredFrames,
     ModeRequest,
     RunnerState,
     VcuState,
@@ -143,15 +144,15 @@ class SafeStop:
 
 
 @dataclass
-class RunStats:
+class RunStats(IgnoredFrames):
     ticks: int = 0
     frames_sent: int = 0
     frames_received: int = 0
     frames_accepted: int = 0  # decoded, checked and used
     frames_rejected: int = 0
     rejected_by_reason: dict[str, int] = field(default_factory=dict)
-    frames_ignored: int = 0  # not the PC's to read: extended or FD frames, IDs not in the DBC, the PC's own
-    ignored_by_reason: dict[str, int] = field(default_factory=dict)
+    # frames_ignored / ignored_by_reason (IgnoredFrames): not the PC's to read: extended or FD frames, IDs not in
+    # the DBC, the PC's own
     frames_lost: int = 0  # gaps in alive counters (dropped on the wire, or rejected)
     error_frames: int = 0
     send_failures: int = 0
@@ -432,8 +433,7 @@ class Runner:
                 continue
             ignored = self.dbc.ignore_reason(msg, pc=True)
             if ignored is not None:
-                self.stats.frames_ignored += 1
-                self.stats.ignored_by_reason[ignored] = self.stats.ignored_by_reason.get(ignored, 0) + 1
+                self.stats.ignore(ignored)
                 continue
             try:
                 d = self.dbc.decode(msg)

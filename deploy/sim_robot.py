@@ -47,6 +47,7 @@ from deploy.dbc import (
     SPEED_COMMAND_SIGNALS,
     VCU_STATUS_MESSAGE,
     FrameRejected,
+    IgnoredFrames,
     ModeRequest,
     VcuState,
     WheelLegDbc,
@@ -133,13 +134,11 @@ class EnvPlant:
 
 
 @dataclass
-class SimStats:
+class SimStats(IgnoredFrames):
     frames_sent: int = 0
     frames_received: int = 0
     frames_accepted: int = 0
     frames_rejected: int = 0
-    frames_ignored: int = 0
-    ignored_by_reason: dict[str, int] = field(default_factory=dict)
     send_failures: int = 0
     receive_failures: int = 0
     rejected_by_reason: dict[str, int] = field(default_factory=dict)
@@ -321,8 +320,7 @@ class SimRobot:
             self.stats.frames_received += 1
             ignored = "error_frame" if msg.is_error_frame else self.dbc.ignore_reason(msg, pc=False)
             if ignored is not None:
-                self.stats.frames_ignored += 1
-                self.stats.ignored_by_reason[ignored] = self.stats.ignored_by_reason.get(ignored, 0) + 1
+                self.stats.ignore(ignored)
                 continue
             try:
                 d = self.dbc.decode(msg)

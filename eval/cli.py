@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from baselines.predictor import ALLOWED_TEXT, check_spec
+from baselines.predictor import ALLOWED_TEXT, BASELINE_NAMES, check_spec
 from eval.video import VIDEO_SUFFIXES
 from wheelleg_env.outputs import output_dir, output_file
 
@@ -110,7 +110,7 @@ def add_parser(subparsers: Any) -> None:
         "hills and insitu-random. --terrain FILE adds a user's field (alone unless --scenarios is given).",
     )
     b.add_argument("--controllers", nargs="+", default=None, metavar="NAME",
-                   help=f"default: pid nsga2 paper exact and policies/*/model.onnx; each one of: {ALLOWED_TEXT}")
+                   help=f"default: {' '.join(BASELINE_NAMES)} and policies/*/model.onnx; each one of: {ALLOWED_TEXT}")
     b.add_argument("--scenarios", nargs="+", default=None, choices=SCENARIO_NAMES, metavar="SCENARIO",
                    help=f"default: the preset's; allowed: {', '.join(SCENARIO_NAMES)}")
     mode = b.add_mutually_exclusive_group()

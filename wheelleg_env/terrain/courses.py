@@ -21,7 +21,7 @@ from wheelleg_env.terrain.grid import (
     END_MARGIN_M,
     Feature,
     Terrain,
-    course_end_x,
+    course_terrain,
     course_grid,
 )
 
@@ -33,13 +33,8 @@ from wheelleg_env.terrain.grid import (
 def flat(length_m: float = 60.0, width_m: float = 8.0, cell_size_m: float = DEFAULT_CELL_SIZE_M) -> Terrain:
     """Level ground at z = 0; the field spans x in [-4, length_m - 4] m and y in +-width_m / 2."""
     x, _, origin = course_grid(length_m, width_m, cell_size_m)
-    return Terrain(
-        name="flat",
-        heights_m=np.zeros_like(x),
-        cell_size_m=cell_size_m,
-        origin_xy_m=origin,
-        start_x_m=0.0,
-        end_x_m=course_end_x(x),
+    return course_terrain(
+        "flat", np.zeros_like(x), x, origin, cell_size_m,
         description=f"flat ground at z = 0, {length_m:g} m x {width_m:g} m, {cell_size_m:g} m cells",
     )
 
@@ -68,13 +63,8 @@ def slope(
             raise ValueError(f"{label} must be within [-45, 45] deg; got {a}")
     x, y, origin = course_grid(length_m, width_m, cell_size_m)
     h = x * np.tan(np.radians(pitch_deg)) + y * np.tan(np.radians(roll_deg))
-    return Terrain(
-        name="slope",
-        heights_m=h,
-        cell_size_m=cell_size_m,
-        origin_xy_m=origin,
-        start_x_m=0.0,
-        end_x_m=course_end_x(x),
+    return course_terrain(
+        "slope", h, x, origin, cell_size_m,
         description=(
             f"plane z = x tan({pitch_deg:g} deg) + y tan({roll_deg:g} deg): pitch > 0 rises toward +x, "
             f"roll > 0 rises toward +y; {length_m:g} m x {width_m:g} m, {cell_size_m:g} m cells"
@@ -187,13 +177,8 @@ def paper(
     _check_course(run_in_m, gap_m, run_out_m)
     length = BACK_MARGIN_M + _course_end_s(run_in_m, gap_m, run_out_m)
     x, _, origin = course_grid(length, width_m, cell_size_m)
-    return Terrain(
-        name="paper",
-        heights_m=paper_profile(x, run_in_m, gap_m),
-        cell_size_m=cell_size_m,
-        origin_xy_m=origin,
-        start_x_m=0.0,
-        end_x_m=course_end_x(x),
+    return course_terrain(
+        "paper", paper_profile(x, run_in_m, gap_m), x, origin, cell_size_m,
         description=_paper_description(cell_size_m),
         features=paper_features(run_in_m, gap_m),
     )
@@ -222,13 +207,8 @@ def paper_diagonal(
     x, y, origin = course_grid(length, width_m, cell_size_m)
     along_y0 = paper_features(run_in_m, gap_m)
     feats = tuple(Feature(f.name, f.x_start_m / np.cos(a), f.x_end_m / np.cos(a)) for f in along_y0)
-    return Terrain(
-        name="paper-diagonal",
-        heights_m=paper_profile(x * np.cos(a) + y * np.sin(a), run_in_m, gap_m),
-        cell_size_m=cell_size_m,
-        origin_xy_m=origin,
-        start_x_m=0.0,
-        end_x_m=course_end_x(x),
+    return course_terrain(
+        "paper-diagonal", paper_profile(x * np.cos(a) + y * np.sin(a), run_in_m, gap_m), x, origin, cell_size_m,
         description=(
             f"the paper course's profile at {angle_deg:g} deg to x: height = profile(x cos a + y sin a). "
             + _paper_description(cell_size_m)

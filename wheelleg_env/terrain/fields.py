@@ -28,7 +28,7 @@ from wheelleg_env.terrain.grid import (
     DEFAULT_CELL_SIZE_M,
     CLIMB_LIMIT_DEG,
     Terrain,
-    course_end_x,
+    course_terrain,
     course_grid,
     max_gradient,
 )
@@ -80,13 +80,8 @@ def hills(
     cap = np.tan(np.radians(max_slope_deg))
     if steepest > cap:
         h *= cap / steepest * (1 - 1e-9)
-    return Terrain(
-        name="hills",
-        heights_m=h,
-        cell_size_m=cell_size_m,
-        origin_xy_m=origin,
-        start_x_m=0.0,
-        end_x_m=course_end_x(x),
+    return course_terrain(
+        "hills", h, x, origin, cell_size_m,
         description=(
             f"random hills, seed {seed}: {HILLS_WAVES} plane waves, wavelength ~{wavelength_m:g} m, peak "
             f"{float(np.abs(h).max()):.3g} m (asked {amplitude_m:g} m), steepest slope <= {max_slope_deg:g} deg; "
@@ -243,13 +238,8 @@ def field(family: str, seed: int, cell_size_m: float = DEFAULT_CELL_SIZE_M) -> T
     x, y, origin = course_grid(length, FIELD_WIDTH_M, cell_size_m)
     rng = np.random.default_rng([int(seed), FIELD_FAMILIES.index(key)])
     h, what = _FAMILY_BUILDERS[key](x, y, rng)
-    return Terrain(
-        name=f"{key}-{int(seed)}",
-        heights_m=h,
-        cell_size_m=cell_size_m,
-        origin_xy_m=origin,
-        start_x_m=0.0,
-        end_x_m=course_end_x(x),
+    return course_terrain(
+        f"{key}-{int(seed)}", h, x, origin, cell_size_m,
         description=(
             f"field suite, {key} seed {int(seed)}: {what}; {FIELD_COURSE_M:g} m course, {cell_size_m:g} m cells"
         ),

@@ -404,3 +404,13 @@ def course_grid(
 def course_end_x(x_grid: np.ndarray) -> float:
     """Where a built-in course ends: END_MARGIN_M before the field's +x edge (never before the start)."""
     return max(float(x_grid[0, -1]) - END_MARGIN_M, 0.0)
+
+
+def course_terrain(
+    name: str, heights_m: np.ndarray, x_grid: np.ndarray, origin: tuple[float, float], cell_size_m: float,
+    **fields: Any,
+) -> "Terrain":
+    """A built-in course on a :func:`course_grid`: driven from x = 0 to :func:`course_end_x`; ``fields`` are the
+    rest of :class:`Terrain`'s (``description``, ``features``)."""
+    return Terrain(name=name, heights_m=heights_m, cell_size_m=cell_size_m, origin_xy_m=origin, start_x_m=0.0,
+                   end_x_m=course_end_x(x_grid), **fields)
