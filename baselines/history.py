@@ -11,6 +11,13 @@ the whole observation,
 so the policy input is ``[o_k, z_k(tau_1), ...]`` (30 x (1 + len(taus)) values). The filter is linear and acts
 per value, so it commutes with the left-right mirror (``wheelleg_env.sensors.mirror_map`` mirrors each block).
 
+A preview policy (one trained on the env's ``terrain_preview``, e.g. a DAgger student of ``mpc``) also sees the
+ground ahead of each wheel: the spec then names the preview's distances (``preview_distances_m``), the observation
+it takes is the robot's 30 values followed by the 4 x n preview heights (what the env gives with
+``terrain_preview=True``, or ``deploy.map_preview.MapPreview`` from a map), and the preview passes through the
+filters unfiltered, last: ``[o_k, z_k(tau_1), ..., preview_k]``. A filtered copy of the ground ahead says
+nothing the preview does not (the ground moves under the robot), and it would double the input per filter.
+
 The same class runs everywhere the policy does: :class:`VecObservationFilter` in training (before
 VecNormalize), ``baselines.policy.SB3Policy`` / ``OnnxPolicy`` at evaluation and deployment (their ``reset()``
 starts a new episode). The time constants and the control period travel with the policy: ``obs_filter.json``
@@ -33,38 +40,78 @@ ONNX_METADATA_KEY = "wheelleg.obs_filter"
 
 @dataclass(frozen=True)
 class FilterSpec:
-    """Time constants (s, each > 0) of the observation filters and the control period (s) they run at."""
+    """Time constants (s, each > 0) of the observation filters and the control period (s) they run at; for a
+    preview policy, the terrain preview's distances (m ahead of each wheel, the env's
+    ``terrain_preview_distances_m``), whose 4 x n heights end the observation and pass the filters unfiltered.
+    A preview policy may have no filters (``taus_s`` empty); any other spec has at least one."""
 
     taus_s: tuple[float, ...]
     dt_s: float
+    preview_distances_m: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         taus = tuple(float(t) for t in self.taus_s)
-        if not taus or not all(np.isfinite(t) and t > 0 for t in taus):
+        preview = None if self.preview_distances_m is None else tuple(float(d) for d in self.preview_distances_m)
+        if preview is not None and (not preview or not all(np.isfinite(d) for d in preview)
+                                    or any(b <= a for a, b in zip(preview, preview[1:]))):
+            raise ValueError(f"preview distances must be increasing finite numbers (m); got {self.preview_distances_m}")
+        if (not taus and preview is None) or not all(np.isfinite(t) and t > 0 for t in taus):
             raise ValueError(f"observation filter time constants must be finite numbers > 0 s; got {self.taus_s}")
         if not (np.isfinite(self.dt_s) and self.dt_s > 0):
             raise ValueError(f"observation filter control period must be > 0 s; got {self.dt_s}")
         object.__setattr__(self, "taus_s", taus)
         object.__setattr__(self, "dt_s", float(self.dt_s))
+        object.__setattr__(self, "preview_distances_m", preview)
 
     @property
     def alphas(self) -> np.ndarray:
         return np.array([self.dt_s / (t + self.dt_s) for t in self.taus_s])
 
+    @property
+    def preview_size(self) -> int:
+        """Values of the terrain preview at the end of the observation (4 x its points; 0 without one)."""
+        return 0 if self.preview_distances_m is None else 4 * len(self.preview_distances_m)
+
     def features(self, base_size: int) -> int:
-        return base_size * (1 + len(self.taus_s))
+        """The policy input's size for observations of ``base_size`` values (the preview's included)."""
+        p = self.preview_size
+        return (base_size - p) * (1 + len(self.taus_s)) + p
+
+    def env_requirements(self) -> dict[str, Any]:
+        """The env arguments that give this spec's observation (``{}`` without a preview)."""
+        if self.preview_distances_m is None:
+            return {}
+        return {"terrain_preview": True, "terrain_preview_distances_m": self.preview_distances_m}
 
     def to_json(self) -> str:
-        return json.dumps({"taus_s": list(self.taus_s), "dt_s": self.dt_s})
+        d: dict[str, Any] = {"taus_s": list(self.taus_s), "dt_s": self.dt_s}
+        if self.preview_distances_m is not None:
+            d["preview_distances_m"] = list(self.preview_distances_m)
+        return json.dumps(d)
 
     @classmethod
     def from_json(cls, text: str) -> "FilterSpec":
         try:
             d = json.loads(text)
-            return cls(tuple(d["taus_s"]), float(d["dt_s"]))
-        except (ValueError, KeyError, TypeError) as exc:
-            raise ValueError(f"observation filter spec must be JSON {{'taus_s': [..], 'dt_s': ..}}; got {text!r} "
-                             f"({exc})") from None
+            preview = d.get("preview_distances_m")
+            return cls(tuple(d["taus_s"]), float(d["dt_s"]), None if preview is None else tuple(preview))
+        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+            raise ValueError(f"observation filter spec must be JSON {{'taus_s': [..], 'dt_s': .., "
+                             f"'preview_distances_m': [..] (optional)}}; got {text!r} ({exc})") from None
+
+    @classmethod
+    def for_env(cls, venv: Any, taus_s: Any = ()) -> "FilterSpec | None":
+        """The spec of filters ``taus_s`` on a VecEnv's observations, at its envs' control period, with their
+        terrain preview if they have one (``observation_structure["terrain_preview"]``); None for no filters and
+        no preview."""
+        taus = tuple(float(t) for t in (taus_s or ()))
+        structure = venv.get_attr("observation_structure")[0] if _has_attr(venv, "observation_structure") else {}
+        preview = None
+        if structure.get("terrain_preview"):
+            preview = tuple(float(d) for d in np.ravel(venv.get_attr("preview_distances_m")[0]))
+        if not taus and preview is None:
+            return None
+        return cls(taus, float(venv.get_attr("dt")[0]), preview)
 
     def write_to(self, directory: str | Path) -> None:
         """Save the spec as ``directory/obs_filter.json``, where :meth:`beside` finds it for a model there."""
@@ -78,12 +125,17 @@ class FilterSpec:
 
 
 class ObservationFilter:
-    """The filters of a :class:`FilterSpec` over ``n`` parallel streams of ``base_size`` observations."""
+    """The filters of a :class:`FilterSpec` over ``n`` parallel streams of ``base_size`` observations (a preview
+    spec's trailing preview included: it passes unfiltered, after the filtered copies)."""
 
     def __init__(self, spec: FilterSpec, base_size: int, n: int = 1):
         self.spec, self.base_size, self.n = spec, int(base_size), int(n)
+        self.filtered_size = self.base_size - spec.preview_size
+        if self.filtered_size <= 0:
+            raise ValueError(f"observations of {base_size} values cannot hold the spec's terrain preview of "
+                             f"{spec.preview_size} values and an observation before it")
         self._alpha = spec.alphas[:, None, None]  # (m, 1, 1)
-        self._z = np.zeros((len(spec.taus_s), self.n, self.base_size))
+        self._z = np.zeros((len(spec.taus_s), self.n, self.filtered_size))
         self._fresh = np.ones(self.n, dtype=bool)
 
     @property
@@ -98,7 +150,8 @@ class ObservationFilter:
             self._fresh[which] = True
 
     def _advanced(self, o: np.ndarray) -> np.ndarray:
-        """The filter state (m, n, base_size) after one period with ``o`` (n, base_size); nothing is stored."""
+        """The filter state (m, n, filtered_size) after one period with ``o`` (n, base_size); nothing is stored."""
+        o = o[:, : self.filtered_size]
         return np.where(self._fresh[None, :, None], o[None], self._z + self._alpha * (o[None] - self._z))
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
@@ -106,12 +159,28 @@ class ObservationFilter:
         o = np.asarray(obs, dtype=np.float64).reshape(self.n, self.base_size)
         self._z = self._advanced(o)
         self._fresh = np.zeros(self.n, dtype=bool)
-        return np.concatenate([o, *self._z], axis=1).astype(np.float32)
+        f = self.filtered_size
+        return np.concatenate([o[:, :f], *self._z, o[:, f:]], axis=1).astype(np.float32)
 
     def peek(self, obs: np.ndarray, stream: int) -> np.ndarray:
         """The features (size,) that ``obs`` (base_size,) would give on ``stream``, without advancing anything."""
         o = np.broadcast_to(np.asarray(obs, dtype=np.float64), (self.n, self.base_size))
-        return np.concatenate([o[stream], *self._advanced(o)[:, stream]]).astype(np.float32)
+        f = self.filtered_size
+        return np.concatenate([o[stream, :f], *self._advanced(o)[:, stream], o[stream, f:]]).astype(np.float32)
+
+    def observation(self, features: np.ndarray) -> np.ndarray:
+        """The observation (..., base_size) inside features (..., size): its first values and the preview."""
+        x = np.asarray(features)
+        f = self.filtered_size
+        return np.concatenate([x[..., :f], x[..., x.shape[-1] - self.spec.preview_size:]], axis=-1)
+
+
+def _has_attr(venv: Any, name: str) -> bool:
+    try:
+        venv.get_attr(name, indices=[0])
+        return True
+    except AttributeError:
+        return False
 
 
 def VecObservationFilter(venv: Any, spec: FilterSpec):  # noqa: N802 - a wrapper factory (SB3 is imported late)
@@ -127,7 +196,16 @@ def VecObservationFilter(venv: Any, spec: FilterSpec):  # noqa: N802 - a wrapper
             if not isinstance(base, gym.spaces.Box) or len(base.shape) != 1:
                 raise ValueError(f"the observation filter needs flat Box observations; got {base}")
             self.base_size = int(base.shape[0])
+            if spec.preview_size:
+                got = tuple(float(d) for d in np.ravel(venv.get_attr("preview_distances_m")[0]))
+                structure = venv.get_attr("observation_structure")[0]
+                if structure.get("terrain_preview", 0) != spec.preview_size or not np.allclose(
+                        got, spec.preview_distances_m):
+                    raise ValueError(f"the filter spec's terrain preview ({spec.preview_distances_m} m) is not the env's "
+                                     f"({got if structure.get('terrain_preview') else 'none'}): build the env with "
+                                     f"{spec.env_requirements()}")
             self.filter = ObservationFilter(spec, self.base_size, venv.num_envs)
+            self.preview_size = spec.preview_size
             space = gym.spaces.Box(-np.inf, np.inf, (self.filter.size,), np.float32)
             super().__init__(venv, observation_space=space)
 

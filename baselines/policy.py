@@ -50,15 +50,39 @@ def _last_dim(shape: Any) -> int | None:
 class _History:
     """The observation filters of a policy with history (``baselines.history``), one stream per batch row: a new
     batch size starts fresh streams, ``reset()`` starts a new episode. Without a spec, observations pass as
-    they are."""
+    they are. A preview policy (its spec names ``preview_distances_m``) takes the robot's 30 values followed by
+    the terrain preview; :meth:`env_requirements` says how to build the env that gives it (the evaluation asks,
+    as it does ``mpc``), and ``wheelleg deploy --map`` appends it from a map."""
 
     filter_spec: Any = None
     _filter: Any = None
 
     @property
+    def preview_distances_m(self) -> tuple[float, ...] | None:
+        """Where the policy's terrain preview samples (m ahead of each wheel), or None without one."""
+        return None if self.filter_spec is None else self.filter_spec.preview_distances_m
+
+    @property
+    def obs_size(self) -> int:
+        """Values :meth:`predict` takes: the robot's observation, and the terrain preview of a preview policy."""
+        return OBS_DIM + (0 if self.filter_spec is None else self.filter_spec.preview_size)
+
+    def env_requirements(self) -> dict[str, Any]:
+        """Env arguments the policy needs beyond the scenario's: the terrain preview at its distances, or none."""
+        return {} if self.filter_spec is None else self.filter_spec.env_requirements()
+
+    @property
     def input_size(self) -> int:
         """Values the model itself takes: the observation, and its filtered copies if it has filters."""
-        return OBS_DIM if self.filter_spec is None else self.filter_spec.features(OBS_DIM)
+        return self.obs_size if self.filter_spec is None else self.filter_spec.features(self.obs_size)
+
+    def _check_obs(self, obs: np.ndarray) -> None:
+        if obs.shape[-1] != self.obs_size:
+            preview = self.preview_distances_m
+            raise ValueError(f"observation must have {self.obs_size} values"
+                             + ("" if preview is None else f" (the robot's {OBS_DIM} and a terrain preview of "
+                                f"{len(preview)} points per wheel: build the env with {self.env_requirements()})")
+                             + f"; got shape {obs.shape}")
 
     def _features(self, batch: np.ndarray) -> np.ndarray:
         if self.filter_spec is None:
@@ -66,7 +90,7 @@ class _History:
         from baselines.history import ObservationFilter
 
         if self._filter is None or self._filter.n != batch.shape[0]:
-            self._filter = ObservationFilter(self.filter_spec, OBS_DIM, batch.shape[0])
+            self._filter = ObservationFilter(self.filter_spec, self.obs_size, batch.shape[0])
         return self._filter(batch)
 
     def reset(self) -> None:
@@ -126,15 +150,14 @@ class OnnxPolicy(_History):
             )
         self.input_name = "obs"
         self.output_name = outputs[0].name
-        self.observation_shape = (OBS_DIM,)
+        self.observation_shape = (self.obs_size,)
         self.action_shape = (ACT_DIM,)
 
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True):
         obs = np.asarray(observation, dtype=np.float32)
         single = obs.ndim == 1
         batch = obs.reshape(1, -1) if single else obs
-        if batch.shape[-1] != OBS_DIM:
-            raise ValueError(f"observation must have {OBS_DIM} values; got shape {obs.shape}")
+        self._check_obs(batch)
         act = self.session.run([self.output_name], {self.input_name: self._features(batch)})[0]
         if act.shape[-1] != ACT_DIM:
             raise PolicyLoadError(f"{self.path}: the graph returned {act.shape[-1]} actions; the robot takes {ACT_DIM}")
@@ -196,8 +219,8 @@ class SB3Policy(_History):
         # what predict() takes: the robot's observations (the filters above make the model's wider input)
         from gymnasium import spaces
 
-        self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
-        self.observation_shape = (OBS_DIM,)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (self.obs_size,), np.float32)
+        self.observation_shape = (self.obs_size,)
         self.action_space = self.model.action_space
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
@@ -208,9 +231,8 @@ class SB3Policy(_History):
 
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True):
         raw = np.asarray(observation, dtype=np.float32)
-        if raw.shape[-1] != OBS_DIM:
-            raise ValueError(f"observation must have {OBS_DIM} values; got shape {raw.shape}")
-        obs = self.normalize(self._features(raw.reshape(-1, OBS_DIM)).reshape(*raw.shape[:-1], -1))
+        self._check_obs(raw)
+        obs = self.normalize(self._features(raw.reshape(-1, self.obs_size)).reshape(*raw.shape[:-1], -1))
         act, state = self.model.predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
         return np.clip(act, -1.0, 1.0).astype(np.float32), state
 
@@ -235,6 +257,27 @@ def _check_period(policy: Any, robot: Any) -> Any:
         raise PolicyLoadError(f"{policy.path}: its observation filters were trained at a {spec.dt_s * 1000:g} ms "
                               f"control period; this robot runs at {float(period) * 1000:g} ms")
     return policy
+
+
+def policy_env_requirements(path: str | Path) -> dict[str, Any]:
+    """The env arguments a policy file needs (a preview policy's terrain preview), read from its filter spec
+    (ONNX metadata, or ``obs_filter.json`` beside a zip) without loading the model: nothing is unpickled."""
+    from baselines.history import ONNX_METADATA_KEY, FilterSpec
+
+    p = resolve_policy_path(path)
+    try:
+        if p.suffix == ".onnx":
+            import onnx
+
+            meta = {e.key: e.value for e in onnx.load(str(p), load_external_data=False).metadata_props}
+            spec = FilterSpec.from_json(meta[ONNX_METADATA_KEY]) if ONNX_METADATA_KEY in meta else None
+        else:
+            spec = FilterSpec.beside(p)
+    except ValueError as exc:
+        raise PolicyLoadError(f"{p}: bad observation filter spec: {exc}") from None
+    except Exception as exc:  # noqa: BLE001 - onnx raises its own types for a broken file
+        raise PolicyLoadError(f"{p}: not a loadable ONNX model: {exc}") from None
+    return {} if spec is None else spec.env_requirements()
 
 
 def load_policy(path: str | Path, robot: Any = None, allow_pickle: bool = False):

@@ -99,11 +99,16 @@ def env_requirements(spec: ControllerSpec, params: dict[str, Any] | None = None)
     """Env arguments the controller needs beyond the scenario's (``mpc``: the terrain preview at its distances).
 
     A baseline's come from its class (``Controller.env_requirements``), an object's from its own
-    ``env_requirements()`` if it has one; a policy needs none here (its loader checks the observation size).
+    ``env_requirements()`` if it has one, a policy's from its file (a preview policy's filter spec names its
+    preview, ``baselines.policy.policy_env_requirements``; no code from the file runs).
     """
     if isinstance(spec, str):
         if spec in BASELINE_NAMES:
             return dict(controller_class(spec).env_requirements(**(params or {})))
+        if spec.startswith(POLICY_PREFIX):
+            from baselines.policy import policy_env_requirements  # late: it pulls in onnx
+
+            return policy_env_requirements(spec[len(POLICY_PREFIX):])
         return {}
     fn = getattr(spec, "env_requirements", None)
     return dict(fn()) if callable(fn) else {}

@@ -60,9 +60,10 @@ def _export(args: argparse.Namespace) -> int:
                          "code from the file; pass --allow-pickle if you trust it (e.g. your own run)")
     out = export_onnx(args.policy, args.onnx)
     rng = np.random.default_rng(0)
-    from wheelleg_env.sensors import OBS_LAYOUT
+    from baselines.policy import OnnxPolicy
 
-    obs = rng.normal(size=(256, OBS_LAYOUT.size)).astype(np.float32)
+    # the observations the policy takes: the robot's 30 values (and a preview policy's terrain preview)
+    obs = rng.normal(size=(256, OnnxPolicy(out).obs_size)).astype(np.float32)
     print(f"wrote {out}; parity on 256 random observations: max |onnx - sb3| = {parity(args.policy, out, obs):.2e}")
     return 0
 

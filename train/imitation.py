@@ -199,8 +199,11 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
     held alike, its perturbation scaled by ``s``, log-uniform in ``[pair_scale_min, 1]``) where the expert
     commands below 0.95 of the limits at both ends. Returns the observations, their labels and the pairs
     ``(x0, x1, label_change, scale)``."""
-    base = getattr(venv, "base_size", venv.observation_space.shape[0])
     filt = getattr(venv, "filter", None)
+    # the expert reads the env's own observation (with a preview policy's filters: the first values and the
+    # trailing preview); counterfactuals perturb the robot's values and their filtered copies
+    base = filt.filtered_size if filt is not None else venv.observation_space.shape[0]
+    expert_obs = filt.observation if filt is not None else (lambda x: x)
     lift = np.concatenate([[1.0], filt.spec.alphas]) if filt is not None else np.ones(1)
     held = np.ones_like(lift)
     obs_buf, act_buf = [], []
@@ -221,14 +224,14 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
             for i in np.flatnonzero(rng.random(n) < counterfactual_prob):
                 x = perturbed(obs[i], antisymmetric_perturbation(rng, counterfactual_sd))
                 obs_buf.append(x[None])
-                act_buf.append(experts[i].counterfactual(x[:base])[None])
+                act_buf.append(experts[i].counterfactual(expert_obs(x))[None])
         pending = []
         if pair_prob > 0:
             for i in np.flatnonzero(rng.random(n) < pair_prob):
                 scale = pair_scale_min ** rng.random()  # log-uniform in [pair_scale_min, 1]
                 x = perturbed(obs[i], scale * antisymmetric_perturbation(rng, counterfactual_sd))
-                pending.append((i, x, experts[i].counterfactual(x[:base]), scale))
-        labels = np.stack([e.predict(o[:base], deterministic=True)[0] for e, o in zip(experts, obs)])
+                pending.append((i, x, experts[i].counterfactual(expert_obs(x)), scale))
+        labels = np.stack([e.predict(expert_obs(o), deterministic=True)[0] for e, o in zip(experts, obs)])
         for i, x, label, scale in pending:
             if max(np.abs(label).max(), np.abs(labels[i]).max()) <= 0.95:
                 for buf, value in zip(pairs, (obs[i].copy(), x, label - labels[i], scale)):
@@ -287,6 +290,12 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
     rng = np.random.default_rng(seed)
     policy = model.policy
     symmetric = cfg.mirror or isinstance(policy, MirrorActorCriticPolicy)
+    filt = getattr(raw, "filter", None)
+    preview_size = filt.spec.preview_size if filt is not None else 0
+
+    def mirror_obs(x: np.ndarray) -> np.ndarray:
+        return mirror_observation(x, preview_size=preview_size)
+
     optimiser = th.optim.Adam(policy.parameters(), lr=cfg.learning_rate)
     width = raw.observation_space.shape[0]
     X, Y = np.zeros((0, width), np.float32), np.zeros((0, 4), np.float32)
@@ -307,8 +316,8 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
                                           cfg.beta, rng, cfg.counterfactual_prob, sd, cfg.counterfactual_held,
                                           cfg.pair_prob, cfg.pair_scale_min)
         if cfg.mirror:
-            x, y = np.concatenate([x, mirror_observation(x)]), np.concatenate([y, mirror_action(y)])
-            x0, x1 = np.concatenate([x0, mirror_observation(x0)]), np.concatenate([x1, mirror_observation(x1)])
+            x, y = np.concatenate([x, mirror_obs(x)]), np.concatenate([y, mirror_action(y)])
+            x0, x1 = np.concatenate([x0, mirror_obs(x0)]), np.concatenate([x1, mirror_obs(x1)])
             dy, sc = np.concatenate([dy, mirror_action(dy)]), np.concatenate([sc, sc])
         X, Y = np.concatenate([X, x.astype(np.float32)]), np.concatenate([Y, y.astype(np.float32)])
         P0, P1 = np.concatenate([P0, x0.astype(np.float32)]), np.concatenate([P1, x1.astype(np.float32)])
@@ -317,7 +326,7 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
         venv_norm.obs_rms.var = X.var(axis=0).astype(np.float64) + 1e-8
         venv_norm.obs_rms.count = float(len(X))
         if symmetric:
-            symmetrise_rms(venv_norm.obs_rms)
+            symmetrise_rms(venv_norm.obs_rms, preview_size=preview_size)
         Xn = th.as_tensor(venv_norm.normalize_obs(X), dtype=th.float32)
         Yt = th.as_tensor(Y)
         P0n, P1n = (th.as_tensor(venv_norm.normalize_obs(p), dtype=th.float32) for p in (P0, P1))

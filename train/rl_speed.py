@@ -101,8 +101,9 @@ def measure(algo: str, env_id: str, steps: int, n_envs: int | None, vec_env: str
         timed = TimedVecEnv(venv)
         env: Any = timed
         taus = history_from_wrappers(hp.get("vec_env_wrapper"), algo) or hp.get("obs_history_s")
-        if taus:
-            env = VecObservationFilter(env, FilterSpec(tuple(taus), float(venv.get_attr("dt")[0])))
+        spec = FilterSpec.for_env(venv, taus or ())
+        if spec is not None:
+            env = VecObservationFilter(env, spec)
         normalize = _literal(hp.get("normalize", False), "normalize")
         if normalize:
             env = VecNormalize(env, gamma=float(hp.get("gamma", 0.99)), **(normalize if isinstance(normalize, dict)

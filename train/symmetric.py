@@ -44,9 +44,11 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
     """SB3's ``ActorCriticPolicy`` (MLP, shared flatten extractor, Gaussian actions) symmetrised left-right."""
 
     def __init__(self, observation_space: Any, action_space: Any, *args: Any, ignore_fields: tuple[str, ...] = (),
-                 **kwargs: Any):
+                 preview_size: int = 0, **kwargs: Any):
         super().__init__(observation_space, action_space, *args, **kwargs)
         self.ignore_fields = tuple(ignore_fields)
+        #: values of the terrain preview that end the input (a preview policy's, ``baselines.history``); 0 = none
+        self.preview_size = int(preview_size)
         unknown = [f for f in self.ignore_fields if f not in OBS_LAYOUT.slices]
         if unknown or isinstance(ignore_fields, str):
             raise ValueError(f"ignore_fields must be a tuple of observation fields; got {ignore_fields!r} "
@@ -62,15 +64,17 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
         if self.features_dim != observation_space.shape[0]:
             raise ValueError(f"MirrorActorCriticPolicy needs the flatten features extractor; got "
                              f"{type(self.features_extractor).__name__} with {self.features_dim} features")
-        index, sign = mirror_map(observation_space.shape[0])
+        index, sign = mirror_map(observation_space.shape[0], preview_size=self.preview_size)
         self.register_buffer("obs_index", th.as_tensor(index, dtype=th.long), persistent=False)
         self.register_buffer("obs_sign", th.as_tensor(sign, dtype=th.float32), persistent=False)
         self.register_buffer("act_index", th.as_tensor(MIRROR_LEGS, dtype=th.long), persistent=False)
-        self.register_buffer("input_mask", th.as_tensor(input_mask(observation_space.shape[0], self.ignore_fields),
+        self.register_buffer("input_mask", th.as_tensor(input_mask(observation_space.shape[0], self.ignore_fields,
+                                                                   self.preview_size),
                                                         dtype=th.float32), persistent=False)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
-        return {**super()._get_constructor_parameters(), "ignore_fields": self.ignore_fields}
+        return {**super()._get_constructor_parameters(), "ignore_fields": self.ignore_fields,
+                "preview_size": self.preview_size}
 
     def mirror_obs(self, obs: th.Tensor) -> th.Tensor:
         return obs[..., self.obs_index] * self.obs_sign
@@ -112,14 +116,16 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
         return self._heads(obs)[1]
 
 
-def input_mask(size: int, fields: tuple[str, ...]) -> np.ndarray:
+def input_mask(size: int, fields: tuple[str, ...], preview_size: int = 0) -> np.ndarray:
     """1 per policy input of ``size`` values, 0 for the observation ``fields`` in the observation and in each
-    filtered copy of it (``wheelleg_env.sensors.observation_block``)."""
-    base = observation_block(size)
+    filtered copy of it (``wheelleg_env.sensors.observation_block``; ``preview_size``: a trailing terrain preview,
+    kept)."""
+    body = size - preview_size
+    base = OBS_LAYOUT.size if preview_size else observation_block(size)
     mask = np.ones(size)
     for name in fields:
         sl = OBS_LAYOUT.slices[name]
-        for start in range(0, size, base):
+        for start in range(0, body, base):
             mask[start + sl.start: start + sl.stop] = 0.0
     return mask
 
@@ -130,14 +136,15 @@ POLICY_CLASSES = {"MirrorMlpPolicy": MirrorActorCriticPolicy}
 DOTTED_POLICY_CLASSES = {f"{__name__}.{cls.__name__}": alias for alias, cls in POLICY_CLASSES.items()}
 
 
-def symmetrise_rms(rms: Any, size: int | None = None) -> None:
+def symmetrise_rms(rms: Any, size: int | None = None, preview_size: int = 0) -> None:
     """Make a RunningMeanStd (``obs_rms`` of a VecNormalize) mirror-symmetric in place, bit-exactly.
 
     The result is the mean and variance of the data together with its mirror image, so that normalising
-    commutes with the mirror: ``normalize(mirror(o)) == mirror(normalize(o))`` exactly.
+    commutes with the mirror: ``normalize(mirror(o)) == mirror(normalize(o))`` exactly. ``preview_size``: the
+    trailing terrain preview of a preview policy's input (``wheelleg_env.sensors.mirror_map``).
     """
     mean, var = np.asarray(rms.mean, dtype=np.float64), np.asarray(rms.var, dtype=np.float64)
-    index, sign, second = _rms_mirror(mean.shape[-1] if size is None else size)
+    index, sign, second = _rms_mirror(mean.shape[-1] if size is None else size, int(preview_size))
     m_mean = sign * mean[index]
     sym_mean = 0.5 * (mean + m_mean)
     # variance of the union: mean of the two variances plus the spread of the two means
@@ -149,11 +156,11 @@ def symmetrise_rms(rms: Any, size: int | None = None) -> None:
 
 
 @lru_cache(maxsize=8)
-def _rms_mirror(size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _rms_mirror(size: int, preview_size: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``mirror_map(size)`` and the mask of the second value of each mirror pair, built once per size:
     :func:`symmetrise_rms` runs at every training step (``train.zoo.SymmetriseObsRms``), and building the map
     cost more than the rest of it (``wheelleg rl-speed``). Read-only arrays, since they are shared."""
-    index, sign = mirror_map(size)
+    index, sign = mirror_map(size, preview_size=preview_size)
     second = index < np.arange(index.size)
     for a in (index, sign, second):
         a.setflags(write=False)

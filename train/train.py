@@ -285,6 +285,10 @@ def CriticWarmup(steps: int):  # noqa: N802 - a callback factory
     return _Warmup()
 
 
+#: Env arguments that shape the observation (the terrain preview): the mix workers take the main env's.
+PREVIEW_ENV_KEYS = ("terrain_preview", "terrain_preview_distances_m", "preview_error")
+
+
 def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = None) -> Path:
     """Train one policy; returns the run directory. ``after_eval``: an SB3 callback run after each evaluation
     (its ``parent`` is the EvalCallback; returning False stops training), e.g. ``wheelleg tune``'s pruning."""
@@ -319,8 +323,10 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
     env_kwargs = {**hp.get("env_kwargs", {}), **cfg.env_kwargs}
     specs = [(cfg.env_id, env_kwargs, n_envs)]
     if not cfg.no_mix:
+        # one VecEnv gives one observation: the main env's terrain preview goes to every worker (in situ: flat)
+        same_obs = {k: v for k, v in env_kwargs.items() if k in PREVIEW_ENV_KEYS}
         for mix in hp.get("mix_envs", []) or []:
-            specs.append((mix["id"], dict(mix.get("env_kwargs", {})), int(mix.get("n_envs", 1))))
+            specs.append((mix["id"], {**same_obs, **dict(mix.get("env_kwargs", {}))}, int(mix.get("n_envs", 1))))
     normalize = _literal(hp.get("normalize", False), f"{cfg.algo}.yml {cfg.env_id} normalize")
     norm_kwargs = normalize if isinstance(normalize, dict) else ({} if normalize else None)
     overrides = dict(cfg.hyperparams)
@@ -346,11 +352,11 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
     venv = make_vec_env(specs, cfg.seed, cfg.vec_env)
     eval_env = make_vec_env([(cfg.env_id, env_kwargs, 1)], cfg.seed + 10_000, "dummy")
     history = cfg.obs_history_s if cfg.obs_history_s is not None else hp.get("obs_history_s")
-    filter_spec = None
-    if history:
-        from baselines.history import FilterSpec, VecObservationFilter
+    from baselines.history import FilterSpec, VecObservationFilter
 
-        filter_spec = FilterSpec(tuple(history), float(venv.get_attr("dt")[0]))
+    # the filters, and a terrain preview if the env has one (it passes them unfiltered; the spec records it)
+    filter_spec = FilterSpec.for_env(venv, history or ())
+    if filter_spec is not None:
         venv, eval_env = VecObservationFilter(venv, filter_spec), VecObservationFilter(eval_env, filter_spec)
         for d in (run_dir, run_dir / "best"):
             d.mkdir(parents=True, exist_ok=True)
@@ -378,6 +384,11 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
     (run_dir / "command.txt").write_text(shlex.join(cmd) + "\n")
 
     policy = resolve_policy(hp.get("policy", "MlpPolicy"), cfg.algo)
+    from train.symmetric import MirrorActorCriticPolicy
+
+    if filter_spec is not None and filter_spec.preview_size and policy is MirrorActorCriticPolicy:
+        # the mirror permutes the trailing preview by wheel (wheelleg_env.sensors.mirror_map)
+        model_kwargs["policy_kwargs"] = {**model_kwargs.get("policy_kwargs", {}), "preview_size": filter_spec.preview_size}
     model = Algo(policy, venv, seed=cfg.seed, verbose=0, **model_kwargs)
     if resume_from is not None:
         model = resume_model(Algo, resume_from, venv, cfg.seed)

@@ -43,7 +43,10 @@ def ObservationHistory(venv: Any, taus_s: list[float] | tuple[float, ...]):  # n
     at the control period of the wrapped envs."""
     from baselines.history import FilterSpec, VecObservationFilter
 
-    return VecObservationFilter(venv, FilterSpec(tuple(taus_s), float(venv.get_attr("dt")[0])))
+    spec = FilterSpec.for_env(venv, taus_s)
+    if spec is None:
+        raise ValueError("train.zoo.ObservationHistory needs taus_s: one or more filter time constants (s)")
+    return VecObservationFilter(venv, spec)
 
 
 def SymmetriseObsRms():  # noqa: N802 - a callback factory (zoo's ``callback`` calls it a class)
@@ -59,7 +62,7 @@ def SymmetriseObsRms():  # noqa: N802 - a callback factory (zoo's ``callback`` c
         def _on_step(self) -> bool:
             env = self.model.get_vec_normalize_env()
             if isinstance(env, VecNormalize):
-                symmetrise_rms(env.obs_rms)
+                symmetrise_rms(env.obs_rms, preview_size=getattr(self.model.policy, "preview_size", 0))
             return True
 
     return _Sym()

@@ -90,14 +90,28 @@ def observation_block(size: int, layout: ObservationLayout = OBS_LAYOUT) -> int:
     return base
 
 
-def mirror_map(size: int = OBS_LAYOUT.size, layout: ObservationLayout = OBS_LAYOUT) -> tuple[np.ndarray, np.ndarray]:
+def mirror_map(size: int = OBS_LAYOUT.size, layout: ObservationLayout = OBS_LAYOUT,
+               preview_size: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """The left-right mirror of an observation as a signed permutation: ``mirrored = sign * obs[index]``.
 
     Roll and roll rate change sign; per-leg fields swap rf <-> lf and lr <-> rr; a terrain preview after the
     layout (``size = layout.size + PREVIEW_SIZE``: 4 legs x ``PREVIEW_AHEAD_M``, leg-major) is permuted by leg too. Returns
     ``(index (size,) int64, sign (size,) float64 of +-1)``, an involution (``index[index] == arange``). A whole
     multiple of either size is mirrored block by block (the observation followed by its filtered copies,
-    ``baselines.history``). Shared by :func:`mirror_observation` and the symmetric policy (``train.symmetric``)."""
+    ``baselines.history``). Shared by :func:`mirror_observation` and the symmetric policy (``train.symmetric``).
+
+    ``preview_size`` > 0 (4 x the preview's points): the input ends in one terrain preview of that many values,
+    leg-major (a preview policy's input, ``baselines.history``: the observation, its filtered copies, then the
+    preview unfiltered), and what comes before it is a whole multiple of ``layout.size``."""
+    if preview_size:
+        if preview_size < 0 or preview_size % 4 or size - preview_size < layout.size \
+                or (size - preview_size) % layout.size:
+            raise ValueError(f"an input of {size} values cannot end in a terrain preview of {preview_size} values: "
+                             f"the preview is 4 x its points, after a whole multiple of {layout.size} observations")
+        index, sign = mirror_map(size - preview_size, layout)
+        tail = np.arange(size - preview_size, size).reshape(4, preview_size // 4)
+        return np.concatenate([index, tail[np.asarray(MIRROR_LEGS)].ravel()]), np.concatenate(
+            [sign, np.ones(preview_size)])
     base = observation_block(size, layout)
     index, sign = np.arange(base), np.ones(base)
     legs = np.asarray(MIRROR_LEGS)
@@ -115,12 +129,13 @@ def mirror_map(size: int = OBS_LAYOUT.size, layout: ObservationLayout = OBS_LAYO
     return index, sign
 
 
-def mirror_observation(obs: np.ndarray, layout: ObservationLayout = OBS_LAYOUT) -> np.ndarray:
-    """The observation of the left-right mirrored state (batched on leading axes), by :func:`mirror_map`. With
-    :func:`mirror_action`, this doubles an imitation dataset for free when the expert is mirror-equivariant
-    (``exact`` is, to the last bit; see ``tests/test_train.py``)."""
+def mirror_observation(obs: np.ndarray, layout: ObservationLayout = OBS_LAYOUT, preview_size: int = 0) -> np.ndarray:
+    """The observation of the left-right mirrored state (batched on leading axes), by :func:`mirror_map`
+    (``preview_size``: a trailing terrain preview, see there). With :func:`mirror_action`, this doubles an
+    imitation dataset for free when the expert is mirror-equivariant (``exact`` is, to the last bit; see
+    ``tests/test_train.py``)."""
     obs = np.asarray(obs)
-    index, sign = mirror_map(obs.shape[-1], layout)
+    index, sign = mirror_map(obs.shape[-1], layout, preview_size)
     out = obs[..., index]
     return np.where(sign < 0, -out, out)
 

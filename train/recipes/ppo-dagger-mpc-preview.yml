@@ -1,0 +1,30 @@
+# The recipe of the committed preview policy policies/ppo-dagger-mpc-preview (its model card gives the seed):
+#   wheelleg train --recipe ppo-dagger-mpc-preview --seed SEED
+# DAgger imitation of `mpc` (the receding-horizon controller with terrain preview) into an SB3 PPO policy that sees
+# the same preview as its teacher: the env's terrain_preview at mpc's distances (-0.2 to 2.0 m every 0.05 m ahead
+# of each wheel, 180 values), which passes the 0.2 / 0.5 / 1 s observation filters unfiltered at the end of the
+# input (baselines/history.py). The policy is left-right symmetric by construction (MirrorMlpPolicy, from
+# train/hyperparams/ppo.yml; the mirror swaps the preview by wheel). Training terrains: the "mix" of ppo.yml
+# (paper, paper-diagonal, hills with seeds < 1000); the field suite and hills seeds >= 1000 stay unseen.
+# No counterfactual samples: mpc's copies start cold (an OSQP workspace cannot be copied), so a counterfactual
+# label would not be the answer of the controller the rollout runs. No RL after the imitation (timesteps 0).
+# Keys are TrainConfig's fields (train/train.py), the imitation section's ImitationConfig's (train/imitation.py);
+# `wheelleg train --help` describes each. A flag given with --recipe overrides the recipe's value.
+algo: ppo
+env_id: WheelLeg-Course-v0
+vec_env: subproc
+timesteps: 0
+obs_history_s: [0.2, 0.5, 1.0]
+env_kwargs:
+  terrain_preview: true
+  terrain_preview_distances_m: [-0.2, -0.15, -0.1, -0.05, 0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5,
+                                0.55, 0.6, 0.65, 0.7, 0.75, 0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2, 1.25, 1.3,
+                                1.35, 1.4, 1.45, 1.5, 1.55, 1.6, 1.65, 1.7, 1.75, 1.8, 1.85, 1.9, 1.95, 2.0]
+hyperparams:
+  policy_kwargs: "dict(net_arch=dict(pi=[256, 256], vf=[128, 128]), log_std_init=-1.0)"
+imitation:
+  expert: mpc
+  rounds: 4
+  steps_per_round: 40000
+  saturated_weight: 5
+  antisymmetric_weight: 10
