@@ -40,6 +40,7 @@ evaluation to build the env with it), or in deployment a height map localised by
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Any
 
@@ -136,9 +137,20 @@ class MPCController(Controller):
         self._exact = ExactController(self.robot)
         self.reset()
 
+    #: The state one control period leaves for the next (besides OSQP's warm start): what a copy carries over.
+    _STATE = ("_exact", "_plan_t_s", "_plan_pz", "_clock_s", "_preview_est", "fallback_count", "solve_count")
+
     def __deepcopy__(self, memo: dict) -> "MPCController":
-        """A fresh controller with the same parameters (the OSQP workspace cannot be copied; a copy starts cold)."""
-        return type(self)(self.robot, **self._params)
+        """A controller with the same parameters and state (the embedded ``exact``'s integrals, the last feasible
+        plan, the clock, the filtered preview, the counts): ``Controller.counterfactual`` answers from it. The
+        OSQP workspace cannot be copied, so the copy gets a new one, with the same QP; it is warm-started from the last solution, as the controller is."""
+        twin = type(self)(self.robot, **self._params)
+        for name in self._STATE:
+            setattr(twin, name, copy.deepcopy(getattr(self, name), memo))
+        if self._last_xy is not None:  # OSQP's warm start: the last solution and its duals
+            twin._solver.warm_start(x=self._last_xy[0], y=self._last_xy[1])
+            twin._last_xy = self._last_xy
+        return twin
 
     # -- the evaluation's hook: which env arguments this controller needs ------------------------------------
     @classmethod
@@ -155,6 +167,7 @@ class MPCController(Controller):
         self._plan_t_s: np.ndarray | None = None  # absolute times of the last feasible plan
         self._plan_pz: np.ndarray | None = None  # (N + 1, 4) its P_z, from now
         self._clock_s = 0.0
+        self._last_xy: tuple[np.ndarray, np.ndarray] | None = None  # the last solution (OSQP's warm start)
         self._preview_est: np.ndarray | None = None  # the filtered preview (4, n), relative to the ground here
         #: Steps whose QP was not solved (the last feasible plan's move was applied), and steps solved.
         self.fallback_count = 0
@@ -359,6 +372,7 @@ class MPCController(Controller):
         if solved and res.x is not None and np.all(np.isfinite(res.x)):
             self.solve_count += 1
             x = res.x
+            self._last_xy = (np.array(x), np.array(res.y))
             dz = x[: 7 * N].reshape(N, 7)[:, :4]
             self._plan_t_s = self._clock_s - self.dt_s + np.r_[0.0, self._t]
             self._plan_pz = pz[None, :] + np.r_[np.zeros((1, 4)), dz]

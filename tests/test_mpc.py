@@ -114,3 +114,27 @@ def test_preview_distances_match_the_env():
     assert obs.shape == (30 + 4 * len(PREVIEW_DISTANCES_M),)
     assert env.unwrapped.observation_structure["terrain_preview"] == 4 * len(PREVIEW_DISTANCES_M)
     env.close()
+
+
+def test_counterfactual_answers_from_the_same_state():
+    """A copy carries the controller's state (exact's integrals, the plan, the clock), so its answer to the
+    observation the controller is about to see is the controller's own (to OSQP's tolerance), and asking it
+    changes nothing: DAgger's counterfactual labels of mpc (``train.imitation``)."""
+    import gymnasium as gym
+
+    env = gym.make("WheelLeg-Course-v0", terrain="paper", **MPCController.env_requirements())
+    ctrl = MPCController(env.unwrapped.robot)
+    obs, _ = env.reset(seed=0)
+    for _ in range(150):  # onto the course's first feature
+        obs, *_ = env.step(ctrl.predict(obs)[0])
+    before = (ctrl.solve_count, ctrl._clock_s, ctrl._plan_pz.copy())
+    twin_answer = ctrl.counterfactual(obs)
+    assert (ctrl.solve_count, ctrl._clock_s) == before[:2]
+    np.testing.assert_array_equal(ctrl._plan_pz, before[2])
+    own = ctrl.predict(obs)[0]
+    # the left-right antisymmetric part (roll and twist modes) is the controller's to 1e-4; the heave mode,
+    # weakly held by the small centring weight, moves with OSQP's iterate history by ~0.01 of the speed limit
+    diff = twin_answer - own
+    np.testing.assert_allclose(diff - diff.mean(), 0.0, atol=1e-4)
+    assert abs(diff.mean()) < 0.03
+    env.close()

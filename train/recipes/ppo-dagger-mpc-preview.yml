@@ -6,8 +6,10 @@
 # input (baselines/history.py). The policy is left-right symmetric by construction (MirrorMlpPolicy, from
 # train/hyperparams/ppo.yml; the mirror swaps the preview by wheel). Training terrains: the "mix" of ppo.yml
 # (paper, paper-diagonal, hills with seeds < 1000); the field suite and hills seeds >= 1000 stay unseen.
-# No counterfactual samples: mpc's copies start cold (an OSQP workspace cannot be copied), so a counterfactual
-# label would not be the answer of the controller the rollout runs. No RL after the imitation (timesteps 0).
+# Counterfactual samples (a visited observation with a random left-right asymmetry, labelled by a copy of mpc in
+# the same state) at 0.3 per worker step, half of them held; no counterfactual pairs: a copy's OSQP iterates differ
+# from the controller's, which moves its heave answer by ~0.01 (tests/test_mpc.py), and a pair's derivative
+# divides that by a small perturbation. No RL after the imitation (timesteps 0).
 # Keys are TrainConfig's fields (train/train.py), the imitation section's ImitationConfig's (train/imitation.py);
 # `wheelleg train --help` describes each. A flag given with --recipe overrides the recipe's value.
 algo: ppo
@@ -28,3 +30,5 @@ imitation:
   steps_per_round: 40000
   saturated_weight: 5
   antisymmetric_weight: 10
+  counterfactual_prob: 0.3
+  counterfactual_held: 0.5
