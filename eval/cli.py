@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from baselines.predictor import ALLOWED_TEXT, BASELINE_NAMES, check_spec
+from baselines.predictor import ALLOWED_TEXT, BASELINE_NAMES, POLICY_PREFIX, check_spec
 from eval.video import VIDEO_SUFFIXES
 from wheelleg_env.outputs import output_dir, output_file
 
@@ -99,6 +99,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--rerun-episode", type=int, default=0, metavar="I", help="which episode --rerun writes (default 0)")
     p.add_argument("--allow-pickle", action="store_true",
                    help="allow policy:PATH to load an SB3 .zip (a pickle: it runs code from the file)")
+    p.add_argument("--param", type=controller_param, action="append", default=[], metavar="K=V",
+                   help="a scripted controller's keyword parameter (repeatable; V a Python literal, never "
+                        "evaluated), e.g. --controller mpc --param accel_weight=0.03")
     p.set_defaults(func=run_eval)
 
     b = subparsers.add_parser(
@@ -132,6 +135,36 @@ def add_parser(subparsers: Any) -> None:
     add_dataset_parser(subparsers)
 
 
+def _controller_params(args: argparse.Namespace) -> dict[str, Any] | None:
+    """``--param``s (a scripted controller's) or ``--allow-pickle`` (a policy's) as ``evaluate``'s params."""
+    params = dict(args.param)
+    if len(params) != len(args.param):
+        raise ValueError(f"--param given twice for {sorted(k for k, _ in args.param if [p for p, _ in args.param].count(k) > 1)}")
+    if params and args.controller.startswith(POLICY_PREFIX):
+        raise ValueError(f"--param is for a scripted controller ({', '.join(BASELINE_NAMES)}); a policy takes none")
+    if params:  # checked before anything runs: unknown names and bad values name what is allowed
+        from baselines import make_controller
+
+        make_controller(args.controller, None, **params)
+    if args.allow_pickle:
+        params["allow_pickle"] = True
+    return params or None
+
+
+def controller_param(text: str) -> tuple[str, Any]:
+    """``K=V`` of ``--param``: a parameter name and a Python literal (``ast.literal_eval``: no code runs)."""
+    import ast
+
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip().isidentifier():
+        raise argparse.ArgumentTypeError(f"{text!r} is not K=V (a parameter name, '=', a value)")
+    try:
+        return key.strip(), ast.literal_eval(value.strip())
+    except (ValueError, SyntaxError):
+        raise argparse.ArgumentTypeError(f"{text!r}: the value {value!r} is not a Python literal (a number, "
+                                         "True/False/None, a quoted string, a tuple or list of them)") from None
+
+
 def run_eval(args: argparse.Namespace) -> int:
     """``wheelleg eval``: evaluate, print the table, write the requested files."""
     from eval.plots import plot_attitude
@@ -141,6 +174,7 @@ def run_eval(args: argparse.Namespace) -> int:
     from eval.speed_bound import default_bounds
 
     check_spec(args.controller)
+    controller_params = _controller_params(args)
     scenario = _file_scenario(args)
     if (scenario is None) == (args.scenario is None):
         raise ValueError("give one of --scenario NAME or --terrain FILE")
@@ -157,7 +191,7 @@ def run_eval(args: argparse.Namespace) -> int:
         seed=args.seed,
         progress=not args.no_progress,
         max_episode_s=args.max_episode_s,
-        controller_params={"allow_pickle": True} if args.allow_pickle else None,
+        controller_params=controller_params,
         bounds=default_bounds(speed=not args.no_speed_bound),
         video=video,
     )

@@ -16,6 +16,7 @@ from wheelleg.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 ZIP = ROOT / "policies" / "ppo-dagger-exact" / "model.zip"
+ONNX = ROOT / "policies" / "ppo-dagger-exact" / "model.onnx"
 PAYLOAD = ("policy_kwargs=[c for c in ().__class__.__base__.__subclasses__() if c.__name__=='catch_warnings'][0]()"
            "._module.__builtins__['__import__']('os').system('touch /tmp/x')")
 FILE = "/etc/hostname" if Path("/etc/hostname").is_file() else sys.executable  # an existing file
@@ -28,6 +29,12 @@ def cases(tmp: Path) -> list[tuple[str, list[str], str]]:
     blocked = f"{FILE}/x.json"  # a file on the way
     return [
         ("no-subcommand", [], "required"),
+        ("eval-param-not-literal", ["eval", "--controller", "mpc", "--scenario", "insitu-table3", "--param",
+                                    "accel_weight=abc"], "not a Python literal"),
+        ("eval-param-unknown", ["eval", "--controller", "mpc", "--scenario", "insitu-table3", "--max-episode-s", "0.1",
+                                "--param", "bogus=1"], "allowed: ['horizon_s'"),
+        ("eval-param-for-a-policy", ["eval", "--controller", f"policy:{ONNX}", "--scenario", "insitu-table3",
+                                     "--param", "a=1"], "a policy takes none"),
         ("unknown-subcommand", ["fly"], "invalid choice"),
         ("deploy-no-controller", ["deploy", "--sim"], "--controller"),
         ("deploy-json-under-a-file", ["deploy", "--controller", "exact", "--sim", "--json", blocked], "not a directory"),
