@@ -249,7 +249,7 @@ def _with_map(controller: Any, args: argparse.Namespace, robot: Any) -> Any:
     if args.map is None:
         return controller
     if not needs:
-        raise ValueError(f"--map is for a preview controller (mpc); --controller {args.controller} takes no preview")
+        raise ValueError(f"--map is for a preview controller (mpc, a preview policy); --controller {args.controller} takes no preview")
     from deploy.map_preview import MapPreview, load_map
 
     distances = getattr(controller, "preview_distances_m", None)
