@@ -99,6 +99,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--rerun-episode", type=int, default=0, metavar="I", help="which episode --rerun writes (default 0)")
     p.add_argument("--allow-pickle", action="store_true",
                    help="allow policy:PATH to load an SB3 .zip (a pickle: it runs code from the file)")
+    p.add_argument("--preview-error", type=controller_param, action="append", default=[], metavar="K=V",
+                   help="the terrain preview's error model for a preview controller (mpc, a preview policy): "
+                        "height_sd_m, offset_along_m, offset_across_m (m; repeatable)")
     p.add_argument("--param", type=controller_param, action="append", default=[], metavar="K=V",
                    help="a scripted controller's keyword parameter (repeatable; V a Python literal, never "
                         "evaluated), e.g. --controller mpc --param accel_weight=0.03")
@@ -133,6 +136,27 @@ def add_parser(subparsers: Any) -> None:
     from eval.dataset import add_parser as add_dataset_parser
 
     add_dataset_parser(subparsers)
+
+
+def _with_preview_error(args: argparse.Namespace, scenario: Any) -> Any:
+    """The scenario with the env's ``preview_error`` (``--preview-error``), for a controller that reads a preview."""
+    from baselines.predictor import env_requirements
+    from eval.scenarios import get_scenario
+    from eval.speed_bound import scenario_with
+    from wheelleg_env.envs.base import PreviewError
+
+    if not env_requirements(args.controller).get("terrain_preview"):
+        raise ValueError(f"--preview-error is for a controller that reads the terrain preview (mpc, a preview "
+                         f"policy); --controller {args.controller} reads none")
+    allowed = sorted(PreviewError.__dataclass_fields__)
+    errors = dict(args.preview_error)
+    for key, value in errors.items():
+        if key not in allowed or isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"--preview-error {key}={value!r}: allowed {', '.join(allowed)}, each a number (m)")
+    PreviewError(**errors)  # its own range checks
+    if scenario is None:
+        scenario = get_scenario(args.scenario, args.episodes, args.seed, args.max_episode_s)
+    return scenario_with(scenario, preview_error=errors)
 
 
 def _controller_params(args: argparse.Namespace) -> dict[str, Any] | None:
@@ -178,6 +202,8 @@ def run_eval(args: argparse.Namespace) -> int:
     scenario = _file_scenario(args)
     if (scenario is None) == (args.scenario is None):
         raise ValueError("give one of --scenario NAME or --terrain FILE")
+    if args.preview_error:
+        scenario = _with_preview_error(args, scenario)
     video = None
     if args.video is not None:
         from eval.video import VideoRequest
