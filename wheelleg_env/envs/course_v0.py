@@ -97,7 +97,7 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     | `level_weight`, `level_scale_deg`, `tilt_weight`, `virtual_leg_weight`, `com_height_weight`, `action_rate_weight` | float | 1, 1, 0.1, 0.5, 1, 0.05 | reward weights |
     | `com_height_scale_m`       | float         | `0.1`     | CoM height excess (m) that costs `com_height_weight` |
     | `terrain_preview`          | bool          | `False`   | terrain preview (a map of the ground ahead) in the observation |
-    | `terrain_preview_distances_m` | sequence of float | `(0.25, 0.5, 1.0)` | where the preview samples, m ahead of each wheel (negative = behind); 1-200 values within +-10 m; `mpc` uses -0.2 to 2.0 m every 0.05 m |
+    | `terrain_preview_distances_m` | sequence of float | `(0.25, 0.5, 1.0)` | where the preview samples, m ahead of each wheel (negative = behind); 1-200 values within +-10 m; `mpc` and `policies/ppo-dagger-mpc-preview` use -0.2 to 2.0 m every 0.05 m |
     | `preview_error`            | PreviewError/dict | `None` | the map's error: `height_sd_m` (gaussian per sample and step), `offset_along_m`, `offset_across_m` (map shifted along / across the heading) |
     | `domain_randomization`     | bool/obj      | `False`   | mass, CoM, friction, sensor noise, delay, cylinder lag |
     | `max_episode_s`            | float         | course    | time limit (s)                                       |
