@@ -105,10 +105,7 @@ class FilterSpec:
         terrain preview if they have one (``observation_structure["terrain_preview"]``); None for no filters and
         no preview."""
         taus = tuple(float(t) for t in (taus_s or ()))
-        structure = venv.get_attr("observation_structure")[0] if _has_attr(venv, "observation_structure") else {}
-        preview = None
-        if structure.get("terrain_preview"):
-            preview = tuple(float(d) for d in np.ravel(venv.get_attr("preview_distances_m")[0]))
+        preview = env_preview_distances(venv)
         if not taus and preview is None:
             return None
         return cls(taus, float(venv.get_attr("dt")[0]), preview)
@@ -175,12 +172,16 @@ class ObservationFilter:
         return np.concatenate([x[..., :f], x[..., x.shape[-1] - self.spec.preview_size:]], axis=-1)
 
 
-def _has_attr(venv: Any, name: str) -> bool:
+def env_preview_distances(venv: Any) -> tuple[float, ...] | None:
+    """The terrain preview's distances of a VecEnv's envs (``observation_structure["terrain_preview"]``), or None
+    when they give no preview (or are not this project's envs)."""
     try:
-        venv.get_attr(name, indices=[0])
-        return True
+        structure = venv.get_attr("observation_structure", indices=[0])[0]
     except AttributeError:
-        return False
+        return None
+    if not structure.get("terrain_preview"):
+        return None
+    return tuple(float(d) for d in np.ravel(venv.get_attr("preview_distances_m", indices=[0])[0]))
 
 
 def VecObservationFilter(venv: Any, spec: FilterSpec):  # noqa: N802 - a wrapper factory (SB3 is imported late)
@@ -197,13 +198,11 @@ def VecObservationFilter(venv: Any, spec: FilterSpec):  # noqa: N802 - a wrapper
                 raise ValueError(f"the observation filter needs flat Box observations; got {base}")
             self.base_size = int(base.shape[0])
             if spec.preview_size:
-                got = tuple(float(d) for d in np.ravel(venv.get_attr("preview_distances_m")[0]))
-                structure = venv.get_attr("observation_structure")[0]
-                if structure.get("terrain_preview", 0) != spec.preview_size or not np.allclose(
+                got = env_preview_distances(venv)
+                if got is None or len(got) != len(spec.preview_distances_m) or not np.allclose(
                         got, spec.preview_distances_m):
                     raise ValueError(f"the filter spec's terrain preview ({spec.preview_distances_m} m) is not the env's "
-                                     f"({got if structure.get('terrain_preview') else 'none'}): build the env with "
-                                     f"{spec.env_requirements()}")
+                                     f"({got or 'none'}): build the env with {spec.env_requirements()}")
             self.filter = ObservationFilter(spec, self.base_size, venv.num_envs)
             self.preview_size = spec.preview_size
             space = gym.spaces.Box(-np.inf, np.inf, (self.filter.size,), np.float32)

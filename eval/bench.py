@@ -125,17 +125,22 @@ def bench_controllers(steps: int = 200) -> dict:
         env = gym.make("WheelLeg-InSitu-v0", case="table3-1")
         obs, _ = env.reset(seed=0)
         ctrl = make_controller(name, env.unwrapped.robot)
-        times = []
-        for _ in range(steps):
-            t0 = time.perf_counter()
-            action, _ = ctrl.predict(obs, deterministic=True)
-            times.append(time.perf_counter() - t0)
-            obs, *_ = env.step(action)
+        t = np.asarray(_timed_predicts(env, obs, ctrl, steps, time.perf_counter)) * 1e3
         env.close()
-        t = np.asarray(times) * 1e3
         out[f"{name}_step_time_p50_ms"] = float(np.percentile(t, 50))
         out[f"{name}_step_time_p95_ms"] = float(np.percentile(t, 95))
     return out
+
+
+def _timed_predicts(env: Any, obs: Any, ctrl: Any, steps: int, clock: Any) -> list[float]:
+    """Run ``ctrl`` on ``env`` from ``obs`` for ``steps`` control periods; each ``predict``'s duration on ``clock``."""
+    times = []
+    for _ in range(steps):
+        t0 = clock()
+        action, _ = ctrl.predict(obs, deterministic=True)
+        times.append(clock() - t0)
+        obs, *_ = env.step(action)
+    return times
 
 
 def bench_mpc(steps: int = 1500) -> dict:
@@ -151,12 +156,7 @@ def bench_mpc(steps: int = 1500) -> dict:
     env = gym.make("WheelLeg-Course-v0", terrain="paper", **MPCController.env_requirements())
     obs, _ = env.reset(seed=0)
     ctrl = make_controller("mpc", env.unwrapped.robot)
-    cpu = []
-    for _ in range(steps):
-        c0 = time.thread_time()
-        action, _ = ctrl.predict(obs, deterministic=True)
-        cpu.append(time.thread_time() - c0)
-        obs, *_ = env.step(action)
+    cpu = _timed_predicts(env, obs, ctrl, steps, time.thread_time)
     env.close()
     t = np.asarray(ctrl.solve_times_s) * 1e3
     c = np.asarray(cpu) * 1e3

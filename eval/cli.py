@@ -138,6 +138,16 @@ def add_parser(subparsers: Any) -> None:
     add_dataset_parser(subparsers)
 
 
+def _once_each(pairs: list[tuple[str, Any]], flag: str) -> dict[str, Any]:
+    """The ``K=V`` pairs of a repeatable flag as a dict; a key given twice is refused, not silently overwritten."""
+    from collections import Counter
+
+    twice = sorted(k for k, n in Counter(k for k, _ in pairs).items() if n > 1)
+    if twice:
+        raise ValueError(f"{flag} given more than once for {twice}; give each key once")
+    return dict(pairs)
+
+
 def _with_preview_error(args: argparse.Namespace, scenario: Any) -> Any:
     """The scenario with the env's ``preview_error`` (``--preview-error``), for a controller that reads a preview."""
     from baselines.predictor import env_requirements
@@ -149,7 +159,7 @@ def _with_preview_error(args: argparse.Namespace, scenario: Any) -> Any:
         raise ValueError(f"--preview-error is for a controller that reads the terrain preview (mpc, a preview "
                          f"policy); --controller {args.controller} reads none")
     allowed = sorted(PreviewError.__dataclass_fields__)
-    errors = dict(args.preview_error)
+    errors = _once_each(args.preview_error, "--preview-error")
     for key, value in errors.items():
         if key not in allowed or isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValueError(f"--preview-error {key}={value!r}: allowed {', '.join(allowed)}, each a number (m)")
@@ -161,9 +171,7 @@ def _with_preview_error(args: argparse.Namespace, scenario: Any) -> Any:
 
 def _controller_params(args: argparse.Namespace) -> dict[str, Any] | None:
     """``--param``s (a scripted controller's) or ``--allow-pickle`` (a policy's) as ``evaluate``'s params."""
-    params = dict(args.param)
-    if len(params) != len(args.param):
-        raise ValueError(f"--param given twice for {sorted(k for k, _ in args.param if [p for p, _ in args.param].count(k) > 1)}")
+    params = _once_each(args.param, "--param")
     if params and args.controller.startswith(POLICY_PREFIX):
         raise ValueError(f"--param is for a scripted controller ({', '.join(BASELINE_NAMES)}); a policy takes none")
     if params:  # checked before anything runs: unknown names and bad values name what is allowed

@@ -37,6 +37,8 @@ def cases(tmp: Path) -> list[tuple[str, list[str], str]]:
                                                 "--preview-error", "height_sd_m=0.01"], "reads none"),
         ("eval-preview-error-unknown", ["eval", "--controller", "mpc", "--scenario", "course-paper",
                                         "--preview-error", "height_sd=0.01"], "allowed height_sd_m"),
+        ("eval-preview-error-twice", ["eval", "--controller", "mpc", "--scenario", "course-paper", "--preview-error",
+                                      "height_sd_m=0.01", "--preview-error", "height_sd_m=0.02"], "more than once"),
         ("eval-param-for-a-policy", ["eval", "--controller", f"policy:{ONNX}", "--scenario", "insitu-table3",
                                      "--param", "a=1"], "a policy takes none"),
         ("unknown-subcommand", ["fly"], "invalid choice"),
