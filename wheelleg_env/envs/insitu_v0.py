@@ -11,7 +11,7 @@ from wheelleg_env import kinematics
 from wheelleg_env.envs import base
 from wheelleg_env.envs.base import WheelLegBaseEnv
 from wheelleg_env.envs.checks import START_ANGLE, Choice, EnvArgumentError, Real, check_arguments, check_value
-from wheelleg_env.geometry import GEOMETRY, RobotGeometry
+from wheelleg_env.geometry import GEOMETRY, LEG_SIGN_X, RobotGeometry
 
 #: Table 3 of the paper: starting (pitch, roll) in degrees of the five in-situ leveling trials.
 TABLE3_START_DEG: dict[str, tuple[float, float]] = {
@@ -30,9 +30,9 @@ def stance_lengths(
     """Cylinder lengths that hold the body at (roll, pitch) with all four wheels on flat ground.
 
     Every wheel centre must sit one wheel radius above the ground: ``T_z + (R w_i(L_i))_z = r``. Each leg's
-    height is monotonic in its length, so each L_i follows by bisection for a given body height T_z; T_z itself
-    is chosen by bisection so the legs are centred in the stroke (equal margin at both ends). Raises
-    ValueError when no body height fits the tilt inside the stroke.
+    height is monotonic in its length, so each L_i follows in closed form for a given body height T_z; T_z itself
+    is chosen by bisection (to ``tol_m``) so the legs are centred in the stroke (equal margin at both ends).
+    Raises ValueError when no body height fits the tilt inside the stroke.
     """
     g = geometry
     row = kinematics.rotation_zyx(roll_rad, pitch_rad, 0.0)[2]
@@ -41,18 +41,25 @@ def stance_lengths(
     def heights(L: np.ndarray) -> np.ndarray:  # (R w_i)_z for each leg
         return kinematics.wheel_centres_body(L, np.zeros(4), g, check=False) @ row
 
+    # With the arms straight (theta = 0) the wheel centre is w_i = o_i + [s_i P_x, 0, -P_z], and eq. (4) gives
+    # P_x = l_AH + l_HE cos(phi), P_z = l_EG - l_HE sin(phi): the tilted height (R w_i)_z is
+    # K_i + l_HE (A_i cos(phi) + B sin(phi)), a sinusoid in the link angle phi, so each leg's length for a body
+    # height follows in closed form (phi = asin(c / R) - d, then eq. (1) inverted), clipped to the stroke where
+    # the height is out of its reach (the check below then refuses the tilt).
+    b = g.link_he_m
+    A, B = row[0] * LEG_SIGN_X, row[2]
+    K = g.leg_origins_m @ row + A * g.arm_length_ah_m - B * g.fork_eg_m
+    R, d = np.hypot(A, B), np.arctan2(A, B)
+    a = g.link_ch_m
+
     def lengths_for(tz: float) -> np.ndarray:
-        a, b = np.full(4, lo_L), np.full(4, hi_L)  # height decreases with L
-        target = g.wheel_radius_m - tz
-        for _ in range(60):
-            mid = 0.5 * (a + b)
-            too_high = heights(mid) > target
-            a, b = np.where(too_high, mid, a), np.where(too_high, b, mid)
-        return 0.5 * (a + b)
+        c = (g.wheel_radius_m - tz - K) / (b * R)
+        che = g.anchor_c_angle_rad - (np.arcsin(np.clip(c, -1.0, 1.0)) - d)
+        return np.clip(np.sqrt(a * a + b * b - 2.0 * a * b * np.cos(che)), lo_L, hi_L)
 
     # body height at which the legs sit symmetrically inside the stroke
     t_lo, t_hi = -1.0, 2.0
-    for _ in range(80):
+    while t_hi - t_lo > tol_m:
         tz = 0.5 * (t_lo + t_hi)
         L = lengths_for(tz)
         if (L.min() - lo_L) < (hi_L - L.max()):
