@@ -8,6 +8,9 @@ VecNormalize) and splits the wall time into
 - **policy**: the rest of rollout collection (the forward pass, buffer writes, callbacks);
 - **update**: everything outside rollouts (PPO's epochs; SAC's gradient steps).
 
+Off-policy algorithms are measured in their steady state: ``learning_starts`` is set to one batch (unless
+``--hyperparams learning_starts=N`` says otherwise), so every profiled step pays its share of gradient steps.
+
 Variants run one after another in the same process (after a short unreported warm-up run) so their ratios share
 the machine's load; the speed-up of each is given against the first. A JSON report goes to ``--json``.
 """
@@ -94,6 +97,10 @@ def measure(algo: str, env_id: str, steps: int, n_envs: int | None, vec_env: str
     try:
         hp = load_hyperparams(algo, env_id)
         hp.update(overrides)
+        if algo != "ppo" and "learning_starts" not in overrides:
+            # the steady state of a long run: gradient steps from the first batch on (a few thousand random steps
+            # before learning are a sliver of a 100k-step run, but most of a profile's few thousand)
+            hp["learning_starts"] = int(hp.get("batch_size", 256))
         specs = [(env_id, dict(hp.get("env_kwargs", {})), int(n_envs or hp.get("n_envs", 1)))]
         for mix in hp.get("mix_envs", []) or []:
             specs.append((mix["id"], dict(mix.get("env_kwargs", {})), int(mix.get("n_envs", 1))))
