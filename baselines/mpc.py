@@ -12,7 +12,14 @@ state, small changes over the horizon):
   (:func:`wheelleg_env.kinematics.heights_level_frame`, eqs. 5-7), and their partials at the measured state;
 * each wheel on the ground: ``dZ_j + dh_i,j = dc_i(s_j)``, with ``dc_i(s)`` the rise of the tyre sphere's centre
   (its envelope over the preview, as in :func:`baselines.speed_bound.wheel_envelope_height`, along the track)
-  from where the wheel is to ``s_j = V t_j`` ahead, ``V`` the measured forward speed;
+  from where the wheel is to ``s_j = V t_j`` ahead, ``V`` the measured forward speed low-passed
+  (``speed_filter_s``, 2 s: the body's speed swings by +-15 % as it pitches and its legs swing on a bump, while the
+  wheels advance at its mean; on the paper course the raw speed put the ground 80 mm off at 1 s ahead);
+* the contact's own move along the track (``contact_shift``): a leg's stroke swings its wheel fore and aft
+  (``dw_x = tan(phi) dP_z``, eq. 4) and a pitch swings every wheel (``d x / d pitch ~ w_z``), so on a slope the
+  ground under the wheel rises or falls with the plan; the envelope's slope at ``s_j`` adds that to the
+  coefficients of ``dz`` and ``dpitch`` (on the paper course's 29 deg bumps, 200 mm of P_z moves the contact
+  40-50 mm);
 * the limits: the cylinder speed (``|dL/dt| <= v_max``, as ``|dP_z/dt| <= k_i v_max`` with ``k_i = dP_z/dL`` at the
   measured length) and the stroke (with ``stroke_margin_m``), hard; the contact hard too except for a twist of the
   ground that the legs cannot follow, which is a slack with a heavy weight (a noisy preview asks for twists no leg
@@ -50,6 +57,7 @@ import scipy.sparse as sp
 from baselines.base import DIAGONAL_SIGN, Controller
 from baselines.exact import ExactController, allocate_speeds
 from wheelleg_env import kinematics
+from wheelleg_env.geometry import LEG_SIGN_X
 from wheelleg_env.robot import RobotSpec
 
 #: Preview samples the controller asks for (m ahead of each wheel; the first behind it, for the tyre's envelope).
@@ -77,7 +85,14 @@ class MPCController(Controller):
     pull to mid-stroke; ``contact_weight`` (1e4): the soft contact (per m^2 of unfollowed ground twist); ``stroke_margin_m`` (0.002, in P_z);
     ``max_iter`` (4000): OSQP's iteration cap per step (a cap reached counts as a solver failure);
     ``preview_filter`` (1.0 = off, in (0, 1]): the new preview's weight in a running estimate of the ground ahead,
-    carried along the track by the odometry (:meth:`_filtered_preview`): for a noisy map.
+    carried along the track by the odometry (:meth:`_filtered_preview`): for a noisy map; ``contact_shift``
+    (True): the contact's move along the track with the plan (module docstring); ``speed_filter_s`` (2.0, >= 0;
+    0 = the raw measured speed): the time constant of the forward-speed estimate that maps the horizon's times to
+    distances along the track.
+
+    Measured on ``course-paper`` (max / RMS pitch, deg): both off 4.28 / 0.62; the speed filter alone 2.92 / 0.50;
+    the contact shift alone 3.60 / 0.60; both (default) 3.09 / 0.47; ``course-diagonal`` (max pitch / roll) 4.61 /
+    3.67 -> 3.82 / 3.49 (``docs/benchmark/mpc_model.md``).
     """
 
     name = "mpc"
@@ -95,12 +110,15 @@ class MPCController(Controller):
         stroke_margin_m: float = 0.002,
         max_iter: int = 4000,
         preview_filter: float = 1.0,
+        contact_shift: bool = True,
+        speed_filter_s: float = 2.0,
     ) -> None:
         super().__init__(robot)
         self._params = dict(
             horizon_s=horizon_s, preview_distances_m=preview_distances_m, max_weight=max_weight,
             accel_weight=accel_weight, centre_weight=centre_weight, contact_weight=contact_weight,
             stroke_margin_m=stroke_margin_m, max_iter=max_iter, preview_filter=preview_filter,
+            contact_shift=contact_shift, speed_filter_s=speed_filter_s,
         )
         if not (1.0 <= horizon_s <= 3.0):
             raise ValueError(f"horizon_s must be in [1, 3] s; got {horizon_s}")
@@ -122,6 +140,13 @@ class MPCController(Controller):
         if not (0.0 < preview_filter <= 1.0):
             raise ValueError(f"preview_filter must be in (0, 1]; got {preview_filter}")
         self.preview_filter = float(preview_filter)
+        if not isinstance(contact_shift, (bool, np.bool_)):
+            raise ValueError(f"contact_shift must be True or False; got {contact_shift!r}")
+        self.contact_shift = bool(contact_shift)
+        if not (math.isfinite(speed_filter_s) and speed_filter_s >= 0):
+            raise ValueError(f"speed_filter_s must be a finite time constant >= 0 s (0 = the raw measured speed); "
+                             f"got {speed_filter_s}")
+        self.speed_filter_s = float(speed_filter_s)
         g = self.robot.geometry
         self._pz_lo, self._pz_hi = kinematics.pz_range_m(g)
         self._radius = g.wheel_radius_m
@@ -138,7 +163,8 @@ class MPCController(Controller):
         self.reset()
 
     #: The state one control period leaves for the next (besides OSQP's warm start): what a copy carries over.
-    _STATE = ("_exact", "_plan_t_s", "_plan_pz", "_clock_s", "_preview_est", "fallback_count", "solve_count")
+    _STATE = ("_exact", "_plan_t_s", "_plan_pz", "_clock_s", "_preview_est", "_speed_est", "fallback_count",
+              "solve_count")
 
     def __deepcopy__(self, memo: dict) -> "MPCController":
         """A controller with the same parameters and state (the embedded ``exact``'s integrals, the last feasible
@@ -169,6 +195,7 @@ class MPCController(Controller):
         self._clock_s = 0.0
         self._last_xy: tuple[np.ndarray, np.ndarray] | None = None  # the last solution (OSQP's warm start)
         self._preview_est: np.ndarray | None = None  # the filtered preview (4, n), relative to the ground here
+        self._speed_est: float | None = None  # the low-passed forward speed (m/s)
         #: Steps whose QP was not solved (the last feasible plan's move was applied), and steps solved.
         self.fallback_count = 0
         self.solve_count = 0
@@ -307,16 +334,23 @@ class MPCController(Controller):
         self._preview_est = est
         return est
 
-    def _envelope_rise(self, preview: np.ndarray, ahead_m: np.ndarray) -> np.ndarray:
-        """(4, N) rise (m) of each tyre sphere's centre from where the wheel is to ``ahead_m`` along its track."""
+    def _envelope_rise(self, preview: np.ndarray, ahead_m: np.ndarray, with_slope: bool = False):
+        """(4, N) rise (m) of each tyre sphere's centre from where the wheel is to ``ahead_m`` along its track;
+        with ``with_slope``, also its slope d(rise)/ds there (central difference over +-2 cm)."""
         d = self.preview_distances_m
         s = np.r_[0.0, ahead_m]
-        pts = s[:, None] + self._env_u[None, :]  # (N+1, 9)
+        if with_slope:
+            s = np.r_[s, ahead_m - 0.02, ahead_m + 0.02]
+        pts = s[:, None] + self._env_u[None, :]  # (M, 9)
         out = np.empty((4, len(s)))
         for i in range(4):
             h = np.interp(pts, d, preview[i])
             out[i] = (h + self._env_dz).max(axis=1)
-        return out[:, 1:] - out[:, :1]
+        n = len(ahead_m)
+        rise = out[:, 1 : n + 1] - out[:, :1]
+        if not with_slope:
+            return rise
+        return rise, (out[:, 2 * n + 1 :] - out[:, n + 1 : 2 * n + 1]) / 0.04
 
     def compute_speeds(self, obs: np.ndarray) -> np.ndarray:
         if obs.shape[0] < self._preview_slice.stop:
@@ -336,13 +370,28 @@ class MPCController(Controller):
         a = -cp * w[:, 0] - sp_ * sr * w[:, 1] - sp_ * cr * w[:, 2]  # dh/dpitch
         b = cp * cr * w[:, 1] - cp * sr * w[:, 2]  # dh/droll
         cz = cp * cr  # -dh/dP_z
-        V = max(float(obs[self._s_speed]), 0.0)
-        preview = self._filtered_preview(obs[self._preview_slice].reshape(4, -1).astype(float), V * self.dt_s)
-        rise = self._envelope_rise(preview, V * self._t)  # (4, N)
+        V_now = max(float(obs[self._s_speed]), 0.0)
+        if self._speed_est is None or self.speed_filter_s <= 0:
+            self._speed_est = V_now
+        else:  # the body's speed swings as it pitches and the legs swing; the wheels advance at its mean
+            self._speed_est += (V_now - self._speed_est) * min(1.0, self.dt_s / self.speed_filter_s)
+        V = self._speed_est
+        preview = self._filtered_preview(obs[self._preview_slice].reshape(4, -1).astype(float), V_now * self.dt_s)
         N = self._N
         data = self._A_data
-        data[self._pos_cz] = -cz
-        data[self._pos_a] = np.broadcast_to(a, (N, 4))
+        if self.contact_shift:
+            # the contact moves along the track as the leg swings (dw_x = s_i tan(phi) dP_z, eq. 4) and the body
+            # pitches (d x_world / d pitch): on a slope that changes the ground height under the wheel
+            rise, slope = self._envelope_rise(preview, V * self._t, with_slope=True)  # (4, N) each
+            phi = kinematics.link_angle(L, g, check=False)
+            e = cp * LEG_SIGN_X * np.tan(phi) - sp_ * cr  # d x_world / d P_z
+            f = -sp_ * w[:, 0] + cp * sr * w[:, 1] + cp * cr * w[:, 2]  # d x_world / d pitch
+            data[self._pos_cz] = -cz - (slope * e[:, None]).T
+            data[self._pos_a] = a[None, :] - (slope * f[:, None]).T
+        else:
+            rise = self._envelope_rise(preview, V * self._t)  # (4, N)
+            data[self._pos_cz] = -cz
+            data[self._pos_a] = np.broadcast_to(a, (N, 4))
         data[self._pos_b] = np.broadcast_to(b, (N, 4))
         l, u = self._l, self._u
         l[: self._n_contact] = u[: self._n_contact] = rise.T.ravel()

@@ -138,3 +138,58 @@ def test_counterfactual_answers_from_the_same_state():
     np.testing.assert_allclose(diff - diff.mean(), 0.0, atol=1e-4)
     assert abs(diff.mean()) < 0.03
     env.close()
+
+
+def test_the_contact_moves_along_a_slope_with_the_plan():
+    """On ground sloping ahead of every wheel, the contact rows' coefficients of P_z and pitch carry the slope
+    times the wheel's fore-aft move (the leg's swing, the body's pitch), checked against finite differences of
+    the kinematics; with ``contact_shift=False`` they are the level-ground ones."""
+    env = gym.make("WheelLeg-Course-v0", terrain="flat", **REQ)
+    obs, _ = env.reset(seed=0)
+    robot = env.unwrapped.robot
+    env.close()
+    slope = math.tan(math.radians(15.0))
+    ctrl = MPCController(robot)
+    obs = obs.astype(float).copy()
+    obs[ctrl._preview_slice] = np.tile(slope * np.clip(np.asarray(PREVIEW_DISTANCES_M), 0.0, None), 4)
+    plain = MPCController(robot, contact_shift=False)
+    for c in (ctrl, plain):
+        c.compute_speeds(obs)
+    L, theta = obs[ctrl._s_len], obs[ctrl._s_arm]
+    roll, pitch = float(obs[ctrl._s_roll]), float(obs[ctrl._s_pitch])
+
+    def x_world(L_, pitch_):
+        w = kinematics.wheel_centres_body(L_, theta, check=False)
+        return (w @ kinematics.rotation_zyx(roll, pitch_, 0.0).T)[:, 0]
+
+    dL = 1e-6
+    dpz = kinematics.leg_position(L + dL, check=False)[1] - kinematics.leg_position(L, check=False)[1]
+    dx_dpz = (x_world(L + dL, pitch) - x_world(L, pitch)) / dpz
+    dx_dp = (x_world(L, pitch + 1e-7) - x_world(L, pitch)) / 1e-7
+    j = len(ctrl._t) // 2  # a knot well up the slope (the tyre's envelope is a plain slope there)
+    cz_plain, a_plain = plain._A_data[plain._pos_cz[j]], plain._A_data[plain._pos_a[j]]
+    np.testing.assert_allclose(ctrl._A_data[ctrl._pos_cz[j]], cz_plain - slope * dx_dpz, rtol=1e-3, atol=1e-6)
+    np.testing.assert_allclose(ctrl._A_data[ctrl._pos_a[j]], a_plain - slope * dx_dp, rtol=1e-3, atol=1e-6)
+    assert np.all(np.abs(slope * dx_dpz) > 0.02)  # the term is not negligible: a few % of the P_z coefficient
+
+
+def test_the_speed_estimate_is_low_passed_and_checked():
+    ctrl = MPCController(speed_filter_s=2.0)
+    env = gym.make("WheelLeg-Course-v0", terrain="flat", **REQ)
+    obs, _ = env.reset(seed=0)
+    env.close()
+    obs = obs.astype(float).copy()
+    obs[ctrl._s_speed] = 0.5
+    ctrl.compute_speeds(obs)
+    assert ctrl._speed_est == pytest.approx(0.5)  # the first measurement starts it
+    obs[ctrl._s_speed] = 0.7
+    ctrl.compute_speeds(obs)
+    assert ctrl._speed_est == pytest.approx(0.5 + 0.2 * 0.02 / 2.0)
+    raw = MPCController(speed_filter_s=0.0)
+    raw.compute_speeds(obs)
+    assert raw._speed_est == pytest.approx(0.7)
+    for bad in (-1.0, math.nan):
+        with pytest.raises(ValueError, match="speed_filter_s"):
+            MPCController(speed_filter_s=bad)
+    with pytest.raises(ValueError, match="contact_shift"):
+        MPCController(contact_shift="yes")
