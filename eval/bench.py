@@ -82,6 +82,24 @@ def bench_env(env_id: str = "WheelLeg-Course-v0", steps: int = 500, blocks: int 
     }
 
 
+def bench_reset(env_id: str, n: int = 20, **env_kwargs: Any) -> dict:
+    """Time of ``env.reset`` from random starts (in situ: a random tilt, whose stance lengths are solved; the
+    course: a random start along the terrain), p50 / max in ms over ``n`` resets with seeds 0..n-1. A reset per
+    episode of 300 control steps (in situ) is charged to every step of a training run."""
+    import wheelleg_env  # noqa: F401
+
+    env = gym.make(env_id, **env_kwargs)
+    env.reset(seed=0)  # one-off costs (the compiled hot path's first call) out of the timing
+    times = []
+    for seed in range(n):
+        t0 = time.perf_counter()
+        env.reset(seed=seed)
+        times.append(time.perf_counter() - t0)
+    env.close()
+    t = np.asarray(times) * 1e3
+    return {"reset_ms_p50": float(np.median(t)), "reset_ms_max": float(t.max()), "resets": int(n)}
+
+
 def bench_attitude(n: int = 2000) -> dict:
     """Time of the attitude function G: the numpy API single pose and batched (per pose), and the env's compiled
     fit (:func:`wheelleg_env.hotpath.kabsch_attitude`)."""
@@ -172,6 +190,8 @@ def run_bench(quick: bool = False) -> dict:
     steps, blocks = (200, 3) if quick else (500, 5)
     result = bench_env("WheelLeg-Course-v0", steps=steps, blocks=blocks)
     result["insitu"] = bench_env("WheelLeg-InSitu-v0", steps=steps, blocks=blocks, case="table3-1", duration_s=120.0)
+    result.update(bench_reset("WheelLeg-Course-v0", n=10 if quick else 20, terrain="mix", random_start=True))
+    result["insitu"].update(bench_reset("WheelLeg-InSitu-v0", n=10 if quick else 20, case="random"))
     result.update(bench_attitude())
     result.update(bench_controllers(steps=100 if quick else 200))
     result.update(bench_mpc(steps=500 if quick else 1500))
@@ -196,6 +216,7 @@ def _run(args: argparse.Namespace) -> int:
     ins = result["insitu"]
     print(f"WheelLeg-InSitu-v0 (flat plane): {ins['env_steps_per_s']:.0f} control steps/s, overhead ratio "
           f"{ins['env_overhead_ratio']:.3f}")
+    print(f"reset from a random start (p50): course {result['reset_ms_p50']:.2f} ms, in situ {ins['reset_ms_p50']:.2f} ms")
     print(f"attitude function G (numpy API, checked inputs): {result['attitude_single_us']:.1f} us single pose, "
           f"{result['attitude_batched_us_per_pose']:.2f} us per pose batched; the env's compiled fit "
           f"{result['attitude_fit_kernel_us']:.2f} us")

@@ -256,6 +256,10 @@ def test_bench_reports_the_issue_keys():
         bench_env("WheelLeg-InSitu-v0", steps=400, blocks=1, duration_s=1.0)
     out = json.loads(json.dumps(r))  # the --json output is plain JSON
     assert set(out) >= {"env_overhead_ratio", "env_steps_per_s", "raw_physics_steps_per_s"}
+    from eval.bench import bench_reset
+
+    rr = bench_reset("WheelLeg-InSitu-v0", n=3, case="random")
+    assert rr["resets"] == 3 and 0 < rr["reset_ms_p50"] <= rr["reset_ms_max"]
 
 
 def test_terrain_preview_distances_and_error_model():
