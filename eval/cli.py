@@ -14,10 +14,11 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from baselines.predictor import ALLOWED_TEXT, BASELINE_NAMES, POLICY_PREFIX, check_spec
 from eval.video import VIDEO_SUFFIXES
+from wheelleg_env.literal import once_each, parse_pair
 from wheelleg_env.outputs import output_dir, output_file
 
 
@@ -99,10 +100,10 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--rerun-episode", type=int, default=0, metavar="I", help="which episode --rerun writes (default 0)")
     p.add_argument("--allow-pickle", action="store_true",
                    help="allow policy:PATH to load an SB3 .zip (a pickle: it runs code from the file)")
-    p.add_argument("--preview-error", type=controller_param, action="append", default=[], metavar="K=V",
+    p.add_argument("--preview-error", type=kv_argument("preview-error"), action="append", default=[], metavar="K=V",
                    help="the terrain preview's error model for a preview controller (mpc, a preview policy): "
                         "height_sd_m, offset_along_m, offset_across_m (m; repeatable)")
-    p.add_argument("--param", type=controller_param, action="append", default=[], metavar="K=V",
+    p.add_argument("--param", type=kv_argument("param"), action="append", default=[], metavar="K=V",
                    help="a scripted controller's keyword parameter (repeatable; V a Python literal, never "
                         "evaluated), e.g. --controller mpc --param accel_weight=0.03")
     p.set_defaults(func=run_eval)
@@ -138,16 +139,6 @@ def add_parser(subparsers: Any) -> None:
     add_dataset_parser(subparsers)
 
 
-def _once_each(pairs: list[tuple[str, Any]], flag: str) -> dict[str, Any]:
-    """The ``K=V`` pairs of a repeatable flag as a dict; a key given twice is refused, not silently overwritten."""
-    from collections import Counter
-
-    twice = sorted(k for k, n in Counter(k for k, _ in pairs).items() if n > 1)
-    if twice:
-        raise ValueError(f"{flag} given more than once for {twice}; give each key once")
-    return dict(pairs)
-
-
 def _with_preview_error(args: argparse.Namespace, scenario: Any) -> Any:
     """The scenario with the env's ``preview_error`` (``--preview-error``), for a controller that reads a preview."""
     from baselines.predictor import env_requirements
@@ -159,7 +150,7 @@ def _with_preview_error(args: argparse.Namespace, scenario: Any) -> Any:
         raise ValueError(f"--preview-error is for a controller that reads the terrain preview (mpc, a preview "
                          f"policy); --controller {args.controller} reads none")
     allowed = sorted(PreviewError.__dataclass_fields__)
-    errors = _once_each(args.preview_error, "--preview-error")
+    errors = once_each(args.preview_error, "preview-error")
     for key, value in errors.items():
         if key not in allowed or isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValueError(f"--preview-error {key}={value!r}: allowed {', '.join(allowed)}, each a number (m)")
@@ -171,7 +162,7 @@ def _with_preview_error(args: argparse.Namespace, scenario: Any) -> Any:
 
 def _controller_params(args: argparse.Namespace) -> dict[str, Any] | None:
     """``--param``s (a scripted controller's) or ``--allow-pickle`` (a policy's) as ``evaluate``'s params."""
-    params = _once_each(args.param, "--param")
+    params = once_each(args.param, "param")
     if params and args.controller.startswith(POLICY_PREFIX):
         raise ValueError(f"--param is for a scripted controller ({', '.join(BASELINE_NAMES)}); a policy takes none")
     if params:  # checked before anything runs: unknown names and bad values name what is allowed
@@ -183,18 +174,17 @@ def _controller_params(args: argparse.Namespace) -> dict[str, Any] | None:
     return params or None
 
 
-def controller_param(text: str) -> tuple[str, Any]:
-    """``K=V`` of ``--param``: a parameter name and a Python literal (``ast.literal_eval``: no code runs)."""
-    import ast
+def kv_argument(flag: str) -> Callable[[str], tuple[str, Any]]:
+    """The argparse type of a repeatable ``--flag K=V``: a name and a literal (never evaluated as code,
+    :func:`wheelleg_env.literal.parse_pair`); a bad pair is refused by argparse with the flag named."""
 
-    key, sep, value = text.partition("=")
-    if not sep or not key.strip().isidentifier():
-        raise argparse.ArgumentTypeError(f"{text!r} is not K=V (a parameter name, '=', a value)")
-    try:
-        return key.strip(), ast.literal_eval(value.strip())
-    except (ValueError, SyntaxError):
-        raise argparse.ArgumentTypeError(f"{text!r}: the value {value!r} is not a Python literal (a number, "
-                                         "True/False/None, a quoted string, a tuple or list of them)") from None
+    def parse(text: str) -> tuple[str, Any]:
+        try:
+            return parse_pair(text, flag, bare_words=False)
+        except ValueError as exc:  # LiteralError included
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    return parse
 
 
 def run_eval(args: argparse.Namespace) -> int:

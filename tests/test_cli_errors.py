@@ -30,7 +30,7 @@ def cases(tmp: Path) -> list[tuple[str, list[str], str]]:
     return [
         ("no-subcommand", [], "required"),
         ("eval-param-not-literal", ["eval", "--controller", "mpc", "--scenario", "insitu-table3", "--param",
-                                    "accel_weight=abc"], "not a Python literal"),
+                                    "accel_weight=abc"], "is not a literal"),
         ("eval-param-unknown", ["eval", "--controller", "mpc", "--scenario", "insitu-table3", "--max-episode-s", "0.1",
                                 "--param", "bogus=1"], "allowed: ['horizon_s'"),
         ("eval-preview-error-without-preview", ["eval", "--controller", "exact", "--scenario", "course-paper",

@@ -8,8 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from train.literal import LiteralError, parse_literal
-from train.train import parse_kv
+from wheelleg_env.literal import LiteralError, parse_kv, parse_literal
 
 ESCAPE = ("[c for c in ().__class__.__base__.__subclasses__() if c.__name__=='catch_warnings'][0]()"
           "._module.__builtins__['__import__']('os').system('touch {marker}')")
@@ -50,3 +49,15 @@ def test_the_payload_does_not_run_through_the_cli(tmp_path):
     assert out.returncode == 2, out.stderr
     assert not marker.exists()
     assert "policy_kwargs" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_a_key_given_twice_is_refused_by_every_kv_flag():
+    with pytest.raises(ValueError, match=r"--hyperparams given more than once for \['n_steps'\]"):
+        parse_kv(["n_steps=64", "batch_size=32", "n_steps=128"], "hyperparams")
+    with pytest.raises(ValueError, match="--env-kwargs takes K=V pairs"):
+        parse_kv(["terrain"])
+    # without bare words (eval --param) a word is not a value
+    with pytest.raises(LiteralError, match="--param accel_weight"):
+        parse_kv(["accel_weight=abc"], "param", bare_words=False)
+    assert parse_kv(["accel_weight=0.03", "contact_shift=False"], "param", bare_words=False) == {
+        "accel_weight": 0.03, "contact_shift": False}

@@ -7,7 +7,8 @@ import json
 import sys
 from pathlib import Path
 
-from train.train import ALGOS, TrainConfig, parse_kv
+from train.train import ALGOS, TrainConfig
+from wheelleg_env.literal import parse_kv
 from wheelleg_env.outputs import check_output_dir, output_file
 
 

@@ -469,7 +469,7 @@ def write_report(results: dict, out: Path) -> Path:
 # CLI
 # --------------------------------------------------------------------------------------------------
 def _cli(args: argparse.Namespace) -> int:
-    from train.train import parse_kv
+    from wheelleg_env.literal import parse_kv
 
     cfg = BenchmarkConfig(
         algos=tuple(args.algos), env_ids=tuple(args.envs), seeds=tuple(args.seeds), timesteps=args.timesteps,

@@ -136,7 +136,7 @@ def measure(algo: str, env_id: str, steps: int, n_envs: int | None, vec_env: str
 
 
 def _cli(args: argparse.Namespace) -> int:
-    from train.train import parse_kv
+    from wheelleg_env.literal import parse_kv
 
     family = "ppo" if args.algo == "ppo" else "off"
     variants = DEFAULT_VARIANTS[family]

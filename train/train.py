@@ -25,42 +25,15 @@ import yaml
 from baselines.policy import ALGOS, algo_class
 from train.imitation import ImitationConfig
 from train.zoo import SymmetriseObsRms
-from train.literal import LiteralError, parse_literal
+from wheelleg_env.literal import parse_literal
 
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
 #: a command-line value that is taken as a plain string when it is not a literal (a name, a path, a dotted id)
-_BARE_WORD = re.compile(r"[A-Za-z0-9_.:/+-]+")
 #: zoo keys that are not model kwargs
 _NON_MODEL_KEYS = {"n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "mix_envs", "noise_type",
                    "obs_history_s", "noise_std", "frame_stack", "env_wrapper", "vec_env_wrapper", "callback"}
 #: the keys of the project file beside zoo's (``<algo>.extras.yml``, :mod:`train.zoo`)
 EXTRA_KEYS = {"mix_envs", "obs_history_s"}
-
-
-def parse_value(text: str, what: str = "value") -> Any:
-    """A command-line value: a literal when it parses (1, 0.5, True, 'x', [1, 2], dict(a=1)), else a bare word.
-
-    Never evaluated as code (:func:`train.literal.parse_literal`). A word without brackets or quotes
-    (``MirrorMlpPolicy``, ``paper``) is the string itself; anything else that is not a literal is refused with
-    an error naming ``what``.
-    """
-    try:
-        return parse_literal(text, what)
-    except LiteralError:
-        word = {"true": True, "false": False, "none": None}.get(text.lower(), text)
-        if isinstance(word, str) and not _BARE_WORD.fullmatch(text):
-            raise
-        return word
-
-
-def parse_kv(items: list[str] | None, what: str = "env-kwargs") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for item in items or []:
-        if "=" not in item:
-            raise ValueError(f"--{what} takes key=value pairs; got {item!r}")
-        k, v = item.split("=", 1)
-        out[k.strip()] = parse_value(v.strip(), f"--{what} {k.strip()}")
-    return out
 
 
 def load_hyperparams(algo: str, env_id: str, directory: Path | None = None) -> dict[str, Any]:

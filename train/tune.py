@@ -119,8 +119,8 @@ def objective_factory(args: argparse.Namespace, study_name: str):
     import numpy as np
     import optuna
 
-    from train.literal import parse_literal
-    from train.train import TrainConfig, load_hyperparams, parse_kv, train
+    from train.train import TrainConfig, load_hyperparams, train
+    from wheelleg_env.literal import parse_kv, parse_literal
 
     fixed = parse_kv(args.hyperparams, "hyperparams")
     hp = load_hyperparams(args.algo, args.env)

@@ -1,4 +1,9 @@
-"""A literal parser for hyper-parameter strings: Python literals plus ``dict(key=value, ...)``, never code.
+"""Values given as text (command-line ``K=V`` pairs, hyper-parameter strings): literals, never code.
+
+One parser for every ``K=V`` flag of the command (``wheelleg train --hyperparams``, ``--env-kwargs``, ``wheelleg eval
+--param``, ``--preview-error``, ...): :func:`parse_kv` splits the pairs, parses each value with :func:`parse_value`
+(a literal or a bare word) or :func:`parse_literal` (a literal only), and refuses a key given twice rather than
+keeping the last.
 
 rl-baselines3-zoo writes some values as Python source (``policy_kwargs: "dict(net_arch=[64, 64])"``) and
 evaluates them; those strings travel in YAML files, run records and CI jobs, so evaluating them is a code
@@ -12,7 +17,9 @@ names the argument and the offending construct.
 from __future__ import annotations
 
 import ast
-from typing import Any
+import re
+from collections import Counter
+from typing import Any, Iterable
 
 ALLOWED = ("numbers, strings, True/False/None, tuples, lists, dicts, sets, and dict(key=value, ...) "
            "with literal values")
@@ -57,3 +64,50 @@ def parse_literal(text: str, what: str = "value") -> Any:
     except SyntaxError as exc:
         raise LiteralError(f"{what}: {text[:120]!r} does not parse ({exc.msg}); allowed: {ALLOWED}") from None
     return _convert(tree.body, what, text.strip())
+
+
+_BARE_WORD = re.compile(r"[A-Za-z0-9_.:/+-]+")
+
+
+def parse_value(text: str, what: str = "value") -> Any:
+    """A command-line value: a literal when it parses (1, 0.5, True, 'x', [1, 2], dict(a=1)), else a bare word.
+
+    Never evaluated as code (:func:`parse_literal`). A word without brackets or quotes (``MirrorMlpPolicy``,
+    ``paper``) is the string itself; anything else that is not a literal is refused with an error naming ``what``.
+    """
+    try:
+        return parse_literal(text, what)
+    except LiteralError:
+        word = {"true": True, "false": False, "none": None}.get(text.lower(), text)
+        if isinstance(word, str) and not _BARE_WORD.fullmatch(text):
+            raise
+        return word
+
+
+def split_pair(item: str, what: str) -> tuple[str, str]:
+    """``K=V`` as (name, value text); ``what`` is the flag without its dashes, for the error."""
+    key, sep, value = item.partition("=")
+    key = key.strip()
+    if not sep or not key.isidentifier():
+        raise ValueError(f"--{what} takes K=V pairs (a name, '=', a value); got {item!r}")
+    return key, value.strip()
+
+
+def once_each(pairs: Iterable[tuple[str, Any]], what: str) -> dict[str, Any]:
+    """The pairs of a repeatable flag as a dict; a key given twice is refused, not silently overwritten."""
+    pairs = list(pairs)
+    twice = sorted(k for k, n in Counter(k for k, _ in pairs).items() if n > 1)
+    if twice:
+        raise ValueError(f"--{what} given more than once for {twice}; give each key once")
+    return dict(pairs)
+
+
+def parse_pair(item: str, what: str, *, bare_words: bool = True) -> tuple[str, Any]:
+    """One ``K=V``: the name and its value (:func:`parse_value`, or :func:`parse_literal` without bare words)."""
+    key, text = split_pair(item, what)
+    return key, (parse_value if bare_words else parse_literal)(text, f"--{what} {key}")
+
+
+def parse_kv(items: Iterable[str] | None, what: str = "env-kwargs", *, bare_words: bool = True) -> dict[str, Any]:
+    """``K=V`` items of the flag ``--what`` as a dict (each key once)."""
+    return once_each((parse_pair(item, what, bare_words=bare_words) for item in items or []), what)
