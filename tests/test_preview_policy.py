@@ -144,33 +144,18 @@ COMMITTED = Path(__file__).resolve().parents[1] / "policies" / "ppo-dagger-mpc-p
 
 @pytest.mark.parametrize("case", ["table3-1", "table3-4"])
 def test_committed_preview_policy_levels_in_situ_with_its_preview(case):
-    import gymnasium as gym
-
     from baselines.policy import load_policy
+    from policy_checks import final_attitude_in_situ
 
     policy = load_policy(COMMITTED / "model.onnx")
     assert policy.env_requirements() == MPCController.env_requirements()
-    env = gym.make("WheelLeg-InSitu-v0", case=case, **policy.env_requirements())
-    obs, _ = env.reset(seed=0)
-    for _ in range(300):
-        obs, _, terminated, truncated, info = env.step(policy.predict(obs)[0])
-        if terminated or truncated:
-            break
-    assert not terminated
-    roll, pitch = np.degrees(info["true_attitude"][:2])
-    assert abs(pitch) <= 0.2 and abs(roll) <= 0.2
+    terminated, pitch, roll = final_attitude_in_situ(policy, case, **policy.env_requirements())
+    assert not terminated and abs(pitch) <= 0.2 and abs(roll) <= 0.2
 
 
 def test_committed_preview_policy_onnx_matches_its_sb3_zip_on_the_course():
-    import gymnasium as gym
+    from policy_checks import random_course_observations
 
-    env = gym.make("WheelLeg-Course-v0", terrain="mix", random_start=True, **MPCController.env_requirements())
-    obs, _ = env.reset(seed=0)
-    rng, observations = np.random.default_rng(0), []
-    while len(observations) < 400:
-        observations.append(obs)
-        obs, _, te, tr, _ = env.step(rng.uniform(-1, 1, 4))
-        if te or tr:
-            obs, _ = env.reset()
-    assert parity(COMMITTED / "model.zip", COMMITTED / "model.onnx", np.asarray(observations, np.float32)) <= 1e-5
+    observations = random_course_observations(400, **MPCController.env_requirements())
+    assert parity(COMMITTED / "model.zip", COMMITTED / "model.onnx", observations) <= 1e-5
     assert (COMMITTED / "MODEL_CARD.md").exists() and (COMMITTED / "model.onnx").stat().st_size < 5 * 2**20

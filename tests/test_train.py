@@ -10,6 +10,7 @@ import pytest
 import wheelleg_env  # noqa: F401
 from train.export import export_onnx, parity
 from baselines.policy import OnnxPolicy, SB3Policy, load_policy
+from policy_checks import final_attitude_in_situ, random_course_observations
 from wheelleg.cli import main
 
 SMOKE = {
@@ -123,29 +124,13 @@ COMMITTED = Path(__file__).resolve().parents[1] / "policies" / "ppo-dagger-exact
 
 @pytest.mark.parametrize("case", ["table3-1", "table3-4"])
 def test_committed_policy_loads_and_levels_in_situ(case):
-    policy = load_policy(COMMITTED / "model.onnx")
-    env = gym.make("WheelLeg-InSitu-v0", case=case)
-    obs, _ = env.reset(seed=0)
-    for _ in range(300):
-        action, _ = policy.predict(obs)
-        obs, _, terminated, truncated, info = env.step(action)
-        if terminated or truncated:
-            break
-    assert not terminated
-    roll, pitch = np.degrees(info["true_attitude"][:2])
-    assert abs(pitch) <= 0.2 and abs(roll) <= 0.2
+    terminated, pitch, roll = final_attitude_in_situ(load_policy(COMMITTED / "model.onnx"), case)
+    assert not terminated and abs(pitch) <= 0.2 and abs(roll) <= 0.2
 
 
 def test_committed_policy_onnx_matches_its_sb3_zip():
-    env = gym.make("WheelLeg-Course-v0", terrain="mix", random_start=True, domain_randomization=True)
-    obs, _ = env.reset(seed=0)
-    rng, observations = np.random.default_rng(0), []
-    while len(observations) < 1000:
-        observations.append(obs)
-        obs, _, te, tr, _ = env.step(rng.uniform(-1, 1, 4))
-        if te or tr:
-            obs, _ = env.reset()
-    assert parity(COMMITTED / "model.zip", COMMITTED / "model.onnx", np.asarray(observations, np.float32)) <= 1e-5
+    observations = random_course_observations(1000, domain_randomization=True)
+    assert parity(COMMITTED / "model.zip", COMMITTED / "model.onnx", observations) <= 1e-5
     # one stream, step by step: observation filters (if the policy has them) carry their state in both
     sb3, onx = SB3Policy(COMMITTED / "model.zip"), OnnxPolicy(COMMITTED / "model.onnx")
     assert sb3.filter_spec == onx.filter_spec
