@@ -651,23 +651,40 @@ def _resolved(argv):
     return train_config(build_parser().parse_args(["train", *argv]))
 
 
-def test_recipe_reproduces_the_committed_policys_config():
-    """``wheelleg train --recipe ppo-dagger-exact --seed 11`` resolves to the train_config the committed policy
-    recorded (less where that run's output went and its progress bar; fields added since keep their defaults)."""
+#: What a recipe pins that its committed run did not record: the teacher's parameters that a later version of it
+#: changed the defaults of (mpc's contact shift and speed filter came after the preview policy was learnt,
+#: docs/benchmark/mpc_model.md), so that the recipe still reproduces that teacher.
+PINNED_SINCE = {"ppo-dagger-mpc-preview": {"expert_params": {"contact_shift": False, "speed_filter_s": 0.0}}}
+
+
+@pytest.mark.parametrize("recipe, seed", [("ppo-dagger-exact", 11), ("ppo-dagger-mpc-preview", 1)])
+def test_recipe_reproduces_the_committed_policys_config(recipe, seed):
+    """``wheelleg train --recipe R --seed S`` resolves to the train_config the committed policy recorded (less where
+    that run's output went and its progress bar; fields added since keep their defaults; teacher parameters pinned
+    since are the old defaults)."""
     import dataclasses
 
     from train.imitation import ImitationConfig
     from train.train import TrainConfig
 
-    got = json.loads(json.dumps(dataclasses.asdict(_resolved(["--recipe", "ppo-dagger-exact", "--seed", "11"]))))
-    want = json.loads((COMMITTED / "config.json").read_text())["train_config"]
-    assert (COMMITTED / "command.txt").read_text().split()[:2] == ["wheelleg", "train"]
-    for key in ("run_dir", "progress_bar"):
-        got.pop(key), want.pop(key)
+    committed = COMMITTED.parent / recipe
+    got = json.loads(json.dumps(dataclasses.asdict(_resolved(["--recipe", recipe, "--seed", str(seed)]))))
+    want = json.loads((committed / "config.json").read_text())["train_config"]
+    assert (committed / "command.txt").read_text().split()[:2] == ["wheelleg", "train"]
+    for key in ("run_dir", "progress_bar", "run_name"):
+        got.pop(key, None), want.pop(key, None)
     defaults = {"": dataclasses.asdict(TrainConfig()), "imitation": dataclasses.asdict(ImitationConfig())}
     for section, g, w in (("", got, want), ("imitation", got["imitation"], want["imitation"])):
         for key in set(g) - set(w):
             assert g.pop(key) == defaults[section][key], key
+    pinned = PINNED_SINCE.get(recipe, {})
+    for key, value in pinned.items():
+        assert got["imitation"].pop(key) == value and want["imitation"].pop(key) in ({}, None), key
+    if recipe == "ppo-dagger-mpc-preview":  # the pinned values are the teacher's defaults of that run
+        from baselines.mpc import MPCController
+
+        old, now = MPCController(**pinned["expert_params"]), MPCController()
+        assert (old.contact_shift, old.speed_filter_s) != (now.contact_shift, now.speed_filter_s)
     assert got == want
 
 

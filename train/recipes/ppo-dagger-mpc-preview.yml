@@ -10,6 +10,10 @@
 # the same state) at 0.3 per worker step, half of them held; no counterfactual pairs: a copy's OSQP iterates differ
 # from the controller's, which moves its heave answer by ~0.01 (tests/test_mpc.py), and a pair's derivative
 # divides that by a small perturbation. No RL after the imitation (timesteps 0).
+# The teacher is mpc as it was when the committed policy was learnt: before its model gained the contact's move
+# along the track and the low-passed speed (docs/benchmark/mpc_model.md), so expert_params switch both off and the
+# recipe still reproduces that policy. With today's mpc as the teacher (--imitation-expert-params
+# contact_shift=True speed_filter_s=2.0, seed 1) the student was no better: see the model card's runs tried.
 # Keys are TrainConfig's fields (train/train.py), the imitation section's ImitationConfig's (train/imitation.py);
 # `wheelleg train --help` describes each. A flag given with --recipe overrides the recipe's value.
 algo: ppo
@@ -26,6 +30,9 @@ hyperparams:
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], vf=[128, 128]), log_std_init=-1.0)"
 imitation:
   expert: mpc
+  expert_params:
+    contact_shift: false
+    speed_filter_s: 0.0
   rounds: 4
   steps_per_round: 40000
   saturated_weight: 5
