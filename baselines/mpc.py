@@ -88,11 +88,13 @@ class MPCController(Controller):
     carried along the track by the odometry (:meth:`_filtered_preview`): for a noisy map; ``contact_shift``
     (True): the contact's move along the track with the plan (module docstring); ``speed_filter_s`` (2.0, >= 0;
     0 = the raw measured speed): the time constant of the forward-speed estimate that maps the horizon's times to
-    distances along the track.
+    distances along the track; ``shift_slope_max_deg`` (25, in [0, 90)): the steepest ground slope the contact
+    shift uses, a clip for the edges of curbs and potholes, where a linearisation along the track does not hold
+    (25 against 30, 35 and none: best on the field suite and the paper course, ``docs/benchmark/mpc_model.md``).
 
     Measured on ``course-paper`` (max / RMS pitch, deg): both off 4.28 / 0.62; the speed filter alone 2.92 / 0.50;
-    the contact shift alone 3.60 / 0.60; both (default) 3.09 / 0.47; ``course-diagonal`` (max pitch / roll) 4.61 /
-    3.67 -> 3.82 / 3.49 (``docs/benchmark/mpc_model.md``).
+    the contact shift alone 3.60 / 0.60; both, slope unclipped 3.09 / 0.47; both, clipped at 25 deg (default)
+    2.87 / 0.46; ``course-diagonal`` (max pitch / roll) 4.61 / 3.67 -> 3.83 / 3.49 (``docs/benchmark/mpc_model.md``).
     """
 
     name = "mpc"
@@ -112,13 +114,14 @@ class MPCController(Controller):
         preview_filter: float = 1.0,
         contact_shift: bool = True,
         speed_filter_s: float = 2.0,
+        shift_slope_max_deg: float = 25.0,
     ) -> None:
         super().__init__(robot)
         self._params = dict(
             horizon_s=horizon_s, preview_distances_m=preview_distances_m, max_weight=max_weight,
             accel_weight=accel_weight, centre_weight=centre_weight, contact_weight=contact_weight,
             stroke_margin_m=stroke_margin_m, max_iter=max_iter, preview_filter=preview_filter,
-            contact_shift=contact_shift, speed_filter_s=speed_filter_s,
+            contact_shift=contact_shift, speed_filter_s=speed_filter_s, shift_slope_max_deg=shift_slope_max_deg,
         )
         if not (1.0 <= horizon_s <= 3.0):
             raise ValueError(f"horizon_s must be in [1, 3] s; got {horizon_s}")
@@ -147,6 +150,9 @@ class MPCController(Controller):
             raise ValueError(f"speed_filter_s must be a finite time constant >= 0 s (0 = the raw measured speed); "
                              f"got {speed_filter_s}")
         self.speed_filter_s = float(speed_filter_s)
+        if not (math.isfinite(shift_slope_max_deg) and 0.0 <= shift_slope_max_deg < 90.0):
+            raise ValueError(f"shift_slope_max_deg must be in [0, 90) deg; got {shift_slope_max_deg}")
+        self.shift_slope_max = math.tan(math.radians(shift_slope_max_deg))
         g = self.robot.geometry
         self._pz_lo, self._pz_hi = kinematics.pz_range_m(g)
         self._radius = g.wheel_radius_m
@@ -383,6 +389,9 @@ class MPCController(Controller):
             # the contact moves along the track as the leg swings (dw_x = s_i tan(phi) dP_z, eq. 4) and the body
             # pitches (d x_world / d pitch): on a slope that changes the ground height under the wheel
             rise, slope = self._envelope_rise(preview, V * self._t, with_slope=True)  # (4, N) each
+            # a linearisation of the ground's height along the track: it holds on slopes, not at a curb's edge,
+            # where the envelope turns through tens of degrees within a tyre's move (clipped: shift_slope_max_deg)
+            slope = np.clip(slope, -self.shift_slope_max, self.shift_slope_max)
             phi = kinematics.link_angle(L, g, check=False)
             e = cp * LEG_SIGN_X * np.tan(phi) - sp_ * cr  # d x_world / d P_z
             f = -sp_ * w[:, 0] + cp * sr * w[:, 1] + cp * cr * w[:, 2]  # d x_world / d pitch

@@ -193,3 +193,24 @@ def test_the_speed_estimate_is_low_passed_and_checked():
             MPCController(speed_filter_s=bad)
     with pytest.raises(ValueError, match="contact_shift"):
         MPCController(contact_shift="yes")
+
+
+def test_the_contact_shift_clips_the_slope_at_its_limit():
+    """At a curb's edge the envelope's slope is far past any the linearisation holds for: the shift uses the clip."""
+    env = gym.make("WheelLeg-Course-v0", terrain="flat", **REQ)
+    obs, _ = env.reset(seed=0)
+    robot = env.unwrapped.robot
+    env.close()
+    obs = obs.astype(float).copy()
+    ctrl = MPCController(robot, shift_slope_max_deg=25.0)
+    steep = math.tan(math.radians(60.0))
+    obs[ctrl._preview_slice] = np.tile(steep * np.clip(np.asarray(PREVIEW_DISTANCES_M), 0.0, None), 4)
+    at25 = MPCController(robot, shift_slope_max_deg=25.0)
+    obs25 = obs.copy()
+    obs25[ctrl._preview_slice] = np.tile(math.tan(math.radians(25.0)) * np.clip(np.asarray(PREVIEW_DISTANCES_M), 0.0, None), 4)
+    ctrl.compute_speeds(obs)
+    at25.compute_speeds(obs25)
+    j = len(ctrl._t) // 2
+    np.testing.assert_allclose(ctrl._A_data[ctrl._pos_cz[j]], at25._A_data[at25._pos_cz[j]], rtol=1e-9)
+    with pytest.raises(ValueError, match="shift_slope_max_deg"):
+        MPCController(shift_slope_max_deg=90.0)
