@@ -340,9 +340,11 @@ class MPCController(Controller):
         self._preview_est = est
         return est
 
-    def _envelope_rise(self, preview: np.ndarray, ahead_m: np.ndarray, with_slope: bool = False):
-        """(4, N) rise (m) of each tyre sphere's centre from where the wheel is to ``ahead_m`` along its track;
-        with ``with_slope``, also its slope d(rise)/ds there (central difference over +-2 cm)."""
+    def _envelope_rise(
+        self, preview: np.ndarray, ahead_m: np.ndarray, with_slope: bool = False
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """(4, N) rise (m) of each tyre sphere's centre from where the wheel is to ``ahead_m`` along its track, and
+        with ``with_slope`` its slope d(rise)/ds there (central difference over +-2 cm; else None)."""
         d = self.preview_distances_m
         s = np.r_[0.0, ahead_m]
         if with_slope:
@@ -354,9 +356,8 @@ class MPCController(Controller):
             out[i] = (h + self._env_dz).max(axis=1)
         n = len(ahead_m)
         rise = out[:, 1 : n + 1] - out[:, :1]
-        if not with_slope:
-            return rise
-        return rise, (out[:, 2 * n + 1 :] - out[:, n + 1 : 2 * n + 1]) / 0.04
+        slope = (out[:, 2 * n + 1 :] - out[:, n + 1 : 2 * n + 1]) / 0.04 if with_slope else None
+        return rise, slope
 
     def compute_speeds(self, obs: np.ndarray) -> np.ndarray:
         if obs.shape[0] < self._preview_slice.stop:
@@ -385,12 +386,12 @@ class MPCController(Controller):
         preview = self._filtered_preview(obs[self._preview_slice].reshape(4, -1).astype(float), V_now * self.dt_s)
         N = self._N
         data = self._A_data
-        if self.contact_shift:
+        rise, slope = self._envelope_rise(preview, V * self._t, with_slope=self.contact_shift)  # (4, N) each
+        if slope is not None:
             # the contact moves along the track as the leg swings (dw_x = s_i tan(phi) dP_z, eq. 4) and the body
-            # pitches (d x_world / d pitch): on a slope that changes the ground height under the wheel
-            rise, slope = self._envelope_rise(preview, V * self._t, with_slope=True)  # (4, N) each
-            # a linearisation of the ground's height along the track: it holds on slopes, not at a curb's edge,
-            # where the envelope turns through tens of degrees within a tyre's move (clipped: shift_slope_max_deg)
+            # pitches (d x_world / d pitch): on a slope that changes the ground height under the wheel. The
+            # linearisation along the track holds on slopes, not at a curb's edge, where the envelope turns through
+            # tens of degrees within a tyre's move (clipped: shift_slope_max_deg)
             slope = np.clip(slope, -self.shift_slope_max, self.shift_slope_max)
             phi = kinematics.link_angle(L, g, check=False)
             e = cp * LEG_SIGN_X * np.tan(phi) - sp_ * cr  # d x_world / d P_z
@@ -398,7 +399,6 @@ class MPCController(Controller):
             data[self._pos_cz] = -cz - (slope * e[:, None]).T
             data[self._pos_a] = a[None, :] - (slope * f[:, None]).T
         else:
-            rise = self._envelope_rise(preview, V * self._t)  # (4, N)
             data[self._pos_cz] = -cz
             data[self._pos_a] = np.broadcast_to(a, (N, 4))
         data[self._pos_b] = np.broadcast_to(b, (N, 4))

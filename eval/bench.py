@@ -216,7 +216,8 @@ def _run(args: argparse.Namespace) -> int:
     ins = result["insitu"]
     print(f"WheelLeg-InSitu-v0 (flat plane): {ins['env_steps_per_s']:.0f} control steps/s, overhead ratio "
           f"{ins['env_overhead_ratio']:.3f}")
-    print(f"reset from a random start (p50): course {result['reset_ms_p50']:.2f} ms, in situ {ins['reset_ms_p50']:.2f} ms")
+    print(f"reset from a random start (p50): course {result['reset_ms_p50']:.2f} ms, "
+          f"in situ {ins['reset_ms_p50']:.2f} ms")
     print(f"attitude function G (numpy API, checked inputs): {result['attitude_single_us']:.1f} us single pose, "
           f"{result['attitude_batched_us_per_pose']:.2f} us per pose batched; the env's compiled fit "
           f"{result['attitude_fit_kernel_us']:.2f} us")

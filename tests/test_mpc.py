@@ -140,18 +140,26 @@ def test_counterfactual_answers_from_the_same_state():
     env.close()
 
 
-def test_the_contact_moves_along_a_slope_with_the_plan():
-    """On ground sloping ahead of every wheel, the contact rows' coefficients of P_z and pitch carry the slope
-    times the wheel's fore-aft move (the leg's swing, the body's pitch), checked against finite differences of
-    the kinematics; with ``contact_shift=False`` they are the level-ground ones."""
+def flat_obs_under_a_slope(slope_deg: float):
+    """The robot and a course observation on flat ground whose preview shows a plane rising at ``slope_deg``
+    ahead of every wheel (from the wheel on)."""
     env = gym.make("WheelLeg-Course-v0", terrain="flat", **REQ)
     obs, _ = env.reset(seed=0)
     robot = env.unwrapped.robot
     env.close()
+    obs = obs.astype(float).copy()
+    rise = math.tan(math.radians(slope_deg)) * np.clip(np.asarray(PREVIEW_DISTANCES_M), 0.0, None)
+    obs[obs.shape[0] - rise.size * 4 :] = np.tile(rise, 4)
+    return robot, obs
+
+
+def test_the_contact_moves_along_a_slope_with_the_plan():
+    """On ground sloping ahead of every wheel, the contact rows' coefficients of P_z and pitch carry the slope
+    times the wheel's fore-aft move (the leg's swing, the body's pitch), checked against finite differences of
+    the kinematics; with ``contact_shift=False`` they are the level-ground ones."""
+    robot, obs = flat_obs_under_a_slope(15.0)
     slope = math.tan(math.radians(15.0))
     ctrl = MPCController(robot)
-    obs = obs.astype(float).copy()
-    obs[ctrl._preview_slice] = np.tile(slope * np.clip(np.asarray(PREVIEW_DISTANCES_M), 0.0, None), 4)
     plain = MPCController(robot, contact_shift=False)
     for c in (ctrl, plain):
         c.compute_speeds(obs)
@@ -175,10 +183,7 @@ def test_the_contact_moves_along_a_slope_with_the_plan():
 
 def test_the_speed_estimate_is_low_passed_and_checked():
     ctrl = MPCController(speed_filter_s=2.0)
-    env = gym.make("WheelLeg-Course-v0", terrain="flat", **REQ)
-    obs, _ = env.reset(seed=0)
-    env.close()
-    obs = obs.astype(float).copy()
+    _, obs = flat_obs_under_a_slope(0.0)
     obs[ctrl._s_speed] = 0.5
     ctrl.compute_speeds(obs)
     assert ctrl._speed_est == pytest.approx(0.5)  # the first measurement starts it
@@ -197,17 +202,9 @@ def test_the_speed_estimate_is_low_passed_and_checked():
 
 def test_the_contact_shift_clips_the_slope_at_its_limit():
     """At a curb's edge the envelope's slope is far past any the linearisation holds for: the shift uses the clip."""
-    env = gym.make("WheelLeg-Course-v0", terrain="flat", **REQ)
-    obs, _ = env.reset(seed=0)
-    robot = env.unwrapped.robot
-    env.close()
-    obs = obs.astype(float).copy()
-    ctrl = MPCController(robot, shift_slope_max_deg=25.0)
-    steep = math.tan(math.radians(60.0))
-    obs[ctrl._preview_slice] = np.tile(steep * np.clip(np.asarray(PREVIEW_DISTANCES_M), 0.0, None), 4)
-    at25 = MPCController(robot, shift_slope_max_deg=25.0)
-    obs25 = obs.copy()
-    obs25[ctrl._preview_slice] = np.tile(math.tan(math.radians(25.0)) * np.clip(np.asarray(PREVIEW_DISTANCES_M), 0.0, None), 4)
+    robot, obs = flat_obs_under_a_slope(60.0)
+    _, obs25 = flat_obs_under_a_slope(25.0)
+    ctrl, at25 = (MPCController(robot, shift_slope_max_deg=25.0) for _ in range(2))
     ctrl.compute_speeds(obs)
     at25.compute_speeds(obs25)
     j = len(ctrl._t) // 2
