@@ -261,7 +261,8 @@ def _check_period(policy: Any, robot: Any) -> Any:
 
 def policy_env_requirements(path: str | Path) -> dict[str, Any]:
     """The env arguments a policy file needs (a preview policy's terrain preview), read from its filter spec
-    (ONNX metadata, or ``obs_filter.json`` beside a zip) without loading the model: nothing is unpickled."""
+    (ONNX metadata, ``obs_filter.json`` beside a zip, or a zoo run's ``config.yml``) without loading the model:
+    nothing is unpickled."""
     from baselines.history import ONNX_METADATA_KEY, FilterSpec
 
     p = resolve_policy_path(path)
@@ -273,6 +274,10 @@ def policy_env_requirements(path: str | Path) -> dict[str, Any]:
             spec = FilterSpec.from_json(meta[ONNX_METADATA_KEY]) if ONNX_METADATA_KEY in meta else None
         else:
             spec = FilterSpec.beside(p)
+            if spec is None:  # a zoo run's model: its config.yml (read as data) says
+                from baselines.zoo_run import zoo_policy_files
+
+                spec = zoo_policy_files(p, 1.0)[1]  # the period does not change what the env must give
     except ValueError as exc:
         raise PolicyLoadError(f"{p}: bad observation filter spec: {exc}") from None
     except Exception as exc:  # noqa: BLE001 - onnx raises its own types for a broken file

@@ -76,12 +76,28 @@ def read_zoo_config(path: str | Path) -> dict[str, Any]:
 @dataclass(frozen=True)
 class ZooRun:
     """The files of a zoo run that belong to a model: its params folder, VecNormalize statistics (if the run
-    normalised), filter time constants (if it had ``ObservationHistory``)."""
+    normalised), filter time constants (if it had ``ObservationHistory``), the terrain preview's distances (if its
+    ``env_kwargs`` turned the preview on)."""
 
     params_dir: Path
     vecnormalize: Path | None
     history_taus_s: tuple[float, ...] | None
     normalize: bool
+    preview_distances_m: tuple[float, ...] | None = None
+
+
+def preview_from_env_kwargs(env_kwargs: Any, where: str) -> tuple[float, ...] | None:
+    """The terrain preview's distances (m) that env arguments ask for, or None without a preview."""
+    if env_kwargs is None:
+        return None
+    if not isinstance(env_kwargs, dict):
+        raise ValueError(f"{where}: env_kwargs must be a mapping; got {type(env_kwargs).__name__}")
+    if not env_kwargs.get("terrain_preview", False):
+        return None
+    from wheelleg_env.sensors import PREVIEW_AHEAD_M
+
+    distances = env_kwargs.get("terrain_preview_distances_m")
+    return tuple(float(d) for d in (PREVIEW_AHEAD_M if distances is None else distances))
 
 
 def zoo_run_files(model_path: str | Path) -> ZooRun | None:
@@ -105,7 +121,8 @@ def zoo_run_files(model_path: str | Path) -> ZooRun | None:
     vn = params / "vecnormalize.pkl"
     taus = history_from_wrappers(cfg.get("vec_env_wrapper"), str(params / "config.yml")) \
         if cfg.get("vec_env_wrapper") else None
-    return ZooRun(params, vn if vn.exists() else None, taus, normalize)
+    preview = preview_from_env_kwargs(cfg.get("env_kwargs"), str(params / "config.yml"))
+    return ZooRun(params, vn if vn.exists() else None, taus, normalize, preview)
 
 
 def zoo_policy_files(model_path: str | Path, dt_s: float) -> tuple[Path | None, Any]:
@@ -120,4 +137,6 @@ def zoo_policy_files(model_path: str | Path, dt_s: float) -> tuple[Path | None, 
                                 f"but {run.params_dir / 'vecnormalize.pkl'} is missing")
     from baselines.history import FilterSpec
 
-    return run.vecnormalize, None if run.history_taus_s is None else FilterSpec(run.history_taus_s, dt_s)
+    if run.history_taus_s is None and run.preview_distances_m is None:
+        return run.vecnormalize, None
+    return run.vecnormalize, FilterSpec(run.history_taus_s or (), dt_s, run.preview_distances_m)

@@ -81,8 +81,25 @@ def test_reward_is_the_sum_of_its_terms(env_id, kwargs):
         _, reward, *_, info = env.step(env.action_space.sample())
         terms = {k: v for k, v in info.items() if k.startswith("reward_")}
         assert set(terms) == {"reward_level", "reward_tilt", "reward_virtual_leg", "reward_com_height",
-                              "reward_action_rate"}
+                              "reward_action_rate", "reward_termination"}
         assert reward == pytest.approx(sum(terms.values()), abs=1e-12)
+
+
+@pytest.mark.parametrize("penalty", [0.0, 25.0])
+def test_termination_penalty_is_charged_on_the_terminating_step_only(penalty):
+    env = gym.make("WheelLeg-InSitu-v0", case="table3-1", termination_penalty=penalty)
+    env.reset(seed=0)
+    _, reward, terminated, _, info = env.step(np.zeros(4))
+    assert not terminated and info["reward_termination"] == 0.0
+    u = env.unwrapped
+    u.place_robot(np.full(4, u.geometry.cylinder_nominal_m), pitch_rad=math.radians(60.0))  # past the 45 deg tip-over
+    _, reward, terminated, _, info = env.step(np.zeros(4))
+    assert terminated and info["termination"] == "tip_over"
+    assert info["reward_termination"] == -penalty
+    five = sum(v for k, v in info.items() if k.startswith("reward_") and k != "reward_termination")
+    assert reward == pytest.approx(five - penalty, abs=1e-12)
+    with pytest.raises(ValueError, match="termination_penalty"):
+        gym.make("WheelLeg-InSitu-v0", termination_penalty=-1.0)
 
 
 TERRAINS = [

@@ -43,6 +43,9 @@ def test_zoo_trains_on_the_shipped_yaml_and_wheelleg_eval_runs_its_model(tmp_pat
     assert type(policy.model.policy).__name__ == "MirrorActorCriticPolicy"
     if env_id == "WheelLeg-Course-v0":  # ppo.yml gives the course three observation filters
         assert policy.filter_spec is not None and policy.filter_spec.taus_s == (0.2, 0.5, 1.0)
+        # and the terrain preview its env_kwargs turn on, which the evaluation builds its env with
+        assert policy.filter_spec.preview_distances_m == (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0)
+        assert policy.model.policy.preview_size == 36
     scenario = "insitu-table3" if "InSitu" in env_id else "course-paper"
     rc = main(["eval", "--controller", f"policy:{model}", "--allow-pickle", "--scenario", scenario, "--episodes", "1",
                "--max-episode-s", "1.0", "--no-progress"])

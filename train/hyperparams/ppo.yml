@@ -25,12 +25,22 @@ WheelLeg-Course-v0:
   clip_range: 0.2
   ent_coef: 0.0
   max_grad_norm: 0.5
-  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), log_std_init=-1.0)"
+  # preview_size: the 36 preview values that end the input, which the mirror permutes by wheel (zoo needs it here;
+  # wheelleg train sets it from the env's preview)
+  policy_kwargs: "dict(net_arch=dict(pi=[128, 128], vf=[128, 128]), log_std_init=-1.0, preview_size=36)"
   env_kwargs:
     terrain: mix
     random_start: true
     max_episode_s: 20.0
     domain_randomization: true
+    # the ground 0-2 m ahead of each wheel (36 values; the mix workers get the same): without it the return
+    # depends on terrain the policy and its critic cannot see, and PPO learns the course at half the rate
+    # (docs/rl-design.md, section 10)
+    terrain_preview: true
+    terrain_preview_distances_m: [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0]
+    # training-only shaping: a terminated episode (body strike, tip-over) costs more than the tilted steps it
+    # saves (docs/rl-design.md, section 10)
+    termination_penalty: 100.0
 WheelLeg-InSitu-v0:
   n_envs: 4
   n_timesteps: !!float 5e5

@@ -151,6 +151,7 @@ ARGUMENTS: dict[str, Any] = {
     "com_height_weight": _WEIGHT,
     "com_height_scale_m": Real(0.0, 10.0, lo_open=True, unit="m"),
     "action_rate_weight": _WEIGHT,
+    "termination_penalty": Real(0.0, 1e6),
     "terrain_preview": Flag(),
     "domain_randomization": Flag(also=DomainRandomization),
     "max_episode_s": Real(0.0, 86400.0, lo_open=True, unit="s", optional=True),
@@ -182,6 +183,7 @@ class WheelLegBaseEnv(MujocoEnv):
         com_height_weight: float = 1.0,
         com_height_scale_m: float = 0.1,
         action_rate_weight: float = 0.05,
+        termination_penalty: float = 0.0,
         terrain_preview: bool = False,
         terrain_preview_distances_m: Any = None,
         preview_error: PreviewError | dict[str, float] | None = None,
@@ -220,6 +222,7 @@ class WheelLegBaseEnv(MujocoEnv):
             *self._weights.values(), math.radians(level_scale_deg), com_height_danger_m, com_height_scale_m,
             TIP_OVER_RAD,
         )  # fmt: skip
+        self._termination_penalty = float(termination_penalty)
         self._terrain_preview = bool(terrain_preview)
         dist = DEFAULT_PREVIEW_DISTANCES_M if terrain_preview_distances_m is None else terrain_preview_distances_m
         try:
@@ -457,9 +460,13 @@ class WheelLegBaseEnv(MujocoEnv):
         obs = self._observe(a)
         self._prev_action = a
         out = self._out
-        reward = float(out[hotpath.OUT_REWARD])
         reason = hotpath.TERMINATION_REASONS[int(out[hotpath.OUT_TERMINATION])]
         info = self._info(out, reason)
+        # a training-only shaping (0 by default: the scored reward is the five terms); it is charged outside the
+        # compiled kernel, on the step that terminates
+        penalty = self._termination_penalty if reason else 0.0
+        info["reward_termination"] = -penalty
+        reward = float(out[hotpath.OUT_REWARD]) - penalty
         if self.render_mode == "human":
             self.render()
         return obs, reward, reason != "", self._truncated(), info
@@ -550,6 +557,7 @@ class WheelLegBaseEnv(MujocoEnv):
         }
         terms = out[hotpath.OUT_REWARD_TERMS].tolist() if with_reward else [0.0] * len(_REWARD_KEYS)
         info.update(zip(_REWARD_KEYS, terms))
+        info["reward_termination"] = 0.0
         return info
 
     def _get_reset_info(self) -> dict[str, Any]:

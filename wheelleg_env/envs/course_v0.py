@@ -76,6 +76,11 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     - *com_height*: `-com_height_weight * max(0, com_height - com_height_danger_m) / com_height_scale_m`.
     - *action_rate*: `-action_rate_weight * |a_t - a_{t-1}|^2`.
 
+    `termination_penalty` (0 by default) is a training-only shaping: it is subtracted on the step that
+    terminates (tip-over, body strike), in `info["reward_termination"]` (0 on every other step). Without it a
+    return whose steps are mostly negative (tilted for seconds on a course) rewards ending the episode early
+    (`docs/rl-design.md`, section 10).
+
     ## Starting State
     On the run-in of the course, cylinders at the nominal 472 mm, settled for `settle_s` with wheels braked.
 
@@ -96,6 +101,7 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     | `com_height_danger_m`      | float         | `0.75`    | CoM height danger limit (m)                          |
     | `level_weight`, `level_scale_deg`, `tilt_weight`, `virtual_leg_weight`, `com_height_weight`, `action_rate_weight` | float | 1, 1, 0.1, 0.5, 1, 0.05 | reward weights |
     | `com_height_scale_m`       | float         | `0.1`     | CoM height excess (m) that costs `com_height_weight` |
+    | `termination_penalty`      | float         | `0.0`     | subtracted from the reward on the step that terminates (training-only shaping) |
     | `terrain_preview`          | bool          | `False`   | terrain preview (a map of the ground ahead) in the observation |
     | `terrain_preview_distances_m` | sequence of float | `(0.25, 0.5, 1.0)` | where the preview samples, m ahead of each wheel (negative = behind); 1-200 values within +-10 m; `mpc` and `policies/ppo-dagger-mpc-preview` use -0.2 to 2.0 m every 0.05 m |
     | `preview_error`            | PreviewError/dict | `None` | the map's error: `height_sd_m` (gaussian per sample and step), `offset_along_m`, `offset_across_m` (map shifted along / across the heading) |
@@ -125,7 +131,7 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
 
     ## Version History
     - v0: initial release; the preview's distances and error model were added later as arguments whose defaults
-      keep the original 12-value preview.
+      keep the original 12-value preview; `termination_penalty` (default 0: the reward as before) later still.
     """
 
     def __init__(

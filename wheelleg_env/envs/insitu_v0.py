@@ -95,7 +95,8 @@ class WheelLegInSituEnv(WheelLegBaseEnv):
 
     ## Action Space, Observation Space, Rewards
     As `WheelLeg-Course-v0` (see its docstring): four normalised cylinder speeds; the 30-value sensor
-    observation; reward `level + tilt + virtual_leg + com_height + action_rate`.
+    observation; reward `level + tilt + virtual_leg + com_height + action_rate` (and the training-only
+    `termination_penalty`, 0 by default).
 
     ## Episode End
     Truncated after `duration_s` (default 6 s, 300 control steps); terminated on tip-over or body strike.
