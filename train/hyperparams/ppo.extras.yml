@@ -8,6 +8,7 @@ WheelLeg-Course-v0:
       env_kwargs:
         case: random
         domain_randomization: true
+        termination_penalty: 100.0  # the course workers' training-only shaping (ppo.yml), on every worker
     # one worker on the same terrains without randomisation: the clean, near-symmetric states the benchmark
     # scores (sensor noise alone is 0.1 deg of roll, ten times the paper course's)
     - id: WheelLeg-Course-v0
@@ -17,3 +18,4 @@ WheelLeg-Course-v0:
         random_start: true
         max_episode_s: 20.0
         domain_randomization: false
+        termination_penalty: 100.0
