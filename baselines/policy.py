@@ -280,6 +280,8 @@ def policy_env_requirements(path: str | Path) -> dict[str, Any]:
                 spec = zoo_policy_files(p, 1.0)[1]  # the period does not change what the env must give
     except ValueError as exc:
         raise PolicyLoadError(f"{p}: bad observation filter spec: {exc}") from None
+    except FileNotFoundError as exc:  # a zoo run's statistics missing (zoo_policy_files says which)
+        raise PolicyLoadError(str(exc)) from None
     except Exception as exc:  # noqa: BLE001 - onnx raises its own types for a broken file
         raise PolicyLoadError(f"{p}: not a loadable ONNX model: {exc}") from None
     return {} if spec is None else spec.env_requirements()

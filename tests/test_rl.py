@@ -62,6 +62,27 @@ def test_zoo_model_without_its_statistics_is_refused(tmp_path):
                                        "    - '{''norm_obs'': True}'\n  - - policy\n    - MlpPolicy\n")
     with pytest.raises(FileNotFoundError, match="vecnormalize.pkl is missing"):
         zoo_policy_files(tmp_path / "WheelLeg-InSitu-v0.zip", 0.02)
+    from baselines.policy import PolicyLoadError, policy_env_requirements
+
+    (tmp_path / "WheelLeg-InSitu-v0.zip").write_bytes(b"")
+    with pytest.raises(PolicyLoadError, match="vecnormalize.pkl is missing"):  # the reason, not "not ONNX"
+        policy_env_requirements(tmp_path / "WheelLeg-InSitu-v0.zip")
+
+
+def test_zoo_run_preview_comes_from_its_env_kwargs(tmp_path):
+    from baselines.policy import policy_env_requirements
+    from baselines.zoo_run import zoo_policy_files
+    from wheelleg_env.sensors import PREVIEW_AHEAD_M
+
+    params = tmp_path / "WheelLeg-Course-v0"
+    params.mkdir()
+    (params / "config.yml").write_text("!!python/object/apply:collections.OrderedDict\n- - - env_kwargs\n"
+                                       "    - terrain_preview: true\n  - - policy\n    - MlpPolicy\n")
+    (tmp_path / "WheelLeg-Course-v0.zip").write_bytes(b"")
+    _, spec = zoo_policy_files(tmp_path / "WheelLeg-Course-v0.zip", 0.02)
+    assert spec.taus_s == () and spec.preview_distances_m == PREVIEW_AHEAD_M  # the env's default distances
+    assert policy_env_requirements(tmp_path / "WheelLeg-Course-v0.zip") == {
+        "terrain_preview": True, "terrain_preview_distances_m": PREVIEW_AHEAD_M}
 
 
 def test_zoo_keys_are_read_by_wheelleg_train_and_other_wrappers_refused(tmp_path):
