@@ -34,8 +34,8 @@ WheelLeg-Course-v0:
     max_episode_s: 20.0
     domain_randomization: true
     # the ground 0-2 m ahead of each wheel (36 values; the mix workers get the same): without it the return
-    # depends on terrain the policy and its critic cannot see, and PPO learns the course at half the rate
-    # (docs/rl-design.md, section 10)
+    # depends on terrain the policy and its critic cannot see: at 1M steps the paper course's RMS pitch was twice
+    # that with it (4.67 against 2.41 deg; docs/rl-design.md, section 10)
     terrain_preview: true
     terrain_preview_distances_m: [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0]
     # training-only shaping: a terminated episode (body strike, tip-over) costs more than the tilted steps it
