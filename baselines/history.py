@@ -43,11 +43,14 @@ class FilterSpec:
     """Time constants (s, each > 0) of the observation filters and the control period (s) they run at; for a
     preview policy, the terrain preview's distances (m ahead of each wheel, the env's
     ``terrain_preview_distances_m``), whose 4 x n heights end the observation and pass the filters unfiltered.
-    A preview policy may have no filters (``taus_s`` empty); any other spec has at least one."""
+    A residual policy (``residual``, a :class:`baselines.residual.ResidualSpec`) adds its output to a base
+    controller's action; the loaders compose the two. A preview or residual policy may have no filters (``taus_s``
+    empty); any other spec has at least one."""
 
     taus_s: tuple[float, ...]
     dt_s: float
     preview_distances_m: tuple[float, ...] | None = None
+    residual: Any = None
 
     def __post_init__(self) -> None:
         taus = tuple(float(t) for t in self.taus_s)
@@ -55,7 +58,13 @@ class FilterSpec:
         if preview is not None and (not preview or not all(np.isfinite(d) for d in preview)
                                     or any(b <= a for a, b in zip(preview, preview[1:]))):
             raise ValueError(f"preview distances must be increasing finite numbers (m); got {self.preview_distances_m}")
-        if (not taus and preview is None) or not all(np.isfinite(t) and t > 0 for t in taus):
+        if self.residual is not None:
+            from baselines.residual import ResidualSpec
+
+            if not isinstance(self.residual, ResidualSpec):
+                object.__setattr__(self, "residual", ResidualSpec.from_dict(self.residual))
+        if (not taus and preview is None and self.residual is None) or not all(np.isfinite(t) and t > 0
+                                                                                for t in taus):
             raise ValueError(f"observation filter time constants must be finite numbers > 0 s; got {self.taus_s}")
         if not (np.isfinite(self.dt_s) and self.dt_s > 0):
             raise ValueError(f"observation filter control period must be > 0 s; got {self.dt_s}")
@@ -87,6 +96,8 @@ class FilterSpec:
         d: dict[str, Any] = {"taus_s": list(self.taus_s), "dt_s": self.dt_s}
         if self.preview_distances_m is not None:
             d["preview_distances_m"] = list(self.preview_distances_m)
+        if self.residual is not None:
+            d["residual"] = self.residual.to_dict()
         return json.dumps(d)
 
     @classmethod
@@ -94,10 +105,12 @@ class FilterSpec:
         try:
             d = json.loads(text)
             preview = d.get("preview_distances_m")
-            return cls(tuple(d["taus_s"]), float(d["dt_s"]), None if preview is None else tuple(preview))
+            return cls(tuple(d["taus_s"]), float(d["dt_s"]), None if preview is None else tuple(preview),
+                       d.get("residual"))
         except (ValueError, KeyError, TypeError, AttributeError) as exc:
             raise ValueError(f"observation filter spec must be JSON {{'taus_s': [..], 'dt_s': .., "
-                             f"'preview_distances_m': [..] (optional)}}; got {text!r} ({exc})") from None
+                             f"'preview_distances_m': [..] (optional), 'residual': {{'base', 'scale', 'heave'}} "
+                             f"(optional)}}; got {text!r} ({exc})") from None
 
     @classmethod
     def for_env(cls, venv: Any, taus_s: Any = ()) -> "FilterSpec | None":
@@ -106,9 +119,10 @@ class FilterSpec:
         no preview."""
         taus = tuple(float(t) for t in (taus_s or ()))
         preview = env_preview_distances(venv)
-        if not taus and preview is None:
+        residual = env_residual(venv)
+        if not taus and preview is None and residual is None:
             return None
-        return cls(taus, float(venv.get_attr("dt")[0]), preview)
+        return cls(taus, float(venv.get_attr("dt")[0]), preview, residual)
 
     def write_to(self, directory: str | Path) -> None:
         """Save the spec as ``directory/obs_filter.json``, where :meth:`beside` finds it for a model there."""
@@ -182,6 +196,15 @@ def env_preview_distances(venv: Any) -> tuple[float, ...] | None:
     if not structure.get("terrain_preview"):
         return None
     return tuple(float(d) for d in np.ravel(venv.get_attr("preview_distances_m", indices=[0])[0]))
+
+
+def env_residual(venv: Any) -> Any:
+    """The ``baselines.residual.ResidualSpec`` a VecEnv's envs compose their actions with (their
+    ``residual_spec`` attribute, set by ``train.zoo.ResidualOnController``), or None."""
+    try:
+        return venv.get_attr("residual_spec", indices=[0])[0]
+    except AttributeError:
+        return None
 
 
 def VecObservationFilter(venv: Any, spec: FilterSpec):  # noqa: N802 - a wrapper factory (SB3 is imported late)

@@ -56,6 +56,9 @@ class _History:
 
     filter_spec: Any = None
     _filter: Any = None
+    _residual: Any = None
+    #: the RobotSpec a residual policy's base controller runs on (load_policy's ``robot``; the paper's if None)
+    robot: Any = None
 
     @property
     def preview_distances_m(self) -> tuple[float, ...] | None:
@@ -93,9 +96,28 @@ class _History:
             self._filter = ObservationFilter(self.filter_spec, self.obs_size, batch.shape[0])
         return self._filter(batch)
 
+    @property
+    def residual(self) -> Any:
+        """The ``baselines.residual.ResidualSpec`` of a residual policy (its output is added to a controller's
+        action, which :meth:`predict` computes), or None."""
+        return None if self.filter_spec is None else self.filter_spec.residual
+
+    def _compose(self, batch: np.ndarray, act: np.ndarray, episode_start: Any) -> np.ndarray:
+        """The action to send for the model's output ``act`` (n, 4) on observations ``batch`` (n, obs_size):
+        ``act`` itself, or for a residual policy the base controller's action plus the residual."""
+        if self.residual is None:
+            return act
+        if self._residual is None:
+            from baselines.residual import ResidualAction
+
+            self._residual = ResidualAction(self.residual, robot=self.robot)
+        return self._residual.compose(batch, act, episode_start)
+
     def reset(self) -> None:
         if self._filter is not None:
             self._filter.reset()
+        if self._residual is not None:
+            self._residual.reset()
 
 
 class OnnxPolicy(_History):
@@ -161,7 +183,7 @@ class OnnxPolicy(_History):
         act = self.session.run([self.output_name], {self.input_name: self._features(batch)})[0]
         if act.shape[-1] != ACT_DIM:
             raise PolicyLoadError(f"{self.path}: the graph returned {act.shape[-1]} actions; the robot takes {ACT_DIM}")
-        act = np.clip(act, -1.0, 1.0).astype(np.float32)
+        act = self._compose(batch, np.clip(act, -1.0, 1.0), episode_start)
         return (act[0] if single else act), state
 
 
@@ -234,7 +256,9 @@ class SB3Policy(_History):
         self._check_obs(raw)
         obs = self.normalize(self._features(raw.reshape(-1, self.obs_size)).reshape(*raw.shape[:-1], -1))
         act, state = self.model.predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
-        return np.clip(act, -1.0, 1.0).astype(np.float32), state
+        act = np.clip(act, -1.0, 1.0)
+        act = self._compose(raw.reshape(-1, self.obs_size), act.reshape(-1, ACT_DIM), episode_start).reshape(act.shape)
+        return act.astype(np.float32), state
 
 
 def resolve_policy_path(path: str | Path) -> Path:
@@ -250,7 +274,9 @@ def resolve_policy_path(path: str | Path) -> Path:
 
 
 def _check_period(policy: Any, robot: Any) -> Any:
-    """A policy with observation filters runs them at the control period it was trained at: refuse another."""
+    """A policy with observation filters runs them at the control period it was trained at: refuse another.
+    A residual policy's base controller runs on ``robot``."""
+    policy.robot = robot
     spec = policy.filter_spec
     period = getattr(robot, "control_period_s", None)
     if spec is not None and period is not None and abs(spec.dt_s - float(period)) > 1e-9:

@@ -19,6 +19,8 @@ import yaml
 
 #: The dotted name of the observation-history wrapper in zoo's ``vec_env_wrapper`` (``train.zoo``).
 OBSERVATION_HISTORY = "train.zoo.ObservationHistory"
+#: The dotted name of the residual-action wrapper in zoo's ``env_wrapper`` (``train.zoo``, ``baselines.residual``).
+RESIDUAL_WRAPPER = "train.zoo.ResidualOnController"
 #: zoo writes its config.yml with ``yaml.dump`` of an OrderedDict: this tag, a list of [key, value] pairs
 _ORDERED_DICT_TAG = "tag:yaml.org,2002:python/object/apply:collections.OrderedDict"
 
@@ -53,6 +55,25 @@ def history_from_wrappers(value: Any, where: str) -> tuple[float, ...] | None:
     return taus
 
 
+def residual_from_wrappers(value: Any, where: str) -> Any:
+    """The ``baselines.residual.ResidualSpec`` of a zoo ``env_wrapper`` value, or None; other wrappers are refused
+    (``wheelleg train`` builds its envs itself and supports only the project's)."""
+    from baselines.residual import ResidualSpec
+
+    spec = None
+    for name, kwargs in entries(value):
+        if name != RESIDUAL_WRAPPER:
+            raise ValueError(f"{where}: env_wrapper {name!r} is not supported by wheelleg train; allowed: "
+                             f"{RESIDUAL_WRAPPER} (or train with rl_zoo3)")
+        if spec is not None:
+            raise ValueError(f"{where}: {RESIDUAL_WRAPPER} given twice")
+        try:
+            spec = ResidualSpec.from_dict(kwargs)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: {RESIDUAL_WRAPPER}: {exc}") from None
+    return spec
+
+
 class _ConfigLoader(yaml.SafeLoader):
     """A safe loader that reads zoo's OrderedDict config as a plain list of pairs (nothing is constructed)."""
 
@@ -77,13 +98,14 @@ def read_zoo_config(path: str | Path) -> dict[str, Any]:
 class ZooRun:
     """The files of a zoo run that belong to a model: its params folder, VecNormalize statistics (if the run
     normalised), filter time constants (if it had ``ObservationHistory``), the terrain preview's distances (if its
-    ``env_kwargs`` turned the preview on)."""
+    ``env_kwargs`` turned the preview on), the residual action (if it had ``ResidualOnController``)."""
 
     params_dir: Path
     vecnormalize: Path | None
     history_taus_s: tuple[float, ...] | None
     normalize: bool
     preview_distances_m: tuple[float, ...] | None = None
+    residual: Any = None
 
 
 def preview_from_env_kwargs(env_kwargs: Any, where: str) -> tuple[float, ...] | None:
@@ -122,7 +144,8 @@ def zoo_run_files(model_path: str | Path) -> ZooRun | None:
     taus = history_from_wrappers(cfg.get("vec_env_wrapper"), str(params / "config.yml")) \
         if cfg.get("vec_env_wrapper") else None
     preview = preview_from_env_kwargs(cfg.get("env_kwargs"), str(params / "config.yml"))
-    return ZooRun(params, vn if vn.exists() else None, taus, normalize, preview)
+    residual = residual_from_wrappers(cfg.get("env_wrapper"), str(params / "config.yml"))
+    return ZooRun(params, vn if vn.exists() else None, taus, normalize, preview, residual)
 
 
 def zoo_policy_files(model_path: str | Path, dt_s: float) -> tuple[Path | None, Any]:
@@ -137,6 +160,6 @@ def zoo_policy_files(model_path: str | Path, dt_s: float) -> tuple[Path | None, 
                                 f"but {run.params_dir / 'vecnormalize.pkl'} is missing")
     from baselines.history import FilterSpec
 
-    if run.history_taus_s is None and run.preview_distances_m is None:
+    if run.history_taus_s is None and run.preview_distances_m is None and run.residual is None:
         return run.vecnormalize, None
-    return run.vecnormalize, FilterSpec(run.history_taus_s or (), dt_s, run.preview_distances_m)
+    return run.vecnormalize, FilterSpec(run.history_taus_s or (), dt_s, run.preview_distances_m, run.residual)

@@ -90,7 +90,7 @@ def measure(algo: str, env_id: str, steps: int, n_envs: int | None, vec_env: str
     from train.train import (_NON_MODEL_KEYS, _literal, algo_class, load_hyperparams, make_vec_env,
                              resolve_policy)
     from baselines.history import FilterSpec, VecObservationFilter
-    from train.zoo import history_from_wrappers
+    from train.zoo import history_from_wrappers, residual_from_wrappers
 
     default_threads = th.get_num_threads()
     th.set_num_threads(threads or default_threads)
@@ -104,7 +104,7 @@ def measure(algo: str, env_id: str, steps: int, n_envs: int | None, vec_env: str
         specs = [(env_id, dict(hp.get("env_kwargs", {})), int(n_envs or hp.get("n_envs", 1)))]
         for mix in hp.get("mix_envs", []) or []:
             specs.append((mix["id"], dict(mix.get("env_kwargs", {})), int(mix.get("n_envs", 1))))
-        venv = make_vec_env(specs, seed, vec_env)
+        venv = make_vec_env(specs, seed, vec_env, residual_from_wrappers(hp.get("env_wrapper"), algo))
         timed = TimedVecEnv(venv)
         env: Any = timed
         taus = history_from_wrappers(hp.get("vec_env_wrapper"), algo) or hp.get("obs_history_s")

@@ -123,14 +123,19 @@ class TrainConfig:
     """torch intra-op threads (None: torch's default, one per core)."""
 
 
-def _env_factory(env_id: str, kwargs: dict[str, Any], seed: int, rank: int):
+def _env_factory(env_id: str, kwargs: dict[str, Any], seed: int, rank: int, residual: Any = None):
     def make():
         import gymnasium as gym
         from stable_baselines3.common.monitor import Monitor
 
         import wheelleg_env  # noqa: F401
 
-        env = Monitor(gym.make(env_id, **kwargs))
+        env = gym.make(env_id, **kwargs)
+        if residual is not None:  # the residual action (zoo's env_wrapper train.zoo.ResidualOnController)
+            from train.zoo import ResidualOnController
+
+            env = ResidualOnController(env, **residual.to_dict())
+        env = Monitor(env)
         env.reset(seed=seed + rank)
         env.action_space.seed(seed + rank)
         return env
@@ -138,13 +143,15 @@ def _env_factory(env_id: str, kwargs: dict[str, Any], seed: int, rank: int):
     return make
 
 
-def make_vec_env(specs: list[tuple[str, dict[str, Any], int]], seed: int, vec_env: str):
+def make_vec_env(specs: list[tuple[str, dict[str, Any], int]], seed: int, vec_env: str, residual: Any = None):
+    """A VecEnv of ``specs`` (env id, kwargs, workers); ``residual`` (a ``baselines.residual.ResidualSpec``) makes
+    every worker's action a residual on its controller."""
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     factories, rank = [], 0
     for env_id, kwargs, n in specs:
         for _ in range(n):
-            factories.append(_env_factory(env_id, kwargs, seed, rank))
+            factories.append(_env_factory(env_id, kwargs, seed, rank, residual))
             rank += 1
     if vec_env == "subproc":
         return SubprocVecEnv(factories, start_method="fork")
@@ -276,7 +283,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
     from train import zoo
 
     zoo.check_callbacks(hp.get("callback"), where)
-    zoo.check_env_wrapper(hp.get("env_wrapper"), where)
+    residual = zoo.residual_from_wrappers(hp.get("env_wrapper"), where)
     if hp.get("frame_stack"):
         raise ValueError(f"{where}: frame_stack is not supported by wheelleg train; use obs_history_s / "
                          f"{zoo.OBSERVATION_HISTORY} (exponential filters of the observation)")
@@ -322,8 +329,8 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
         resume_from = latest_checkpoint(run_dir / "checkpoints")
     run_dir.mkdir(parents=True, exist_ok=True)
 
-    venv = make_vec_env(specs, cfg.seed, cfg.vec_env)
-    eval_env = make_vec_env([(cfg.env_id, env_kwargs, 1)], cfg.seed + 10_000, "dummy")
+    venv = make_vec_env(specs, cfg.seed, cfg.vec_env, residual)
+    eval_env = make_vec_env([(cfg.env_id, env_kwargs, 1)], cfg.seed + 10_000, "dummy", residual)
     history = cfg.obs_history_s if cfg.obs_history_s is not None else hp.get("obs_history_s")
     from baselines.history import FilterSpec, VecObservationFilter
 
@@ -349,6 +356,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
         "envs": [{"id": e, "env_kwargs": k, "n_envs": n} for e, k, n in specs],
         "normalize": norm_kwargs,
         "obs_history": None if filter_spec is None else json.loads(filter_spec.to_json()),
+        "residual": None if residual is None else residual.to_dict(),
         "timesteps": timesteps,
         "versions": versions(),
     }

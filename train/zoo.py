@@ -16,6 +16,9 @@ observation filters                ``vec_env_wrapper: [{train.zoo.ObservationHis
                                    (``baselines.history``; zoo wraps before its VecNormalize, as we do)
 symmetric normalisation            ``callback: train.zoo.SymmetriseObsRms`` (``MirrorActorCriticPolicy``'s exact
                                    equivariance needs mirror-symmetric VecNormalize statistics)
+a residual action                  ``env_wrapper: [{train.zoo.ResidualOnController: {base: pid, scale: 1.0}}]``
+                                   (``baselines.residual``: the policy's output added to a controller's; every
+                                   worker, the mix workers too, and the policy loaders compose the same)
 =================================  ===========================================================================
 
 Workers of other env ids in the same VecEnv (``mix_envs``) have no zoo key: zoo builds one env id per VecEnv.
@@ -32,7 +35,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from baselines.zoo_run import OBSERVATION_HISTORY, entries, history_from_wrappers  # noqa: F401 - train.train uses them
+from baselines.zoo_run import (  # noqa: F401 - train.train uses them
+    OBSERVATION_HISTORY, RESIDUAL_WRAPPER, entries, history_from_wrappers, residual_from_wrappers)
 
 #: The dotted name of the symmetrising callback the YAML files use (zoo imports it; ``wheelleg train`` adds it).
 SYMMETRISE_CALLBACK = "train.zoo.SymmetriseObsRms"
@@ -47,6 +51,41 @@ def ObservationHistory(venv: Any, taus_s: list[float] | tuple[float, ...]):  # n
     if spec is None:
         raise ValueError("train.zoo.ObservationHistory needs taus_s: one or more filter time constants (s)")
     return VecObservationFilter(venv, spec)
+
+
+def ResidualOnController(env: Any, base: str = "pid", scale: float = 1.0, heave: bool = False):  # noqa: N802
+    """zoo's ``env_wrapper``: the env's action becomes a residual on controller ``base`` (``baselines.residual``):
+    the policy's action ``r`` is sent as ``clip(base(obs) + scale * P r, -1, 1)``. ``info["residual_base_action"]``
+    is the base's part. The spec is the wrapper's ``residual_spec`` (the policy's ``FilterSpec`` records it)."""
+    import gymnasium as gym
+
+    from baselines.residual import ResidualAction, ResidualSpec
+
+    spec = ResidualSpec(base=base, scale=scale, heave=heave)
+
+    class _Residual(gym.Wrapper):
+        def __init__(self) -> None:
+            super().__init__(env)
+            self.residual_spec = spec
+            self._composer = ResidualAction(spec, robot=getattr(env.unwrapped, "robot", None))
+            self._obs = None
+
+        def reset(self, **kwargs: Any):
+            obs, info = self.env.reset(**kwargs)
+            self._composer.reset()
+            self._obs = obs
+            return obs, info
+
+        def step(self, action: Any):
+            if self._obs is None:
+                raise RuntimeError("step() before reset()")
+            sent = self._composer.compose(self._obs, action)
+            obs, reward, terminated, truncated, info = self.env.step(sent)
+            info["residual_base_action"] = self._composer.last_base_action
+            self._obs = obs
+            return obs, reward, terminated, truncated, info
+
+    return _Residual()
 
 
 def SymmetriseObsRms():  # noqa: N802 - a callback factory (zoo's ``callback`` calls it a class)
@@ -79,7 +118,3 @@ def check_callbacks(value: Any, where: str) -> None:
             raise ValueError(f"{where}: callback {name!r} is not supported by wheelleg train; allowed: "
                              f"{SYMMETRISE_CALLBACK}")
 
-
-def check_env_wrapper(value: Any, where: str) -> None:
-    if entries(value):
-        raise ValueError(f"{where}: env_wrapper is not supported by wheelleg train (train with rl_zoo3)")

@@ -1,0 +1,104 @@
+"""Residual actions: a learned policy's output added to a scripted controller's command.
+
+The action a residual policy sends to the robot is
+
+    u = clip(u_base(o) + scale * P r, -1, 1)
+
+where ``u_base`` is a registered controller's action for the same observation (``pid`` by default, in units of the
+speed limit like every action), ``r`` in [-1, 1]^4 the policy's output and ``P`` the projection that removes the
+residual's *heave* (its mean over the four legs: ``P r = r - mean(r)``) unless ``heave=True``. The policy then
+learns a correction on top of a controller that already levels, and with the terrain preview, what to do before
+the ground under a wheel tilts; a residual without heave moves only pitch, roll and the twist, so (like pid, whose
+mixing has no heave) it cannot lower the body onto the ground by levelling with one end's legs
+(``docs/rl-design.md``, section 11).
+
+It is an action parameterisation, not imitation: nothing is learnt from the base controller's labels, and a
+policy whose output is zero is the base controller. The base and its parameters travel with the policy
+(:class:`ResidualSpec`, inside the policy's ``baselines.history.FilterSpec``), so evaluation and deployment run
+the same composition as training did: :class:`ResidualAction` is the one implementation, used by training's
+wrapper (``train.zoo.ResidualOnController``) and by the policy loaders (``baselines.policy``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+#: Controllers a residual may sit on: the cheap, causal ones (a residual is trained through millions of steps).
+RESIDUAL_BASES: tuple[str, ...] = ("pid", "exact")
+#: The largest residual scale (1 lets the residual cancel a saturated base command).
+MAX_SCALE = 2.0
+
+
+@dataclass(frozen=True)
+class ResidualSpec:
+    """What a residual policy's output is added to: the base controller's registry name, the residual's scale (in
+    units of the speed limit per unit of policy output, in (0, 2]), and whether the residual may move the legs'
+    mean (``heave``)."""
+
+    base: str = "pid"
+    scale: float = 1.0
+    heave: bool = False
+
+    def __post_init__(self) -> None:
+        if self.base not in RESIDUAL_BASES:
+            raise ValueError(f"residual base must be one of {list(RESIDUAL_BASES)}; got {self.base!r}")
+        scale = float(self.scale) if isinstance(self.scale, (int, float)) and not isinstance(self.scale, bool) \
+            else math.nan
+        if not (0.0 < scale <= MAX_SCALE):
+            raise ValueError(f"residual scale must be a number in (0, {MAX_SCALE:g}]; got {self.scale!r}")
+        if not isinstance(self.heave, bool):
+            raise ValueError(f"residual heave must be true or false; got {self.heave!r}")
+        object.__setattr__(self, "scale", scale)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"base": self.base, "scale": self.scale, "heave": self.heave}
+
+    @classmethod
+    def from_dict(cls, d: Any) -> "ResidualSpec":
+        if not isinstance(d, dict):
+            raise ValueError(f"a residual spec must be a mapping {{base, scale, heave}}; got {d!r}")
+        unknown = sorted(set(d) - {"base", "scale", "heave"})
+        if unknown:
+            raise ValueError(f"unknown residual key(s) {unknown}; allowed: ['base', 'heave', 'scale']")
+        return cls(**d)
+
+    def project(self, residual: np.ndarray) -> np.ndarray:
+        """``P r``: the residual (..., 4) without its mean over the legs unless ``heave``."""
+        r = np.asarray(residual, dtype=np.float64)
+        return r if self.heave else r - r.mean(axis=-1, keepdims=True)
+
+
+class ResidualAction:
+    """The composition of one residual policy on one robot: ``compose(obs, r)`` is the action to send.
+
+    Holds the base controller (one copy per batch row, as every ``Controller`` does); ``reset()`` (or
+    ``episode_start``) starts a new episode on it. ``robot``: the ``RobotSpec`` the base controller runs on (the
+    paper's robot by default).
+    """
+
+    def __init__(self, spec: ResidualSpec, robot: Any = None):
+        from baselines.base import make_controller
+
+        self.spec = spec
+        self.base = make_controller(spec.base, robot=robot)
+        #: the base controller's part of the last composed action
+        self.last_base_action: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self.base.reset()
+
+    def base_action(self, observation: np.ndarray, episode_start: Any = None) -> np.ndarray:
+        """The base controller's action for ``observation`` ((obs,) or (n, obs)); advances its state."""
+        return self.base.predict(observation, episode_start=episode_start)[0]
+
+    def compose(self, observation: np.ndarray, residual: np.ndarray, episode_start: Any = None) -> np.ndarray:
+        """The action (float32, shape of ``residual``): the base's for ``observation`` plus the scaled, projected
+        residual, clipped to [-1, 1]. Advances the base controller by one control period."""
+        r = np.clip(np.asarray(residual, dtype=np.float64), -1.0, 1.0)
+        base = np.asarray(self.base_action(observation, episode_start), dtype=np.float64).reshape(r.shape)
+        self.last_base_action = base.astype(np.float32)
+        return np.clip(base + self.spec.scale * self.spec.project(r), -1.0, 1.0).astype(np.float32)
