@@ -1,0 +1,96 @@
+"""Residual actions (baselines.residual): training's wrapper and the policy loaders compose the same action."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import wheelleg_env  # noqa: F401
+from baselines.base import make_controller
+from baselines.history import FilterSpec
+from baselines.residual import ResidualAction, ResidualSpec
+from train.zoo import ResidualOnController
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"base": "nsga2"}, "residual base must be one of"),
+    ({"scale": 0.0}, r"residual scale must be a number in \(0, 2\]"),
+    ({"scale": 3.0}, r"residual scale must be a number in \(0, 2\]"),
+    ({"scale": "1"}, "residual scale must be a number"),
+    ({"heave": 1}, "residual heave must be true or false"),
+])
+def test_bad_residual_specs_are_refused_with_what_is_allowed(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ResidualSpec(**kwargs)
+    with pytest.raises(ValueError, match="unknown residual key"):
+        ResidualSpec.from_dict({"gain": 1.0})
+
+
+def test_the_spec_travels_in_the_filter_spec_and_zoo_config():
+    from baselines.zoo_run import RESIDUAL_WRAPPER, residual_from_wrappers
+
+    spec = FilterSpec((), 0.02, None, ResidualSpec("pid", 0.5))
+    assert FilterSpec.from_json(spec.to_json()) == spec
+    assert FilterSpec.from_json(FilterSpec((0.2,), 0.02).to_json()).residual is None  # older files: none
+    assert residual_from_wrappers([{RESIDUAL_WRAPPER: {"base": "pid", "scale": 0.5}}], "x") == ResidualSpec("pid", 0.5)
+    with pytest.raises(ValueError, match="not supported by wheelleg train"):
+        residual_from_wrappers(["rl_zoo3.wrappers.TimeFeatureWrapper"], "x")
+    with pytest.raises(ValueError, match="residual scale"):
+        residual_from_wrappers([{RESIDUAL_WRAPPER: {"scale": 5}}], "x")
+
+
+def _pid_run(steps: int):
+    """Observations and pid's actions along a course run."""
+    env = gym.make("WheelLeg-Course-v0", terrain="paper", max_episode_s=10.0)
+    pid = make_controller("pid", robot=env.unwrapped.robot)
+    obs, _ = env.reset(seed=3)
+    observations, actions = [], []
+    for _ in range(steps):
+        a = pid.predict(obs)[0]
+        observations.append(obs)
+        actions.append(a)
+        obs, *_ = env.step(a)
+    return np.array(observations), np.array(actions)
+
+
+def test_a_zero_residual_is_its_base_and_heave_is_projected_out():
+    observations, actions = _pid_run(120)
+    env = ResidualOnController(gym.make("WheelLeg-Course-v0", terrain="paper", max_episode_s=10.0), base="pid")
+    assert env.residual_spec == ResidualSpec()
+    obs, _ = env.reset(seed=3)
+    for k in range(120):
+        np.testing.assert_allclose(obs, observations[k], atol=1e-6)
+        # a pure heave residual moves nothing: the sent action is pid's
+        obs, _, _, _, info = env.step(np.full(4, 0.7 if k % 2 else -0.4, np.float32))
+        np.testing.assert_allclose(info["residual_base_action"], actions[k], atol=1e-6)
+    composer = ResidualAction(ResidualSpec(scale=0.5, heave=True))
+    sent = composer.compose(observations[0], np.array([1.0, 0.0, -1.0, 3.0]))
+    np.testing.assert_allclose(sent, np.clip(actions[0] + 0.5 * np.array([1.0, 0.0, -1.0, 1.0]), -1, 1), atol=1e-6)
+
+
+def test_the_loaders_compose_what_training_did(tmp_path):
+    """A residual policy whose output is zero is pid, as an SB3 zip and as its ONNX export."""
+    import torch as th
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from baselines.policy import load_policy, policy_env_requirements
+    from train.export import export_onnx
+
+    venv = DummyVecEnv([lambda: ResidualOnController(gym.make("WheelLeg-Course-v0", terrain="paper"), scale=0.5)])
+    model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, seed=0, device="cpu")
+    with th.no_grad():
+        model.policy.action_net.weight.zero_()
+        model.policy.action_net.bias.zero_()
+    model.save(tmp_path / "model.zip")
+    spec = FilterSpec.for_env(venv)
+    assert spec == FilterSpec((), 0.02, None, ResidualSpec("pid", 0.5))
+    spec.write_to(tmp_path)
+    onnx_path = export_onnx(tmp_path / "model.zip", tmp_path / "model.onnx")
+    assert policy_env_requirements(onnx_path) == {}  # a residual asks nothing of the env
+    observations, actions = _pid_run(80)
+    for policy in (load_policy(tmp_path / "model.zip", allow_pickle=True), load_policy(onnx_path)):
+        assert policy.residual == ResidualSpec("pid", 0.5)
+        got = np.array([policy.predict(o, episode_start=np.array([k == 0]))[0] for k, o in enumerate(observations)])
+        np.testing.assert_allclose(got, actions, atol=1e-5)
+        policy.reset()  # a new episode starts pid afresh
+        np.testing.assert_allclose(policy.predict(observations[0])[0], actions[0], atol=1e-5)
