@@ -3,7 +3,9 @@
 # - `policy: train.symmetric.MirrorActorCriticPolicy` is MlpPolicy made exactly left-right symmetric
 #   (`policy: MlpPolicy` gives the plain one); its `callback` keeps the normalisation statistics symmetric;
 # - `vec_env_wrapper: train.zoo.ObservationHistory` appends exponential filters of the observation
-#   (baselines/history.py) to the policy input.
+#   (baselines/history.py) to the policy input;
+# - `env_wrapper: train.zoo.ResidualOnController` makes the action a residual on a scripted controller
+#   (baselines/residual.py); the policy files record it and the loaders compose the same action.
 # Workers of other env ids in the same VecEnv (`mix_envs`) have no zoo key: they are in ppo.extras.yml,
 # which only `wheelleg train` reads.
 WheelLeg-Course-v0:
@@ -15,6 +17,14 @@ WheelLeg-Course-v0:
   vec_env_wrapper:
     - train.zoo.ObservationHistory:
         taus_s: [0.2, 0.5, 1.0]
+  # the action is a residual on pid (baselines.residual): the policy's output, without its heave and at half the
+  # speed limit, is added to pid's command. From scratch with the plain action, PPO was at 2.9 deg RMS pitch on the
+  # paper course after 2M steps and drove its body onto the ground; with the residual 0.97 after 512k
+  # (docs/rl-design.md, section 11). wheelleg train wraps every worker, the mix workers too.
+  env_wrapper:
+    - train.zoo.ResidualOnController:
+        base: pid
+        scale: 0.5
   normalize: "{'norm_obs': True, 'norm_reward': True}"
   n_steps: 1024
   batch_size: 512
