@@ -46,6 +46,10 @@ def test_zoo_trains_on_the_shipped_yaml_and_wheelleg_eval_runs_its_model(tmp_pat
         # and the terrain preview its env_kwargs turn on, which the evaluation builds its env with
         assert policy.filter_spec.preview_distances_m == (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0)
         assert policy.model.policy.preview_size == 36
+        # and the residual on pid its env_wrapper makes of the action, which the loader composes
+        from baselines.residual import ResidualSpec
+
+        assert policy.residual == ResidualSpec("pid", 0.5)
     scenario = "insitu-table3" if "InSitu" in env_id else "course-paper"
     rc = main(["eval", "--controller", f"policy:{model}", "--allow-pickle", "--scenario", scenario, "--episodes", "1",
                "--max-episode-s", "1.0", "--no-progress"])
@@ -92,6 +96,10 @@ def test_zoo_keys_are_read_by_wheelleg_train_and_other_wrappers_refused(tmp_path
 
     hp = load_hyperparams("ppo", "WheelLeg-Course-v0")
     assert history_from_wrappers(hp["vec_env_wrapper"], "x") == (0.2, 0.5, 1.0)
+    from baselines.residual import ResidualSpec
+    from train.zoo import residual_from_wrappers
+
+    assert residual_from_wrappers(hp["env_wrapper"], "x") == ResidualSpec("pid", 0.5)
     assert hp["mix_envs"][0]["id"] == "WheelLeg-InSitu-v0"  # from ppo.extras.yml
     assert resolve_policy(hp["policy"], "ppo") is MirrorActorCriticPolicy
     with pytest.raises(ValueError, match="allowed dotted paths"):

@@ -48,6 +48,12 @@ def _table(results: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def _residual_text(residual: dict[str, Any]) -> str:
+    heave = "with" if residual.get("heave") else "without"
+    return (f"a residual on `{residual['base']}` (`baselines.residual`): its output x {residual['scale']:g} of the "
+            f"speed limit, {heave} heave, added to {residual['base']}'s command")
+
+
 def package_policy(run_dir: str | Path, name: str, result_jsons: list[str | Path] = (),
                    notes: str = "", root: str | Path = "policies", use_best: bool = False) -> Path:
     """Copy the model and its statistics into ``root/name``, export ONNX, write MODEL_CARD.md."""
@@ -78,6 +84,7 @@ def package_policy(run_dir: str | Path, name: str, result_jsons: list[str | Path
         f"- seed: {config['train_config']['seed']}; algorithm: {config['train_config']['algo']}; "
         f"policy: {config.get('policy', 'MlpPolicy')}; observation history: "
         + (json.dumps(config["obs_history"]) if config.get("obs_history") else "none"),
+        "- action: " + (_residual_text(config["residual"]) if config.get("residual") else "the policy's own"),
         f"- env steps: {stats.get('env_steps_total', stats['timesteps'])} (of which RL: {stats['timesteps']}); "
         f"wall time {stats['wall_time_s'] / 60:.1f} min on this 2-core machine ({stats['steps_per_s']:.0f} steps/s)",
         f"- envs: {json.dumps(config['envs'])}",
