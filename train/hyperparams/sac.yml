@@ -6,6 +6,14 @@ WheelLeg-Course-v0:
   n_envs: 2
   n_timesteps: !!float 2e5
   policy: MlpPolicy
+  # the action and observation of PPO's course entry (ppo.yml): a residual on pid, observation filters, preview
+  vec_env_wrapper:
+    - train.zoo.ObservationHistory:
+        taus_s: [0.2, 0.5, 1.0]
+  env_wrapper:
+    - train.zoo.ResidualOnController:
+        base: pid
+        scale: 0.5
   normalize: "{'norm_obs': True, 'norm_reward': False}"
   learning_rate: !!float 7.3e-4
   buffer_size: 300000
@@ -23,6 +31,9 @@ WheelLeg-Course-v0:
     random_start: true
     max_episode_s: 20.0
     domain_randomization: true
+    terrain_preview: true
+    terrain_preview_distances_m: [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0]
+    termination_penalty: 100.0  # training-only shaping (docs/rl-design.md, section 10)
 WheelLeg-InSitu-v0:
   n_envs: 4
   n_timesteps: !!float 1e5
