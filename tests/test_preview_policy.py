@@ -75,6 +75,7 @@ def preview_run(tmp_path_factory):
     recipe = root / "tiny.yml"
     recipe.write_text(json.dumps({
         "algo": "ppo", "env_id": "WheelLeg-Course-v0", "timesteps": 0, "obs_history_s": [0.2], "no_mix": True,
+        "no_residual": True,
         "n_envs": 1, "vec_env": "dummy",
         "env_kwargs": {"terrain": "paper", "max_episode_s": 3.0, "terrain_preview": True,
                        "terrain_preview_distances_m": list(PREVIEW_DISTANCES_M)},

@@ -638,6 +638,13 @@ def test_pair_squared_error_is_the_derivative_error():
     np.testing.assert_allclose(got.numpy(), [[0, 0, 0, 0], [0.04, 0.04, 0.04, 0.04]], atol=1e-7)
 
 
+def test_imitation_on_a_residual_action_is_refused_with_the_flag_that_allows_it(capsys, tmp_path):
+    rc = main(["train", "--algo", "ppo", "--env", "WheelLeg-Course-v0", "--timesteps", "0", "--imitate", "pid",
+               "--run-dir", str(tmp_path), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "residual on pid" in err and "--no-residual" in err
+
+
 def test_imitation_options_without_imitate_are_refused(capsys):
     """An --imitation-* option without --imitate is an error that names it, not silently dropped."""
     rc = main(["train", "--algo", "ppo", "--timesteps", "0", "--imitation-pair-prob", "0.5"])
@@ -655,6 +662,9 @@ def _resolved(argv):
 #: changed the defaults of (mpc's contact shift and speed filter came after the preview policy was learnt,
 #: docs/benchmark/mpc_model.md), so that the recipe still reproduces that teacher.
 PINNED_SINCE = {"ppo-dagger-mpc-preview": {"expert_params": {"contact_shift": False, "speed_filter_s": 0.0}}}
+#: Fields added since a committed run that its recipe sets to what that run did: its action was the policy's own
+#: (the course YAML's residual on pid came later; imitation refuses one).
+ADDED_SINCE = {"no_residual": True}
 
 
 @pytest.mark.parametrize("recipe, seed", [("ppo-dagger-exact", 11), ("ppo-dagger-mpc-preview", 1)])
@@ -676,7 +686,7 @@ def test_recipe_reproduces_the_committed_policys_config(recipe, seed):
     defaults = {"": dataclasses.asdict(TrainConfig()), "imitation": dataclasses.asdict(ImitationConfig())}
     for section, g, w in (("", got, want), ("imitation", got["imitation"], want["imitation"])):
         for key in set(g) - set(w):
-            assert g.pop(key) == defaults[section][key], key
+            assert g.pop(key) == (ADDED_SINCE[key] if not section and key in ADDED_SINCE else defaults[section][key]), key
     pinned = PINNED_SINCE.get(recipe, {})
     for key, value in pinned.items():
         assert got["imitation"].pop(key) == value and want["imitation"].pop(key) in ({}, None), key

@@ -98,6 +98,9 @@ class TrainConfig:
     """SB3's progress bar."""
     no_mix: bool = False
     """Ignore the YAML's mix_envs (train on the main env only)."""
+    no_residual: bool = False
+    """Ignore the YAML's residual action (``env_wrapper: train.zoo.ResidualOnController``): the policy's output is
+    the action itself. Imitation needs it (the expert's labels are actions, not residuals)."""
     hyperparams: dict[str, Any] = field(default_factory=dict)
     """Overrides of model hyper-parameters (key=value)."""
     imitation: ImitationConfig | None = None
@@ -283,7 +286,11 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
     from train import zoo
 
     zoo.check_callbacks(hp.get("callback"), where)
-    residual = zoo.residual_from_wrappers(hp.get("env_wrapper"), where)
+    residual = None if cfg.no_residual else zoo.residual_from_wrappers(hp.get("env_wrapper"), where)
+    if residual is not None and cfg.imitation is not None:
+        raise ValueError(f"{where}: its action is a residual on {residual.base} (env_wrapper {zoo.RESIDUAL_WRAPPER}); "
+                         f"imitation learns the expert's actions themselves: add --no-residual (recipe key "
+                         f"no_residual: true)")
     if hp.get("frame_stack"):
         raise ValueError(f"{where}: frame_stack is not supported by wheelleg train; use obs_history_s / "
                          f"{zoo.OBSERVATION_HISTORY} (exponential filters of the observation)")

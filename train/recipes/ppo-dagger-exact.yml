@@ -8,6 +8,8 @@
 # `wheelleg train --help` describes each. A flag given with --recipe overrides the recipe's value.
 algo: ppo
 env_id: WheelLeg-Course-v0
+# the policy's output is the action (ppo.yml's course entry makes it a residual on pid for RL from scratch)
+no_residual: true
 vec_env: subproc
 timesteps: 0
 obs_history_s: [0.2, 0.5, 1.0]
