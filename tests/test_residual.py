@@ -67,30 +67,55 @@ def test_a_zero_residual_is_its_base_and_heave_is_projected_out():
     np.testing.assert_allclose(sent, np.clip(actions[0] + 0.5 * np.array([1.0, 0.0, -1.0, 1.0]), -1, 1), atol=1e-6)
 
 
-def test_the_loaders_compose_what_training_did(tmp_path):
-    """A residual policy whose output is zero is pid, as an SB3 zip and as its ONNX export."""
+@pytest.fixture(scope="module")
+def zero_residual(tmp_path_factory):
+    """A residual policy on pid whose output is zero: its SB3 zip (filter spec beside it) and its ONNX export."""
     import torch as th
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from baselines.policy import load_policy, policy_env_requirements
     from train.export import export_onnx
 
+    root = tmp_path_factory.mktemp("residual")
     venv = DummyVecEnv([lambda: ResidualOnController(gym.make("WheelLeg-Course-v0", terrain="paper"), scale=0.5)])
     model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, seed=0, device="cpu")
     with th.no_grad():
         model.policy.action_net.weight.zero_()
         model.policy.action_net.bias.zero_()
-    model.save(tmp_path / "model.zip")
+    model.save(root / "model.zip")
     spec = FilterSpec.for_env(venv)
     assert spec == FilterSpec((), 0.02, None, ResidualSpec("pid", 0.5))
-    spec.write_to(tmp_path)
-    onnx_path = export_onnx(tmp_path / "model.zip", tmp_path / "model.onnx")
+    spec.write_to(root)
+    return root / "model.zip", export_onnx(root / "model.zip", root / "model.onnx")
+
+
+def test_the_loaders_compose_what_training_did(zero_residual):
+    """A residual policy whose output is zero is pid, as an SB3 zip and as its ONNX export."""
+    from baselines.policy import load_policy, policy_env_requirements
+
+    zip_path, onnx_path = zero_residual
     assert policy_env_requirements(onnx_path) == {}  # a residual asks nothing of the env
     observations, actions = _pid_run(80)
-    for policy in (load_policy(tmp_path / "model.zip", allow_pickle=True), load_policy(onnx_path)):
+    for policy in (load_policy(zip_path, allow_pickle=True), load_policy(onnx_path)):
         assert policy.residual == ResidualSpec("pid", 0.5)
         got = np.array([policy.predict(o, episode_start=np.array([k == 0]))[0] for k, o in enumerate(observations)])
         np.testing.assert_allclose(got, actions, atol=1e-5)
         policy.reset()  # a new episode starts pid afresh
         np.testing.assert_allclose(policy.predict(observations[0])[0], actions[0], atol=1e-5)
+
+
+def test_a_residual_policy_deploys_over_can_and_levels_like_its_base(zero_residual, tmp_path):
+    import json
+
+    from wheelleg.cli import main
+
+    report = tmp_path / "run.json"
+    runs = {}
+    for name, controller in (("residual", f"policy:{zero_residual[1]}"), ("pid", "pid")):
+        rc = main(["deploy", "--controller", controller, "--sim", "--sim-case", "table3-2", "--duration", "2",
+                   "--channel", f"test-residual-{name}", "--json", str(report)])
+        assert rc == 0
+        runs[name] = json.loads(report.read_text())
+    assert runs["residual"]["safe_stops"] == [] and runs["residual"]["final_abs_pitch_deg"] < 0.5
+    for key in ("final_abs_pitch_deg", "final_abs_roll_deg"):
+        assert abs(runs["residual"][key] - runs["pid"][key]) < 1e-3, key
