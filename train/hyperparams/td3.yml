@@ -25,7 +25,10 @@ WheelLeg-Course-v0:
     domain_randomization: true
 WheelLeg-InSitu-v0:
   n_envs: 4
-  n_timesteps: !!float 1e5
+  # at 100k the roll ended at 0.16-0.32 deg on 3 of 5 seeds; at 300k every final error is within 0.12 deg and 4 of
+  # 5 seeds settle within 1.2 x the speed-limit minimum (seed 1: 1.25 x)
+  # (docs/rl-design.md, section 11)
+  n_timesteps: !!float 3e5
   policy: MlpPolicy
   normalize: "{'norm_obs': True, 'norm_reward': False}"
   learning_rate: !!float 7.3e-4
