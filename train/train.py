@@ -286,7 +286,9 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
     from train import zoo
 
     zoo.check_callbacks(hp.get("callback"), where)
-    residual = None if cfg.no_residual else zoo.residual_from_wrappers(hp.get("env_wrapper"), where)
+    residual = zoo.residual_from_wrappers(hp.get("env_wrapper"), where)  # checked even when it is not used
+    if cfg.no_residual:
+        residual = None
     if residual is not None and cfg.imitation is not None:
         raise ValueError(f"{where}: its action is a residual on {residual.base} (env_wrapper {zoo.RESIDUAL_WRAPPER}); "
                          f"imitation learns the expert's actions themselves: add --no-residual (recipe key "
