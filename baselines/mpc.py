@@ -90,11 +90,20 @@ class MPCController(Controller):
     0 = the raw measured speed): the time constant of the forward-speed estimate that maps the horizon's times to
     distances along the track; ``shift_slope_max_deg`` (25, in [0, 90)): the steepest ground slope the contact
     shift uses, a clip for the edges of curbs and potholes, where a linearisation along the track does not hold
-    (25 against 30, 35 and none: best on the field suite and the paper course, ``docs/benchmark/mpc_model.md``).
+    (25 against 30, 35 and none: best on the field suite and the paper course, ``docs/benchmark/mpc_model.md``);
+    ``track_weight`` (0.3, >= 0): the weight of the first knot's squared tilt (one control period ahead), beside the
+    horizon's time-weighted mean whose weights sum to 1 (0.01 = the first knot's share of that mean, the tuning
+    before 2026-12-16): feedback on the tilt now, which a plan that spreads its correction over the horizon
+    otherwise defers, step after step, while the model's small errors keep the tilt at a few hundredths of a
+    degree; ``roll_weight`` (3.0, >= 0): the roll's weight against the pitch's in the tilt costs (where the two
+    compete for the legs' speed, a larger share to the roll).
 
     Measured on ``course-paper`` (max / RMS pitch, deg): both off 4.28 / 0.62; the speed filter alone 2.92 / 0.50;
     the contact shift alone 3.60 / 0.60; both, slope unclipped 3.09 / 0.47; both, clipped at 25 deg (default)
     2.87 / 0.46; ``course-diagonal`` (max pitch / roll) 4.61 / 3.67 -> 3.83 / 3.49 (``docs/benchmark/mpc_model.md``).
+    These with ``track_weight=0.01, roll_weight=1``; the defaults (``docs/benchmark/mpc_model.md``, "The tilt now"):
+    ``course-paper`` 3.00 / 0.46 (max / RMS pitch), ``course-diagonal`` 4.54 / 3.14 (max pitch / roll, against
+    3.83 / 3.49), hills (20 seeds) RMS pitch / roll 0.045 / 0.012 against 0.089 / 0.023.
     """
 
     name = "mpc"
@@ -115,6 +124,8 @@ class MPCController(Controller):
         contact_shift: bool = True,
         speed_filter_s: float = 2.0,
         shift_slope_max_deg: float = 25.0,
+        track_weight: float = 0.3,
+        roll_weight: float = 3.0,
     ) -> None:
         super().__init__(robot)
         self._params = dict(
@@ -122,6 +133,7 @@ class MPCController(Controller):
             accel_weight=accel_weight, centre_weight=centre_weight, contact_weight=contact_weight,
             stroke_margin_m=stroke_margin_m, max_iter=max_iter, preview_filter=preview_filter,
             contact_shift=contact_shift, speed_filter_s=speed_filter_s, shift_slope_max_deg=shift_slope_max_deg,
+            track_weight=track_weight, roll_weight=roll_weight,
         )
         if not (1.0 <= horizon_s <= 3.0):
             raise ValueError(f"horizon_s must be in [1, 3] s; got {horizon_s}")
@@ -129,7 +141,8 @@ class MPCController(Controller):
         if d.size < 2 or np.any(np.diff(d) <= 0) or not np.all(np.isfinite(d)):
             raise ValueError(f"preview_distances_m must be >= 2 increasing finite distances (m); got {preview_distances_m!r}")
         for label, v in (("max_weight", max_weight), ("accel_weight", accel_weight), ("centre_weight", centre_weight),
-                         ("contact_weight", contact_weight)):
+                         ("contact_weight", contact_weight), ("track_weight", track_weight),
+                         ("roll_weight", roll_weight)):
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{label} must be a finite number >= 0; got {v}")
         self.horizon_s = float(horizon_s)
@@ -138,6 +151,8 @@ class MPCController(Controller):
         self.accel_weight = float(accel_weight)
         self.centre_weight = float(centre_weight)
         self.contact_weight = float(contact_weight)
+        self.track_weight = float(track_weight)
+        self.roll_weight = float(roll_weight)
         self.stroke_margin_m = float(stroke_margin_m)
         self.max_iter = int(max_iter)
         if not (0.0 < preview_filter <= 1.0):
@@ -278,9 +293,11 @@ class MPCController(Controller):
                 self._pos_b[j, i] = lookup[(rr, idx(j, 5))]
         # the cost: time-weighted tilt, accelerations, centring, contact slack, and the max weights (linear)
         w = self._dt_k / self._dt_k.sum()
+        w[0] = self.track_weight  # the tilt one control period ahead: feedback on the tilt now (docstring)
         Pd = np.zeros(n)
         for j in range(N):
-            Pd[idx(j, 4)] = Pd[idx(j, 5)] = 2.0 * w[j]
+            Pd[idx(j, 4)] = 2.0 * w[j]
+            Pd[idx(j, 5)] = 2.0 * w[j] * self.roll_weight
             Pd[idx(j, 6)] = 2e-6
         Pd[nk : nk + ns] = 2.0 * self.contact_weight
         P = sp.diags(Pd).tolil()
@@ -417,7 +434,7 @@ class MPCController(Controller):
         idx = self._idx
         for j in range(N):
             q[idx(j, 4)] = 2.0 * self._w[j] * pitch
-            q[idx(j, 5)] = 2.0 * self._w[j] * roll
+            q[idx(j, 5)] = 2.0 * self._w[j] * roll * self.roll_weight
         stroke_pz = self._pz_hi - self._pz_lo
         mid = 0.5 * (self._pz_lo + self._pz_hi)
         for i in range(4):

@@ -211,3 +211,30 @@ def test_the_contact_shift_clips_the_slope_at_its_limit():
     np.testing.assert_allclose(ctrl._A_data[ctrl._pos_cz[j]], at25._A_data[at25._pos_cz[j]], rtol=1e-9)
     with pytest.raises(ValueError, match="shift_slope_max_deg"):
         MPCController(shift_slope_max_deg=90.0)
+
+
+def test_the_tilt_now_and_the_roll_weigh_on_the_first_move():
+    """``track_weight`` is the weight of the tilt one period ahead (feedback on the tilt now) and ``roll_weight``
+    the roll's against the pitch: the first move against a small tilt is larger with the first, and where pitch and
+    roll compete for the legs' speed, the second gives the roll the larger share."""
+    env = gym.make("WheelLeg-Course-v0", terrain="flat", **REQ)
+    obs, _ = env.reset(seed=0)
+    robot = env.unwrapped.robot
+    env.close()
+
+    def first_move(roll_deg: float, pitch_deg: float, **params) -> tuple[float, float]:
+        o = obs.copy()
+        o[0], o[1] = math.radians(roll_deg), math.radians(pitch_deg)
+        a = make_controller("mpc", robot, **params).predict(o)[0].astype(float)
+        # rf, lf, lr, rr: roll moves the left pair against the right, pitch the front pair against the rear
+        return abs(a[1] + a[2] - a[0] - a[3]), abs(a[0] + a[1] - a[2] - a[3])
+
+    # 0.02 deg of pitch saturates no leg
+    assert first_move(0.0, 0.02, track_weight=0.3)[1] > 2.0 * first_move(0.0, 0.02, track_weight=0.01)[1]
+    # 0.3 deg of each saturates the legs: the roll's share of the speed grows with its weight
+    r1, p1 = first_move(0.3, 0.3, roll_weight=1.0)
+    r3, p3 = first_move(0.3, 0.3, roll_weight=3.0)
+    assert r3 > 1.2 * r1 and p3 < p1
+    for bad in ({"track_weight": -1.0}, {"roll_weight": float("nan")}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            make_controller("mpc", robot, **bad)
