@@ -659,9 +659,10 @@ def _resolved(argv):
 
 
 #: What a recipe pins that its committed run did not record: the teacher's parameters that a later version of it
-#: changed the defaults of (mpc's contact shift and speed filter came after the preview policy was learnt,
-#: docs/benchmark/mpc_model.md), so that the recipe still reproduces that teacher.
-PINNED_SINCE = {"ppo-dagger-mpc-preview": {"expert_params": {"contact_shift": False, "speed_filter_s": 0.0}}}
+#: changed the defaults of (mpc's contact shift and speed filter, then its first-knot and roll weights, came after
+#: the preview policy was learnt, docs/benchmark/mpc_model.md), so that the recipe still reproduces that teacher.
+PINNED_SINCE = {"ppo-dagger-mpc-preview": {"expert_params": {"contact_shift": False, "speed_filter_s": 0.0,
+                                                             "track_weight": 0.01, "roll_weight": 1.0}}}
 #: Fields added since a committed run that its recipe sets to what that run did: its action was the policy's own
 #: (the course YAML's residual on pid came later; imitation refuses one).
 ADDED_SINCE = {"no_residual": True}
@@ -694,7 +695,8 @@ def test_recipe_reproduces_the_committed_policys_config(recipe, seed):
         from baselines.mpc import MPCController
 
         old, now = MPCController(**pinned["expert_params"]), MPCController()
-        assert (old.contact_shift, old.speed_filter_s) != (now.contact_shift, now.speed_filter_s)
+        for name in pinned["expert_params"]:
+            assert getattr(old, name) != getattr(now, name), name
     assert got == want
 
 
