@@ -14,7 +14,12 @@ The model (every approximation, numbered; each is checked by the MuJoCo replay, 
    holds the speed within a few per cent, so one path serves every cylinder trajectory).
 2. **The project's attitude model**: body-frame wheel centres ``w_i(L_i)`` (eqs. 5-6, arm angles 0 as the driver
    holds them), the forward model ``W_i = R(roll, pitch, yaw) w_i + T`` (eqs. 7-11), and the attitude function G
-   (the Kabsch fit, eqs. 12-20) for the nonlinear check, all from :mod:`wheelleg_env.kinematics`.
+   (the Kabsch fit, eqs. 12-20) for the nonlinear check, all from :mod:`wheelleg_env.kinematics`. The Kabsch fit
+   leaves the yaw and the horizontal position free; the nonlinear check then holds them at the path's (item 1),
+   as the linearised contact does, and refines roll, pitch and the body height to the least squares of the four
+   wheels' heights by Gauss-Newton (:func:`pose_on_ground`). Before 2026-12-16 it kept Kabsch's own yaw and x, y:
+   at the diagonal course's 7 deg of roll that pose differed from the linearisation's by up to 12 mm of wheel
+   height, so the two models disagreed by 0.7 deg however small the step, and SCP never converged there.
 3. **Contact**: the tyre collides as a sphere of the wheel radius (``wheelleg_env.model``), so a wheel on the
    ground has its centre on the *envelope* of that sphere rolled over the heightfield,
    ``c(x, y) = max_{u^2 + s^2 <= r^2} h(x + u, y + s) + sqrt(r^2 - u^2 - s^2)`` (:func:`wheel_envelope_height`),
@@ -32,7 +37,9 @@ The model (every approximation, numbered; each is checked by the MuJoCo replay, 
    about the last plan (Jacobians of F and of the envelope's slope by central differences), the convex programs
    below are solved (Clarabel through cvxpy) inside a trust region, and the nonlinear model (G on the envelope,
    :func:`pose_on_ground`) is evaluated at the new plan; while they disagree by more than ``tol_deg`` (0.05 deg)
-   at some knot, the trust region is halved and the next iteration linearises about the new plan.
+   at some knot, the trust region is halved. The step is accepted (the next iteration linearises about the new
+   plan) when the models agree or it lowers the program's objective in the nonlinear model (its max |pitch|, its
+   max |roll|, or the joint excess); otherwise it is solved again about the same plan in the smaller region.
 7. **Start state**: the lengths at the first knot are the run's start lengths (the env starts every cylinder at
    472 mm).
 
@@ -190,13 +197,16 @@ def pose_on_ground(
     lengths_m: np.ndarray,
     geometry: RobotGeometry = GEOMETRY,
     iterations: int = 4,
+    refine: int = 3,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Roll, pitch (rad), body height Z (m) and the wheels' height residual (m, (T, 4)) for lengths (T, 4).
 
     The attitude function G (Kabsch, eqs. 12-20) fitted to the four wheel centres on the envelope under them, the
     wheels' horizontal positions taken from the forward model at the last pose (fixed point, ``iterations``
-    rounds). The residual is each wheel centre's fitted height less the envelope's: the twist the rigid body
-    cannot follow (positive = that wheel would hang above the ground).
+    rounds), then with the yaw and horizontal position held at the path's, ``refine`` Gauss-Newton steps on roll,
+    pitch and Z to the least squares of the four wheels' heights (module docstring, item 2). The residual is each
+    wheel centre's fitted height less the envelope's: the twist the rigid body cannot follow (positive = that wheel
+    would hang above the ground); it is the residual of the linearised contact at this pose.
     """
     L = np.asarray(lengths_m, dtype=float)
     x0, y0, yaw = path.at(time_s)
@@ -215,9 +225,15 @@ def pose_on_ground(
         att = kinematics.euler_zyx(R)
         roll, pitch = att[:, 0], att[:, 1]
         z = T[:, 2]
-    W = np.einsum("tij,tkj->tki", R, w) + T[:, None, :]
-    c = wheel_envelope_height(terrain, W[..., 0], W[..., 1], r)
-    return roll, pitch, z, W[..., 2] - c
+    # the body's yaw and horizontal position are the path's (item 1), as in the linearised contact: Gauss-Newton on
+    # roll, pitch and Z from Kabsch's fit, whose own yaw and x, y are free, to the least squares with them held
+    for _ in range(refine):
+        e, _, jr, jp, jz = _contact_linearisation(terrain, x0, y0, yaw, L, roll, pitch, z, geometry, need_lengths=False)
+        J = np.stack([jr, jp, jz], axis=-1)  # (T, 4, 3)
+        d = np.linalg.solve(np.einsum("tki,tkj->tij", J, J), -np.einsum("tki,tk->ti", J, e)[..., None])[..., 0]
+        roll, pitch, z = roll + d[:, 0], pitch + d[:, 1], z + d[:, 2]
+    e = _contact_linearisation(terrain, x0, y0, yaw, L, roll, pitch, z, geometry, residual_only=True)
+    return roll, pitch, z, e
 
 
 # --------------------------------------------------------------------------------------------------
@@ -225,8 +241,8 @@ def pose_on_ground(
 # --------------------------------------------------------------------------------------------------
 def _contact_linearisation(
     terrain: Any, x0: np.ndarray, y0: np.ndarray, yaw: np.ndarray, L: np.ndarray, roll: np.ndarray,
-    pitch: np.ndarray, z: np.ndarray, geometry: RobotGeometry,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    pitch: np.ndarray, z: np.ndarray, geometry: RobotGeometry, need_lengths: bool = True, residual_only: bool = False,
+) -> Any:
     """Residual e (K, 4) and its partials along L_i, roll, pitch, Z (each (K, 4)) at the given knots."""
     r_w = geometry.wheel_radius_m
     zeros = np.zeros_like(L)
@@ -238,17 +254,20 @@ def _contact_linearisation(
 
     W = world(L, roll, pitch, z)
     c = wheel_envelope_height(terrain, W[..., 0], W[..., 1], r_w)
-    cx, cy = _envelope_slope(terrain, W[..., 0], W[..., 1], r_w)
     e = W[..., 2] - c
+    if residual_only:
+        return e
+    cx, cy = _envelope_slope(terrain, W[..., 0], W[..., 1], r_w)
 
     def de(dW: np.ndarray) -> np.ndarray:
         return dW[..., 2] - cx * dW[..., 0] - cy * dW[..., 1]
 
     hL, ha = 1e-5, 1e-6
-    dW_L = (world(L + hL, roll, pitch, z) - world(L - hL, roll, pitch, z)) / (2 * hL)  # wheel i moves with L_i only
+    # wheel i moves with L_i only
+    dW_L = (world(L + hL, roll, pitch, z) - world(L - hL, roll, pitch, z)) / (2 * hL) if need_lengths else None
     dW_r = (world(L, roll + ha, pitch, z) - world(L, roll - ha, pitch, z)) / (2 * ha)
     dW_p = (world(L, roll, pitch + ha, z) - world(L, roll, pitch - ha, z)) / (2 * ha)
-    return e, de(dW_L), de(dW_r), de(dW_p), np.ones_like(e)
+    return e, (de(dW_L) if need_lengths else None), de(dW_r), de(dW_p), np.ones_like(e)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -270,6 +289,18 @@ def _stroke_check(terrain: Any, path: Path, t: np.ndarray, L0: np.ndarray, geome
         f"{geometry.stroke_m * 1e3:.0f} mm stroke can follow ({int((~ok).sum())} of {len(t)} knots): no trajectory "
         "keeps all four wheels on the ground"
     )
+
+
+def _merit(stage: str, caps: tuple[float, float] | None, pitch: np.ndarray, roll: np.ndarray) -> float:
+    """SCP's merit of a plan in the nonlinear model (rad): the max |pitch| ("pitch"), the max |roll| ("roll"), or
+    the larger excess of the two over ``caps`` ("joint"). A step is accepted when it lowers it (or the models agree)."""
+    p, r = float(np.abs(pitch).max()), float(np.abs(roll).max())
+    if stage == "pitch":
+        return p
+    if stage == "roll":
+        return r
+    cp_, cr_ = caps  # type: ignore[misc]
+    return max(0.0, p - cp_, r - cr_)
 
 
 def speed_bound(
@@ -348,8 +379,12 @@ def speed_bound(
         roll, pitch, z, _ = pose_on_ground(terrain, path, tk, L, geometry)
         tl, ta = trust_length_m, trust_angle_rad
         out = None
+        best = math.inf  # the merit (nonlinear) of the accepted plan
+        lin = None  # the linearisation about the accepted plan: kept while steps are rejected
         for it in range(1, max_iterations + 1):
-            e, jL, jr, jp, jz = _contact_linearisation(terrain, x0, y0, yaw, L, roll, pitch, z, geometry)
+            if lin is None:
+                lin = _contact_linearisation(terrain, x0, y0, yaw, L, roll, pitch, z, geometry)
+            e, jL, jr, jp, jz = lin
             vals = np.stack([jL.ravel(), jr.ravel(), jp.ravel(), jz.ravel()], axis=1).ravel()
             A = sp.csr_matrix((vals, (rows, cols)), shape=(4 * K, n))
             q0 = np.r_[L.ravel(), roll, pitch, z]
@@ -371,12 +406,10 @@ def speed_bound(
                 return np.asarray(xv.value, dtype=float).copy()
 
             t_ = cp.Variable()
-            if stage == "pitch":
-                xd = solve(cp.Minimize(t_), [Sp @ xv <= t_, Sp @ xv >= -t_])
-                objective = None if xd is None else (float(np.abs(xd[iP : iP + K]).max()),)
-            elif stage == "roll":
-                xd = solve(cp.Minimize(t_), [Sr @ xv <= t_, Sr @ xv >= -t_])
-                objective = None if xd is None else (float(np.abs(xd[iR : iR + K]).max()),)
+            if stage in ("pitch", "roll"):
+                S_ax, i_ax = (Sp, iP) if stage == "pitch" else (Sr, iR)  # the other axis free
+                xd = solve(cp.Minimize(t_), [S_ax @ xv <= t_, S_ax @ xv >= -t_])
+                objective = None if xd is None else (float(np.abs(xd[i_ax : i_ax + K]).max()),)
             else:
                 cp_, cr_ = caps  # type: ignore[misc]
                 xs = solve(
@@ -399,17 +432,22 @@ def speed_bound(
             L_new = np.clip(xd[:nL].reshape(K, 4), geometry.cylinder_min_m, geometry.cylinder_max_m)
             roll_n, pitch_n, z_n, _ = pose_on_ground(terrain, path, tk, L_new, geometry)
             err = float(np.degrees(max(np.abs(roll_n - xd[iR : iR + K]).max(), np.abs(pitch_n - xd[iP : iP + K]).max())))
-            L, roll, pitch, z = L_new, roll_n, pitch_n, z_n
-            out = (xd, objective, err, it)
+            merit = _merit(stage, caps, pitch_n, roll_n)
+            accepted = out is None or err <= tol_deg or merit < best
             if log is not None:
                 log(
                     f"SCP {stage} {it}: objective {math.degrees(objective[0]):.3f} deg, nonlinear max |pitch| "
                     f"{math.degrees(float(np.abs(pitch_n).max())):.3f}, |roll| {math.degrees(float(np.abs(roll_n).max())):.3f}; "
-                    f"models agree to {err:.3f} deg ({time.perf_counter() - t0_wall:.1f} s)"
+                    f"models agree to {err:.3f} deg; step {'accepted' if accepted else 'rejected'} "
+                    f"({time.perf_counter() - t0_wall:.1f} s)"
                 )
-            if err <= tol_deg:
-                break
-            # the plan moved further than the linearisation holds: a smaller step next time (SCP's trust region)
+            if accepted:
+                L, roll, pitch, z, best, lin = L_new, roll_n, pitch_n, z_n, merit, None
+                out = (xd, objective, err, it)
+                if err <= tol_deg:
+                    break
+            # the plan moved further than the linearisation holds (or its step made the true objective worse): a
+            # smaller step next time (SCP's trust region); a rejected step is solved again about the same plan
             tl, ta = 0.5 * tl, 0.5 * ta
         return out
 

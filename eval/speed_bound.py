@@ -39,7 +39,7 @@ ACHIEVABILITY_TOL_DEG = 0.3
 #: The replay's path must match the path the plan was made for within this (m), or one more round is run.
 PATH_TOL_M = 0.05
 #: Bumped whenever the model or the cache layout changes: old cache files then miss.
-CACHE_VERSION = "speed-bound/1"
+CACHE_VERSION = "speed-bound/2"  # 2: the nonlinear check holds the path's yaw and x, y (baselines.speed_bound, item 2)
 #: Committed results of the built-in courses.
 COMMITTED_CACHE_DIR = FilePath(__file__).with_name("speed_bound_cache")
 

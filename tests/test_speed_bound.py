@@ -132,3 +132,33 @@ def test_tiny_course_bound_is_achieved_and_no_controller_beats_it():
         assert s["max_abs_pitch_deg"] > 0.2  # speed-bound, not trivial
         slack = s["model_error_deg"] + ACHIEVABILITY_TOL_DEG
         assert res.summary["max_abs_pitch_deg"] >= res.summary["bound_speed_max_abs_pitch_deg"] - slack, name
+
+
+def test_the_nonlinear_pose_is_the_linearised_contacts_least_squares():
+    """The nonlinear check and the linearised contact describe one pose: the path's yaw and x, y, and roll, pitch and
+    Z that fit the four wheels best. So the check's residual is the linearisation's at that pose, and it is
+    orthogonal to the pose's own directions (no roll, pitch or Z change would fit the wheels better). A pose that kept
+    the Kabsch fit's own yaw and x, y broke both at a few degrees of roll on a slope, and SCP never converged on the
+    diagonal course (module docstring, item 2)."""
+    xs = np.arange(-4.0, 12.0, CELL)
+    ys = np.arange(-3.0, 3.0 + 1e-9, CELL)
+    X, Y = np.meshgrid(xs, ys)
+    # a 12 deg ramp whose edge crosses the track at 30 deg, on a 3 deg cross slope: roll and pitch at once
+    h = np.tan(math.radians(12.0)) * np.clip(X * math.cos(math.radians(30)) + Y * math.sin(math.radians(30)) - 2.0,
+                                             0.0, 1.0) + np.tan(math.radians(3.0)) * Y
+    terrain = from_array(h, CELL, (xs[0], ys[0]), name="skew", start_x_m=0.0, end_x_m=8.0)
+    n = 40
+    t = np.linspace(0.0, 6.0, n)
+    path = sb.Path(t, 0.5 * t, np.full(n, 0.1), np.full(n, 0.15))  # driving at 0.15 rad of yaw, 0.1 m off centre
+    rng = np.random.default_rng(0)
+    L = np.clip(GEOMETRY.cylinder_nominal_m + rng.uniform(-0.015, 0.015, (n, 4)), GEOMETRY.cylinder_min_m,
+                GEOMETRY.cylinder_max_m)
+    roll, pitch, z, res = sb.pose_on_ground(terrain, path, t, L)
+    assert np.degrees(np.abs(roll)).max() > 3.0  # the case the bug needed
+    x0, y0, yaw = path.at(t)
+    e, _, jr, jp, jz = sb._contact_linearisation(terrain, x0, y0, yaw, L, roll, pitch, z, GEOMETRY)
+    np.testing.assert_allclose(res, e, atol=1e-9)
+    for j in (jr, jp, jz):
+        # J^T e = 0 per knot, relative to the sizes of J and e
+        proj = np.abs((j * e).sum(axis=1)) / (np.linalg.norm(j, axis=1) * np.maximum(np.linalg.norm(e, axis=1), 1e-6))
+        assert proj.max() < 1e-3, proj.max()  # Kabsch's own pose: 0.03-0.09
