@@ -10,7 +10,7 @@
 # which only `wheelleg train` reads.
 WheelLeg-Course-v0:
   n_envs: 2
-  n_timesteps: 1638400  # the budget docs/rl-benchmark's course runs trained (16 x 102,400)
+  n_timesteps: 1638400  # 16 x 102,400; resumed to 3,072,000 (docs/rl-benchmark) the runs were no better
   policy: train.symmetric.MirrorActorCriticPolicy
   callback: train.zoo.SymmetriseObsRms
   # exponential filters of the observation appended to the policy input (baselines/history.py)
@@ -20,7 +20,7 @@ WheelLeg-Course-v0:
   # the action is a residual on pid (baselines.residual): the policy's output, without its heave and at half the
   # speed limit, is added to pid's command. From scratch with the plain action, PPO was at 2.9 deg RMS pitch on the
   # paper course after 2M steps and drove its body onto the ground; with the residual 0.97 (3 seeds, 1.64M steps;
-  # pid 0.97), and it beats pid on the diagonal and the hills (docs/rl-design.md, section 11). wheelleg train
+  # 0.98 at 3.07M; pid 0.97), and it beats pid on the diagonal and the hills (docs/rl-design.md, sections 11-12). wheelleg train
   # wraps every worker, the mix workers too.
   env_wrapper:
     - train.zoo.ResidualOnController:
