@@ -232,42 +232,51 @@ def pose_on_ground(
         J = np.stack([jr, jp, jz], axis=-1)  # (T, 4, 3)
         d = np.linalg.solve(np.einsum("tki,tkj->tij", J, J), -np.einsum("tki,tk->ti", J, e)[..., None])[..., 0]
         roll, pitch, z = roll + d[:, 0], pitch + d[:, 1], z + d[:, 2]
-    e = _contact_linearisation(terrain, x0, y0, yaw, L, roll, pitch, z, geometry, residual_only=True)
-    return roll, pitch, z, e
+    return roll, pitch, z, _contact_residual(terrain, _wheels_world(x0, y0, yaw, L, roll, pitch, z, geometry), geometry)
 
 
 # --------------------------------------------------------------------------------------------------
 # the linearised contact equations
 # --------------------------------------------------------------------------------------------------
+def _wheels_world(
+    x0: np.ndarray, y0: np.ndarray, yaw: np.ndarray, L: np.ndarray, roll: np.ndarray, pitch: np.ndarray,
+    z: np.ndarray, geometry: RobotGeometry,
+) -> np.ndarray:
+    """World wheel centres (K, 4, 3) with the body at the path's (x, y, yaw) and the given roll, pitch, Z."""
+    w = kinematics.wheel_centres_body(L, np.zeros_like(L), geometry, check=False)
+    R = kinematics.rotation_zyx(roll, pitch, yaw)
+    return np.einsum("tij,tkj->tki", R, w) + np.stack([x0, y0, z], axis=-1)[:, None, :]
+
+
+def _contact_residual(terrain: Any, W: np.ndarray, geometry: RobotGeometry) -> np.ndarray:
+    """Each wheel centre's height less the envelope's under it (K, 4): the contact equations' residual."""
+    return W[..., 2] - wheel_envelope_height(terrain, W[..., 0], W[..., 1], geometry.wheel_radius_m)
+
+
 def _contact_linearisation(
     terrain: Any, x0: np.ndarray, y0: np.ndarray, yaw: np.ndarray, L: np.ndarray, roll: np.ndarray,
-    pitch: np.ndarray, z: np.ndarray, geometry: RobotGeometry, need_lengths: bool = True, residual_only: bool = False,
-) -> Any:
-    """Residual e (K, 4) and its partials along L_i, roll, pitch, Z (each (K, 4)) at the given knots."""
-    r_w = geometry.wheel_radius_m
-    zeros = np.zeros_like(L)
+    pitch: np.ndarray, z: np.ndarray, geometry: RobotGeometry, need_lengths: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
+    """Residual e (K, 4) and its partials along L_i (None without ``need_lengths``), roll, pitch, Z (each (K, 4))
+    at the given knots."""
 
     def world(L_, roll_, pitch_, z_):
-        w = kinematics.wheel_centres_body(L_, zeros, geometry, check=False)
-        R = kinematics.rotation_zyx(roll_, pitch_, yaw)
-        return np.einsum("tij,tkj->tki", R, w) + np.stack([x0, y0, z_], axis=-1)[:, None, :]
+        return _wheels_world(x0, y0, yaw, L_, roll_, pitch_, z_, geometry)
 
     W = world(L, roll, pitch, z)
-    c = wheel_envelope_height(terrain, W[..., 0], W[..., 1], r_w)
-    e = W[..., 2] - c
-    if residual_only:
-        return e
-    cx, cy = _envelope_slope(terrain, W[..., 0], W[..., 1], r_w)
+    e = _contact_residual(terrain, W, geometry)
+    cx, cy = _envelope_slope(terrain, W[..., 0], W[..., 1], geometry.wheel_radius_m)
 
     def de(dW: np.ndarray) -> np.ndarray:
         return dW[..., 2] - cx * dW[..., 0] - cy * dW[..., 1]
 
     hL, ha = 1e-5, 1e-6
-    # wheel i moves with L_i only
-    dW_L = (world(L + hL, roll, pitch, z) - world(L - hL, roll, pitch, z)) / (2 * hL) if need_lengths else None
+    jL = None
+    if need_lengths:  # wheel i moves with L_i only
+        jL = de((world(L + hL, roll, pitch, z) - world(L - hL, roll, pitch, z)) / (2 * hL))
     dW_r = (world(L, roll + ha, pitch, z) - world(L, roll - ha, pitch, z)) / (2 * ha)
     dW_p = (world(L, roll, pitch + ha, z) - world(L, roll, pitch - ha, z)) / (2 * ha)
-    return e, (de(dW_L) if need_lengths else None), de(dW_r), de(dW_p), np.ones_like(e)
+    return e, jL, de(dW_r), de(dW_p), np.ones_like(e)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -20,8 +20,8 @@ WheelLeg-Course-v0:
   # the action is a residual on pid (baselines.residual): the policy's output, without its heave and at half the
   # speed limit, is added to pid's command. From scratch with the plain action, PPO was at 2.9 deg RMS pitch on the
   # paper course after 2M steps and drove its body onto the ground; with the residual 0.97 (3 seeds, 1.64M steps;
-  # 0.98 at 3.07M; pid 0.97), and it beats pid on the diagonal and the hills (docs/rl-design.md, sections 11-12). wheelleg train
-  # wraps every worker, the mix workers too.
+  # 0.98 at 3.07M; pid 0.97), and it beats pid on the diagonal and the hills (docs/rl-design.md, sections 11-12).
+  # wheelleg train wraps every worker, the mix workers too.
   env_wrapper:
     - train.zoo.ResidualOnController:
         base: pid

@@ -12,9 +12,9 @@
 # divides that by a small perturbation. No RL after the imitation (timesteps 0).
 # The teacher is mpc as it was when the committed policy was learnt: before its model gained the contact's move
 # along the track and the low-passed speed and before its first-knot and roll weights (docs/benchmark/mpc_model.md),
-# so expert_params switch all four off and the recipe still reproduces that policy. With the improved mpc as the teacher (--imitation-expert-params
-# contact_shift=True speed_filter_s=2.0 shift_slope_max_deg=89, seed 1) the student was no better: see the model
-# card's runs tried.
+# so expert_params switch all four off and the recipe still reproduces that policy. With the improved mpc as the
+# teacher (--imitation-expert-params contact_shift=True speed_filter_s=2.0 shift_slope_max_deg=89, seed 1) the
+# student was no better: see the model card's runs tried.
 # Keys are TrainConfig's fields (train/train.py), the imitation section's ImitationConfig's (train/imitation.py);
 # `wheelleg train --help` describes each. A flag given with --recipe overrides the recipe's value.
 algo: ppo
