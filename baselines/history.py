@@ -200,11 +200,11 @@ def env_preview_distances(venv: Any) -> tuple[float, ...] | None:
 
 def env_residual(venv: Any) -> Any:
     """The ``baselines.residual.ResidualSpec`` a VecEnv's envs compose their actions with (their
-    ``residual_spec`` attribute, set by ``train.zoo.ResidualOnController``), or None."""
-    try:
-        return venv.get_attr("residual_spec", indices=[0])[0]
-    except AttributeError:
+    ``residual_spec`` attribute, set by ``train.zoo.ResidualOnController``), or None. Asked with ``has_attr``:
+    a ``get_attr`` of a missing attribute kills a ``SubprocVecEnv``'s worker instead of raising."""
+    if not venv.has_attr("residual_spec"):
         return None
+    return venv.get_attr("residual_spec", indices=[0])[0]
 
 
 def VecObservationFilter(venv: Any, spec: FilterSpec):  # noqa: N802 - a wrapper factory (SB3 is imported late)

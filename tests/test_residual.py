@@ -38,6 +38,25 @@ def test_the_spec_travels_in_the_filter_spec_and_zoo_config():
         residual_from_wrappers([{RESIDUAL_WRAPPER: {"scale": 5}}], "x")
 
 
+@pytest.mark.parametrize("wrapped", [False, True])
+def test_the_spec_is_read_from_subprocess_workers_with_or_without_a_residual(wrapped):
+    """A SubprocVecEnv's worker dies on a ``get_attr`` of a missing attribute (the preview recipe's plain-action
+    run crashed so): the spec is asked for with ``has_attr`` first, and the workers answer after it."""
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    def make():
+        env = gym.make("WheelLeg-Course-v0", terrain="paper")
+        return ResidualOnController(env, base="pid") if wrapped else env
+
+    venv = SubprocVecEnv([make, make], start_method="fork")
+    try:
+        spec = FilterSpec.for_env(venv, (0.2,))
+        assert spec.residual == (ResidualSpec() if wrapped else None)
+        assert venv.get_attr("dt") == [0.02, 0.02]  # both workers still alive
+    finally:
+        venv.close()
+
+
 def _pid_run(steps: int):
     """Observations and pid's actions along a course run."""
     env = gym.make("WheelLeg-Course-v0", terrain="paper", max_episode_s=10.0)
