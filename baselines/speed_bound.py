@@ -39,7 +39,11 @@ The model (every approximation, numbered; each is checked by the MuJoCo replay, 
    :func:`pose_on_ground`) is evaluated at the new plan; while they disagree by more than ``tol_deg`` (0.05 deg)
    at some knot, the trust region is halved. The step is accepted (the next iteration linearises about the new
    plan) when the models agree or it lowers the program's objective in the nonlinear model (its max |pitch|, its
-   max |roll|, or the joint excess); otherwise it is solved again about the same plan in the smaller region.
+   max |roll|, or the joint excess); otherwise it is solved again about the same plan in the smaller region. A
+   program stops when the models agree and its step stayed inside the trust region: a step the region cut is not
+   the program's optimum yet, so SCP goes on from it in the same region (before 2026-12-16 it stopped there, and
+   on a run that starts far from its optimum read the bound high: a lateral slope's roll bound 2.30 deg instead of
+   0.02, ``tests/test_speed_bound.py``).
 7. **Start state**: the lengths at the first knot are the run's start lengths (the env starts every cylinder at
    472 mm).
 
@@ -48,7 +52,10 @@ the smallest max |pitch|, roll free; (b) the same for roll; (c) the smallest com
 ``|pitch| <= t_p* + s`` and ``|roll| <= t_r* + s`` (0 when the two axes do not compete for the legs' speed), then,
 with those maxima held, the least ``sum(pitch^2 + roll^2)``: the plan that is reported and replayed. (a), (b) and
 the first step of (c) are LPs, the second a QP. The reported maxima are (a) and (b), each a lower bound for its
-axis alone; (c) says what one trajectory reaches on both (``plan_max_abs_*``).
+axis alone; (c) says what one trajectory reaches on both (``plan_max_abs_*``). Where the axes compete, (c) is one
+point of the Pareto frontier of what one trajectory reaches; ``joint_roll_offset_deg`` moves it along the frontier
+(caps ``t_r* + offset``), and ``eval.speed_bound.frontier`` sweeps it to trace the frontier that a controller's
+(max |pitch|, max |roll|) is read against.
 
 It is a bound of the model, local to SCP's start (the problem is nonconvex only through the small terms above);
 ``eval.speed_bound`` replays plan (d) open-loop in MuJoCo to show it is achievable.
@@ -118,7 +125,8 @@ class SpeedBoundResult:
 
     ``max_abs_pitch_deg`` / ``max_abs_roll_deg``: the smallest max |pitch| (roll free) and max |roll| (pitch
     free), each in the nonlinear model at its own plan: no trajectory does better on that axis. ``joint_excess_deg``:
-    how much both must give up to be reached by one trajectory (0 when they do not compete). ``rms_*``: of the
+    how much both must give up to be reached by one trajectory (0 when they do not compete; with a
+    ``joint_roll_offset_deg``, the pitch's excess, the roll's being that less the offset). ``rms_*``: of the
     reported plan (d). Arrays on the control-period grid: ``time_s``, ``lengths_m`` (T, 4) of plan (d), and its
     ``pitch_rad`` / ``roll_rad`` in the nonlinear model.
     """
@@ -327,6 +335,7 @@ def speed_bound(
     trust_length_m: float = 0.06,
     trust_angle_rad: float = math.radians(6.0),
     initial_lengths_m: np.ndarray | None = None,
+    joint_roll_offset_deg: float = 0.0,
     log: Any = None,
 ) -> SpeedBoundResult:
     """The speed-and-stroke bound of one run along ``path`` over ``terrain`` (module docstring).
@@ -334,7 +343,10 @@ def speed_bound(
     ``speed_limit_m_s`` defaults to the geometry's cylinder speed limit; ``start_lengths_m`` to the nominal
     472 mm; ``fine_dt_s`` (the nonlinear check's grid) to the control period. ``initial_lengths_m`` (T, 4) on
     ``path.time_s``: where SCP starts (e.g. a controller's run; it saves iterations), default the start lengths
-    held. ``log``: a callable that gets one line per SCP iteration.
+    held. ``joint_roll_offset_deg``: the joint program's caps are (P*, R* + offset) for the per-axis minima P*, R*,
+    so its plan is the point of the Pareto frontier of (max |pitch|, max |roll|) on the line pitch - P* = roll -
+    R* - offset: 0 gives up as much on both axes, a positive offset more on the roll (``eval.speed_bound.frontier``
+    sweeps it). ``log``: a callable that gets one line per SCP iteration.
     """
     import cvxpy as cp
 
@@ -344,6 +356,8 @@ def speed_bound(
         raise ValueError(f"speed_limit_m_s must be > 0; got {speed_limit_m_s}")
     if not knot_s > 0:
         raise ValueError(f"knot_s must be > 0; got {knot_s}")
+    if not math.isfinite(joint_roll_offset_deg):
+        raise ValueError(f"joint_roll_offset_deg must be a finite number (deg); got {joint_roll_offset_deg}")
     fine_dt = float(geometry.control_period_s if fine_dt_s is None else fine_dt_s)
     L_start = np.full(4, geometry.cylinder_nominal_m) if start_lengths_m is None else np.asarray(start_lengths_m, float)
     t_end = float(path.time_s[-1] - path.time_s[0])
@@ -443,18 +457,26 @@ def speed_bound(
             err = float(np.degrees(max(np.abs(roll_n - xd[iR : iR + K]).max(), np.abs(pitch_n - xd[iP : iP + K]).max())))
             merit = _merit(stage, caps, pitch_n, roll_n)
             accepted = out is None or err <= tol_deg or merit < best
+            # the step ran into the trust region somewhere (where the region is tighter than the stroke): the plan
+            # is not yet the program's optimum, however well the models agree there
+            eps = 1e-7
+            xf, lo_f, hi_f = xd[4:], box_lo[4:], box_hi[4:]  # the start knot's lengths are pinned, not cut
+            cut = bool(np.any(((xf <= lo_f + eps) & (lo_f > lb[4:] + eps)) | ((xf >= hi_f - eps) & (hi_f < ub[4:] - eps))))
             if log is not None:
                 log(
                     f"SCP {stage} {it}: objective {math.degrees(objective[0]):.3f} deg, nonlinear max |pitch| "
                     f"{math.degrees(float(np.abs(pitch_n).max())):.3f}, |roll| {math.degrees(float(np.abs(roll_n).max())):.3f}; "
-                    f"models agree to {err:.3f} deg; step {'accepted' if accepted else 'rejected'} "
+                    f"models agree to {err:.3f} deg; step {'accepted' if accepted else 'rejected'}"
+                    f"{', cut by the trust region' if cut else ''} "
                     f"({time.perf_counter() - t0_wall:.1f} s)"
                 )
             if accepted:
                 L, roll, pitch, z, best, lin = L_new, roll_n, pitch_n, z_n, merit, None
-                out = (xd, objective, err, it)
+                out = (xd, objective, err, it, cut)
                 if err <= tol_deg:
-                    break
+                    if not cut:
+                        break
+                    continue  # the models agree: go on from the new plan in the same region
             # the plan moved further than the linearisation holds (or its step made the true objective worse): a
             # smaller step next time (SCP's trust region); a rejected step is solved again about the same plan
             tl, ta = 0.5 * tl, 0.5 * ta
@@ -487,7 +509,7 @@ def speed_bound(
     _, _, p_only, _, err_p, _ = fine(runs["pitch"][0])
     _, r_only, _, _, _, err_r = fine(runs["roll"][0])
     P_star, R_star = float(np.abs(p_only).max()), float(np.abs(r_only).max())
-    joint = scp("joint", (P_star, R_star), runs["pitch"][0][:nL].reshape(K, 4))
+    joint = scp("joint", (P_star, R_star + math.radians(joint_roll_offset_deg)), runs["pitch"][0][:nL].reshape(K, 4))
     if joint is None:
         infeasible.solve_time_s = time.perf_counter() - t0_wall
         return infeasible
@@ -496,7 +518,8 @@ def speed_bound(
     knot_err = max(runs["pitch"][2], runs["roll"][2], joint[2])
     iterations = runs["pitch"][3] + runs["roll"][3] + joint[3]
     deg = math.degrees
-    converged = knot_err <= tol_deg
+    cut = [name for name, r in (("pitch", runs["pitch"]), ("roll", runs["roll"]), ("joint", joint)) if r[4]]
+    converged = knot_err <= tol_deg and not cut
     return SpeedBoundResult(
         feasible=True,
         message=(
@@ -504,7 +527,8 @@ def speed_bound(
             f"models agree to {knot_err:.3f} deg at the knots, {model_err:.3f} deg on the control grid"
             if converged
             else f"not converged within {max_iterations} SCP iterations per program: models agree to {knot_err:.3f} deg "
-            f"(tolerance {tol_deg})"
+            f"(tolerance {tol_deg})" + (f"; the last step of the {', '.join(cut)} program(s) was still cut by the trust "
+                                         "region (the bound may read high)" if cut else "")
         ),
         max_abs_pitch_deg=deg(P_star),
         max_abs_roll_deg=deg(R_star),

@@ -39,7 +39,7 @@ ACHIEVABILITY_TOL_DEG = 0.3
 #: The replay's path must match the path the plan was made for within this (m), or one more round is run.
 PATH_TOL_M = 0.05
 #: Bumped whenever the model or the cache layout changes: old cache files then miss.
-CACHE_VERSION = "speed-bound/2"  # 2: the nonlinear check holds the path's yaw and x, y (baselines.speed_bound, item 2)
+CACHE_VERSION = "speed-bound/3"  # 2: the nonlinear check holds the path's yaw and x, y (baselines.speed_bound, item 2); 3: SCP goes on after a step its trust region cut (item 6)
 #: Committed results of the built-in courses.
 COMMITTED_CACHE_DIR = FilePath(__file__).with_name("speed_bound_cache")
 
@@ -316,6 +316,86 @@ def sweep(
     return rows
 
 
+#: Roll-minus-pitch offsets (deg) of the joint program's caps that ``wheelleg speed-bound --frontier`` sweeps by
+#: default: the frontier from a plan that gives up more on the pitch (-2) to one that gives up more on the roll (+2).
+FRONTIER_OFFSETS_DEG: tuple[float, ...] = (-2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0)
+
+
+def frontier(
+    scenario: Scenario,
+    offsets_deg: tuple[float, ...] = FRONTIER_OFFSETS_DEG,
+    log: Any = None,
+    **settings: Any,
+) -> list[dict[str, Any]]:
+    """The Pareto frontier of (max |pitch|, max |roll|) that one cylinder trajectory reaches on the scenario's first
+    episode: one SCP bound per ``joint_roll_offset_deg`` in ``offsets_deg`` (``baselines.speed_bound``), each plan
+    replayed in MuJoCo. Rows (sorted by offset): ``joint_roll_offset_deg`` and the bound's summary (its per-axis
+    minima, the plan's ``plan_max_abs_*`` point of the frontier, the replay's). Not cached (each offset is
+    minutes); the per-axis minima are the same in every row up to SCP's tolerance."""
+    rows = []
+    for off in sorted(float(o) for o in offsets_deg):
+        b = episode_bound(scenario, scenario.episodes[0], use_cache=False, log=log, joint_roll_offset_deg=off,
+                          **settings)
+        rows.append({"joint_roll_offset_deg": off, **b.summary})
+        if log is not None:
+            log(f"offset {off:+g} deg: plan {b.summary.get('plan_max_abs_pitch_deg')} / "
+                f"{b.summary.get('plan_max_abs_roll_deg')}, replay {b.summary.get('replay_max_abs_pitch_deg')} / "
+                f"{b.summary.get('replay_max_abs_roll_deg')} deg")
+    return rows
+
+
+def frontier_gap_deg(rows: list[dict[str, Any]], max_pitch_deg: float, max_roll_deg: float) -> float | None:
+    """How far a controller's (max |pitch|, max |roll|) lies beyond the frontier of :func:`frontier` (deg): the
+    ``d`` with (pitch - d, roll - d) on the frontier, the frontier's plan points interpolated linearly along their
+    offset at the controller's own offset ``(roll - R*) - (pitch - P*)``. 0 or less: on or inside the frontier
+    (within the model's error); None when the controller's offset lies outside the rows' range or no row is
+    feasible."""
+    ok = [r for r in rows if r.get("feasible") and r.get("plan_max_abs_pitch_deg") is not None]
+    if not ok:
+        return None
+    P, R = min(r["max_abs_pitch_deg"] for r in ok), min(r["max_abs_roll_deg"] for r in ok)
+    offs = np.array([(r["plan_max_abs_roll_deg"] - R) - (r["plan_max_abs_pitch_deg"] - P) for r in ok])
+    order = np.argsort(offs)
+    offs, pitch = offs[order], np.array([ok[i]["plan_max_abs_pitch_deg"] for i in order])
+    off_c = (max_roll_deg - R) - (max_pitch_deg - P)
+    if not offs[0] - 1e-6 <= off_c <= offs[-1] + 1e-6:
+        return None
+    return float(max_pitch_deg - np.interp(off_c, offs, pitch))
+
+
+def plot_frontier(rows: list[dict[str, Any]], path: Any, points: dict[str, tuple[float, float]] | None = None,
+                  title: str = "") -> Any:
+    """The frontier's plan and replay points (max |pitch| against max |roll|), the per-axis minima, and the
+    controllers' ``points`` ({name: (max pitch, max roll)}) beside it (PNG)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    ok = sorted((r for r in rows if r.get("feasible")), key=lambda r: r["plan_max_abs_roll_deg"])
+    fig = Figure(figsize=(6.4, 4.8), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    if ok:
+        ax.plot([r["plan_max_abs_roll_deg"] for r in ok], [r["plan_max_abs_pitch_deg"] for r in ok], "o-", color="C0",
+                label="frontier: one trajectory (plan)")
+        ax.plot([r["replay_max_abs_roll_deg"] for r in ok], [r["replay_max_abs_pitch_deg"] for r in ok], "x",
+                color="C0", label="its MuJoCo replay")
+        P, R = min(r["max_abs_pitch_deg"] for r in ok), min(r["max_abs_roll_deg"] for r in ok)
+        ax.plot([R], [P], "*", color="k", ms=10, label=f"each axis alone ({P:.2f} / {R:.2f})")
+    for k, (name, (p, r)) in enumerate((points or {}).items()):
+        ax.plot([r], [p], "s", color=f"C{k + 1}", label=f"{name} ({p:.2f} / {r:.2f})")
+    ax.set_xlabel("max |roll| (deg)")
+    ax.set_ylabel("max |pitch| (deg)")
+    ax.set_xlim(left=0.0)
+    ax.set_ylim(bottom=0.0)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title or "speed-and-stroke frontier")
+    out = FilePath(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    return out
+
+
 def plot_sweep(rows: list[dict[str, Any]], path: Any, title: str = "") -> Any:
     """The sweep's max |pitch| and |roll| bounds against the speed limit, one line per driving speed (PNG)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -351,15 +431,28 @@ def _run(args: Any) -> int:
     if sc.kind != "course":
         raise ValueError(f"--scenario must be a course scenario (course-paper, course-diagonal, hills); got {args.scenario!r}")
     log = (lambda m: print(m, flush=True)) if args.verbose else None
-    settings = {} if args.knot_s is None else {"knot_s": float(args.knot_s)}
-    if args.sweep:
+    settings: dict[str, Any] = {} if args.knot_s is None else {"knot_s": float(args.knot_s)}
+    if args.max_iterations is not None:
+        settings["max_iterations"] = int(args.max_iterations)
+    if args.sweep and args.frontier is not None:
+        raise ValueError("--sweep and --frontier are two different runs: give one")
+    if args.frontier is not None:
+        rows = frontier(sc, tuple(args.frontier) or FRONTIER_OFFSETS_DEG, log=log, **settings)
+        for r in rows:
+            print(f"offset {r['joint_roll_offset_deg']:+g} deg: one trajectory {r.get('plan_max_abs_pitch_deg')} / "
+                  f"{r.get('plan_max_abs_roll_deg')} deg, replay {r.get('replay_max_abs_pitch_deg')} / "
+                  f"{r.get('replay_max_abs_roll_deg')}  ({r['message']})")
+        if args.plot:
+            plot_frontier(rows, args.plot, title=f"{args.scenario}: speed-and-stroke frontier")
+        out: Any = rows
+    elif args.sweep:
         rows = sweep(sc, log=log, **settings)
         for r in rows:
             print(f"{r['speed_kmh']:g} km/h, {r['cylinder_speed_limit_mm_s']:g} mm/s: max |pitch| "
                   f"{r.get('max_abs_pitch_deg')}, max |roll| {r.get('max_abs_roll_deg')}  ({r['message']})")
         if args.plot:
             plot_sweep(rows, args.plot, f"{args.scenario}: speed-and-stroke bound")
-        out: Any = rows
+        out = rows
     else:
         b = episode_bound(sc, sc.episodes[0], log=log, **settings)
         s = b.summary
@@ -386,6 +479,11 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--knot-s", type=float, default=None, help="knot spacing of the plan (s; default the control period)")
     p.add_argument("--max-episode-s", type=float, default=None, help="shorten the run (s)")
     p.add_argument("--json", metavar="FILE", help="write the result(s) as JSON")
-    p.add_argument("--plot", metavar="PNG", help="with --sweep: plot the bound against the limit and speed")
+    p.add_argument("--frontier", nargs="*", type=float, metavar="DEG", default=None,
+                   help="the Pareto frontier of (max |pitch|, max |roll|) one trajectory reaches: one bound per "
+                        f"roll-minus-pitch offset of the joint caps (deg; default {' '.join(map(str, FRONTIER_OFFSETS_DEG))})")
+    p.add_argument("--max-iterations", type=int, default=None, help="SCP iterations per program (default 8)")
+    p.add_argument("--plot", metavar="PNG",
+                   help="with --sweep: the bound against the limit and speed; with --frontier: the frontier")
     p.add_argument("--verbose", action="store_true", help="one line per SCP iteration")
     p.set_defaults(func=_run)

@@ -162,3 +162,42 @@ def test_the_nonlinear_pose_is_the_linearised_contacts_least_squares():
         # J^T e = 0 per knot, relative to the sizes of J and e
         proj = np.abs((j * e).sum(axis=1)) / (np.linalg.norm(j, axis=1) * np.maximum(np.linalg.norm(e, axis=1), 1e-6))
         assert proj.max() < 1e-3, proj.max()  # Kabsch's own pose: 0.03-0.09
+
+
+def cross_slope_terrain():
+    """A ramp at 6 deg whose height fades across the track (full on the left, none 0.5 m right of the centre):
+    the legs must twist and pitch at once, with slow cylinders."""
+    xs = np.arange(-4.0, 14.0, CELL)
+    ys = np.arange(-3 * CELL * 7 / 2, 3 * CELL * 7 / 2 + 1e-9, CELL)
+    run = np.clip(xs - 2.5, 0.0, 1.5)
+    h = np.clip(ys[:, None] + 0.5, 0.0, 1.0) * math.tan(math.radians(6.0)) * run[None, :]
+    return from_array(h, CELL, (xs[0], ys[0]), start_x_m=0.0, end_x_m=10.0)
+
+
+def test_the_frontier_trades_pitch_for_roll_and_no_axis_reads_high():
+    """The joint program's roll offset moves its plan along the Pareto frontier: more room for the roll, less
+    pitch. Neither per-axis minimum lies above what the joint plan reaches on that axis (SCP once stopped on a step
+    its trust region had cut, and read this course's roll bound 2.30 deg against the joint plan's 0.02)."""
+    from eval.speed_bound import frontier_gap_deg
+
+    terrain, path = cross_slope_terrain(), sb.Path.straight(0.0, 0.5, 9.0)
+    rows = [(off, sb.speed_bound(terrain, path, speed_limit_m_s=0.006, knot_s=0.1, joint_roll_offset_deg=off))
+            for off in (-1.0, 0.0, 1.0)]
+    for _, r in rows:
+        assert r.feasible and r.message.startswith("converged"), r.message
+        tol = r.model_error_deg + 1e-3
+        assert r.max_abs_pitch_deg <= r.plan_max_abs_pitch_deg + tol
+        assert r.max_abs_roll_deg <= r.plan_max_abs_roll_deg + tol
+        assert r.max_abs_pitch_deg > 0.02 and r.max_abs_roll_deg > 0.005  # both axes are asked for
+    pitch = [r.plan_max_abs_pitch_deg for _, r in rows]
+    roll = [r.plan_max_abs_roll_deg for _, r in rows]
+    tol = max(r.model_error_deg for _, r in rows)
+    assert pitch[0] >= pitch[1] - tol and pitch[1] >= pitch[2] - tol and pitch[0] > pitch[2]
+    assert roll[0] <= roll[1] + tol and roll[1] <= roll[2] + tol and roll[2] > roll[0] + 0.5
+    summaries = [{"joint_roll_offset_deg": off, **r.summary()} for off, r in rows]
+    # a point of the frontier is on it; one 0.2 deg worse on both axes is 0.2 beyond it
+    assert frontier_gap_deg(summaries, pitch[1], roll[1]) == pytest.approx(0.0, abs=1e-9)
+    assert frontier_gap_deg(summaries, pitch[1] + 0.2, roll[1] + 0.2) == pytest.approx(0.2, abs=1e-6)
+    assert frontier_gap_deg(summaries, pitch[0], roll[2] + 5.0) is None  # beyond the offsets computed
+    with pytest.raises(ValueError, match="joint_roll_offset_deg"):
+        sb.speed_bound(terrain, path, joint_roll_offset_deg=math.nan)
