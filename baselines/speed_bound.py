@@ -40,8 +40,9 @@ The model (every approximation, numbered; each is checked by the MuJoCo replay, 
    at some knot, the trust region is halved. The step is accepted (the next iteration linearises about the new
    plan) when the models agree or it lowers the program's objective in the nonlinear model (its max |pitch|, its
    max |roll|, or the joint excess); otherwise it is solved again about the same plan in the smaller region. A
-   program stops when the models agree and its step stayed inside the trust region: a step the region cut is not
-   the program's optimum yet, so SCP goes on from it in the same region (before 2026-12-16 it stopped there, and
+   program stops when the models agree and its step stayed inside the trust region or no longer lowered the
+   objective by 0.1 ``tol_deg``: a step the region cut is not the program's optimum yet, so SCP goes on from it in
+   a region twice as large, up to its start size (before 2026-12-16 it stopped there, and
    on a run that starts far from its optimum read the bound high: a lateral slope's roll bound 2.30 deg instead of
    0.02, ``tests/test_speed_bound.py``).
 7. **Start state**: the lengths at the first knot are the run's start lengths (the env starts every cylinder at
@@ -471,12 +472,17 @@ def speed_bound(
                     f"({time.perf_counter() - t0_wall:.1f} s)"
                 )
             if accepted:
+                # a cut step that no longer lowers the merit cut only directions the objective ignores (an LP's
+                # free axis, a slack): the optimum
+                improving = cut and best - merit > math.radians(0.1 * tol_deg)
                 L, roll, pitch, z, best, lin = L_new, roll_n, pitch_n, z_n, merit, None
-                out = (xd, objective, err, it, cut)
+                out = (xd, objective, err, it, improving)
                 if err <= tol_deg:
-                    if not cut:
+                    if not improving:
                         break
-                    continue  # the models agree: go on from the new plan in the same region
+                    # the models agree: go on from the new plan, in a region grown back towards its start size
+                    tl, ta = min(2.0 * tl, trust_length_m), min(2.0 * ta, trust_angle_rad)
+                    continue
             # the plan moved further than the linearisation holds (or its step made the true objective worse): a
             # smaller step next time (SCP's trust region); a rejected step is solved again about the same plan
             tl, ta = 0.5 * tl, 0.5 * ta
@@ -527,8 +533,8 @@ def speed_bound(
             f"models agree to {knot_err:.3f} deg at the knots, {model_err:.3f} deg on the control grid"
             if converged
             else f"not converged within {max_iterations} SCP iterations per program: models agree to {knot_err:.3f} deg "
-            f"(tolerance {tol_deg})" + (f"; the last step of the {', '.join(cut)} program(s) was still cut by the trust "
-                                         "region (the bound may read high)" if cut else "")
+            f"(tolerance {tol_deg})" + (f"; the last step of the {', '.join(cut)} program(s) was cut by the trust region "
+                                         "and still improving (the bound may read high)" if cut else "")
         ),
         max_abs_pitch_deg=deg(P_star),
         max_abs_roll_deg=deg(R_star),

@@ -201,7 +201,31 @@ def speed_bound_lines(group: Sequence[EvalResult]) -> list[str]:
             f"({'within' if s.get('achieved') else 'not within'} 0.3 deg of the plan); model error "
             f"{s['model_error_deg']:.3f} deg; {s['message']}."
         )
+        out += frontier_lines(group, ep.spec.name, b.key)
     return out + [""] if out else []
+
+
+def frontier_lines(group: Sequence[EvalResult], episode: str, key: str) -> list[str]:
+    """Where the axes compete, each controller against the Pareto frontier of what one trajectory reaches (the
+    frontier committed or cached for the run, ``wheelleg speed-bound --frontier``), in words; none without one."""
+    from eval.speed_bound import frontier_gap_deg, load_frontier
+
+    rows = load_frontier(key)
+    ok = [r for r in rows or () if r.get("feasible")]
+    if not ok:
+        return []
+    pts = ", ".join(f"{r['plan_max_abs_pitch_deg']:.2f} / {r['plan_max_abs_roll_deg']:.2f}"
+                    for r in sorted(ok, key=lambda r: r["plan_max_abs_roll_deg"]))
+    gaps = []
+    for res in group:
+        m = next((e.metrics for e in res.episodes if e.spec.name == episode), None)
+        if m is None:
+            continue
+        g = frontier_gap_deg(ok, m["max_abs_pitch_deg"], m["max_abs_roll_deg"])
+        gaps.append(f"{res.controller} {'outside the points computed' if g is None else f'{g:+.2f}'}")
+    return [f"  - {episode}: the frontier of (max |pitch|, max |roll|) one trajectory reaches, {len(ok)} points "
+            f"(`wheelleg speed-bound --frontier`): {pts} deg. How far each controller lies beyond it (deg, along "
+            f"pitch = roll; <= 0: on it): {'; '.join(gaps)}."]
 
 
 def write_report(bench: BenchmarkResult, out_dir: Path | str) -> Path:

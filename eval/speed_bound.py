@@ -330,18 +330,57 @@ def frontier(
     """The Pareto frontier of (max |pitch|, max |roll|) that one cylinder trajectory reaches on the scenario's first
     episode: one SCP bound per ``joint_roll_offset_deg`` in ``offsets_deg`` (``baselines.speed_bound``), each plan
     replayed in MuJoCo. Rows (sorted by offset): ``joint_roll_offset_deg`` and the bound's summary (its per-axis
-    minima, the plan's ``plan_max_abs_*`` point of the frontier, the replay's). Not cached (each offset is
-    minutes); the per-axis minima are the same in every row up to SCP's tolerance."""
+    minima, the plan's ``plan_max_abs_*`` point of the frontier, the replay's). The rows are cached together under
+    the run's bound key (:func:`load_frontier`; the offset-0 row is the bound's own cache entry); each plan is
+    solved on its own replay's path (:func:`episode_bound`'s rounds), so the per-axis minima of the rows differ by
+    the paths' small differences."""
+    env = scenario.make_env(scenario.episodes[0])
+    try:
+        key = cache_key(env)
+    finally:
+        env.close()
     rows = []
     for off in sorted(float(o) for o in offsets_deg):
-        b = episode_bound(scenario, scenario.episodes[0], use_cache=False, log=log, joint_roll_offset_deg=off,
+        # offset 0 is the bound itself: cached like any
+        b = episode_bound(scenario, scenario.episodes[0], use_cache=off == 0.0, log=log, joint_roll_offset_deg=off,
                           **settings)
         rows.append({"joint_roll_offset_deg": off, **b.summary})
         if log is not None:
             log(f"offset {off:+g} deg: plan {b.summary.get('plan_max_abs_pitch_deg')} / "
                 f"{b.summary.get('plan_max_abs_roll_deg')}, replay {b.summary.get('replay_max_abs_pitch_deg')} / "
                 f"{b.summary.get('replay_max_abs_roll_deg')} deg")
+    store_frontier(key, rows)
     return rows
+
+
+def _frontier_file(directory: FilePath, key: str) -> FilePath:
+    return directory / f"frontier-{key}.json"
+
+
+def store_frontier(key: str, rows: list[dict[str, Any]], directory: FilePath | None = None) -> FilePath | None:
+    """Cache a frontier (:func:`frontier`'s rows) under the run's bound key (beside the bounds)."""
+    d = directory or cache_dir()
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        f = _frontier_file(d, key)
+        f.write_text(json.dumps(_json_safe({"version": CACHE_VERSION, "key": key, "rows": rows}), indent=1))
+        return f
+    except OSError:
+        return None
+
+
+def load_frontier(key: str) -> list[dict[str, Any]] | None:
+    """The cached frontier of the run with bound key ``key`` (the user's cache, then the committed one), or None."""
+    for d in (cache_dir(), COMMITTED_CACHE_DIR):
+        f = _frontier_file(d, key)
+        if f.is_file():
+            try:
+                data = json.loads(f.read_text())
+            except (OSError, ValueError):
+                continue
+            if data.get("version") == CACHE_VERSION and data.get("key") == key:
+                return list(data["rows"])
+    return None
 
 
 def frontier_gap_deg(rows: list[dict[str, Any]], max_pitch_deg: float, max_roll_deg: float) -> float | None:

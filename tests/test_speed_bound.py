@@ -3,6 +3,7 @@ stroke bound beneath it, an infeasible course, and (on a tiny course in MuJoCo) 
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -174,7 +175,7 @@ def cross_slope_terrain():
     return from_array(h, CELL, (xs[0], ys[0]), start_x_m=0.0, end_x_m=10.0)
 
 
-def test_the_frontier_trades_pitch_for_roll_and_no_axis_reads_high():
+def test_the_frontier_trades_pitch_for_roll_and_no_axis_reads_high(tmp_path, monkeypatch):
     """The joint program's roll offset moves its plan along the Pareto frontier: more room for the roll, less
     pitch. Neither per-axis minimum lies above what the joint plan reaches on that axis (SCP once stopped on a step
     its trust region had cut, and read this course's roll bound 2.30 deg against the joint plan's 0.02)."""
@@ -199,5 +200,13 @@ def test_the_frontier_trades_pitch_for_roll_and_no_axis_reads_high():
     assert frontier_gap_deg(summaries, pitch[1], roll[1]) == pytest.approx(0.0, abs=1e-9)
     assert frontier_gap_deg(summaries, pitch[1] + 0.2, roll[1] + 0.2) == pytest.approx(0.2, abs=1e-6)
     assert frontier_gap_deg(summaries, pitch[0], roll[2] + 5.0) is None  # beyond the offsets computed
+    # cached under the run's key, read back; another version's file is not
+    from eval import speed_bound as esb
+
+    monkeypatch.setenv("WHEELLEG_CACHE_DIR", str(tmp_path))
+    assert esb.store_frontier("k1", summaries) is not None
+    assert esb.load_frontier("k1") == json.loads(json.dumps(esb._json_safe(summaries)))
+    (tmp_path / "frontier-k2.json").write_text(json.dumps({"version": "speed-bound/0", "key": "k2", "rows": []}))
+    assert esb.load_frontier("k2") is None and esb.load_frontier("k3") is None
     with pytest.raises(ValueError, match="joint_roll_offset_deg"):
         sb.speed_bound(terrain, path, joint_roll_offset_deg=math.nan)
