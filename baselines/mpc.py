@@ -3,7 +3,7 @@
 Every other controller here is causal: it reacts once the ground under a wheel has tilted. At 2 km/h the ground
 1 m ahead arrives 1.8 s later, and with 30 mm/s cylinders the legs need seconds to follow a 29 deg bump, so the
 lever left is to start moving before the wheel gets there. Each control period this controller plans the four
-cylinder trajectories over the next ``horizon_s`` (2 s) against the terrain preview and applies the first move.
+cylinder trajectories over the next ``horizon_s`` (3 s) against the terrain preview and applies the first move.
 
 The model is the one of :mod:`baselines.speed_bound` (the project's attitude model, linearised about the measured
 state, small changes over the horizon):
@@ -78,7 +78,9 @@ def knot_times_s(horizon_s: float, dt_s: float) -> np.ndarray:
 class MPCController(Controller):
     """Receding-horizon leveling with terrain preview (module docstring).
 
-    Parameters (keyword-only): ``horizon_s`` (2.0, in [1, 3]); ``preview_distances_m`` (:data:`PREVIEW_DISTANCES_M`,
+    Parameters (keyword-only): ``horizon_s`` (3.0, in [1, 3]; 2.0 before 2026-12-16: against 2 s, the diagonal
+    course 4.54 / 3.14 -> 4.59 / 2.54 deg max pitch / roll, 0.20 deg beyond the speed bound's Pareto frontier
+    instead of 0.38; the paper course 3.00 -> 3.23; hills RMS 0.045 / 0.012 -> 0.044 / 0.012); ``preview_distances_m`` (:data:`PREVIEW_DISTANCES_M`,
     must match the env's); ``max_weight`` (0 = off): weight of the horizon's max |pitch| + max |roll| against
     the time-averaged squared tilt (both in rad; at 20, on the first 30 s of the paper course, OSQP hit its
     iteration cap on 19 of 1500 steps, p95 82 ms, and the max pitch was 3.38 deg against 2.79 deg without it); ``accel_weight`` (1e-3); ``centre_weight`` (1e-3): the horizon end's
@@ -112,7 +114,7 @@ class MPCController(Controller):
         self,
         robot: RobotSpec | None = None,
         *,
-        horizon_s: float = 2.0,
+        horizon_s: float = 3.0,
         preview_distances_m: tuple[float, ...] = PREVIEW_DISTANCES_M,
         max_weight: float = 0.0,
         accel_weight: float = 1e-3,

@@ -662,7 +662,8 @@ def _resolved(argv):
 #: changed the defaults of (mpc's contact shift and speed filter, then its first-knot and roll weights, came after
 #: the preview policy was learnt, docs/benchmark/mpc_model.md), so that the recipe still reproduces that teacher.
 PINNED_SINCE = {"ppo-dagger-mpc-preview": {"expert_params": {"contact_shift": False, "speed_filter_s": 0.0,
-                                                             "track_weight": 0.01, "roll_weight": 1.0}}}
+                                                             "track_weight": 0.01, "roll_weight": 1.0,
+                                                             "horizon_s": 2.0}}}
 #: Fields added since a committed run that its recipe sets to what that run did: its action was the policy's own
 #: (the course YAML's residual on pid came later; imitation refuses one).
 ADDED_SINCE = {"no_residual": True}

@@ -12,8 +12,8 @@
 # divides that by a small perturbation. No RL after the imitation (timesteps 0).
 # The teacher is mpc as it was when the committed policy was learnt: before its model gained the contact's move
 # along the track and the low-passed speed and before its first-knot and roll weights (docs/benchmark/mpc_model.md),
-# so expert_params switch all four off and the recipe still reproduces that policy. With the improved mpc as the
-# teacher (--imitation-expert-params contact_shift=True speed_filter_s=2.0 shift_slope_max_deg=89, seed 1) the
+# and before its 3 s horizon, so expert_params set all five as they were and the recipe still reproduces that
+# policy. With the improved mpc as the teacher (--imitation-expert-params contact_shift=True speed_filter_s=2.0 shift_slope_max_deg=89, seed 1) the
 # student was no better: see the model card's runs tried.
 # Keys are TrainConfig's fields (train/train.py), the imitation section's ImitationConfig's (train/imitation.py);
 # `wheelleg train --help` describes each. A flag given with --recipe overrides the recipe's value.
@@ -38,6 +38,7 @@ imitation:
     speed_filter_s: 0.0
     track_weight: 0.01  # mpc's tuning before its first-knot and roll weights (docs/benchmark/mpc_model.md)
     roll_weight: 1.0
+    horizon_s: 2.0  # the horizon before 2026-12-16 (3 s since)
   rounds: 4
   steps_per_round: 40000
   saturated_weight: 5
