@@ -210,3 +210,27 @@ def test_the_frontier_trades_pitch_for_roll_and_no_axis_reads_high(tmp_path, mon
     assert esb.load_frontier("k2") is None and esb.load_frontier("k3") is None
     with pytest.raises(ValueError, match="joint_roll_offset_deg"):
         sb.speed_bound(terrain, path, joint_roll_offset_deg=math.nan)
+
+
+def test_the_report_reads_each_controller_against_a_cached_frontier(tmp_path, monkeypatch):
+    """``eval.benchmark.frontier_lines``: the frontier cached for the run's key, and each controller's distance
+    beyond it, in words; nothing without a frontier."""
+    from types import SimpleNamespace
+
+    from eval import speed_bound as esb
+    from eval.benchmark import frontier_lines
+
+    monkeypatch.setenv("WHEELLEG_CACHE_DIR", str(tmp_path))
+    row = {"feasible": True, "max_abs_pitch_deg": 1.0, "max_abs_roll_deg": 0.5}
+    rows = [{**row, "plan_max_abs_pitch_deg": 3.0, "plan_max_abs_roll_deg": 1.5},
+            {**row, "plan_max_abs_pitch_deg": 2.0, "plan_max_abs_roll_deg": 2.5}]
+    ep = lambda p, r: SimpleNamespace(spec=SimpleNamespace(name="run"), metrics={"max_abs_pitch_deg": p,  # noqa: E731
+                                                                                  "max_abs_roll_deg": r})
+    group = [SimpleNamespace(controller="on", episodes=[ep(2.5, 2.0)]),
+             SimpleNamespace(controller="beyond", episodes=[ep(2.8, 2.3)]),
+             SimpleNamespace(controller="far", episodes=[ep(9.0, 0.5)])]
+    assert frontier_lines(group, "run", "key") == []
+    esb.store_frontier("key", rows)
+    (line,) = frontier_lines(group, "run", "key")
+    assert "3.00 / 1.50, 2.00 / 2.50 deg" in line
+    assert "on +0.00; beyond +0.30; far outside the points computed" in line
