@@ -85,7 +85,10 @@ class MPCController(Controller):
     the time-averaged squared tilt (both in rad; at 20, on the first 30 s of the paper course, OSQP hit its
     iteration cap on 19 of 1500 steps, p95 82 ms, and the max pitch was 3.38 deg against 2.79 deg without it); ``accel_weight`` (1e-3); ``centre_weight`` (1e-3): the horizon end's
     pull to mid-stroke; ``contact_weight`` (1e4): the soft contact (per m^2 of unfollowed ground twist); ``stroke_margin_m`` (0.002, in P_z);
-    ``max_iter`` (4000): OSQP's iteration cap per step (a cap reached counts as a solver failure);
+    ``max_iter`` (2500): OSQP's iteration cap per step (a cap reached counts as a solver failure; 4000 before
+    2026-12-16: with the 3 s horizon the field suite's curbs then took 25.9 ms at p95 against the 20 ms budget, 16.4
+    ms at 2500, with max pitch / roll 8.70 / 8.14 -> 7.01 / 9.55 deg there and 870 -> 1519 fall-backs; the courses
+    and the hills keep none);
     ``preview_filter`` (1.0 = off, in (0, 1]): the new preview's weight in a running estimate of the ground ahead,
     carried along the track by the odometry (:meth:`_filtered_preview`): for a noisy map; ``contact_shift``
     (True): the contact's move along the track with the plan (module docstring); ``speed_filter_s`` (2.0, >= 0;
@@ -121,7 +124,7 @@ class MPCController(Controller):
         centre_weight: float = 1e-3,
         contact_weight: float = 1e4,
         stroke_margin_m: float = 0.002,
-        max_iter: int = 4000,
+        max_iter: int = 2500,
         preview_filter: float = 1.0,
         contact_shift: bool = True,
         speed_filter_s: float = 2.0,
