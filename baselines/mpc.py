@@ -106,9 +106,11 @@ class MPCController(Controller):
     Measured on ``course-paper`` (max / RMS pitch, deg): both off 4.28 / 0.62; the speed filter alone 2.92 / 0.50;
     the contact shift alone 3.60 / 0.60; both, slope unclipped 3.09 / 0.47; both, clipped at 25 deg (default)
     2.87 / 0.46; ``course-diagonal`` (max pitch / roll) 4.61 / 3.67 -> 3.83 / 3.49 (``docs/benchmark/mpc_model.md``).
-    These with ``track_weight=0.01, roll_weight=1``; the defaults (``docs/benchmark/mpc_model.md``, "The tilt now"):
-    ``course-paper`` 3.00 / 0.46 (max / RMS pitch), ``course-diagonal`` 4.54 / 3.14 (max pitch / roll, against
-    3.83 / 3.49), hills (20 seeds) RMS pitch / roll 0.045 / 0.012 against 0.089 / 0.023.
+    These with ``track_weight=0.01, roll_weight=1`` and a 2 s horizon; the tilt-now weights at 2 s
+    (``docs/benchmark/mpc_model.md``, "The tilt now"): ``course-paper`` 3.00 / 0.46 (max / RMS pitch),
+    ``course-diagonal`` 4.54 / 3.14 (max pitch / roll, against 3.83 / 3.49), hills (20 seeds) RMS pitch / roll
+    0.045 / 0.012 against 0.089 / 0.023; the defaults (3 s, 2500 iterations; "The horizon, read against the
+    frontier"): 3.24 / 0.47, 4.59 / 2.54, 0.044 / 0.012.
     """
 
     name = "mpc"
