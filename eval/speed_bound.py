@@ -133,28 +133,38 @@ def cache_key(env: Any) -> str:
     return h.hexdigest()[:24]
 
 
-def _load(key: str) -> EpisodeBound | None:
+def _read_cached(name: str, key: str) -> dict[str, Any] | None:
+    """The cache file ``name`` of this version and ``key`` (the user's cache, then the committed one), or None."""
     for d in (cache_dir(), COMMITTED_CACHE_DIR):
-        f = d / f"{key}.json"
+        f = d / name
         if f.is_file():
             try:
                 data = json.loads(f.read_text())
             except (OSError, ValueError):
                 continue
             if data.get("version") == CACHE_VERSION and data.get("key") == key:
-                return EpisodeBound.from_json(data)
+                return data
     return None
 
 
-def _store(b: EpisodeBound, directory: FilePath | None = None) -> FilePath | None:
+def _write_cached(name: str, data: dict[str, Any], directory: FilePath | None = None) -> FilePath | None:
     d = directory or cache_dir()
     try:
         d.mkdir(parents=True, exist_ok=True)
-        f = d / f"{b.key}.json"
-        f.write_text(json.dumps(_json_safe(b.to_json())))
+        f = d / name
+        f.write_text(json.dumps(_json_safe(data)))
         return f
     except OSError:
         return None  # a read-only cache only costs recomputation
+
+
+def _load(key: str) -> EpisodeBound | None:
+    data = _read_cached(f"{key}.json", key)
+    return None if data is None else EpisodeBound.from_json(data)
+
+
+def _store(b: EpisodeBound, directory: FilePath | None = None) -> FilePath | None:
+    return _write_cached(f"{b.key}.json", b.to_json(), directory)
 
 
 def _json_safe(x: Any) -> Any:
@@ -353,34 +363,15 @@ def frontier(
     return rows
 
 
-def _frontier_file(directory: FilePath, key: str) -> FilePath:
-    return directory / f"frontier-{key}.json"
-
-
 def store_frontier(key: str, rows: list[dict[str, Any]], directory: FilePath | None = None) -> FilePath | None:
     """Cache a frontier (:func:`frontier`'s rows) under the run's bound key (beside the bounds)."""
-    d = directory or cache_dir()
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-        f = _frontier_file(d, key)
-        f.write_text(json.dumps(_json_safe({"version": CACHE_VERSION, "key": key, "rows": rows}), indent=1))
-        return f
-    except OSError:
-        return None
+    return _write_cached(f"frontier-{key}.json", {"version": CACHE_VERSION, "key": key, "rows": rows}, directory)
 
 
 def load_frontier(key: str) -> list[dict[str, Any]] | None:
     """The cached frontier of the run with bound key ``key`` (the user's cache, then the committed one), or None."""
-    for d in (cache_dir(), COMMITTED_CACHE_DIR):
-        f = _frontier_file(d, key)
-        if f.is_file():
-            try:
-                data = json.loads(f.read_text())
-            except (OSError, ValueError):
-                continue
-            if data.get("version") == CACHE_VERSION and data.get("key") == key:
-                return list(data["rows"])
-    return None
+    data = _read_cached(f"frontier-{key}.json", key)
+    return None if data is None else list(data["rows"])
 
 
 def frontier_gap_deg(rows: list[dict[str, Any]], max_pitch_deg: float, max_roll_deg: float) -> float | None:
@@ -402,17 +393,29 @@ def frontier_gap_deg(rows: list[dict[str, Any]], max_pitch_deg: float, max_roll_
     return float(max_pitch_deg - np.interp(off_c, offs, pitch))
 
 
+def _new_figure(size: tuple[float, float], ncols: int = 1) -> tuple[Any, Any]:
+    """A matplotlib figure drawn off-screen (Agg) and its axes."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(1, ncols)
+
+
+def _save_figure(fig: Any, path: Any) -> FilePath:
+    out = FilePath(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    return out
+
+
 def plot_frontier(rows: list[dict[str, Any]], path: Any, points: dict[str, tuple[float, float]] | None = None,
                   title: str = "") -> Any:
     """The frontier's plan and replay points (max |pitch| against max |roll|), the per-axis minima, and the
     controllers' ``points`` ({name: (max pitch, max roll)}) beside it (PNG)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     ok = sorted((r for r in rows if r.get("feasible")), key=lambda r: r["plan_max_abs_roll_deg"])
-    fig = Figure(figsize=(6.4, 4.8), layout="constrained")
-    FigureCanvasAgg(fig)
-    ax = fig.subplots()
+    fig, ax = _new_figure((6.4, 4.8))
     if ok:
         ax.plot([r["plan_max_abs_roll_deg"] for r in ok], [r["plan_max_abs_pitch_deg"] for r in ok], "o-", color="C0",
                 label="frontier: one trajectory (plan)")
@@ -429,20 +432,12 @@ def plot_frontier(rows: list[dict[str, Any]], path: Any, points: dict[str, tuple
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title(title or "speed-and-stroke frontier")
-    out = FilePath(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    return out
+    return _save_figure(fig, path)
 
 
 def plot_sweep(rows: list[dict[str, Any]], path: Any, title: str = "") -> Any:
     """The sweep's max |pitch| and |roll| bounds against the speed limit, one line per driving speed (PNG)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(9.0, 3.8), layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(1, 2)
+    fig, axes = _new_figure((9.0, 3.8), 2)
     for ax, key, label in zip(axes, ("max_abs_pitch_deg", "max_abs_roll_deg"), ("max |pitch|", "max |roll|")):
         for kmh in sorted({r["speed_kmh"] for r in rows}):
             sel = sorted((r for r in rows if r["speed_kmh"] == kmh), key=lambda r: r["cylinder_speed_limit_mm_s"])
@@ -457,10 +452,7 @@ def plot_sweep(rows: list[dict[str, Any]], path: Any, title: str = "") -> Any:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(title or "speed-and-stroke bound")
-    out = FilePath(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    return out
+    return _save_figure(fig, path)
 
 
 def _run(args: Any) -> int:
