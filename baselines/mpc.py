@@ -80,7 +80,8 @@ class MPCController(Controller):
 
     Parameters (keyword-only): ``horizon_s`` (3.0, in [1, 3]; 2.0 before 2026-12-16: against 2 s, the diagonal
     course 4.54 / 3.14 -> 4.59 / 2.54 deg max pitch / roll, 0.20 deg beyond the speed bound's Pareto frontier
-    instead of 0.38; the paper course 3.00 -> 3.23; hills RMS 0.045 / 0.012 -> 0.044 / 0.012); ``preview_distances_m`` (:data:`PREVIEW_DISTANCES_M`,
+    instead of 0.38; the paper course 3.00 -> 3.23; hills RMS 0.045 / 0.012 -> 0.044 / 0.012);
+    ``preview_distances_m`` (:data:`PREVIEW_DISTANCES_M`,
     must match the env's); ``max_weight`` (0 = off): weight of the horizon's max |pitch| + max |roll| against
     the time-averaged squared tilt (both in rad; at 20, on the first 30 s of the paper course, OSQP hit its
     iteration cap on 19 of 1500 steps, p95 82 ms, and the max pitch was 3.38 deg against 2.79 deg without it); ``accel_weight`` (1e-3); ``centre_weight`` (1e-3): the horizon end's

@@ -462,7 +462,9 @@ def speed_bound(
             # is not yet the program's optimum, however well the models agree there
             eps = 1e-7
             xf, lo_f, hi_f = xd[4:], box_lo[4:], box_hi[4:]  # the start knot's lengths are pinned, not cut
-            cut = bool(np.any(((xf <= lo_f + eps) & (lo_f > lb[4:] + eps)) | ((xf >= hi_f - eps) & (hi_f < ub[4:] - eps))))
+            at_lo = (xf <= lo_f + eps) & (lo_f > lb[4:] + eps)
+            at_hi = (xf >= hi_f - eps) & (hi_f < ub[4:] - eps)
+            cut = bool(np.any(at_lo | at_hi))
             if log is not None:
                 log(
                     f"SCP {stage} {it}: objective {math.degrees(objective[0]):.3f} deg, nonlinear max |pitch| "
@@ -533,8 +535,9 @@ def speed_bound(
             f"models agree to {knot_err:.3f} deg at the knots, {model_err:.3f} deg on the control grid"
             if converged
             else f"not converged within {max_iterations} SCP iterations per program: models agree to {knot_err:.3f} deg "
-            f"(tolerance {tol_deg})" + (f"; the last step of the {', '.join(cut)} program(s) was cut by the trust region "
-                                         "and still improving (the bound may read high)" if cut else "")
+            f"(tolerance {tol_deg})"
+            + (f"; the last step of the {', '.join(cut)} program(s) was cut by the trust region and still improving "
+               "(the bound may read high)" if cut else "")
         ),
         max_abs_pitch_deg=deg(P_star),
         max_abs_roll_deg=deg(R_star),

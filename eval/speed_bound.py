@@ -39,7 +39,9 @@ ACHIEVABILITY_TOL_DEG = 0.3
 #: The replay's path must match the path the plan was made for within this (m), or one more round is run.
 PATH_TOL_M = 0.05
 #: Bumped whenever the model or the cache layout changes: old cache files then miss.
-CACHE_VERSION = "speed-bound/3"  # 2: the nonlinear check holds the path's yaw and x, y (baselines.speed_bound, item 2); 3: SCP goes on after a step its trust region cut (item 6)
+#: 2: the nonlinear check holds the path's yaw and x, y (baselines.speed_bound, item 2); 3: SCP goes on after a step
+#: its trust region cut (item 6).
+CACHE_VERSION = "speed-bound/3"
 #: Committed results of the built-in courses.
 COMMITTED_CACHE_DIR = FilePath(__file__).with_name("speed_bound_cache")
 
@@ -512,7 +514,8 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--json", metavar="FILE", help="write the result(s) as JSON")
     p.add_argument("--frontier", nargs="*", type=float, metavar="DEG", default=None,
                    help="the Pareto frontier of (max |pitch|, max |roll|) one trajectory reaches: one bound per "
-                        f"roll-minus-pitch offset of the joint caps (deg; default {' '.join(map(str, FRONTIER_OFFSETS_DEG))})")
+                        "roll-minus-pitch offset of the joint caps (deg; default "
+                        f"{' '.join(map(str, FRONTIER_OFFSETS_DEG))})")
     p.add_argument("--max-iterations", type=int, default=None, help="SCP iterations per program (default 8)")
     p.add_argument("--plot", metavar="PNG",
                    help="with --sweep: the bound against the limit and speed; with --frontier: the frontier")

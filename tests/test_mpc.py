@@ -62,7 +62,8 @@ def drive(name: str, terrain, seconds: float, **env_kwargs):
 
 def test_moves_before_the_ground_does_and_keeps_its_limits():
     """A 25 deg ramp asks for more stroke and speed than the legs have once it is under the wheels: before the
-    front tyres touch it (0.2 m short of its foot), mpc is already moving the cylinders; exact is not (beyond its drift)."""
+    front tyres touch it (0.2 m short of its foot), mpc is already moving the cylinders; exact is not (beyond its
+    drift)."""
     terrain = ramp()
     mpc, rows = drive("mpc", terrain, 4.0)
     _, rows_exact = drive("exact", terrain, 4.0)
