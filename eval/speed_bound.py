@@ -346,13 +346,16 @@ def frontier(
     the run's bound key (:func:`load_frontier`; the offset-0 row is the bound's own cache entry); each plan is
     solved on its own replay's path (:func:`episode_bound`'s rounds), so the per-axis minima of the rows differ by
     the paths' small differences."""
+    offsets = sorted(float(o) for o in offsets_deg)
+    if not offsets or not all(math.isfinite(o) for o in offsets):
+        raise ValueError(f"frontier offsets must be one or more finite numbers (deg); got {list(offsets_deg)}")
     env = scenario.make_env(scenario.episodes[0])
     try:
         key = cache_key(env)
     finally:
         env.close()
     rows = []
-    for off in sorted(float(o) for o in offsets_deg):
+    for off in offsets:
         # offset 0 is the bound itself: cached like any
         b = episode_bound(scenario, scenario.episodes[0], use_cache=off == 0.0, log=log, joint_roll_offset_deg=off,
                           **settings)
