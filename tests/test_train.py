@@ -727,3 +727,25 @@ def test_a_bad_recipe_is_a_clear_error(tmp_path, capsys):
     assert "config.timesteps must be int" in capsys.readouterr().err
     assert main(["train", "--recipe", "no-such-recipe"]) == 2
     assert "ppo-dagger-exact" in capsys.readouterr().err
+
+
+def test_the_command_lines_reward_reaches_every_worker():
+    """``--env-kwargs`` sets the main env; of it, the reward's keys go to the mix workers too (one VecEnv, one
+    reward), over the YAML mix entries' own values; the preview goes everywhere; other keys stay on the main env."""
+    from train.train import load_hyperparams, worker_specs
+
+    cfg = _resolved(["--env", "WheelLeg-Course-v0", "--env-kwargs", "termination_penalty=7.0", "tilt_weight=0.2",
+                     "max_episode_s=12.0", "terrain_preview=True"])
+    hp = load_hyperparams("ppo", "WheelLeg-Course-v0")
+    specs = worker_specs(cfg, hp, 2)
+    assert len(specs) == 1 + len(hp["mix_envs"]) and specs[0][2] == 2
+    main_kw = specs[0][1]
+    assert main_kw["termination_penalty"] == 7.0 and main_kw["max_episode_s"] == 12.0
+    for (env_id, kw, _), mix in zip(specs[1:], hp["mix_envs"]):
+        assert kw["termination_penalty"] == 7.0 and kw["tilt_weight"] == 0.2 and kw["terrain_preview"] is True, env_id
+        assert kw.get("max_episode_s") == dict(mix.get("env_kwargs", {})).get("max_episode_s"), env_id
+    # without the command line's reward the YAML's own values stand (ppo.yml gives each mix worker 100)
+    plain = worker_specs(_resolved(["--env", "WheelLeg-Course-v0"]), hp, 2)
+    assert [kw.get("termination_penalty") for _, kw, _ in plain[1:]] == \
+        [dict(m.get("env_kwargs", {})).get("termination_penalty") for m in hp["mix_envs"]]
+    assert worker_specs(_resolved(["--env", "WheelLeg-Course-v0", "--no-mix"]), hp, 2)[1:] == []

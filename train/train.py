@@ -75,7 +75,8 @@ class TrainConfig:
     env_id: str = field(default="WheelLeg-Course-v0", metadata={"aliases": ("--env",)})
     """Gymnasium id of the main env (its hyper-parameter entry is used)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Overrides of the YAML env_kwargs for the main env."""
+    """Overrides of the YAML env_kwargs for the main env; the reward's (its weights and scales, the training-only
+    ``termination_penalty``) go to the mix workers too, so that one VecEnv has one reward."""
     timesteps: int | None = None
     """Total env steps (default: the YAML's n_timesteps)."""
     seed: int = 0
@@ -270,6 +271,26 @@ def CriticWarmup(steps: int):  # noqa: N802 - a callback factory
 
 #: Env arguments that shape the observation (the terrain preview): the mix workers take the main env's.
 PREVIEW_ENV_KEYS = ("terrain_preview", "terrain_preview_distances_m", "preview_error")
+#: Env arguments that define the reward: given on the command line (``--env-kwargs``), every worker takes them, over
+#: what a YAML mix entry sets (its own values stand when the command line gives none).
+REWARD_ENV_KEYS = ("level_weight", "level_scale_deg", "tilt_weight", "virtual_leg_weight", "com_height_weight",
+                   "com_height_scale_m", "action_rate_weight", "termination_penalty")
+
+
+def worker_specs(cfg: TrainConfig, hp: dict[str, Any], n_envs: int) -> list[tuple[str, dict[str, Any], int]]:
+    """The training VecEnv's workers, (env id, env kwargs, count) each: the main env's (the YAML's env_kwargs with
+    the command line's over them), then, unless ``no_mix``, the YAML's mix workers with the main env's preview
+    (:data:`PREVIEW_ENV_KEYS`) and the command line's reward (:data:`REWARD_ENV_KEYS`)."""
+    env_kwargs = {**hp.get("env_kwargs", {}), **cfg.env_kwargs}
+    specs = [(cfg.env_id, env_kwargs, n_envs)]
+    if not cfg.no_mix:
+        # one VecEnv gives one observation: the main env's terrain preview goes to every worker (in situ: flat)
+        same_obs = {k: v for k, v in env_kwargs.items() if k in PREVIEW_ENV_KEYS}
+        reward = {k: v for k, v in cfg.env_kwargs.items() if k in REWARD_ENV_KEYS}
+        for mix in hp.get("mix_envs", []) or []:
+            specs.append((mix["id"], {**same_obs, **dict(mix.get("env_kwargs", {})), **reward},
+                          int(mix.get("n_envs", 1))))
+    return specs
 
 
 def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = None) -> Path:
@@ -309,13 +330,8 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
         raise ValueError("resume needs a run name (the run directory to continue) and no imitation")
     n_envs = cfg.n_envs or int(hp.get("n_envs", 1))
     timesteps = int(hp["n_timesteps"] if cfg.timesteps is None else cfg.timesteps)
-    env_kwargs = {**hp.get("env_kwargs", {}), **cfg.env_kwargs}
-    specs = [(cfg.env_id, env_kwargs, n_envs)]
-    if not cfg.no_mix:
-        # one VecEnv gives one observation: the main env's terrain preview goes to every worker (in situ: flat)
-        same_obs = {k: v for k, v in env_kwargs.items() if k in PREVIEW_ENV_KEYS}
-        for mix in hp.get("mix_envs", []) or []:
-            specs.append((mix["id"], {**same_obs, **dict(mix.get("env_kwargs", {}))}, int(mix.get("n_envs", 1))))
+    specs = worker_specs(cfg, hp, n_envs)
+    env_kwargs = specs[0][1]
     normalize = _literal(hp.get("normalize", False), f"{cfg.algo}.yml {cfg.env_id} normalize")
     norm_kwargs = normalize if isinstance(normalize, dict) else ({} if normalize else None)
     overrides = dict(cfg.hyperparams)
