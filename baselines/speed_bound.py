@@ -443,7 +443,7 @@ def speed_bound(
                 if xs is None:
                     xd, objective = None, None
                 else:
-                    s_ = max(0.0, float(np.abs(xs[iP : iP + K]).max()) - cp_, float(np.abs(xs[iR : iR + K]).max()) - cr_)
+                    s_ = _merit(stage, caps, xs[iP : iP + K], xs[iR : iR + K])  # the linear plan's common excess
                     hp, hr = cp_ + s_ + 1e-6, cr_ + s_ + 1e-6
                     xd = solve(
                         cp.Minimize(cp.sum_squares(Sp @ xv) + cp.sum_squares(Sr @ xv) + smooth * cp.sum_squares(Dl @ xv)),
@@ -526,8 +526,8 @@ def speed_bound(
     knot_err = max(runs["pitch"][2], runs["roll"][2], joint[2])
     iterations = runs["pitch"][3] + runs["roll"][3] + joint[3]
     deg = math.degrees
-    cut = [name for name, r in (("pitch", runs["pitch"]), ("roll", runs["roll"]), ("joint", joint)) if r[4]]
-    converged = knot_err <= tol_deg and not cut
+    unfinished = [name for name, r in (("pitch", runs["pitch"]), ("roll", runs["roll"]), ("joint", joint)) if r[4]]
+    converged = knot_err <= tol_deg and not unfinished
     return SpeedBoundResult(
         feasible=True,
         message=(
@@ -536,8 +536,8 @@ def speed_bound(
             if converged
             else f"not converged within {max_iterations} SCP iterations per program: models agree to {knot_err:.3f} deg "
             f"(tolerance {tol_deg})"
-            + (f"; the last step of the {', '.join(cut)} program(s) was cut by the trust region and still improving "
-               "(the bound may read high)" if cut else "")
+            + (f"; the last step of the {', '.join(unfinished)} program(s) was cut by the trust region and still "
+               "improving (the bound may read high)" if unfinished else "")
         ),
         max_abs_pitch_deg=deg(P_star),
         max_abs_roll_deg=deg(R_star),

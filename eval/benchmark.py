@@ -208,14 +208,12 @@ def speed_bound_lines(group: Sequence[EvalResult]) -> list[str]:
 def frontier_lines(group: Sequence[EvalResult], episode: str, key: str) -> list[str]:
     """Where the axes compete, each controller against the Pareto frontier of what one trajectory reaches (the
     frontier committed or cached for the run, ``wheelleg speed-bound --frontier``), in words; none without one."""
-    from eval.speed_bound import frontier_gap_deg, load_frontier
+    from eval.speed_bound import frontier_gap_deg, frontier_points, load_frontier
 
-    rows = load_frontier(key)
-    ok = [r for r in rows or () if r.get("feasible")]
+    ok, _, _ = frontier_points(load_frontier(key) or [])
     if not ok:
         return []
-    pts = ", ".join(f"{r['plan_max_abs_pitch_deg']:.2f} / {r['plan_max_abs_roll_deg']:.2f}"
-                    for r in sorted(ok, key=lambda r: r["plan_max_abs_roll_deg"]))
+    pts = ", ".join(f"{r['plan_max_abs_pitch_deg']:.2f} / {r['plan_max_abs_roll_deg']:.2f}" for r in ok)
     gaps = []
     for res in group:
         m = next((e.metrics for e in res.episodes if e.spec.name == episode), None)

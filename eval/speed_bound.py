@@ -349,17 +349,13 @@ def frontier(
     offsets = sorted(float(o) for o in offsets_deg)
     if not offsets or not all(math.isfinite(o) for o in offsets):
         raise ValueError(f"frontier offsets must be one or more finite numbers (deg); got {list(offsets_deg)}")
-    env = scenario.make_env(scenario.episodes[0])
-    try:
-        key = cache_key(env)
-    finally:
-        env.close()
-    rows = []
+    rows, key = [], ""
     for off in offsets:
         # offset 0 is the bound itself: cached like any
         b = episode_bound(scenario, scenario.episodes[0], use_cache=off == 0.0, log=log, joint_roll_offset_deg=off,
                           **settings)
         rows.append({"joint_roll_offset_deg": off, **b.summary})
+        key = b.key  # the run's, the same for every offset
         if log is not None:
             log(f"offset {off:+g} deg: plan {b.summary.get('plan_max_abs_pitch_deg')} / "
                 f"{b.summary.get('plan_max_abs_roll_deg')}, replay {b.summary.get('replay_max_abs_pitch_deg')} / "
@@ -379,16 +375,25 @@ def load_frontier(key: str) -> list[dict[str, Any]] | None:
     return None if data is None else list(data["rows"])
 
 
+def frontier_points(rows: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], float, float]:
+    """The frontier's feasible rows, by their plan's max |roll|, and the per-axis minima (P*, R*, deg) over them
+    (NaN without a feasible row)."""
+    ok = sorted((r for r in rows if r.get("feasible") and r.get("plan_max_abs_pitch_deg") is not None),
+                key=lambda r: r["plan_max_abs_roll_deg"])
+    if not ok:
+        return [], math.nan, math.nan
+    return ok, min(r["max_abs_pitch_deg"] for r in ok), min(r["max_abs_roll_deg"] for r in ok)
+
+
 def frontier_gap_deg(rows: list[dict[str, Any]], max_pitch_deg: float, max_roll_deg: float) -> float | None:
     """How far a controller's (max |pitch|, max |roll|) lies beyond the frontier of :func:`frontier` (deg): the
     ``d`` with (pitch - d, roll - d) on the frontier, the frontier's plan points interpolated linearly along their
     offset at the controller's own offset ``(roll - R*) - (pitch - P*)``. 0 or less: on or inside the frontier
     (within the model's error); None when the controller's offset lies outside the rows' range or no row is
     feasible."""
-    ok = [r for r in rows if r.get("feasible") and r.get("plan_max_abs_pitch_deg") is not None]
+    ok, P, R = frontier_points(rows)
     if not ok:
         return None
-    P, R = min(r["max_abs_pitch_deg"] for r in ok), min(r["max_abs_roll_deg"] for r in ok)
     offs = np.array([(r["plan_max_abs_roll_deg"] - R) - (r["plan_max_abs_pitch_deg"] - P) for r in ok])
     order = np.argsort(offs)
     offs, pitch = offs[order], np.array([ok[i]["plan_max_abs_pitch_deg"] for i in order])
@@ -419,14 +424,13 @@ def plot_frontier(rows: list[dict[str, Any]], path: Any, points: dict[str, tuple
                   title: str = "") -> Any:
     """The frontier's plan and replay points (max |pitch| against max |roll|), the per-axis minima, and the
     controllers' ``points`` ({name: (max pitch, max roll)}) beside it (PNG)."""
-    ok = sorted((r for r in rows if r.get("feasible")), key=lambda r: r["plan_max_abs_roll_deg"])
+    ok, P, R = frontier_points(rows)
     fig, ax = _new_figure((6.4, 4.8))
     if ok:
         ax.plot([r["plan_max_abs_roll_deg"] for r in ok], [r["plan_max_abs_pitch_deg"] for r in ok], "o-", color="C0",
                 label="frontier: one trajectory (plan)")
         ax.plot([r["replay_max_abs_roll_deg"] for r in ok], [r["replay_max_abs_pitch_deg"] for r in ok], "x",
                 color="C0", label="its MuJoCo replay")
-        P, R = min(r["max_abs_pitch_deg"] for r in ok), min(r["max_abs_roll_deg"] for r in ok)
         ax.plot([R], [P], "*", color="k", ms=10, label=f"each axis alone ({P:.2f} / {R:.2f})")
     for k, (name, (p, r)) in enumerate((points or {}).items()):
         ax.plot([r], [p], "s", color=f"C{k + 1}", label=f"{name} ({p:.2f} / {r:.2f})")
