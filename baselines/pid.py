@@ -23,6 +23,14 @@ Details that make it a fair baseline rather than a straw man:
   ``anti_windup=False`` turns it off (for tests).
 * **Leveling threshold with hysteresis**: a loop engages when its error exceeds ``engage_rad`` and releases
   (outputs zero, integrator frozen) once the error is inside ``release_rad``.
+* **Stroke centring** (``centre_stroke_s``, off by default): the paper's pid has no heave, so the legs' mean stays
+  where the run starts (472 mm, 50 mm above the short stroke end and 100 mm below the long one), and on a climb the
+  front cylinders reach the short end first and the levelling goes on with the rear legs alone. With
+  ``centre_stroke_s = T > 0`` a heave ``(mid - mean(length)) / T`` (the speed that closes the gap in ``T``) is added
+  to the mixed command, clipped to what the levelling leaves of every leg's speed limit, so it never slows the
+  levelling and keeps the legs' mean at mid-stroke, where the two ends are equally far. On the paper course it
+  lowers pid's max pitch from 5.90 to 5.28 deg (``docs/rl-design.md``, section 13); the default keeps the paper's
+  controller.
 
 The plant from loop output to angle is an integrator (cylinder speed -> angle rate), which a P term alone levels
 without steady-state error; the I term only matters against a ramp disturbance (driving onto a slope), and it is
@@ -103,7 +111,7 @@ class PIDController(Controller):
     Parameters (keyword-only): ``kp_pitch`` (80), ``ki_pitch`` (80), ``kd_pitch`` (0), ``kp_roll`` (40),
     ``ki_roll`` (40), ``kd_roll`` (0); ``tracking_time_s`` (0.1): back-calculation time constant T_t (s);
     ``engage_rad`` (0.2 deg) and ``release_rad`` (0.05 deg): leveling threshold and release, per loop;
-    ``anti_windup`` (True).
+    ``anti_windup`` (True); ``centre_stroke_s`` (0 = off): the time constant (s) of the stroke-centring heave.
     """
 
     name = "pid"
@@ -122,10 +130,16 @@ class PIDController(Controller):
         engage_rad: float = math.radians(0.2),
         release_rad: float = math.radians(0.05),
         anti_windup: bool = True,
+        centre_stroke_s: float = 0.0,
     ) -> None:
         super().__init__(robot)
         if tracking_time_s <= 0:
             raise ValueError(f"tracking_time_s must be > 0; got {tracking_time_s}")
+        if not (isinstance(centre_stroke_s, (int, float)) and math.isfinite(centre_stroke_s) and centre_stroke_s >= 0):
+            raise ValueError(f"centre_stroke_s must be a finite number >= 0 (0 turns the centring off); "
+                             f"got {centre_stroke_s!r}")
+        self.centre_stroke_s = float(centre_stroke_s)
+        self._stroke_mid_m = 0.5 * sum(self.robot.stroke_m)
         if release_rad > engage_rad:
             raise ValueError(f"release_rad ({release_rad}) must not exceed engage_rad ({engage_rad})")
         self.pitch_loop = _Loop(kp_pitch, ki_pitch, kd_pitch, tracking_time_s, engage_rad, release_rad, anti_windup)
@@ -153,6 +167,9 @@ class PIDController(Controller):
         peak = float(np.abs(u).max())
         if peak > 1.0:  # keep the pitch/roll direction when a leg saturates
             u = u / peak
+        if self.centre_stroke_s > 0.0:  # the heave to mid-stroke, in what the levelling leaves of every leg
+            heave = (self._stroke_mid_m - float(np.mean(length))) / (self.centre_stroke_s * self.speed_limit_m_s)
+            u = u + min(max(heave, -float(np.min(1.0 + u))), float(np.min(1.0 - u)))
         v = self.clamp_speeds(u * self.speed_limit_m_s, length)
         # effective loop outputs after saturation and stroke clamp (mixing vectors are orthogonal, norm^2 = 4)
         u_eff = v / self.speed_limit_m_s

@@ -22,7 +22,7 @@ wrapper (``train.zoo.ResidualOnController``) and by the policy loaders (``baseli
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -36,12 +36,14 @@ MAX_SCALE = 2.0
 @dataclass(frozen=True)
 class ResidualSpec:
     """What a residual policy's output is added to: the base controller's registry name, the residual's scale (in
-    units of the speed limit per unit of policy output, in (0, 2]), and whether the residual may move the legs'
-    mean (``heave``)."""
+    units of the speed limit per unit of policy output, in (0, 2]), whether the residual may move the legs'
+    mean (``heave``), and the base controller's parameters (``base_params``, keyword arguments of
+    :func:`baselines.base.make_controller`; numbers and booleans; empty = its defaults)."""
 
     base: str = "pid"
     scale: float = 1.0
     heave: bool = False
+    base_params: dict[str, Any] = field(default_factory=dict, hash=False)
 
     def __post_init__(self) -> None:
         if self.base not in RESIDUAL_BASES:
@@ -53,17 +55,31 @@ class ResidualSpec:
         if not isinstance(self.heave, bool):
             raise ValueError(f"residual heave must be true or false; got {self.heave!r}")
         object.__setattr__(self, "scale", scale)
+        params = self.base_params
+        if not isinstance(params, dict) or not all(
+            isinstance(k, str) and isinstance(v, (int, float, bool)) and (isinstance(v, bool) or math.isfinite(v))
+            for k, v in params.items()
+        ):
+            raise ValueError(f"residual base_params must map parameter names to finite numbers or booleans; "
+                             f"got {params!r}")
+        from baselines.base import make_controller
+
+        make_controller(self.base, **params)  # unknown or bad parameters raise here, naming what is allowed
+        object.__setattr__(self, "base_params", dict(sorted(params.items())))
 
     def to_dict(self) -> dict[str, Any]:
-        return {"base": self.base, "scale": self.scale, "heave": self.heave}
+        d: dict[str, Any] = {"base": self.base, "scale": self.scale, "heave": self.heave}
+        if self.base_params:  # absent when empty: the files of the policies trained before it read the same
+            d["base_params"] = dict(self.base_params)
+        return d
 
     @classmethod
     def from_dict(cls, d: Any) -> "ResidualSpec":
         if not isinstance(d, dict):
-            raise ValueError(f"a residual spec must be a mapping {{base, scale, heave}}; got {d!r}")
-        unknown = sorted(set(d) - {"base", "scale", "heave"})
+            raise ValueError(f"a residual spec must be a mapping {{base, scale, heave, base_params}}; got {d!r}")
+        unknown = sorted(set(d) - {"base", "scale", "heave", "base_params"})
         if unknown:
-            raise ValueError(f"unknown residual key(s) {unknown}; allowed: ['base', 'heave', 'scale']")
+            raise ValueError(f"unknown residual key(s) {unknown}; allowed: ['base', 'base_params', 'heave', 'scale']")
         return cls(**d)
 
     def project(self, residual: np.ndarray) -> np.ndarray:
@@ -84,7 +100,7 @@ class ResidualAction:
         from baselines.base import make_controller
 
         self.spec = spec
-        self.base = make_controller(spec.base, robot=robot)
+        self.base = make_controller(spec.base, robot=robot, **spec.base_params)
         #: the base controller's part of the last composed action
         self.last_base_action: np.ndarray | None = None
 

@@ -235,6 +235,30 @@ def test_pid_mixing_signs(tilted_obs):
     assert a[0] > 0 and a[3] > 0 and a[1] < 0 and a[2] < 0
 
 
+def test_pid_stroke_centring_heaves_to_mid_stroke_without_touching_the_levelling():
+    """``centre_stroke_s``: the legs' mean goes to mid-stroke; the levelling part of every command (its leg pattern
+    without the mean) is the plain pid's for the same observation, and no leg exceeds the speed limit."""
+    env = gym.make("WheelLeg-Course-v0", terrain="paper", max_episode_s=6.0)  # its run-in: the legs at 472 mm
+    centred = make_controller("pid", env.unwrapped.robot, centre_stroke_s=0.5)
+    plain = make_controller("pid", env.unwrapped.robot)
+    lo, hi = env.unwrapped.robot.stroke_m
+    obs, _ = env.reset(seed=0)
+    length = env.unwrapped.robot.layout.get(obs, "cylinder_length")
+    assert abs(float(np.mean(length)) - 0.5 * (lo + hi)) > 0.02  # the run starts off-centre
+    for _ in range(250):
+        a, _ = centred.predict(obs)
+        b, _ = plain.predict(obs)
+        length = env.unwrapped.robot.layout.get(obs, "cylinder_length")
+        if np.all((length > lo + 1e-3) & (length < hi - 1e-3)):  # no stroke clamp
+            np.testing.assert_allclose(a - a.mean(), b - b.mean(), atol=1e-5)
+        assert np.all(np.abs(a) <= 1.0 + 1e-9)
+        obs, *_ = env.step(a)
+    length = env.unwrapped.robot.layout.get(obs, "cylinder_length")
+    assert abs(float(np.mean(length)) - 0.5 * (lo + hi)) < 2e-3
+    with pytest.raises(ValueError, match="centre_stroke_s must be a finite number >= 0"):
+        make_controller("pid", ROBOT, centre_stroke_s=math.inf)
+
+
 # --------------------------------------------------------------------------------------------------
 # NSGA-II
 # --------------------------------------------------------------------------------------------------

@@ -17,6 +17,9 @@ from train.zoo import ResidualOnController
     ({"scale": 3.0}, r"residual scale must be a number in \(0, 2\]"),
     ({"scale": "1"}, "residual scale must be a number"),
     ({"heave": 1}, "residual heave must be true or false"),
+    ({"base_params": {"gain": 1.0}}, r"unknown parameter\(s\) \['gain'\] for controller 'pid'; allowed: \[.*centre_stroke_s"),
+    ({"base_params": {"kp_pitch": "80"}}, "residual base_params must map parameter names to finite numbers"),
+    ({"base_params": {"centre_stroke_s": -1.0}}, "centre_stroke_s must be a finite number >= 0"),
 ])
 def test_bad_residual_specs_are_refused_with_what_is_allowed(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -36,6 +39,11 @@ def test_the_spec_travels_in_the_filter_spec_and_zoo_config():
         residual_from_wrappers(["rl_zoo3.wrappers.TimeFeatureWrapper"], "x")
     with pytest.raises(ValueError, match="residual scale"):
         residual_from_wrappers([{RESIDUAL_WRAPPER: {"scale": 5}}], "x")
+    # the base's parameters travel too; a spec without them writes no key (older files read the same)
+    tuned = ResidualSpec("pid", 0.5, base_params={"centre_stroke_s": 1.0, "release_rad": 0.0003})
+    assert FilterSpec.from_json(FilterSpec((), 0.02, None, tuned).to_json()).residual == tuned
+    assert residual_from_wrappers([{RESIDUAL_WRAPPER: tuned.to_dict()}], "x") == tuned
+    assert "base_params" not in ResidualSpec("pid", 0.5).to_dict()
 
 
 @pytest.mark.parametrize("wrapped", [False, True])
@@ -84,6 +92,26 @@ def test_a_zero_residual_is_its_base_and_heave_is_projected_out():
     composer = ResidualAction(ResidualSpec(scale=0.5, heave=True))
     sent = composer.compose(observations[0], np.array([1.0, 0.0, -1.0, 3.0]))
     np.testing.assert_allclose(sent, np.clip(actions[0] + 0.5 * np.array([1.0, 0.0, -1.0, 1.0]), -1, 1), atol=1e-6)
+
+
+def test_the_base_runs_with_the_specs_parameters():
+    """A zero residual on a tuned base is that tuned base, in training's wrapper and the loaders' composer."""
+    params = {"centre_stroke_s": 0.5}
+    env = gym.make("WheelLeg-Course-v0", terrain="paper", max_episode_s=10.0)
+    pid = make_controller("pid", robot=env.unwrapped.robot, **params)
+    wrapped = ResidualOnController(gym.make("WheelLeg-Course-v0", terrain="paper", max_episode_s=10.0),
+                                   scale=0.5, base_params=params)
+    composer = ResidualAction(ResidualSpec("pid", 0.5, base_params=params))
+    obs, _ = env.reset(seed=3)
+    obs_w, _ = wrapped.reset(seed=3)
+    for _ in range(60):
+        a = pid.predict(obs)[0]
+        np.testing.assert_allclose(composer.compose(obs, np.zeros(4)), a, atol=1e-6)
+        obs_w, _, _, _, info = wrapped.step(np.zeros(4, np.float32))
+        np.testing.assert_allclose(info["residual_base_action"], a, atol=1e-6)
+        obs, *_ = env.step(a)
+        np.testing.assert_allclose(obs_w, obs, atol=1e-6)
+    assert abs(float(np.mean(a))) > 0.1  # the centring heave is on (the legs start 25 mm below mid-stroke)
 
 
 @pytest.fixture(scope="module")

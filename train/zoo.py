@@ -53,7 +53,8 @@ def ObservationHistory(venv: Any, taus_s: list[float] | tuple[float, ...]):  # n
     return VecObservationFilter(venv, spec)
 
 
-def ResidualOnController(env: Any, base: str = "pid", scale: float = 1.0, heave: bool = False):  # noqa: N802
+def ResidualOnController(env: Any, base: str = "pid", scale: float = 1.0, heave: bool = False,  # noqa: N802
+                         base_params: dict[str, Any] | None = None):
     """zoo's ``env_wrapper``: the env's action becomes a residual on controller ``base`` (``baselines.residual``):
     the policy's action ``r`` is sent as ``clip(base(obs) + scale * P r, -1, 1)``. ``info["residual_base_action"]``
     is the base's part. The spec is the wrapper's ``residual_spec`` (the policy's ``FilterSpec`` records it)."""
@@ -61,7 +62,7 @@ def ResidualOnController(env: Any, base: str = "pid", scale: float = 1.0, heave:
 
     from baselines.residual import ResidualAction, ResidualSpec
 
-    spec = ResidualSpec(base=base, scale=scale, heave=heave)
+    spec = ResidualSpec(base=base, scale=scale, heave=heave, base_params=dict(base_params or {}))
 
     class _Residual(gym.Wrapper):
         def __init__(self) -> None:
