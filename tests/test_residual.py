@@ -17,7 +17,8 @@ from train.zoo import ResidualOnController
     ({"scale": 3.0}, r"residual scale must be a number in \(0, 2\]"),
     ({"scale": "1"}, "residual scale must be a number"),
     ({"heave": 1}, "residual heave must be true or false"),
-    ({"base_params": {"gain": 1.0}}, r"unknown parameter\(s\) \['gain'\] for controller 'pid'; allowed: \[.*centre_stroke_s"),
+    ({"base_params": {"gain": 1.0}},
+     r"unknown parameter\(s\) \['gain'\] for controller 'pid'; allowed: \[.*centre_stroke_s"),
     ({"base_params": {"kp_pitch": "80"}}, "residual base_params must map parameter names to finite numbers"),
     ({"base_params": {"centre_stroke_s": -1.0}}, "centre_stroke_s must be a finite number >= 0"),
 ])
