@@ -16,6 +16,18 @@ ROOT = Path(__file__).resolve().parents[1]
 TINY_PPO = ["n_steps=64", "batch_size=64", "n_epochs=1"]
 
 
+def _course_residual():
+    """The course YAML's action: a residual at half the speed limit on pid with its stroke centring (1 s) and a
+    0.05 / 0.02 deg engage / release threshold."""
+    from baselines.residual import ResidualSpec
+
+    return ResidualSpec("pid", 0.5, base_params={"centre_stroke_s": 1.0, "engage_rad": 0.000872665,
+                                                  "release_rad": 0.000349066})
+
+
+COURSE_RESIDUAL = _course_residual()
+
+
 def _env() -> dict:
     return {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
 
@@ -47,9 +59,7 @@ def test_zoo_trains_on_the_shipped_yaml_and_wheelleg_eval_runs_its_model(tmp_pat
         assert policy.filter_spec.preview_distances_m == (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0)
         assert policy.model.policy.preview_size == 36
         # and the residual on pid its env_wrapper makes of the action, which the loader composes
-        from baselines.residual import ResidualSpec
-
-        assert policy.residual == ResidualSpec("pid", 0.5)
+        assert policy.residual == COURSE_RESIDUAL
     scenario = "insitu-table3" if "InSitu" in env_id else "course-paper"
     rc = main(["eval", "--controller", f"policy:{model}", "--allow-pickle", "--scenario", scenario, "--episodes", "1",
                "--max-episode-s", "1.0", "--no-progress"])
@@ -96,10 +106,9 @@ def test_zoo_keys_are_read_by_wheelleg_train_and_other_wrappers_refused(tmp_path
 
     hp = load_hyperparams("ppo", "WheelLeg-Course-v0")
     assert history_from_wrappers(hp["vec_env_wrapper"], "x") == (0.2, 0.5, 1.0)
-    from baselines.residual import ResidualSpec
     from train.zoo import residual_from_wrappers
 
-    assert residual_from_wrappers(hp["env_wrapper"], "x") == ResidualSpec("pid", 0.5)
+    assert residual_from_wrappers(hp["env_wrapper"], "x") == COURSE_RESIDUAL
     assert hp["mix_envs"][0]["id"] == "WheelLeg-InSitu-v0"  # from ppo.extras.yml
     assert resolve_policy(hp["policy"], "ppo") is MirrorActorCriticPolicy
     with pytest.raises(ValueError, match="allowed dotted paths"):

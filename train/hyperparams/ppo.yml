@@ -10,7 +10,7 @@
 # which only `wheelleg train` reads.
 WheelLeg-Course-v0:
   n_envs: 2
-  n_timesteps: 1638400  # 16 x 102,400; resumed to 3,072,000 (docs/rl-benchmark) the runs were no better
+  n_timesteps: 1024000  # 10 x 102,400 (docs/rl-benchmark)
   policy: train.symmetric.MirrorActorCriticPolicy
   callback: train.zoo.SymmetriseObsRms
   # exponential filters of the observation appended to the policy input (baselines/history.py)
@@ -19,13 +19,19 @@ WheelLeg-Course-v0:
         taus_s: [0.2, 0.5, 1.0]
   # the action is a residual on pid (baselines.residual): the policy's output, without its heave and at half the
   # speed limit, is added to pid's command. From scratch with the plain action, PPO was at 2.9 deg RMS pitch on the
-  # paper course after 2M steps and drove its body onto the ground; with the residual 0.97 (3 seeds, 1.64M steps;
-  # 0.98 at 3.07M; pid 0.97), and it beats pid on the diagonal and the hills (docs/rl-design.md, sections 11-12).
-  # wheelleg train wraps every worker, the mix workers too.
+  # paper course after 2M steps and drove its body onto the ground; with the residual on the paper's pid 0.98
+  # (3 seeds, 3.07M steps; pid 0.97), beating pid on the diagonal and the hills only (docs/rl-design.md, sections
+  # 11-12). The base pid centres the legs' mean stroke and releases at 0.02 deg: on it, 3 seeds x 1.02M steps beat
+  # pid on all three (section 13). wheelleg train wraps every worker, the mix workers too.
   env_wrapper:
     - train.zoo.ResidualOnController:
         base: pid
         scale: 0.5
+        # pid with its stroke-centring heave (1 s) and a 0.05 / 0.02 deg engage / release threshold
+        base_params:
+          centre_stroke_s: 1.0
+          engage_rad: 0.000872665
+          release_rad: 0.000349066
   normalize: "{'norm_obs': True, 'norm_reward': True}"
   n_steps: 1024
   batch_size: 512
