@@ -17,8 +17,9 @@ observation filters                ``vec_env_wrapper: [{train.zoo.ObservationHis
 symmetric normalisation            ``callback: train.zoo.SymmetriseObsRms`` (``MirrorActorCriticPolicy``'s exact
                                    equivariance needs mirror-symmetric VecNormalize statistics)
 a residual action                  ``env_wrapper: [{train.zoo.ResidualOnController: {base: pid, scale: 1.0}}]``
-                                   (``baselines.residual``: the policy's output added to a controller's; every
-                                   worker, the mix workers too, and the policy loaders compose the same)
+                                   (``baselines.residual``: the policy's output added to a controller's, built
+                                   with ``base_params: {..}`` if given; every worker, the mix workers too, and
+                                   the policy loaders compose the same)
 =================================  ===========================================================================
 
 Workers of other env ids in the same VecEnv (``mix_envs``) have no zoo key: zoo builds one env id per VecEnv.
