@@ -45,6 +45,9 @@ def test_the_spec_travels_in_the_filter_spec_and_zoo_config():
     assert FilterSpec.from_json(FilterSpec((), 0.02, None, tuned).to_json()).residual == tuned
     assert residual_from_wrappers([{RESIDUAL_WRAPPER: tuned.to_dict()}], "x") == tuned
     assert "base_params" not in ResidualSpec("pid", 0.5).to_dict()
+    from train.model_card import _residual_text  # and the model card names them
+
+    assert "a residual on `pid` with `centre_stroke_s=1`, `release_rad=0.0003`" in _residual_text(tuned.to_dict())
 
 
 @pytest.mark.parametrize("wrapped", [False, True])

@@ -50,7 +50,10 @@ def _table(results: list[dict[str, Any]]) -> str:
 
 def _residual_text(residual: dict[str, Any]) -> str:
     heave = "with" if residual.get("heave") else "without"
-    return (f"a residual on `{residual['base']}` (`baselines.residual`): its output x {residual['scale']:g} of the "
+    params = [f"`{k}={v if isinstance(v, bool) else format(v, 'g')}`"
+              for k, v in (residual.get("base_params") or {}).items()]
+    base = f"`{residual['base']}`" + (" with " + ", ".join(params) if params else "")
+    return (f"a residual on {base} (`baselines.residual`): its output x {residual['scale']:g} of the "
             f"speed limit, {heave} heave, added to {residual['base']}'s command")
 
 
