@@ -225,6 +225,17 @@ def test_iqm_and_its_interval():
     assert a["iqm"] == pytest.approx(3.0) and a["n_seeds"] == 5  # the middle half: 2, 3, 4
     assert a["ci_low"] <= a["iqm"] <= a["ci_high"]
     assert iqm_ci([None, float("nan")]) == {"iqm": None, "ci_low": None, "ci_high": None, "n_seeds": 0}
+    # the interval depends neither on the order the runs were found in nor on what the process drew before (before
+    # the fix, the third of these calls gave another interval), and numpy's global
+    # generator is left as it was
+    import itertools
+
+    state = np.random.get_state()
+    orders = itertools.islice(itertools.permutations([1.864, 1.94, 1.892, 1.972, 1.84]), 6)
+    found = {tuple(iqm_ci(list(p), reps=2000).values()) for p in orders}
+    assert len(found) == 1
+    after = np.random.get_state()
+    assert state[0] == after[0] and np.array_equal(state[1], after[1]) and state[2:] == after[2:]
 
 
 # --------------------------------------------------------------------------------------------------

@@ -210,8 +210,10 @@ def curve(d: Path, env_id: str, steps: int, with_checkpoints: bool = True, final
 # aggregation
 # --------------------------------------------------------------------------------------------------
 def iqm_ci(values: Sequence[float], reps: int = BOOTSTRAP_REPS, seed: int = 0) -> dict[str, Any]:
-    """IQM and 95% stratified bootstrap interval (rliable) of per-seed values; None entries are dropped."""
-    vals = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    """IQM and 95% stratified bootstrap interval (rliable) of per-seed values; None entries are dropped. The values
+    are sorted first: a seeded bootstrap draws indices, so its interval would otherwise depend on the order the runs
+    were found in."""
+    vals = np.sort(np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float))
     if vals.size == 0:
         return {"iqm": None, "ci_low": None, "ci_high": None, "n_seeds": 0}
     import warnings
@@ -219,11 +221,18 @@ def iqm_ci(values: Sequence[float], reps: int = BOOTSTRAP_REPS, seed: int = 0) -
     from rliable import library as rly
     from rliable import metrics
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FutureWarning)  # arch's RandomState notice
-        point, interval = rly.get_interval_estimates(
-            {"x": vals[:, None]}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
-            random_state=np.random.RandomState(seed))
+    # and numpy's global generator is seeded for the call (its state given back after): the interval moved with what
+    # the process had drawn before (test_iqm_and_its_interval)
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)  # arch's RandomState notice
+            point, interval = rly.get_interval_estimates(
+                {"x": vals[:, None]}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
+                random_state=np.random.RandomState(seed))
+    finally:
+        np.random.set_state(state)
     return {"iqm": float(point["x"][0]), "ci_low": float(interval["x"][0][0]), "ci_high": float(interval["x"][1][0]),
             "n_seeds": int(vals.size)}
 

@@ -10,7 +10,7 @@
 # which only `wheelleg train` reads.
 WheelLeg-Course-v0:
   n_envs: 2
-  n_timesteps: 1024000  # 10 x 102,400 (docs/rl-benchmark)
+  n_timesteps: 1024000  # 10 x 102,400; resumed to 2,048,000, one seed of three destabilised (rl-design.md, sec. 13)
   policy: train.symmetric.MirrorActorCriticPolicy
   callback: train.zoo.SymmetriseObsRms
   # exponential filters of the observation appended to the policy input (baselines/history.py)
@@ -22,7 +22,8 @@ WheelLeg-Course-v0:
   # paper course after 2M steps and drove its body onto the ground; with the residual on the paper's pid 0.98
   # (3 seeds, 3.07M steps; pid 0.97), beating pid on the diagonal and the hills only (docs/rl-design.md, sections
   # 11-12). The base pid centres the legs' mean stroke and releases at 0.02 deg: on it, 3 seeds x 1.02M steps beat
-  # pid on all three (section 13). wheelleg train wraps every worker, the mix workers too.
+  # pid on all three (IQM; the paper course's gain is the base's; section 13). wheelleg train wraps every worker, the
+  # mix workers too.
   env_wrapper:
     - train.zoo.ResidualOnController:
         base: pid
