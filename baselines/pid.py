@@ -28,9 +28,9 @@ Details that make it a fair baseline rather than a straw man:
   front cylinders reach the short end first and the levelling goes on with the rear legs alone. With
   ``centre_stroke_s = T > 0`` a heave ``(mid - mean(length)) / T`` (the speed that closes the gap in ``T``) is added
   to the mixed command, clipped to what the levelling leaves of every leg's speed limit, so it never slows the
-  levelling and keeps the legs' mean at mid-stroke, where the two ends are equally far. On the paper course it
-  lowers pid's max pitch from 5.90 to 5.28 deg (``docs/rl-design.md``, section 13); the default keeps the paper's
-  controller.
+  levelling and keeps the legs' mean at mid-stroke, where the two ends are equally far (measured in
+  ``docs/baselines.md``; the course residual's base, ``docs/rl-design.md`` section 13). The default keeps the
+  paper's controller.
 
 The plant from loop output to angle is an integrator (cylinder speed -> angle rate), which a P term alone levels
 without steady-state error; the I term only matters against a ramp disturbance (driving onto a slope), and it is
