@@ -139,7 +139,6 @@ class PIDController(Controller):
             raise ValueError(f"centre_stroke_s must be a finite number >= 0 (0 turns the centring off); "
                              f"got {centre_stroke_s!r}")
         self.centre_stroke_s = float(centre_stroke_s)
-        self._stroke_mid_m = 0.5 * sum(self.robot.stroke_m)
         if release_rad > engage_rad:
             raise ValueError(f"release_rad ({release_rad}) must not exceed engage_rad ({engage_rad})")
         self.pitch_loop = _Loop(kp_pitch, ki_pitch, kd_pitch, tracking_time_s, engage_rad, release_rad, anti_windup)
@@ -168,7 +167,8 @@ class PIDController(Controller):
         if peak > 1.0:  # keep the pitch/roll direction when a leg saturates
             u = u / peak
         if self.centre_stroke_s > 0.0:  # the heave to mid-stroke, in what the levelling leaves of every leg
-            heave = (self._stroke_mid_m - float(np.mean(length))) / (self.centre_stroke_s * self.speed_limit_m_s)
+            mid = 0.5 * (self.length_min_m + self.length_max_m)
+            heave = (mid - float(np.mean(length))) / (self.centre_stroke_s * self.speed_limit_m_s)
             u = u + min(max(heave, -float(np.min(1.0 + u))), float(np.min(1.0 - u)))
         v = self.clamp_speeds(u * self.speed_limit_m_s, length)
         # effective loop outputs after saturation and stroke clamp (mixing vectors are orthogonal, norm^2 = 4)

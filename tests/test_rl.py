@@ -10,22 +10,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from baselines.residual import ResidualSpec
 from wheelleg.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_PPO = ["n_steps=64", "batch_size=64", "n_epochs=1"]
 
 
-def _course_residual():
-    """The course YAML's action: a residual at half the speed limit on pid with its stroke centring (1 s) and a
-    0.05 / 0.02 deg engage / release threshold."""
-    from baselines.residual import ResidualSpec
-
-    return ResidualSpec("pid", 0.5, base_params={"centre_stroke_s": 1.0, "engage_rad": 0.000872665,
-                                                  "release_rad": 0.000349066})
-
-
-COURSE_RESIDUAL = _course_residual()
+#: The course YAML's action: a residual at half the speed limit on pid with its stroke centring (1 s) and a
+#: 0.05 / 0.02 deg engage / release threshold.
+COURSE_RESIDUAL = ResidualSpec("pid", 0.5, base_params={"centre_stroke_s": 1.0, "engage_rad": 0.000872665,
+                                                         "release_rad": 0.000349066})
 
 
 def _env() -> dict:
