@@ -116,6 +116,17 @@ def test_zoo_keys_are_read_by_wheelleg_train_and_other_wrappers_refused(tmp_path
         load_hyperparams("ppo", "E-v0", tmp_path)
 
 
+def test_zoo_schedule_strings_become_linear_decays_and_others_are_refused():
+    from train.zoo import schedules
+
+    out = schedules({"learning_rate": "lin_3e-4", "clip_range": 0.2, "n_steps": 64}, "x")
+    assert out["clip_range"] == 0.2 and out["n_steps"] == 64
+    assert [out["learning_rate"](p) for p in (1.0, 0.5, 0.0)] == pytest.approx([3e-4, 1.5e-4, 0.0])
+    for bad in ("cos_3e-4", "lin_", "lin_-1", "3e-4x"):
+        with pytest.raises(ValueError, match=r"allowed: a number, or lin_<v>"):
+            schedules({"clip_range": bad}, "x")
+
+
 # --------------------------------------------------------------------------------------------------
 # resume
 # --------------------------------------------------------------------------------------------------
@@ -123,7 +134,8 @@ def _tiny_train(run_root: Path, timesteps: int, resume: bool) -> int:
     return main(["train", "--algo", "ppo", "--env", "WheelLeg-InSitu-v0", "--n-envs", "1", "--timesteps",
                  str(timesteps), "--run-dir", str(run_root), "--run-name", "r", "--no-progress", "--eval-freq", "64",
                  "--eval-episodes", "1", "--checkpoint-freq", "128", "--env-kwargs", "duration_s=0.5",
-                 "--torch-threads", "1", *(["--resume"] if resume else []), "--hyperparams", *TINY_PPO])
+                 "--torch-threads", "1", *(["--resume"] if resume else []), "--hyperparams", *TINY_PPO,
+                 "learning_rate=lin_1e-3"])
 
 
 def test_resume_continues_from_the_latest_checkpoint_to_the_same_step_count(tmp_path):
@@ -140,6 +152,13 @@ def test_resume_continues_from_the_latest_checkpoint_to_the_same_step_count(tmp_
     evals = np.load(run / "eval" / "evaluations.npz")["timesteps"]
     assert evals.tolist() == [64, 128, 192, 256]  # the evaluations before the checkpoint are kept
     assert resumed["wall_time_s"] > 0
+    # the decay runs over the whole run, across the resume: the resumed update at 192 steps (SB3 logs an update
+    # with the next rollout, so the last one is not in the file) is at 1 - 192/256 of the start, not at 1 - 64/128
+    import csv
+
+    with open(run / "logs-from-128" / "progress.csv") as fh:
+        rates = [float(r["train/learning_rate"]) for r in csv.DictReader(fh) if r.get("train/learning_rate")]
+    assert rates == pytest.approx([1e-3 * (1 - 192 / 256)])
     assert _tiny_train(tmp_path, 256, resume=True) == 0  # finished: kept as it is
     assert json.loads((run / "train_stats.json").read_text()) == resumed
 

@@ -341,6 +341,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
     model_kwargs.update(overrides)
     if "policy_kwargs" in model_kwargs:
         model_kwargs["policy_kwargs"] = _literal(model_kwargs["policy_kwargs"], "policy_kwargs")
+    zoo.schedules(model_kwargs, where)  # a bad schedule string is refused before any env is built
 
     stamp = time.strftime("%Y%m%d-%H%M%S")
     run_dir = Path(cfg.run_dir) / (cfg.run_name or f"{cfg.env_id}__{cfg.algo}__{cfg.seed}__{stamp}")
@@ -395,7 +396,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
     if filter_spec is not None and filter_spec.preview_size and policy is MirrorActorCriticPolicy:
         # the mirror permutes the trailing preview by wheel (wheelleg_env.sensors.mirror_map)
         model_kwargs["policy_kwargs"] = {**model_kwargs.get("policy_kwargs", {}), "preview_size": filter_spec.preview_size}
-    model = Algo(policy, venv, seed=cfg.seed, verbose=0, **model_kwargs)
+    model = Algo(policy, venv, seed=cfg.seed, verbose=0, **zoo.schedules(model_kwargs, where))
     if resume_from is not None:
         model = resume_model(Algo, resume_from, venv, cfg.seed)
     # training logs (progress.csv, TensorBoard events) go to the run dir; SB3's default logger would make a fresh

@@ -12,6 +12,9 @@ what                               zoo key (and what ``wheelleg train`` makes of
 =================================  ===========================================================================
 the symmetric policy               ``policy: train.symmetric.MirrorActorCriticPolicy`` (zoo imports a dotted
                                    class path; ``wheelleg train`` maps the name, it imports nothing)
+a decaying schedule                ``learning_rate: lin_3e-4`` (also ``clip_range``, ``clip_range_vf``): zoo's
+                                   linear decay from the value to 0 over the run's ``n_timesteps``
+                                   (:func:`schedules`; SB3's ``LinearSchedule``)
 observation filters                ``vec_env_wrapper: [{train.zoo.ObservationHistory: {taus_s: [..]}}]``
                                    (``baselines.history``; zoo wraps before its VecNormalize, as we do)
 symmetric normalisation            ``callback: train.zoo.SymmetriseObsRms`` (``MirrorActorCriticPolicy``'s exact
@@ -112,6 +115,34 @@ def SymmetriseObsRms():  # noqa: N802 - a callback factory (zoo's ``callback`` c
 # --------------------------------------------------------------------------------------------------
 # reading the zoo keys (wheelleg train)
 # --------------------------------------------------------------------------------------------------
+#: The hyper-parameters zoo reads a schedule string for (``lin_<value>``; rl_zoo3's ``_preprocess_schedules``).
+SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf")
+
+
+def schedules(model_kwargs: dict[str, Any], where: str) -> dict[str, Any]:
+    """``model_kwargs`` with zoo's schedule strings made SB3 schedules: ``lin_<v>`` (for :data:`SCHEDULE_KEYS`)
+    is ``v`` times the progress remaining, from ``v`` at the start of the run to 0 at its ``n_timesteps``. A run
+    resumed to more steps than it was started with goes on at ``v`` times the new total's progress remaining.
+    Any other string there is refused, naming the form allowed."""
+    from stable_baselines3.common.utils import LinearSchedule
+
+    out = dict(model_kwargs)
+    for key in SCHEDULE_KEYS:
+        value = out.get(key)
+        if not isinstance(value, str):
+            continue
+        kind, _, number = value.partition("_")
+        try:
+            start = float(number)
+        except ValueError:
+            start = float("nan")
+        if kind != "lin" or not start > 0.0 or start == float("inf"):
+            raise ValueError(f"{where}: {key} {value!r} is not a schedule; allowed: a number, or lin_<v> (a linear "
+                             f"decay from v > 0 to 0 over the run, e.g. lin_3e-4)")
+        out[key] = LinearSchedule(start, 0.0, 1.0)
+    return out
+
+
 def check_callbacks(value: Any, where: str) -> None:
     """``wheelleg train`` adds the symmetrising callback itself for a mirror policy; any other zoo callback is
     refused rather than silently dropped."""
