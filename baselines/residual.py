@@ -87,6 +87,14 @@ class ResidualSpec:
         r = np.asarray(residual, dtype=np.float64)
         return r if self.heave else r - r.mean(axis=-1, keepdims=True)
 
+    def residual_for(self, action: np.ndarray, base_action: np.ndarray) -> np.ndarray:
+        """The policy output ``r`` in [-1, 1]^4 (..., 4) whose composition with ``base_action`` comes nearest to
+        ``action``: ``clip(P (action - base_action) / scale, -1, 1)``. Exact (the composition is ``action``) where
+        that lies inside the clip, always with ``heave`` and scale 2; without ``heave`` the legs' mean stays the
+        base's. An imitation label of a residual policy (``train.imitation``)."""
+        diff = (np.asarray(action, np.float64) - np.asarray(base_action, np.float64)) / self.scale
+        return np.clip(self.project(diff), -1.0, 1.0)
+
 
 class ResidualAction:
     """The composition of one residual policy on one robot: ``compose(obs, r)`` is the action to send.

@@ -558,7 +558,7 @@ def test_counterfactual_samples_are_antisymmetric_and_labelled_by_the_expert():
     robot = venv.get_attr("robot")[0]
     expert, twin = make_controller("exact", robot), make_controller("exact", robot)
     sd = counterfactual_sd_vector()
-    X, Y, pairs = _collect(venv, None, [expert], 40, 0.0, np.random.default_rng(1), 1.0, sd)
+    X, Y, pairs, *_ = _collect(venv, None, [expert], 40, 0.0, np.random.default_rng(1), 1.0, sd)
     assert len(pairs[0]) == 0  # none asked for
     assert X.shape == (80, 90) and Y.shape == (80, 4)
     cf, real = X[0::2], X[1::2]  # each step: its counterfactual sample, then the visited one
@@ -596,7 +596,7 @@ def test_counterfactual_pairs_hold_the_expert_change_and_skip_the_speed_limits()
     robot = venv.get_attr("robot")[0]
     expert, twin = make_controller("exact", robot), make_controller("exact", robot)
     sd = counterfactual_sd_vector()
-    X, Y, (x0, x1, dy, scale) = _collect(venv, None, [expert], 120, 0.0, np.random.default_rng(2), 0.0, sd,
+    X, Y, (x0, x1, dy, scale), *_ = _collect(venv, None, [expert], 120, 0.0, np.random.default_rng(2), 0.0, sd,
                                          counterfactual_held=0.5, pair_prob=1.0, pair_scale_min=0.1)
     assert X.shape == (120, 90) and 0 < len(x0) <= 120 and x1.shape == x0.shape and dy.shape == (len(x0), 4)
     assert np.all((scale >= 0.1) & (scale <= 1.0)) and scale.min() < 0.5 < scale.max()
@@ -638,11 +638,50 @@ def test_pair_squared_error_is_the_derivative_error():
     np.testing.assert_allclose(got.numpy(), [[0, 0, 0, 0], [0.04, 0.04, 0.04, 0.04]], atol=1e-7)
 
 
-def test_imitation_on_a_residual_action_is_refused_with_the_flag_that_allows_it(capsys, tmp_path):
+def test_imitation_on_the_yamls_residual_is_refused_with_the_flags_that_allow_it(capsys, tmp_path):
     rc = main(["train", "--algo", "ppo", "--env", "WheelLeg-Course-v0", "--timesteps", "0", "--imitate", "pid",
                "--run-dir", str(tmp_path), "--no-progress"])
     err = capsys.readouterr().err
-    assert rc == 2 and "residual on pid" in err and "--no-residual" in err
+    assert rc == 2 and "residual on pid" in err and "--no-residual" in err and "--residual base=" in err
+    rc = main(["train", "--algo", "ppo", "--env", "WheelLeg-Course-v0", "--timesteps", "0", "--no-residual",
+               "--residual", "base=exact", "--run-dir", str(tmp_path), "--no-progress"])
+    assert rc == 2 and "contradict" in capsys.readouterr().err
+
+
+def test_imitation_of_a_residual_labels_what_composes_the_experts_action():
+    """On a residual action, each label is the residual that composes the expert's action with the base's (a twin
+    expert and a twin base replay the rollout; a counterfactual's with the base's counterfactual), the expert's
+    limits are kept for the bound loss, the env's base answered as the local copy did, and a rollout the expert
+    runs is its own: the same episode as the expert on the plain env."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from baselines import make_controller
+    from baselines.residual import ResidualSpec
+    from train.imitation import _collect, counterfactual_sd_vector
+    from train.zoo import ResidualOnController
+
+    spec = ResidualSpec(base="pid", scale=2.0, heave=True)
+    venv = DummyVecEnv([lambda: ResidualOnController(gym.make("WheelLeg-InSitu-v0", duration_s=1.0),
+                                                     **spec.to_dict())])
+    venv.seed(5)
+    robot = venv.get_attr("robot")[0]
+    got = _collect(venv, None, [make_controller("exact", robot)], 40, 0.0, np.random.default_rng(3), 1.0,
+                   counterfactual_sd_vector(), residual=spec)
+    assert got.base_mismatch_steps == 0 and got.obs.shape == (80, 30)
+    twin, base = make_controller("exact", robot), make_controller("pid", robot)
+    for k, (x, y, lim) in enumerate(zip(got.obs, got.labels, got.limits)):
+        if k % 2 == 0:  # each step: its counterfactual sample, then the visited observation
+            a, b = twin.counterfactual(x), base.counterfactual(x)
+        else:
+            a, b = twin.predict(x)[0], base.predict(x)[0]
+        np.testing.assert_allclose(np.clip(b + 2.0 * y, -1, 1), a, atol=1e-6)
+        np.testing.assert_array_equal(lim, np.where(np.abs(a) >= 1.0, np.sign(a), 0.0))
+    assert np.abs(got.limits).sum() > 0  # levelling in situ starts at the speed limit
+    plain, expert = gym.make("WheelLeg-InSitu-v0", duration_s=1.0), make_controller("exact", robot)
+    obs, _ = plain.reset(seed=5)
+    for x in got.obs[1::2]:
+        np.testing.assert_allclose(x, obs, rtol=1e-5, atol=1e-6)
+        obs = plain.step(expert.predict(obs)[0])[0]
 
 
 def test_imitation_options_without_imitate_are_refused(capsys):

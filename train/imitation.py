@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
@@ -102,15 +102,19 @@ class ImitationConfig:
     the policy is symmetric too and does not roll the body on a symmetric course."""
 
 
-def imitation_error(mean: Any, label: Any, bound_loss: bool = True) -> Any:
-    """The fitted error (torch): ``mean - label``, zero where the label sits at a limit (|label| = 1) and the
-    output lies beyond it, since the env clips that output to the same limit (``bound_loss``)."""
+def imitation_error(mean: Any, label: Any, bound_loss: bool = True, limit: Any = None) -> Any:
+    """The fitted error (torch): ``mean - label``, zero where the expert's command sits at a limit and the
+    output lies beyond it, since the env clips that output to the same limit (``bound_loss``). ``limit``: per
+    element +1 / -1 where the expert commands the upper / lower speed limit, 0 elsewhere; None = where the label
+    itself is at +-1 (a policy whose output is the action; a residual's label is not the expert's command)."""
     import torch as th
 
     err = mean - label
     if not bound_loss:
         return err
-    return th.where((label.abs() >= 1.0) & (err * label > 0), th.zeros_like(err), err)
+    if limit is None:
+        limit = th.where(label.abs() >= 1.0, th.sign(label), th.zeros_like(label))
+    return th.where((limit != 0) & (err * limit > 0), th.zeros_like(err), err)
 
 
 #: Unit vector of the roll mode of the four cylinder commands (rf, lf, lr, rr): right legs against left. With the
@@ -119,16 +123,17 @@ ROLL_MODE = np.array([0.5, -0.5, -0.5, 0.5])
 
 
 def imitation_squared_error(
-    mean: Any, label: Any, bound_loss: bool = True, antisymmetric_weight: float = 1.0, roll_weight: float | None = None
+    mean: Any, label: Any, bound_loss: bool = True, antisymmetric_weight: float = 1.0, roll_weight: float | None = None,
+    limit: Any = None,
 ) -> Any:
     """Per-element squared error (torch, (n, 4)) of :func:`imitation_error`, its left-right antisymmetric part
     ``(e - M e) / 2`` weighted by ``antisymmetric_weight`` (the parts are orthogonal: weight 1 is ``e ** 2``).
     ``roll_weight`` (None = ``antisymmetric_weight``) weights the roll mode of that part (:data:`ROLL_MODE`,
     right legs against left) on its own; the rest of it is the twist mode. The rows sum to the weighted squared
-    norm."""
+    norm. ``limit``: as :func:`imitation_error`'s."""
     import torch as th
 
-    err = imitation_error(mean, label, bound_loss)
+    err = imitation_error(mean, label, bound_loss, limit)
     roll_w = antisymmetric_weight if roll_weight is None else roll_weight
     if antisymmetric_weight == 1.0 and roll_w == 1.0:
         return err**2
@@ -183,9 +188,26 @@ def counterfactual_sd_vector(sd: dict[str, float] | None = None) -> np.ndarray:
     return out
 
 
+class Collected(NamedTuple):
+    """What one DAgger round collected (:func:`_collect`): observations, the policy's labels (the expert's
+    actions, or with a residual action the residuals that compose them), per label element the expert's limit
+    (+1 / -1 where it commands the upper / lower speed limit, else 0) and whether it commands near a limit
+    (|action| > 0.95), the counterfactual pairs ``(x0, x1, label_change, scale)``, and the number of steps where
+    the local base controller's action differed from the one the env composed with (0 unless their states
+    diverged)."""
+
+    obs: np.ndarray
+    labels: np.ndarray
+    pairs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    limits: np.ndarray
+    saturated: np.ndarray
+    base_mismatch_steps: int = 0
+
+
 def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.Generator,
              counterfactual_prob: float = 0.0, counterfactual_sd: np.ndarray | None = None,
-             counterfactual_held: float = 0.0, pair_prob: float = 0.0, pair_scale_min: float = 0.05):
+             counterfactual_held: float = 0.0, pair_prob: float = 0.0, pair_scale_min: float = 0.05,
+             residual: Any = None) -> Collected:
     """Roll out ``policy_fn`` (None = the expert) in the raw (unnormalised) VecEnv; expert labels every obs.
     With an observation filter (``baselines.history``) the expert reads the env's own observation, the first
     ``base_size`` values. With ``counterfactual_prob`` > 0, each worker's step adds, with that probability, one
@@ -197,8 +219,16 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
 
     With ``pair_prob`` > 0, each worker's step adds, with that probability, one counterfactual pair (lifted and
     held alike, its perturbation scaled by ``s``, log-uniform in ``[pair_scale_min, 1]``) where the expert
-    commands below 0.95 of the limits at both ends. Returns the observations, their labels and the pairs
-    ``(x0, x1, label_change, scale)``."""
+    commands below 0.95 of the limits at both ends.
+
+    ``residual`` (a ``baselines.residual.ResidualSpec``): the env's action is a residual on a base controller
+    (``train.zoo.ResidualOnController``). A local copy of the base per worker reads the same observations as the
+    env's, so it answers as the env's will; every label is then the residual that composes the expert's
+    action with the base's (``ResidualSpec.residual_for``), a counterfactual's with the base's counterfactual,
+    and a step the expert runs sends the residual of its action. The env's ``info["residual_base_action"]``
+    checks the copies (:attr:`Collected.base_mismatch_steps`)."""
+    from baselines.residual import ResidualAction
+
     filt = getattr(venv, "filter", None)
     # the expert reads the env's own observation (with a preview policy's filters: the first values and the
     # trailing preview); counterfactuals perturb the robot's values and their filtered copies
@@ -206,12 +236,18 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
     expert_obs = filt.observation if filt is not None else (lambda x: x)
     lift = np.concatenate([[1.0], filt.spec.alphas]) if filt is not None else np.ones(1)
     held = np.ones_like(lift)
-    obs_buf, act_buf = [], []
+    obs_buf, act_buf, expert_buf = [], [], []
     pairs: tuple[list, list, list, list] = ([], [], [], [])
     obs = venv.reset()
-    for e in experts:
-        e.reset()
     n = venv.num_envs
+    robot = venv.get_attr("robot")[0] if residual is not None else None
+    bases = [ResidualAction(residual, robot).base for _ in range(n)] if residual is not None else []
+    for c in (*experts, *bases):
+        c.reset()
+    mismatch = 0
+
+    def label(expert_action: np.ndarray, base_action: np.ndarray | None) -> np.ndarray:
+        return expert_action if residual is None else residual.residual_for(expert_action, base_action)
 
     def perturbed(x: np.ndarray, delta: np.ndarray) -> np.ndarray:
         """A copy of ``x`` with ``delta`` added, lifted into the filtered copies (or held, ``counterfactual_held``)."""
@@ -219,49 +255,71 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
         x[: len(lift) * base] += np.kron(held if rng.random() < counterfactual_held else lift, delta)
         return x
 
+    def counterfactual(i: int, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The expert's answer to ``x`` and the label that composes it."""
+        a = experts[i].counterfactual(expert_obs(x))
+        return a, label(a, bases[i].counterfactual(expert_obs(x)) if bases else None)
+
     for _ in range(steps // n):
         if counterfactual_prob > 0:
             for i in np.flatnonzero(rng.random(n) < counterfactual_prob):
                 x = perturbed(obs[i], antisymmetric_perturbation(rng, counterfactual_sd))
+                a, y = counterfactual(i, x)
                 obs_buf.append(x[None])
-                act_buf.append(experts[i].counterfactual(expert_obs(x))[None])
+                act_buf.append(y[None])
+                expert_buf.append(a[None])
         pending = []
         if pair_prob > 0:
             for i in np.flatnonzero(rng.random(n) < pair_prob):
                 scale = pair_scale_min ** rng.random()  # log-uniform in [pair_scale_min, 1]
                 x = perturbed(obs[i], scale * antisymmetric_perturbation(rng, counterfactual_sd))
-                pending.append((i, x, experts[i].counterfactual(expert_obs(x)), scale))
-        labels = np.stack([e.predict(expert_obs(o), deterministic=True)[0] for e, o in zip(experts, obs)])
-        for i, x, label, scale in pending:
-            if max(np.abs(label).max(), np.abs(labels[i]).max()) <= 0.95:
-                for buf, value in zip(pairs, (obs[i].copy(), x, label - labels[i], scale)):
+                pending.append((i, x, *counterfactual(i, x), scale))
+        actions = np.stack([e.predict(expert_obs(o), deterministic=True)[0] for e, o in zip(experts, obs)])
+        base_actions = (np.stack([b.predict(expert_obs(o), deterministic=True)[0] for b, o in zip(bases, obs)])
+                        if bases else None)
+        labels = np.stack([label(actions[i], None if base_actions is None else base_actions[i]) for i in range(n)])
+        for i, x, a, y, scale in pending:
+            if max(np.abs(a).max(), np.abs(actions[i]).max()) <= 0.95:
+                for buf, value in zip(pairs, (obs[i].copy(), x, y - labels[i], scale)):
                     buf.append(value)
         obs_buf.append(obs.copy())
         act_buf.append(labels)
+        expert_buf.append(actions)
         if policy_fn is None:
-            act = labels
+            act = labels.copy()
         else:
             act = policy_fn(obs)
             use_expert = rng.random(n) < beta
             act[use_expert] = labels[use_expert]
-        obs, _, dones, _ = venv.step(act)
-        for e, d in zip(experts, dones):
+        obs, _, dones, infos = venv.step(act)
+        if bases:
+            sent = np.stack([np.asarray(info.get("residual_base_action", np.nan), np.float64).reshape(4)
+                             for info in infos])
+            mismatch += int(np.sum(~(np.abs(sent - base_actions) <= 1e-4).all(axis=1)))
+        for i, d in enumerate(dones):
             if d:
-                e.reset()
+                experts[i].reset()
+                if bases:
+                    bases[i].reset()
     width = obs.shape[1]
     x0, x1, dy, sc = (np.asarray(b, np.float64).reshape(-1, *shape)
                       for b, shape in zip(pairs, ((width,), (width,), (4,), ())))
-    return np.concatenate(obs_buf), np.concatenate(act_buf), (x0, x1, dy, sc)
+    expert_actions = np.concatenate(expert_buf)
+    limits = np.where(np.abs(expert_actions) >= 1.0, np.sign(expert_actions), 0.0)
+    return Collected(np.concatenate(obs_buf), np.concatenate(act_buf), (x0, x1, dy, sc), limits,
+                     np.abs(expert_actions).max(axis=1) > 0.95, mismatch)
 
 
 def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, log: Any = print,
-             on_candidate: Callable[[int], None] | None = None) -> dict:
+             on_candidate: Callable[[int], None] | None = None, residual: Any = None) -> dict:
     """Fit ``model.policy`` (an SB3 ActorCritic policy) to the expert by DAgger; updates ``venv_norm.obs_rms``.
 
     ``venv_norm`` is the VecNormalize around the training VecEnv; rollouts use its raw ``venv`` underneath,
     and the learnt normalisation is the mean and variance of every observation collected. With
     ``cfg.final_fits`` > 1, ``on_candidate(j)`` is called after final refit ``j`` with ``model.policy`` in that
-    state (to save it); the policy ends in the state of refit 0.
+    state (to save it); the policy ends in the state of refit 0. ``residual`` (a
+    ``baselines.residual.ResidualSpec``, that of the env's ``train.zoo.ResidualOnController``): the policy
+    learns the residual that composes the expert's action on that base (:func:`_collect`).
     """
     import copy
 
@@ -298,7 +356,9 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
 
     optimiser = th.optim.Adam(policy.parameters(), lr=cfg.learning_rate)
     width = raw.observation_space.shape[0]
-    X, Y = np.zeros((0, width), np.float32), np.zeros((0, 4), np.float32)
+    X, Y, L = np.zeros((0, width), np.float32), np.zeros((0, 4), np.float32), np.zeros((0, 4), np.float32)
+    S = np.zeros(0, bool)
+    mismatch = 0
     P0, P1, PY, PS = (np.zeros((0, *shape), np.float32) for shape in ((width,), (width,), (4,), ()))
     history = []
 
@@ -312,14 +372,21 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
             return np.clip(action_mean(o).numpy(), -1, 1)
 
     for rnd in range(cfg.rounds + 1):
-        x, y, (x0, x1, dy, sc) = _collect(raw, None if rnd == 0 else policy_fn, experts, cfg.steps_per_round,
-                                          cfg.beta, rng, cfg.counterfactual_prob, sd, cfg.counterfactual_held,
-                                          cfg.pair_prob, cfg.pair_scale_min)
+        got = _collect(raw, None if rnd == 0 else policy_fn, experts, cfg.steps_per_round, cfg.beta, rng,
+                       cfg.counterfactual_prob, sd, cfg.counterfactual_held, cfg.pair_prob, cfg.pair_scale_min,
+                       residual)
+        x, y, (x0, x1, dy, sc), lim, sat = got.obs, got.labels, got.pairs, got.limits, got.saturated
+        mismatch += got.base_mismatch_steps
+        if got.base_mismatch_steps:
+            log(f"imitation round {rnd}: the local {residual.base} differed from the env's on "
+                f"{got.base_mismatch_steps} steps (their labels compose another base action)")
         if cfg.mirror:
             x, y = np.concatenate([x, mirror_obs(x)]), np.concatenate([y, mirror_action(y)])
+            lim, sat = np.concatenate([lim, mirror_action(lim)]), np.concatenate([sat, sat])
             x0, x1 = np.concatenate([x0, mirror_obs(x0)]), np.concatenate([x1, mirror_obs(x1)])
             dy, sc = np.concatenate([dy, mirror_action(dy)]), np.concatenate([sc, sc])
         X, Y = np.concatenate([X, x.astype(np.float32)]), np.concatenate([Y, y.astype(np.float32)])
+        L, S = np.concatenate([L, lim.astype(np.float32)]), np.concatenate([S, sat])
         P0, P1 = np.concatenate([P0, x0.astype(np.float32)]), np.concatenate([P1, x1.astype(np.float32)])
         PY, PS = np.concatenate([PY, dy.astype(np.float32)]), np.concatenate([PS, sc.astype(np.float32)])
         venv_norm.obs_rms.mean = X.mean(axis=0).astype(np.float64)
@@ -328,11 +395,11 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
         if symmetric:
             symmetrise_rms(venv_norm.obs_rms, preview_size=preview_size)
         Xn = th.as_tensor(venv_norm.normalize_obs(X), dtype=th.float32)
-        Yt = th.as_tensor(Y)
+        Yt, Lt = th.as_tensor(Y), th.as_tensor(L)
         P0n, P1n = (th.as_tensor(venv_norm.normalize_obs(p), dtype=th.float32) for p in (P0, P1))
         PYt, PSt = th.as_tensor(PY), th.as_tensor(PS)
         pair_batch = max(1, cfg.batch_size // 4)
-        weights = th.where(Yt.abs().amax(dim=1) > 0.95, float(cfg.saturated_weight), 1.0)
+        weights = th.where(th.as_tensor(S), float(cfg.saturated_weight), 1.0)
         policy.train()
         final = rnd == cfg.rounds
         n_steps = cfg.final_fit_steps if final else cfg.fit_steps
@@ -346,7 +413,7 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
                 idx = th.randint(len(Xn), (cfg.batch_size,), generator=gen)
                 mean = action_mean(Xn[idx])
                 err2 = imitation_squared_error(mean, Yt[idx], cfg.bound_loss, cfg.antisymmetric_weight,
-                                               cfg.roll_weight)
+                                               cfg.roll_weight, Lt[idx])
                 loss = th.mean(weights[idx, None] * err2)
                 if len(P0n):
                     pidx = th.randint(len(P0n), (pair_batch,), generator=gen)
@@ -397,5 +464,6 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
             "counterfactual_sd": COUNTERFACTUAL_SD if cfg.counterfactual_prob > 0 or cfg.pair_prob > 0 else None,
             "pair_prob": cfg.pair_prob, "pair_weight": cfg.pair_weight, "pair_scale_min": cfg.pair_scale_min,
             "final_fits": cfg.final_fits,
+            "residual": None if residual is None else residual.to_dict(), "base_mismatch_steps": mismatch,
             "env_steps": (cfg.rounds + 1) * (cfg.steps_per_round // raw.num_envs) * raw.num_envs,
             "rounds": history}

@@ -101,7 +101,12 @@ class TrainConfig:
     """Ignore the YAML's mix_envs (train on the main env only)."""
     no_residual: bool = False
     """Ignore the YAML's residual action (``env_wrapper: train.zoo.ResidualOnController``): the policy's output is
-    the action itself. Imitation needs it (the expert's labels are actions, not residuals)."""
+    the action itself. Imitation on the YAML's residual is refused: add this, or choose the residual (``residual``).
+    """
+    residual: dict[str, Any] | None = None
+    """A residual action over the YAML's (``baselines.residual.ResidualSpec``: ``base``, ``scale``, ``heave``,
+    ``base_params``), e.g. ``base=exact scale=2.0 heave=true``; None = the YAML's. Given here, imitation learns the
+    residual that composes the expert's action on that base (``train.imitation``)."""
     hyperparams: dict[str, Any] = field(default_factory=dict)
     """Overrides of model hyper-parameters (key=value)."""
     imitation: ImitationConfig | None = None
@@ -308,12 +313,19 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
 
     zoo.check_callbacks(hp.get("callback"), where)
     residual = zoo.residual_from_wrappers(hp.get("env_wrapper"), where)  # checked even when it is not used
+    if cfg.no_residual and cfg.residual is not None:
+        raise ValueError("no_residual and residual contradict each other: give one of them")
     if cfg.no_residual:
         residual = None
-    if residual is not None and cfg.imitation is not None:
+    elif cfg.residual is not None:
+        from baselines.residual import ResidualSpec
+
+        residual = ResidualSpec.from_dict(dict(cfg.residual))
+    elif residual is not None and cfg.imitation is not None:
         raise ValueError(f"{where}: its action is a residual on {residual.base} (env_wrapper {zoo.RESIDUAL_WRAPPER}); "
-                         f"imitation learns the expert's actions themselves: add --no-residual (recipe key "
-                         f"no_residual: true)")
+                         f"imitation would learn the residual on it: add --no-residual (recipe key no_residual: "
+                         f"true) to learn the expert's actions themselves, or choose the residual with --residual "
+                         f"base=NAME scale=S heave=BOOL")
     if hp.get("frame_stack"):
         raise ValueError(f"{where}: frame_stack is not supported by wheelleg train; use obs_history_s / "
                          f"{zoo.OBSERVATION_HISTORY} (exponential filters of the observation)")
@@ -454,7 +466,8 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
                 filter_spec.write_to(out)
             export_onnx(out / "model.zip", out / "model.onnx")
 
-        imitation = pretrain(model, venv, cfg.imitation, seed=cfg.seed, on_candidate=save_candidate)
+        imitation = pretrain(model, venv, cfg.imitation, seed=cfg.seed, on_candidate=save_candidate,
+                             residual=residual)
         with th.no_grad():
             model.policy.log_std.fill_(cfg.log_std_after_imitation)
         model.save(run_dir / "imitation_model.zip")
