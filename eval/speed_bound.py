@@ -135,6 +135,13 @@ def cache_key(env: Any) -> str:
     return h.hexdigest()[:24]
 
 
+def episode_key(env: Any, episode: EpisodeSpec) -> str:
+    """:func:`cache_key` of ``env`` reset to ``episode``: the terrain it drives (a field-suite episode chooses
+    its field at reset, so the env as built holds another)."""
+    env.reset(seed=episode.reset_seed, options=None if episode.reset_options is None else dict(episode.reset_options))
+    return cache_key(env)
+
+
 def _read_cached(name: str, key: str) -> dict[str, Any] | None:
     """The cache file ``name`` of this version and ``key`` (the user's cache, then the committed one), or None."""
     for d in (cache_dir(), COMMITTED_CACHE_DIR):
@@ -228,7 +235,7 @@ def episode_bound(
         raise ValueError(f"the speed bound is for course scenarios; {scenario.name!r} is {scenario.kind!r}")
     env = scenario.make_env(episode)
     try:
-        key = cache_key(env)
+        key = episode_key(env, episode)
         if use_cache:
             hit = _load(key)
             if hit is not None:
@@ -291,6 +298,111 @@ def episode_bound(
         return b
     finally:
         env.close()
+
+
+# --------------------------------------------------------------------------------------------------
+# every episode of a scenario (hills, the field suite)
+# --------------------------------------------------------------------------------------------------
+#: What a row of :func:`scenario_bounds` keeps of an episode's summary.
+ROW_KEYS: tuple[str, ...] = (
+    "feasible", "max_abs_pitch_deg", "max_abs_roll_deg", "rms_pitch_deg", "rms_roll_deg", "plan_max_abs_pitch_deg",
+    "plan_max_abs_roll_deg", "replay_max_abs_pitch_deg", "replay_max_abs_roll_deg", "replay_virtual_leg_time_s",
+    "achieved", "solve_time_s", "message",
+)
+
+
+def _episode_row(name: str, episodes: int, max_episode_s: float | None, index: int,
+                 settings: dict[str, Any]) -> dict[str, Any]:
+    """The bound of episode ``index`` of scenario ``name`` as a row (a worker process's task: it rebuilds the
+    scenario by name)."""
+    import time
+
+    from eval.scenarios import get_scenario
+
+    sc = get_scenario(name, episodes=episodes, max_episode_s=max_episode_s)
+    ep = sc.episodes[index]
+    t0 = time.perf_counter()
+    s = episode_bound(sc, ep, **settings).summary
+    row = {"episode": ep.name, "wall_s": round(time.perf_counter() - t0, 1)}
+    row.update({k: s.get(k) for k in ROW_KEYS})
+    row["converged"] = bool(str(s.get("message", "")).startswith("converged"))
+    return row
+
+
+def aggregate_rows(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The scenario's summary over its episodes' rows: counts (feasible, converged, achieved), the worst episode
+    of each axis' minimum, of the one-trajectory plan's and of the replay's max, and the mean of the plans' least
+    RMS (the feasible episodes only; the infeasible ones are named)."""
+    ok = [r for r in rows if r.get("feasible")]
+
+    def worst(key: str) -> float | None:
+        vals = [r[key] for r in ok if r.get(key) is not None]
+        return max(vals) if vals else None
+
+    def mean(key: str) -> float | None:
+        vals = [r[key] for r in ok if r.get(key) is not None]
+        return float(np.mean(vals)) if vals else None
+
+    out: dict[str, Any] = {
+        "episodes": len(rows), "feasible": len(ok), "converged": sum(bool(r.get("converged")) for r in ok),
+        "achieved": sum(bool(r.get("achieved")) for r in ok),
+        "infeasible": [r["episode"] for r in rows if not r.get("feasible")],
+    }
+    for key in ("max_abs_pitch_deg", "max_abs_roll_deg", "plan_max_abs_pitch_deg", "plan_max_abs_roll_deg",
+                "replay_max_abs_pitch_deg", "replay_max_abs_roll_deg"):
+        out[key] = worst(key)
+    out["rms_pitch_deg_mean"], out["rms_roll_deg_mean"] = mean("rms_pitch_deg"), mean("rms_roll_deg")
+    out["solve_time_s_total"] = float(sum(r.get("solve_time_s") or 0.0 for r in rows))
+    return out
+
+
+def scenario_bounds(name: str, episodes: int | None = None, *, max_episode_s: float | None = None, workers: int = 1,
+                    log: Any = None, **settings: Any) -> dict[str, Any]:
+    """The speed-and-stroke bound of every episode of scenario ``name`` (:func:`episode_bound`, each cached, so an
+    interrupted run resumes), ``workers`` episodes at a time in processes of their own: ``{"what", "how",
+    "summary", "rows"}`` (:func:`aggregate_rows`; one row per episode, :data:`ROW_KEYS`)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from eval.scenarios import get_scenario
+
+    sc = get_scenario(name, episodes=episodes, max_episode_s=max_episode_s)
+    if sc.kind != "course":
+        raise ValueError(f"the speed bound is for course scenarios; {name!r} is {sc.kind!r}")
+    if not (isinstance(workers, int) and workers >= 1):
+        raise ValueError(f"workers must be an integer >= 1; got {workers!r}")
+    n = len(sc.episodes)
+    args = [(name, n, max_episode_s, i, dict(settings)) for i in range(n)]
+    rows: list[dict[str, Any]] = []
+    if workers == 1:
+        for a in args:
+            rows.append(_episode_row(*a))
+            if log is not None:
+                log(_row_line(rows[-1]))
+    else:
+        with ProcessPoolExecutor(max_workers=min(workers, n)) as pool:
+            for row in pool.map(_episode_row, *zip(*args)):
+                rows.append(row)
+                if log is not None:
+                    log(_row_line(row))
+    return {
+        "what": (f"the speed-and-stroke bound (baselines.speed_bound, cache {CACHE_VERSION}) of the {n} episodes of "
+                 f"{name} ({sc.description}), each replayed open-loop in MuJoCo; the summary holds the worst episode "
+                 f"of each axis' minimum, of the one-trajectory plan's and of the replay's max, and the mean of the "
+                 f"plans' RMS"),
+        "how": (f"wheelleg speed-bound --scenario {name} --episodes {n}"
+                + (f" --max-episode-s {max_episode_s:g}" if max_episode_s is not None else "")
+                + "".join(f" --{k.replace('_', '-')} {v}" for k, v in settings.items())),
+        "summary": aggregate_rows(rows),
+        "rows": rows,
+    }
+
+
+def _row_line(r: dict[str, Any]) -> str:
+    if not r.get("feasible"):
+        return f"{r['episode']}: {r.get('message')}"
+    return (f"{r['episode']}: max |pitch| >= {r['max_abs_pitch_deg']:.3f}, |roll| >= {r['max_abs_roll_deg']:.3f} deg; "
+            f"one trajectory {r['plan_max_abs_pitch_deg']:.3f} / {r['plan_max_abs_roll_deg']:.3f}, replay "
+            f"{r['replay_max_abs_pitch_deg']:.3f} / {r['replay_max_abs_roll_deg']:.3f} ({r['wall_s']:.0f} s)")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -469,14 +581,31 @@ def _run(args: Any) -> int:
 
     sc = get_scenario(args.scenario, episodes=1, max_episode_s=args.max_episode_s)
     if sc.kind != "course":
-        raise ValueError(f"--scenario must be a course scenario (course-paper, course-diagonal, hills); got {args.scenario!r}")
+        raise ValueError(f"--scenario must be a course scenario (course-paper, course-diagonal, hills, field-suite); "
+                         f"got {args.scenario!r}")
     log = (lambda m: print(m, flush=True)) if args.verbose else None
     settings: dict[str, Any] = {} if args.knot_s is None else {"knot_s": float(args.knot_s)}
     if args.max_iterations is not None:
         settings["max_iterations"] = int(args.max_iterations)
     if args.sweep and args.frontier is not None:
         raise ValueError("--sweep and --frontier are two different runs: give one")
-    if args.frontier is not None:
+    if args.episodes is not None and (args.sweep or args.frontier is not None):
+        raise ValueError("--episodes bounds every episode of the scenario as it is; --sweep and --frontier take its "
+                         "first: give one of them")
+    if args.episodes is not None:
+        if args.episodes < 1 or args.workers < 1:
+            raise ValueError(f"--episodes and --workers must be >= 1; got {args.episodes} and {args.workers}")
+        out = scenario_bounds(args.scenario, args.episodes, max_episode_s=args.max_episode_s, workers=args.workers,
+                              log=lambda m: print(m, flush=True), **settings)
+        s = out["summary"]
+        f = {k: ("-" if v is None else f"{v:.3f}") for k, v in s.items() if v is None or isinstance(v, float)}
+        print(f"{args.scenario}, {s['episodes']} episodes ({s['feasible']} feasible, {s['converged']} converged, "
+              f"{s['achieved']} replays within {ACHIEVABILITY_TOL_DEG} deg): worst episode max |pitch| >= "
+              f"{f['max_abs_pitch_deg']}, max |roll| >= {f['max_abs_roll_deg']} deg; one trajectory "
+              f"{f['plan_max_abs_pitch_deg']} / {f['plan_max_abs_roll_deg']}, replay {f['replay_max_abs_pitch_deg']} / "
+              f"{f['replay_max_abs_roll_deg']}; the plans' mean RMS {f['rms_pitch_deg_mean']} / "
+              f"{f['rms_roll_deg_mean']} deg" + (f"; infeasible: {', '.join(s['infeasible'])}" if s["infeasible"] else ""))
+    elif args.frontier is not None:
         rows = frontier(sc, tuple(args.frontier) or FRONTIER_OFFSETS_DEG, log=log, **settings)
         for r in rows:
             print(f"offset {r['joint_roll_offset_deg']:+g} deg: one trajectory {r.get('plan_max_abs_pitch_deg')} / "
@@ -518,6 +647,10 @@ def add_parser(subparsers: Any) -> None:
                    help=f"every cylinder speed limit {SWEEP_LIMITS_MM_S} mm/s x driving speed {SWEEP_SPEEDS_KMH} km/h")
     p.add_argument("--knot-s", type=float, default=None, help="knot spacing of the plan (s; default the control period)")
     p.add_argument("--max-episode-s", type=float, default=None, help="shorten the run (s)")
+    p.add_argument("--episodes", type=int, default=None, metavar="N",
+                   help="bound every one of the scenario's first N episodes (hills' seeds, the field suite's fields; "
+                        "one row each, and their worst and mean); without it, its first episode")
+    p.add_argument("--workers", type=int, default=1, help="with --episodes: episodes bounded at once (processes)")
     p.add_argument("--json", metavar="FILE", help="write the result(s) as JSON")
     p.add_argument("--frontier", nargs="*", type=float, metavar="DEG", default=None,
                    help="the Pareto frontier of (max |pitch|, max |roll|) one trajectory reaches: one bound per "

@@ -234,3 +234,57 @@ def test_the_report_reads_each_controller_against_a_cached_frontier(tmp_path, mo
     (line,) = frontier_lines(group, "run", "key")
     assert "3.00 / 1.50, 2.00 / 2.50 deg" in line
     assert "on +0.00; beyond +0.30; far outside the points computed" in line
+
+
+def test_every_episode_of_a_scenario_is_bounded_on_its_own_terrain(tmp_path, monkeypatch, capsys):
+    """``wheelleg speed-bound --episodes N``: one row per episode, each on the terrain its reset drives (a
+    field-suite env holds another field until its reset chose the episode's; the cache key once read the
+    former), the summary their worst and mean; the committed courses' results are still found."""
+    from eval.scenarios import get_scenario
+    from eval.speed_bound import _load, episode_key
+    from wheelleg.cli import main
+
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("WHEELLEG_CACHE_DIR", str(cache))
+    sc = get_scenario("field-suite", episodes=2)
+    keys = []
+    for ep in sc.episodes:
+        env = sc.make_env(ep)
+        keys.append(episode_key(env, ep))
+        env.close()
+    assert keys[0] != keys[1]
+    for name in ("course-paper", "course-diagonal"):
+        sc = get_scenario(name)
+        env = sc.make_env(sc.episodes[0])
+        assert _load(episode_key(env, sc.episodes[0])) is not None, name
+        env.close()
+    out = tmp_path / "fs.json"
+    assert main(["speed-bound", "--scenario", "field-suite", "--episodes", "2", "--max-episode-s", "2", "--json",
+                 str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert [r["episode"] for r in d["rows"]] == ["terraces-1000", "furrows-1000"]
+    s = d["summary"]
+    assert (s["episodes"], s["feasible"], s["infeasible"]) == (2, 2, [])
+    assert s["max_abs_pitch_deg"] == max(r["max_abs_pitch_deg"] for r in d["rows"])
+    assert s["rms_roll_deg_mean"] == pytest.approx(np.mean([r["rms_roll_deg"] for r in d["rows"]]))
+    assert d["how"] == "wheelleg speed-bound --scenario field-suite --episodes 2 --max-episode-s 2"
+    assert len(list(cache.glob("*.json"))) == 2  # each episode cached under its own key
+    assert "field-suite, 2 episodes (2 feasible" in capsys.readouterr().out
+    for argv, match in ((["--episodes", "0"], "must be >= 1"), (["--episodes", "2", "--sweep"], "give one of them")):
+        assert main(["speed-bound", "--scenario", "field-suite", *argv]) == 2
+        assert match in capsys.readouterr().err
+
+
+def test_the_scenario_summary_names_its_infeasible_episodes():
+    from eval.speed_bound import aggregate_rows
+
+    rows = [{"episode": "a", "feasible": True, "converged": True, "achieved": True, "max_abs_pitch_deg": 1.0,
+             "max_abs_roll_deg": 0.5, "rms_pitch_deg": 0.2, "rms_roll_deg": 0.1, "solve_time_s": 3.0},
+            {"episode": "b", "feasible": True, "converged": False, "achieved": False, "max_abs_pitch_deg": 2.0,
+             "max_abs_roll_deg": 0.25, "rms_pitch_deg": 0.4, "rms_roll_deg": 0.3, "solve_time_s": 4.0},
+            {"episode": "c", "feasible": False, "message": "no trajectory keeps four wheels down"}]
+    s = aggregate_rows(rows)
+    assert (s["episodes"], s["feasible"], s["converged"], s["achieved"], s["infeasible"]) == (3, 2, 1, 1, ["c"])
+    assert (s["max_abs_pitch_deg"], s["max_abs_roll_deg"]) == (2.0, 0.5)
+    assert s["rms_pitch_deg_mean"] == pytest.approx(0.3) and s["solve_time_s_total"] == 7.0
+    assert aggregate_rows(rows[2:])["max_abs_pitch_deg"] is None
