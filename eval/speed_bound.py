@@ -604,7 +604,8 @@ def _run(args: Any) -> int:
               f"{f['max_abs_pitch_deg']}, max |roll| >= {f['max_abs_roll_deg']} deg; one trajectory "
               f"{f['plan_max_abs_pitch_deg']} / {f['plan_max_abs_roll_deg']}, replay {f['replay_max_abs_pitch_deg']} / "
               f"{f['replay_max_abs_roll_deg']}; the plans' mean RMS {f['rms_pitch_deg_mean']} / "
-              f"{f['rms_roll_deg_mean']} deg" + (f"; infeasible: {', '.join(s['infeasible'])}" if s["infeasible"] else ""))
+              f"{f['rms_roll_deg_mean']} deg"
+              + (f"; infeasible: {', '.join(s['infeasible'])}" if s["infeasible"] else ""))
     elif args.frontier is not None:
         rows = frontier(sc, tuple(args.frontier) or FRONTIER_OFFSETS_DEG, log=log, **settings)
         for r in rows:
