@@ -10,7 +10,7 @@
 # which only `wheelleg train` reads.
 WheelLeg-Course-v0:
   n_envs: 2
-  n_timesteps: 1024000  # 10 x 102,400; resumed to 2,048,000, one seed of three destabilised (rl-design.md, sec. 13)
+  n_timesteps: 1024000  # 10 x 102,400; the learning rate decays to 0 over it (rl-design.md, sec. 14)
   policy: train.symmetric.MirrorActorCriticPolicy
   callback: train.zoo.SymmetriseObsRms
   # exponential filters of the observation appended to the policy input (baselines/history.py)
@@ -39,7 +39,9 @@ WheelLeg-Course-v0:
   n_epochs: 10
   gamma: 0.99
   gae_lambda: 0.95
-  learning_rate: !!float 3e-4
+  # zoo's linear decay to 0 at n_timesteps: with a constant 3e-4, resumed to 2,048,000 steps, one seed of three
+  # destabilised, and the seeds spread wider at 1,024,000 (rl-design.md, sections 13 and 14)
+  learning_rate: lin_3e-4
   clip_range: 0.2
   ent_coef: 0.0
   max_grad_norm: 0.5
