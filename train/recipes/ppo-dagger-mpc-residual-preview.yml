@@ -9,6 +9,9 @@
 # mpc and of exact in the same state. Everything else as ppo-dagger-mpc-preview.yml: the training mix of
 # train/hyperparams/ppo.yml (the field suite and hills seeds >= 1000 unseen), 4 DAgger rounds of 40,000 env
 # steps after the expert round, the mirror, the loss weights; no RL after the imitation.
+# Tried with seed 1 (79 min here, cores shared): the paper course's roll halved against ppo-dagger-mpc-preview
+# (0.066 against 0.131) and the hills better on all four figures, but the diagonal's max pitch rose to 6.18 deg, so
+# it was not kept: policies/ppo-dagger-mpc-preview/MODEL_CARD.md, "Recipes tried".
 # Keys are TrainConfig's fields (train/train.py), the imitation section's ImitationConfig's (train/imitation.py);
 # `wheelleg train --help` describes each. A flag given with --recipe overrides the recipe's value.
 algo: ppo
