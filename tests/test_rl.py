@@ -296,3 +296,14 @@ def test_ppo_from_scratch_improves_its_eval_return_in_situ(tmp_path):
     data = np.load(tmp_path / "r" / "eval" / "evaluations.npz")
     returns = data["results"].mean(axis=1)
     assert returns[-1] > returns[0] + 50.0, returns
+
+
+def test_rl_speed_profiles_the_shipped_course_yaml(tmp_path):
+    """``wheelleg rl-speed`` builds training's workers (the mix workers see the course's preview) and its schedules
+    (the course YAML's ``lin_3e-4``): it once failed on both."""
+    out = tmp_path / "speed.json"
+    assert main(["rl-speed", "--algo", "ppo", "--env", "WheelLeg-Course-v0", "--steps", "256", "--variant",
+                 "--n-envs", "1", "--hyperparams", "n_steps=128", "batch_size=128", "n_epochs=1", "--json",
+                 str(out)]) == 0
+    (variant,) = json.loads(out.read_text())["variants"]
+    assert variant["env_steps"] >= 256 and variant["steps_per_s"] > 0 and variant["n_envs_total"] > 1

@@ -87,8 +87,8 @@ def measure(algo: str, env_id: str, steps: int, n_envs: int | None, vec_env: str
     import torch as th
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from train.train import (_NON_MODEL_KEYS, _literal, algo_class, load_hyperparams, make_vec_env,
-                             resolve_policy)
+    from train.train import (_NON_MODEL_KEYS, TrainConfig, _literal, algo_class, load_hyperparams, make_vec_env,
+                             resolve_policy, worker_specs)
     from baselines.history import FilterSpec, VecObservationFilter
     from train.zoo import history_from_wrappers, residual_from_wrappers
 
@@ -101,9 +101,8 @@ def measure(algo: str, env_id: str, steps: int, n_envs: int | None, vec_env: str
             # the steady state of a long run: gradient steps from the first batch on (a few thousand random steps
             # before learning are a sliver of a 100k-step run, but most of a profile's few thousand)
             hp["learning_starts"] = int(hp.get("batch_size", 256))
-        specs = [(env_id, dict(hp.get("env_kwargs", {})), int(n_envs or hp.get("n_envs", 1)))]
-        for mix in hp.get("mix_envs", []) or []:
-            specs.append((mix["id"], dict(mix.get("env_kwargs", {})), int(mix.get("n_envs", 1))))
+        # training's workers: the mix workers see the main env's terrain preview (one VecEnv, one observation)
+        specs = worker_specs(TrainConfig(algo=algo, env_id=env_id), hp, int(n_envs or hp.get("n_envs", 1)))
         venv = make_vec_env(specs, seed, vec_env, residual_from_wrappers(hp.get("env_wrapper"), algo))
         timed = TimedVecEnv(venv)
         env: Any = timed
@@ -118,8 +117,10 @@ def measure(algo: str, env_id: str, steps: int, n_envs: int | None, vec_env: str
         kwargs = {k: v for k, v in hp.items() if k not in _NON_MODEL_KEYS}
         if "policy_kwargs" in kwargs:
             kwargs["policy_kwargs"] = _literal(kwargs["policy_kwargs"], "policy_kwargs")
+        from train.zoo import schedules
+
         model = algo_class(algo)(resolve_policy(hp.get("policy", "MlpPolicy"), algo), env, seed=seed, verbose=0,
-                                 **kwargs)
+                                 **schedules(kwargs, f"{algo}.yml {env_id}"))
         timer = RolloutTimer()
         t0 = time.perf_counter()
         model.learn(total_timesteps=steps, callback=timer)
