@@ -704,7 +704,7 @@ PINNED_SINCE = {"ppo-dagger-mpc-preview": {"expert_params": {"contact_shift": Fa
                                                              "track_weight": 0.01, "roll_weight": 1.0,
                                                              "horizon_s": 2.0}}}
 #: Fields added since a committed run that its recipe sets to what that run did: its action was the policy's own
-#: (the course YAML's residual on pid came later; imitation refuses one).
+#: (the course YAML's residual on pid came later; imitation refuses it unless a residual is chosen).
 ADDED_SINCE = {"no_residual": True}
 
 
