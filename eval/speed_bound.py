@@ -20,6 +20,7 @@ paper course is ~2.5 min of SCP on this machine).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
@@ -335,13 +336,14 @@ def aggregate_rows(rows: list[dict[str, Any]]) -> dict[str, Any]:
     RMS (the feasible episodes only; the infeasible ones are named)."""
     ok = [r for r in rows if r.get("feasible")]
 
+    def values(key: str) -> list[float]:
+        return [r[key] for r in ok if r.get(key) is not None]
+
     def worst(key: str) -> float | None:
-        vals = [r[key] for r in ok if r.get(key) is not None]
-        return max(vals) if vals else None
+        return max(values(key), default=None)
 
     def mean(key: str) -> float | None:
-        vals = [r[key] for r in ok if r.get(key) is not None]
-        return float(np.mean(vals)) if vals else None
+        return float(np.mean(values(key))) if values(key) else None
 
     out: dict[str, Any] = {
         "episodes": len(rows), "feasible": len(ok), "converged": sum(bool(r.get("converged")) for r in ok),
@@ -373,17 +375,11 @@ def scenario_bounds(name: str, episodes: int | None = None, *, max_episode_s: fl
     n = len(sc.episodes)
     args = [(name, n, max_episode_s, i, dict(settings)) for i in range(n)]
     rows: list[dict[str, Any]] = []
-    if workers == 1:
-        for a in args:
-            rows.append(_episode_row(*a))
+    with ProcessPoolExecutor(max_workers=min(workers, n)) if workers > 1 else contextlib.nullcontext() as pool:
+        for row in (pool.map if pool is not None else map)(_episode_row, *zip(*args)):
+            rows.append(row)
             if log is not None:
-                log(_row_line(rows[-1]))
-    else:
-        with ProcessPoolExecutor(max_workers=min(workers, n)) as pool:
-            for row in pool.map(_episode_row, *zip(*args)):
-                rows.append(row)
-                if log is not None:
-                    log(_row_line(row))
+                log(_row_line(row))
     return {
         "what": (f"the speed-and-stroke bound (baselines.speed_bound, cache {CACHE_VERSION}) of the {n} episodes of "
                  f"{name} ({sc.description}), each replayed open-loop in MuJoCo; the summary holds the worst episode "

@@ -90,7 +90,7 @@ def measure(algo: str, env_id: str, steps: int, n_envs: int | None, vec_env: str
     from train.train import (_NON_MODEL_KEYS, TrainConfig, _literal, algo_class, load_hyperparams, make_vec_env,
                              resolve_policy, worker_specs)
     from baselines.history import FilterSpec, VecObservationFilter
-    from train.zoo import history_from_wrappers, residual_from_wrappers
+    from train.zoo import history_from_wrappers, residual_from_wrappers, schedules
 
     default_threads = th.get_num_threads()
     th.set_num_threads(threads or default_threads)
@@ -117,8 +117,6 @@ def measure(algo: str, env_id: str, steps: int, n_envs: int | None, vec_env: str
         kwargs = {k: v for k, v in hp.items() if k not in _NON_MODEL_KEYS}
         if "policy_kwargs" in kwargs:
             kwargs["policy_kwargs"] = _literal(kwargs["policy_kwargs"], "policy_kwargs")
-        from train.zoo import schedules
-
         model = algo_class(algo)(resolve_policy(hp.get("policy", "MlpPolicy"), algo), env, seed=seed, verbose=0,
                                  **schedules(kwargs, f"{algo}.yml {env_id}"))
         timer = RolloutTimer()
