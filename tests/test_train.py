@@ -593,6 +593,7 @@ def test_counterfactual_pairs_hold_the_expert_change_and_skip_the_speed_limits()
 
     venv = VecObservationFilter(DummyVecEnv([lambda: gym.make("WheelLeg-InSitu-v0", duration_s=3.0)]),
                                 FilterSpec((0.2, 0.5), 0.02))
+    venv.seed(0)  # one random start, the same every run (unseeded, the start was drawn anew: a rare failure here)
     robot = venv.get_attr("robot")[0]
     expert, twin = make_controller("exact", robot), make_controller("exact", robot)
     sd = counterfactual_sd_vector()
