@@ -6,7 +6,9 @@ WheelLeg-Course-v0:
   n_envs: 2
   n_timesteps: !!float 2e5
   policy: MlpPolicy
-  # the action and observation of PPO's course entry (ppo.yml): a residual on pid, observation filters, preview
+  # the action and observation of PPO's course entry (ppo.yml): a residual on pid (with its stroke-centring heave
+  # and tight release, as ppo.yml's), observation filters, preview. On the paper's pid (before 2026-12-17), 3 seeds
+  # x 200k: course-paper 6.41 / 1.31 deg max pitch / roll (IQM; docs/rl-design.md, section 15)
   vec_env_wrapper:
     - train.zoo.ObservationHistory:
         taus_s: [0.2, 0.5, 1.0]
@@ -14,6 +16,10 @@ WheelLeg-Course-v0:
     - train.zoo.ResidualOnController:
         base: pid
         scale: 0.5
+        base_params:
+          centre_stroke_s: 1.0
+          engage_rad: 0.000872665
+          release_rad: 0.000349066
   normalize: "{'norm_obs': True, 'norm_reward': False}"
   learning_rate: !!float 7.3e-4
   buffer_size: 300000

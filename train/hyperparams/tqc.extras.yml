@@ -7,3 +7,12 @@ WheelLeg-Course-v0:
       env_kwargs:
         case: random
         domain_randomization: true
+        termination_penalty: 100.0  # as on the course workers (tqc.yml)
+    - id: WheelLeg-Course-v0  # one worker without randomisation, as in ppo.extras.yml
+      n_envs: 1
+      env_kwargs:
+        terrain: mix
+        random_start: true
+        max_episode_s: 20.0
+        domain_randomization: false
+        termination_penalty: 100.0

@@ -6,6 +6,19 @@ WheelLeg-Course-v0:
   n_envs: 2
   n_timesteps: !!float 2e5
   policy: MlpPolicy
+  # the action and observation of PPO's and SAC's course entries (ppo.yml, sac.yml): a residual on pid with its
+  # stroke-centring heave, observation filters, the preview (before 2026-12-17: the plain action, no preview)
+  vec_env_wrapper:
+    - train.zoo.ObservationHistory:
+        taus_s: [0.2, 0.5, 1.0]
+  env_wrapper:
+    - train.zoo.ResidualOnController:
+        base: pid
+        scale: 0.5
+        base_params:
+          centre_stroke_s: 1.0
+          engage_rad: 0.000872665
+          release_rad: 0.000349066
   normalize: "{'norm_obs': True, 'norm_reward': False}"
   learning_rate: !!float 7.3e-4
   buffer_size: 300000
@@ -23,6 +36,9 @@ WheelLeg-Course-v0:
     random_start: true
     max_episode_s: 20.0
     domain_randomization: true
+    terrain_preview: true
+    terrain_preview_distances_m: [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0]
+    termination_penalty: 100.0  # training-only shaping (docs/rl-design.md, section 10)
 WheelLeg-InSitu-v0:
   n_envs: 4
   n_timesteps: !!float 1e5
