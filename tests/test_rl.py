@@ -116,6 +116,25 @@ def test_zoo_keys_are_read_by_wheelleg_train_and_other_wrappers_refused(tmp_path
         load_hyperparams("ppo", "E-v0", tmp_path)
 
 
+@pytest.mark.parametrize("algo", ["sac", "td3", "tqc"])
+def test_every_algorithm_learns_the_course_on_ppos_action_observation_and_workers(algo):
+    """rl-benchmark compares algorithms on one course task: each off-policy YAML gives the course PPO's residual
+    (base, its parameters, scale), observation filters, preview and worker mix, and keeps its own learner keys."""
+    from train.train import load_hyperparams
+    from train.zoo import history_from_wrappers, residual_from_wrappers
+
+    ppo, hp = load_hyperparams("ppo", "WheelLeg-Course-v0"), load_hyperparams(algo, "WheelLeg-Course-v0")
+    assert residual_from_wrappers(hp["env_wrapper"], algo) == residual_from_wrappers(ppo["env_wrapper"], "ppo")
+    assert history_from_wrappers(hp["vec_env_wrapper"], algo) == history_from_wrappers(ppo["vec_env_wrapper"], "ppo")
+    same = ("terrain", "random_start", "max_episode_s", "domain_randomization", "terrain_preview",
+            "terrain_preview_distances_m")
+    assert {k: hp["env_kwargs"][k] for k in same} == {k: ppo["env_kwargs"][k] for k in same}
+    assert hp["env_kwargs"]["termination_penalty"] == ppo["mix_envs"][0]["env_kwargs"]["termination_penalty"]
+    assert [(m["id"], m["n_envs"], m["env_kwargs"]) for m in hp["mix_envs"]] == \
+        [(m["id"], m["n_envs"], m["env_kwargs"]) for m in ppo["mix_envs"]]
+    assert hp["policy"] == "MlpPolicy" and "buffer_size" in hp  # its own learner
+
+
 def test_zoo_schedule_strings_become_linear_decays_and_others_are_refused():
     from train.zoo import schedules
 
