@@ -374,14 +374,81 @@ def test_mirror_policy_dagger_saves_loads_and_exports_symmetric(tmp_path):
     np.testing.assert_allclose(bm, mirror_action(b), atol=1e-6)
 
 
-def test_mirror_policy_is_refused_off_policy():
+def test_mirror_policy_resolves_per_algorithm_and_refuses_the_wrong_ones():
+    from train.symmetric import MIRROR_POLICIES
     from train.train import resolve_policy
 
-    with pytest.raises(ValueError, match="ppo"):
-        resolve_policy("MirrorMlpPolicy", "sac")
+    for algo, cls in MIRROR_POLICIES.items():
+        assert resolve_policy("MirrorMlpPolicy", algo) is cls
+        assert resolve_policy(f"train.symmetric.{cls.__name__}", algo) is cls
+    with pytest.raises(ValueError, match="is ppo's, not sac's: use train.symmetric.MirrorSACPolicy"):
+        resolve_policy("train.symmetric.MirrorActorCriticPolicy", "sac")
+    with pytest.raises(ValueError, match="no a2c version"):
+        resolve_policy("MirrorMlpPolicy", "a2c")
     with pytest.raises(ValueError, match="allowed"):
         resolve_policy("MirrorCnnPolicy", "ppo")
     assert resolve_policy("MlpPolicy", "sac") == "MlpPolicy"
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3", "tqc"])
+def test_off_policy_mirror_actor_is_exactly_equivariant(algo):
+    """SAC's, TD3's and TQC's actors symmetrised as PPO's: the deterministic action, and (SAC, TQC) the sampled
+    distribution's mean and log-std, of a mirrored state are the mirrored ones, bit for bit; the preview is permuted
+    by wheel; use_sde is refused."""
+    import torch as th
+
+    from train.symmetric import MIRROR_POLICIES
+    from wheelleg_env.sensors import mirror_action, mirror_observation
+
+    n_obs = 30 + 36
+    space = gym.spaces.Box(-np.inf, np.inf, (n_obs,), np.float32)
+    act = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+    policy = MIRROR_POLICIES[algo](space, act, lambda _: 1e-3, net_arch=[32, 32], preview_size=36)
+    with th.no_grad():
+        for p in policy.parameters():
+            p.add_(0.3 * th.randn_like(p))
+    obs = np.random.default_rng(0).normal(size=(128, n_obs)).astype(np.float32)
+    m_obs = mirror_observation(obs, preview_size=36)
+    kw = {} if algo == "td3" else {"deterministic": True}
+    with th.no_grad():
+        a = policy.actor(th.as_tensor(obs), **kw).numpy()
+        am = policy.actor(th.as_tensor(m_obs), **kw).numpy()
+    np.testing.assert_array_equal(am, mirror_action(a))
+    assert np.abs(a - mirror_action(a)).max() > 1e-3  # equivariant, not constant-symmetric
+    if algo != "td3":
+        with th.no_grad():
+            mean, log_std, _ = policy.actor.get_action_dist_params(th.as_tensor(obs))
+            m_mean, m_log_std, _ = policy.actor.get_action_dist_params(th.as_tensor(m_obs))
+        np.testing.assert_array_equal(m_mean.numpy(), mirror_action(mean.numpy()))
+        np.testing.assert_array_equal(m_log_std.numpy(), mirror_action(log_std.numpy()))
+        with pytest.raises(ValueError, match="use_sde=False"):
+            MIRROR_POLICIES[algo](space, act, lambda _: 1e-3, net_arch=[8], use_sde=True)
+    assert policy.actor.preview_size == policy.preview_size == 36
+
+
+def test_off_policy_mirror_policy_trains_saves_and_exports_symmetric(tmp_path):
+    """Through the CLI: SAC with MirrorMlpPolicy; the zip reloads with its class, and the ONNX export is
+    equivariant on raw observations and matches SB3's predict (in situ: the plain action, no filters)."""
+    from wheelleg_env.sensors import mirror_action, mirror_observation
+
+    run_root = tmp_path / "mirror-sac"
+    rc = main(["train", "--algo", "sac", "--env", "WheelLeg-InSitu-v0", "--n-envs", "1", "--timesteps", "300",
+               "--seed", "0", "--run-dir", str(run_root), "--no-progress", "--eval-freq", "100000",
+               "--checkpoint-freq", "100000", "--env-kwargs", "duration_s=2.0",
+               "--hyperparams", *SMOKE["sac"], "policy=MirrorMlpPolicy"])
+    assert rc == 0
+    (run_dir,) = run_root.iterdir()
+    sb3 = SB3Policy(run_dir / "model.zip")
+    assert type(sb3.model.policy).__name__ == "MirrorSACPolicy"
+    onnx_path = export_onnx(run_dir / "model.zip", tmp_path / "m.onnx")
+    obs = np.random.default_rng(3).normal(size=(500, 30)).astype(np.float32) * 0.1
+    obs[:, 4:8] += 0.5  # cylinder lengths about mid-stroke
+    onx = OnnxPolicy(onnx_path)
+    a, _ = onx.predict(obs)
+    am, _ = onx.predict(mirror_observation(obs))
+    np.testing.assert_allclose(am, mirror_action(a), atol=1e-6)
+    assert np.abs(a - mirror_action(a)).max() > 1e-4
+    assert parity(run_dir / "model.zip", onnx_path, obs) < 1e-5
 
 
 def test_observation_filter_is_an_exponential_average_restarted_per_episode():

@@ -1,4 +1,4 @@
-"""A left-right symmetric actor-critic policy for PPO: exactly mirror-equivariant by construction.
+"""Left-right symmetric policies (PPO's actor-critic; SAC's, TD3's and TQC's actors): exactly mirror-equivariant.
 
 The robot is symmetric about its x-z plane (``wheelleg_env.geometry.MIRROR_LEGS``), and so is every scripted
 baseline: on the mirror image of a state they command the mirror image of their action. An MLP trained on
@@ -130,10 +130,103 @@ def input_mask(size: int, fields: tuple[str, ...], preview_size: int = 0) -> np.
     return mask
 
 
+# --------------------------------------------------------------------------------------------------
+# the off-policy actors (SAC, TD3, TQC): the same symmetrisation of the actor; the critics stay as they are
+# --------------------------------------------------------------------------------------------------
+def _check_mirror_spaces(cls: str, observation_space: Any, action_space: Any, features_dim: int) -> None:
+    if observation_space.shape is None or len(observation_space.shape) != 1 or action_space.shape != (4,):
+        raise ValueError(f"{cls} needs (n,) observations and 4 cylinder actions; got "
+                         f"{observation_space.shape} -> {action_space.shape}")
+    if features_dim != observation_space.shape[0]:
+        raise ValueError(f"{cls} needs the flatten features extractor; got {features_dim} features for "
+                         f"{observation_space.shape[0]} observations")
+
+
+def _mirror_actor(base: type) -> type:
+    """``base`` (an SB3 actor) symmetrised: the action mean (SAC, TQC: and its log-std; TD3: the action) is
+    ``(f(s) + M_a f(M_s s)) / 2`` as in :class:`MirrorActorCriticPolicy`. The critics need no change: a
+    mirror-equivariant actor is what makes the action on a symmetric state symmetric."""
+
+    class MirrorActor(base):  # type: ignore[misc, valid-type]
+        def __init__(self, observation_space: Any, action_space: Any, *args: Any, preview_size: int = 0,
+                     **kwargs: Any):
+            super().__init__(observation_space, action_space, *args, **kwargs)
+            if getattr(self, "use_sde", False):
+                raise ValueError(f"the mirrored {base.__module__.split('.')[-2]} actor needs use_sde=False")
+            _check_mirror_spaces(type(self).__name__, observation_space, action_space, self.features_dim)
+            self.preview_size = int(preview_size)
+            index, sign = mirror_map(observation_space.shape[0], preview_size=self.preview_size)
+            self.register_buffer("obs_index", th.as_tensor(index, dtype=th.long), persistent=False)
+            self.register_buffer("obs_sign", th.as_tensor(sign, dtype=th.float32), persistent=False)
+            self.register_buffer("act_index", th.as_tensor(MIRROR_LEGS, dtype=th.long), persistent=False)
+
+        def _get_constructor_parameters(self) -> dict[str, Any]:
+            return {**super()._get_constructor_parameters(), "preview_size": self.preview_size}
+
+        def _both(self, obs: th.Tensor) -> th.Tensor:
+            return th.cat([obs, obs[..., self.obs_index] * self.obs_sign])
+
+        def _sym(self, x: th.Tensor, n: int) -> th.Tensor:
+            return 0.5 * (x[:n] + x[n:][..., self.act_index])
+
+        if hasattr(base, "get_action_dist_params"):  # SAC, TQC: a squashed Gaussian, elementwise
+            def get_action_dist_params(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
+                n = obs.shape[0]
+                mean, log_std, _ = super().get_action_dist_params(self._both(obs))
+                return self._sym(mean, n), self._sym(log_std, n), {}
+        else:  # TD3: a deterministic tanh actor
+            def forward(self, obs: th.Tensor) -> th.Tensor:
+                return self._sym(super().forward(self._both(obs)), obs.shape[0])
+
+    MirrorActor.__name__ = MirrorActor.__qualname__ = f"Mirror{base.__module__.split('.')[-2].upper()}Actor"
+    return MirrorActor
+
+
+def _mirror_off_policy(policy_base: type, actor_base: type, name: str) -> type:
+    """``policy_base`` (SB3's SACPolicy, TD3Policy or TQCPolicy) with the mirrored actor; ``preview_size`` as for
+    :class:`MirrorActorCriticPolicy` (the trailing terrain preview the mirror permutes by wheel)."""
+    actor_cls = _mirror_actor(actor_base)
+
+    def __init__(self: Any, *args: Any, preview_size: int = 0, **kwargs: Any) -> None:
+        self.preview_size = int(preview_size)  # read by make_actor, which the base's __init__ calls
+        policy_base.__init__(self, *args, **kwargs)
+
+    def make_actor(self: Any, features_extractor: Any = None) -> Any:
+        actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
+        return actor_cls(**actor_kwargs, preview_size=self.preview_size).to(self.device)
+
+    def _get_constructor_parameters(self: Any) -> dict[str, Any]:
+        return {**policy_base._get_constructor_parameters(self), "preview_size": self.preview_size}
+
+    doc = f"SB3's ``{policy_base.__name__}`` with its actor symmetrised left-right (``{actor_cls.__name__}``)."
+    return type(name, (policy_base,), {"__init__": __init__, "make_actor": make_actor, "__doc__": doc,
+                                       "_get_constructor_parameters": _get_constructor_parameters,
+                                       "__module__": __name__})
+
+
+def _off_policy_classes() -> dict[str, type]:
+    from sb3_contrib.tqc.policies import Actor as TQCActor
+    from sb3_contrib.tqc.policies import TQCPolicy
+    from stable_baselines3.sac.policies import Actor as SACActor
+    from stable_baselines3.sac.policies import SACPolicy
+    from stable_baselines3.td3.policies import Actor as TD3Actor
+    from stable_baselines3.td3.policies import TD3Policy
+
+    return {"sac": _mirror_off_policy(SACPolicy, SACActor, "MirrorSACPolicy"),
+            "td3": _mirror_off_policy(TD3Policy, TD3Actor, "MirrorTD3Policy"),
+            "tqc": _mirror_off_policy(TQCPolicy, TQCActor, "MirrorTQCPolicy")}
+
+
+_OFF = _off_policy_classes()
+MirrorSACPolicy, MirrorTD3Policy, MirrorTQCPolicy = _OFF["sac"], _OFF["td3"], _OFF["tqc"]
+
+#: The left-right symmetric policy of each algorithm: ``policy: MirrorMlpPolicy`` (or ``--hyperparams
+#: policy=MirrorMlpPolicy``) resolves to the one of the run's algorithm.
+MIRROR_POLICIES: dict[str, type] = {"ppo": MirrorActorCriticPolicy, **_OFF}
 #: Policy names the YAML / ``--hyperparams policy=...`` may use beyond SB3's own aliases.
-POLICY_CLASSES = {"MirrorMlpPolicy": MirrorActorCriticPolicy}
-#: The same policies by the dotted class path rl-baselines3-zoo imports (``policy:`` in the YAML), to the alias.
-DOTTED_POLICY_CLASSES = {f"{__name__}.{cls.__name__}": alias for alias, cls in POLICY_CLASSES.items()}
+POLICY_CLASSES = {"MirrorMlpPolicy": MIRROR_POLICIES}
+#: The same policies by the dotted class path rl-baselines3-zoo imports (``policy:`` in the YAML), to their algorithm.
+DOTTED_POLICY_CLASSES = {f"{__name__}.{cls.__name__}": algo for algo, cls in MIRROR_POLICIES.items()}
 
 
 def symmetrise_rms(rms: Any, size: int | None = None, preview_size: int = 0) -> None:

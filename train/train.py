@@ -226,23 +226,26 @@ def FirstRewardsLog(path: Path, n: int = 1000):  # noqa: N802 - a callback facto
 
 def resolve_policy(name: Any, algo: str) -> Any:
     """A policy of the YAML (``policy:``): SB3's own aliases as they are, or one of ``train.symmetric``'s, by its
-    alias (``MirrorMlpPolicy``) or its dotted class path (``train.symmetric.MirrorActorCriticPolicy``, the
-    spelling zoo imports). Nothing is imported by name."""
+    alias (``MirrorMlpPolicy``: the run's algorithm's) or its dotted class path
+    (``train.symmetric.MirrorActorCriticPolicy``, ``...MirrorSACPolicy``: the spelling zoo imports). Nothing is
+    imported by name."""
     if isinstance(name, str) and "." in name:
-        from train.symmetric import DOTTED_POLICY_CLASSES
+        from train.symmetric import DOTTED_POLICY_CLASSES, MIRROR_POLICIES
 
         if name not in DOTTED_POLICY_CLASSES:
             raise ValueError(f"unknown policy {name!r}; allowed dotted paths: {sorted(DOTTED_POLICY_CLASSES)}")
-        name = DOTTED_POLICY_CLASSES[name]
+        if DOTTED_POLICY_CLASSES[name] != algo:
+            raise ValueError(f"policy {name!r} is {DOTTED_POLICY_CLASSES[name]}'s, not {algo}'s: use "
+                             f"{MIRROR_POLICIES[algo].__module__}.{MIRROR_POLICIES[algo].__name__} (or MirrorMlpPolicy)")
+        return MIRROR_POLICIES[algo]
     if isinstance(name, str) and name.startswith("Mirror"):
         from train.symmetric import POLICY_CLASSES
 
         if name not in POLICY_CLASSES:
             raise ValueError(f"unknown policy {name!r}; allowed: MlpPolicy and SB3's aliases, {list(POLICY_CLASSES)}")
-        if algo != "ppo":
-            raise ValueError(f"policy {name!r} is an actor-critic (on-policy) policy: use it with --algo ppo, "
-                             f"not {algo}")
-        return POLICY_CLASSES[name]
+        if algo not in POLICY_CLASSES[name]:
+            raise ValueError(f"policy {name!r} has no {algo} version; algorithms: {sorted(POLICY_CLASSES[name])}")
+        return POLICY_CLASSES[name][algo]
     return name
 
 
@@ -403,9 +406,9 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
     (run_dir / "command.txt").write_text(shlex.join(cmd) + "\n")
 
     policy = resolve_policy(hp.get("policy", "MlpPolicy"), cfg.algo)
-    from train.symmetric import MirrorActorCriticPolicy
+    from train.symmetric import MIRROR_POLICIES
 
-    if filter_spec is not None and filter_spec.preview_size and policy is MirrorActorCriticPolicy:
+    if filter_spec is not None and filter_spec.preview_size and policy in MIRROR_POLICIES.values():
         # the mirror permutes the trailing preview by wheel (wheelleg_env.sensors.mirror_map)
         model_kwargs["policy_kwargs"] = {**model_kwargs.get("policy_kwargs", {}), "preview_size": filter_spec.preview_size}
     model = Algo(policy, venv, seed=cfg.seed, verbose=0, **zoo.schedules(model_kwargs, where))
