@@ -18,6 +18,11 @@ makes them so (``train.imitation`` calls it). Costs one more forward pass (a bat
 Use it as ``policy: MirrorMlpPolicy`` in ``train/hyperparams/ppo.yml`` (or ``--hyperparams
 policy=MirrorMlpPolicy``); it saves, loads and exports (``wheelleg export``) like ``MlpPolicy``.
 
+SAC, TD3 and TQC get the same symmetrisation of their actors (``MirrorSACPolicy``, ``MirrorTD3Policy``,
+``MirrorTQCPolicy``; ``MirrorMlpPolicy`` resolves to the run's algorithm's): the actor's mean (and log-std, for the
+squashed Gaussians) is ``(f(s) + M_a f(M_s s)) / 2``, and tanh, elementwise, keeps the equivariance. Their critics
+are left as they are: a mirror-equivariant actor is what holds a symmetric state's action symmetric.
+
 ``policy_kwargs=dict(ignore_fields=("cylinder_speed", ...))`` hides whole observation fields (and their filtered
 copies) from the networks: their normalised values enter as 0, the mean. An imitation student should not see
 what its expert does not read: the measured cylinder speeds are mostly the expert's previous command, and a

@@ -10,8 +10,10 @@ The project's extras are spelt in keys zoo understands:
 =================================  ===========================================================================
 what                               zoo key (and what ``wheelleg train`` makes of it)
 =================================  ===========================================================================
-the symmetric policy               ``policy: train.symmetric.MirrorActorCriticPolicy`` (zoo imports a dotted
-                                   class path; ``wheelleg train`` maps the name, it imports nothing)
+the symmetric policy               ``policy: train.symmetric.MirrorActorCriticPolicy`` (PPO; SAC, TD3, TQC:
+                                   ``...MirrorSACPolicy``, ``...MirrorTD3Policy``, ``...MirrorTQCPolicy``; zoo
+                                   imports a dotted class path; ``wheelleg train`` maps the name, it imports
+                                   nothing)
 a decaying schedule                ``learning_rate: lin_3e-4`` (also ``clip_range``, ``clip_range_vf``): zoo's
                                    linear decay from the value to 0 over the run's ``n_timesteps``
                                    (:func:`schedules`; SB3's ``LinearSchedule``)
