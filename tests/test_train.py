@@ -344,6 +344,25 @@ def test_symmetrised_statistics_commute_with_the_mirror():
     np.testing.assert_array_equal(norm(mirror_observation(o)), mirror_observation(norm(o)))
 
 
+def _exported_mirror_policy(run_dir, tmp_path, policy_class: str):
+    """The run's zip reloads as ``policy_class``; its ONNX export is equivariant on raw observations (and not
+    trivially symmetric) and matches SB3's predict. Returns the SB3 policy and the observations it was read on."""
+    from wheelleg_env.sensors import mirror_action, mirror_observation
+
+    sb3 = SB3Policy(run_dir / "model.zip")
+    assert type(sb3.model.policy).__name__ == policy_class
+    onnx_path = export_onnx(run_dir / "model.zip", tmp_path / "m.onnx")
+    obs = np.random.default_rng(3).normal(size=(500, 30)).astype(np.float32) * 0.1
+    obs[:, 4:8] += 0.5  # cylinder lengths about mid-stroke
+    onx = OnnxPolicy(onnx_path)
+    a, _ = onx.predict(obs)
+    am, _ = onx.predict(mirror_observation(obs))
+    np.testing.assert_allclose(am, mirror_action(a), atol=1e-6)
+    assert np.abs(a - mirror_action(a)).max() > 1e-4
+    assert parity(run_dir / "model.zip", onnx_path, obs) < 1e-5
+    return sb3, obs
+
+
 def test_mirror_policy_dagger_saves_loads_and_exports_symmetric(tmp_path):
     """Through the CLI: DAgger into MirrorMlpPolicy; the zip reloads with its class, the saved statistics are
     symmetric, and the ONNX export is equivariant on raw observations and matches SB3's predict."""
@@ -359,16 +378,7 @@ def test_mirror_policy_dagger_saves_loads_and_exports_symmetric(tmp_path):
     assert rc == 0
     (run_dir,) = run_root.iterdir()
     assert json.loads((run_dir / "config.json").read_text())["policy"] == "MirrorMlpPolicy"
-    sb3 = SB3Policy(run_dir / "model.zip")
-    assert type(sb3.model.policy).__name__ == "MirrorActorCriticPolicy"
-    onnx_path = export_onnx(run_dir / "model.zip", tmp_path / "m.onnx")
-    obs = np.random.default_rng(3).normal(size=(500, 30)).astype(np.float32) * 0.1
-    obs[:, 4:8] += 0.5  # cylinder lengths about mid-stroke
-    onx = OnnxPolicy(onnx_path)
-    a, _ = onx.predict(obs)
-    am, _ = onx.predict(mirror_observation(obs))
-    np.testing.assert_allclose(am, mirror_action(a), atol=1e-6)
-    assert parity(run_dir / "model.zip", onnx_path, obs) < 1e-5
+    sb3, obs = _exported_mirror_policy(run_dir, tmp_path, "MirrorActorCriticPolicy")
     b, _ = sb3.predict(obs)
     bm, _ = sb3.predict(mirror_observation(obs))
     np.testing.assert_allclose(bm, mirror_action(b), atol=1e-6)
@@ -429,8 +439,6 @@ def test_off_policy_mirror_actor_is_exactly_equivariant(algo):
 def test_off_policy_mirror_policy_trains_saves_and_exports_symmetric(tmp_path):
     """Through the CLI: SAC with MirrorMlpPolicy; the zip reloads with its class, and the ONNX export is
     equivariant on raw observations and matches SB3's predict (in situ: the plain action, no filters)."""
-    from wheelleg_env.sensors import mirror_action, mirror_observation
-
     run_root = tmp_path / "mirror-sac"
     rc = main(["train", "--algo", "sac", "--env", "WheelLeg-InSitu-v0", "--n-envs", "1", "--timesteps", "300",
                "--seed", "0", "--run-dir", str(run_root), "--no-progress", "--eval-freq", "100000",
@@ -438,17 +446,7 @@ def test_off_policy_mirror_policy_trains_saves_and_exports_symmetric(tmp_path):
                "--hyperparams", *SMOKE["sac"], "policy=MirrorMlpPolicy"])
     assert rc == 0
     (run_dir,) = run_root.iterdir()
-    sb3 = SB3Policy(run_dir / "model.zip")
-    assert type(sb3.model.policy).__name__ == "MirrorSACPolicy"
-    onnx_path = export_onnx(run_dir / "model.zip", tmp_path / "m.onnx")
-    obs = np.random.default_rng(3).normal(size=(500, 30)).astype(np.float32) * 0.1
-    obs[:, 4:8] += 0.5  # cylinder lengths about mid-stroke
-    onx = OnnxPolicy(onnx_path)
-    a, _ = onx.predict(obs)
-    am, _ = onx.predict(mirror_observation(obs))
-    np.testing.assert_allclose(am, mirror_action(a), atol=1e-6)
-    assert np.abs(a - mirror_action(a)).max() > 1e-4
-    assert parity(run_dir / "model.zip", onnx_path, obs) < 1e-5
+    _exported_mirror_policy(run_dir, tmp_path, "MirrorSACPolicy")
 
 
 def test_observation_filter_is_an_exponential_average_restarted_per_episode():

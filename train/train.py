@@ -235,8 +235,9 @@ def resolve_policy(name: Any, algo: str) -> Any:
         if name not in DOTTED_POLICY_CLASSES:
             raise ValueError(f"unknown policy {name!r}; allowed dotted paths: {sorted(DOTTED_POLICY_CLASSES)}")
         if DOTTED_POLICY_CLASSES[name] != algo:
+            want = MIRROR_POLICIES[algo]
             raise ValueError(f"policy {name!r} is {DOTTED_POLICY_CLASSES[name]}'s, not {algo}'s: use "
-                             f"{MIRROR_POLICIES[algo].__module__}.{MIRROR_POLICIES[algo].__name__} (or MirrorMlpPolicy)")
+                             f"{want.__module__}.{want.__name__} (or MirrorMlpPolicy)")
         return MIRROR_POLICIES[algo]
     if isinstance(name, str) and name.startswith("Mirror"):
         from train.symmetric import POLICY_CLASSES
