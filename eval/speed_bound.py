@@ -343,7 +343,8 @@ def aggregate_rows(rows: list[dict[str, Any]]) -> dict[str, Any]:
         return max(values(key), default=None)
 
     def mean(key: str) -> float | None:
-        return float(np.mean(values(key))) if values(key) else None
+        vals = values(key)
+        return float(np.mean(vals)) if vals else None
 
     out: dict[str, Any] = {
         "episodes": len(rows), "feasible": len(ok), "converged": sum(bool(r.get("converged")) for r in ok),

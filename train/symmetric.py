@@ -63,16 +63,9 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
         if not isinstance(self.action_dist, DiagGaussianDistribution):
             raise ValueError("MirrorActorCriticPolicy needs a Box action space with a diagonal Gaussian "
                              f"(use_sde=False); got {type(self.action_dist).__name__}")
-        if observation_space.shape is None or len(observation_space.shape) != 1 or action_space.shape != (4,):
-            raise ValueError(f"MirrorActorCriticPolicy needs (n,) observations and 4 cylinder actions; got "
-                             f"{observation_space.shape} -> {action_space.shape}")
-        if self.features_dim != observation_space.shape[0]:
-            raise ValueError(f"MirrorActorCriticPolicy needs the flatten features extractor; got "
-                             f"{type(self.features_extractor).__name__} with {self.features_dim} features")
-        index, sign = mirror_map(observation_space.shape[0], preview_size=self.preview_size)
-        self.register_buffer("obs_index", th.as_tensor(index, dtype=th.long), persistent=False)
-        self.register_buffer("obs_sign", th.as_tensor(sign, dtype=th.float32), persistent=False)
-        self.register_buffer("act_index", th.as_tensor(MIRROR_LEGS, dtype=th.long), persistent=False)
+        _check_mirror_spaces(type(self).__name__, observation_space, action_space, self.features_extractor,
+                             self.features_dim)
+        _register_mirror(self, observation_space.shape[0], self.preview_size)
         self.register_buffer("input_mask", th.as_tensor(input_mask(observation_space.shape[0], self.ignore_fields,
                                                                    self.preview_size),
                                                         dtype=th.float32), persistent=False)
@@ -138,13 +131,24 @@ def input_mask(size: int, fields: tuple[str, ...], preview_size: int = 0) -> np.
 # --------------------------------------------------------------------------------------------------
 # the off-policy actors (SAC, TD3, TQC): the same symmetrisation of the actor; the critics stay as they are
 # --------------------------------------------------------------------------------------------------
-def _check_mirror_spaces(cls: str, observation_space: Any, action_space: Any, features_dim: int) -> None:
+def _check_mirror_spaces(cls: str, observation_space: Any, action_space: Any, extractor: Any,
+                         features_dim: int) -> None:
+    """A mirrored policy or actor needs flat observations, 4 cylinder actions and the flatten extractor."""
     if observation_space.shape is None or len(observation_space.shape) != 1 or action_space.shape != (4,):
         raise ValueError(f"{cls} needs (n,) observations and 4 cylinder actions; got "
                          f"{observation_space.shape} -> {action_space.shape}")
     if features_dim != observation_space.shape[0]:
-        raise ValueError(f"{cls} needs the flatten features extractor; got {features_dim} features for "
-                         f"{observation_space.shape[0]} observations")
+        raise ValueError(f"{cls} needs the flatten features extractor; got {type(extractor).__name__} with "
+                         f"{features_dim} features for {observation_space.shape[0]} observations")
+
+
+def _register_mirror(module: th.nn.Module, n_obs: int, preview_size: int) -> None:
+    """The mirror's buffers on ``module``: ``obs_index`` and ``obs_sign`` (the observation's signed permutation,
+    :func:`~wheelleg_env.sensors.mirror_map`) and ``act_index`` (the legs' permutation)."""
+    index, sign = mirror_map(n_obs, preview_size=preview_size)
+    module.register_buffer("obs_index", th.as_tensor(index, dtype=th.long), persistent=False)
+    module.register_buffer("obs_sign", th.as_tensor(sign, dtype=th.float32), persistent=False)
+    module.register_buffer("act_index", th.as_tensor(MIRROR_LEGS, dtype=th.long), persistent=False)
 
 
 def _mirror_actor(base: type) -> type:
@@ -152,18 +156,18 @@ def _mirror_actor(base: type) -> type:
     ``(f(s) + M_a f(M_s s)) / 2`` as in :class:`MirrorActorCriticPolicy`. The critics need no change: a
     mirror-equivariant actor is what makes the action on a symmetric state symmetric."""
 
+    algo = base.__module__.split(".")[-2]  # stable_baselines3.sac.policies -> sac
+
     class MirrorActor(base):  # type: ignore[misc, valid-type]
         def __init__(self, observation_space: Any, action_space: Any, *args: Any, preview_size: int = 0,
                      **kwargs: Any):
             super().__init__(observation_space, action_space, *args, **kwargs)
             if getattr(self, "use_sde", False):
-                raise ValueError(f"the mirrored {base.__module__.split('.')[-2]} actor needs use_sde=False")
-            _check_mirror_spaces(type(self).__name__, observation_space, action_space, self.features_dim)
+                raise ValueError(f"the mirrored {algo} actor needs use_sde=False")
+            _check_mirror_spaces(type(self).__name__, observation_space, action_space, self.features_extractor,
+                                 self.features_dim)
             self.preview_size = int(preview_size)
-            index, sign = mirror_map(observation_space.shape[0], preview_size=self.preview_size)
-            self.register_buffer("obs_index", th.as_tensor(index, dtype=th.long), persistent=False)
-            self.register_buffer("obs_sign", th.as_tensor(sign, dtype=th.float32), persistent=False)
-            self.register_buffer("act_index", th.as_tensor(MIRROR_LEGS, dtype=th.long), persistent=False)
+            _register_mirror(self, observation_space.shape[0], self.preview_size)
 
         def _get_constructor_parameters(self) -> dict[str, Any]:
             return {**super()._get_constructor_parameters(), "preview_size": self.preview_size}
@@ -183,7 +187,7 @@ def _mirror_actor(base: type) -> type:
             def forward(self, obs: th.Tensor) -> th.Tensor:
                 return self._sym(super().forward(self._both(obs)), obs.shape[0])
 
-    MirrorActor.__name__ = MirrorActor.__qualname__ = f"Mirror{base.__module__.split('.')[-2].upper()}Actor"
+    MirrorActor.__name__ = MirrorActor.__qualname__ = f"Mirror{algo.upper()}Actor"
     return MirrorActor
 
 

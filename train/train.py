@@ -235,9 +235,10 @@ def resolve_policy(name: Any, algo: str) -> Any:
         if name not in DOTTED_POLICY_CLASSES:
             raise ValueError(f"unknown policy {name!r}; allowed dotted paths: {sorted(DOTTED_POLICY_CLASSES)}")
         if DOTTED_POLICY_CLASSES[name] != algo:
-            want = MIRROR_POLICIES[algo]
-            raise ValueError(f"policy {name!r} is {DOTTED_POLICY_CLASSES[name]}'s, not {algo}'s: use "
-                             f"{want.__module__}.{want.__name__} (or MirrorMlpPolicy)")
+            want = MIRROR_POLICIES.get(algo)
+            hint = f"use {want.__module__}.{want.__name__} (or MirrorMlpPolicy)" if want else \
+                f"algorithms: {sorted(MIRROR_POLICIES)}"
+            raise ValueError(f"policy {name!r} is {DOTTED_POLICY_CLASSES[name]}'s, not {algo}'s: {hint}")
         return MIRROR_POLICIES[algo]
     if isinstance(name, str) and name.startswith("Mirror"):
         from train.symmetric import POLICY_CLASSES
