@@ -2,11 +2,14 @@
 
 The action a residual policy sends to the robot is
 
-    u = clip(u_base(o) + scale * P r, -1, 1)
+    u = clip(B u_base(o) + scale * P r, -1, 1)
 
 where ``u_base`` is a registered controller's action for the same observation (``pid`` by default, in units of the
-speed limit like every action), ``r`` in [-1, 1]^4 the policy's output and ``P`` the projection that removes the
-residual's *heave* (its mean over the four legs: ``P r = r - mean(r)``) unless ``heave=True``. The policy then
+speed limit like every action), ``B`` the part of it that is kept (all of it, or with ``part="antisymmetric"`` only
+its left-right antisymmetric part ``(u - M u) / 2``, ``M`` the mirror that swaps the left and right legs: the
+base's roll and twist, so the policy owns pitch and heave), ``r`` in [-1, 1]^4 the policy's output and ``P`` the
+projection that removes the residual's *heave* (its mean over the four legs: ``P r = r - mean(r)``) unless
+``heave=True``. The policy then
 learns a correction on top of a controller that already levels, and with the terrain preview, what to do before
 the ground under a wheel tilts; a residual without heave moves only pitch, roll and the twist, so (like pid, whose
 mixing has no heave) it cannot lower the body onto the ground by levelling with one end's legs
@@ -31,19 +34,23 @@ import numpy as np
 RESIDUAL_BASES: tuple[str, ...] = ("pid", "exact")
 #: The largest residual scale (1 lets the residual cancel a saturated base command).
 MAX_SCALE = 2.0
+#: Which part of the base's command a residual sits on: all of it, or its left-right antisymmetric part.
+RESIDUAL_PARTS: tuple[str, ...] = ("all", "antisymmetric")
 
 
 @dataclass(frozen=True)
 class ResidualSpec:
     """What a residual policy's output is added to: the base controller's registry name, the residual's scale (in
     units of the speed limit per unit of policy output, in (0, 2]), whether the residual may move the legs'
-    mean (``heave``), and the base controller's parameters (``base_params``, keyword arguments of
-    :func:`baselines.base.make_controller`; numbers and booleans; empty = its defaults)."""
+    mean (``heave``), the base controller's parameters (``base_params``, keyword arguments of
+    :func:`baselines.base.make_controller`; numbers and booleans; empty = its defaults) and the ``part`` of its
+    command that is kept (``"all"``, or ``"antisymmetric"``: its roll and twist only, see the module)."""
 
     base: str = "pid"
     scale: float = 1.0
     heave: bool = False
     base_params: dict[str, Any] = field(default_factory=dict, hash=False)
+    part: str = "all"
 
     def __post_init__(self) -> None:
         if self.base not in RESIDUAL_BASES:
@@ -54,6 +61,8 @@ class ResidualSpec:
             raise ValueError(f"residual scale must be a number in (0, {MAX_SCALE:g}]; got {self.scale!r}")
         if not isinstance(self.heave, bool):
             raise ValueError(f"residual heave must be true or false; got {self.heave!r}")
+        if self.part not in RESIDUAL_PARTS:
+            raise ValueError(f"residual part must be one of {list(RESIDUAL_PARTS)}; got {self.part!r}")
         object.__setattr__(self, "scale", scale)
         params = self.base_params
         if not isinstance(params, dict) or not all(
@@ -71,15 +80,18 @@ class ResidualSpec:
         d: dict[str, Any] = {"base": self.base, "scale": self.scale, "heave": self.heave}
         if self.base_params:  # absent when empty: the files of the policies trained before it read the same
             d["base_params"] = dict(self.base_params)
+        if self.part != "all":  # likewise
+            d["part"] = self.part
         return d
 
     @classmethod
     def from_dict(cls, d: Any) -> "ResidualSpec":
         if not isinstance(d, dict):
-            raise ValueError(f"a residual spec must be a mapping {{base, scale, heave, base_params}}; got {d!r}")
-        unknown = sorted(set(d) - {"base", "scale", "heave", "base_params"})
+            raise ValueError(f"a residual spec must be a mapping {{base, scale, heave, base_params, part}}; got {d!r}")
+        unknown = sorted(set(d) - {"base", "scale", "heave", "base_params", "part"})
         if unknown:
-            raise ValueError(f"unknown residual key(s) {unknown}; allowed: ['base', 'base_params', 'heave', 'scale']")
+            raise ValueError(f"unknown residual key(s) {unknown}; "
+                             "allowed: ['base', 'base_params', 'heave', 'part', 'scale']")
         return cls(**d)
 
     def project(self, residual: np.ndarray) -> np.ndarray:
@@ -87,12 +99,22 @@ class ResidualSpec:
         r = np.asarray(residual, dtype=np.float64)
         return r if self.heave else r - r.mean(axis=-1, keepdims=True)
 
+    def kept(self, base_action: np.ndarray) -> np.ndarray:
+        """``B u``: the part of the base controller's command (..., 4) the residual sits on (see the module)."""
+        u = np.asarray(base_action, dtype=np.float64)
+        if self.part == "all":
+            return u
+        from wheelleg_env.sensors import mirror_action
+
+        return 0.5 * (u - mirror_action(u))
+
     def residual_for(self, action: np.ndarray, base_action: np.ndarray) -> np.ndarray:
-        """The policy output ``r`` in [-1, 1]^4 (..., 4) whose composition with ``base_action`` comes nearest to
-        ``action``: ``clip(P (action - base_action) / scale, -1, 1)``. Exact (the composition is ``action``) where
-        that lies inside the clip, always with ``heave`` and scale 2; without ``heave`` the legs' mean stays the
-        base's. An imitation label of a residual policy (``train.imitation``)."""
-        diff = (np.asarray(action, np.float64) - np.asarray(base_action, np.float64)) / self.scale
+        """The policy output ``r`` in [-1, 1]^4 (..., 4) whose composition with ``base_action`` (the base
+        controller's whole command) comes nearest to ``action``: ``clip(P (action - B base_action) / scale, -1,
+        1)``. Exact (the composition is ``action``) where that lies inside the clip, always with ``heave`` and scale
+        2; without ``heave`` the legs' mean stays the base's. An imitation label of a residual policy
+        (``train.imitation``)."""
+        diff = (np.asarray(action, np.float64) - self.kept(base_action)) / self.scale
         return np.clip(self.project(diff), -1.0, 1.0)
 
 
@@ -109,7 +131,7 @@ class ResidualAction:
 
         self.spec = spec
         self.base = make_controller(spec.base, robot=robot, **spec.base_params)
-        #: the base controller's part of the last composed action
+        #: the base controller's whole command for the last composed action (before ``ResidualSpec.kept``)
         self.last_base_action: np.ndarray | None = None
 
     def reset(self) -> None:
@@ -125,4 +147,4 @@ class ResidualAction:
         r = np.clip(np.asarray(residual, dtype=np.float64), -1.0, 1.0)
         base = np.asarray(self.base_action(observation, episode_start), dtype=np.float64).reshape(r.shape)
         self.last_base_action = base.astype(np.float32)
-        return np.clip(base + self.spec.scale * self.spec.project(r), -1.0, 1.0).astype(np.float32)
+        return np.clip(self.spec.kept(base) + self.spec.scale * self.spec.project(r), -1.0, 1.0).astype(np.float32)

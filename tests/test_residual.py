@@ -17,6 +17,7 @@ from train.zoo import ResidualOnController
     ({"scale": 3.0}, r"residual scale must be a number in \(0, 2\]"),
     ({"scale": "1"}, "residual scale must be a number"),
     ({"heave": 1}, "residual heave must be true or false"),
+    ({"part": "roll"}, r"residual part must be one of \['all', 'antisymmetric'\]"),
     ({"base_params": {"gain": 1.0}},
      r"unknown parameter\(s\) \['gain'\] for controller 'pid'; allowed: \[.*centre_stroke_s"),
     ({"base_params": {"kp_pitch": "80"}}, "residual base_params must map parameter names to finite numbers"),
@@ -96,6 +97,30 @@ def test_a_zero_residual_is_its_base_and_heave_is_projected_out():
     composer = ResidualAction(ResidualSpec(scale=0.5, heave=True))
     sent = composer.compose(observations[0], np.array([1.0, 0.0, -1.0, 3.0]))
     np.testing.assert_allclose(sent, np.clip(actions[0] + 0.5 * np.array([1.0, 0.0, -1.0, 1.0]), -1, 1), atol=1e-6)
+
+
+def test_a_residual_on_the_antisymmetric_part_keeps_only_the_bases_roll_and_twist():
+    from wheelleg_env.sensors import mirror_action
+
+    spec = ResidualSpec("exact", 2.0, heave=True, part="antisymmetric")
+    assert ResidualSpec.from_dict(spec.to_dict()) == spec and "part" not in ResidualSpec().to_dict()
+    u = np.array([0.9, -0.3, 0.5, 0.1])
+    kept = spec.kept(u)
+    np.testing.assert_allclose(kept, mirror_action(-kept))  # antisymmetric
+    np.testing.assert_allclose(spec.kept(np.array([0.4, 0.4, -0.2, -0.2])), 0.0)  # a symmetric command: nothing
+    # the label composes any command in reach with the kept part, whatever the base's symmetric part
+    target = np.array([-0.6, 0.2, 0.9, -1.0])
+    np.testing.assert_allclose(np.clip(kept + 2.0 * spec.residual_for(target, u), -1, 1), target)
+    # in the loop: a zero residual runs exact's antisymmetric part only; the info still carries exact's whole command
+    env = ResidualOnController(gym.make("WheelLeg-Course-v0", terrain="paper-diagonal", max_episode_s=4.0),
+                               base="exact", scale=2.0, heave=True, part="antisymmetric")
+    exact = make_controller("exact", robot=env.unwrapped.robot)
+    obs, _ = env.reset(seed=1)
+    for _ in range(100):
+        whole = exact.predict(obs)[0]
+        obs, _, _, _, info = env.step(np.zeros(4, np.float32))
+        np.testing.assert_allclose(info["residual_base_action"], whole, atol=1e-6)
+    assert np.abs(whole - spec.kept(whole)).max() > 0  # exact's pitch and heave were dropped
 
 
 def test_the_base_runs_with_the_specs_parameters():

@@ -60,15 +60,15 @@ def ObservationHistory(venv: Any, taus_s: list[float] | tuple[float, ...]):  # n
 
 
 def ResidualOnController(env: Any, base: str = "pid", scale: float = 1.0, heave: bool = False,  # noqa: N802
-                         base_params: dict[str, Any] | None = None):
+                         base_params: dict[str, Any] | None = None, part: str = "all"):
     """zoo's ``env_wrapper``: the env's action becomes a residual on controller ``base`` (``baselines.residual``):
-    the policy's action ``r`` is sent as ``clip(base(obs) + scale * P r, -1, 1)``. ``info["residual_base_action"]``
-    is the base's part. The spec is the wrapper's ``residual_spec`` (the policy's ``FilterSpec`` records it)."""
+    the policy's action ``r`` is sent as ``clip(B base(obs) + scale * P r, -1, 1)`` (``B``: all of the base's
+    command, or its antisymmetric ``part``). ``info["residual_base_action"]`` is the base's whole command. The spec is the wrapper's ``residual_spec`` (the policy's ``FilterSpec`` records it)."""
     import gymnasium as gym
 
     from baselines.residual import ResidualAction, ResidualSpec
 
-    spec = ResidualSpec(base=base, scale=scale, heave=heave, base_params=dict(base_params or {}))
+    spec = ResidualSpec(base=base, scale=scale, heave=heave, base_params=dict(base_params or {}), part=part)
 
     class _Residual(gym.Wrapper):
         def __init__(self) -> None:
