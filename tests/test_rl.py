@@ -228,6 +228,34 @@ def test_rl_benchmark_scores_a_common_budget_from_the_checkpoints(tiny_benchmark
     assert run_record(dataclasses.replace(at, at_steps=192), "ppo", "WheelLeg-InSitu-v0", 0) is None  # no such one
 
 
+def test_rl_benchmark_merges_the_runs_of_another_results_file(tiny_benchmark, tmp_path):
+    import dataclasses
+
+    from train.rl_benchmark import run_benchmark
+
+    cfg, results = tiny_benchmark
+    src = Path(cfg.out) / "results.json"
+    # the run folders are gone (another machine, an earlier session): the runs come from the file, marked
+    gone = dataclasses.replace(cfg, root=str(tmp_path / "none"), out=str(tmp_path / "out"), train=False,
+                               merge=(str(src),), seeds=(0, 1, 2))
+    merged = run_benchmark(gone, log=lambda *_: None)
+    assert [(r["seed"], r["merged_from"]) for r in merged["runs"]] == [(0, src.as_posix()), (1, src.as_posix())]
+    assert [r["final"] for r in merged["runs"]] == [r["final"] for r in results["runs"]]
+    assert merged["aggregates"] == results["aggregates"]
+    # a run that finished under the root is scored there, not taken from the file
+    here = run_benchmark(dataclasses.replace(cfg, train=False, out=str(tmp_path / "here"), merge=(str(src),)),
+                         log=lambda *_: None)
+    assert all("merged_from" not in r for r in here["runs"])
+    # --at-steps: a merged run at another step count is left out
+    short = run_benchmark(dataclasses.replace(gone, at_steps=128, out=str(tmp_path / "at")), log=lambda *_: None)
+    assert short["runs"] == []
+    for bad, says in ((tmp_path / "missing.json", "no results file"), (tmp_path / "bad.json", "not an rl-benchmark")):
+        if "bad" in bad.name:
+            bad.write_text(json.dumps({"runs": []}))
+        with pytest.raises(ValueError, match=says):
+            run_benchmark(dataclasses.replace(gone, merge=(str(bad),)), log=lambda *_: None)
+
+
 def test_results_schema_refuses_a_run_without_its_fields(tiny_benchmark):
     import jsonschema
 

@@ -81,6 +81,11 @@ class BenchmarkConfig:
     torch_threads: int | None = 1
     hyperparams: dict[str, Any] = field(default_factory=dict)
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    merge: tuple[str, ...] = ()
+    """Other ``results.json`` files whose runs join this report: a run of the configured grid (algorithm, env,
+    seed) that has not finished under ``root`` is taken from the first file that holds it, marked with
+    ``merged_from``. Runs made on other machines, or in an earlier session whose run folders are gone, are
+    reported with the ones here; their scores are those their file holds (nothing is re-evaluated)."""
 
 
 def run_dir(cfg: BenchmarkConfig, algo: str, env_id: str, seed: int) -> Path:
@@ -297,6 +302,25 @@ def run_record(cfg: BenchmarkConfig, algo: str, env_id: str, seed: int) -> dict 
     }
 
 
+def merged_runs(paths: Sequence[str]) -> dict[tuple[str, str, int], dict]:
+    """The runs of the ``results.json`` files ``paths`` by (algo, env_id, seed), the first file's first where
+    several hold one; each file is checked against the schema, and each run gains ``merged_from`` (its file)."""
+    found: dict[tuple[str, str, int], dict] = {}
+    for path in paths:
+        p = Path(path)
+        if not p.is_file():
+            raise ValueError(f"--merge: no results file {path!r} (a results.json written by wheelleg rl-benchmark)")
+        try:
+            results = json.loads(p.read_text())
+            validate(results)
+        except Exception as exc:  # JSON or schema: name the file and what is wrong with it
+            raise ValueError(f"--merge: {path} is not an rl-benchmark results.json: {exc}".splitlines()[0]) from exc
+        for run in results["runs"]:
+            found.setdefault((run["algo"], run["env_id"], int(run["seed"])),
+                             {**run, "merged_from": run.get("merged_from", p.as_posix())})
+    return found
+
+
 def validate(results: dict) -> None:
     """Raise jsonschema's ValidationError if ``results`` does not match ``train/rl_benchmark_schema.json``."""
     import jsonschema
@@ -315,6 +339,7 @@ def run_benchmark(cfg: BenchmarkConfig, log=print) -> dict:
             raise ValueError(f"unknown env {env_id!r}; allowed: {sorted(FINAL_SCENARIOS)}")
     if not cfg.seeds:
         raise ValueError("give at least one seed")
+    merged = merged_runs(cfg.merge)
     t0 = time.perf_counter()
     runs = []
     for algo in cfg.algos:
@@ -324,6 +349,13 @@ def run_benchmark(cfg: BenchmarkConfig, log=print) -> dict:
                     log(f"train {algo} {env_id} seed {seed} (resumes a checkpoint if there is one)")
                     train_run(cfg, algo, env_id, seed)
                 rec = run_record(cfg, algo, env_id, seed)
+                if rec is None and (algo, env_id, seed) in merged:
+                    rec = merged[(algo, env_id, seed)]
+                    if cfg.at_steps is not None and rec["env_steps"] != cfg.at_steps:
+                        log(f"  {algo} {env_id} seed {seed}: {rec['merged_from']} holds it at {rec['env_steps']} "
+                            f"steps, not --at-steps {cfg.at_steps}; left out")
+                        continue
+                    log(f"  {algo} {env_id} seed {seed}: from {rec['merged_from']}")
                 if rec is None:
                     log(f"  {algo} {env_id} seed {seed}: not finished, left out")
                     continue
@@ -486,6 +518,7 @@ def _cli(args: argparse.Namespace) -> int:
         checkpoint_freq=args.checkpoint_freq, final_episodes=args.final_episodes, train=not args.no_train,
         curves=not args.no_curves, vec_env=args.vec_env, torch_threads=args.torch_threads, at_steps=args.at_steps,
         hyperparams=parse_kv(args.hyperparams, "hyperparams"), env_kwargs=parse_kv(args.env_kwargs, "env-kwargs"),
+        merge=tuple(args.merge or ()),
     )
     results = run_benchmark(cfg)
     print(final_table(results))
@@ -516,4 +549,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--torch-threads", type=int, default=1, help="torch threads per run (default 1)")
     p.add_argument("--hyperparams", nargs="*", metavar="K=V", help="model hyper-parameters over the YAML's")
     p.add_argument("--env-kwargs", nargs="*", metavar="K=V", help="env kwargs over the YAML's (training env)")
+    p.add_argument("--merge", nargs="+", metavar="RESULTS_JSON",
+                   help="results.json files whose runs join the report where the root has no finished run of the "
+                        "same algorithm, env and seed (runs of other machines or of folders that are gone)")
     p.set_defaults(func=_cli)
