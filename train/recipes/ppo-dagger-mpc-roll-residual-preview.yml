@@ -9,6 +9,9 @@
 # (the committed policy's weak mode: a slow roll drift of 0.13 deg on the paper course). The residual on all of
 # exact's command (ppo-dagger-mpc-residual-preview.yml) halved that roll but handed the pitch to exact's saturated
 # answers (the diagonal's max pitch 6.18 deg against 4.64); this one leaves the pitch to the student.
+# Tried with seed 1 (107 min here, cores shared): the paper course's max pitch fell to 3.51 deg (the committed
+# policy: 4.06) and the diagonal was 5.06 / 3.45, but the paper course's roll rose to 0.213 and the 20 unseen hills
+# were worse on all four figures, so it was not kept: policies/ppo-dagger-mpc-preview/MODEL_CARD.md, "Recipes tried".
 # Keys are TrainConfig's fields (train/train.py), the imitation section's ImitationConfig's (train/imitation.py);
 # `wheelleg train --help` describes each. A flag given with --recipe overrides the recipe's value.
 algo: ppo
