@@ -71,7 +71,9 @@ def test_stored_linkage_is_the_fit():
     fit = fit_linkage()
     assert fit["max_residual_mm"] <= 0.1
     for name in ("link_ch_m", "link_he_m", "anchor_c_angle_rad", "fork_eg_m", "clearance_offset_m"):
-        assert getattr(G, name) == pytest.approx(fit[name], abs=1e-9), name
+        # 10 nm / 1e-8 rad: the least-squares fit converges to a few nanometres, and its last digits move with the
+        # solver's build (1.4e-9 m between two machines' scipy); the stored values keep ten decimals
+        assert getattr(G, name) == pytest.approx(fit[name], abs=1e-8), name
 
 
 def test_length_from_pz_round_trip_and_derivative():
