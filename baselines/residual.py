@@ -25,10 +25,12 @@ wrapper (``train.zoo.ResidualOnController``) and by the policy loaders (``baseli
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
+
+from wheelleg_env.sensors import mirror_action
 
 #: Controllers a residual may sit on: the cheap, causal ones (a residual is trained through millions of steps).
 RESIDUAL_BASES: tuple[str, ...] = ("pid", "exact")
@@ -88,10 +90,10 @@ class ResidualSpec:
     def from_dict(cls, d: Any) -> "ResidualSpec":
         if not isinstance(d, dict):
             raise ValueError(f"a residual spec must be a mapping {{base, scale, heave, base_params, part}}; got {d!r}")
-        unknown = sorted(set(d) - {"base", "scale", "heave", "base_params", "part"})
+        allowed = sorted(f.name for f in fields(cls))
+        unknown = sorted(set(d) - set(allowed))
         if unknown:
-            raise ValueError(f"unknown residual key(s) {unknown}; "
-                             "allowed: ['base', 'base_params', 'heave', 'part', 'scale']")
+            raise ValueError(f"unknown residual key(s) {unknown}; allowed: {allowed}")
         return cls(**d)
 
     def project(self, residual: np.ndarray) -> np.ndarray:
@@ -102,11 +104,7 @@ class ResidualSpec:
     def kept(self, base_action: np.ndarray) -> np.ndarray:
         """``B u``: the part of the base controller's command (..., 4) the residual sits on (see the module)."""
         u = np.asarray(base_action, dtype=np.float64)
-        if self.part == "all":
-            return u
-        from wheelleg_env.sensors import mirror_action
-
-        return 0.5 * (u - mirror_action(u))
+        return u if self.part == "all" else 0.5 * (u - mirror_action(u))
 
     def residual_for(self, action: np.ndarray, base_action: np.ndarray) -> np.ndarray:
         """The policy output ``r`` in [-1, 1]^4 (..., 4) whose composition with ``base_action`` (the base

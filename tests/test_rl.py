@@ -249,9 +249,8 @@ def test_rl_benchmark_merges_the_runs_of_another_results_file(tiny_benchmark, tm
     # --at-steps: a merged run at another step count is left out
     short = run_benchmark(dataclasses.replace(gone, at_steps=128, out=str(tmp_path / "at")), log=lambda *_: None)
     assert short["runs"] == []
+    (tmp_path / "bad.json").write_text(json.dumps({"runs": []}))
     for bad, says in ((tmp_path / "missing.json", "no results file"), (tmp_path / "bad.json", "not an rl-benchmark")):
-        if "bad" in bad.name:
-            bad.write_text(json.dumps({"runs": []}))
         with pytest.raises(ValueError, match=says):
             run_benchmark(dataclasses.replace(gone, merge=(str(bad),)), log=lambda *_: None)
 

@@ -53,10 +53,11 @@ def _residual_text(residual: dict[str, Any]) -> str:
     params = [f"`{k}={v if isinstance(v, bool) else format(v, 'g')}`"
               for k, v in (residual.get("base_params") or {}).items()]
     base = f"`{residual['base']}`" + (" with " + ", ".join(params) if params else "")
+    command = f"{residual['base']}'s command"
+    if residual.get("part", "all") == "antisymmetric":
+        command = f"the left-right antisymmetric part (roll and twist) of {command}"
     return (f"a residual on {base} (`baselines.residual`): its output x {residual['scale']:g} of the "
-            f"speed limit, {heave} heave, added to "
-            + (f"the left-right antisymmetric part (roll and twist) of {residual['base']}'s command"
-               if residual.get("part", "all") == "antisymmetric" else f"{residual['base']}'s command"))
+            f"speed limit, {heave} heave, added to {command}")
 
 
 def package_policy(run_dir: str | Path, name: str, result_jsons: list[str | Path] = (),

@@ -105,8 +105,8 @@ class TrainConfig:
     """
     residual: dict[str, Any] | None = None
     """A residual action over the YAML's (``baselines.residual.ResidualSpec``: ``base``, ``scale``, ``heave``,
-    ``base_params``, ``part``), e.g. ``base=exact scale=2.0 heave=true``; None = the YAML's. Given here, imitation learns the
-    residual that composes the expert's action on that base (``train.imitation``)."""
+    ``base_params``, ``part``), e.g. ``base=exact scale=2.0 heave=true``; None = the YAML's. Given here, imitation
+    learns the residual that composes the expert's action on that base (``train.imitation``)."""
     hyperparams: dict[str, Any] = field(default_factory=dict)
     """Overrides of model hyper-parameters (key=value)."""
     imitation: ImitationConfig | None = None

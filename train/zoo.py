@@ -63,7 +63,8 @@ def ResidualOnController(env: Any, base: str = "pid", scale: float = 1.0, heave:
                          base_params: dict[str, Any] | None = None, part: str = "all"):
     """zoo's ``env_wrapper``: the env's action becomes a residual on controller ``base`` (``baselines.residual``):
     the policy's action ``r`` is sent as ``clip(B base(obs) + scale * P r, -1, 1)`` (``B``: all of the base's
-    command, or its antisymmetric ``part``). ``info["residual_base_action"]`` is the base's whole command. The spec is the wrapper's ``residual_spec`` (the policy's ``FilterSpec`` records it)."""
+    command, or its antisymmetric ``part``). ``info["residual_base_action"]`` is the base's whole command. The spec
+    is the wrapper's ``residual_spec`` (the policy's ``FilterSpec`` records it)."""
     import gymnasium as gym
 
     from baselines.residual import ResidualAction, ResidualSpec
