@@ -278,6 +278,30 @@ def test_committed_results_match_the_schema():
     validate(json.loads(path.read_text()))
 
 
+def test_iqm_interval_is_rliables():
+    """iqm_ci is rliable's stratified bootstrap of the IQM, vectorised: the same point and interval."""
+    import warnings
+
+    from rliable import library as rly
+    from rliable import metrics
+
+    from train.rl_benchmark import iqm_ci
+
+    rng = np.random.default_rng(7)
+    for n in (1, 2, 3, 4, 5, 7, 10):
+        vals = np.sort(rng.normal(size=n) * 10.0 ** rng.uniform(-3, 2))
+        np.random.seed(0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)  # arch's RandomState notice
+            point, interval = rly.get_interval_estimates(
+                {"x": vals[:, None]}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=300,
+                random_state=np.random.RandomState(0))
+        ours = iqm_ci(list(vals), reps=300)
+        want = [point["x"][0], interval["x"][0][0], interval["x"][1][0]]
+        assert [ours["iqm"], ours["ci_low"], ours["ci_high"]] == pytest.approx(want, rel=1e-12, abs=1e-15), n
+        assert ours["n_seeds"] == n
+
+
 def test_iqm_and_its_interval():
     from train.rl_benchmark import iqm_ci
 

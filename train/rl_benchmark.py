@@ -16,8 +16,8 @@ time and env steps/s per run) and ``<out>/curves-<env>.png``. Evaluations are ca
 what is missing. ``--at-steps N`` scores every run at its checkpoint of N steps instead (a common budget for
 runs of different lengths, or still going).
 
-Aggregates are the interquartile mean across seeds with a 95% stratified bootstrap interval (rliable; each
-metric is one task, so the bootstrap resamples seeds).
+Aggregates are the interquartile mean across seeds with a 95% stratified bootstrap interval (rliable's, computed
+vectorised, :func:`iqm_ci`; each metric is one task, so the bootstrap resamples seeds).
 """
 
 from __future__ import annotations
@@ -215,31 +215,36 @@ def curve(d: Path, env_id: str, steps: int, with_checkpoints: bool = True, final
 # aggregation
 # --------------------------------------------------------------------------------------------------
 def iqm_ci(values: Sequence[float], reps: int = BOOTSTRAP_REPS, seed: int = 0) -> dict[str, Any]:
-    """IQM and 95% stratified bootstrap interval (rliable) of per-seed values; None entries are dropped. The values
-    are sorted first: a seeded bootstrap draws indices, so its interval would otherwise depend on the order the runs
-    were found in."""
+    """IQM and 95% stratified bootstrap interval of per-seed values, as rliable computes them; None entries are
+    dropped. The values are sorted first: a seeded bootstrap draws indices, so its interval would otherwise depend on
+    the order the runs were found in.
+
+    This is ``rliable.library.get_interval_estimates`` with ``rliable.metrics.aggregate_iqm`` (percentile method) on
+    one task, vectorised: the same draws (rliable's ``StratifiedBootstrap`` resamples the runs with numpy's global
+    generator, ``np.random.choice(n, (n, 1))`` per resample; one ``(reps, n)`` draw reads the same stream), the same
+    trimmed mean (``scipy.stats.trim_mean(x, 0.25)``'s partition and slice, row by row) and ``np.percentile`` of the
+    resampled IQMs. It agrees with rliable to 1e-12 (``test_iqm_interval_is_rliables``); rliable's loop makes a
+    Python call per resample, 4 s per interval at 5,000, which made a report of many metrics take minutes."""
     vals = np.sort(np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float))
-    if vals.size == 0:
+    n = int(vals.size)
+    if n == 0:
         return {"iqm": None, "ci_low": None, "ci_high": None, "n_seeds": 0}
-    import warnings
-
-    from rliable import library as rly
-    from rliable import metrics
-
-    # and numpy's global generator is seeded for the call (its state given back after): the interval moved with what
+    # numpy's global generator is seeded for the draw (its state given back after): the interval moved with what
     # the process had drawn before (test_iqm_and_its_interval)
     state = np.random.get_state()
     np.random.seed(seed)
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", FutureWarning)  # arch's RandomState notice
-            point, interval = rly.get_interval_estimates(
-                {"x": vals[:, None]}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
-                random_state=np.random.RandomState(seed))
+        draws = np.random.choice(n, (reps, n), replace=True)
     finally:
         np.random.set_state(state)
-    return {"iqm": float(point["x"][0]), "ci_low": float(interval["x"][0][0]), "ci_high": float(interval["x"][1][0]),
-            "n_seeds": int(vals.size)}
+    cut = int(0.25 * n)
+
+    def trimmed_mean(x: np.ndarray) -> np.ndarray:  # scipy.stats.trim_mean(x, 0.25) along the last axis
+        part = np.partition(x, (cut, n - cut - 1), axis=-1)
+        return np.mean(part[..., cut:n - cut], axis=-1)
+
+    low, high = np.percentile(trimmed_mean(vals[draws]), [2.5, 97.5])
+    return {"iqm": float(trimmed_mean(vals)), "ci_low": float(low), "ci_high": float(high), "n_seeds": n}
 
 
 def run_values(run: dict) -> dict[str, float | None]:
