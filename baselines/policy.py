@@ -87,14 +87,20 @@ class _History:
                                 f"{len(preview)} points per wheel: build the env with {self.env_requirements()})")
                              + f"; got shape {obs.shape}")
 
+    #: the model's input of the last :meth:`predict` (n, :attr:`input_size`): what ``eval.attribution`` reads
+    last_features: np.ndarray | None = None
+
     def _features(self, batch: np.ndarray) -> np.ndarray:
         if self.filter_spec is None:
-            return batch
-        from baselines.history import ObservationFilter
+            out = batch
+        else:
+            from baselines.history import ObservationFilter
 
-        if self._filter is None or self._filter.n != batch.shape[0]:
-            self._filter = ObservationFilter(self.filter_spec, self.obs_size, batch.shape[0])
-        return self._filter(batch)
+            if self._filter is None or self._filter.n != batch.shape[0]:
+                self._filter = ObservationFilter(self.filter_spec, self.obs_size, batch.shape[0])
+            out = self._filter(batch)
+        self.last_features = out
+        return out
 
     @property
     def residual(self) -> Any:
@@ -175,15 +181,21 @@ class OnnxPolicy(_History):
         self.observation_shape = (self.obs_size,)
         self.action_shape = (ACT_DIM,)
 
+    def model_action(self, features: np.ndarray) -> np.ndarray:
+        """The model's output (n, 4) in [-1, 1] for inputs ``features`` (n, :attr:`input_size`): the observation
+        and its filtered copies, as :meth:`predict` computes them (a residual policy's residual, before it is
+        composed with its base)."""
+        act = self.session.run([self.output_name], {self.input_name: np.asarray(features, dtype=np.float32)})[0]
+        if act.shape[-1] != ACT_DIM:
+            raise PolicyLoadError(f"{self.path}: the graph returned {act.shape[-1]} actions; the robot takes {ACT_DIM}")
+        return np.clip(act, -1.0, 1.0)
+
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True):
         obs = np.asarray(observation, dtype=np.float32)
         single = obs.ndim == 1
         batch = obs.reshape(1, -1) if single else obs
         self._check_obs(batch)
-        act = self.session.run([self.output_name], {self.input_name: self._features(batch)})[0]
-        if act.shape[-1] != ACT_DIM:
-            raise PolicyLoadError(f"{self.path}: the graph returned {act.shape[-1]} actions; the robot takes {ACT_DIM}")
-        act = self._compose(batch, np.clip(act, -1.0, 1.0), episode_start)
+        act = self._compose(batch, self.model_action(self._features(batch)), episode_start)
         return (act[0] if single else act), state
 
 
@@ -250,6 +262,12 @@ class SB3Policy(_History):
             return obs
         return np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon),
                        -self.clip_obs, self.clip_obs).astype(np.float32)
+
+    def model_action(self, features: np.ndarray) -> np.ndarray:
+        """The model's deterministic output (n, 4) in [-1, 1] for inputs ``features`` (n, :attr:`input_size`),
+        before normalisation (as :meth:`OnnxPolicy.model_action`)."""
+        act, _ = self.model.predict(self.normalize(np.asarray(features, dtype=np.float32)), deterministic=True)
+        return np.clip(act, -1.0, 1.0)
 
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True):
         raw = np.asarray(observation, dtype=np.float32)

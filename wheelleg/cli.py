@@ -17,6 +17,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "eval.bench",  # bench
     "eval.cli",  # eval, benchmark, dataset
     "eval.speed_bound",  # speed-bound
+    "eval.attribution",  # attribute
     "train.cli",  # train, export
     "train.rl_benchmark",  # rl-benchmark
     "train.tune",  # tune
