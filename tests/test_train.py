@@ -854,3 +854,28 @@ def test_the_command_lines_reward_reaches_every_worker():
     assert [kw.get("termination_penalty") for _, kw, _ in plain[1:]] == \
         [dict(m.get("env_kwargs", {})).get("termination_penalty") for m in hp["mix_envs"]]
     assert worker_specs(_resolved(["--env", "WheelLeg-Course-v0", "--no-mix"]), hp, 2)[1:] == []
+
+
+def test_model_card_evaluation_is_refreshed_from_results(tmp_path):
+    from train.model_card import EVALUATION_HEADING, refresh_evaluation
+
+    def result(ctrl, pitch):
+        return {"scenario": "course-paper", "controller": ctrl,
+                "summary": {"max_abs_pitch_deg": pitch, "rms_pitch_deg": pitch / 5}}
+
+    card = tmp_path / "MODEL_CARD.md"
+    card.write_text(f"# p\n\nnotes kept\n\n{EVALUATION_HEADING}\n\n### course-paper\n\n| mpc | 4.279 |\n")
+    bench = tmp_path / "bench.json"
+    bench.write_text(json.dumps({"results": [result("mpc", 3.24), result("exact", 5.11)]}))
+    one = tmp_path / "hills.json"
+    one.write_text(json.dumps({"scenario": "hills", "controller": "mpc", "summary": {"max_abs_pitch_deg": 2.27}}))
+    refresh_evaluation(card, [bench, one], provenance="From today's benchmark.")
+    text = card.read_text()
+    assert text.startswith("# p\n\nnotes kept\n\n") and text.count(EVALUATION_HEADING) == 1
+    assert "4.279" not in text and "| mpc | 3.240 | 0.648 |" in text and "| exact | 5.110 | 1.022 |" in text
+    assert "### hills" in text and "| mpc | 2.270 |" in text and "From today's benchmark." in text
+    with pytest.raises(ValueError, match="no results"):
+        refresh_evaluation(card, [])
+    (tmp_path / "bare.md").write_text("# no section\n")
+    with pytest.raises(ValueError, match="no '## Evaluation"):
+        refresh_evaluation(tmp_path / "bare.md", [bench])

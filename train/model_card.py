@@ -48,6 +48,36 @@ def _table(results: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+EVALUATION_HEADING = "## Evaluation (`wheelleg benchmark`)"
+
+
+def evaluation_section(results: list[dict[str, Any]], provenance: str = "") -> str:
+    """The card's evaluation: a heading, where the numbers come from, and a table per scenario."""
+    lines = [EVALUATION_HEADING, ""]
+    if provenance:
+        lines += [provenance, ""]
+    lines += [_table(results) if results else "(no evaluation given)", ""]
+    return "\n".join(lines)
+
+
+def refresh_evaluation(card_path: str | Path, result_jsons: list[str | Path], provenance: str = "") -> Path:
+    """Rewrite a model card's evaluation section from benchmark / eval JSON files, keeping everything above it.
+
+    A card's table is written when the policy is packaged; a baseline that changes since (``mpc`` did) leaves its
+    rows stale. This puts today's figures in their place. The section must be the card's last.
+    """
+    card_path = Path(card_path)
+    text = card_path.read_text()
+    at = text.find(EVALUATION_HEADING)
+    if at < 0:
+        raise ValueError(f"{card_path}: no '{EVALUATION_HEADING}' section to refresh")
+    results = load_results(list(result_jsons))
+    if not results:
+        raise ValueError(f"{card_path}: no results in {', '.join(map(str, result_jsons)) or 'no files'}")
+    card_path.write_text(text[:at] + evaluation_section(results, provenance))
+    return card_path
+
+
 def _residual_text(residual: dict[str, Any]) -> str:
     heave = "with" if residual.get("heave") else "without"
     params = [f"`{k}={v if isinstance(v, bool) else format(v, 'g')}`"
@@ -96,8 +126,7 @@ def package_policy(run_dir: str | Path, name: str, result_jsons: list[str | Path
         f"- envs: {json.dumps(config['envs'])}",
         f"- versions: {json.dumps(config['versions'])}",
         "- files: " + ", ".join(f"`{k}` ({v / 1024:.0f} KiB)" for k, v in sorted(sizes.items())), "",
-        "## Evaluation (`wheelleg benchmark`)", "",
-        _table(results) if results else "(no evaluation given)", "",
+        evaluation_section(results),
     ]
     (out / "MODEL_CARD.md").write_text("\n".join(card))
     return out
