@@ -141,6 +141,8 @@ def shares(policy: Any, x: np.ndarray, part: str = "all") -> dict[str, dict[str,
 
 
 def _run(args: argparse.Namespace) -> int:
+    if args.top < 1:
+        raise ValueError(f"--top must be a whole number of rows >= 1; got {args.top}")
     out = attribute(args.controller, args.scenario, episodes=args.episodes, part=args.part, stride=args.stride,
                     seed=args.seed, max_episode_s=args.max_episode_s, allow_pickle=args.allow_pickle)
     print(f"{out['controller']} on {out['scenario']}: what drives its {out['part']} output "
