@@ -864,7 +864,8 @@ def test_model_card_evaluation_is_refreshed_from_results(tmp_path):
                 "summary": {"max_abs_pitch_deg": pitch, "rms_pitch_deg": pitch / 5}}
 
     card = tmp_path / "MODEL_CARD.md"
-    card.write_text(f"# p\n\nnotes kept\n\n{EVALUATION_HEADING}\n\n### course-paper\n\n| mpc | 4.279 |\n")
+    card.write_text(f"# p\n\nnotes kept\n\n{EVALUATION_HEADING}\n\n### course-paper\n\n| mpc | 4.279 |\n\n"
+                    "## Limitations\n\nkept too\n")
     bench = tmp_path / "bench.json"
     bench.write_text(json.dumps({"results": [result("mpc", 3.24), result("exact", 5.11)]}))
     one = tmp_path / "hills.json"
@@ -874,6 +875,7 @@ def test_model_card_evaluation_is_refreshed_from_results(tmp_path):
     assert text.startswith("# p\n\nnotes kept\n\n") and text.count(EVALUATION_HEADING) == 1
     assert "4.279" not in text and "| mpc | 3.240 | 0.648 |" in text and "| exact | 5.110 | 1.022 |" in text
     assert "### hills" in text and "| mpc | 2.270 |" in text and "From today's benchmark." in text
+    assert text.endswith("\n\n## Limitations\n\nkept too\n") and text.index("### hills") < text.index("Limitations")
     with pytest.raises(ValueError, match="no results"):
         refresh_evaluation(card, [])
     (tmp_path / "bare.md").write_text("# no section\n")

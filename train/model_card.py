@@ -64,7 +64,7 @@ def refresh_evaluation(card_path: str | Path, result_jsons: list[str | Path], pr
     """Rewrite a model card's evaluation section from benchmark / eval JSON files, keeping everything above it.
 
     A card's table is written when the policy is packaged; a baseline that changes since (``mpc`` did) leaves its
-    rows stale. This puts today's figures in their place. The section must be the card's last.
+    rows stale. This puts today's figures in their place; the sections after it (from the next ``## ``) stay.
     """
     card_path = Path(card_path)
     text = card_path.read_text()
@@ -74,7 +74,9 @@ def refresh_evaluation(card_path: str | Path, result_jsons: list[str | Path], pr
     results = load_results(list(result_jsons))
     if not results:
         raise ValueError(f"{card_path}: no results in {', '.join(map(str, result_jsons)) or 'no files'}")
-    card_path.write_text(text[:at] + evaluation_section(results, provenance))
+    end = text.find("\n## ", at + len(EVALUATION_HEADING))
+    rest = "" if end < 0 else text[end + 1:]
+    card_path.write_text(text[:at] + evaluation_section(results, provenance) + ("\n" + rest if rest else ""))
     return card_path
 
 
