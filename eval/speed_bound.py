@@ -12,16 +12,19 @@ follows and the limits; this module gets them from an episode of a course scenar
    of one more SCP round when it differs from the reference path by more than :data:`PATH_TOL_M`.
 
 The result is cached per terrain, speed and limits (never per controller): a JSON file named by the SHA-256 of the
-terrain's heights and placement, the driving speed, the episode limit and the robot's geometry and limits (the
-solver settings it was computed with are in its summary), in ``$WHEELLEG_CACHE_DIR`` (default ``~/.cache/wheelleg/speed_bound``). The built-in courses'
-results are committed in ``eval/speed_bound_cache/`` and read first; a miss anywhere recomputes (minutes: the
-paper course is ~2.5 min of SCP on this machine).
+terrain's heights and placement, the driving speed, the episode limit and the robot's geometry and limits, in
+``$WHEELLEG_CACHE_DIR`` (default ``~/.cache/wheelleg/speed_bound``). The solver settings it was computed with are
+in its summary: where it did not converge, a call that asks for other settings (``--max-iterations 20``)
+recomputes and replaces it (:func:`episode_bound`). The built-in courses' results are committed in
+``eval/speed_bound_cache/`` and read first; a miss anywhere recomputes (minutes: the paper course is ~2.5 min of
+SCP on this machine).
 """
 
 from __future__ import annotations
 
 import contextlib
 import hashlib
+import inspect
 import json
 import math
 import os
@@ -216,6 +219,30 @@ def default_bounds(speed: bool = True, scenarios: tuple[str, ...] | None = DEFAU
     return replace(b, speed=speed_fn)
 
 
+def converged(summary: dict[str, Any]) -> bool:
+    """Whether a bound's SCP converged (its linear and nonlinear models agree within the tolerance)."""
+    return str(summary.get("message", "")).startswith("converged")
+
+
+def _solver_defaults() -> dict[str, Any]:
+    """The keyword settings of :func:`baselines.speed_bound.speed_bound` and their defaults."""
+    params = inspect.signature(sb.speed_bound).parameters.values()
+    return {p.name: p.default for p in params if p.kind is inspect.Parameter.KEYWORD_ONLY}
+
+
+def _check_settings(asked: dict[str, Any]) -> None:
+    defaults = _solver_defaults()
+    for k in asked:
+        if k not in defaults:
+            raise ValueError(f"unknown speed-bound setting {k!r}; allowed: {list(defaults)}")
+
+
+def _settings_match(cached: dict[str, Any], asked: dict[str, Any]) -> bool:
+    """Whether a cached bound was computed with every setting in ``asked`` (:func:`episode_bound`)."""
+    defaults = _solver_defaults()
+    return all(cached.get(k, defaults[k]) == v for k, v in asked.items())
+
+
 def episode_bound(
     scenario: Scenario,
     episode: EpisodeSpec,
@@ -227,19 +254,25 @@ def episode_bound(
 ) -> EpisodeBound:
     """The speed-and-stroke bound of ``episode`` of a course scenario, replayed in MuJoCo (module docstring).
 
-    ``settings`` go to :func:`baselines.speed_bound.speed_bound` (e.g. ``knot_s``, ``tol_deg``); they are recorded in
-    the summary, not the cache key (a cached result of the same run is used whatever its settings).
+    ``settings`` go to :func:`baselines.speed_bound.speed_bound` (e.g. ``knot_s``, ``tol_deg``, ``max_iterations``);
+    they are recorded in the summary, not the cache key. A cached result of the same run is used when its SCP
+    converged (the settings then only set its accuracy, within the tolerance) or when it was computed with the
+    settings asked for (a setting not asked for may be anything; one the file does not record had its default).
+    Otherwise the bound is recomputed and replaces it, so asking for more SCP iterations on a run that did not
+    converge computes them instead of returning the old result.
     """
     from eval.runner import Bounds, run_episode
 
     if scenario.kind != "course":
         raise ValueError(f"the speed bound is for course scenarios; {scenario.name!r} is {scenario.kind!r}")
+    _check_settings(settings)
     env = scenario.make_env(episode)
     try:
         key = episode_key(env, episode)
         if use_cache:
             hit = _load(key)
-            if hit is not None:
+            if hit is not None and (converged(hit.summary)
+                                    or _settings_match(hit.summary.get("settings") or {}, settings)):
                 return hit
         u = env.unwrapped
         from baselines import make_controller
@@ -326,7 +359,7 @@ def _episode_row(name: str, episodes: int, max_episode_s: float | None, index: i
     s = episode_bound(sc, ep, **settings).summary
     row = {"episode": ep.name, "wall_s": round(time.perf_counter() - t0, 1)}
     row.update({k: s.get(k) for k in ROW_KEYS})
-    row["converged"] = bool(str(s.get("message", "")).startswith("converged"))
+    row["converged"] = converged(s)
     return row
 
 

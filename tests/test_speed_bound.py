@@ -288,3 +288,43 @@ def test_the_scenario_summary_names_its_infeasible_episodes():
     assert (s["max_abs_pitch_deg"], s["max_abs_roll_deg"]) == (2.0, 0.5)
     assert s["rms_pitch_deg_mean"] == pytest.approx(0.3) and s["solve_time_s_total"] == 7.0
     assert aggregate_rows(rows[2:])["max_abs_pitch_deg"] is None
+
+
+def test_a_cached_bound_is_used_only_with_the_settings_asked_for(tmp_path, monkeypatch):
+    """The cache key is the run (terrain, speed, limits); a cached result that did not converge, computed with
+    other solver settings than those asked for, is recomputed (more SCP iterations must not return the old
+    result); one that converged, or one asked for without settings or with the settings it has, is read back."""
+    import functools
+
+    from eval.scenarios import EpisodeSpec, Scenario
+    from eval.speed_bound import converged, episode_bound
+
+    monkeypatch.setenv("WHEELLEG_CACHE_DIR", str(tmp_path / "cache"))
+    calls = []
+    inner = sb.speed_bound
+
+    @functools.wraps(inner)
+    def counted(*args, **kwargs):
+        calls.append(kwargs.get("max_iterations", "default"))
+        return inner(*args, **kwargs)
+
+    monkeypatch.setattr(sb, "speed_bound", counted)
+    terrain = ramp_terrain(10.0, ramp_start_m=2.5, length_m=9.0, ramp_end_m=3.5)
+    sc = Scenario("cache-ramp", "course", "WheelLeg-Course-v0", {"terrain": terrain, "max_episode_s": 4.0},
+                  (EpisodeSpec("ramp", reset_seed=0),), "a short ramp")
+    ep = sc.episodes[0]
+    strict = {"tol_deg": 1e-9, "max_rounds": 1}  # a tolerance no SCP meets: never converged
+    first = episode_bound(sc, ep, max_iterations=1, **strict)
+    assert calls == [1] and not converged(first.summary) and first.summary["settings"]["max_iterations"] == 1
+    assert episode_bound(sc, ep).summary == first.summary  # no settings asked: the cached one
+    assert episode_bound(sc, ep, max_iterations=1, tol_deg=1e-9).summary == first.summary and calls == [1]
+    again = episode_bound(sc, ep, max_iterations=2, **strict)  # other settings: computed, and replaces it
+    assert calls == [1, 2] and again.summary["settings"]["max_iterations"] == 2
+    assert episode_bound(sc, ep, max_iterations=2, tol_deg=1e-9).summary == again.summary and calls == [1, 2]
+    # the defaults (tol_deg a setting the file does record, max_iterations one it had at 2): computed, converged
+    done = episode_bound(sc, ep, tol_deg=sb.DEFAULT_TOL_DEG, max_rounds=1)
+    assert calls == [1, 2, "default"] and converged(done.summary)
+    # a converged result is read back whatever the settings asked for
+    assert episode_bound(sc, ep, max_iterations=1, tol_deg=1e-9).summary == done.summary and len(calls) == 3
+    with pytest.raises(ValueError, match="unknown speed-bound setting 'iterations'; allowed: .*max_iterations"):
+        episode_bound(sc, ep, iterations=3)
