@@ -452,7 +452,15 @@ def speed_bound(
                     xd = xs if xd is None else xd
                     objective = (s_,)
             if xd is None:
-                return None if out is None else out
+                if out is None or (tl >= trust_length_m and ta >= trust_angle_rad):
+                    return out
+                # no plan inside the trust region meets the linearised four-wheel contact about the accepted plan
+                # (the region, halved after a step whose models disagreed, is too small to close the twist that
+                # plan leaves): solve again about it in a larger region, up to the start size
+                tl, ta = min(2.0 * tl, trust_length_m), min(2.0 * ta, trust_angle_rad)
+                if log is not None:
+                    log(f"SCP {stage} {it}: no plan in the trust region meets the contact; solved again in a larger one")
+                continue
             L_new = np.clip(xd[:nL].reshape(K, 4), geometry.cylinder_min_m, geometry.cylinder_max_m)
             roll_n, pitch_n, z_n, _ = pose_on_ground(terrain, path, tk, L_new, geometry)
             err = float(np.degrees(max(np.abs(roll_n - xd[iR : iR + K]).max(), np.abs(pitch_n - xd[iP : iP + K]).max())))

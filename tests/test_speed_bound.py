@@ -328,3 +328,22 @@ def test_a_cached_bound_is_used_only_with_the_settings_asked_for(tmp_path, monke
     assert episode_bound(sc, ep, max_iterations=1, tol_deg=1e-9).summary == done.summary and len(calls) == 3
     with pytest.raises(ValueError, match="unknown speed-bound setting 'iterations'; allowed: .*max_iterations"):
         episode_bound(sc, ep, iterations=3)
+
+
+@pytest.mark.slow
+def test_a_program_whose_trust_region_shrank_past_feasibility_goes_on():
+    """cross-slope-1000 of the field suite: after a roll step whose models disagreed by 0.74 deg, the trust region
+    halved and no plan inside it closed the four-wheel contact; the roll program stopped there, reporting a roll
+    minimum of 3.24 deg that one trajectory of the joint program beat (2.26 deg at 3 iterations). Solved again in a
+    larger region, it goes on and converges (1.76 deg), and no axis' minimum lies above the one trajectory's."""
+    from eval.scenarios import get_scenario
+    from eval.speed_bound import converged, episode_bound
+
+    sc = get_scenario("field-suite", episodes=5)
+    ep = sc.episodes[4]
+    assert ep.name == "cross-slope-1000"
+    s = episode_bound(sc, ep, use_cache=False, max_rounds=1).summary
+    assert converged(s), s["message"]
+    assert s["max_abs_roll_deg"] < 2.0
+    assert s["max_abs_pitch_deg"] <= s["plan_max_abs_pitch_deg"] + 1e-6
+    assert s["max_abs_roll_deg"] <= s["plan_max_abs_roll_deg"] + 1e-6
