@@ -459,7 +459,8 @@ def speed_bound(
                 # plan leaves): solve again about it in a larger region, up to the start size
                 tl, ta = min(2.0 * tl, trust_length_m), min(2.0 * ta, trust_angle_rad)
                 if log is not None:
-                    log(f"SCP {stage} {it}: no plan in the trust region meets the contact; solved again in a larger one")
+                    log(f"SCP {stage} {it}: no plan in the trust region meets the contact; solved again in a "
+                        "larger one")
                 continue
             L_new = np.clip(xd[:nL].reshape(K, 4), geometry.cylinder_min_m, geometry.cylinder_max_m)
             roll_n, pitch_n, z_n, _ = pose_on_ground(terrain, path, tk, L_new, geometry)
