@@ -129,11 +129,13 @@ class SpeedBoundResult:
     how much both must give up to be reached by one trajectory (0 when they do not compete; with a
     ``joint_roll_offset_deg``, the pitch's excess, the roll's being that less the offset). ``rms_*``: of the
     reported plan (d). Arrays on the control-period grid: ``time_s``, ``lengths_m`` (T, 4) of plan (d), and its
-    ``pitch_rad`` / ``roll_rad`` in the nonlinear model.
+    ``pitch_rad`` / ``roll_rad`` in the nonlinear model. ``converged``: SCP ended with the linear and nonlinear
+    models within the tolerance and no program cut short by its trust region (``message`` says it in words).
     """
 
     feasible: bool
     message: str
+    converged: bool = False
     max_abs_pitch_deg: float | None = None
     max_abs_roll_deg: float | None = None
     rms_pitch_deg: float | None = None
@@ -539,6 +541,7 @@ def speed_bound(
     converged = knot_err <= tol_deg and not unfinished
     return SpeedBoundResult(
         feasible=True,
+        converged=converged,
         message=(
             f"converged ({iterations} SCP iterations over the pitch, roll and joint programs): linear and nonlinear "
             f"models agree to {knot_err:.3f} deg at the knots, {model_err:.3f} deg on the control grid"

@@ -220,7 +220,10 @@ def default_bounds(speed: bool = True, scenarios: tuple[str, ...] | None = DEFAU
 
 
 def converged(summary: dict[str, Any]) -> bool:
-    """Whether a bound's SCP converged (its linear and nonlinear models agree within the tolerance)."""
+    """Whether a bound's SCP converged (its linear and nonlinear models agree within the tolerance): the summary's
+    ``converged`` flag; a file written before the flag existed says it only in its message, which is read then."""
+    if "converged" in summary:
+        return bool(summary["converged"])
     return str(summary.get("message", "")).startswith("converged")
 
 
@@ -230,11 +233,20 @@ def _solver_defaults() -> dict[str, Any]:
     return {p.name: p.default for p in params if p.kind is inspect.Parameter.KEYWORD_ONLY}
 
 
+#: Settings of :func:`baselines.speed_bound.speed_bound` that :func:`episode_bound` sets itself, from the episode: the
+#: robot's speed limit, and exact's run as the start (its ``log`` is episode_bound's own argument).
+_SET_BY_EPISODE = ("speed_limit_m_s", "start_lengths_m", "initial_lengths_m", "log")
+
+
 def _check_settings(asked: dict[str, Any]) -> None:
     defaults = _solver_defaults()
+    allowed = [k for k in defaults if k not in _SET_BY_EPISODE]
     for k in asked:
+        if k in _SET_BY_EPISODE:
+            raise ValueError(f"speed-bound setting {k!r} is set by the episode (the robot's limits, exact's run) or "
+                             f"(log) by episode_bound's own argument, not a setting; allowed: {allowed}")
         if k not in defaults:
-            raise ValueError(f"unknown speed-bound setting {k!r}; allowed: {list(defaults)}")
+            raise ValueError(f"unknown speed-bound setting {k!r}; allowed: {allowed}")
 
 
 def _settings_match(cached: dict[str, Any], asked: dict[str, Any]) -> bool:

@@ -328,6 +328,14 @@ def test_a_cached_bound_is_used_only_with_the_settings_asked_for(tmp_path, monke
     assert episode_bound(sc, ep, max_iterations=1, tol_deg=1e-9).summary == done.summary and len(calls) == 3
     with pytest.raises(ValueError, match="unknown speed-bound setting 'iterations'; allowed: .*max_iterations"):
         episode_bound(sc, ep, iterations=3)
+    # what the episode sets (the robot's speed limit, exact's run as the start) is not a setting
+    for k in ("speed_limit_m_s", "start_lengths_m", "initial_lengths_m"):
+        with pytest.raises(ValueError, match=f"'{k}' is set by the episode.*allowed: .*max_iterations"):
+            episode_bound(sc, ep, **{k: 0.05})
+    # the flag, not the message's wording, says whether it converged; a file from before the flag, its message
+    assert done.summary["converged"] is True and first.summary["converged"] is False
+    assert converged({"message": "converged (3 SCP iterations ...)"}) and not converged({"message": "not converged"})
+    assert not converged({"converged": False, "message": "converged"})
 
 
 @pytest.mark.slow
