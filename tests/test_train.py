@@ -642,6 +642,16 @@ def test_counterfactual_samples_are_antisymmetric_and_labelled_by_the_expert():
         pretrain(None, None, ImitationConfig(counterfactual_prob=1.5))
     with pytest.raises(ValueError, match="unknown observation fields"):
         counterfactual_sd_vector({"rol": 0.1})
+    # the recipe's overrides by field (the others keep their defaults), checked before anything runs
+    from train.imitation import COUNTERFACTUAL_SD, effective_counterfactual_sd
+
+    wide = effective_counterfactual_sd({"roll": 0.005})
+    assert wide["roll"] == 0.005 and all(wide[k] == v for k, v in COUNTERFACTUAL_SD.items() if k != "roll")
+    assert effective_counterfactual_sd(None) == COUNTERFACTUAL_SD
+    with pytest.raises(ValueError, match="unknown observation fields"):
+        pretrain(None, None, ImitationConfig(counterfactual_prob=0.3, counterfactual_sd={"rol": 0.005}))
+    with pytest.raises(ValueError, match="counterfactual sd of 'roll' must be a finite number >= 0"):
+        pretrain(None, None, ImitationConfig(counterfactual_prob=0.3, counterfactual_sd={"roll": -1}))
 
 
 def test_counterfactual_pairs_hold_the_expert_change_and_skip_the_speed_limits():

@@ -72,6 +72,10 @@ class ImitationConfig:
     course that is level across, and the fit then picks up asymmetric answers the expert never gives (to the
     wheel loads' diagonal swings, say, which the expert answers by twist alone); these samples show it both how
     the expert answers and what it ignores."""
+    counterfactual_sd: dict | None = None
+    """Standard deviations of the counterfactual perturbations by observation field, over
+    :data:`COUNTERFACTUAL_SD` (SI units: rad, m, N), e.g. ``{"roll": 0.005}`` for 0.29 deg; a field not named keeps
+    its default, and 0 leaves a field unperturbed."""
     counterfactual_held: float = 0.0
     """Share of the counterfactual samples (and pairs) whose perturbation also moves the filtered copies of the
     observation by its whole size (an asymmetry that has lasted); the others enter as just measured (each
@@ -170,6 +174,13 @@ def antisymmetric_perturbation(rng: np.random.Generator, sd: np.ndarray) -> np.n
 
     n = rng.normal(0.0, 1.0, sd.shape) * sd
     return 0.5 * (n - mirror_observation(n))
+
+
+def effective_counterfactual_sd(overrides: dict[str, float] | None = None) -> dict[str, float]:
+    """:data:`COUNTERFACTUAL_SD` with ``overrides`` (``ImitationConfig.counterfactual_sd``) by field, checked."""
+    sd = {**COUNTERFACTUAL_SD, **{str(k): float(v) for k, v in (overrides or {}).items()}}
+    counterfactual_sd_vector(sd)  # names and values checked there
+    return sd
 
 
 def counterfactual_sd_vector(sd: dict[str, float] | None = None) -> np.ndarray:
@@ -341,7 +352,8 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
         raise ValueError(f"pair_scale_min must be in (0, 1]; got {cfg.pair_scale_min}")
     if not (isinstance(cfg.final_fits, int) and cfg.final_fits >= 1):
         raise ValueError(f"final_fits must be an integer >= 1; got {cfg.final_fits!r}")
-    sd = counterfactual_sd_vector()
+    sd_by_field = effective_counterfactual_sd(cfg.counterfactual_sd)
+    sd = counterfactual_sd_vector(sd_by_field)
     raw = venv_norm.venv
     robot = raw.get_attr("robot")[0]
     experts = [make_controller(cfg.expert, robot, **(cfg.expert_params or {})) for _ in range(raw.num_envs)]
@@ -461,7 +473,7 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
             "saturated_weight": cfg.saturated_weight, "bound_loss": cfg.bound_loss,
             "antisymmetric_weight": cfg.antisymmetric_weight, "roll_weight": cfg.roll_weight,
             "counterfactual_prob": cfg.counterfactual_prob, "counterfactual_held": cfg.counterfactual_held,
-            "counterfactual_sd": COUNTERFACTUAL_SD if cfg.counterfactual_prob > 0 or cfg.pair_prob > 0 else None,
+            "counterfactual_sd": sd_by_field if cfg.counterfactual_prob > 0 or cfg.pair_prob > 0 else None,
             "pair_prob": cfg.pair_prob, "pair_weight": cfg.pair_weight, "pair_scale_min": cfg.pair_scale_min,
             "final_fits": cfg.final_fits,
             "residual": None if residual is None else residual.to_dict(), "base_mismatch_steps": mismatch,
