@@ -652,6 +652,8 @@ def test_counterfactual_samples_are_antisymmetric_and_labelled_by_the_expert():
         pretrain(None, None, ImitationConfig(counterfactual_prob=0.3, counterfactual_sd={"rol": 0.005}))
     with pytest.raises(ValueError, match="counterfactual sd of 'roll' must be a finite number >= 0"):
         pretrain(None, None, ImitationConfig(counterfactual_prob=0.3, counterfactual_sd={"roll": -1}))
+    with pytest.raises(ValueError, match="counterfactual sd of 'roll' must be a finite number >= 0; got 'wide'"):
+        effective_counterfactual_sd({"roll": "wide"})
 
 
 def test_counterfactual_pairs_hold_the_expert_change_and_skip_the_speed_limits():

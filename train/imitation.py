@@ -178,7 +178,12 @@ def antisymmetric_perturbation(rng: np.random.Generator, sd: np.ndarray) -> np.n
 
 def effective_counterfactual_sd(overrides: dict[str, float] | None = None) -> dict[str, float]:
     """:data:`COUNTERFACTUAL_SD` with ``overrides`` (``ImitationConfig.counterfactual_sd``) by field, checked."""
-    sd = {**COUNTERFACTUAL_SD, **{str(k): float(v) for k, v in (overrides or {}).items()}}
+    sd = dict(COUNTERFACTUAL_SD)
+    for k, v in (overrides or {}).items():
+        try:
+            sd[str(k)] = float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"counterfactual sd of {k!r} must be a finite number >= 0; got {v!r}") from None
     counterfactual_sd_vector(sd)  # names and values checked there
     return sd
 
