@@ -233,8 +233,8 @@ def _solver_defaults() -> dict[str, Any]:
     return {p.name: p.default for p in params if p.kind is inspect.Parameter.KEYWORD_ONLY}
 
 
-#: Settings of :func:`baselines.speed_bound.speed_bound` that :func:`episode_bound` sets itself, from the episode: the
-#: robot's speed limit, and exact's run as the start (its ``log`` is episode_bound's own argument).
+#: Keywords of :func:`baselines.speed_bound.speed_bound` that :func:`episode_bound` passes itself, from the episode (the
+#: robot's speed limit, exact's run as the start) and its own ``log`` argument: not settings.
 _SET_BY_EPISODE = ("speed_limit_m_s", "start_lengths_m", "initial_lengths_m", "log")
 
 
@@ -243,8 +243,8 @@ def _check_settings(asked: dict[str, Any]) -> None:
     allowed = [k for k in defaults if k not in _SET_BY_EPISODE]
     for k in asked:
         if k in _SET_BY_EPISODE:
-            raise ValueError(f"speed-bound setting {k!r} is set by the episode (the robot's limits, exact's run) or "
-                             f"(log) by episode_bound's own argument, not a setting; allowed: {allowed}")
+            raise ValueError(f"speed-bound setting {k!r} is set by the episode (the robot's speed limit, exact's run "
+                             f"as the start), not a setting; allowed: {allowed}")
         if k not in defaults:
             raise ValueError(f"unknown speed-bound setting {k!r}; allowed: {allowed}")
 

@@ -178,14 +178,9 @@ def antisymmetric_perturbation(rng: np.random.Generator, sd: np.ndarray) -> np.n
 
 def effective_counterfactual_sd(overrides: dict[str, float] | None = None) -> dict[str, float]:
     """:data:`COUNTERFACTUAL_SD` with ``overrides`` (``ImitationConfig.counterfactual_sd``) by field, checked."""
-    sd = dict(COUNTERFACTUAL_SD)
-    for k, v in (overrides or {}).items():
-        try:
-            sd[str(k)] = float(v)
-        except (TypeError, ValueError):
-            raise ValueError(f"counterfactual sd of {k!r} must be a finite number >= 0; got {v!r}") from None
+    sd = {**COUNTERFACTUAL_SD, **{str(k): v for k, v in (overrides or {}).items()}}
     counterfactual_sd_vector(sd)  # names and values checked there
-    return sd
+    return {k: float(v) for k, v in sd.items()}
 
 
 def counterfactual_sd_vector(sd: dict[str, float] | None = None) -> np.ndarray:
@@ -198,8 +193,9 @@ def counterfactual_sd_vector(sd: dict[str, float] | None = None) -> np.ndarray:
         raise ValueError(f"unknown observation fields {sorted(unknown)}; fields: {list(OBS_LAYOUT.slices)}")
     out = np.zeros(OBS_LAYOUT.size)
     for name, value in sd.items():
-        if not (value >= 0 and np.isfinite(value)):
-            raise ValueError(f"counterfactual sd of {name!r} must be a finite number >= 0; got {value}")
+        number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+        if not (number and value >= 0 and np.isfinite(value)):
+            raise ValueError(f"counterfactual sd of {name!r} must be a finite number >= 0; got {value!r}")
         out[OBS_LAYOUT.slices[name]] = value
     return out
 
