@@ -893,3 +893,8 @@ def test_model_card_evaluation_is_refreshed_from_results(tmp_path):
     (tmp_path / "bare.md").write_text("# no section\n")
     with pytest.raises(ValueError, match="no '## Evaluation"):
         refresh_evaluation(tmp_path / "bare.md", [bench])
+    bound = tmp_path / "hills_speed_bound.json"  # a JSON of another kind is named, not a KeyError
+    bound.write_text(json.dumps({"what": "bound", "summary": {}, "rows": []}))
+    with pytest.raises(ValueError, match="hills_speed_bound.json: not an evaluation result"):
+        refresh_evaluation(card, [bench, bound])
+    assert "| mpc | 3.240 | 0.648 |" in card.read_text()  # a refused refresh leaves the card as it was

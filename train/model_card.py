@@ -26,7 +26,12 @@ def load_results(paths: list[str | Path]) -> list[dict[str, Any]]:
     out: list[dict[str, Any]] = []
     for p in paths:
         doc = json.loads(Path(p).read_text())
-        out.extend(doc["results"] if "results" in doc else [doc])
+        results = doc.get("results", [doc]) if isinstance(doc, dict) else None
+        if not isinstance(results, list) or not all(
+                isinstance(r, dict) and {"scenario", "controller"} <= r.keys() for r in results):
+            raise ValueError(f"{p}: not an evaluation result (a `wheelleg eval --json` or `wheelleg benchmark "
+                             "--json` file, whose results each name a scenario and a controller)")
+        out.extend(results)
     return out
 
 
