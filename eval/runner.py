@@ -149,14 +149,21 @@ class EvalResult:
         )
 
 
-def versions() -> dict[str, str]:
-    """Versions of what produced a result."""
+RESULT_PACKAGES = ("numpy", "scipy", "mujoco", "gymnasium", "osqp", "cvxpy", "clarabel", "pymoo", "onnxruntime")
+"""The packages whose versions a result records: besides the simulator, the numerics that move a controller's
+trajectory (``mpc``'s OSQP iterates, ``nsga2``'s pymoo, the speed bound's cvxpy / Clarabel, scipy's linear algebra,
+a policy's onnxruntime). A change in any of them moves the chaotic contacts by hundredths of a degree."""
+
+
+def versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
+    """Versions of what produced a result: Python, the platform, wheelleg, :data:`RESULT_PACKAGES` and ``extra``
+    (distribution names; one not installed reads ``"not installed"``)."""
     out = {"python": platform.python_version(), "platform": platform.platform(), "wheelleg": wheelleg_env.__version__}
-    for pkg in ("numpy", "mujoco", "gymnasium"):
+    for pkg in RESULT_PACKAGES + tuple(extra):
         try:
             out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:  # pragma: no cover
-            out[pkg] = "unknown"
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
     return out
 
 

@@ -238,13 +238,23 @@ SUMMARY_KEYS = {
 INSITU_KEYS = {"settle_time_1deg_s", "settle_time_0p2deg_s", "final_abs_pitch_deg", "final_abs_roll_deg", "min_time_s"}
 
 
+def test_versions_name_the_numerics_and_say_what_is_missing():
+    from importlib import metadata
+
+    from eval.runner import RESULT_PACKAGES, versions
+
+    v = versions(("no-such-distribution-wheelleg",))
+    assert v["osqp"] == metadata.version("osqp") and v["scipy"] == metadata.version("scipy")
+    assert set(RESULT_PACKAGES) <= set(v) and v["no-such-distribution-wheelleg"] == "not installed"
+
+
 def test_eval_json_schema(insitu_result, course_result):
     for res, extra in ((insitu_result, INSITU_KEYS), (course_result, set())):
         doc = json.loads(json.dumps(res.to_json(), allow_nan=False))
         top = {"schema", "controller", "scenario", "seed", "versions", "summary", "episodes", "aggregation"}
         assert top <= set(doc)
         assert doc["controller"] == "standin" and doc["seed"] == 0
-        assert {"numpy", "mujoco", "gymnasium", "wheelleg", "python"} <= set(doc["versions"])
+        assert {"numpy", "scipy", "mujoco", "gymnasium", "osqp", "pymoo", "wheelleg", "python"} <= set(doc["versions"])
         assert SUMMARY_KEYS | extra <= set(doc["summary"])
         for ep in doc["episodes"]:
             assert SUMMARY_KEYS | extra | {"name", "reset_seed", "termination"} <= set(ep)

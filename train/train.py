@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import re
 import json
-import platform
 import shlex
 import sys
 import time
@@ -170,21 +169,13 @@ def make_vec_env(specs: list[tuple[str, dict[str, Any], int]], seed: int, vec_en
 
 
 def versions() -> dict[str, str]:
-    import gymnasium
-    import mujoco
-    import numpy
-    import stable_baselines3
+    """Versions of what produced a run: the evaluation's (:func:`eval.runner.versions`) and the learning stack's."""
     import torch
 
-    out = {"python": platform.python_version(), "numpy": numpy.__version__, "mujoco": mujoco.__version__,
-           "gymnasium": gymnasium.__version__, "stable_baselines3": stable_baselines3.__version__,
-           "torch": torch.__version__, "platform": platform.platform()}
-    try:
-        import sb3_contrib
+    from eval.runner import versions as result_versions
 
-        out["sb3_contrib"] = sb3_contrib.__version__
-    except ImportError:  # pragma: no cover
-        pass
+    out = result_versions(("stable_baselines3", "sb3_contrib"))
+    out["torch"] = torch.__version__  # the build too (+cpu), which the distribution's version leaves out
     return out
 
 
