@@ -155,10 +155,24 @@ trajectory (``mpc``'s OSQP iterates, ``nsga2``'s pymoo, the speed bound's cvxpy 
 a policy's onnxruntime). A change in any of them moves the chaotic contacts by hundredths of a degree."""
 
 
+def _cpu_model() -> str:
+    """The processor's model name (Linux's /proc/cpuinfo, else ``platform.processor()``): the same code and packages
+    on another CPU move the optimiser-driven controllers' course figures in the hundredths (README, "See ahead")."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 def versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
     """Versions of what produced a result: Python, the platform, wheelleg, :data:`RESULT_PACKAGES` and ``extra``
     (distribution names; one not installed reads ``"not installed"``)."""
-    out = {"python": platform.python_version(), "platform": platform.platform(), "wheelleg": wheelleg_env.__version__}
+    out = {"python": platform.python_version(), "platform": platform.platform(), "cpu": _cpu_model(),
+           "wheelleg": wheelleg_env.__version__}
     for pkg in RESULT_PACKAGES + tuple(extra):
         try:
             out[pkg] = metadata.version(pkg)

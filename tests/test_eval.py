@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -246,6 +247,9 @@ def test_versions_name_the_numerics_and_say_what_is_missing():
     v = versions(("no-such-distribution-wheelleg",))
     assert v["osqp"] == metadata.version("osqp") and v["scipy"] == metadata.version("scipy")
     assert set(RESULT_PACKAGES) <= set(v) and v["no-such-distribution-wheelleg"] == "not installed"
+    assert v["cpu"]  # the processor, which moves the optimiser-driven controllers' figures too
+    if Path("/proc/cpuinfo").exists():
+        assert v["cpu"] != "unknown"
 
 
 def test_eval_json_schema(insitu_result, course_result):
