@@ -109,6 +109,7 @@ def run_benchmark(
     max_episode_s: float | None = None,
     bounds: Bounds | None = None,
     progress: bool = True,
+    workers: int = 1,
 ) -> BenchmarkResult:
     """Run the benchmark and write ``REPORT.md``, the plots and ``benchmark.json`` into ``out_dir``.
 
@@ -117,7 +118,13 @@ def run_benchmark(
     ``course_budget_s`` applies to course scenarios (default: :data:`QUICK_COURSE_BUDGET_S` in quick mode, none
     in full mode).
     ``max_episode_s`` shortens every episode (smoke tests).
+    ``workers`` > 1 runs the course scenarios' (scenario, controller) pairs in that many processes (spawned, each
+    with the same bounds; in situ runs first, in this process, as it measures the predict time the quick preset's
+    budget reads). The results are the same as with one (each pair is its own deterministic run); the step times
+    in the report are then measured with that many runs sharing the machine.
     """
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1 (processes for the course runs); got {workers!r}")
     if mode not in PRESET_SCENARIOS:
         raise ValueError(f"mode must be one of {list(PRESET_SCENARIOS)}; got {mode!r}")
     specs = list(controllers) if controllers is not None else default_controllers(include_policies)
@@ -137,12 +144,15 @@ def run_benchmark(
         from eval.speed_bound import default_bounds
 
         bounds = default_bounds()
+    if workers > 1:
+        _check_picklable(bounds, built)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     results: list[EvalResult] = []
     skipped: list[Skipped] = []
     step_time_s: dict[str, float] = {}
+    pooled: list[tuple[ControllerSpec, Scenario, int, str, Bounds]] = []  # course runs for the workers
     for sc in built:
         scen_name = sc.name
         steps = expected_steps(sc) if (budget_s is not None and sc.kind == "course") else 0
@@ -155,12 +165,16 @@ def run_benchmark(
                             f"> budget {budget_s:.0f} s (run with --full)")
                 )
                 continue
+            if workers > 1 and sc.kind == "course":
+                pooled.append((spec, sc, seed, label, bounds))
+                continue
             res = evaluate(spec, sc, seed=seed, progress=progress, name=label, bounds=bounds)
             results.append(res)
             if sc.kind == "insitu":
                 step_time_s.setdefault(label, _mean_step_time_s(res))
             if progress:
                 print(f"{label} on {scen_name}: {res.wall_time_s:.1f} s", file=sys.stderr)
+    results += _run_pooled(pooled, workers, progress)
     bench = BenchmarkResult(
         results=results,
         skipped=skipped,
@@ -172,12 +186,51 @@ def run_benchmark(
             "seed": seed,
             "course_budget_s": budget_s,
             "max_episode_s": max_episode_s,
+            "workers": workers,
         },
         wall_time_s=time.perf_counter() - t0,
     )
     write_report(bench, out)
     (out / "benchmark.json").write_text(json.dumps(bench.to_json(), indent=1))
     return bench
+
+
+def _evaluate_job(job: tuple[ControllerSpec, Scenario, int, str, Bounds]) -> EvalResult:
+    """One (controller, scenario) run in a worker process of :func:`run_benchmark`."""
+    spec, sc, seed, label, bounds = job
+    return evaluate(spec, sc, seed=seed, progress=False, name=label, bounds=bounds)
+
+
+def _run_pooled(jobs: list[tuple[ControllerSpec, Scenario, int, str, Bounds]], workers: int,
+                progress: bool) -> list[EvalResult]:
+    """``jobs`` in ``workers`` spawned processes; the results in the jobs' order (the report's order)."""
+    if not jobs:
+        return []
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    out: list[EvalResult | None] = [None] * len(jobs)
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
+                             mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {pool.submit(_evaluate_job, job): i for i, job in enumerate(jobs)}
+        for fut in as_completed(futures):
+            i = futures[fut]
+            out[i] = res = fut.result()
+            if progress:
+                print(f"{jobs[i][3]} on {jobs[i][1].name}: {res.wall_time_s:.1f} s", file=sys.stderr)
+    return [r for r in out if r is not None]
+
+
+def _check_picklable(bounds: Bounds, scenarios: Sequence[Scenario]) -> None:
+    """``workers`` > 1 sends the bounds and scenarios to other processes: say which one cannot go."""
+    import pickle
+
+    for what, obj in [("bounds", bounds), *((f"scenario {sc.name!r}", sc) for sc in scenarios)]:
+        try:
+            pickle.dumps(obj)
+        except Exception as e:  # noqa: BLE001 - any pickling failure means the same to the user
+            raise ValueError(f"workers > 1 needs {what} that can be sent to another process (pickled); it cannot "
+                             f"({type(e).__name__}: {e}). Use workers=1, or module-level functions in it") from e
 
 
 def speed_bound_lines(group: Sequence[EvalResult]) -> list[str]:
@@ -233,7 +286,10 @@ def write_report(bench: BenchmarkResult, out_dir: Path | str) -> Path:
         "# wheelleg benchmark",
         "",
         f"{bench.created_utc}; preset `{bench.config['mode']}`; seed {bench.config['seed']}; "
-        f"{bench.wall_time_s / 60:.1f} min wall time. Versions: "
+        f"{bench.wall_time_s / 60:.1f} min wall time"
+        + (f" in {bench.config['workers']} processes (the step times measured with that many runs sharing the "
+           "machine)" if bench.config.get("workers", 1) > 1 else "")
+        + ". Versions: "
         + ", ".join(f"{k} {v}" for k, v in versions().items() if k != "platform")
         + ".",
         "",

@@ -129,6 +129,9 @@ def add_parser(subparsers: Any) -> None:
                    help="output directory (default runs/benchmark)")
     b.add_argument("--json", type=output_file("--json"), default=None, metavar="FILE", help="also write the results JSON here")
     b.add_argument("--no-policies", action="store_true", help="leave out the committed policies/*/model.onnx")
+    b.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="processes for the course runs (default 1; the results are the same, the report's step "
+                        "times then measured with N runs sharing the machine)")
     b.add_argument("--course-budget-s", type=float, default=None, metavar="S",
                    help="skip a course for a controller whose estimated predict time exceeds S (quick default 240)")
     _terrain_args(b)
@@ -263,6 +266,7 @@ def run_benchmark_cli(args: argparse.Namespace) -> int:
         max_episode_s=args.max_episode_s,
         bounds=default_bounds(speed=not args.no_speed_bound),
         progress=not args.no_progress,
+        workers=args.workers,
     )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

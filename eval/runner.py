@@ -74,13 +74,20 @@ class Bounds:
     @classmethod
     def from_baselines(cls) -> "Bounds":
         """The bounds of ``baselines.bound``: ``min_tilt_rad`` and ``insitu_min_time_s``. The speed-and-stroke
-        bound of course runs is added by :func:`eval.speed_bound.default_bounds` (``wheelleg eval``, ``benchmark``)."""
+        bound of course runs is added by :func:`eval.speed_bound.default_bounds` (``wheelleg eval``, ``benchmark``).
+        Module-level functions, so the bounds pickle (``wheelleg benchmark --workers`` sends them to its workers)."""
+        return cls(tilt=baseline_tilt_bound, insitu_min_time=baseline_insitu_min_time)
 
-        def tilt(ground_m: np.ndarray, wheel_body_m: np.ndarray, geometry: RobotGeometry):
-            pitch, roll, _feasible = bound.min_tilt_rad(ground_m, wheel_body_m[..., :2], geometry)
-            return pitch, roll
 
-        return cls(tilt=tilt, insitu_min_time=lambda lengths_m, v: float(bound.insitu_min_time_s(lengths_m, v)))
+def baseline_tilt_bound(ground_m: np.ndarray, wheel_body_m: np.ndarray, geometry: RobotGeometry):
+    """:meth:`Bounds.from_baselines`'s tilt bound: ``baselines.bound.min_tilt_rad``'s pitch and roll."""
+    pitch, roll, _feasible = bound.min_tilt_rad(ground_m, wheel_body_m[..., :2], geometry)
+    return pitch, roll
+
+
+def baseline_insitu_min_time(lengths_m: np.ndarray, v: float) -> float:
+    """:meth:`Bounds.from_baselines`'s in-situ minimum time: ``baselines.bound.insitu_min_time_s``."""
+    return float(bound.insitu_min_time_s(lengths_m, v))
 
 
 @dataclass

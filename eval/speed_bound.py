@@ -212,11 +212,18 @@ def default_bounds(speed: bool = True, scenarios: tuple[str, ...] | None = DEFAU
     b = Bounds.from_baselines()
     if not speed:
         return b
+    return replace(b, speed=ScenarioSpeedBound(None if scenarios is None else tuple(scenarios)))
 
-    def speed_fn(sc: Scenario, ep: EpisodeSpec) -> EpisodeBound | None:
-        return episode_bound(sc, ep) if scenarios is None or sc.name in scenarios else None
 
-    return replace(b, speed=speed_fn)
+@dataclass(frozen=True)
+class ScenarioSpeedBound:
+    """:func:`default_bounds`'s speed bound: :func:`episode_bound` of the episodes of ``scenarios`` (None = every
+    course scenario), None elsewhere. A class, not a closure, so the bounds pickle (``benchmark --workers``)."""
+
+    scenarios: tuple[str, ...] | None = None
+
+    def __call__(self, sc: Scenario, ep: EpisodeSpec) -> EpisodeBound | None:
+        return episode_bound(sc, ep) if self.scenarios is None or sc.name in self.scenarios else None
 
 
 def converged(summary: dict[str, Any]) -> bool:

@@ -339,6 +339,27 @@ def test_benchmark_tiny(tmp_path):
     assert len(doc["results"]) == 2 and doc["skipped"] == []
 
 
+def test_benchmark_workers_give_the_same_results_in_the_same_order(tmp_path):
+    from eval.speed_bound import default_bounds
+
+    kw = dict(controllers=["pid", "exact"], scenarios=["insitu-table3", "course-paper", "course-diagonal"], episodes=1,
+              include_policies=False, max_episode_s=0.3, bounds=default_bounds(speed=False), progress=False)
+    one = run_benchmark(out_dir=tmp_path / "one", **kw)
+    two = run_benchmark(out_dir=tmp_path / "two", workers=2, **kw)
+    order = [(r.scenario.name, r.controller) for r in one.results]
+    assert [(r.scenario.name, r.controller) for r in two.results] == order and len(order) == 6
+    assert two.config["workers"] == 2 and "in 2 processes" in (tmp_path / "two" / "REPORT.md").read_text()
+    assert "processes" not in (tmp_path / "one" / "REPORT.md").read_text().split("\n")[2]
+    for a, b in zip(one.results, two.results):  # each pair is its own deterministic run, wherever it runs
+        for k in ("max_abs_pitch_deg", "max_abs_roll_deg", "rms_pitch_deg"):
+            assert a.summary[k] == b.summary[k], (a.controller, a.scenario.name, k)
+    with pytest.raises(ValueError, match="workers must be an integer >= 1"):
+        run_benchmark(out_dir=tmp_path / "x", workers=0, **kw)
+    unpicklable = Bounds(tilt=lambda g, w, geo: (0.0, 0.0))
+    with pytest.raises(ValueError, match="workers > 1 needs bounds that can be sent"):
+        run_benchmark(out_dir=tmp_path / "x", **{**kw, "bounds": unpicklable, "workers": 2})
+
+
 def test_committed_policies_join_the_controllers(tmp_path):
     from eval.benchmark import default_controllers
 
