@@ -111,7 +111,8 @@ class MPCController(Controller):
     (``docs/benchmark/mpc_model.md``, "The tilt now"): ``course-paper`` 3.00 / 0.46 (max / RMS pitch),
     ``course-diagonal`` 4.54 / 3.14 (max pitch / roll, against 3.83 / 3.49), hills (20 seeds) RMS pitch / roll
     0.045 / 0.012 against 0.089 / 0.023; the defaults (3 s, 2500 iterations; "The horizon, read against the
-    frontier"): 3.24 / 0.47, 4.59 / 2.54, 0.044 / 0.012.
+    frontier"): 3.23 / 0.47, 4.59 / 2.48, 0.044 / 0.012 (the 2026-12-22 benchmark; the same code on 2026-12-16's
+    host printed 3.24 / 0.47, 4.59 / 2.54: OSQP's tolerance carried by the closed loop, README "See ahead").
     """
 
     name = "mpc"
