@@ -36,9 +36,13 @@ The twist of the stance is balanced on the measured wheel loads exactly as ``exa
 plan's first move and that twist share the speed box by ``exact``'s priority allocation
 (:func:`~baselines.exact.allocate_speeds`: twist, then tilt, then heave).
 
-Solver failure at run time (OSQP not solved): the move of the last feasible plan at this time is applied instead
-and counted (:attr:`MPCController.fallback_count`, reported by :meth:`run_stats`; the evaluation JSON's
-``mpc_fallback_count``); with no plan yet, ``exact``'s command.
+A QP that OSQP leaves unsolved within ``max_iter`` iterations goes to Clarabel (``backup_solver``), an
+interior-point method: on the field suite's curbs warm-started OSQP crawls (20,000-68,000 iterations to converge on
+QPs that Clarabel solves in 9-14, ~5 ms), so a low cap and the backup bound the step's time where a high cap did not
+(counted: :attr:`MPCController.backup_count`, the evaluation JSON's ``mpc_backup_count``). Solver failure at run
+time (neither solved): the move of the last feasible plan at this time is applied instead and counted
+(:attr:`MPCController.fallback_count`, reported by :meth:`run_stats`; the JSON's ``mpc_fallback_count``); with no
+plan yet, ``exact``'s command.
 
 The preview is a real input, not a look into the simulator: the env's ``terrain_preview`` observation block
 (:data:`PREVIEW_DISTANCES_M` ahead of each wheel, relative to the ground under it; :meth:`env_requirements` asks the
@@ -59,6 +63,9 @@ from baselines.exact import ExactController, allocate_speeds
 from wheelleg_env import kinematics
 from wheelleg_env.geometry import LEG_SIGN_X
 from wheelleg_env.robot import RobotSpec
+
+#: The solvers a QP that OSQP leaves unsolved within ``max_iter`` can go to (``"none"``: straight to the fall-back).
+BACKUP_SOLVERS: tuple[str, ...] = ("clarabel", "none")
 
 #: Preview samples the controller asks for (m ahead of each wheel; the first behind it, for the tyre's envelope).
 PREVIEW_DISTANCES_M: tuple[float, ...] = tuple(float(v) for v in np.round(np.arange(-0.2, 2.0 + 1e-9, 0.05), 3))
@@ -86,10 +93,11 @@ class MPCController(Controller):
     the time-averaged squared tilt (both in rad; at 20, on the first 30 s of the paper course, OSQP hit its
     iteration cap on 19 of 1500 steps, p95 82 ms, and the max pitch was 3.38 deg against 2.79 deg without it); ``accel_weight`` (1e-3); ``centre_weight`` (1e-3): the horizon end's
     pull to mid-stroke; ``contact_weight`` (1e4): the soft contact (per m^2 of unfollowed ground twist); ``stroke_margin_m`` (0.002, in P_z);
-    ``max_iter`` (2500): OSQP's iteration cap per step (a cap reached counts as a solver failure; 4000 before
-    2026-12-16: with the 3 s horizon the field suite's curbs then took 25.9 ms at p95 against the 20 ms budget, 16.4
-    ms at 2500, with max pitch / roll 8.70 / 8.14 -> 7.01 / 9.55 deg there and 870 -> 1519 fall-backs; the courses
-    and the hills keep none);
+    ``max_iter`` (500, an integer >= 1): OSQP's iteration cap per step, beyond which the step's QP goes to
+    ``backup_solver`` (``"clarabel"``, or ``"none"``: a cap reached is then a solver failure). Without the backup the
+    cap was 4000 before 2026-12-16 (the field suite's p95 step 25.9 ms against the 20 ms budget, 870 fall-backs),
+    then 2500 (16.4 ms on that host, 21.8-23.4 ms on 2026-12-22's, 1463 fall-backs of 18,241 steps); with it, at 500,
+    ``docs/benchmark/mpc_model.md`` "The solver's tail" gives the figures;
     ``preview_filter`` (1.0 = off, in (0, 1]): the new preview's weight in a running estimate of the ground ahead,
     carried along the track by the odometry (:meth:`_filtered_preview`): for a noisy map; ``contact_shift``
     (True): the contact's move along the track with the plan (module docstring); ``speed_filter_s`` (2.0, >= 0;
@@ -110,9 +118,10 @@ class MPCController(Controller):
     These with ``track_weight=0.01, roll_weight=1`` and a 2 s horizon; the tilt-now weights at 2 s
     (``docs/benchmark/mpc_model.md``, "The tilt now"): ``course-paper`` 3.00 / 0.46 (max / RMS pitch),
     ``course-diagonal`` 4.54 / 3.14 (max pitch / roll, against 3.83 / 3.49), hills (20 seeds) RMS pitch / roll
-    0.045 / 0.012 against 0.089 / 0.023; the defaults (3 s, 2500 iterations; "The horizon, read against the
-    frontier"): 3.23 / 0.47, 4.59 / 2.48, 0.044 / 0.012 (the 2026-12-22 benchmark; the same code on 2026-12-16's
-    host printed 3.24 / 0.47, 4.59 / 2.54: OSQP's tolerance carried by the closed loop, README "See ahead").
+    0.045 / 0.012 against 0.089 / 0.023; the defaults (3 s; OSQP capped at 500 iterations, then Clarabel;
+    "The solver's tail"): 3.23 / 0.47, 4.59 / 2.54, 0.044 / 0.012 (the 2026-12-22 benchmark; capped at 2500
+    without the backup, 3.23 / 0.47, 4.59 / 2.48 there and 3.24 / 0.47, 4.59 / 2.54 on 2026-12-16's host: OSQP's
+    tolerance carried by the closed loop, README "See ahead").
     """
 
     name = "mpc"
@@ -128,13 +137,14 @@ class MPCController(Controller):
         centre_weight: float = 1e-3,
         contact_weight: float = 1e4,
         stroke_margin_m: float = 0.002,
-        max_iter: int = 2500,
+        max_iter: int = 500,
         preview_filter: float = 1.0,
         contact_shift: bool = True,
         speed_filter_s: float = 2.0,
         shift_slope_max_deg: float = 25.0,
         track_weight: float = 0.3,
         roll_weight: float = 3.0,
+        backup_solver: str = "clarabel",
     ) -> None:
         super().__init__(robot)
         self._params = dict(
@@ -142,7 +152,7 @@ class MPCController(Controller):
             accel_weight=accel_weight, centre_weight=centre_weight, contact_weight=contact_weight,
             stroke_margin_m=stroke_margin_m, max_iter=max_iter, preview_filter=preview_filter,
             contact_shift=contact_shift, speed_filter_s=speed_filter_s, shift_slope_max_deg=shift_slope_max_deg,
-            track_weight=track_weight, roll_weight=roll_weight,
+            track_weight=track_weight, roll_weight=roll_weight, backup_solver=backup_solver,
         )
         if not (1.0 <= horizon_s <= 3.0):
             raise ValueError(f"horizon_s must be in [1, 3] s; got {horizon_s}")
@@ -163,7 +173,12 @@ class MPCController(Controller):
         self.track_weight = float(track_weight)
         self.roll_weight = float(roll_weight)
         self.stroke_margin_m = float(stroke_margin_m)
+        if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
+            raise ValueError(f"max_iter must be an integer >= 1; got {max_iter!r}")
         self.max_iter = int(max_iter)
+        if backup_solver not in BACKUP_SOLVERS:
+            raise ValueError(f"backup_solver must be one of {BACKUP_SOLVERS}; got {backup_solver!r}")
+        self.backup_solver = backup_solver
         if not (0.0 < preview_filter <= 1.0):
             raise ValueError(f"preview_filter must be in (0, 1]; got {preview_filter}")
         self.preview_filter = float(preview_filter)
@@ -194,7 +209,7 @@ class MPCController(Controller):
 
     #: The state one control period leaves for the next (besides OSQP's warm start): what a copy carries over.
     _STATE = ("_exact", "_plan_t_s", "_plan_pz", "_clock_s", "_preview_est", "_speed_est", "fallback_count",
-              "solve_count")
+              "solve_count", "backup_count")
 
     def __deepcopy__(self, memo: dict) -> "MPCController":
         """A controller with the same parameters and state (the embedded ``exact``'s integrals, the last feasible
@@ -229,10 +244,12 @@ class MPCController(Controller):
         #: Steps whose QP was not solved (the last feasible plan's move was applied), and steps solved.
         self.fallback_count = 0
         self.solve_count = 0
+        self.backup_count = 0
 
     def run_stats(self) -> dict[str, int]:
         """Counts of this episode for the evaluation JSON."""
-        return {"mpc_fallback_count": int(self.fallback_count), "mpc_solve_count": int(self.solve_count)}
+        return {"mpc_fallback_count": int(self.fallback_count), "mpc_solve_count": int(self.solve_count),
+                "mpc_backup_count": int(self.backup_count)}
 
     # -- the QP --------------------------------------------------------------------------------------------
     # x = [per knot j = 1..N: dz_1..4 (P_z change from now), dpitch, droll, dZ] + [twist slack per knot (N)] + [t_p, t_r]
@@ -347,6 +364,42 @@ class MPCController(Controller):
         self._A_data = self._A.data.copy()
         self._idx = idx
 
+    def _solve_clarabel(self) -> np.ndarray | None:
+        """The step's QP (as OSQP holds it) solved by Clarabel, an interior-point method whose iteration count does not
+        hang on a warm start or the problem's conditioning (on the field suite's curbs, 9-14 iterations, ~5 ms, where
+        warm-started OSQP needed 20,000-68,000). ``l == u`` rows are equalities (the zero cone), the finite sides
+        of the others inequalities. On success OSQP is warm-started from Clarabel's primal and dual solution (the
+        duals mapped to OSQP's sign convention) and the solution returned; on failure None."""
+        import clarabel
+
+        A = self._A.copy()
+        A.data = self._A_data.copy()
+        l, u = self._l, self._u
+        eq = l == u
+        hi = ~eq & np.isfinite(u)
+        lo = ~eq & np.isfinite(l)
+        A_cl = sp.vstack([A[eq], A[hi], -A[lo]], format="csc")
+        b = np.concatenate([u[eq], u[hi], -l[lo]])
+        n_eq, n_hi = int(eq.sum()), int(hi.sum())
+        cones = [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(n_hi + int(lo.sum()))]
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        sol = clarabel.DefaultSolver(self._P, self._q, A_cl, b, cones, settings).solve()
+        if sol.status not in (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved):
+            return None
+        x, z = np.array(sol.x), np.array(sol.z)
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(z))):
+            return None
+        # KKT: P x + q + A_cl' z = 0; OSQP's: P x + q + A' y = 0, so y = z on an equality or an upper side, -z on a lower
+        y = np.zeros(self._m)
+        y[eq] = z[:n_eq]
+        y[hi] += z[n_eq : n_eq + n_hi]
+        y[lo] -= z[n_eq + n_hi :]
+        self._solver.warm_start(x=x, y=y)
+        self._last_xy = (x, y)
+        self.backup_count += 1
+        return x
+
     def _filtered_preview(self, preview: np.ndarray, moved_m: float) -> np.ndarray:
         """The preview blended with the last estimate carried along the track (``preview_filter`` = the new
         sample's weight; 1 = no filter). The wheels moved ``moved_m`` since: the old profile, re-read at
@@ -452,11 +505,14 @@ class MPCController(Controller):
         res = self._solver.solve(raise_error=False)
         status = getattr(res.info, "status_val", None)
         solved = status in (1, 2) if status is not None else str(res.info.status).startswith("solved")
+        x = res.x if solved else None
+        if (x is None or not np.all(np.isfinite(x))) and self.backup_solver == "clarabel":
+            x = self._solve_clarabel()
         dz_first: np.ndarray
-        if solved and res.x is not None and np.all(np.isfinite(res.x)):
+        if x is not None and np.all(np.isfinite(x)):
             self.solve_count += 1
-            x = res.x
-            self._last_xy = (np.array(x), np.array(res.y))
+            if solved:
+                self._last_xy = (np.array(x), np.array(res.y))
             dz = x[: 7 * N].reshape(N, 7)[:, :4]
             self._plan_t_s = self._clock_s - self.dt_s + np.r_[0.0, self._t]
             self._plan_pz = pz[None, :] + np.r_[np.zeros((1, 4)), dz]

@@ -183,7 +183,8 @@ def bench_mpc(steps: int = 1500) -> dict:
     return {"mpc_step_time_p50_ms": float(np.percentile(t, 50)), "mpc_step_time_p95_ms": float(np.percentile(t, 95)),
             "mpc_step_cpu_time_p50_ms": float(np.percentile(c, 50)),
             "mpc_step_cpu_time_p95_ms": float(np.percentile(c, 95)),
-            "mpc_fallback_count": int(ctrl.fallback_count), "mpc_bench_steps": int(steps)}
+            "mpc_fallback_count": int(ctrl.fallback_count), "mpc_backup_count": int(ctrl.backup_count),
+            "mpc_bench_steps": int(steps)}
 
 
 def run_bench(quick: bool = False) -> dict:

@@ -27,8 +27,9 @@ Per episode (:func:`episode_metrics`), for every scenario:
 ``tip_over``                       the episode ended with a tip-over (|roll| or |pitch| > 45 deg)
 ``body_strike``                    the episode ended with the body box touching the ground
 ``mpc_fallback_count``             ``mpc`` only: steps whose QP was not solved (the last feasible plan's move
-                                   applied instead); ``mpc_solve_count`` the steps solved (the runner adds a
-                                   controller's ``run_stats()``)
+                                   applied instead); ``mpc_solve_count`` the steps solved, ``mpc_backup_count``
+                                   those of them that OSQP left to Clarabel (the runner adds a controller's
+                                   ``run_stats()``)
 =================================  =============================================================================
 
 In situ only (``kind="insitu"``): ``start_pitch_deg``, ``start_roll_deg``; ``settle_time_1deg_s`` and
@@ -87,9 +88,10 @@ AGGREGATION: dict[str, str] = {
     "steps": "sum",
     "tip_over": "any",
     "body_strike": "any",
-    # controller counts (Controller.run_stats): mpc's solver fall-backs and solves
+    # controller counts (Controller.run_stats): mpc's solver fall-backs, solves and backup solves
     "mpc_fallback_count": "sum",
     "mpc_solve_count": "sum",
+    "mpc_backup_count": "sum",
     # in situ (the trials' start_pitch_deg / start_roll_deg stay per episode: their mean means nothing)
     "settle_time_1deg_s": "mean",
     "settle_time_0p2deg_s": "mean",

@@ -3,12 +3,14 @@ solver failure, and that it moves before the ground does (what no causal control
 
 from __future__ import annotations
 
+import copy
 import math
 from types import SimpleNamespace
 
 import gymnasium as gym
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 import wheelleg_env  # noqa: F401
 from baselines import make_controller
@@ -89,24 +91,68 @@ def test_moves_before_the_ground_does_and_keeps_its_limits():
     assert np.all(np.abs(dz) <= k * mpc.speed_limit_m_s * dt * 1.002 + 1e-9)
 
 
+FAILED = SimpleNamespace(x=None, info=SimpleNamespace(status="maximum iterations reached", status_val=7))
+
+
 def test_a_solver_failure_falls_back_to_the_last_plan_and_is_counted():
     env = gym.make("WheelLeg-Course-v0", terrain=ramp(), max_episode_s=3.0, **REQ)
     ctrl = make_controller("mpc", env.unwrapped.robot)
     obs, _ = env.reset(seed=0)
-    failed = SimpleNamespace(x=None, info=SimpleNamespace(status="maximum iterations reached", status_val=-2))
-    real_solve = ctrl._solver.solve
-    ctrl._solver.solve = lambda **kw: failed  # fails from the first step: exact's command, counted
+    real_solve, real_backup = ctrl._solver.solve, ctrl._solve_clarabel
+    ctrl._solver.solve = lambda **kw: FAILED  # OSQP and the backup fail from the first step: exact's command, counted
+    ctrl._solve_clarabel = lambda: None
     a0, _ = ctrl.predict(obs)
     assert ctrl.fallback_count == 1 and np.all(np.isfinite(a0))
-    ctrl._solver.solve = real_solve
+    ctrl._solver.solve, ctrl._solve_clarabel = real_solve, real_backup
     for _ in range(60):
         obs, *_ = env.step(ctrl.predict(obs)[0])
     plan_pz = ctrl._plan_pz.copy()
-    ctrl._solver.solve = lambda **kw: failed
+    ctrl._solver.solve = lambda **kw: FAILED
+    ctrl._solve_clarabel = lambda: None
     a, _ = ctrl.predict(obs)
     assert ctrl.fallback_count == 2 and ctrl.run_stats()["mpc_fallback_count"] == 2
+    assert ctrl.run_stats()["mpc_backup_count"] == 0
     assert np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0)
     np.testing.assert_allclose(ctrl._plan_pz, plan_pz)  # the failed step left the last feasible plan in place
+    env.close()
+
+
+def test_an_unsolved_osqp_step_goes_to_clarabel_which_solves_the_same_qp():
+    """OSQP capped: the same QP goes to Clarabel (counted as a backup, not a fall-back); its plan is OSQP's own
+    solution of that QP to OSQP's tolerance, and OSQP is warm-started from it. ``backup_solver="none"`` falls back."""
+    env = gym.make("WheelLeg-Course-v0", terrain=ramp(), max_episode_s=3.0, **REQ)
+    ctrl = make_controller("mpc", env.unwrapped.robot)
+    obs, _ = env.reset(seed=0)
+    for _ in range(70):  # onto the ramp: the plan is busy
+        obs, *_ = env.step(ctrl.predict(obs)[0])
+    twin, none = copy.deepcopy(ctrl), copy.deepcopy(ctrl)  # the same state, each with its own OSQP workspace
+    twin._solver.solve = lambda **kw: FAILED
+    a_osqp, _ = ctrl.predict(obs)
+    a_backup, _ = twin.predict(obs)
+    assert twin.backup_count == 1 and twin.fallback_count == 0 and twin.run_stats()["mpc_backup_count"] == 1
+    assert ctrl.backup_count == 0
+    # the first move (the one applied) agrees to OSQP's tolerance; the rest of the plan, where the cost is flatter, to 1 mm
+    np.testing.assert_allclose(twin._plan_pz[:2], ctrl._plan_pz[:2], atol=1e-5)
+    np.testing.assert_allclose(twin._plan_pz, ctrl._plan_pz, atol=1e-3)
+    np.testing.assert_allclose(a_backup, a_osqp, atol=0.01)
+    # Clarabel's point is feasible and no worse than OSQP's on the same QP
+    x_c, y_c = twin._last_xy
+    x_o = ctrl._last_xy[0]
+    A = ctrl._A.copy()
+    A.data = ctrl._A_data.copy()
+    assert np.all(A @ x_c >= ctrl._l - 1e-7) and np.all(A @ x_c <= ctrl._u + 1e-7)
+    P = ctrl._P + ctrl._P.T - sp.diags(ctrl._P.diagonal())
+    cost = lambda x: 0.5 * x @ (P @ x) + ctrl._q @ x  # noqa: E731
+    assert cost(x_c) <= cost(x_o) + 1e-9
+    assert y_c.shape == (twin._m,)
+    none.backup_solver = "none"
+    none._solver.solve = lambda **kw: FAILED
+    none.predict(obs)
+    assert none.fallback_count == ctrl.fallback_count + 1 and none.backup_count == 0
+    with pytest.raises(ValueError, match="backup_solver must be one of"):
+        MPCController(backup_solver="cvxpy")
+    with pytest.raises(ValueError, match="max_iter must be an integer >= 1"):
+        MPCController(max_iter=0)
     env.close()
 
 
