@@ -187,6 +187,39 @@ def bench_mpc(steps: int = 1500) -> dict:
             "mpc_bench_steps": int(steps)}
 
 
+#: The field of the field suite where ``mpc``'s QPs are hardest (OSQP's tail, the Clarabel backup): the curb.
+MPC_HARD_FIELD: dict[str, Any] = {"family": "ditch-curb", "field_seed": 1000}
+
+
+def bench_mpc_hard_field(max_steps: int = 2000) -> dict:
+    """Solve time per control step of ``mpc`` over the whole of :data:`MPC_HARD_FIELD` (a ditch and a curb at an
+    angle; the field suite's seed 1000), where warm-started OSQP runs to its iteration cap and hands the QP to
+    Clarabel: the p50 / p95 / max, and how many steps went to the backup and to the fall-back."""
+    try:
+        from baselines import make_controller
+        from baselines.mpc import MPCController
+    except ImportError:  # pragma: no cover
+        return {}
+    import wheelleg_env  # noqa: F401
+
+    env = gym.make("WheelLeg-Course-v0", terrain="field-suite", **MPCController.env_requirements())
+    obs, _ = env.reset(seed=0, options=dict(MPC_HARD_FIELD))
+    ctrl = make_controller("mpc", env.unwrapped.robot)
+    steps = 0
+    for steps in range(1, max_steps + 1):
+        action, _ = ctrl.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            break
+    env.close()
+    t = np.asarray(ctrl.solve_times_s) * 1e3
+    return {"mpc_curb_step_time_p50_ms": float(np.percentile(t, 50)),
+            "mpc_curb_step_time_p95_ms": float(np.percentile(t, 95)),
+            "mpc_curb_step_time_max_ms": float(t.max()),
+            "mpc_curb_backup_count": int(ctrl.backup_count), "mpc_curb_fallback_count": int(ctrl.fallback_count),
+            "mpc_curb_bench_steps": int(steps)}
+
+
 def run_bench(quick: bool = False) -> dict:
     steps, blocks = (200, 3) if quick else (500, 5)
     result = bench_env("WheelLeg-Course-v0", steps=steps, blocks=blocks)
@@ -196,6 +229,7 @@ def run_bench(quick: bool = False) -> dict:
     result.update(bench_attitude())
     result.update(bench_controllers(steps=100 if quick else 200))
     result.update(bench_mpc(steps=500 if quick else 1500))
+    result.update(bench_mpc_hard_field())
     return result
 
 

@@ -286,3 +286,13 @@ def test_the_tilt_now_and_the_roll_weigh_on_the_first_move():
     for bad in ({"track_weight": -1.0}, {"roll_weight": float("nan")}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             make_controller("mpc", robot, **bad)
+
+
+def test_bench_times_mpc_on_the_curb_field_with_its_backup_and_fall_back_counts():
+    from eval.bench import MPC_HARD_FIELD, bench_mpc_hard_field
+
+    assert MPC_HARD_FIELD["family"] == "ditch-curb"
+    r = bench_mpc_hard_field(max_steps=25)
+    assert r["mpc_curb_bench_steps"] == 25
+    assert 0 < r["mpc_curb_step_time_p50_ms"] <= r["mpc_curb_step_time_p95_ms"] <= r["mpc_curb_step_time_max_ms"]
+    assert r["mpc_curb_backup_count"] >= 0 and r["mpc_curb_fallback_count"] >= 0
