@@ -39,7 +39,8 @@ plan's first move and that twist share the speed box by ``exact``'s priority all
 A QP that OSQP leaves unsolved within ``max_iter`` iterations goes to Clarabel (``backup_solver``), an
 interior-point method: on the field suite's curbs warm-started OSQP crawls (20,000-68,000 iterations to converge on
 QPs that Clarabel solves in 9-14, ~5 ms), so a low cap and the backup bound the step's time where a high cap did not
-(counted: :attr:`MPCController.backup_count`, the evaluation JSON's ``mpc_backup_count``). Solver failure at run
+(counted: :attr:`MPCController.backup_count`, the evaluation JSON's ``mpc_backup_count``); on the step after a
+backup OSQP gets ``retry_iter`` iterations, since on a curb such steps come in runs. Solver failure at run
 time (neither solved): the move of the last feasible plan at this time is applied instead and counted
 (:attr:`MPCController.fallback_count`, reported by :meth:`run_stats`; the JSON's ``mpc_fallback_count``); with no
 plan yet, ``exact``'s command.
@@ -97,7 +98,10 @@ class MPCController(Controller):
     ``backup_solver`` (``"clarabel"``, or ``"none"``: a cap reached is then a solver failure). Without the backup the
     cap was 4000 before 2026-12-16 (the field suite's p95 step 25.9 ms against the 20 ms budget, 870 fall-backs),
     then 2500 (16.4 ms on that host, 21.8-23.4 ms on 2026-12-22's, 1463 fall-backs of 18,241 steps); with it, at 500,
-    ``docs/benchmark/mpc_model.md`` "The solver's tail" gives the figures;
+    ``docs/benchmark/mpc_model.md`` "The solver's tail" gives the figures; ``retry_iter`` (50, an integer in [1,
+    ``max_iter``]): OSQP's cap on the step after one that went to the backup (on a curb such steps come in runs, and
+    OSQP warm-started from Clarabel's solution of the last QP rarely converges on the next within ``max_iter``
+    either: on the field suite's ditch-curb field the p95 step 12.1 -> 7.7 ms, the max 18.0 -> 12.0 ms);
     ``preview_filter`` (1.0 = off, in (0, 1]): the new preview's weight in a running estimate of the ground ahead,
     carried along the track by the odometry (:meth:`_filtered_preview`): for a noisy map; ``contact_shift``
     (True): the contact's move along the track with the plan (module docstring); ``speed_filter_s`` (2.0, >= 0;
@@ -118,8 +122,8 @@ class MPCController(Controller):
     These with ``track_weight=0.01, roll_weight=1`` and a 2 s horizon; the tilt-now weights at 2 s
     (``docs/benchmark/mpc_model.md``, "The tilt now"): ``course-paper`` 3.00 / 0.46 (max / RMS pitch),
     ``course-diagonal`` 4.54 / 3.14 (max pitch / roll, against 3.83 / 3.49), hills (20 seeds) RMS pitch / roll
-    0.045 / 0.012 against 0.089 / 0.023; the defaults (3 s; OSQP capped at 500 iterations, then Clarabel;
-    "The solver's tail"): 3.23 / 0.47, 4.59 / 2.54, 0.044 / 0.012 (the 2026-12-22 benchmark; capped at 2500
+    0.045 / 0.012 against 0.089 / 0.023; the defaults (3 s; OSQP capped at 500 iterations, 50 after a backup,
+    then Clarabel; "The solver's tail"): 3.23 / 0.47, 4.59 / 2.62, 0.044 / 0.012 (the 2026-12-22 benchmark; capped at 2500
     without the backup, 3.23 / 0.47, 4.59 / 2.48 there and 3.24 / 0.47, 4.59 / 2.54 on 2026-12-16's host: OSQP's
     tolerance carried by the closed loop, README "See ahead").
     """
@@ -145,6 +149,7 @@ class MPCController(Controller):
         track_weight: float = 0.3,
         roll_weight: float = 3.0,
         backup_solver: str = "clarabel",
+        retry_iter: int = 50,
     ) -> None:
         super().__init__(robot)
         self._params = dict(
@@ -153,6 +158,7 @@ class MPCController(Controller):
             stroke_margin_m=stroke_margin_m, max_iter=max_iter, preview_filter=preview_filter,
             contact_shift=contact_shift, speed_filter_s=speed_filter_s, shift_slope_max_deg=shift_slope_max_deg,
             track_weight=track_weight, roll_weight=roll_weight, backup_solver=backup_solver,
+            retry_iter=retry_iter,
         )
         if not (1.0 <= horizon_s <= 3.0):
             raise ValueError(f"horizon_s must be in [1, 3] s; got {horizon_s}")
@@ -179,6 +185,10 @@ class MPCController(Controller):
         if backup_solver not in BACKUP_SOLVERS:
             raise ValueError(f"backup_solver must be one of {BACKUP_SOLVERS}; got {backup_solver!r}")
         self.backup_solver = backup_solver
+        if (isinstance(retry_iter, bool) or not isinstance(retry_iter, (int, np.integer))
+                or not 1 <= retry_iter <= max_iter):
+            raise ValueError(f"retry_iter must be an integer in [1, max_iter = {max_iter}]; got {retry_iter!r}")
+        self.retry_iter = int(retry_iter)
         if not (0.0 < preview_filter <= 1.0):
             raise ValueError(f"preview_filter must be in (0, 1]; got {preview_filter}")
         self.preview_filter = float(preview_filter)
@@ -209,7 +219,7 @@ class MPCController(Controller):
 
     #: The state one control period leaves for the next (besides OSQP's warm start): what a copy carries over.
     _STATE = ("_exact", "_plan_t_s", "_plan_pz", "_clock_s", "_preview_est", "_speed_est", "fallback_count",
-              "solve_count", "backup_count")
+              "solve_count", "backup_count", "_after_backup")
 
     def __deepcopy__(self, memo: dict) -> "MPCController":
         """A controller with the same parameters and state (the embedded ``exact``'s integrals, the last feasible
@@ -245,6 +255,7 @@ class MPCController(Controller):
         self.fallback_count = 0
         self.solve_count = 0
         self.backup_count = 0
+        self._after_backup = False  # the last step's QP went to the backup: this one gives OSQP retry_iter
 
     def run_stats(self) -> dict[str, int]:
         """Counts of this episode for the evaluation JSON."""
@@ -362,6 +373,7 @@ class MPCController(Controller):
             max_iter=self.max_iter, eps_abs=1e-5, eps_rel=1e-5, polish=False,
         )
         self._A_data = self._A.data.copy()
+        self._cap_set = self.max_iter  # OSQP's iteration cap as set (max_iter, or retry_iter after a backup)
         self._idx = idx
 
     def _solve_clarabel(self) -> np.ndarray | None:
@@ -502,12 +514,18 @@ class MPCController(Controller):
         for i in range(4):
             q[idx(N - 1, i)] = 2.0 * self.centre_weight * (pz[i] - mid) / stroke_pz**2
         self._solver.update(q=q, l=l, u=u, Ax=data)
+        cap = self.retry_iter if self._after_backup else self.max_iter
+        if cap != self._cap_set:
+            self._solver.update_settings(max_iter=cap)
+            self._cap_set = cap
         res = self._solver.solve(raise_error=False)
         status = getattr(res.info, "status_val", None)
         solved = status in (1, 2) if status is not None else str(res.info.status).startswith("solved")
         x = res.x if solved else None
+        self._after_backup = False
         if (x is None or not np.all(np.isfinite(x))) and self.backup_solver == "clarabel":
             x = self._solve_clarabel()
+            self._after_backup = x is not None
         dz_first: np.ndarray
         if x is not None and np.all(np.isfinite(x)):
             self.solve_count += 1

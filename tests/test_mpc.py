@@ -145,6 +145,15 @@ def test_an_unsolved_osqp_step_goes_to_clarabel_which_solves_the_same_qp():
     cost = lambda x: 0.5 * x @ (P @ x) + ctrl._q @ x  # noqa: E731
     assert cost(x_c) <= cost(x_o) + 1e-9
     assert y_c.shape == (twin._m,)
+    # the step after a backup gives OSQP retry_iter iterations, then max_iter again after a step OSQP solves
+    assert twin._after_backup and not ctrl._after_backup
+    twin._solver.solve = type(twin._solver).solve.__get__(twin._solver)
+    caps = []
+    real_update = twin._solver.update_settings
+    twin._solver.update_settings = lambda **kw: (caps.append(kw["max_iter"]), real_update(**kw))
+    obs2, *_ = env.step(a_osqp)
+    twin.predict(obs2)
+    assert caps[:1] == [twin.retry_iter]
     none.backup_solver = "none"
     none._solver.solve = lambda **kw: FAILED
     none.predict(obs)
@@ -153,6 +162,8 @@ def test_an_unsolved_osqp_step_goes_to_clarabel_which_solves_the_same_qp():
         MPCController(backup_solver="cvxpy")
     with pytest.raises(ValueError, match="max_iter must be an integer >= 1"):
         MPCController(max_iter=0)
+    with pytest.raises(ValueError, match=r"retry_iter must be an integer in \[1, max_iter = 500\]"):
+        MPCController(retry_iter=600)
     env.close()
 
 
