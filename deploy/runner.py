@@ -596,6 +596,9 @@ class Runner:
         out.update(stats)
         out["errors_after_stop"] = list(self._errors_after_stop)
         out["commands_sent"] = self.commands_sent
+        # the controller's own counts (mpc: solves, backup solves, fall-backs to the last plan), as `wheelleg eval`'s
+        stats_fn = getattr(self.controller, "run_stats", None)
+        out["controller_stats"] = dict(stats_fn()) if callable(stats_fn) else {}
         out["nonfinite_limit_ticks"] = self.config.nonfinite_limit_ticks
         out["timing"] = {
             **self.timing.report(),

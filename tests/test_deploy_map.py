@@ -81,3 +81,7 @@ def test_deploy_mpc_needs_a_map_and_levels_with_one(tmp_path, capsys):
     assert rc == 0
     r = json.loads(report.read_text())
     assert r["safe_stops"] == [] and r["final_abs_pitch_deg"] < 0.5 and r["final_abs_roll_deg"] < 0.5
+    # the controller's own counts travel with the run's report, as in `wheelleg eval`'s JSON
+    cs = r["controller_stats"]
+    assert set(cs) == {"mpc_fallback_count", "mpc_solve_count", "mpc_backup_count"}
+    assert cs["mpc_solve_count"] > 0 and cs["mpc_fallback_count"] == 0
