@@ -384,8 +384,7 @@ class MPCController(Controller):
         duals mapped to OSQP's sign convention) and the solution returned; on failure None."""
         import clarabel
 
-        A = self._A.copy()
-        A.data = self._A_data.copy()
+        A = sp.csc_matrix((self._A_data, self._A.indices, self._A.indptr), shape=self._A.shape)  # this step's values
         l, u = self._l, self._u
         eq = l == u
         hi = ~eq & np.isfinite(u)

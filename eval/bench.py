@@ -151,13 +151,16 @@ def bench_controllers(steps: int = 200) -> dict:
 
 
 def _timed_predicts(env: Any, obs: Any, ctrl: Any, steps: int, clock: Any) -> list[float]:
-    """Run ``ctrl`` on ``env`` from ``obs`` for ``steps`` control periods; each ``predict``'s duration on ``clock``."""
+    """Run ``ctrl`` on ``env`` from ``obs`` for ``steps`` control periods, or until the episode ends; each
+    ``predict``'s duration on ``clock``."""
     times = []
     for _ in range(steps):
         t0 = clock()
         action, _ = ctrl.predict(obs, deterministic=True)
         times.append(clock() - t0)
-        obs, *_ = env.step(action)
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            break
     return times
 
 
@@ -205,12 +208,7 @@ def bench_mpc_hard_field(max_steps: int = 2000) -> dict:
     env = gym.make("WheelLeg-Course-v0", terrain="field-suite", **MPCController.env_requirements())
     obs, _ = env.reset(seed=0, options=dict(MPC_HARD_FIELD))
     ctrl = make_controller("mpc", env.unwrapped.robot)
-    steps = 0
-    for steps in range(1, max_steps + 1):
-        action, _ = ctrl.predict(obs, deterministic=True)
-        obs, _, terminated, truncated, _ = env.step(action)
-        if terminated or truncated:
-            break
+    steps = len(_timed_predicts(env, obs, ctrl, max_steps, time.perf_counter))
     env.close()
     t = np.asarray(ctrl.solve_times_s) * 1e3
     return {"mpc_curb_step_time_p50_ms": float(np.percentile(t, 50)),
