@@ -147,7 +147,7 @@ def test_an_unsolved_osqp_step_goes_to_clarabel_which_solves_the_same_qp():
     assert y_c.shape == (twin._m,)
     # the step after a backup gives OSQP retry_iter iterations, then max_iter again after a step OSQP solves
     assert twin._after_backup and not ctrl._after_backup
-    twin._solver.solve = type(twin._solver).solve.__get__(twin._solver)
+    del twin._solver.solve  # OSQP again
     caps = []
     real_update = twin._solver.update_settings
     twin._solver.update_settings = lambda **kw: (caps.append(kw["max_iter"]), real_update(**kw))
