@@ -520,16 +520,16 @@ class MPCController(Controller):
         res = self._solver.solve(raise_error=False)
         status = getattr(res.info, "status_val", None)
         solved = status in (1, 2) if status is not None else str(res.info.status).startswith("solved")
-        x = res.x if solved else None
+        x = res.x if solved and res.x is not None and np.all(np.isfinite(res.x)) else None
+        if x is not None:
+            self._last_xy = (np.array(x), np.array(res.y))
         self._after_backup = False
-        if (x is None or not np.all(np.isfinite(x))) and self.backup_solver == "clarabel":
-            x = self._solve_clarabel()
+        if x is None and self.backup_solver == "clarabel":
+            x = self._solve_clarabel()  # finite or None; it keeps its own solution for the warm start
             self._after_backup = x is not None
         dz_first: np.ndarray
-        if x is not None and np.all(np.isfinite(x)):
+        if x is not None:
             self.solve_count += 1
-            if solved:
-                self._last_xy = (np.array(x), np.array(res.y))
             dz = x[: 7 * N].reshape(N, 7)[:, :4]
             self._plan_t_s = self._clock_s - self.dt_s + np.r_[0.0, self._t]
             self._plan_pz = pz[None, :] + np.r_[np.zeros((1, 4)), dz]

@@ -164,21 +164,34 @@ def _timed_predicts(env: Any, obs: Any, ctrl: Any, steps: int, clock: Any) -> li
     return times
 
 
-def bench_mpc(steps: int = 1500) -> dict:
-    """Solve time per control step of ``mpc`` (p50/p95, ms) on the paper course's first ``steps`` control periods
-    (the run-in and the arc bump's entry: the plans that work hardest), with the preview it needs."""
+def _run_mpc(steps: int, clock: Any, terrain: str,
+             options: dict[str, Any] | None = None) -> tuple[Any, list[float]] | None:
+    """``mpc`` (its defaults, with the preview it needs) run on a course of ``terrain`` (reset ``options``) for
+    ``steps`` control periods or until the episode ends: the controller (its ``solve_times_s`` and counts) and
+    each ``predict``'s duration on ``clock``; None where the baselines cannot be imported."""
     try:
         from baselines import make_controller
         from baselines.mpc import MPCController
     except ImportError:  # pragma: no cover
-        return {}
-    import wheelleg_env  # noqa: F401
+        return None
+    import wheelleg_env  # noqa: F401  (registers the envs)
 
-    env = gym.make("WheelLeg-Course-v0", terrain="paper", **MPCController.env_requirements())
-    obs, _ = env.reset(seed=0)
-    ctrl = make_controller("mpc", env.unwrapped.robot)
-    cpu = _timed_predicts(env, obs, ctrl, steps, time.thread_time)
-    env.close()
+    env = gym.make("WheelLeg-Course-v0", terrain=terrain, **MPCController.env_requirements())
+    try:
+        obs, _ = env.reset(seed=0, options=options)
+        ctrl = make_controller("mpc", env.unwrapped.robot)
+        return ctrl, _timed_predicts(env, obs, ctrl, steps, clock)
+    finally:
+        env.close()
+
+
+def bench_mpc(steps: int = 1500) -> dict:
+    """Solve time per control step of ``mpc`` (p50/p95, ms) on the paper course's first ``steps`` control periods
+    (the run-in and the arc bump's entry: the plans that work hardest), with the preview it needs."""
+    run = _run_mpc(steps, time.thread_time, "paper")
+    if run is None:  # pragma: no cover
+        return {}
+    ctrl, cpu = run
     t = np.asarray(ctrl.solve_times_s) * 1e3
     c = np.asarray(cpu) * 1e3
     # wall time as every controller's; the thread's CPU time too: on a shared machine the wall time also counts
@@ -198,18 +211,11 @@ def bench_mpc_hard_field(max_steps: int = 2000) -> dict:
     """Solve time per control step of ``mpc`` over the whole of :data:`MPC_HARD_FIELD` (a ditch and a curb at an
     angle; the field suite's seed 1000), where warm-started OSQP runs to its iteration cap and hands the QP to
     Clarabel: the p50 / p95 / max, and how many steps went to the backup and to the fall-back."""
-    try:
-        from baselines import make_controller
-        from baselines.mpc import MPCController
-    except ImportError:  # pragma: no cover
+    run = _run_mpc(max_steps, time.perf_counter, "field-suite", dict(MPC_HARD_FIELD))
+    if run is None:  # pragma: no cover
         return {}
-    import wheelleg_env  # noqa: F401
-
-    env = gym.make("WheelLeg-Course-v0", terrain="field-suite", **MPCController.env_requirements())
-    obs, _ = env.reset(seed=0, options=dict(MPC_HARD_FIELD))
-    ctrl = make_controller("mpc", env.unwrapped.robot)
-    steps = len(_timed_predicts(env, obs, ctrl, max_steps, time.perf_counter))
-    env.close()
+    ctrl, times = run
+    steps = len(times)
     t = np.asarray(ctrl.solve_times_s) * 1e3
     return {"mpc_curb_step_time_p50_ms": float(np.percentile(t, 50)),
             "mpc_curb_step_time_p95_ms": float(np.percentile(t, 95)),
