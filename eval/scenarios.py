@@ -148,6 +148,27 @@ def _count(episodes: int | None, default: int) -> int:
     return int(episodes)
 
 
+def hills_scenario(terrain_seeds: Any, seed: int = 0, max_episode_s: float | None = None,
+                   name: str = "hills") -> Scenario:
+    """Random hills, one episode per terrain seed of ``terrain_seeds`` (episode ``i`` resets with seed
+    ``seed + i``), at 2 km/h: ``hills`` of :func:`get_scenario` with seeds from :data:`EVAL_SEED_BASE`, or a
+    validation set of training's own seeds (below it) under another ``name`` (``train.selection``)."""
+    terrain_seeds = [int(s) for s in terrain_seeds]
+    if not terrain_seeds or any(s < 0 for s in terrain_seeds):
+        raise ValueError(f"hills need at least one terrain seed, each >= 0; got {terrain_seeds}")
+    kwargs: dict[str, Any] = {"terrain": "hills"}
+    if max_episode_s is not None:
+        kwargs["max_episode_s"] = float(max_episode_s)
+    eps = tuple(
+        EpisodeSpec(f"seed-{s}", reset_seed=int(seed) + i, env_kwargs={"terrain_kwargs": {"seed": s}})
+        for i, s in enumerate(terrain_seeds)
+    )
+    span = (f"{terrain_seeds[0]}..{terrain_seeds[-1]}" if terrain_seeds == list(range(terrain_seeds[0],
+            terrain_seeds[-1] + 1)) else ", ".join(map(str, terrain_seeds)))
+    desc = f"random hills, terrain seeds {span}, at 2 km/h"
+    return Scenario(name, "course", "WheelLeg-Course-v0", kwargs, eps, desc)
+
+
 def get_scenario(
     name: str, episodes: int | None = None, seed: int = 0, max_episode_s: float | None = None
 ) -> Scenario:
@@ -172,20 +193,8 @@ def get_scenario(
         )
         return Scenario(name, "course", "WheelLeg-Course-v0", kwargs, eps, desc)
     if name == "hills":
-        kwargs = {"terrain": "hills"}
-        if max_episode_s is not None:
-            kwargs["max_episode_s"] = float(max_episode_s)
         n = _count(episodes, DEFAULT_SEEDED_EPISODES)
-        eps = tuple(
-            EpisodeSpec(
-                f"seed-{EVAL_SEED_BASE + seed + i}",
-                reset_seed=seed + i,
-                env_kwargs={"terrain_kwargs": {"seed": EVAL_SEED_BASE + seed + i}},
-            )
-            for i in range(n)
-        )
-        desc = f"random hills, terrain seeds {EVAL_SEED_BASE + seed}..{EVAL_SEED_BASE + seed + n - 1}, at 2 km/h"
-        return Scenario(name, "course", "WheelLeg-Course-v0", kwargs, eps, desc)
+        return hills_scenario(range(EVAL_SEED_BASE + seed, EVAL_SEED_BASE + seed + n), seed, max_episode_s)
     if name == "field-suite":
         from wheelleg_env.terrain import FIELD_FAMILIES
 

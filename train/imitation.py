@@ -97,10 +97,20 @@ class ImitationConfig:
     final_fits: int = 1
     """Number of final refits. Each starts from the same weights (the last round's, with its optimiser state)
     on the same samples, and only its minibatch order differs; the first one is the order a single fit uses.
-    Every one is a candidate policy (``pretrain``'s ``on_candidate``), and the model keeps the first. The
+    Every one is a candidate policy (``pretrain``'s ``on_candidate``), and the model keeps the first (with
+    ``select_on``, the best in closed loop). The
     paper course's roll peaks come from single wheel impacts, so a tiny change of the weights changes them
     (four refits of one run's last round rolled it 0.0039-0.0152 deg at most): candidates at about a fifth of a
-    run's cost each, to be chosen among by the benchmark."""
+    run's cost each, chosen among in closed loop by ``select_on`` or afterwards by the benchmark."""
+    select_on: tuple[str, ...] = ()
+    """Validation scenarios on which the final fits are chosen among in closed loop (``train.selection``:
+    ``course-paper``, ``course-diagonal``, ``hills-train``, all on training's terrains; needs ``final_fits`` > 1):
+    each candidate runs them and the model keeps the one whose figures (max and RMS pitch and roll) have the
+    lowest geometric mean over ``select_reference``'s. Empty: the model keeps the first fit."""
+    select_reference: str = "exact"
+    """The controller whose figures on the validation scenarios the candidates' are divided by (``select_on``)."""
+    select_max_episode_s: float | None = None
+    """Shortens every validation episode of ``select_on`` to this many seconds (smoke tests); None: whole runs."""
     mirror: bool = True
     """Add the left-right mirror image of every labelled sample (the robot and the expert are symmetric), so
     the policy is symmetric too and does not roll the body on a symmetric course."""

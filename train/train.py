@@ -447,6 +447,18 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
             raise ValueError("imitation needs --algo ppo and a normalised env (normalize in the YAML)")
         import torch as th
 
+        selection = None
+        if cfg.imitation.select_on:  # checked now, not after the rollouts
+            from baselines.predictor import check_spec
+            from train.selection import Selection, json_entry
+
+            if cfg.imitation.final_fits < 2:
+                raise ValueError(f"select_on chooses among the final fits: it needs final_fits >= 2; got "
+                                 f"{cfg.imitation.final_fits}")
+            check_spec(cfg.imitation.select_reference)
+            selection = Selection(cfg.imitation.select_on, cfg.imitation.select_reference,
+                                  max_episode_s=cfg.imitation.select_max_episode_s)
+
         def save_candidate(j: int) -> None:
             """Final refit ``j`` as a policy of its own: ``candidates/fit-<j>/`` (model, statistics, filters,
             ONNX), ready for ``wheelleg benchmark --controllers policy:<dir>/model.onnx``."""
@@ -461,9 +473,21 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
             if filter_spec is not None:
                 filter_spec.write_to(out)
             export_onnx(out / "model.zip", out / "model.onnx")
+            if selection is not None:
+                entry = selection.add(j, f"policy:{out / 'model.onnx'}")
+                (out / "selection.json").write_text(json.dumps(json_entry(entry), indent=2))
+                print(f"imitation final fit {j}: closed-loop score {entry['score']:.4f} "
+                      f"(0 = {selection.reference}'s figures on {', '.join(selection.scenarios)})", flush=True)
 
         imitation = pretrain(model, venv, cfg.imitation, seed=cfg.seed, on_candidate=save_candidate,
                              residual=residual)
+        if selection is not None:
+            kept = selection.best()
+            model.set_parameters(str(run_dir / "candidates" / f"fit-{kept}" / "model.zip"), exact_match=True,
+                                 device="cpu")
+            imitation["selection"] = selection.to_dict()
+            print(f"imitation: kept final fit {kept} of {len(selection.candidates)} (closed-loop score "
+                  f"{min(c['score'] for c in selection.candidates):.4f})", flush=True)
         with th.no_grad():
             model.policy.log_std.fill_(cfg.log_std_after_imitation)
         model.save(run_dir / "imitation_model.zip")
