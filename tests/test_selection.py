@@ -10,7 +10,7 @@ import pytest
 import wheelleg_env  # noqa: F401
 from baselines.policy import load_policy
 from eval.scenarios import get_scenario
-from train.selection import FIGURES, VALIDATION_HILLS_SEEDS, Selection, check_scenarios, score, validation_scenario
+from train.selection import FIGURES, VALIDATION_HILLS_SEEDS, Selection, check_scenarios, misses, score, validation_scenario
 from wheelleg.cli import main
 
 
@@ -20,11 +20,13 @@ def _figs(pitch=1.0, roll=0.5, rms_pitch=0.2, rms_roll=0.1, failed=False):
 
 def test_score_is_the_mean_log_ratio_with_the_reference_floored():
     ref = {"course-paper": _figs(roll=0.01, rms_roll=0.001)}
-    assert score(ref, ref, floor_deg=1e-6) == pytest.approx(0.0)
+    assert score(ref, ref, floor_deg=1e-6) == pytest.approx(0.0) and misses(ref, ref) == 0
     cand = {"course-paper": _figs(pitch=2.0, roll=0.1, rms_pitch=0.2, rms_roll=0.05)}
     # the two roll figures divide by the 0.05 floor, not by the reference's hundredths
     expected = (math.log(2.0) + math.log(0.1 / 0.05) + 0.0 + math.log(0.05 / 0.05)) / 4
     assert score(cand, ref) == pytest.approx(expected)
+    assert misses(cand, ref) == 2  # the max pitch and the max roll (0.1 > the 0.05 floor); not the RMS roll, 0.05
+    assert misses({"course-paper": _figs(failed=True)}, ref) is None
     assert score({"course-paper": _figs(failed=True)}, ref) == math.inf
     assert score({"course-paper": _figs(pitch=float("nan"))}, ref) == math.inf
     with pytest.raises(ValueError, match="different scenarios"):
@@ -35,7 +37,8 @@ def test_score_is_the_mean_log_ratio_with_the_reference_floored():
 
 def test_the_best_candidate_is_the_lowest_finite_score():
     ref = {"hills-train": _figs()}
-    results = iter([_figs(pitch=2.0), _figs(pitch=0.5), _figs(pitch=0.1, failed=True)])
+    # fit 3 has the lowest mean log ratio, but it is above the reference's roll where fit 1 is above nothing
+    results = iter([_figs(pitch=2.0), _figs(pitch=0.5), _figs(pitch=0.1, failed=True), _figs(pitch=0.1, roll=1.0)])
 
     class Result:
         def __init__(self, figs):
@@ -46,8 +49,10 @@ def test_the_best_candidate_is_the_lowest_finite_score():
         return Result(ref["hills-train"] if controller == "exact" else next(results))
 
     sel = Selection(("hills-train",), evaluate=fake_evaluate)
-    for j in range(3):
+    for j in range(4):
         sel.add(j, f"policy:fit-{j}.onnx")
+    assert [c["misses"] for c in sel.candidates] == [1, 0, None, 1]
+    assert sel.candidates[3]["score"] < sel.candidates[1]["score"] < sel.candidates[0]["score"]
     assert sel.best() == 1
     record = sel.to_dict()
     assert record["kept"] == 1 and record["candidates"][2]["score"] is None
@@ -94,7 +99,8 @@ def test_training_keeps_the_final_fit_with_the_best_closed_loop_score(tmp_path):
     sel = json.loads((run_dir / "imitation.json").read_text())["selection"]
     scores = [c["score"] for c in sel["candidates"]]
     assert [c["fit"] for c in sel["candidates"]] == [0, 1, 2] and all(np.isfinite(scores))
-    assert sel["kept"] == int(np.argmin(scores)) and sel["reference"] == "exact"
+    ranks = [(c["misses"], c["score"]) for c in sel["candidates"]]
+    assert sel["kept"] == ranks.index(min(ranks)) and sel["reference"] == "exact"
     assert sel["reference_figures"]["course-paper"]["max_abs_pitch_deg"] > 0
     for j in range(3):
         saved = json.loads((run_dir / "candidates" / f"fit-{j}" / "selection.json").read_text())

@@ -105,8 +105,9 @@ class ImitationConfig:
     select_on: tuple[str, ...] = ()
     """Validation scenarios on which the final fits are chosen among in closed loop (``train.selection``:
     ``course-paper``, ``course-diagonal``, ``hills-train``, all on training's terrains; needs ``final_fits`` > 1):
-    each candidate runs them and the model keeps the one whose figures (max and RMS pitch and roll) have the
-    lowest geometric mean over ``select_reference``'s. Empty: the model keeps the first fit."""
+    each candidate runs them and the model keeps the one above ``select_reference`` on the fewest figures (max and
+    RMS pitch and roll, the reference's floored at 0.05 deg), and among those the one with the lowest geometric
+    mean of its figures over the reference's. Empty: the model keeps the first fit."""
     select_reference: str = "exact"
     """The controller whose figures on the validation scenarios the candidates' are divided by (``select_on``)."""
     select_max_episode_s: float | None = None

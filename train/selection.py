@@ -3,8 +3,7 @@
 Two fits of the same DAgger samples that differ only in the minibatch order leave the action error the same to
 a few percent and the closed loop not: on the paper course they differ by 0.5 deg of max pitch (the preview
 policy's model card). The action error cannot tell them apart, so :func:`select` runs each candidate in closed
-loop on **validation scenarios drawn from training's own terrains** and keeps the one with the lowest
-:func:`score`, as DAgger's analysis has it (Ross et al., 2011: return the best policy of the sequence on
+loop on **validation scenarios drawn from training's own terrains** and keeps the best, as DAgger's analysis has it (Ross et al., 2011: return the best policy of the sequence on
 validation). The evaluation's unseen terrains (hills and fields from seed 1000 up) stay unseen.
 
 =====================  =====================================================================================
@@ -13,12 +12,13 @@ validation). The evaluation's unseen terrains (hills and fields from seed 1000 u
 ``hills-train``        random hills on :data:`VALIDATION_HILLS_SEEDS` (seeds below 1000: training's hills)
 =====================  =====================================================================================
 
-The score is the mean, over the scenarios and the four figures of :data:`FIGURES`, of
-``log(candidate / max(reference, floor))``: the geometric mean of the candidate's figures over a reference
-controller's (``exact`` by default: issue 16's targets are read against it) on the same scenarios. The floor
-(:data:`FLOOR_DEG`, 0.05 deg: the paper course's roll target) keeps a figure the reference holds to hundredths
-of a degree (the paper course's roll, a contact transient) from outweighing the rest. A candidate that tips
-over or strikes its body scores infinity.
+Each candidate's figures (:data:`FIGURES` on every scenario) are read against a reference controller's
+(``exact`` by default) on the same scenarios, each floored at :data:`FLOOR_DEG` (0.05 deg: the paper course's
+roll target), so that a figure the reference holds to hundredths of a degree (the paper course's roll, a
+contact transient) asks for 0.05, not for the hundredths. The best candidate is, first, the one above the
+reference on the fewest figures (:func:`misses`: issue 16's targets ask a policy to beat ``exact`` on every
+figure), and among those the one with the lowest :func:`score`, the mean of ``log(candidate / max(reference,
+floor))`` (the geometric mean of the ratios). A candidate that tips over or strikes its body is never kept.
 """
 
 from __future__ import annotations
@@ -76,27 +76,42 @@ def figures(controller: str, scenarios: Sequence[str], controller_params: dict[s
     return out
 
 
-def score(candidate: dict[str, dict[str, Any]], reference: dict[str, dict[str, Any]],
-          floor_deg: float = FLOOR_DEG) -> float:
-    """Mean over the scenarios and :data:`FIGURES` of ``log(candidate / max(reference, floor_deg))``; infinity
-    where the candidate failed a scenario (or a figure is not finite). Lower is better; 0 = the reference's."""
+def _ratios(candidate: dict[str, dict[str, Any]], reference: dict[str, dict[str, Any]],
+            floor_deg: float) -> list[float] | None:
+    """``candidate / max(reference, floor_deg)`` for every scenario and figure; None where the candidate failed
+    a scenario or a figure is not finite."""
     if not (floor_deg > 0 and math.isfinite(floor_deg)):
         raise ValueError(f"floor_deg must be a finite number > 0; got {floor_deg}")
     missing = sorted(set(candidate) ^ set(reference))
     if missing:
         raise ValueError(f"candidate and reference figures cover different scenarios: {missing}")
-    terms = []
+    out = []
     for name, figs in candidate.items():
         if figs.get("failed"):
-            return math.inf
+            return None
         for k in FIGURES:
             c, r = figs[k], reference[name][k]
             if not (math.isfinite(c) and math.isfinite(r)):
-                return math.inf
-            terms.append(math.log(max(c, 1e-9) / max(r, floor_deg)))
-    if not terms:
+                return None
+            out.append(max(c, 1e-9) / max(r, floor_deg))
+    if not out:
         raise ValueError("no figures to score: name at least one validation scenario")
-    return sum(terms) / len(terms)
+    return out
+
+
+def misses(candidate: dict[str, dict[str, Any]], reference: dict[str, dict[str, Any]],
+           floor_deg: float = FLOOR_DEG) -> int | None:
+    """How many figures of ``candidate`` lie above ``max(reference, floor_deg)``; None where it failed."""
+    ratios = _ratios(candidate, reference, floor_deg)
+    return None if ratios is None else sum(r > 1.0 for r in ratios)
+
+
+def score(candidate: dict[str, dict[str, Any]], reference: dict[str, dict[str, Any]],
+          floor_deg: float = FLOOR_DEG) -> float:
+    """Mean over the scenarios and :data:`FIGURES` of ``log(candidate / max(reference, floor_deg))``; infinity
+    where the candidate failed a scenario (or a figure is not finite). Lower is better; 0 = the reference's."""
+    ratios = _ratios(candidate, reference, floor_deg)
+    return math.inf if ratios is None else sum(math.log(r) for r in ratios) / len(ratios)
 
 
 def json_entry(entry: dict[str, Any]) -> dict[str, Any]:
@@ -129,18 +144,19 @@ class Selection:
                                              max_episode_s=self.max_episode_s)
         figs = figures(controller, self.scenarios, controller_params, self.evaluate, self.max_episode_s)
         entry = {"fit": int(index), "controller": controller, "figures": figs,
+                 "misses": misses(figs, self.reference_figures, self.floor_deg),
                  "score": score(figs, self.reference_figures, self.floor_deg)}
         self.candidates.append(entry)
         return entry
 
     def best(self) -> int:
-        """The index of the candidate with the lowest score (the first among equals); ValueError if none ran or
-        every one failed."""
+        """The index of the candidate above the reference on the fewest figures, and among those with the lowest
+        score (the first among equals); ValueError if none ran or every one failed."""
         finite = [c for c in self.candidates if math.isfinite(c["score"])]
         if not finite:
             raise ValueError(f"no candidate to keep: {len(self.candidates)} ran, every one failed a validation "
                              f"scenario")
-        return int(min(finite, key=lambda c: c["score"])["fit"])
+        return int(min(finite, key=lambda c: (c["misses"], c["score"]))["fit"])
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready (``imitation.json``'s ``selection``): scenarios, reference, floor, figures, scores, kept."""

@@ -450,7 +450,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
         selection = None
         if cfg.imitation.select_on:  # checked now, not after the rollouts
             from baselines.predictor import check_spec
-            from train.selection import Selection, json_entry
+            from train.selection import FIGURES, Selection, json_entry
 
             if cfg.imitation.final_fits < 2:
                 raise ValueError(f"select_on chooses among the final fits: it needs final_fits >= 2; got "
@@ -476,7 +476,8 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
             if selection is not None:
                 entry = selection.add(j, f"policy:{out / 'model.onnx'}")
                 (out / "selection.json").write_text(json.dumps(json_entry(entry), indent=2))
-                print(f"imitation final fit {j}: closed-loop score {entry['score']:.4f} "
+                print(f"imitation final fit {j}: above {selection.reference} on {entry['misses']} of "
+                      f"{len(FIGURES) * len(selection.scenarios)} figures, closed-loop score {entry['score']:.4f} "
                       f"(0 = {selection.reference}'s figures on {', '.join(selection.scenarios)})", flush=True)
 
         imitation = pretrain(model, venv, cfg.imitation, seed=cfg.seed, on_candidate=save_candidate,
@@ -486,8 +487,9 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
             model.set_parameters(str(run_dir / "candidates" / f"fit-{kept}" / "model.zip"), exact_match=True,
                                  device="cpu")
             imitation["selection"] = selection.to_dict()
-            print(f"imitation: kept final fit {kept} of {len(selection.candidates)} (closed-loop score "
-                  f"{min(c['score'] for c in selection.candidates):.4f})", flush=True)
+            entry = selection.candidates[[c["fit"] for c in selection.candidates].index(kept)]
+            print(f"imitation: kept final fit {kept} of {len(selection.candidates)} (above {selection.reference} on "
+                  f"{entry['misses']} figures, closed-loop score {entry['score']:.4f})", flush=True)
         with th.no_grad():
             model.policy.log_std.fill_(cfg.log_std_after_imitation)
         model.save(run_dir / "imitation_model.zip")
