@@ -92,7 +92,7 @@ def _train(root, *extra):
 
 
 def test_training_keeps_the_final_fit_with_the_best_closed_loop_score(tmp_path):
-    rc = _train(tmp_path, "--imitation-final-fits", "3", "--imitation-select-on", "course-paper", "hills-train",
+    rc = _train(tmp_path, "--imitation-final-fits", "3", "--imitation-select-on", "course-paper", "course-diagonal",
                 "--imitation-select-max-episode-s", "3")
     assert rc == 0
     (run_dir,) = tmp_path.iterdir()

@@ -9,7 +9,7 @@ validation). The evaluation's unseen terrains (hills and fields from seed 1000 u
 =====================  =====================================================================================
 ``course-paper``       the paper's course (training's ``mix`` drives it)
 ``course-diagonal``    its profile at 30 deg (also in the ``mix``)
-``hills-train``        random hills on :data:`VALIDATION_HILLS_SEEDS` (seeds below 1000: training's hills)
+``hills-train``        random hills on :data:`VALIDATION_HILLS_SEEDS` (980-999: training's hills)
 =====================  =====================================================================================
 
 Each candidate's figures (:data:`FIGURES` on every scenario) are read against a reference controller's
@@ -31,8 +31,10 @@ from eval.scenarios import Scenario, get_scenario, hills_scenario
 
 #: The figures a candidate is scored on (``wheelleg eval`` summary keys, degrees).
 FIGURES: tuple[str, ...] = ("max_abs_pitch_deg", "max_abs_roll_deg", "rms_pitch_deg", "rms_roll_deg")
-#: Terrain seeds of ``hills-train``: training's hills (below 1000), none of the evaluation's.
-VALIDATION_HILLS_SEEDS: tuple[int, ...] = (990, 991, 992, 993, 994)
+#: Terrain seeds of ``hills-train``: twenty of training's hills (below 1000), none of the evaluation's; as many
+#: as the evaluation's ``hills`` has, since its max is a tail figure (the first run's five validation seeds put a
+#: candidate's max pitch 0.05 deg below exact's, and the twenty unseen ones 0.5 deg above it).
+VALIDATION_HILLS_SEEDS: tuple[int, ...] = tuple(range(980, 1000))
 #: Smallest reference value a figure is divided by, degrees.
 FLOOR_DEG = 0.05
 #: The validation scenarios :func:`validation_scenario` builds.
