@@ -802,7 +802,8 @@ def test_recipe_reproduces_the_committed_policys_config(recipe, seed):
     assert (committed / "command.txt").read_text().split()[:2] == ["wheelleg", "train"]
     for key in ("run_dir", "progress_bar", "run_name"):
         got.pop(key, None), want.pop(key, None)
-    defaults = {"": dataclasses.asdict(TrainConfig()), "imitation": dataclasses.asdict(ImitationConfig())}
+    defaults = json.loads(json.dumps(  # as JSON has them (a tuple is a list)
+        {"": dataclasses.asdict(TrainConfig()), "imitation": dataclasses.asdict(ImitationConfig())}))
     for section, g, w in (("", got, want), ("imitation", got["imitation"], want["imitation"])):
         for key in set(g) - set(w):
             assert g.pop(key) == (ADDED_SINCE[key] if not section and key in ADDED_SINCE else defaults[section][key]), key
