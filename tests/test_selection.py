@@ -61,6 +61,7 @@ def test_the_best_candidate_is_the_lowest_finite_score():
     failed.add(0, "policy:x.onnx")
     with pytest.raises(ValueError, match="every one failed"):
         failed.best()
+    assert failed.to_dict()["kept"] is None
 
 
 def test_validation_scenarios_are_training_terrains_and_bad_names_are_refused():
@@ -111,6 +112,26 @@ def test_training_keeps_the_final_fit_with_the_best_closed_loop_score(tmp_path):
     acts = [load_policy(run_dir / "candidates" / f"fit-{j}" / "model.zip", allow_pickle=True)
             .predict(obs, deterministic=True)[0] for j in range(3)]
     np.testing.assert_allclose(model, acts[sel["kept"]], atol=1e-6)  # the run's model is the kept candidate
+
+
+def test_when_every_fit_fails_validation_the_model_is_fit_0_and_the_record_says_so(tmp_path, monkeypatch, capsys):
+    import eval.runner
+
+    class Result:
+        def __init__(self, failed):
+            self.summary = {**_figs(), "tip_over": failed, "body_strike": False}
+
+    monkeypatch.setattr(eval.runner, "evaluate", lambda controller, scenario, **_: Result(controller != "exact"))
+    assert _train(tmp_path, "--imitation-final-fits", "2", "--imitation-select-on", "course-paper") == 0
+    assert "every one of the 2 final fits failed a validation scenario" in capsys.readouterr().out
+    (run_dir,) = tmp_path.iterdir()
+    sel = json.loads((run_dir / "imitation.json").read_text())["selection"]
+    assert sel["kept"] is None and [c["misses"] for c in sel["candidates"]] == [None, None]
+    env = gym.make("WheelLeg-InSitu-v0", duration_s=1.0)
+    obs, _ = env.reset(seed=1)
+    model, fit0 = (load_policy(p, allow_pickle=True).predict(obs, deterministic=True)[0]
+                   for p in (run_dir / "model.zip", run_dir / "candidates" / "fit-0" / "model.zip"))
+    np.testing.assert_allclose(model, fit0, atol=1e-6)
 
 
 @pytest.mark.parametrize("extra, message", [

@@ -161,7 +161,8 @@ class Selection:
         return int(min(finite, key=lambda c: (c["misses"], c["score"]))["fit"])
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready (``imitation.json``'s ``selection``): scenarios, reference, floor, figures, scores, kept."""
+        """JSON-ready (``imitation.json``'s ``selection``): scenarios, reference, floor, figures, scores, and the
+        kept fit (None where every candidate failed)."""
         kept = self.best() if any(math.isfinite(c["score"]) for c in self.candidates) else None
         return {"scenarios": list(self.scenarios), "hills_train_seeds": list(VALIDATION_HILLS_SEEDS),
                 "reference": self.reference, "floor_deg": self.floor_deg, "figures": list(FIGURES),

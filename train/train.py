@@ -476,20 +476,29 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
             if selection is not None:
                 entry = selection.add(j, f"policy:{out / 'model.onnx'}")
                 (out / "selection.json").write_text(json.dumps(json_entry(entry), indent=2))
-                print(f"imitation final fit {j}: above {selection.reference} on {entry['misses']} of "
-                      f"{len(FIGURES) * len(selection.scenarios)} figures, closed-loop score {entry['score']:.4f} "
-                      f"(0 = {selection.reference}'s figures on {', '.join(selection.scenarios)})", flush=True)
+                if entry["misses"] is None:
+                    print(f"imitation final fit {j}: tipped over or struck its body on a validation scenario "
+                          f"({', '.join(selection.scenarios)}): never kept", flush=True)
+                else:
+                    print(f"imitation final fit {j}: above {selection.reference} on {entry['misses']} of "
+                          f"{len(FIGURES) * len(selection.scenarios)} figures, closed-loop score {entry['score']:.4f} "
+                          f"(0 = {selection.reference}'s figures on {', '.join(selection.scenarios)})", flush=True)
 
         imitation = pretrain(model, venv, cfg.imitation, seed=cfg.seed, on_candidate=save_candidate,
                              residual=residual)
         if selection is not None:
-            kept = selection.best()
-            model.set_parameters(str(run_dir / "candidates" / f"fit-{kept}" / "model.zip"), exact_match=True,
-                                 device="cpu")
             imitation["selection"] = selection.to_dict()
-            entry = selection.candidates[[c["fit"] for c in selection.candidates].index(kept)]
-            print(f"imitation: kept final fit {kept} of {len(selection.candidates)} (above {selection.reference} on "
-                  f"{entry['misses']} figures, closed-loop score {entry['score']:.4f})", flush=True)
+            kept = imitation["selection"]["kept"]
+            if kept is None:  # the run's model stays fit 0, as without a selection, and the record says why
+                print(f"imitation: every one of the {len(selection.candidates)} final fits failed a validation "
+                      "scenario; the model is fit 0, as without --imitation-select-on", flush=True)
+            else:
+                model.set_parameters(str(run_dir / "candidates" / f"fit-{kept}" / "model.zip"), exact_match=True,
+                                     device="cpu")
+                entry = selection.candidates[[c["fit"] for c in selection.candidates].index(kept)]
+                print(f"imitation: kept final fit {kept} of {len(selection.candidates)} (above "
+                      f"{selection.reference} on {entry['misses']} figures, closed-loop score {entry['score']:.4f})",
+                      flush=True)
         with th.no_grad():
             model.policy.log_std.fill_(cfg.log_std_after_imitation)
         model.save(run_dir / "imitation_model.zip")
