@@ -2,9 +2,10 @@
 
 Two fits of the same DAgger samples that differ only in the minibatch order leave the action error the same to
 a few percent and the closed loop not: on the paper course they differ by 0.5 deg of max pitch (the preview
-policy's model card). The action error cannot tell them apart, so :func:`select` runs each candidate in closed
-loop on **validation scenarios drawn from training's own terrains** and keeps the best, as DAgger's analysis has it (Ross et al., 2011: return the best policy of the sequence on
-validation). The evaluation's unseen terrains (hills and fields from seed 1000 up) stay unseen.
+policy's model card). The action error cannot tell them apart, so a :class:`Selection` runs each candidate in
+closed loop on **validation scenarios drawn from training's own terrains** and keeps the best, as DAgger's
+analysis has it (Ross et al., 2011: return the best policy of the sequence on validation). The evaluation's
+unseen terrains (hills and fields from seed 1000 up) stay unseen; the validation's may have been trained on.
 
 =====================  =====================================================================================
 ``course-paper``       the paper's course (training's ``mix`` drives it)
