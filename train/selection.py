@@ -45,11 +45,10 @@ VALIDATION_SCENARIOS: tuple[str, ...] = ("course-paper", "course-diagonal", "hil
 def validation_scenario(name: str, max_episode_s: float | None = None) -> Scenario:
     """The validation scenario called ``name`` (one of :data:`VALIDATION_SCENARIOS`); ``max_episode_s``
     shortens its episodes (smoke tests)."""
+    check_scenarios((name,))
     if name == "hills-train":
         return hills_scenario(VALIDATION_HILLS_SEEDS, max_episode_s=max_episode_s, name="hills-train")
-    if name in ("course-paper", "course-diagonal"):
-        return get_scenario(name, max_episode_s=max_episode_s)
-    raise ValueError(f"unknown validation scenario {name!r}; allowed: {', '.join(VALIDATION_SCENARIOS)}")
+    return get_scenario(name, max_episode_s=max_episode_s)
 
 
 def check_scenarios(names: Sequence[str]) -> tuple[str, ...]:
