@@ -322,6 +322,65 @@ def test_mirror_policy_ignores_the_fields_it_is_told_to(tmp_path, obs_dim):
         assert PPO.load(tmp_path / "m.zip", device="cpu").policy.ignore_fields == fields
 
 
+@pytest.mark.parametrize("mode", ["preview", "symmetric-state"])
+def test_mirror_policy_antisymmetric_part_reads_only_the_preview(tmp_path, mode):
+    """``antisymmetric_input``: the policy stays exactly equivariant, and on a mirror-symmetric preview (a course
+    level across) its roll and twist command is exactly zero however asymmetric the robot's own values are; an
+    asymmetric preview still moves it, and the symmetric part still reads the robot. Without a preview it is
+    refused, as is an unknown mode."""
+    import torch as th
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from train.symmetric import MirrorActorCriticPolicy
+    from wheelleg_env.sensors import OBS_LAYOUT, mirror_action, mirror_observation
+
+    preview = 4 * 5
+    size = 2 * OBS_LAYOUT.size + preview
+    space = gym.spaces.Box(-np.inf, np.inf, (size,), np.float32)
+    act = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+    policy = MirrorActorCriticPolicy(space, act, lambda _: 1e-3, net_arch=dict(pi=[32, 32], vf=[16]),
+                                     preview_size=preview, antisymmetric_input=mode)
+    with th.no_grad():
+        for p in policy.parameters():
+            p.add_(0.3 * th.randn_like(p))
+
+    def mean(x):
+        with th.no_grad():
+            return policy.get_distribution(th.as_tensor(x, dtype=th.float32)).distribution.mean.numpy().copy()
+
+    def anti(a):
+        return 0.5 * (a - mirror_action(a))
+
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(64, size)).astype(np.float32)
+    m_obs = mirror_observation(obs, preview_size=preview)
+    np.testing.assert_array_equal(mean(m_obs), mirror_action(mean(obs)))
+    assert np.abs(anti(mean(obs))).max() > 1e-3  # an asymmetric preview moves roll and twist
+    level = obs.copy()  # the preview mirror-symmetric, the robot's values not
+    level[:, -preview:] = 0.5 * (obs + m_obs)[:, -preview:]
+    np.testing.assert_array_equal(anti(mean(level)), 0.0)
+    poked = level.copy()
+    poked[:, OBS_LAYOUT.slices["roll"]] += 3.0  # the robot's roll: no roll command from it...
+    np.testing.assert_array_equal(anti(mean(poked)), 0.0)
+    bent = level.copy()
+    bent[:, OBS_LAYOUT.slices["pitch"]] += 3.0  # ...while the symmetric part reads the robot
+    assert np.abs(mean(bent) - mean(level)).max() > 1e-4
+    with pytest.raises(ValueError, match="antisymmetric_input must be one of"):
+        MirrorActorCriticPolicy(space, act, lambda _: 1e-3, preview_size=preview, antisymmetric_input="roll")
+    flat = gym.spaces.Box(-np.inf, np.inf, (OBS_LAYOUT.size,), np.float32)
+    with pytest.raises(ValueError, match="preview_size 0"):
+        MirrorActorCriticPolicy(flat, act, lambda _: 1e-3, antisymmetric_input=mode)
+    if mode == "preview":  # through an SB3 save and load
+        env = make_vec_env(lambda: gym.make("WheelLeg-InSitu-v0", duration_s=1.0, terrain_preview=True), n_envs=1)
+        n_preview = env.observation_space.shape[0] - OBS_LAYOUT.size
+        model = PPO(MirrorActorCriticPolicy, env, n_steps=64, batch_size=64,
+                    policy_kwargs=dict(net_arch=dict(pi=[16], vf=[16]), preview_size=n_preview,
+                                       antisymmetric_input=mode))
+        model.save(tmp_path / "m.zip")
+        assert PPO.load(tmp_path / "m.zip", device="cpu").policy.antisymmetric_input == mode
+
+
 def test_symmetrised_statistics_commute_with_the_mirror():
     from stable_baselines3.common.running_mean_std import RunningMeanStd
 

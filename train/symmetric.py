@@ -29,6 +29,20 @@ what its expert does not read: the measured cylinder speeds are mostly the exper
 student that reads them learns to copy its own last action (the "copycat" problem of behaviour cloning from
 histories: Wen et al., 2020), which in closed loop feeds its own twist and roll back. The mask is
 mirror-invariant (whole fields), so the symmetry stays exact.
+
+``policy_kwargs=dict(antisymmetric_input="preview")`` (or ``"symmetric-state"``) restricts what the action's
+left-right *antisymmetric* part (``(a - M_a a) / 2``: the roll and twist commands) may read, for a preview policy:
+
+    mean(s) = P_s m(s) + P_a m(r(s)),   P_s a = (a + M_a a) / 2,   P_a a = (a - M_a a) / 2
+
+with ``m`` the symmetrised mean above and ``r(s)`` the input with the robot's values (the observation and its
+filtered copies) zeroed (``"preview"``: the normalised mean) or replaced by their mirror-symmetric part
+``(x + M_s x) / 2`` (``"symmetric-state"``), the terrain preview kept. ``r`` commutes with the mirror, so
+``mean`` stays exactly equivariant; and where the preview is itself mirror-symmetric (a course level across),
+``r(s)`` is a fixed point of the mirror, so the antisymmetric command is exactly zero whatever the robot's own
+asymmetries: the policy cannot amplify them into roll. Its roll feedback must then come from elsewhere: a residual
+on the antisymmetric part of ``exact`` (``baselines.residual``, ``part="antisymmetric"``), whose roll and twist
+the policy corrects only from the terrain ahead. The actor runs twice more (a batch four times as long).
 """
 
 from __future__ import annotations
@@ -49,11 +63,20 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
     """SB3's ``ActorCriticPolicy`` (MLP, shared flatten extractor, Gaussian actions) symmetrised left-right."""
 
     def __init__(self, observation_space: Any, action_space: Any, *args: Any, ignore_fields: tuple[str, ...] = (),
-                 preview_size: int = 0, **kwargs: Any):
+                 preview_size: int = 0, antisymmetric_input: str = "all", **kwargs: Any):
         super().__init__(observation_space, action_space, *args, **kwargs)
         self.ignore_fields = tuple(ignore_fields)
         #: values of the terrain preview that end the input (a preview policy's, ``baselines.history``); 0 = none
         self.preview_size = int(preview_size)
+        #: what the action's antisymmetric part reads (see the module): "all", "preview", "symmetric-state"
+        self.antisymmetric_input = antisymmetric_input
+        if antisymmetric_input not in ANTISYMMETRIC_INPUTS:
+            raise ValueError(f"antisymmetric_input must be one of {list(ANTISYMMETRIC_INPUTS)}; got "
+                             f"{antisymmetric_input!r}")
+        if antisymmetric_input != "all" and self.preview_size <= 0:
+            raise ValueError(f"antisymmetric_input={antisymmetric_input!r} leaves the roll and twist commands only "
+                             f"the terrain preview to read, and this policy's input has none (preview_size 0): "
+                             f"give the env terrain_preview=True, or antisymmetric_input='all'")
         unknown = [f for f in self.ignore_fields if f not in OBS_LAYOUT.slices]
         if unknown or isinstance(ignore_fields, str):
             raise ValueError(f"ignore_fields must be a tuple of observation fields; got {ignore_fields!r} "
@@ -72,7 +95,7 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         return {**super()._get_constructor_parameters(), "ignore_fields": self.ignore_fields,
-                "preview_size": self.preview_size}
+                "preview_size": self.preview_size, "antisymmetric_input": self.antisymmetric_input}
 
     def mirror_obs(self, obs: th.Tensor) -> th.Tensor:
         return obs[..., self.obs_index] * self.obs_sign
@@ -89,7 +112,22 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
         latent_pi, latent_vf = self.mlp_extractor(th.cat([features, self.mirror_obs(features)]))
         mean = self.action_net(latent_pi)
         values = self.value_net(latent_vf)
-        return 0.5 * (mean[:n] + self.mirror_act(mean[n:])), 0.5 * (values[:n] + values[n:])
+        mean = 0.5 * (mean[:n] + self.mirror_act(mean[n:]))
+        if self.antisymmetric_input != "all":
+            reduced = self._antisymmetric_input(features)
+            anti = self.action_net(self.mlp_extractor.forward_actor(th.cat([reduced, self.mirror_obs(reduced)])))
+            anti = 0.5 * (anti[:n] + self.mirror_act(anti[n:]))
+            mean = 0.5 * (mean + self.mirror_act(mean)) + 0.5 * (anti - self.mirror_act(anti))
+        return mean, 0.5 * (values[:n] + values[n:])
+
+    def _antisymmetric_input(self, features: th.Tensor) -> th.Tensor:
+        """``r(s)`` of the module: the robot's values zeroed or made mirror-symmetric, the trailing preview kept."""
+        body, preview = features[..., :-self.preview_size], features[..., -self.preview_size:]
+        if self.antisymmetric_input == "preview":
+            body = th.zeros_like(body)
+        else:
+            body = 0.5 * (body + self.mirror_obs(features)[..., :-self.preview_size])
+        return th.cat([body, preview], dim=-1)
 
     def _distribution(self, mean: th.Tensor) -> DiagGaussianDistribution:
         log_std = 0.5 * (self.log_std + self.mirror_act(self.log_std))
@@ -112,6 +150,10 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
 
     def predict_values(self, obs: th.Tensor) -> th.Tensor:
         return self._heads(obs)[1]
+
+
+#: What the action's antisymmetric part of a :class:`MirrorActorCriticPolicy` may read (see the module).
+ANTISYMMETRIC_INPUTS: tuple[str, ...] = ("all", "preview", "symmetric-state")
 
 
 def input_mask(size: int, fields: tuple[str, ...], preview_size: int = 0) -> np.ndarray:
