@@ -9,6 +9,10 @@
 # only anticipates. On a preview that is mirror-symmetric (the paper course) that command is exactly zero. The
 # roll-residual recipe's student, whose antisymmetric command read everything, rolled the paper course 0.213 deg:
 # it grew its roll from asymmetries of its own state (MODEL_CARD.md, "Why it rolls the paper course").
+# Tried with seed 1 (2026-12-24, 63 min here): the paper course 3.95 / 0.014 deg (the first student under the 0.05
+# roll target) and the diagonal 5.80 / 3.55, RMS 0.97 / 0.54 (below exact on all four), but the 20 unseen hills rolled
+# on every seed (max 4.50 / 3.02, RMS 0.274 / 0.337 against exact's 3.79 / 1.44, 0.091 / 0.025): a roll command read
+# from the terrain alone is triggered wherever the ground is rough across. Not kept: MODEL_CARD.md, "Recipes tried".
 # Keys are TrainConfig's fields (train/train.py), the imitation section's ImitationConfig's (train/imitation.py);
 # `wheelleg train --help` describes each. A flag given with --recipe overrides the recipe's value.
 algo: ppo
