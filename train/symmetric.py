@@ -43,6 +43,9 @@ filtered copies) zeroed (``"preview"``: the normalised mean) or replaced by thei
 asymmetries: the policy cannot amplify them into roll. Its roll feedback must then come from elsewhere: a residual
 on the antisymmetric part of ``exact`` (``baselines.residual``, ``part="antisymmetric"``), whose roll and twist
 the policy corrects only from the terrain ahead. The actor runs twice more (a batch four times as long).
+Tried once (``train/recipes/ppo-dagger-mpc-antisym-preview.yml``; the preview policy's model card, eighteenth run):
+the paper course's roll fell to 0.014 deg, but a roll command read from the terrain alone fires wherever the
+ground is rough across, and the unseen hills rolled on every seed.
 """
 
 from __future__ import annotations
