@@ -112,24 +112,25 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
         if self.ignore_fields:
             features = features * self.input_mask
         n = features.shape[0]
-        latent_pi, latent_vf = self.mlp_extractor(th.cat([features, self.mirror_obs(features)]))
-        mean = self.action_net(latent_pi)
+        mirrored = self.mirror_obs(features)
+        latent_pi, latent_vf = self.mlp_extractor(th.cat([features, mirrored]))
+        mean = _symmetrise(self.action_net(latent_pi), n, self.act_index)
         values = self.value_net(latent_vf)
-        mean = 0.5 * (mean[:n] + self.mirror_act(mean[n:]))
         if self.antisymmetric_input != "all":
-            reduced = self._antisymmetric_input(features)
+            reduced = self._antisymmetric_input(features, mirrored)
             anti = self.action_net(self.mlp_extractor.forward_actor(th.cat([reduced, self.mirror_obs(reduced)])))
-            anti = 0.5 * (anti[:n] + self.mirror_act(anti[n:]))
+            anti = _symmetrise(anti, n, self.act_index)
             mean = 0.5 * (mean + self.mirror_act(mean)) + 0.5 * (anti - self.mirror_act(anti))
         return mean, 0.5 * (values[:n] + values[n:])
 
-    def _antisymmetric_input(self, features: th.Tensor) -> th.Tensor:
-        """``r(s)`` of the module: the robot's values zeroed or made mirror-symmetric, the trailing preview kept."""
+    def _antisymmetric_input(self, features: th.Tensor, mirrored: th.Tensor) -> th.Tensor:
+        """``r(s)`` of the module from the features and their mirror image: the robot's values zeroed or made
+        mirror-symmetric, the trailing preview kept."""
         body, preview = features[..., :-self.preview_size], features[..., -self.preview_size:]
         if self.antisymmetric_input == "preview":
             body = th.zeros_like(body)
         else:
-            body = 0.5 * (body + self.mirror_obs(features)[..., :-self.preview_size])
+            body = 0.5 * (body + mirrored[..., :-self.preview_size])
         return th.cat([body, preview], dim=-1)
 
     def _distribution(self, mean: th.Tensor) -> DiagGaussianDistribution:
@@ -153,6 +154,12 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
 
     def predict_values(self, obs: th.Tensor) -> th.Tensor:
         return self._heads(obs)[1]
+
+
+def _symmetrise(out: th.Tensor, n: int, act_index: th.Tensor) -> th.Tensor:
+    """``(f(s) + M_a f(M_s s)) / 2`` from one batch ``out`` of ``2 n`` actions: ``f`` of ``n`` inputs, then of their
+    mirror images (the actor's output of ``cat([s, M_s s])``)."""
+    return 0.5 * (out[:n] + out[n:][..., act_index])
 
 
 #: What the action's antisymmetric part of a :class:`MirrorActorCriticPolicy` may read (see the module).
@@ -221,7 +228,7 @@ def _mirror_actor(base: type) -> type:
             return th.cat([obs, obs[..., self.obs_index] * self.obs_sign])
 
         def _sym(self, x: th.Tensor, n: int) -> th.Tensor:
-            return 0.5 * (x[:n] + x[n:][..., self.act_index])
+            return _symmetrise(x, n, self.act_index)
 
         if hasattr(base, "get_action_dist_params"):  # SAC, TQC: a squashed Gaussian, elementwise
             def get_action_dist_params(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
