@@ -821,6 +821,52 @@ def test_imitation_of_a_residual_labels_what_composes_the_experts_action():
         obs = plain.step(expert.predict(obs)[0])[0]
 
 
+def test_anticipation_labels_keep_the_experts_answer_to_the_ground_ahead_and_the_bases_roll_feedback():
+    """``anticipation_labels``: each label composes the expert's action less its roll and twist on level ground ahead
+    (a twin mpc answers the observation with its preview made mirror-symmetric, before it moves on) plus the base's
+    roll and twist (a twin mpc and a twin exact replay the rollout); on hills the difference is not
+    zero; without a residual or a preview the option is refused."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from baselines import make_controller
+    from baselines.mpc import MPCController
+    from baselines.residual import ResidualSpec
+    from train.imitation import _collect
+    from train.zoo import ResidualOnController
+    from wheelleg_env.sensors import mirror_action, mirror_observation
+
+    spec = ResidualSpec(base="exact", scale=2.0, heave=True, part="antisymmetric")
+    req = MPCController.env_requirements()
+    venv = DummyVecEnv([lambda: ResidualOnController(
+        gym.make("WheelLeg-Course-v0", terrain="hills", max_episode_s=8.0, **req), **spec.to_dict())])
+    venv.seed(0)
+    robot = venv.get_attr("robot")[0]
+    preview = venv.observation_space.shape[0] - 30
+    got = _collect(venv, None, [make_controller("mpc", robot)], 300, 0.0, np.random.default_rng(0),
+                   residual=spec, anticipation=True, preview_size=preview)
+    assert got.base_mismatch_steps == 0 and got.obs.shape == (300, 30 + preview)
+    twin, base = make_controller("mpc", robot), make_controller("exact", robot)
+
+    def anti(u):
+        return 0.5 * (u - mirror_action(u))
+
+    moved = 0.0
+    for x, y, lim in zip(got.obs, got.labels, got.limits):
+        level_x = x.copy()
+        level_x[-preview:] = 0.5 * (x + mirror_observation(x, preview_size=preview))[-preview:]
+        level = twin.counterfactual(level_x)
+        a, b = twin.predict(x)[0], base.predict(x)[0]
+        want = np.clip(a - anti(level) + anti(b), -1, 1)
+        np.testing.assert_allclose(np.clip(anti(b) + 2.0 * y, -1, 1), want, atol=1e-5)
+        np.testing.assert_array_equal(lim, np.where(np.abs(want) >= 1.0, np.sign(want), 0.0))
+        moved = max(moved, float(np.abs(anti(a) - anti(level)).max()))
+    assert moved > 1e-3  # hills ramp in from flat ground: within 6 s the ground ahead is rough across and asks for roll
+    with pytest.raises(ValueError, match="anticipation labels need a residual action"):
+        _collect(venv, None, [twin], 4, 0.0, np.random.default_rng(0), anticipation=True, preview_size=preview)
+    with pytest.raises(ValueError, match="and a terrain preview; got residual .*, preview_size 0"):
+        _collect(venv, None, [twin], 4, 0.0, np.random.default_rng(0), residual=spec, anticipation=True)
+
+
 def test_imitation_options_without_imitate_are_refused(capsys):
     """An --imitation-* option without --imitate is an error that names it, not silently dropped."""
     rc = main(["train", "--algo", "ppo", "--timesteps", "0", "--imitation-pair-prob", "0.5"])

@@ -115,6 +115,17 @@ class ImitationConfig:
     mirror: bool = True
     """Add the left-right mirror image of every labelled sample (the robot and the expert are symmetric), so
     the policy is symmetric too and does not roll the body on a symmetric course."""
+    anticipation_labels: bool = False
+    """Replace the expert's roll feedback in every label by the residual base's, keeping only the expert's
+    *anticipation*: the label composes ``a_e(x) - A a_e(x_s) + A u_b(x)``, where ``a_e`` is the expert's action,
+    ``u_b`` the base's, ``A u = (u - M u) / 2`` the left-right antisymmetric part (roll and twist) and ``x_s`` the
+    observation with its terrain preview made mirror-symmetric (a copy of the expert answers it from the same state,
+    ``Controller.counterfactual``: one solve more per labelled sample). What is left of the expert's roll and twist
+    is its answer to the asymmetry of the ground *ahead*; its answer to the roll the robot already has is the
+    base's. For a student whose roll and twist read only the preview and the robot's mirror-symmetric part
+    (``MirrorActorCriticPolicy(antisymmetric_input=...)``): a plain label's antisymmetric part also holds the
+    expert's feedback less the base's, a function of the robot's roll that such a student cannot see, and fits
+    as a roll command wherever the ground is rough across. Needs a residual action and a terrain preview."""
 
 
 def imitation_error(mean: Any, label: Any, bound_loss: bool = True, limit: Any = None) -> Any:
@@ -230,7 +241,7 @@ class Collected(NamedTuple):
 def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.Generator,
              counterfactual_prob: float = 0.0, counterfactual_sd: np.ndarray | None = None,
              counterfactual_held: float = 0.0, pair_prob: float = 0.0, pair_scale_min: float = 0.05,
-             residual: Any = None) -> Collected:
+             residual: Any = None, anticipation: bool = False, preview_size: int = 0) -> Collected:
     """Roll out ``policy_fn`` (None = the expert) in the raw (unnormalised) VecEnv; expert labels every obs.
     With an observation filter (``baselines.history``) the expert reads the env's own observation, the first
     ``base_size`` values. With ``counterfactual_prob`` > 0, each worker's step adds, with that probability, one
@@ -249,8 +260,17 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
     env's, so it answers as the env's will; every label is then the residual that composes the expert's
     action with the base's (``ResidualSpec.residual_for``), a counterfactual's with the base's counterfactual,
     and a step the expert runs sends the residual of its action. The env's ``info["residual_base_action"]``
-    checks the copies (:attr:`Collected.base_mismatch_steps`)."""
+    checks the copies (:attr:`Collected.base_mismatch_steps`).
+
+    ``anticipation`` (needs ``residual`` and the trailing preview's ``preview_size``): every label composes the
+    expert's action with its roll and twist feedback replaced by the base's (``ImitationConfig.anticipation_labels``);
+    that composed action is then the "expert's" for the limits and for a step the expert runs."""
     from baselines.residual import ResidualAction
+    from wheelleg_env.sensors import mirror_action, mirror_observation
+
+    if anticipation and (residual is None or preview_size <= 0):
+        raise ValueError("anticipation labels need a residual action (its base's roll feedback replaces the "
+                         f"expert's) and a terrain preview; got residual {residual!r}, preview_size {preview_size}")
 
     filt = getattr(venv, "filter", None)
     # the expert reads the env's own observation (with a preview policy's filters: the first values and the
@@ -272,6 +292,24 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
     def label(expert_action: np.ndarray, base_action: np.ndarray | None) -> np.ndarray:
         return expert_action if residual is None else residual.residual_for(expert_action, base_action)
 
+    def antisymmetric(u: np.ndarray) -> np.ndarray:
+        return 0.5 * (u - mirror_action(u))
+
+    def level_ahead(x: np.ndarray) -> np.ndarray:
+        """``x`` with its terrain preview replaced by the preview's mirror-symmetric part."""
+        x = x.copy()
+        x[-preview_size:] = 0.5 * (x + mirror_observation(x, preview_size=preview_size))[-preview_size:]
+        return x
+
+    def level_answer(i: int, x: np.ndarray) -> np.ndarray:
+        """Expert ``i``'s answer to ``x`` with the ground ahead made mirror-symmetric, from its current state."""
+        return experts[i].counterfactual(expert_obs(level_ahead(x)))
+
+    def anticipating(expert_action: np.ndarray, level: np.ndarray, base_action: np.ndarray) -> np.ndarray:
+        """The expert's action with its roll and twist feedback (its answer on level ground ahead, ``level``)
+        replaced by the base's (``anticipation``)."""
+        return np.clip(expert_action - antisymmetric(level) + antisymmetric(base_action), -1.0, 1.0)
+
     def perturbed(x: np.ndarray, delta: np.ndarray) -> np.ndarray:
         """A copy of ``x`` with ``delta`` added, lifted into the filtered copies (or held, ``counterfactual_held``)."""
         x = x.copy()
@@ -281,7 +319,10 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
     def counterfactual(i: int, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The expert's answer to ``x`` and the label that composes it."""
         a = experts[i].counterfactual(expert_obs(x))
-        return a, label(a, bases[i].counterfactual(expert_obs(x)) if bases else None)
+        b = bases[i].counterfactual(expert_obs(x)) if bases else None
+        if anticipation:
+            a = anticipating(a, level_answer(i, x), b)
+        return a, label(a, b)
 
     for _ in range(steps // n):
         if counterfactual_prob > 0:
@@ -297,9 +338,12 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
                 scale = pair_scale_min ** rng.random()  # log-uniform in [pair_scale_min, 1]
                 x = perturbed(obs[i], scale * antisymmetric_perturbation(rng, counterfactual_sd))
                 pending.append((i, x, *counterfactual(i, x), scale))
+        levels = [level_answer(i, obs[i]) for i in range(n)] if anticipation else None  # before predict moves on
         actions = np.stack([e.predict(expert_obs(o), deterministic=True)[0] for e, o in zip(experts, obs)])
         base_actions = (np.stack([b.predict(expert_obs(o), deterministic=True)[0] for b, o in zip(bases, obs)])
                         if bases else None)
+        if levels is not None:
+            actions = anticipating(actions, np.stack(levels), base_actions)
         labels = np.stack([label(actions[i], None if base_actions is None else base_actions[i]) for i in range(n)])
         for i, x, a, y, scale in pending:
             if max(np.abs(a).max(), np.abs(actions[i]).max()) <= 0.95:
@@ -398,7 +442,7 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
     for rnd in range(cfg.rounds + 1):
         got = _collect(raw, None if rnd == 0 else policy_fn, experts, cfg.steps_per_round, cfg.beta, rng,
                        cfg.counterfactual_prob, sd, cfg.counterfactual_held, cfg.pair_prob, cfg.pair_scale_min,
-                       residual)
+                       residual, cfg.anticipation_labels, preview_size)
         x, y, (x0, x1, dy, sc), lim, sat = got.obs, got.labels, got.pairs, got.limits, got.saturated
         mismatch += got.base_mismatch_steps
         if got.base_mismatch_steps:
@@ -487,7 +531,7 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
             "counterfactual_prob": cfg.counterfactual_prob, "counterfactual_held": cfg.counterfactual_held,
             "counterfactual_sd": sd_by_field if cfg.counterfactual_prob > 0 or cfg.pair_prob > 0 else None,
             "pair_prob": cfg.pair_prob, "pair_weight": cfg.pair_weight, "pair_scale_min": cfg.pair_scale_min,
-            "final_fits": cfg.final_fits,
+            "final_fits": cfg.final_fits, "anticipation_labels": cfg.anticipation_labels,
             "residual": None if residual is None else residual.to_dict(), "base_mismatch_steps": mismatch,
             "env_steps": (cfg.rounds + 1) * (cfg.steps_per_round // raw.num_envs) * raw.num_envs,
             "rounds": history}

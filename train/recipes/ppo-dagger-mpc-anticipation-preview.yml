@@ -1,0 +1,45 @@
+# A preview policy whose roll and twist are the terrain's alone, learnt from labels that hold only the expert's
+# anticipation (#16 item 3):
+#   wheelleg train --recipe ppo-dagger-mpc-anticipation-preview --seed SEED
+# ppo-dagger-mpc-antisym-preview.yml (a residual on exact's roll and twist; the student's roll and twist command reads
+# only the terrain ahead and the robot's mirror-symmetric part) with labels whose roll and twist are exact's plus
+# mpc's answer to the asymmetry of the ground ahead (ImitationConfig.anticipation_labels, train/imitation.py: mpc's
+# action less its roll and twist with the preview made mirror-symmetric). That recipe's labels held mpc's roll
+# feedback less exact's, a function of the robot's roll its student cannot see: it fitted them as a roll command
+# wherever the ground is rough across and rolled every one of the 20 unseen hills (MODEL_CARD.md). No counterfactual
+# samples: they perturb the robot's antisymmetric values, which this student's roll and twist command does not read
+# (and an anticipation label costs one mpc solve more, so a sample costs two).
+# Keys are TrainConfig's fields (train/train.py), the imitation section's ImitationConfig's (train/imitation.py);
+# `wheelleg train --help` describes each. A flag given with --recipe overrides the recipe's value.
+algo: ppo
+env_id: WheelLeg-Course-v0
+# the policy's output is a residual on exact's roll and twist: twice the speed limit per unit, the heave included,
+# so any command mpc gives is one the residual composes (baselines.residual.ResidualSpec.residual_for)
+residual:
+  base: exact
+  scale: 2.0
+  heave: true
+  part: antisymmetric
+vec_env: subproc
+timesteps: 0
+obs_history_s: [0.2, 0.5, 1.0]
+env_kwargs:
+  terrain_preview: true
+  terrain_preview_distances_m: [-0.2, -0.15, -0.1, -0.05, 0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5,
+                                0.55, 0.6, 0.65, 0.7, 0.75, 0.8, 0.85, 0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2, 1.25, 1.3,
+                                1.35, 1.4, 1.45, 1.5, 1.55, 1.6, 1.65, 1.7, 1.75, 1.8, 1.85, 1.9, 1.95, 2.0]
+hyperparams:
+  policy_kwargs: "dict(net_arch=dict(pi=[256, 256], vf=[128, 128]), log_std_init=-1.0, antisymmetric_input='symmetric-state')"
+imitation:
+  expert: mpc
+  expert_params:
+    contact_shift: false
+    speed_filter_s: 0.0
+    track_weight: 0.01  # mpc's tuning before its first-knot and roll weights (docs/benchmark/mpc_model.md)
+    roll_weight: 1.0
+    horizon_s: 2.0  # the horizon before 2026-12-16 (3 s since)
+  rounds: 4
+  steps_per_round: 40000
+  saturated_weight: 5
+  antisymmetric_weight: 10
+  anticipation_labels: true
