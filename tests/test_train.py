@@ -831,7 +831,7 @@ def test_anticipation_labels_keep_the_experts_answer_to_the_ground_ahead_and_the
     from baselines import make_controller
     from baselines.mpc import MPCController
     from baselines.residual import ResidualSpec
-    from train.imitation import _collect
+    from train.imitation import ImitationConfig, _collect, pretrain
     from train.zoo import ResidualOnController
     from wheelleg_env.sensors import mirror_action, mirror_observation
 
@@ -865,6 +865,8 @@ def test_anticipation_labels_keep_the_experts_answer_to_the_ground_ahead_and_the
         _collect(venv, None, [twin], 4, 0.0, np.random.default_rng(0), anticipation=True, preview_size=preview)
     with pytest.raises(ValueError, match="and a terrain preview; got residual .*, preview_size 0"):
         _collect(venv, None, [twin], 4, 0.0, np.random.default_rng(0), residual=spec, anticipation=True)
+    with pytest.raises(ValueError, match="anticipation_labels need a residual action"):
+        pretrain(None, None, ImitationConfig(anticipation_labels=True))  # refused before anything is built
 
 
 def test_imitation_options_without_imitate_are_refused(capsys):

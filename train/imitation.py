@@ -408,6 +408,9 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
         raise ValueError(f"pair_scale_min must be in (0, 1]; got {cfg.pair_scale_min}")
     if not (isinstance(cfg.final_fits, int) and cfg.final_fits >= 1):
         raise ValueError(f"final_fits must be an integer >= 1; got {cfg.final_fits!r}")
+    if cfg.anticipation_labels and residual is None:
+        raise ValueError("anticipation_labels need a residual action (its base's roll feedback replaces the "
+                         "expert's): give --residual base=exact part=antisymmetric ... or a recipe with one")
     sd_by_field = effective_counterfactual_sd(cfg.counterfactual_sd)
     sd = counterfactual_sd_vector(sd_by_field)
     raw = venv_norm.venv

@@ -8,7 +8,9 @@
 # feedback less exact's, a function of the robot's roll its student cannot see: it fitted them as a roll command
 # wherever the ground is rough across and rolled every one of the 20 unseen hills (MODEL_CARD.md). No counterfactual
 # samples: they perturb the robot's antisymmetric values, which this student's roll and twist command does not read
-# (and an anticipation label costs one mpc solve more, so a sample costs two).
+# (and an anticipation label costs one mpc solve more, so a sample costs two). The teacher is today's mpc: the
+# eighteenth's, with today's mpc's roll feedback less exact's in its labels, fitted four times worse (round-0 mse
+# 0.031 against 0.0073) and was stopped there; anticipation labels hold no roll feedback of the teacher's.
 # Keys are TrainConfig's fields (train/train.py), the imitation section's ImitationConfig's (train/imitation.py);
 # `wheelleg train --help` describes each. A flag given with --recipe overrides the recipe's value.
 algo: ppo
@@ -32,12 +34,16 @@ hyperparams:
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], vf=[128, 128]), log_std_init=-1.0, antisymmetric_input='symmetric-state')"
 imitation:
   expert: mpc
+  # today's mpc at a 2 s horizon (the 3 s default's QP is half again as big; its figures in
+  # docs/benchmark/mpc_model.md: hills RMS 0.045 / 0.012, half exact's, where the earlier students' teacher, with
+  # track_weight 0.01 and roll_weight 1, has 0.089 / 0.023, no better than exact, so its students cannot beat exact
+  # there); pinned so that the recipe keeps this teacher when mpc's defaults move
   expert_params:
-    contact_shift: false
-    speed_filter_s: 0.0
-    track_weight: 0.01  # mpc's tuning before its first-knot and roll weights (docs/benchmark/mpc_model.md)
-    roll_weight: 1.0
-    horizon_s: 2.0  # the horizon before 2026-12-16 (3 s since)
+    contact_shift: true
+    speed_filter_s: 2.0
+    track_weight: 0.3
+    roll_weight: 3.0
+    horizon_s: 2.0
   rounds: 4
   steps_per_round: 40000
   saturated_weight: 5
