@@ -125,7 +125,11 @@ class ImitationConfig:
     base's. For a student whose roll and twist read only the preview and the robot's mirror-symmetric part
     (``MirrorActorCriticPolicy(antisymmetric_input=...)``): a plain label's antisymmetric part also holds the
     expert's feedback less the base's, a function of the robot's roll that such a student cannot see, and fits
-    as a roll command wherever the ground is rough across. Needs a residual action and a terrain preview."""
+    as a roll command wherever the ground is rough across. Needs a residual action and a terrain preview.
+    Tried once with ``mpc`` on ``exact`` (``train/recipes/ppo-dagger-mpc-anticipation-preview.yml``; the preview
+    policy's model card, nineteenth run): the labels fit well, but the controller they compose does not level (11.3 deg
+    of pitch on the diagonal course, steady roll on hills): an MPC's anticipation is planned with its own feedback and
+    does not carry over onto another controller's."""
 
 
 def imitation_error(mean: Any, label: Any, bound_loss: bool = True, limit: Any = None) -> Any:

@@ -11,6 +11,11 @@
 # (and an anticipation label costs one mpc solve more, so a sample costs two). The teacher is today's mpc: the
 # eighteenth's, with today's mpc's roll feedback less exact's in its labels, fitted four times worse (round-0 mse
 # 0.031 against 0.0073) and was stopped there; anticipation labels hold no roll feedback of the teacher's.
+# Tried with seed 1 (2026-12-24, 69 min here; final mse 0.0010 in residual units): the paper course 4.21 / 0.013 deg
+# and the hills' max roll 0.82 (exact 1.44), but every hill rolls steadily (RMS 0.121 against exact's 0.025) and the
+# diagonal reads 10.44 / 6.18: the labels' own controller (mpc less its roll on level ground ahead, plus exact's)
+# pitches and rolls the diagonal 11.30 / 4.91 and rolls the easy hills, since a receding-horizon plan's anticipation
+# does not compose with another controller's feedback. Not kept: MODEL_CARD.md, "Recipes tried".
 # Keys are TrainConfig's fields (train/train.py), the imitation section's ImitationConfig's (train/imitation.py);
 # `wheelleg train --help` describes each. A flag given with --recipe overrides the recipe's value.
 algo: ppo
