@@ -926,6 +926,15 @@ def test_recipe_reproduces_the_committed_policys_config(recipe, seed):
     assert got == want
 
 
+def test_the_fine_tuning_recipe_starts_from_the_committed_preview_policy_without_imitation():
+    cfg = _resolved(["--recipe", "ppo-finetune-mpc-preview", "--seed", "1"])
+    preview = _resolved(["--recipe", "ppo-dagger-mpc-preview", "--seed", "1"])
+    assert cfg.imitation is None and cfg.timesteps > cfg.critic_warmup_steps > 0
+    committed = COMMITTED.parent / "ppo-dagger-mpc-preview" / "model.zip"
+    assert Path(__file__).resolve().parents[1] / cfg.init_from == committed  # the path is the root's
+    assert (cfg.env_kwargs, cfg.obs_history_s, cfg.no_residual) == (preview.env_kwargs, preview.obs_history_s, True)
+
+
 def test_flags_override_the_recipe_and_come_from_the_dataclasses(capsys):
     cfg = _resolved(["--recipe", "ppo-dagger-exact", "--imitation-rounds", "2", "--hyperparams", "n_steps=64",
                      "--obs-history", "--env", "WheelLeg-InSitu-v0", "--no-progress"])
