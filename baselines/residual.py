@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from wheelleg_env.sensors import mirror_action
+from wheelleg_env.sensors import antisymmetric_action
 
 #: Controllers a residual may sit on: the cheap, causal ones (a residual is trained through millions of steps).
 RESIDUAL_BASES: tuple[str, ...] = ("pid", "exact")
@@ -104,7 +104,7 @@ class ResidualSpec:
     def kept(self, base_action: np.ndarray) -> np.ndarray:
         """``B u``: the part of the base controller's command (..., 4) the residual sits on (see the module)."""
         u = np.asarray(base_action, dtype=np.float64)
-        return u if self.part == "all" else 0.5 * (u - mirror_action(u))
+        return u if self.part == "all" else antisymmetric_action(u)
 
     def residual_for(self, action: np.ndarray, base_action: np.ndarray) -> np.ndarray:
         """The policy output ``r`` in [-1, 1]^4 (..., 4) whose composition with ``base_action`` (the base

@@ -270,7 +270,7 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
     expert's action with its roll and twist feedback replaced by the base's (``ImitationConfig.anticipation_labels``);
     that composed action is then the "expert's" for the limits and for a step the expert runs."""
     from baselines.residual import ResidualAction
-    from wheelleg_env.sensors import mirror_action, mirror_observation
+    from wheelleg_env.sensors import antisymmetric_action, mirror_observation
 
     if anticipation and (residual is None or preview_size <= 0):
         raise ValueError("anticipation labels need a residual action (its base's roll feedback replaces the "
@@ -296,9 +296,6 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
     def label(expert_action: np.ndarray, base_action: np.ndarray | None) -> np.ndarray:
         return expert_action if residual is None else residual.residual_for(expert_action, base_action)
 
-    def antisymmetric(u: np.ndarray) -> np.ndarray:
-        return 0.5 * (u - mirror_action(u))
-
     def level_ahead(x: np.ndarray) -> np.ndarray:
         """``x`` with its terrain preview replaced by the preview's mirror-symmetric part."""
         x = x.copy()
@@ -312,7 +309,7 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
     def anticipating(expert_action: np.ndarray, level: np.ndarray, base_action: np.ndarray) -> np.ndarray:
         """The expert's action with its roll and twist feedback (its answer on level ground ahead, ``level``)
         replaced by the base's (``anticipation``)."""
-        return np.clip(expert_action - antisymmetric(level) + antisymmetric(base_action), -1.0, 1.0)
+        return np.clip(expert_action - antisymmetric_action(level) + antisymmetric_action(base_action), -1.0, 1.0)
 
     def perturbed(x: np.ndarray, delta: np.ndarray) -> np.ndarray:
         """A copy of ``x`` with ``delta`` added, lifted into the filtered copies (or held, ``counterfactual_held``)."""

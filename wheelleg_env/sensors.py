@@ -145,6 +145,13 @@ def mirror_action(action: np.ndarray) -> np.ndarray:
     return np.asarray(action)[..., list(MIRROR_LEGS)]
 
 
+def antisymmetric_action(action: np.ndarray) -> np.ndarray:
+    """The left-right antisymmetric part ``(u - M u) / 2`` of cylinder commands (..., 4): their roll and twist modes
+    (``M`` = :func:`mirror_action`; the symmetric rest holds heave and pitch)."""
+    u = np.asarray(action, dtype=np.float64)
+    return 0.5 * (u - mirror_action(u))
+
+
 @dataclass
 class SensorFrame:
     """One sample of everything the robot senses, SI units, legs in rf, lf, lr, rr order."""
