@@ -63,6 +63,7 @@ class FilterSpec:
 
             if not isinstance(self.residual, ResidualSpec):
                 object.__setattr__(self, "residual", ResidualSpec.from_dict(self.residual))
+            self.residual.check_preview(preview, "the policy's observation")
         if (not taus and preview is None and self.residual is None) or not all(np.isfinite(t) and t > 0
                                                                                 for t in taus):
             raise ValueError(f"observation filter time constants must be finite numbers > 0 s; got {self.taus_s}")

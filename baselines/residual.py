@@ -32,8 +32,10 @@ import numpy as np
 
 from wheelleg_env.sensors import antisymmetric_action
 
-#: Controllers a residual may sit on: the cheap, causal ones (a residual is trained through millions of steps).
-RESIDUAL_BASES: tuple[str, ...] = ("pid", "exact")
+#: Controllers a residual may sit on: the cheap causal ones, and ``mpc`` (a residual is trained through millions of
+#: steps; mpc's step is ~1.6 ms at p95, ``wheelleg bench``), which reads the terrain preview from the observation,
+#: so its policy's env must have exactly mpc's preview (:meth:`ResidualSpec.check_preview`).
+RESIDUAL_BASES: tuple[str, ...] = ("pid", "exact", "mpc")
 #: The largest residual scale (1 lets the residual cancel a saturated base command).
 MAX_SCALE = 2.0
 #: Which part of the base's command a residual sits on: all of it, or its left-right antisymmetric part.
@@ -95,6 +97,25 @@ class ResidualSpec:
         if unknown:
             raise ValueError(f"unknown residual key(s) {unknown}; allowed: {allowed}")
         return cls(**d)
+
+    def env_requirements(self) -> dict[str, Any]:
+        """The env arguments the base controller needs (``mpc``'s terrain preview; ``{}`` for the causal bases)."""
+        from baselines.base import controller_class
+
+        return dict(controller_class(self.base).env_requirements(**self.base_params))
+
+    def check_preview(self, distances_m: Any, where: str = "the env") -> None:
+        """Raise a ValueError unless ``distances_m`` (the preview distances of ``where``'s observation, or None for
+        none) are the ones the base controller reads: a base such as ``mpc`` reads its preview by position, so
+        another preview of the same length would be read as the wrong ground."""
+        need = self.env_requirements().get("terrain_preview_distances_m")
+        if need is None:
+            return
+        got = None if distances_m is None else tuple(float(d) for d in np.ravel(distances_m))
+        if got is None or len(got) != len(need) or not np.allclose(got, need):
+            raise ValueError(f"a residual on {self.base!r} needs its terrain preview in the observation: "
+                             f"{where} has {got if got is not None else 'none'}; build it with "
+                             f"{self.env_requirements()}")
 
     def project(self, residual: np.ndarray) -> np.ndarray:
         """``P r``: the residual (..., 4) without its mean over the legs unless ``heave``."""

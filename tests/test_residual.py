@@ -12,7 +12,7 @@ from train.zoo import ResidualOnController
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    ({"base": "nsga2"}, "residual base must be one of"),
+    ({"base": "nsga2"}, r"residual base must be one of \[.pid., .exact., .mpc.\]"),
     ({"scale": 0.0}, r"residual scale must be a number in \(0, 2\]"),
     ({"scale": 3.0}, r"residual scale must be a number in \(0, 2\]"),
     ({"scale": "1"}, "residual scale must be a number"),
@@ -195,3 +195,88 @@ def test_a_residual_policy_deploys_over_can_and_levels_like_its_base(zero_residu
     assert runs["residual"]["safe_stops"] == [] and runs["residual"]["final_abs_pitch_deg"] < 0.5
     for key in ("final_abs_pitch_deg", "final_abs_roll_deg"):
         assert abs(runs["residual"][key] - runs["pid"][key]) < 1e-3, key
+
+
+def _preview_env(terrain: str = "hills", **kwargs):
+    from baselines.mpc import MPCController
+
+    return gym.make("WheelLeg-Course-v0", terrain=terrain, terrain_kwargs={"seed": 5}, max_episode_s=6.0,
+                    **MPCController.env_requirements(), **kwargs)
+
+
+def test_a_residual_on_mpc_needs_mpcs_preview_and_a_zero_residual_is_mpc():
+    """mpc reads the preview by position: a residual on it is refused, naming the preview it needs, in training's
+    wrapper and in the policy's filter spec unless the observation has exactly that preview; with it, a zero
+    residual sends mpc's command."""
+    needs = r"a residual on 'mpc' needs its terrain preview in the observation: .* build it with"
+    with pytest.raises(ValueError, match=needs):
+        ResidualOnController(gym.make("WheelLeg-Course-v0", terrain="paper"), base="mpc")
+    with pytest.raises(ValueError, match=needs):
+        ResidualOnController(gym.make("WheelLeg-Course-v0", terrain="paper", terrain_preview=True,
+                                      terrain_preview_distances_m=np.linspace(-0.2, 2.0, 45) + 0.01), base="mpc")
+    with pytest.raises(ValueError, match=needs):
+        FilterSpec((), 0.02, (0.25, 0.5, 1.0), ResidualSpec("mpc"))
+    with pytest.raises(ValueError, match=needs):
+        FilterSpec.from_json('{"taus_s": [0.2], "dt_s": 0.02, "residual": {"base": "mpc", "scale": 0.5, '
+                             '"heave": false}}')
+    env = ResidualOnController(_preview_env(), base="mpc", scale=0.25)
+    mpc = make_controller("mpc", robot=env.unwrapped.robot)
+    obs, _ = env.reset(seed=2)
+    moved = 0.0
+    for _ in range(60):
+        a = mpc.predict(obs)[0]
+        obs, _, _, _, info = env.step(np.zeros(4, np.float32))
+        np.testing.assert_allclose(info["residual_base_action"], a, atol=1e-6)
+        moved = max(moved, float(np.abs(a).max()))
+    assert moved > 0.1  # mpc is at work on these hills
+
+
+@pytest.fixture(scope="module")
+def zero_residual_on_mpc(tmp_path_factory):
+    """A residual policy on mpc whose output is zero, exported to ONNX (the preview is its observation's end)."""
+    import torch as th
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from train.export import export_onnx
+
+    root = tmp_path_factory.mktemp("residual-mpc")
+    venv = DummyVecEnv([lambda: ResidualOnController(_preview_env(), base="mpc", scale=0.25)])
+    model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, seed=0, device="cpu")
+    with th.no_grad():
+        model.policy.action_net.weight.zero_()
+        model.policy.action_net.bias.zero_()
+    model.save(root / "model.zip")
+    spec = FilterSpec.for_env(venv)
+    assert spec.residual == ResidualSpec("mpc", 0.25) and spec.preview_distances_m is not None
+    spec.write_to(root)
+    return export_onnx(root / "model.zip", root / "model.onnx")
+
+
+def test_a_residual_policy_on_mpc_evaluates_and_deploys_through_a_map_as_mpc(zero_residual_on_mpc, tmp_path):
+    import json
+
+    from baselines.mpc import MPCController
+    from baselines.policy import load_policy, policy_env_requirements
+    from deploy.map_preview import save_map
+    from wheelleg.cli import main
+    from wheelleg_env.terrain import make_terrain
+
+    assert policy_env_requirements(zero_residual_on_mpc) == MPCController.env_requirements()
+    policy = load_policy(zero_residual_on_mpc)
+    env = _preview_env()
+    mpc = make_controller("mpc", robot=env.unwrapped.robot)
+    obs, _ = env.reset(seed=2)
+    for k in range(40):
+        a = mpc.predict(obs)[0]
+        np.testing.assert_allclose(policy.predict(obs, episode_start=np.array([k == 0]))[0], a, atol=1e-5)
+        obs, *_ = env.step(a)
+    flat = save_map(make_terrain("paper"), tmp_path / "paper.npz")
+    report, runs = tmp_path / "run.json", {}
+    for name, controller in (("residual", f"policy:{zero_residual_on_mpc}"), ("mpc", "mpc")):
+        assert main(["deploy", "--controller", controller, "--map", str(flat), "--sim", "--sim-case", "table3-2",
+                     "--duration", "2", "--channel", f"test-residual-mpc-{name}", "--json", str(report)]) == 0
+        runs[name] = json.loads(report.read_text())
+    assert runs["residual"]["safe_stops"] == [] and runs["residual"]["final_abs_pitch_deg"] < 0.5
+    for key in ("final_abs_pitch_deg", "final_abs_roll_deg"):
+        assert abs(runs["residual"][key] - runs["mpc"][key]) < 1e-3, key

@@ -70,6 +70,9 @@ def ResidualOnController(env: Any, base: str = "pid", scale: float = 1.0, heave:
     from baselines.residual import ResidualAction, ResidualSpec
 
     spec = ResidualSpec(base=base, scale=scale, heave=heave, base_params=dict(base_params or {}), part=part)
+    unwrapped = env.unwrapped
+    has_preview = bool(getattr(unwrapped, "observation_structure", {}).get("terrain_preview"))
+    spec.check_preview(unwrapped.preview_distances_m if has_preview else None)
 
     class _Residual(gym.Wrapper):
         def __init__(self) -> None:
