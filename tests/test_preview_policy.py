@@ -140,23 +140,42 @@ def test_preview_policy_deploys_through_a_map(preview_run, tmp_path, capsys):
     assert r["end_reason"] == "duration" and r["safe_stops"] == []
 
 
-COMMITTED = Path(__file__).resolve().parents[1] / "policies" / "ppo-dagger-mpc-preview"
+POLICIES = Path(__file__).resolve().parents[1] / "policies"
+COMMITTED = POLICIES / "ppo-dagger-mpc-preview"
+#: The committed policies that read the terrain preview: the DAgger student of mpc (its network is the whole
+#: controller) and the residual on mpc (mpc's command plus its network's).
+PREVIEW_POLICIES = ("ppo-dagger-mpc-preview", "ppo-residual-mpc-preview")
 
 
+@pytest.mark.parametrize("name", PREVIEW_POLICIES)
 @pytest.mark.parametrize("case", ["table3-1", "table3-4"])
-def test_committed_preview_policy_levels_in_situ_with_its_preview(case):
+def test_committed_preview_policy_levels_in_situ_with_its_preview(case, name):
     from baselines.policy import load_policy
     from policy_checks import final_attitude_in_situ
 
-    policy = load_policy(COMMITTED / "model.onnx")
+    policy = load_policy(POLICIES / name / "model.onnx")
     assert policy.env_requirements() == MPCController.env_requirements()
     terminated, pitch, roll = final_attitude_in_situ(policy, case, **policy.env_requirements())
     assert not terminated and abs(pitch) <= 0.2 and abs(roll) <= 0.2
 
 
-def test_committed_preview_policy_onnx_matches_its_sb3_zip_on_the_course():
+@pytest.mark.parametrize("name", PREVIEW_POLICIES)
+def test_committed_preview_policy_onnx_matches_its_sb3_zip_on_the_course(name):
     from policy_checks import random_course_observations
 
-    observations = random_course_observations(400, **MPCController.env_requirements())
-    assert parity(COMMITTED / "model.zip", COMMITTED / "model.onnx", observations) <= 1e-5
-    assert (COMMITTED / "MODEL_CARD.md").exists() and (COMMITTED / "model.onnx").stat().st_size < 5 * 2**20
+    observations = random_course_observations(400 if name == "ppo-dagger-mpc-preview" else 60,
+                                              **MPCController.env_requirements())
+    assert parity(POLICIES / name / "model.zip", POLICIES / name / "model.onnx", observations) <= 1e-5
+    assert (POLICIES / name / "MODEL_CARD.md").exists() and (POLICIES / name / "model.onnx").stat().st_size < 5 * 2**20
+
+
+def test_the_committed_residual_on_mpc_is_what_its_recipe_trains():
+    """The committed residual policy's spec is its recipe's: mpc's defaults, the recipe's scale, no heave."""
+    import yaml
+
+    from baselines.policy import load_policy
+    from baselines.residual import ResidualSpec
+
+    recipe = yaml.safe_load((POLICIES.parent / "train" / "recipes" / "ppo-residual-mpc-preview.yml").read_text())
+    assert load_policy(POLICIES / "ppo-residual-mpc-preview" / "model.onnx").residual == ResidualSpec(
+        **recipe["residual"])

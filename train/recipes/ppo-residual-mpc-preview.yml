@@ -6,6 +6,10 @@
 # at a quarter of the speed limit, without heave. The network starts at a zero mean (SB3's action head), so the
 # untrained policy is mpc, and PPO learns on the course mix (ppo.yml's course entry: domain randomisation, random
 # starts, the mirror-equivariant policy) what to add to it from the env's reward.
+# Seed 1 (2026-12-24, 71 min here, 189 steps/s) is policies/ppo-residual-mpc-preview: the return stayed flat and
+# the learnt part moves mpc's figures by hundredths (paper course 3.28 / 0.032 against mpc's 3.23 / 0.015; diagonal
+# 4.63 / 2.57 against 4.59 / 2.62; 20 unseen hills 2.27 / 0.24, RMS 0.045 / 0.012 against 2.25 / 0.24, 0.044 /
+# 0.012); it meets issue 16's item 3 targets as mpc does (its MODEL_CARD.md).
 algo: ppo
 env_id: WheelLeg-Course-v0
 residual:
