@@ -146,23 +146,32 @@ def test_the_base_runs_with_the_specs_parameters():
 @pytest.fixture(scope="module")
 def zero_residual(tmp_path_factory):
     """A residual policy on pid whose output is zero: its SB3 zip (filter spec beside it) and its ONNX export."""
+    root = tmp_path_factory.mktemp("residual")
+    spec = _save_zero_policy(root, lambda: ResidualOnController(gym.make("WheelLeg-Course-v0", terrain="paper"),
+                                                                scale=0.5))
+    assert spec == FilterSpec((), 0.02, None, ResidualSpec("pid", 0.5))
+    return root / "model.zip", root / "model.onnx"
+
+
+def _save_zero_policy(root, make_env) -> FilterSpec:
+    """Save a PPO policy on ``make_env``'s env whose output is zero as ``root/model.zip`` (its filter spec beside
+    it) and ``root/model.onnx``; return the spec."""
     import torch as th
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from train.export import export_onnx
 
-    root = tmp_path_factory.mktemp("residual")
-    venv = DummyVecEnv([lambda: ResidualOnController(gym.make("WheelLeg-Course-v0", terrain="paper"), scale=0.5)])
+    venv = DummyVecEnv([make_env])
     model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, seed=0, device="cpu")
     with th.no_grad():
         model.policy.action_net.weight.zero_()
         model.policy.action_net.bias.zero_()
     model.save(root / "model.zip")
     spec = FilterSpec.for_env(venv)
-    assert spec == FilterSpec((), 0.02, None, ResidualSpec("pid", 0.5))
     spec.write_to(root)
-    return root / "model.zip", export_onnx(root / "model.zip", root / "model.onnx")
+    export_onnx(root / "model.zip", root / "model.onnx")
+    return spec
 
 
 def test_the_loaders_compose_what_training_did(zero_residual):
@@ -234,23 +243,10 @@ def test_a_residual_on_mpc_needs_mpcs_preview_and_a_zero_residual_is_mpc():
 @pytest.fixture(scope="module")
 def zero_residual_on_mpc(tmp_path_factory):
     """A residual policy on mpc whose output is zero, exported to ONNX (the preview is its observation's end)."""
-    import torch as th
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    from train.export import export_onnx
-
     root = tmp_path_factory.mktemp("residual-mpc")
-    venv = DummyVecEnv([lambda: ResidualOnController(_preview_env(), base="mpc", scale=0.25)])
-    model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, seed=0, device="cpu")
-    with th.no_grad():
-        model.policy.action_net.weight.zero_()
-        model.policy.action_net.bias.zero_()
-    model.save(root / "model.zip")
-    spec = FilterSpec.for_env(venv)
+    spec = _save_zero_policy(root, lambda: ResidualOnController(_preview_env(), base="mpc", scale=0.25))
     assert spec.residual == ResidualSpec("mpc", 0.25) and spec.preview_distances_m is not None
-    spec.write_to(root)
-    return export_onnx(root / "model.zip", root / "model.onnx")
+    return root / "model.onnx"
 
 
 def test_a_residual_policy_on_mpc_evaluates_and_deploys_through_a_map_as_mpc(zero_residual_on_mpc, tmp_path):
