@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from wheelleg_env.sensors import same_preview
+
 #: File beside an SB3 model zip; ONNX metadata key.
 FILTER_FILE = "obs_filter.json"
 ONNX_METADATA_KEY = "wheelleg.obs_filter"
@@ -223,8 +225,7 @@ def VecObservationFilter(venv: Any, spec: FilterSpec):  # noqa: N802 - a wrapper
             self.base_size = int(base.shape[0])
             if spec.preview_size:
                 got = env_preview_distances(venv)
-                if got is None or len(got) != len(spec.preview_distances_m) or not np.allclose(
-                        got, spec.preview_distances_m):
+                if not same_preview(got, spec.preview_distances_m):
                     raise ValueError(f"the filter spec's terrain preview ({spec.preview_distances_m} m) is not the env's "
                                      f"({got or 'none'}): build the env with {spec.env_requirements()}")
             self.filter = ObservationFilter(spec, self.base_size, venv.num_envs)

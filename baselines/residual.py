@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from wheelleg_env.sensors import antisymmetric_action
+from wheelleg_env.sensors import antisymmetric_action, same_preview
 
 #: Controllers a residual may sit on: the cheap causal ones, and ``mpc`` (a residual is trained through millions of
 #: steps; mpc's step is ~1.6 ms at p95, ``wheelleg bench``), which reads the terrain preview from the observation,
@@ -108,14 +108,12 @@ class ResidualSpec:
         """Raise a ValueError unless ``distances_m`` (the preview distances of ``where``'s observation, or None for
         none) are the ones the base controller reads: a base such as ``mpc`` reads its preview by position, so
         another preview of the same length would be read as the wrong ground."""
-        need = self.env_requirements().get("terrain_preview_distances_m")
-        if need is None:
-            return
-        got = None if distances_m is None else tuple(float(d) for d in np.ravel(distances_m))
-        if got is None or len(got) != len(need) or not np.allclose(got, need):
+        need = self.env_requirements()
+        if "terrain_preview_distances_m" in need and not same_preview(distances_m,
+                                                                      need["terrain_preview_distances_m"]):
+            got = "none" if distances_m is None else tuple(float(d) for d in np.ravel(distances_m))
             raise ValueError(f"a residual on {self.base!r} needs its terrain preview in the observation: "
-                             f"{where} has {got if got is not None else 'none'}; build it with "
-                             f"{self.env_requirements()}")
+                             f"{where} has {got}; build it with {need}")
 
     def project(self, residual: np.ndarray) -> np.ndarray:
         """``P r``: the residual (..., 4) without its mean over the legs unless ``heave``."""

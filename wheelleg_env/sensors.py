@@ -11,6 +11,7 @@ saw in training.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -150,6 +151,15 @@ def antisymmetric_action(action: np.ndarray) -> np.ndarray:
     (``M`` = :func:`mirror_action`; the symmetric rest holds heave and pitch)."""
     u = np.asarray(action, dtype=np.float64)
     return 0.5 * (u - mirror_action(u))
+
+
+def same_preview(got: Any, want: Any) -> bool:
+    """Whether the preview distances ``got`` (m; None for no preview) are ``want``'s, point for point: a preview is
+    read by position, so one of the same length at other distances is another preview."""
+    if got is None or want is None:
+        return got is None and want is None
+    a, b = np.ravel(np.asarray(got, dtype=float)), np.ravel(np.asarray(want, dtype=float))
+    return a.size == b.size and bool(np.allclose(a, b))
 
 
 @dataclass
