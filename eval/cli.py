@@ -3,6 +3,7 @@
 ``wheelleg eval --controller pid --scenario insitu-table3 [--episodes N] [--seed S] [--json FILE]
 [--plot FILE.png] [--rerun FILE.rrd] [--video FILE.mp4]`` scores one controller on one scenario and prints a
 table; ``--terrain FILE [--cell-size M] [--heading-deg A] [--origin X Y]`` drives a user's field instead;
+``--speed-kmh V`` and ``--cylinder-speed-limit-mm-s V`` run the scenario at another driving speed or cylinder limit;
 ``wheelleg benchmark [--controllers ...] [--scenarios ...] [--quick | --full] [--out DIR]`` scores every
 controller on every scenario and writes ``DIR/REPORT.md``. An unknown controller or a missing policy file
 is reported before anything runs (exit code 2, the message names the allowed values).
@@ -106,6 +107,12 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--param", type=kv_argument("param"), action="append", default=[], metavar="K=V",
                    help="a scripted controller's keyword parameter (repeatable; V a Python literal, never "
                         "evaluated), e.g. --controller mpc --param accel_weight=0.03")
+    g = p.add_argument_group("the scenario's env, changed (the speed-and-stroke bound follows: computed on a cache miss)")
+    g.add_argument("--speed-kmh", type=float, default=None, metavar="V",
+                   help="driving speed of a course scenario (km/h; the env's speed_kmh, default 2): e.g. how much of a "
+                        "course's max is the timing of its contacts")
+    g.add_argument("--cylinder-speed-limit-mm-s", type=float, default=None, metavar="V",
+                   help="the cylinders' speed limit (mm/s; the env's cylinder_speed_limit_mm_s, default 30)")
     p.set_defaults(func=run_eval)
 
     b = subparsers.add_parser(
@@ -163,6 +170,35 @@ def _with_preview_error(args: argparse.Namespace, scenario: Any) -> Any:
     return scenario_with(scenario, preview_error=errors)
 
 
+def _with_env_args(args: argparse.Namespace, scenario: Any) -> Any:
+    """The scenario with ``--speed-kmh`` / ``--cylinder-speed-limit-mm-s`` as its env's arguments (checked here
+    against the env's own rules, so a bad value is refused before anything runs), or unchanged without them."""
+    from dataclasses import replace
+
+    from eval.scenarios import get_scenario
+    from eval.speed_bound import scenario_with
+    from wheelleg_env.envs.checks import check_arguments
+    from wheelleg_env.envs.course_v0 import ARGUMENTS
+
+    changes = {key: value for key, value in (("speed_kmh", args.speed_kmh),
+                                             ("cylinder_speed_limit_mm_s", args.cylinder_speed_limit_mm_s))
+               if value is not None}
+    if not changes:
+        return scenario
+    if scenario is None:
+        scenario = get_scenario(args.scenario, args.episodes, args.seed, args.max_episode_s)
+    if "speed_kmh" in changes and scenario.kind != "course":
+        raise ValueError(f"--speed-kmh is for a course scenario (course-paper, course-diagonal, hills, field-suite or "
+                         f"--terrain FILE); {scenario.name} is an in-situ case, which does not drive")
+    for key, value in changes.items():
+        try:
+            check_arguments({key: ARGUMENTS[key]}, {key: value})
+        except ValueError as e:
+            raise ValueError(f"--{key.replace('_', '-')} {value:g}: {e}") from None
+    here = ", ".join(f"{v:g} {'km/h' if k == 'speed_kmh' else 'mm/s cylinders'}" for k, v in changes.items())
+    return replace(scenario_with(scenario, **changes), description=f"{scenario.description}; here at {here}")
+
+
 def _controller_params(args: argparse.Namespace) -> dict[str, Any] | None:
     """``--param``s (a scripted controller's) or ``--allow-pickle`` (a policy's) as ``evaluate``'s params."""
     params = once_each(args.param, "param")
@@ -203,6 +239,7 @@ def run_eval(args: argparse.Namespace) -> int:
     scenario = _file_scenario(args)
     if (scenario is None) == (args.scenario is None):
         raise ValueError("give one of --scenario NAME or --terrain FILE")
+    scenario = _with_env_args(args, scenario)
     if args.preview_error:
         scenario = _with_preview_error(args, scenario)
     video = None

@@ -442,3 +442,21 @@ def test_attitude_errors_keep_three_significant_digits_below_a_tenth_of_a_degree
     assert fmt_deg(-0.0137) == "-0.0137" and fmt_deg(0.0) == "0.00" and fmt_deg(-0.0) == "0.00"
     assert fmt_deg(2.9e-9) == "0.000000" and fmt_deg(None) == "n/a" and fmt_deg(3) == "3"
     assert with_bound(0.0137, 0.0, angle=True) == "0.0137 (0.00)" and with_bound(0.0137, 0.0) == "0.01 (0.00)"
+
+
+def test_cli_eval_drives_a_course_at_another_speed_and_cylinder_limit(tmp_path):
+    """``--speed-kmh`` and ``--cylinder-speed-limit-mm-s`` become the scenario's env arguments (in the JSON's
+    scenario), and the robot drives at that speed: half the speed, half the distance in the same time."""
+    distances = {}
+    for kmh in ("1", "2"):
+        out = tmp_path / f"{kmh}.json"
+        rc = wheelleg_main(["eval", "--controller", "exact", "--scenario", "course-paper", "--max-episode-s", "2",
+                            "--speed-kmh", kmh, "--cylinder-speed-limit-mm-s", "45", "--no-speed-bound",
+                            "--no-progress", "--json", str(out)])
+        assert rc == 0
+        doc = json.loads(out.read_text())
+        info = doc["scenario_info"]
+        assert info["env_kwargs"]["speed_kmh"] == float(kmh) and info["env_kwargs"]["cylinder_speed_limit_mm_s"] == 45.0
+        assert f"here at {kmh} km/h, 45 mm/s cylinders" in info["description"]
+        distances[kmh] = doc["summary"]["distance_m"]
+    assert distances["1"] == pytest.approx(0.5 * distances["2"], rel=0.1)
