@@ -114,7 +114,13 @@ class MPCController(Controller):
     before 2026-12-16): feedback on the tilt now, which a plan that spreads its correction over the horizon
     otherwise defers, step after step, while the model's small errors keep the tilt at a few hundredths of a
     degree; ``roll_weight`` (3.0, >= 0): the roll's weight against the pitch's in the tilt costs (where the two
-    compete for the legs' speed, a larger share to the roll).
+    compete for the legs' speed, a larger share to the roll); ``anticipate_demand`` (None = off, else a number > 0)
+    and ``anticipate_weight`` (0.03, >= 0): on a step whose preview asks some leg for at least ``anticipate_demand``
+    times its speed limit (:meth:`demand`), the first knot's weight is ``anticipate_weight`` instead of
+    ``track_weight``, so the plan's anticipation goes before the tilt now where the legs will be short of speed
+    (counted: the JSON's ``mpc_anticipate_count``). Off by default: at 1.0 the paper course reads 2.93 / 0.0122 deg
+    and the diagonal 4.49 / 2.08 (on its frontier), but the hills' RMS roll goes over 0.5 x exact's
+    (``docs/benchmark/mpc_model.md``, "against the driving speed").
 
     Measured on ``course-paper`` (max / RMS pitch, deg): both off 4.28 / 0.62; the speed filter alone 2.92 / 0.50;
     the contact shift alone 3.60 / 0.60; both, slope unclipped 3.09 / 0.47; both, clipped at 25 deg (default)
@@ -150,6 +156,8 @@ class MPCController(Controller):
         roll_weight: float = 3.0,
         backup_solver: str = "clarabel",
         retry_iter: int = 50,
+        anticipate_demand: float | None = None,
+        anticipate_weight: float = 0.03,
     ) -> None:
         super().__init__(robot)
         self._params = dict(
@@ -158,7 +166,7 @@ class MPCController(Controller):
             stroke_margin_m=stroke_margin_m, max_iter=max_iter, preview_filter=preview_filter,
             contact_shift=contact_shift, speed_filter_s=speed_filter_s, shift_slope_max_deg=shift_slope_max_deg,
             track_weight=track_weight, roll_weight=roll_weight, backup_solver=backup_solver,
-            retry_iter=retry_iter,
+            retry_iter=retry_iter, anticipate_demand=anticipate_demand, anticipate_weight=anticipate_weight,
         )
         if not (1.0 <= horizon_s <= 3.0):
             raise ValueError(f"horizon_s must be in [1, 3] s; got {horizon_s}")
@@ -167,7 +175,7 @@ class MPCController(Controller):
             raise ValueError(f"preview_distances_m must be >= 2 increasing finite distances (m); got {preview_distances_m!r}")
         for label, v in (("max_weight", max_weight), ("accel_weight", accel_weight), ("centre_weight", centre_weight),
                          ("contact_weight", contact_weight), ("track_weight", track_weight),
-                         ("roll_weight", roll_weight)):
+                         ("roll_weight", roll_weight), ("anticipate_weight", anticipate_weight)):
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{label} must be a finite number >= 0; got {v}")
         self.horizon_s = float(horizon_s)
@@ -177,6 +185,11 @@ class MPCController(Controller):
         self.centre_weight = float(centre_weight)
         self.contact_weight = float(contact_weight)
         self.track_weight = float(track_weight)
+        if anticipate_demand is not None and not (math.isfinite(anticipate_demand) and anticipate_demand > 0):
+            raise ValueError(f"anticipate_demand must be None (off) or a finite number > 0 (the preview's demand, "
+                             f"in units of the legs' speed limit); got {anticipate_demand}")
+        self.anticipate_demand = None if anticipate_demand is None else float(anticipate_demand)
+        self.anticipate_weight = float(anticipate_weight)
         self.roll_weight = float(roll_weight)
         self.stroke_margin_m = float(stroke_margin_m)
         if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
@@ -219,7 +232,7 @@ class MPCController(Controller):
 
     #: The state one control period leaves for the next (besides OSQP's warm start): what a copy carries over.
     _STATE = ("_exact", "_plan_t_s", "_plan_pz", "_clock_s", "_preview_est", "_speed_est", "fallback_count",
-              "solve_count", "backup_count", "_after_backup")
+              "solve_count", "backup_count", "_after_backup", "anticipate_count")
 
     def __deepcopy__(self, memo: dict) -> "MPCController":
         """A controller with the same parameters and state (the embedded ``exact``'s integrals, the last feasible
@@ -255,12 +268,16 @@ class MPCController(Controller):
         self.fallback_count = 0
         self.solve_count = 0
         self.backup_count = 0
+        self.anticipate_count = 0  # steps whose first knot had the anticipation weight
         self._after_backup = False  # the last step's QP went to the backup: this one gives OSQP retry_iter
 
     def run_stats(self) -> dict[str, int]:
         """Counts of this episode for the evaluation JSON."""
-        return {"mpc_fallback_count": int(self.fallback_count), "mpc_solve_count": int(self.solve_count),
-                "mpc_backup_count": int(self.backup_count)}
+        stats = {"mpc_fallback_count": int(self.fallback_count), "mpc_solve_count": int(self.solve_count),
+                 "mpc_backup_count": int(self.backup_count)}
+        if self.anticipate_demand is not None:
+            stats["mpc_anticipate_count"] = int(self.anticipate_count)
+        return stats
 
     # -- the QP --------------------------------------------------------------------------------------------
     # x = [per knot j = 1..N: dz_1..4 (P_z change from now), dpitch, droll, dZ] + [twist slack per knot (N)] + [t_p, t_r]
@@ -362,6 +379,12 @@ class MPCController(Controller):
             Pc[idx(N - 1, i)] = 2.0 * self.centre_weight / stroke_pz**2
         P = (P.tocsc() + Pacc + sp.diags(Pc)).tocsc()
         self._P = sp.triu(P, format="csc")
+        self._P.sort_indices()
+        # where the first knot's pitch and roll weights sit in P's data (the anticipation switch updates them)
+        self._pos_track = np.array([self._P.indptr[c] + int(np.flatnonzero(
+            self._P.indices[self._P.indptr[c] : self._P.indptr[c + 1]] == c)[0]) for c in (idx(0, 4), idx(0, 5))])
+        self._P_data = self._P.data.copy()
+        self._track_set = self.track_weight  # the first knot's weight as OSQP holds it
         self._q = np.zeros(n)
         self._q[self._it_p] = self._q[self._it_r] = self.max_weight
         self._w = w
@@ -410,6 +433,14 @@ class MPCController(Controller):
         self._last_xy = (x, y)
         self.backup_count += 1
         return x
+
+    def demand(self, rise: np.ndarray, k: np.ndarray) -> float:
+        """The ground's demand on the legs over the horizon, in units of their speed limit: the largest over wheels
+        and knots of the height a leg must take to keep the body level (each wheel's rise ``rise`` (4, N) less the
+        four wheels' mean: a common rise is the body's heave, which costs no leg) over the time to that knot, against
+        the leg's limit ``k_i v_max``. Above 1 some leg cannot follow the ground ahead at full speed from now."""
+        rel = rise - rise.mean(axis=0, keepdims=True)
+        return float(np.max(np.abs(rel) / (self._t[None, :] * (k * self.speed_limit_m_s)[:, None])))
 
     def _filtered_preview(self, preview: np.ndarray, moved_m: float) -> np.ndarray:
         """The preview blended with the last estimate carried along the track (``preview_filter`` = the new
@@ -505,6 +536,16 @@ class MPCController(Controller):
         l[self._row_max], u[self._row_max] = lmax.ravel(), umax.ravel()
         q = self._q
         idx = self._idx
+        w0 = self.track_weight
+        if self.anticipate_demand is not None and self.demand(rise, k) >= self.anticipate_demand:
+            w0 = self.anticipate_weight  # the legs will be short of speed: the plan's anticipation before the tilt now
+            self.anticipate_count += 1
+        self._w[0] = w0
+        if w0 != self._track_set:
+            self._P_data[self._pos_track] = 2.0 * w0 * np.array([1.0, self.roll_weight])
+            self._solver.update(Px=self._P_data)
+            self._P.data[:] = self._P_data  # Clarabel's copy of the QP reads the same
+            self._track_set = w0
         for j in range(N):
             q[idx(j, 4)] = 2.0 * self._w[j] * pitch
             q[idx(j, 5)] = 2.0 * self._w[j] * roll * self.roll_weight
