@@ -62,7 +62,7 @@ import scipy.sparse as sp
 from baselines.base import DIAGONAL_SIGN, Controller
 from baselines.exact import ExactController, allocate_speeds
 from wheelleg_env import kinematics
-from wheelleg_env.geometry import LEG_SIGN_X
+from wheelleg_env.geometry import LEG_SIGN_X, LEG_SIGN_Y
 from wheelleg_env.robot import RobotSpec
 
 #: The solvers a QP that OSQP leaves unsolved within ``max_iter`` can go to (``"none"``: straight to the fall-back).
@@ -114,13 +114,16 @@ class MPCController(Controller):
     before 2026-12-16): feedback on the tilt now, which a plan that spreads its correction over the horizon
     otherwise defers, step after step, while the model's small errors keep the tilt at a few hundredths of a
     degree; ``roll_weight`` (3.0, >= 0): the roll's weight against the pitch's in the tilt costs (where the two
-    compete for the legs' speed, a larger share to the roll); ``anticipate_demand`` (None = off, else a number > 0)
-    and ``anticipate_weight`` (0.03, >= 0): on a step whose preview asks some leg for at least ``anticipate_demand``
-    times its speed limit (:meth:`demand`), the first knot's weight is ``anticipate_weight`` instead of
-    ``track_weight``, so the plan's anticipation goes before the tilt now where the legs will be short of speed
-    (counted: the JSON's ``mpc_anticipate_count``). Off by default: at 1.0 the paper course reads 2.93 / 0.0122 deg
-    and the diagonal 4.49 / 2.08 (on its frontier), but the hills' RMS roll goes over 0.5 x exact's
-    (``docs/benchmark/mpc_model.md``, "against the driving speed").
+    compete for the legs' speed, a larger share to the roll); ``anticipate_demand`` (None = off, else a number > 0),
+    ``anticipate_weight`` (0.03, >= 0) and ``anticipate_per_axis`` (True): on a step whose preview asks the legs for
+    at least ``anticipate_demand`` times their speed limit (:meth:`demand`; per axis, the pitch's and the roll's
+    parts each, or else the legs' as a whole for both), that axis's first-knot weight is ``anticipate_weight``
+    instead of ``track_weight``, so the plan's anticipation goes before the tilt now where the legs will be short of
+    speed (counted: the JSON's ``mpc_anticipate_count``). Off by default. At 1.0 per axis: course-paper 2.93 /
+    0.0126 deg, course-diagonal 4.59 / 2.50, hills RMS 0.0446 / 0.0121, every #16 target the default meets, but the
+    field suite's max roll 9.16 against 8.85 and the hills' 0.30 against 0.24; at 1.0 for both axes the diagonal
+    reaches its frontier (4.49 / 2.08) and the hills' RMS goes over 0.5 x exact's (``docs/benchmark/mpc_model.md``,
+    "against the driving speed").
 
     Measured on ``course-paper`` (max / RMS pitch, deg): both off 4.28 / 0.62; the speed filter alone 2.92 / 0.50;
     the contact shift alone 3.60 / 0.60; both, slope unclipped 3.09 / 0.47; both, clipped at 25 deg (default)
@@ -158,6 +161,7 @@ class MPCController(Controller):
         retry_iter: int = 50,
         anticipate_demand: float | None = None,
         anticipate_weight: float = 0.03,
+        anticipate_per_axis: bool = True,
     ) -> None:
         super().__init__(robot)
         self._params = dict(
@@ -167,6 +171,7 @@ class MPCController(Controller):
             contact_shift=contact_shift, speed_filter_s=speed_filter_s, shift_slope_max_deg=shift_slope_max_deg,
             track_weight=track_weight, roll_weight=roll_weight, backup_solver=backup_solver,
             retry_iter=retry_iter, anticipate_demand=anticipate_demand, anticipate_weight=anticipate_weight,
+            anticipate_per_axis=anticipate_per_axis,
         )
         if not (1.0 <= horizon_s <= 3.0):
             raise ValueError(f"horizon_s must be in [1, 3] s; got {horizon_s}")
@@ -190,6 +195,9 @@ class MPCController(Controller):
                              f"in units of the legs' speed limit); got {anticipate_demand}")
         self.anticipate_demand = None if anticipate_demand is None else float(anticipate_demand)
         self.anticipate_weight = float(anticipate_weight)
+        if not isinstance(anticipate_per_axis, (bool, np.bool_)):
+            raise ValueError(f"anticipate_per_axis must be True or False; got {anticipate_per_axis!r}")
+        self.anticipate_per_axis = bool(anticipate_per_axis)
         self.roll_weight = float(roll_weight)
         self.stroke_margin_m = float(stroke_margin_m)
         if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
@@ -384,7 +392,7 @@ class MPCController(Controller):
         self._pos_track = np.array([self._P.indptr[c] + int(np.flatnonzero(
             self._P.indices[self._P.indptr[c] : self._P.indptr[c + 1]] == c)[0]) for c in (idx(0, 4), idx(0, 5))])
         self._P_data = self._P.data.copy()
-        self._track_set = self.track_weight  # the first knot's weight as OSQP holds it
+        self._track_set = (self.track_weight, self.track_weight)  # the first knot's weights as OSQP holds them
         self._q = np.zeros(n)
         self._q[self._it_p] = self._q[self._it_r] = self.max_weight
         self._w = w
@@ -434,13 +442,19 @@ class MPCController(Controller):
         self.backup_count += 1
         return x
 
-    def demand(self, rise: np.ndarray, k: np.ndarray) -> float:
-        """The ground's demand on the legs over the horizon, in units of their speed limit: the largest over wheels
-        and knots of the height a leg must take to keep the body level (each wheel's rise ``rise`` (4, N) less the
-        four wheels' mean: a common rise is the body's heave, which costs no leg) over the time to that knot, against
-        the leg's limit ``k_i v_max``. Above 1 some leg cannot follow the ground ahead at full speed from now."""
-        rel = rise - rise.mean(axis=0, keepdims=True)
-        return float(np.max(np.abs(rel) / (self._t[None, :] * (k * self.speed_limit_m_s)[:, None])))
+    def demand(self, rise: np.ndarray, k: np.ndarray) -> dict[str, float]:
+        """The ground's demand on the legs over the horizon, in units of their speed limit: for each wheel and knot,
+        the height a leg must take to keep the body level over the time to that knot, against the leg's limit
+        ``k_i v_max``, at its largest. ``"legs"``: each wheel's rise ``rise`` (4, N) less the four wheels' mean (a
+        common rise is the body's heave, which costs no leg); ``"pitch"`` and ``"roll"``: only its front-rear and
+        left-right parts (the rise projected on the legs' pitch and roll patterns). Above 1 the legs cannot follow
+        that part of the ground ahead at full speed from now."""
+        per_time = self._t[None, :] * (k * self.speed_limit_m_s)[:, None]
+        out = {"legs": float(np.max(np.abs(rise - rise.mean(axis=0, keepdims=True)) / per_time))}
+        for axis, sign in (("pitch", LEG_SIGN_X), ("roll", LEG_SIGN_Y)):
+            part = sign[:, None] * (sign[:, None] * rise).mean(axis=0, keepdims=True)
+            out[axis] = float(np.max(np.abs(part) / per_time))
+        return out
 
     def _filtered_preview(self, preview: np.ndarray, moved_m: float) -> np.ndarray:
         """The preview blended with the last estimate carried along the track (``preview_filter`` = the new
@@ -536,19 +550,25 @@ class MPCController(Controller):
         l[self._row_max], u[self._row_max] = lmax.ravel(), umax.ravel()
         q = self._q
         idx = self._idx
-        w0 = self.track_weight
-        if self.anticipate_demand is not None and self.demand(rise, k) >= self.anticipate_demand:
-            w0 = self.anticipate_weight  # the legs will be short of speed: the plan's anticipation before the tilt now
-            self.anticipate_count += 1
+        w0 = w0r = self.track_weight  # the first knot's pitch and roll weights
+        if self.anticipate_demand is not None:  # the plan's anticipation before the tilt now where legs fall short
+            d = self.demand(rise, k)
+            lim = self.anticipate_demand
+            if self.anticipate_per_axis:
+                w0 = self.anticipate_weight if d["pitch"] >= lim else w0
+                w0r = self.anticipate_weight if d["roll"] >= lim else w0r
+            elif d["legs"] >= lim:
+                w0 = w0r = self.anticipate_weight
+            self.anticipate_count += int((w0, w0r) != (self.track_weight, self.track_weight))
         self._w[0] = w0
-        if w0 != self._track_set:
-            self._P_data[self._pos_track] = 2.0 * w0 * np.array([1.0, self.roll_weight])
+        if (w0, w0r) != self._track_set:
+            self._P_data[self._pos_track] = 2.0 * np.array([w0, w0r * self.roll_weight])
             self._solver.update(Px=self._P_data)
             self._P.data[:] = self._P_data  # Clarabel's copy of the QP reads the same
-            self._track_set = w0
+            self._track_set = (w0, w0r)
         for j in range(N):
             q[idx(j, 4)] = 2.0 * self._w[j] * pitch
-            q[idx(j, 5)] = 2.0 * self._w[j] * roll * self.roll_weight
+            q[idx(j, 5)] = 2.0 * (self._w[j] if j else w0r) * roll * self.roll_weight
         stroke_pz = self._pz_hi - self._pz_lo
         mid = 0.5 * (self._pz_lo + self._pz_hi)
         for i in range(4):

@@ -300,30 +300,41 @@ def test_the_tilt_now_and_the_roll_weigh_on_the_first_move():
 
 
 def test_the_anticipation_switch_weighs_the_tilt_now_less_where_the_ground_outruns_the_legs():
-    """``anticipate_demand``: on a step whose preview asks some leg for more than ``anticipate_demand`` times its
-    speed limit, the first knot's weight is ``anticipate_weight`` (in OSQP's P), elsewhere ``track_weight``; off
-    (the default) or never reached, the plans are the default's, step for step."""
+    """``anticipate_demand``: on a step whose preview asks the legs for more than ``anticipate_demand`` times their
+    speed limit (per axis: the pitch's and the roll's parts of it), that axis's first-knot weight is
+    ``anticipate_weight`` (in OSQP's P), elsewhere ``track_weight``; off (the default) or never reached, the plans
+    are the default's, step for step."""
     ctrl = MPCController()
     t, v = ctrl._t, ctrl.speed_limit_m_s
     k = np.ones(4)
-    assert ctrl.demand(np.zeros((4, len(t))), k) == 0.0
-    assert ctrl.demand(np.tile(0.1 * t / t[-1], (4, 1)), k) == pytest.approx(0.0, abs=1e-12)  # a common rise: heave
+    assert ctrl.demand(np.zeros((4, len(t))), k) == {"legs": 0.0, "pitch": 0.0, "roll": 0.0}
+    heave = ctrl.demand(np.tile(0.1 * t / t[-1], (4, 1)), k)  # all four rise together: the body's heave
+    assert max(heave.values()) == pytest.approx(0.0, abs=1e-12)
     one = np.zeros((4, len(t)))
-    one[0, -1] = 0.04  # one wheel 40 mm up at the horizon's end: 30 mm more than the mean
-    assert ctrl.demand(one, k) == pytest.approx(0.03 / (t[-1] * v))
-    assert ctrl.demand(one, 2.0 * k) == pytest.approx(0.015 / (t[-1] * v))  # a leg with twice the P_z per length
+    one[0, -1] = 0.04  # the right front wheel 40 mm up at the horizon's end: 30 mm more than the four's mean,
+    d = ctrl.demand(one, k)  # of which 10 mm each are the pitch's and the roll's patterns (and 10 mm the twist's)
+    assert d["legs"] == pytest.approx(0.03 / (t[-1] * v))
+    assert d["pitch"] == pytest.approx(0.01 / (t[-1] * v)) and d["roll"] == pytest.approx(0.01 / (t[-1] * v))
+    assert ctrl.demand(one, 2.0 * k)["legs"] == pytest.approx(0.015 / (t[-1] * v))  # twice the P_z per length
+    front = np.zeros((4, len(t)))
+    front[:2, -1] = 0.02  # both front wheels up: all pitch, no roll
+    d = ctrl.demand(front, k)
+    assert d["pitch"] == pytest.approx(0.01 / (t[-1] * v)) and d["roll"] == pytest.approx(0.0, abs=1e-12)
 
     terrain = ramp()
     base, rows = drive("mpc", terrain, 3.0)
     never, rows_never = drive("mpc", terrain, 3.0, {"anticipate_demand": 1e6})
     assert never.anticipate_count == 0 and "mpc_anticipate_count" not in base.run_stats()
     np.testing.assert_array_equal(np.array([r[3] for r in rows]), np.array([r[3] for r in rows_never]))
-    on, rows_on = drive("mpc", terrain, 3.0, {"anticipate_demand": 0.3, "anticipate_weight": 0.05})
-    assert 0 < on.anticipate_count < len(rows_on) and on.run_stats()["mpc_anticipate_count"] == on.anticipate_count
-    assert not np.allclose(np.array([r[3] for r in rows]), np.array([r[3] for r in rows_on]))
-    w_first = on._P_data[on._pos_track] / np.array([2.0, 2.0 * on.roll_weight])
-    assert w_first == pytest.approx([on._track_set] * 2) and on._track_set in (0.05, on.track_weight)
-    for bad in ({"anticipate_demand": 0.0}, {"anticipate_demand": float("nan")}, {"anticipate_weight": -1.0}):
+    for per_axis in (True, False):
+        on, rows_on = drive("mpc", terrain, 3.0, {"anticipate_demand": 0.3, "anticipate_weight": 0.05,
+                                                  "anticipate_per_axis": per_axis})
+        assert 0 < on.anticipate_count < len(rows_on) and on.run_stats()["mpc_anticipate_count"] == on.anticipate_count
+        assert not np.allclose(np.array([r[3] for r in rows]), np.array([r[3] for r in rows_on]))
+        w_first = on._P_data[on._pos_track] / np.array([2.0, 2.0 * on.roll_weight])
+        assert tuple(w_first) == pytest.approx(on._track_set) and set(on._track_set) <= {0.05, on.track_weight}
+    for bad in ({"anticipate_demand": 0.0}, {"anticipate_demand": float("nan")}, {"anticipate_weight": -1.0},
+                {"anticipate_per_axis": 1}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             MPCController(**bad)
 
