@@ -10,6 +10,9 @@ Examples::
     wheelleg sim-robot --interface udp_multicast --case table3-2 --rt-priority 50 &
     wheelleg deploy --controller exact --interface udp_multicast --duration 5 --arm-timeout 10 --rt-priority 50
 
+    # a scripted controller with the parameters it was evaluated with (`wheelleg eval --param`), mpc on a map
+    wheelleg deploy --controller mpc --map field.npz --param anticipate_demand=1.0 --sim --duration 3
+
 Exit status of ``deploy``: 0 when the run ended at ``--duration`` or by SIGINT (both end with zero speeds and
 DISABLE), 3 when a fault caused a safe stop, 2 on a usage error (e.g. a policy that does not fit the bus).
 """
@@ -26,6 +29,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from eval.cli import controller_params, kv_argument
 from wheelleg_env.geometry import GEOMETRY
 from wheelleg_env.outputs import output_file
 
@@ -92,6 +96,9 @@ def add_parser(subparsers: Any) -> None:
         "--allow-pickle", action="store_true",
         help="allow loading an SB3 .zip policy: unpickling RUNS CODE from the file; only for files you trust",
     )
+    d.add_argument("--param", type=kv_argument("param"), action="append", default=[], metavar="K=V",
+                   help="a scripted controller's keyword parameter, as `wheelleg eval --param` takes it (repeatable; "
+                        "V a Python literal, never evaluated), e.g. --controller mpc --param anticipate_demand=1.0")
     d.set_defaults(func=_run_deploy)
 
 
@@ -198,7 +205,8 @@ def _run_deploy(args: argparse.Namespace) -> int:
                 f"period in the observation; use --rate {native_hz:g}"
             )
         robot = dataclasses.replace(robot, geometry=robot.geometry.replace(control_period_s=1.0 / args.rate))
-    controller = make_predictor(args.controller, robot, allow_pickle=args.allow_pickle)
+    params = controller_params(args) or {}  # unknown names and bad values refused here, naming what is allowed
+    controller = make_predictor(args.controller, robot, **{"allow_pickle": args.allow_pickle, **params})
     controller = _with_map(controller, args, robot)
     if args.rt_priority is not None:  # after start-up; the simulated robot's thread inherits it
         from deploy.realtime import set_realtime_priority
@@ -230,7 +238,8 @@ def _run_deploy(args: argparse.Namespace) -> int:
             if recorder is not None:
                 recorder.close()
             bus.shutdown()
-    report = {"controller": args.controller, "interface": args.interface, "channel": args.channel, **report}
+    report = {"controller": args.controller, "controller_params": {k: v for k, v in params.items() if k != "allow_pickle"},
+              "interface": args.interface, "channel": args.channel, **report}
     _write_json(args.json, report)
     _print_summary(report)
     causes = [s["cause"] for s in report["safe_stops"]]

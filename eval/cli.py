@@ -199,8 +199,9 @@ def _with_env_args(args: argparse.Namespace, scenario: Any) -> Any:
     return replace(scenario_with(scenario, **changes), description=f"{scenario.description}; here at {here}")
 
 
-def _controller_params(args: argparse.Namespace) -> dict[str, Any] | None:
-    """``--param``s (a scripted controller's) or ``--allow-pickle`` (a policy's) as ``evaluate``'s params."""
+def controller_params(args: argparse.Namespace) -> dict[str, Any] | None:
+    """``--param``s (a scripted controller's) or ``--allow-pickle`` (a policy's) as the keyword arguments of
+    :func:`~baselines.predictor.make_predictor` (``wheelleg eval`` and ``wheelleg deploy`` alike)."""
     params = once_each(args.param, "param")
     if params and args.controller.startswith(POLICY_PREFIX):
         raise ValueError(f"--param is for a scripted controller ({', '.join(BASELINE_NAMES)}); a policy takes none")
@@ -235,7 +236,7 @@ def run_eval(args: argparse.Namespace) -> int:
     from eval.speed_bound import default_bounds
 
     check_spec(args.controller)
-    controller_params = _controller_params(args)
+    params = controller_params(args)
     scenario = _file_scenario(args)
     if (scenario is None) == (args.scenario is None):
         raise ValueError("give one of --scenario NAME or --terrain FILE")
@@ -255,7 +256,7 @@ def run_eval(args: argparse.Namespace) -> int:
         seed=args.seed,
         progress=not args.no_progress,
         max_episode_s=args.max_episode_s,
-        controller_params=controller_params,
+        controller_params=params,
         bounds=default_bounds(speed=not args.no_speed_bound),
         video=video,
     )

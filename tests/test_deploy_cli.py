@@ -76,6 +76,26 @@ def test_deploy_onnx_policy_with_sim_json_log_and_rerun(tmp_path):
     assert rrd.stat().st_size > 1000
 
 
+def test_deploy_passes_a_scripted_controllers_params_and_reports_them(tmp_path, monkeypatch):
+    """``--param`` reaches the controller as ``wheelleg eval --param`` does, and the report names it."""
+    from baselines.exact import ExactController
+
+    seen = []
+    init = ExactController.__init__
+
+    def spy(self, *args, **kwargs):
+        seen.append(kwargs.get("twist_integral_leak_s"))
+        init(self, *args, **kwargs)
+
+    monkeypatch.setattr(ExactController, "__init__", spy)
+    report_path = tmp_path / "run.json"
+    rc = main(["deploy", "--controller", "exact", "--interface", "virtual", "--channel", channel(), "--sim",
+               "--duration", "0.3", "--param", "twist_integral_leak_s=2.0", "--json", str(report_path)])
+    assert rc == 0 and 2.0 in seen
+    r = json.loads(report_path.read_text())
+    assert r["controller"] == "exact" and r["controller_params"] == {"twist_integral_leak_s": 2.0}
+
+
 def test_onnx_policy_that_does_not_fit_the_bus_is_refused(tmp_path, capsys):
     wide = leveler_onnx(tmp_path / "wide.onnx", width=31)
     rc = main(["deploy", "--controller", f"policy:{wide}", "--sim", "--duration", "0.1", "--channel", channel()])
