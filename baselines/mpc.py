@@ -119,11 +119,12 @@ class MPCController(Controller):
     at least ``anticipate_demand`` times their speed limit (:meth:`demand`; per axis, the pitch's and the roll's
     parts each, or else the legs' as a whole for both), that axis's first-knot weight is ``anticipate_weight``
     instead of ``track_weight``, so the plan's anticipation goes before the tilt now where the legs will be short of
-    speed (counted: the JSON's ``mpc_anticipate_count``). Off by default. At 1.0 per axis: course-paper 2.93 /
-    0.0126 deg, course-diagonal 4.59 / 2.50, hills RMS 0.0446 / 0.0121, every #16 target the default meets, but the
-    field suite's max roll 9.16 against 8.85 and the hills' 0.30 against 0.24; at 1.0 for both axes the diagonal
-    reaches its frontier (4.49 / 2.08) and the hills' RMS goes over 0.5 x exact's (``docs/benchmark/mpc_model.md``,
-    "against the driving speed").
+    speed (counted: the JSON's ``mpc_anticipate_count``, the steps whose demand crossed the threshold). Off by
+    default. At 1.0 per axis: course-paper 2.93 / 0.0126 deg, course-diagonal 4.59 / 2.50, hills RMS 0.0446 /
+    0.0121, every #16 target the default meets, but the field suite's max roll 9.16 against 8.85 and the hills'
+    0.30 against 0.24; at 1.0 for the legs as a whole (``anticipate_per_axis=False``) the diagonal reaches its
+    frontier (4.49 / 2.08) and the hills' RMS goes over 0.5 x exact's (``docs/benchmark/mpc_model.md``, "against
+    the driving speed").
 
     Measured on ``course-paper`` (max / RMS pitch, deg): both off 4.28 / 0.62; the speed filter alone 2.92 / 0.50;
     the contact shift alone 3.60 / 0.60; both, slope unclipped 3.09 / 0.47; both, clipped at 25 deg (default)
@@ -386,12 +387,15 @@ class MPCController(Controller):
         for i in range(4):
             Pc[idx(N - 1, i)] = 2.0 * self.centre_weight / stroke_pz**2
         P = (P.tocsc() + Pacc + sp.diags(Pc)).tocsc()
-        self._P = sp.triu(P, format="csc")
+        # the first knot's pitch and roll weights are stored in P even at 0 (the anticipation switch updates them)
+        P = sp.triu(P, format="coo")
+        first = [idx(0, 4), idx(0, 5)]
+        P = sp.coo_matrix((np.r_[P.data, 0.0, 0.0], (np.r_[P.row, first], np.r_[P.col, first])), shape=P.shape)
+        self._P = P.tocsc()  # the duplicates summed, explicit zeros kept
         self._P.sort_indices()
-        # where the first knot's pitch and roll weights sit in P's data (the anticipation switch updates them)
         self._pos_track = np.array([self._P.indptr[c] + int(np.flatnonzero(
-            self._P.indices[self._P.indptr[c] : self._P.indptr[c + 1]] == c)[0]) for c in (idx(0, 4), idx(0, 5))])
-        self._P_data = self._P.data.copy()
+            self._P.indices[self._P.indptr[c] : self._P.indptr[c + 1]] == c)[0]) for c in first])
+        self._P_data = self._P.data  # one array: what OSQP is given and what Clarabel's backup reads
         self._track_set = (self.track_weight, self.track_weight)  # the first knot's weights as OSQP holds them
         self._q = np.zeros(n)
         self._q[self._it_p] = self._q[self._it_r] = self.max_weight
@@ -559,12 +563,12 @@ class MPCController(Controller):
                 w0r = self.anticipate_weight if d["roll"] >= lim else w0r
             elif d["legs"] >= lim:
                 w0 = w0r = self.anticipate_weight
-            self.anticipate_count += int((w0, w0r) != (self.track_weight, self.track_weight))
+            self.anticipate_count += int(max(d["pitch"], d["roll"]) >= lim if self.anticipate_per_axis
+                                         else d["legs"] >= lim)
         self._w[0] = w0
         if (w0, w0r) != self._track_set:
             self._P_data[self._pos_track] = 2.0 * np.array([w0, w0r * self.roll_weight])
             self._solver.update(Px=self._P_data)
-            self._P.data[:] = self._P_data  # Clarabel's copy of the QP reads the same
             self._track_set = (w0, w0r)
         for j in range(N):
             q[idx(j, 4)] = 2.0 * self._w[j] * pitch

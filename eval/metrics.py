@@ -29,7 +29,8 @@ Per episode (:func:`episode_metrics`), for every scenario:
 ``mpc_fallback_count``             ``mpc`` only: steps whose QP was not solved (the last feasible plan's move
                                    applied instead); ``mpc_solve_count`` the steps solved, ``mpc_backup_count``
                                    those of them that OSQP left to Clarabel (the runner adds a controller's
-                                   ``run_stats()``)
+                                   ``run_stats()``); ``mpc_anticipate_count`` (with ``anticipate_demand`` set)
+                                   the steps whose preview's demand crossed it
 =================================  =============================================================================
 
 In situ only (``kind="insitu"``): ``start_pitch_deg``, ``start_roll_deg``; ``settle_time_1deg_s`` and
@@ -88,10 +89,11 @@ AGGREGATION: dict[str, str] = {
     "steps": "sum",
     "tip_over": "any",
     "body_strike": "any",
-    # controller counts (Controller.run_stats): mpc's solver fall-backs, solves and backup solves
+    # controller counts (Controller.run_stats): mpc's solver fall-backs, solves, backup solves and anticipation steps
     "mpc_fallback_count": "sum",
     "mpc_solve_count": "sum",
     "mpc_backup_count": "sum",
+    "mpc_anticipate_count": "sum",
     # in situ (the trials' start_pitch_deg / start_roll_deg stay per episode: their mean means nothing)
     "settle_time_1deg_s": "mean",
     "settle_time_0p2deg_s": "mean",

@@ -91,7 +91,7 @@ def test_deploy_passes_a_scripted_controllers_params_and_reports_them(tmp_path, 
     report_path = tmp_path / "run.json"
     rc = main(["deploy", "--controller", "exact", "--interface", "virtual", "--channel", channel(), "--sim",
                "--duration", "0.3", "--param", "twist_integral_leak_s=2.0", "--json", str(report_path)])
-    assert rc == 0 and 2.0 in seen
+    assert rc == 0 and seen.count(2.0) == 2  # the check of --param, and the controller that ran
     r = json.loads(report_path.read_text())
     assert r["controller"] == "exact" and r["controller_params"] == {"twist_integral_leak_s": 2.0}
 

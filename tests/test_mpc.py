@@ -326,17 +326,44 @@ def test_the_anticipation_switch_weighs_the_tilt_now_less_where_the_ground_outru
     never, rows_never = drive("mpc", terrain, 3.0, {"anticipate_demand": 1e6})
     assert never.anticipate_count == 0 and "mpc_anticipate_count" not in base.run_stats()
     np.testing.assert_array_equal(np.array([r[3] for r in rows]), np.array([r[3] for r in rows_never]))
-    for per_axis in (True, False):
-        on, rows_on = drive("mpc", terrain, 3.0, {"anticipate_demand": 0.3, "anticipate_weight": 0.05,
-                                                  "anticipate_per_axis": per_axis})
-        assert 0 < on.anticipate_count < len(rows_on) and on.run_stats()["mpc_anticipate_count"] == on.anticipate_count
-        assert not np.allclose(np.array([r[3] for r in rows]), np.array([r[3] for r in rows_on]))
-        w_first = on._P_data[on._pos_track] / np.array([2.0, 2.0 * on.roll_weight])
-        assert tuple(w_first) == pytest.approx(on._track_set) and set(on._track_set) <= {0.05, on.track_weight}
+    on, rows_on = drive("mpc", terrain, 3.0, {"anticipate_demand": 0.3, "anticipate_weight": 0.05})
+    assert 0 < on.anticipate_count < len(rows_on) and on.run_stats()["mpc_anticipate_count"] == on.anticipate_count
+    assert not np.allclose(np.array([r[3] for r in rows]), np.array([r[3] for r in rows_on]))
     for bad in ({"anticipate_demand": 0.0}, {"anticipate_demand": float("nan")}, {"anticipate_weight": -1.0},
                 {"anticipate_per_axis": 1}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             MPCController(**bad)
+
+
+def test_a_switched_weight_is_the_one_osqp_solves_with():
+    """A step switched to ``anticipate_weight`` W solves the QP of a controller built with ``track_weight`` W (so
+    the weight reached OSQP's P, at the right place), the next step unswitched that of the default again; per axis
+    each weight follows its own demand; a first-knot weight of 0 keeps its place in P."""
+    env = gym.make("WheelLeg-Course-v0", terrain="flat", **REQ)
+    obs, _ = env.reset(seed=0)
+    robot = env.unwrapped.robot
+    env.close()
+    o = obs.copy()
+    o[0], o[1] = math.radians(0.2), math.radians(0.3)  # a tilt, so that the first knot's weights matter
+    default, built = (make_controller("mpc", robot, **kw) for kw in ({}, {"track_weight": 0.05}))
+    switched = make_controller("mpc", robot, anticipate_demand=0.5, anticipate_weight=0.05, anticipate_per_axis=False)
+    demands = iter([{"legs": 1.0, "pitch": 0.0, "roll": 0.0}, {"legs": 0.0, "pitch": 0.0, "roll": 0.0}])
+    switched.demand = lambda rise, k: next(demands)
+    first = [c.predict(o)[0] for c in (default, built, switched)]
+    np.testing.assert_allclose(first[2], first[1], atol=2e-3)  # to OSQP's tolerance
+    assert np.abs(first[0] - first[1]).max() > 1e-2, first  # the weight changes the move
+    second = [c.predict(o)[0] for c in (default, switched)]
+    np.testing.assert_allclose(second[1], second[0], atol=2e-3)
+    assert switched.anticipate_count == 1
+    per_axis = make_controller("mpc", robot, anticipate_demand=0.5, anticipate_weight=0.05)
+    per_axis.demand = lambda rise, k: {"legs": 1.0, "pitch": 1.0, "roll": 0.0}
+    per_axis.predict(o)
+    assert per_axis._track_set == (0.05, per_axis.track_weight)
+    for zero in ({"track_weight": 0.0}, {"roll_weight": 0.0}):  # both stored at 0: the switch can set them
+        ctrl = MPCController(**zero, anticipate_demand=0.5)
+        assert ctrl._P.indices[ctrl._pos_track].tolist() == [ctrl._idx(0, 4), ctrl._idx(0, 5)]
+        ctrl.demand = lambda rise, k: {"legs": 1.0, "pitch": 1.0, "roll": 1.0}
+        assert np.all(np.isfinite(ctrl.predict(o)[0]))
 
 
 def test_bench_times_mpc_on_the_curb_field_with_its_backup_and_fall_back_counts():
