@@ -556,15 +556,12 @@ class MPCController(Controller):
         idx = self._idx
         w0 = w0r = self.track_weight  # the first knot's pitch and roll weights
         if self.anticipate_demand is not None:  # the plan's anticipation before the tilt now where legs fall short
-            d = self.demand(rise, k)
-            lim = self.anticipate_demand
-            if self.anticipate_per_axis:
-                w0 = self.anticipate_weight if d["pitch"] >= lim else w0
-                w0r = self.anticipate_weight if d["roll"] >= lim else w0r
-            elif d["legs"] >= lim:
-                w0 = w0r = self.anticipate_weight
-            self.anticipate_count += int(max(d["pitch"], d["roll"]) >= lim if self.anticipate_per_axis
-                                         else d["legs"] >= lim)
+            d, lim = self.demand(rise, k), self.anticipate_demand
+            hit_p, hit_r = ((d["pitch"] >= lim, d["roll"] >= lim) if self.anticipate_per_axis
+                            else (d["legs"] >= lim,) * 2)
+            w0 = self.anticipate_weight if hit_p else w0
+            w0r = self.anticipate_weight if hit_r else w0r
+            self.anticipate_count += int(hit_p or hit_r)
         self._w[0] = w0
         if (w0, w0r) != self._track_set:
             self._P_data[self._pos_track] = 2.0 * np.array([w0, w0r * self.roll_weight])

@@ -205,8 +205,8 @@ def _run_deploy(args: argparse.Namespace) -> int:
                 f"period in the observation; use --rate {native_hz:g}"
             )
         robot = dataclasses.replace(robot, geometry=robot.geometry.replace(control_period_s=1.0 / args.rate))
-    params = controller_params(args) or {}  # unknown names and bad values refused here, naming what is allowed
-    controller = make_predictor(args.controller, robot, **{"allow_pickle": args.allow_pickle, **params})
+    params = controller_params(args) or {}  # --param (checked: bad ones name what is allowed) and --allow-pickle
+    controller = make_predictor(args.controller, robot, **params)
     controller = _with_map(controller, args, robot)
     if args.rt_priority is not None:  # after start-up; the simulated robot's thread inherits it
         from deploy.realtime import set_realtime_priority
