@@ -1,12 +1,11 @@
 """Scripted controllers for the wheel-leg benchmark behind one SB3-style ``predict``: PID, NSGA-II, the paper's
-full pose-control system and the exact inverse, plus the geometric bounds no controller can beat.
+full pose-control system, the exact inverse and the model-predictive controller.
 
-``make_controller(name, robot, **params)`` builds one of :data:`CONTROLLER_NAMES`; :mod:`baselines.bound`
-gives the stroke-limited minimum tilt over terrain and the speed-limited minimum in-situ leveling time.
+``make_controller(name, robot, **params)`` builds one of :data:`CONTROLLER_NAMES`. The bounds no controller can
+beat are in :mod:`wheelleg.bounds`; learned policies and controller specs in :mod:`wheelleg.learned`.
 """
 
-from baselines.base import CONTROLLER_NAMES, Controller, controller_class, make_controller, percentile_stats
-from baselines.bound import insitu_min_time_s, min_tilt_rad
+from wheelleg.baselines.base import CONTROLLER_NAMES, Controller, controller_class, make_controller, percentile_stats
 
 __all__ = [
     "CONTROLLER_NAMES",
@@ -14,6 +13,4 @@ __all__ = [
     "controller_class",
     "make_controller",
     "percentile_stats",
-    "insitu_min_time_s",
-    "min_tilt_rad",
 ]

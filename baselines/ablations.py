@@ -1,6 +1,6 @@
 """Ablations of ``exact``: earlier designs kept so that the measurements of docs/baselines.md can be rerun.
 
-Not registered with :func:`baselines.make_controller` (nothing scores them by default); build them directly,
+Not registered with :func:`wheelleg.baselines.make_controller` (nothing scores them by default); build them directly,
 ``UniformTrackerExact(robot, twist_integral_s=None, tilt_feedforward_tau_s=None, landing_ramp_s=None)`` being
 the earlier exact controller in full.
 """
@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from baselines.exact import ExactController
+from wheelleg.baselines.exact import ExactController
 
 
 class UniformTrackerExact(ExactController):
     """``exact`` with the earlier tracker: under saturation the whole straight line in P_z is scaled down to
     the speed the load-balancing twist leaves, instead of giving the speed box to the twist, the tilt and the
-    heave in that order (:func:`baselines.exact.allocate_speeds`). Scaling the line shrinks its twist with it,
+    heave in that order (:func:`wheelleg.baselines.exact.allocate_speeds`). Scaling the line shrinks its twist with it,
     so the stance falls behind a terrain that twists (docs/baselines.md, hills seed 1010)."""
 
     name = "exact-uniform"

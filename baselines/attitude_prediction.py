@@ -5,7 +5,7 @@ where the measured state puts them, and the paper's attitude function G (eq. 20,
 :func:`wheelleg_env.kinematics.attitude_from_points`) gives the attitude of the new legs over them.
 :func:`predicted_attitude` solves that fixed point (the wheels' horizontal positions depend on the attitude
 sought); :func:`attitude_jacobian` is its derivative in the adjustments, which the leveling problem
-(:mod:`baselines.leveling`) linearises around.
+(:mod:`wheelleg.baselines.leveling`) linearises around.
 """
 
 from __future__ import annotations

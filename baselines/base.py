@@ -30,11 +30,11 @@ CONTROLLER_NAMES: tuple[str, ...] = ("pid", "nsga2", "paper", "exact", "mpc")
 
 #: name -> "module:Class", imported on demand so that ``import baselines`` stays light (no pymoo import).
 _REGISTRY: dict[str, str] = {
-    "pid": "baselines.pid:PIDController",
-    "nsga2": "baselines.nsga2:NSGA2Controller",
-    "paper": "baselines.paper:PaperController",
-    "exact": "baselines.exact:ExactController",
-    "mpc": "baselines.mpc:MPCController",
+    "pid": "wheelleg.baselines.pid:PIDController",
+    "nsga2": "wheelleg.baselines.nsga2:NSGA2Controller",
+    "paper": "wheelleg.baselines.paper:PaperController",
+    "exact": "wheelleg.baselines.exact:ExactController",
+    "mpc": "wheelleg.baselines.mpc:MPCController",
 }
 
 #: Legs' diagonal pattern (rf, lf, lr, rr): +1 on the rf-lr diagonal, -1 on the lf-rr one. A leg extension in
@@ -58,26 +58,114 @@ def controller_class(name: str) -> type["Controller"]:
     return getattr(importlib.import_module(module_name), class_name)
 
 
+#: Largest magnitude a numeric controller parameter may take unless its class declares a range
+#: (:attr:`Controller.PARAM_RANGES`): past it a value is a typo (``1e300``), not a setting.
+PARAM_MAGNITUDE_MAX: float = 1e6
+#: Longest text a string parameter may hold (the names of backends and modes are a few characters).
+PARAM_TEXT_MAX: int = 64
+
+
+def param_fields(name: str) -> dict[str, tuple[Any, str]]:
+    """The keyword parameters of controller ``name``: parameter -> (default, annotation as written)."""
+    cls = controller_class(name)
+    params_class = getattr(cls, "Params", None)  # a controller whose parameters are one frozen dataclass
+    if params_class is not None:
+        return {f.name: (f.default if f.default is not dataclasses.MISSING else None, str(f.type))
+                for f in dataclasses.fields(params_class)}
+    return {
+        p.name: (p.default, str(p.annotation))
+        for p in inspect.signature(cls.__init__).parameters.values()
+        if p.name not in ("self", "robot") and p.kind is inspect.Parameter.KEYWORD_ONLY
+    }
+
+
+def _kind_of(annotation: str, default: Any) -> tuple[str, bool]:
+    """(kind, may be None) of a parameter from its annotation: ``bool``, ``int``, ``float``, ``str``,
+    ``tuple`` (a sequence of numbers) or ``dict``."""
+    text = annotation.replace(" ", "")
+    optional = "None" in text.split("|") or default is None
+    for kind, marks in (("tuple", ("tuple[",)), ("dict", ("dict[", "Mapping")), ("bool", ("bool",)),
+                        ("int", ("int",)), ("float", ("float",))):
+        if any(text.startswith(m) or f"|{m}" in text for m in marks):
+            return kind, optional
+    return ("str" if isinstance(default, str) or "Literal" in text or text[:1].isupper() else "any"), optional
+
+
+def _check_value(controller: str, key: str, value: Any, kind: str, optional: bool,
+                 bounds: tuple[float, float] | None) -> Any:
+    """``value`` of parameter ``key`` checked against its kind and range; ValueError names both."""
+    lo, hi = bounds if bounds is not None else (-PARAM_MAGNITUDE_MAX, PARAM_MAGNITUDE_MAX)
+    where = f"controller {controller!r} parameter {key}"
+    shown = repr(value) if len(repr(value)) <= 80 else repr(value)[:77] + "..."
+    if value is None:
+        if optional:
+            return None
+        raise ValueError(f"{where} may not be None; it takes {kind_text(kind, lo, hi)}")
+    number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+    if kind == "bool":
+        if not isinstance(value, (bool, np.bool_)):
+            raise ValueError(f"{where} = {shown}: takes True or False")
+    elif kind in ("int", "float"):
+        if not number or (kind == "int" and not isinstance(value, (int, np.integer))):
+            raise ValueError(f"{where} = {shown}: takes {kind_text(kind, lo, hi, optional)}")
+        if not (np.isfinite(value) and lo <= value <= hi):
+            raise ValueError(f"{where} = {shown}: out of range; takes {kind_text(kind, lo, hi, optional)}")
+    elif kind == "str":
+        if not isinstance(value, str) or len(value) > PARAM_TEXT_MAX:
+            raise ValueError(f"{where} = {shown}: takes a name (text of at most {PARAM_TEXT_MAX} characters)")
+    elif kind == "tuple":
+        arr = np.asarray(value, dtype=object).ravel() if isinstance(value, (list, tuple)) else None
+        if arr is None or arr.size > 1000 or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and lo <= v <= hi
+                for v in arr):
+            raise ValueError(f"{where} = {shown}: takes a list of at most 1000 finite numbers in [{lo:g}, {hi:g}]")
+        value = tuple(float(v) for v in arr)
+    elif kind == "dict":
+        if not isinstance(value, dict):
+            raise ValueError(f"{where} = {shown}: takes a dict of parameters")
+    return value
+
+
+def kind_text(kind: str, lo: float, hi: float, optional: bool = False) -> str:
+    """A parameter's kind and range in words (``an integer in [1, 1e+06]``)."""
+    text = {"int": "an integer", "float": "a number"}.get(kind, kind)
+    return f"{text} in [{lo:g}, {hi:g}]" + (" or None" if optional else "")
+
+
+def check_params(name: str, params: dict[str, Any]) -> dict[str, Any]:
+    """``params`` of controller ``name`` checked at the door: each a known parameter, of its kind (from the
+    annotation) and within its range (the class's :attr:`Controller.PARAM_RANGES`, else a magnitude of at most
+    :data:`PARAM_MAGNITUDE_MAX`). A controller whose parameters are one dataclass (``Params``) also has that
+    dataclass's own checks run. Returns the checked values; ValueError names the parameter and what it takes."""
+    cls = controller_class(name)
+    fields = param_fields(name)
+    unknown = sorted(set(params) - set(fields))
+    if unknown:
+        raise ValueError(f"unknown parameter(s) {unknown} for controller {name!r}; allowed: {list(fields)}")
+    ranges = getattr(cls, "PARAM_RANGES", {})
+    out = {}
+    for key, value in params.items():
+        default, annotation = fields[key]
+        kind, optional = _kind_of(annotation, default)
+        out[key] = _check_value(name, key, value, kind, optional, ranges.get(key))
+    params_class = getattr(cls, "Params", None)
+    if params_class is not None:
+        try:
+            params_class(**out)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"controller {name!r}: {exc}") from None
+    return out
+
+
 def make_controller(name: str, robot: RobotSpec | None = None, **params: Any) -> "Controller":
     """Build the controller ``name`` (one of :data:`CONTROLLER_NAMES`) for ``robot`` with keyword ``params``.
 
     ``robot`` defaults to the paper's robot (:class:`RobotSpec()`); pass ``env.unwrapped.robot`` to match an
-    env built with other limits. Unknown names or parameters raise ValueError listing what is allowed.
+    env built with other limits. Unknown names or parameters, and values of the wrong kind or out of range
+    (:func:`check_params`), raise ValueError naming what is allowed.
     """
     cls = controller_class(name)
-    params_class = getattr(cls, "Params", None)  # a controller whose parameters are one frozen dataclass
-    if params_class is not None:
-        allowed = [f.name for f in dataclasses.fields(params_class)]
-    else:
-        allowed = [
-            p.name
-            for p in inspect.signature(cls.__init__).parameters.values()
-            if p.name not in ("self", "robot") and p.kind is inspect.Parameter.KEYWORD_ONLY
-        ]
-    unknown = sorted(set(params) - set(allowed))
-    if unknown:
-        raise ValueError(f"unknown parameter(s) {unknown} for controller {name!r}; allowed: {allowed}")
-    return cls(robot if robot is not None else RobotSpec(), **params)
+    return cls(robot if robot is not None else RobotSpec(), **check_params(name, params))
 
 
 def percentile_stats(times_s: list[float] | np.ndarray) -> dict[str, float]:
@@ -109,6 +197,9 @@ class Controller:
 
     #: Registry name.
     name: ClassVar[str] = ""
+    #: Parameter -> (lowest, highest) allowed value, for the numeric keyword parameters whose range is narrower
+    #: or wider than the default magnitude check (:func:`check_params`).
+    PARAM_RANGES: ClassVar[dict[str, tuple[float, float]]] = {}
 
     def __init__(self, robot: RobotSpec | None = None) -> None:
         self.robot: RobotSpec = robot if robot is not None else RobotSpec()
@@ -186,7 +277,7 @@ class Controller:
     def counterfactual(self, observation: np.ndarray) -> np.ndarray:
         """The action (4,) this controller would give for one ``observation`` now, without advancing its state
         (integrators, filters): a copy of the controller answers it. An imitation label for an observation the
-        rollout did not visit (``train.imitation``). Its solve time is not recorded."""
+        rollout did not visit (``wheelleg.train.imitation``). Its solve time is not recorded."""
         obs = np.asarray(observation, dtype=np.float64)
         if obs.ndim != 1 or obs.shape[0] < self._obs_size:
             raise ValueError(f"observation must have shape ({self._obs_size},) (extra trailing values allowed); "

@@ -13,7 +13,7 @@ leveling problem has a closed form once the wheel-centre heights are held fixed 
    (eqs. 1-4).
 
 The fourth freedom of the four-leg stance, the *twist* (legs rf, lr against lf, rr,
-:data:`baselines.base.DIAGONAL_SIGN`), moves no rigid-body degree of freedom; it is used to balance the
+:data:`wheelleg.baselines.base.DIAGONAL_SIGN`), moves no rigid-body degree of freedom; it is used to balance the
 ground loads: a measured diagonal load difference ``D = (F_rf + F_lr) - (F_lf + F_rr)`` asks for a P_z twist
 ``-twist_gain * D / twist_stiffness`` per ``tau_s``, added as its own speed (at most ``twist_share`` of the
 limit) so that it acts even while the leveling motion is saturated; re-evaluated every step, it is an
@@ -24,7 +24,7 @@ The rise is chosen (``rise_mode``) within the interval that keeps every leg insi
 
 * ``"fastest"`` (default): the middle of the required P_z changes, so the largest cylinder travel - hence the
   leveling time at the speed limit - is smallest; on flat ground this is the "middle" target of
-  :func:`baselines.bound.insitu_min_time_s`;
+  :func:`wheelleg.bounds.stroke.insitu_min_time_s`;
 * ``"lowest"``: the lowest body (centre of mass lowest), the shortest leg at its margin;
 * ``"centred"``: the legs centred in the stroke (equal margin to both ends).
 
@@ -42,7 +42,7 @@ randomisation (2 periods of observation delay plus a 60 ms cylinder lag), where 
 (docs/baselines.md).
 
 Speed allocation under saturation. When the terrain asks for more than the speed limit, scaling the whole
-straight line down (the earlier tracker, kept as :class:`baselines.ablations.UniformTrackerExact`) shrinks its twist
+straight line down (the earlier tracker, kept as :class:`wheelleg.baselines.ablations.UniformTrackerExact`) shrinks its twist
 component with it: the stance falls behind the terrain's twist, a wheel unloads, and the load-balancing twist then
 takes its share from every leg (docs/baselines.md has the hills seed where this showed). :func:`allocate_speeds`
 splits the P_z error into heave, twist and tilt (pitch and roll; the orthogonal leg patterns of the symmetric
@@ -83,7 +83,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from baselines.base import DIAGONAL_SIGN, TWIST_STIFFNESS_N_M, Controller
+from wheelleg.baselines.base import DIAGONAL_SIGN, TWIST_STIFFNESS_N_M, Controller
 from wheelleg_env import kinematics
 from wheelleg_env.geometry import GEOMETRY, RobotGeometry
 from wheelleg_env.robot import RobotSpec
@@ -194,7 +194,7 @@ def allocate_speeds(
 ) -> np.ndarray:
     """Cylinder speeds (m/s) towards the P_z error ``dz_m`` (4,): twist first, then the tilt, then the heave.
 
-    ``dz_m`` is split into heave ``h`` (mean), twist ``t`` (along :data:`~baselines.base.DIAGONAL_SIGN`) and tilt
+    ``dz_m`` is split into heave ``h`` (mean), twist ``t`` (along :data:`~wheelleg.baselines.base.DIAGONAL_SIGN`) and tilt
     (the rest: pitch and roll). Wanted P_z speeds: heave ``h / tau_s``, twist ``t / tau_s`` plus ``twist_pz_m_s``
     (the load balancing, P_z m/s), tilt ``tilt / tau_s`` plus ``tilt_feedforward_pz_m_s``. The box is
     ``[speed_lo_m_s, speed_hi_m_s]`` per leg (cylinder m/s, ``lo <= 0 <= hi``). The twist is scaled down only if
@@ -268,7 +268,7 @@ class ExactParams:
     """Time constant (s) over which that integral decays (a leaky integrator; None = none), so it forgets an
     old twist rate instead of holding it inside the deadband. Its state then depends only on the last few time
     constants of the loads, which an imitation student with observation filters of similar time constants can
-    read (``baselines.history``); a pure integral's held value it cannot."""
+    read (``wheelleg.learned.history``); a pure integral's held value it cannot."""
     tilt_feedforward_tau_s: float | None = 0.2
     """Low-pass time constant (s) of the tilt feedforward (None = off)."""
     landing_ramp_s: float | None = 0.1
@@ -293,11 +293,12 @@ class ExactController(Controller):
     """Closed-form leveling (module docstring): exact targets, coordinated tracking at the speed limit.
 
     ``params`` (:class:`ExactParams`, its defaults when None), with keyword ``overrides`` of its fields
-    (``ExactController(robot, twist_integral_leak_s=1.0)``, as :func:`baselines.make_controller` passes them).
+    (``ExactController(robot, twist_integral_leak_s=1.0)``, as :func:`wheelleg.baselines.make_controller` passes them).
     """
 
     name = "exact"
     Params = ExactParams
+    PARAM_RANGES = {"twist_stiffness_n_m": (0.0, 1e9)}  # N/m: the stance is ~1e6
 
     def __init__(self, robot: RobotSpec | None = None, params: ExactParams | None = None, **overrides: Any) -> None:
         super().__init__(robot)

@@ -1,7 +1,7 @@
 """One control step's leveling problem (section 3.2): four cylinder adjustments -> three objectives.
 
-Objectives (all minimised; :mod:`baselines.nsga2` explains each): ``|pitch' - pitch*|`` and ``|roll' - roll*|``
-(rad), the body attitude the adjustments give (:mod:`baselines.attitude_prediction`) against the period's
+Objectives (all minimised; :mod:`wheelleg.baselines.nsga2` explains each): ``|pitch' - pitch*|`` and ``|roll' - roll*|``
+(rad), the body attitude the adjustments give (:mod:`wheelleg.baselines.attitude_prediction`) against the period's
 target, and the ground-force balance ``|t(dL) - t*| + rise_weight * |rise(dL)|`` (m). :func:`select_compromise`
 picks the one solution of a final population.
 """
@@ -15,8 +15,8 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from baselines.attitude_prediction import attitude_jacobian, predicted_attitude
-from baselines.base import DIAGONAL_SIGN, TWIST_STIFFNESS_N_M
+from wheelleg.baselines.attitude_prediction import attitude_jacobian, predicted_attitude
+from wheelleg.baselines.base import DIAGONAL_SIGN, TWIST_STIFFNESS_N_M
 from wheelleg_env import kinematics
 from wheelleg_env.robot import RobotSpec
 

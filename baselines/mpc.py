@@ -5,13 +5,13 @@ Every other controller here is causal: it reacts once the ground under a wheel h
 lever left is to start moving before the wheel gets there. Each control period this controller plans the four
 cylinder trajectories over the next ``horizon_s`` (3 s) against the terrain preview and applies the first move.
 
-The model is the one of :mod:`baselines.speed_bound` (the project's attitude model, linearised about the measured
+The model is the one of :mod:`wheelleg.bounds.speed_stroke` (the project's attitude model, linearised about the measured
 state, small changes over the horizon):
 
 * wheel-centre heights above the body origin in the level frame, ``h_i(P_z, pitch, roll)``
   (:func:`wheelleg_env.kinematics.heights_level_frame`, eqs. 5-7), and their partials at the measured state;
 * each wheel on the ground: ``dZ_j + dh_i,j = dc_i(s_j)``, with ``dc_i(s)`` the rise of the tyre sphere's centre
-  (its envelope over the preview, as in :func:`baselines.speed_bound.wheel_envelope_height`, along the track)
+  (its envelope over the preview, as in :func:`wheelleg.bounds.speed_stroke.wheel_envelope_height`, along the track)
   from where the wheel is to ``s_j = V t_j`` ahead, ``V`` the measured forward speed low-passed
   (``speed_filter_s``, 2 s: the body's speed swings by +-15 % as it pitches and its legs swing on a bump, while the
   wheels advance at its mean; on the paper course the raw speed put the ground 80 mm off at 1 s ahead);
@@ -32,9 +32,9 @@ weight on the horizon's max |pitch| and |roll| (the speed bound's first objectiv
 1 s, 0.2 s beyond (``knot_times_s``).
 
 The twist of the stance is balanced on the measured wheel loads exactly as ``exact`` does it (an embedded
-:class:`~baselines.exact.ExactController` supplies the load-balancing twist speed and its integral), and the
+:class:`~wheelleg.baselines.exact.ExactController` supplies the load-balancing twist speed and its integral), and the
 plan's first move and that twist share the speed box by ``exact``'s priority allocation
-(:func:`~baselines.exact.allocate_speeds`: twist, then tilt, then heave).
+(:func:`~wheelleg.baselines.exact.allocate_speeds`: twist, then tilt, then heave).
 
 A QP that OSQP leaves unsolved within ``max_iter`` iterations goes to Clarabel (``backup_solver``), an
 interior-point method: on the field suite's curbs warm-started OSQP crawls (20,000-68,000 iterations to converge on
@@ -53,14 +53,15 @@ evaluation to build the env with it), or in deployment a height map localised by
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
 
-from baselines.base import DIAGONAL_SIGN, Controller
-from baselines.exact import ExactController, allocate_speeds
+from wheelleg.baselines.base import DIAGONAL_SIGN, Controller
+from wheelleg.baselines.exact import ExactController, allocate_speeds
 from wheelleg_env import kinematics
 from wheelleg_env.geometry import LEG_SIGN_X, LEG_SIGN_Y
 from wheelleg_env.robot import RobotSpec
@@ -72,6 +73,28 @@ BACKUP_SOLVERS: tuple[str, ...] = ("clarabel", "none")
 PREVIEW_DISTANCES_M: tuple[float, ...] = tuple(float(v) for v in np.round(np.arange(-0.2, 2.0 + 1e-9, 0.05), 3))
 
 
+#: The constraint matrix's entries as they are collected: (rows, columns, values).
+_Triplets = tuple[list[int], list[int], list[float]]
+
+
+class _Measured(NamedTuple):
+    """One step's measured state and the attitude model's partials at it (:meth:`MPCController._measure`)."""
+
+    roll: float
+    pitch: float
+    L: np.ndarray  # (4,) cylinder lengths (m), clipped to the stroke
+    pz: np.ndarray  # (4,) P_z of each leg
+    k: np.ndarray  # (4,) dP_z / dL
+    w: np.ndarray  # (4, 3) wheel centres in the body frame
+    cp: float  # cos / sin of the pitch and the roll
+    sp: float
+    cr: float
+    sr: float
+    a: np.ndarray  # (4,) dh / dpitch
+    b: np.ndarray  # (4,) dh / droll
+    cz: float  # -dh / dP_z
+
+
 def knot_times_s(horizon_s: float, dt_s: float) -> np.ndarray:
     """The plan's knot times after now (s): 5 control periods, then 0.05 s to 0.5 s, 0.1 s to 1 s, 0.2 s beyond."""
     t = list(dt_s * np.arange(1, 6))
@@ -81,6 +104,67 @@ def knot_times_s(horizon_s: float, dt_s: float) -> np.ndarray:
     if t[-1] < horizon_s - 1e-9:
         t.append(horizon_s)
     return np.array([v for v in t if v <= horizon_s + 1e-9])
+
+
+@dataclasses.dataclass(frozen=True)
+class MPCParams:
+    """The parameters of :class:`MPCController` (what each does and what it was measured to buy: the class
+    docstring), checked when made. ``wheelleg eval --param K=V`` and the recipes set the same fields."""
+
+    horizon_s: float = 3.0
+    preview_distances_m: tuple[float, ...] = PREVIEW_DISTANCES_M
+    max_weight: float = 0.0
+    accel_weight: float = 1e-3
+    centre_weight: float = 1e-3
+    contact_weight: float = 1e4
+    stroke_margin_m: float = 0.002
+    max_iter: int = 500
+    preview_filter: float = 1.0
+    contact_shift: bool = True
+    speed_filter_s: float = 2.0
+    shift_slope_max_deg: float = 25.0
+    track_weight: float = 0.3
+    roll_weight: float = 3.0
+    backup_solver: str = "clarabel"
+    retry_iter: int = 50
+    anticipate_demand: float | None = None
+    anticipate_weight: float = 0.03
+    anticipate_per_axis: bool = True
+
+    def __post_init__(self) -> None:
+        if not (1.0 <= self.horizon_s <= 3.0):
+            raise ValueError(f"horizon_s must be in [1, 3] s; got {self.horizon_s}")
+        d = np.asarray(self.preview_distances_m, dtype=float).ravel()
+        if d.size < 2 or np.any(np.diff(d) <= 0) or not np.all(np.isfinite(d)):
+            raise ValueError(f"preview_distances_m must be >= 2 increasing finite distances (m); "
+                             f"got {self.preview_distances_m!r}")
+        for label in ("max_weight", "accel_weight", "centre_weight", "contact_weight", "track_weight", "roll_weight",
+                      "anticipate_weight"):
+            v = getattr(self, label)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{label} must be a finite number >= 0; got {v}")
+        a = self.anticipate_demand
+        if a is not None and not (math.isfinite(a) and a > 0):
+            raise ValueError(f"anticipate_demand must be None (off) or a finite number > 0 (the preview's demand, "
+                             f"in units of the legs' speed limit); got {a}")
+        for label in ("anticipate_per_axis", "contact_shift"):
+            if not isinstance(getattr(self, label), (bool, np.bool_)):
+                raise ValueError(f"{label} must be True or False; got {getattr(self, label)!r}")
+        m = self.max_iter
+        if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 1:
+            raise ValueError(f"max_iter must be an integer >= 1; got {m!r}")
+        if self.backup_solver not in BACKUP_SOLVERS:
+            raise ValueError(f"backup_solver must be one of {BACKUP_SOLVERS}; got {self.backup_solver!r}")
+        r = self.retry_iter
+        if isinstance(r, bool) or not isinstance(r, (int, np.integer)) or not 1 <= r <= m:
+            raise ValueError(f"retry_iter must be an integer in [1, max_iter = {m}]; got {r!r}")
+        if not (0.0 < self.preview_filter <= 1.0):
+            raise ValueError(f"preview_filter must be in (0, 1]; got {self.preview_filter}")
+        if not (math.isfinite(self.speed_filter_s) and self.speed_filter_s >= 0):
+            raise ValueError(f"speed_filter_s must be a finite time constant >= 0 s (0 = the raw measured speed); "
+                             f"got {self.speed_filter_s}")
+        if not (math.isfinite(self.shift_slope_max_deg) and 0.0 <= self.shift_slope_max_deg < 90.0):
+            raise ValueError(f"shift_slope_max_deg must be in [0, 90) deg; got {self.shift_slope_max_deg}")
 
 
 class MPCController(Controller):
@@ -140,90 +224,32 @@ class MPCController(Controller):
 
     name = "mpc"
 
-    def __init__(
-        self,
-        robot: RobotSpec | None = None,
-        *,
-        horizon_s: float = 3.0,
-        preview_distances_m: tuple[float, ...] = PREVIEW_DISTANCES_M,
-        max_weight: float = 0.0,
-        accel_weight: float = 1e-3,
-        centre_weight: float = 1e-3,
-        contact_weight: float = 1e4,
-        stroke_margin_m: float = 0.002,
-        max_iter: int = 500,
-        preview_filter: float = 1.0,
-        contact_shift: bool = True,
-        speed_filter_s: float = 2.0,
-        shift_slope_max_deg: float = 25.0,
-        track_weight: float = 0.3,
-        roll_weight: float = 3.0,
-        backup_solver: str = "clarabel",
-        retry_iter: int = 50,
-        anticipate_demand: float | None = None,
-        anticipate_weight: float = 0.03,
-        anticipate_per_axis: bool = True,
-    ) -> None:
+    Params = MPCParams
+
+    def __init__(self, robot: RobotSpec | None = None, params: MPCParams | None = None, **overrides: Any) -> None:
         super().__init__(robot)
-        self._params = dict(
-            horizon_s=horizon_s, preview_distances_m=preview_distances_m, max_weight=max_weight,
-            accel_weight=accel_weight, centre_weight=centre_weight, contact_weight=contact_weight,
-            stroke_margin_m=stroke_margin_m, max_iter=max_iter, preview_filter=preview_filter,
-            contact_shift=contact_shift, speed_filter_s=speed_filter_s, shift_slope_max_deg=shift_slope_max_deg,
-            track_weight=track_weight, roll_weight=roll_weight, backup_solver=backup_solver,
-            retry_iter=retry_iter, anticipate_demand=anticipate_demand, anticipate_weight=anticipate_weight,
-            anticipate_per_axis=anticipate_per_axis,
-        )
-        if not (1.0 <= horizon_s <= 3.0):
-            raise ValueError(f"horizon_s must be in [1, 3] s; got {horizon_s}")
-        d = np.asarray(preview_distances_m, dtype=float).ravel()
-        if d.size < 2 or np.any(np.diff(d) <= 0) or not np.all(np.isfinite(d)):
-            raise ValueError(f"preview_distances_m must be >= 2 increasing finite distances (m); got {preview_distances_m!r}")
-        for label, v in (("max_weight", max_weight), ("accel_weight", accel_weight), ("centre_weight", centre_weight),
-                         ("contact_weight", contact_weight), ("track_weight", track_weight),
-                         ("roll_weight", roll_weight), ("anticipate_weight", anticipate_weight)):
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{label} must be a finite number >= 0; got {v}")
-        self.horizon_s = float(horizon_s)
+        self.params: MPCParams = dataclasses.replace(params or MPCParams(), **overrides)
+        p = self.params
+        d = np.asarray(p.preview_distances_m, dtype=float).ravel()
+        self.horizon_s = float(p.horizon_s)
         self.preview_distances_m = d
-        self.max_weight = float(max_weight)
-        self.accel_weight = float(accel_weight)
-        self.centre_weight = float(centre_weight)
-        self.contact_weight = float(contact_weight)
-        self.track_weight = float(track_weight)
-        if anticipate_demand is not None and not (math.isfinite(anticipate_demand) and anticipate_demand > 0):
-            raise ValueError(f"anticipate_demand must be None (off) or a finite number > 0 (the preview's demand, "
-                             f"in units of the legs' speed limit); got {anticipate_demand}")
-        self.anticipate_demand = None if anticipate_demand is None else float(anticipate_demand)
-        self.anticipate_weight = float(anticipate_weight)
-        if not isinstance(anticipate_per_axis, (bool, np.bool_)):
-            raise ValueError(f"anticipate_per_axis must be True or False; got {anticipate_per_axis!r}")
-        self.anticipate_per_axis = bool(anticipate_per_axis)
-        self.roll_weight = float(roll_weight)
-        self.stroke_margin_m = float(stroke_margin_m)
-        if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
-            raise ValueError(f"max_iter must be an integer >= 1; got {max_iter!r}")
-        self.max_iter = int(max_iter)
-        if backup_solver not in BACKUP_SOLVERS:
-            raise ValueError(f"backup_solver must be one of {BACKUP_SOLVERS}; got {backup_solver!r}")
-        self.backup_solver = backup_solver
-        if (isinstance(retry_iter, bool) or not isinstance(retry_iter, (int, np.integer))
-                or not 1 <= retry_iter <= max_iter):
-            raise ValueError(f"retry_iter must be an integer in [1, max_iter = {max_iter}]; got {retry_iter!r}")
-        self.retry_iter = int(retry_iter)
-        if not (0.0 < preview_filter <= 1.0):
-            raise ValueError(f"preview_filter must be in (0, 1]; got {preview_filter}")
-        self.preview_filter = float(preview_filter)
-        if not isinstance(contact_shift, (bool, np.bool_)):
-            raise ValueError(f"contact_shift must be True or False; got {contact_shift!r}")
-        self.contact_shift = bool(contact_shift)
-        if not (math.isfinite(speed_filter_s) and speed_filter_s >= 0):
-            raise ValueError(f"speed_filter_s must be a finite time constant >= 0 s (0 = the raw measured speed); "
-                             f"got {speed_filter_s}")
-        self.speed_filter_s = float(speed_filter_s)
-        if not (math.isfinite(shift_slope_max_deg) and 0.0 <= shift_slope_max_deg < 90.0):
-            raise ValueError(f"shift_slope_max_deg must be in [0, 90) deg; got {shift_slope_max_deg}")
-        self.shift_slope_max = math.tan(math.radians(shift_slope_max_deg))
+        self.max_weight = float(p.max_weight)
+        self.accel_weight = float(p.accel_weight)
+        self.centre_weight = float(p.centre_weight)
+        self.contact_weight = float(p.contact_weight)
+        self.track_weight = float(p.track_weight)
+        self.anticipate_demand = None if p.anticipate_demand is None else float(p.anticipate_demand)
+        self.anticipate_weight = float(p.anticipate_weight)
+        self.anticipate_per_axis = bool(p.anticipate_per_axis)
+        self.roll_weight = float(p.roll_weight)
+        self.stroke_margin_m = float(p.stroke_margin_m)
+        self.max_iter = int(p.max_iter)
+        self.backup_solver = p.backup_solver
+        self.retry_iter = int(p.retry_iter)
+        self.preview_filter = float(p.preview_filter)
+        self.contact_shift = bool(p.contact_shift)
+        self.speed_filter_s = float(p.speed_filter_s)
+        self.shift_slope_max = math.tan(math.radians(p.shift_slope_max_deg))
         g = self.robot.geometry
         self._pz_lo, self._pz_hi = kinematics.pz_range_m(g)
         self._radius = g.wheel_radius_m
@@ -247,7 +273,7 @@ class MPCController(Controller):
         """A controller with the same parameters and state (the embedded ``exact``'s integrals, the last feasible
         plan, the clock, the filtered preview, the counts): ``Controller.counterfactual`` answers from it. The
         OSQP workspace cannot be copied, so the copy gets a new one, with the same QP; it is warm-started from the last solution, as the controller is."""
-        twin = type(self)(self.robot, **self._params)
+        twin = type(self)(self.robot, self.params)
         for name in self._STATE:
             setattr(twin, name, copy.deepcopy(getattr(self, name), memo))
         if self._last_xy is not None:  # OSQP's warm start: the last solution and its duals
@@ -291,8 +317,20 @@ class MPCController(Controller):
     # -- the QP --------------------------------------------------------------------------------------------
     # x = [per knot j = 1..N: dz_1..4 (P_z change from now), dpitch, droll, dZ] + [twist slack per knot (N)] + [t_p, t_r]
     def _build_qp(self) -> None:
-        import osqp
+        """The QP's fixed pattern and constant values, and a fresh OSQP workspace set up on them: the variables'
+        layout, the constraint matrix A (with where the per-step contact coefficients sit in it), the cost P and q,
+        and the bounds l, u (open until the first step fills them)."""
+        self._lay_out_variables()
+        self._build_constraints()
+        self._map_contact_coefficients()
+        w = self._tilt_weights()
+        self._build_cost(w)
+        self._w = w
+        self._setup_osqp()
 
+    def _lay_out_variables(self) -> None:
+        """The sizes of x (the layout above): ``_N`` knots, ``_n`` variables, ``_it_p`` and ``_it_r`` the max bounds'
+        columns (a knot's: :meth:`_idx`)."""
         N = len(self._t)
         self._N = N
         nk = 7 * N
@@ -300,49 +338,83 @@ class MPCController(Controller):
         n = nk + ns + 2
         self._n = n
         self._it_p, self._it_r = nk + ns, nk + ns + 1
-        idx = lambda j, f: 7 * j + f  # noqa: E731  (knot j from 0 = first knot after now; f: 0-3 dz, 4 p, 5 r, 6 Z)
-        rows, cols, vals = [], [], []
-        r = 0
-        # contact rows: dZ - cz_i dz_i + a_i dp + b_i dr + sign_i s_j = dc_ij (cz, a, b updated per step); the slack
-        # s_j is a twist of the ground (DIAGONAL_SIGN): the one thing a rigid body on four legs cannot absorb
-        for j in range(N):
+
+    @staticmethod
+    def _idx(j: int, f: int) -> int:
+        """The column of knot ``j``'s field ``f`` (knot j from 0 = first knot after now; f: 0-3 dz, 4 p, 5 r, 6 Z)."""
+        return 7 * j + f
+
+    def _build_constraints(self) -> None:
+        """The constraint matrix A (CSC, indices sorted), in four blocks of rows: contact, speed, stroke, max; the
+        blocks' row ranges (``_n_contact``, ``_row_speed``, ``_row_stroke``, ``_row_max``) and ``_m`` rows in all."""
+        triplets: _Triplets = ([], [], [])
+        r = self._n_contact = self._add_contact_rows(triplets, 0)
+        s0, r = r, self._add_speed_rows(triplets, r)
+        self._row_speed = slice(s0, r)
+        s0, r = r, self._add_stroke_rows(triplets, r)
+        self._row_stroke = slice(s0, r)
+        s0, r = r, self._add_max_rows(triplets, r)
+        self._row_max = slice(s0, r)
+        self._m = r
+        rows, cols, vals = triplets
+        A = sp.csc_matrix((vals, (rows, cols)), shape=(r, self._n))
+        A.sort_indices()
+        self._A = A
+
+    def _add_contact_rows(self, triplets: _Triplets, r: int) -> int:
+        """Contact rows from row ``r``, per knot and wheel: dZ - cz_i dz_i + a_i dp + b_i dr + sign_i s_j = dc_ij (cz,
+        a, b updated per step); the slack s_j is a twist of the ground (DIAGONAL_SIGN): the one thing a rigid body on
+        four legs cannot absorb. Returns the next row."""
+        rows, cols, vals = triplets
+        idx, nk = self._idx, 7 * self._N
+        for j in range(self._N):
             for i in range(4):
                 for col, val in ((idx(j, 6), 1.0), (idx(j, i), -1.0), (idx(j, 4), 1.0), (idx(j, 5), 1.0),
                                  (nk + j, float(DIAGONAL_SIGN[i]))):
                     rows.append(r); cols.append(col); vals.append(val)  # noqa: E702
                 r += 1
-        self._n_contact = r
-        # speed rows: dz_ij - dz_i(j-1)
-        for j in range(N):
+        return r
+
+    def _add_speed_rows(self, triplets: _Triplets, r: int) -> int:
+        """Speed rows from row ``r``, per knot and leg: dz_ij - dz_i(j-1). Returns the next row."""
+        rows, cols, vals = triplets
+        idx = self._idx
+        for j in range(self._N):
             for i in range(4):
                 rows.append(r); cols.append(idx(j, i)); vals.append(1.0)  # noqa: E702
                 if j > 0:
                     rows.append(r); cols.append(idx(j - 1, i)); vals.append(-1.0)  # noqa: E702
                 r += 1
-        self._row_speed = slice(self._n_contact, r)
-        # stroke rows: dz_ij
-        s0 = r
-        for j in range(N):
+        return r
+
+    def _add_stroke_rows(self, triplets: _Triplets, r: int) -> int:
+        """Stroke rows from row ``r``, per knot and leg: dz_ij. Returns the next row."""
+        rows, cols, vals = triplets
+        idx = self._idx
+        for j in range(self._N):
             for i in range(4):
                 rows.append(r); cols.append(idx(j, i)); vals.append(1.0)  # noqa: E702
                 r += 1
-        self._row_stroke = slice(s0, r)
-        # max rows: dp_j - t_p <= -p0 ; dp_j + t_p >= -p0 ; same for roll
-        m0 = r
-        for j in range(N):
+        return r
+
+    def _add_max_rows(self, triplets: _Triplets, r: int) -> int:
+        """Max rows from row ``r``, per knot: dp_j - t_p <= -p0 ; dp_j + t_p >= -p0 ; the same for roll. Returns the
+        next row."""
+        rows, cols, vals = triplets
+        idx = self._idx
+        for j in range(self._N):
             for f, it in ((4, self._it_p), (5, self._it_r)):
                 rows += [r, r]; cols += [idx(j, f), it]; vals += [1.0, -1.0]  # noqa: E702
                 r += 1
                 rows += [r, r]; cols += [idx(j, f), it]; vals += [1.0, 1.0]  # noqa: E702
                 r += 1
-        self._row_max = slice(m0, r)
-        self._m = r
-        A = sp.csc_matrix((vals, (rows, cols)), shape=(r, n))
-        A.sort_indices()
-        self._A = A
-        # map the contact coefficients (cz, a, b) to their positions in A.data (column-major storage)
-        coo_rows = np.repeat(np.arange(n), np.diff(A.indptr))  # column of each stored entry
-        col_of = coo_rows
+        return r
+
+    def _map_contact_coefficients(self) -> None:
+        """Where the contact coefficients (cz, a, b) sit in A.data (column-major storage): ``_pos_cz``, ``_pos_a``,
+        ``_pos_b``, each (N, 4), per knot and wheel."""
+        A, N, idx = self._A, self._N, self._idx
+        col_of = np.repeat(np.arange(self._n), np.diff(A.indptr))  # column of each stored entry
         row_of = A.indices
         self._pos_cz = np.empty((N, 4), dtype=int)
         self._pos_a = np.empty((N, 4), dtype=int)
@@ -354,40 +426,22 @@ class MPCController(Controller):
                 self._pos_cz[j, i] = lookup[(rr, idx(j, i))]
                 self._pos_a[j, i] = lookup[(rr, idx(j, 4))]
                 self._pos_b[j, i] = lookup[(rr, idx(j, 5))]
-        # the cost: time-weighted tilt, accelerations, centring, contact slack, and the max weights (linear)
+
+    def _tilt_weights(self) -> np.ndarray:
+        """The knots' weights on the squared tilt: each knot's share of the horizon's time, the first's
+        ``track_weight`` instead (the tilt one control period ahead: feedback on the tilt now, class docstring)."""
         w = self._dt_k / self._dt_k.sum()
-        w[0] = self.track_weight  # the tilt one control period ahead: feedback on the tilt now (docstring)
-        Pd = np.zeros(n)
-        for j in range(N):
-            Pd[idx(j, 4)] = 2.0 * w[j]
-            Pd[idx(j, 5)] = 2.0 * w[j] * self.roll_weight
-            Pd[idx(j, 6)] = 2e-6
-        Pd[nk : nk + ns] = 2.0 * self.contact_weight
-        P = sp.diags(Pd).tolil()
-        # accelerations: (rate_j - rate_{j-1}) with rate_j = (dz_j - dz_{j-1}) / dt_j, scaled to mm/s per 0.1 s
-        acc = []
-        for j in range(N):
-            for i in range(4):
-                row = np.zeros(n)
-                rate_now = lambda jj: (  # noqa: E731
-                    {idx(jj, i): 1.0 / self._dt_k[jj], **({idx(jj - 1, i): -1.0 / self._dt_k[jj]} if jj > 0 else {})}
-                )
-                for c, v in rate_now(j).items():
-                    row[c] += v
-                if j > 0:
-                    for c, v in rate_now(j - 1).items():
-                        row[c] -= v
-                acc.append(row)
-        Dacc = sp.csr_matrix(np.array(acc))
-        scale = self.accel_weight / (self.speed_limit_m_s * 3.6) ** 2 * 1e-4  # per (k v)^2: dimensionless weight
-        Pacc = 2.0 * scale * (Dacc.T @ Dacc)
-        # centring of the last knot: (pz_i + dz_iN - mid)^2 / stroke^2
-        stroke_pz = self._pz_hi - self._pz_lo
-        Pc = np.zeros(n)
-        for i in range(4):
-            Pc[idx(N - 1, i)] = 2.0 * self.centre_weight / stroke_pz**2
-        P = (P.tocsc() + Pacc + sp.diags(Pc)).tocsc()
+        w[0] = self.track_weight
+        return w
+
+    def _build_cost(self, w: np.ndarray) -> None:
+        """The cost: time-weighted tilt (knot weights ``w``), accelerations, centring, contact slack (the quadratic
+        ``_P``, upper triangle) and the max weights (the linear ``_q``); with the first knot's tilt weights' positions
+        in ``_P.data`` (``_pos_track``) and their values as set (``_track_set``)."""
+        P = sp.diags(self._cost_diagonal(w)).tolil()
+        P = (P.tocsc() + self._acceleration_cost() + sp.diags(self._centring_cost())).tocsc()
         # the first knot's pitch and roll weights are stored in P even at 0 (the anticipation switch updates them)
+        idx = self._idx
         P = sp.triu(P, format="coo")
         first = [idx(0, 4), idx(0, 5)]
         P = sp.coo_matrix((np.r_[P.data, 0.0, 0.0], (np.r_[P.row, first], np.r_[P.col, first])), shape=P.shape)
@@ -397,9 +451,57 @@ class MPCController(Controller):
             self._P.indices[self._P.indptr[c] : self._P.indptr[c + 1]] == c)[0]) for c in first])
         self._P_data = self._P.data  # one array: what OSQP is given and what Clarabel's backup reads
         self._track_set = (self.track_weight, self.track_weight)  # the first knot's weights as OSQP holds them
-        self._q = np.zeros(n)
+        self._q = np.zeros(self._n)
         self._q[self._it_p] = self._q[self._it_r] = self.max_weight
-        self._w = w
+
+    def _cost_diagonal(self, w: np.ndarray) -> np.ndarray:
+        """P's diagonal: the knots' squared pitch and roll (weights ``w``, the roll's times ``roll_weight``), a small
+        weight on dZ, and the contact slack's ``contact_weight``."""
+        N, idx = self._N, self._idx
+        nk, ns = 7 * N, N
+        Pd = np.zeros(self._n)
+        for j in range(N):
+            Pd[idx(j, 4)] = 2.0 * w[j]
+            Pd[idx(j, 5)] = 2.0 * w[j] * self.roll_weight
+            Pd[idx(j, 6)] = 2e-6
+        Pd[nk : nk + ns] = 2.0 * self.contact_weight
+        return Pd
+
+    def _acceleration_cost(self) -> sp.spmatrix:
+        """P's acceleration part: (rate_j - rate_{j-1}) per leg and knot, with rate_j = (dz_j - dz_{j-1}) / dt_j,
+        scaled to mm/s per 0.1 s per (k v)^2 (a dimensionless weight, ``accel_weight``)."""
+        acc = []
+        for j in range(self._N):
+            for i in range(4):
+                row = np.zeros(self._n)
+                for c, v in self._rate_coefficients(j, i).items():
+                    row[c] += v
+                if j > 0:
+                    for c, v in self._rate_coefficients(j - 1, i).items():
+                        row[c] -= v
+                acc.append(row)
+        Dacc = sp.csr_matrix(np.array(acc))
+        scale = self.accel_weight / (self.speed_limit_m_s * 3.6) ** 2 * 1e-4  # per (k v)^2: dimensionless weight
+        return 2.0 * scale * (Dacc.T @ Dacc)
+
+    def _rate_coefficients(self, j: int, i: int) -> dict[int, float]:
+        """Leg ``i``'s rate over knot ``j``'s interval, (dz_ij - dz_i(j-1)) / dt_j, as {column: coefficient}."""
+        idx = self._idx
+        return {idx(j, i): 1.0 / self._dt_k[j], **({idx(j - 1, i): -1.0 / self._dt_k[j]} if j > 0 else {})}
+
+    def _centring_cost(self) -> np.ndarray:
+        """P's centring part (a diagonal): the last knot's (pz_i + dz_iN - mid)^2 / stroke^2, ``centre_weight``."""
+        stroke_pz = self._pz_hi - self._pz_lo
+        Pc = np.zeros(self._n)
+        for i in range(4):
+            Pc[self._idx(self._N - 1, i)] = 2.0 * self.centre_weight / stroke_pz**2
+        return Pc
+
+    def _setup_osqp(self) -> None:
+        """The OSQP workspace on P, q, A and open bounds l, u (warm-started, capped at ``max_iter``); ``_A_data`` the
+        copy of A's values that each step updates."""
+        import osqp
+
         self._l = np.full(self._m, -np.inf)
         self._u = np.full(self._m, np.inf)
         self._solver = osqp.OSQP()
@@ -409,7 +511,6 @@ class MPCController(Controller):
         )
         self._A_data = self._A.data.copy()
         self._cap_set = self.max_iter  # OSQP's iteration cap as set (max_iter, or retry_iter after a backup)
-        self._idx = idx
 
     def _solve_clarabel(self) -> np.ndarray | None:
         """The step's QP (as OSQP holds it) solved by Clarabel, an interior-point method whose iteration count does not
@@ -499,12 +600,33 @@ class MPCController(Controller):
         return rise, slope
 
     def compute_speeds(self, obs: np.ndarray) -> np.ndarray:
+        """Cylinder speed commands for one observation: the QP linearised about the measured state and the preview
+        ahead, solved, and its first move shared with ``exact``'s load-balancing twist (module docstring)."""
+        self._check_preview_in(obs)
+        self._clock_s += self.dt_s
+        m = self._measure(obs)
+        V_now, V = self._forward_speed(obs)
+        preview = self._filtered_preview(obs[self._preview_slice].reshape(4, -1).astype(float), V_now * self.dt_s)
+        rise, slope = self._envelope_rise(preview, V * self._t, with_slope=self.contact_shift)  # (4, N) each
+        self._update_contact_coefficients(m, slope)
+        self._update_bounds(m, rise)
+        w0r = self._update_first_knot_weights(rise, m.k)
+        self._update_linear_cost(m, w0r)
+        dz_first = self._first_move(self._solve(), m.pz)
+        if dz_first is None:  # no plan yet
+            return self._exact.compute_speeds(obs)
+        return self._allocate(obs, m, dz_first)
+
+    def _check_preview_in(self, obs: np.ndarray) -> None:
+        """Raise ValueError if ``obs`` lacks the terrain preview block."""
         if obs.shape[0] < self._preview_slice.stop:
             raise ValueError(
                 f"mpc needs the terrain preview in its observation ({self._preview_slice.stop} values: build the env "
                 f"with {self.env_requirements()}); got {obs.shape[0]}"
             )
-        self._clock_s += self.dt_s
+
+    def _measure(self, obs: np.ndarray) -> _Measured:
+        """The measured state and the model's partials at it (the wheel-centre heights' ``a``, ``b``, ``cz``)."""
         roll, pitch = float(obs[self._s_roll]), float(obs[self._s_pitch])
         g = self.robot.geometry
         L = np.clip(obs[self._s_len], self.length_min_m, self.length_max_m)
@@ -516,44 +638,58 @@ class MPCController(Controller):
         a = -cp * w[:, 0] - sp_ * sr * w[:, 1] - sp_ * cr * w[:, 2]  # dh/dpitch
         b = cp * cr * w[:, 1] - cp * sr * w[:, 2]  # dh/droll
         cz = cp * cr  # -dh/dP_z
+        return _Measured(roll, pitch, L, pz, k, w, cp, sp_, cr, sr, a, b, cz)
+
+    def _forward_speed(self, obs: np.ndarray) -> tuple[float, float]:
+        """The measured forward speed (>= 0) and its low-passed estimate (``speed_filter_s``; updated here)."""
         V_now = max(float(obs[self._s_speed]), 0.0)
         if self._speed_est is None or self.speed_filter_s <= 0:
             self._speed_est = V_now
         else:  # the body's speed swings as it pitches and the legs swing; the wheels advance at its mean
             self._speed_est += (V_now - self._speed_est) * min(1.0, self.dt_s / self.speed_filter_s)
-        V = self._speed_est
-        preview = self._filtered_preview(obs[self._preview_slice].reshape(4, -1).astype(float), V_now * self.dt_s)
-        N = self._N
+        return V_now, self._speed_est
+
+    def _update_contact_coefficients(self, m: _Measured, slope: np.ndarray | None) -> None:
+        """The contact rows' coefficients in ``_A_data``: ``cz``, ``a``, ``b``, and with ``slope`` (the envelope's,
+        (4, N); None without ``contact_shift``) the contact's move along the track."""
         data = self._A_data
-        rise, slope = self._envelope_rise(preview, V * self._t, with_slope=self.contact_shift)  # (4, N) each
         if slope is not None:
             # the contact moves along the track as the leg swings (dw_x = s_i tan(phi) dP_z, eq. 4) and the body
             # pitches (d x_world / d pitch): on a slope that changes the ground height under the wheel. The
             # linearisation along the track holds on slopes, not at a curb's edge, where the envelope turns through
             # tens of degrees within a tyre's move (clipped: shift_slope_max_deg)
             slope = np.clip(slope, -self.shift_slope_max, self.shift_slope_max)
-            phi = kinematics.link_angle(L, g, check=False)
-            e = cp * LEG_SIGN_X * np.tan(phi) - sp_ * cr  # d x_world / d P_z
-            f = -sp_ * w[:, 0] + cp * sr * w[:, 1] + cp * cr * w[:, 2]  # d x_world / d pitch
-            data[self._pos_cz] = -cz - (slope * e[:, None]).T
-            data[self._pos_a] = a[None, :] - (slope * f[:, None]).T
+            phi = kinematics.link_angle(m.L, self.robot.geometry, check=False)
+            e = m.cp * LEG_SIGN_X * np.tan(phi) - m.sp * m.cr  # d x_world / d P_z
+            f = -m.sp * m.w[:, 0] + m.cp * m.sr * m.w[:, 1] + m.cp * m.cr * m.w[:, 2]  # d x_world / d pitch
+            data[self._pos_cz] = -m.cz - (slope * e[:, None]).T
+            data[self._pos_a] = m.a[None, :] - (slope * f[:, None]).T
         else:
-            data[self._pos_cz] = -cz
-            data[self._pos_a] = np.broadcast_to(a, (N, 4))
-        data[self._pos_b] = np.broadcast_to(b, (N, 4))
+            data[self._pos_cz] = -m.cz
+            data[self._pos_a] = np.broadcast_to(m.a, (self._N, 4))
+        data[self._pos_b] = np.broadcast_to(m.b, (self._N, 4))
+
+    def _update_bounds(self, m: _Measured, rise: np.ndarray) -> None:
+        """The bounds ``_l``, ``_u``: the contact rows at the ground's ``rise`` (4, N), the legs' speed per interval,
+        the stroke left from the measured P_z (with ``stroke_margin_m``), and the max rows at the tilt now."""
+        N = self._N
         l, u = self._l, self._u
         l[: self._n_contact] = u[: self._n_contact] = rise.T.ravel()
-        step = (k * self.speed_limit_m_s)[None, :] * self._dt_k[:, None]  # (N, 4) P_z per interval
+        step = (m.k * self.speed_limit_m_s)[None, :] * self._dt_k[:, None]  # (N, 4) P_z per interval
         l[self._row_speed], u[self._row_speed] = -step.ravel(), step.ravel()
-        lo = np.minimum(self._pz_lo + self.stroke_margin_m - pz, 0.0)
-        hi = np.maximum(self._pz_hi - self.stroke_margin_m - pz, 0.0)
+        lo = np.minimum(self._pz_lo + self.stroke_margin_m - m.pz, 0.0)
+        hi = np.maximum(self._pz_hi - self.stroke_margin_m - m.pz, 0.0)
         l[self._row_stroke], u[self._row_stroke] = np.tile(lo, N), np.tile(hi, N)
+        pitch, roll = m.pitch, m.roll
         # rows are, per knot: (p, -), (p, +), (r, -), (r, +)
         lmax = np.column_stack([np.full(N, -np.inf), np.full(N, -pitch), np.full(N, -np.inf), np.full(N, -roll)])
         umax = np.column_stack([np.full(N, -pitch), np.full(N, np.inf), np.full(N, -roll), np.full(N, np.inf)])
         l[self._row_max], u[self._row_max] = lmax.ravel(), umax.ravel()
-        q = self._q
-        idx = self._idx
+
+    def _update_first_knot_weights(self, rise: np.ndarray, k: np.ndarray) -> float:
+        """The first knot's pitch and roll weights: ``track_weight``, or ``anticipate_weight`` on an axis whose
+        :meth:`demand` reaches ``anticipate_demand`` (counted); the pitch's goes to ``_w[0]``, both to OSQP's P when
+        they change. Returns the roll's."""
         w0 = w0r = self.track_weight  # the first knot's pitch and roll weights
         if self.anticipate_demand is not None:  # the plan's anticipation before the tilt now where legs fall short
             d, lim = self.demand(rise, k), self.anticipate_demand
@@ -567,14 +703,25 @@ class MPCController(Controller):
             self._P_data[self._pos_track] = 2.0 * np.array([w0, w0r * self.roll_weight])
             self._solver.update(Px=self._P_data)
             self._track_set = (w0, w0r)
+        return w0r
+
+    def _update_linear_cost(self, m: _Measured, w0r: float) -> None:
+        """The linear cost ``_q``: the knots' tilt weights (the first knot's roll weight ``w0r``) at the tilt now, and
+        the last knot's pull to mid-stroke from the measured P_z."""
+        N, q, idx = self._N, self._q, self._idx
+        pitch, roll = m.pitch, m.roll
         for j in range(N):
             q[idx(j, 4)] = 2.0 * self._w[j] * pitch
             q[idx(j, 5)] = 2.0 * (self._w[j] if j else w0r) * roll * self.roll_weight
         stroke_pz = self._pz_hi - self._pz_lo
         mid = 0.5 * (self._pz_lo + self._pz_hi)
         for i in range(4):
-            q[idx(N - 1, i)] = 2.0 * self.centre_weight * (pz[i] - mid) / stroke_pz**2
-        self._solver.update(q=q, l=l, u=u, Ax=data)
+            q[idx(N - 1, i)] = 2.0 * self.centre_weight * (m.pz[i] - mid) / stroke_pz**2
+
+    def _solve(self) -> np.ndarray | None:
+        """This step's QP given to OSQP (capped at ``max_iter``, ``retry_iter`` on the step after a backup) and, if
+        OSQP leaves it unsolved, to the backup solver. The finite solution, or None."""
+        self._solver.update(q=self._q, l=self._l, u=self._u, Ax=self._A_data)
         cap = self.retry_iter if self._after_backup else self.max_iter
         if cap != self._cap_set:
             self._solver.update_settings(max_iter=cap)
@@ -589,23 +736,30 @@ class MPCController(Controller):
         if x is None and self.backup_solver == "clarabel":
             x = self._solve_clarabel()  # finite or None; it keeps its own solution for the warm start
             self._after_backup = x is not None
-        dz_first: np.ndarray
+        return x
+
+    def _first_move(self, x: np.ndarray | None, pz: np.ndarray) -> np.ndarray | None:
+        """The P_z move (4,) for this period: the solution ``x``'s first knot (kept as the last feasible plan), or
+        without one the last plan's move at this time (counted as a fall-back). None with no plan yet."""
+        N = self._N
         if x is not None:
             self.solve_count += 1
             dz = x[: 7 * N].reshape(N, 7)[:, :4]
             self._plan_t_s = self._clock_s - self.dt_s + np.r_[0.0, self._t]
             self._plan_pz = pz[None, :] + np.r_[np.zeros((1, 4)), dz]
-            dz_first = dz[0]
-        else:
-            self.fallback_count += 1
-            if self._plan_t_s is None:
-                return self._exact.compute_speeds(obs)
-            t_next = self._clock_s  # the end of this period
-            target = np.array([np.interp(t_next, self._plan_t_s, self._plan_pz[:, i]) for i in range(4)])
-            dz_first = target - pz
-        # the twist that balances the loads (exact's), then the priority allocation of exact
-        twist = self._exact.balancing_twist_m_s(obs[self._s_force], k, float(obs[self._s_air].max()))
+            return dz[0]
+        self.fallback_count += 1
+        if self._plan_t_s is None:
+            return None
+        t_next = self._clock_s  # the end of this period
+        target = np.array([np.interp(t_next, self._plan_t_s, self._plan_pz[:, i]) for i in range(4)])
+        return target - pz
+
+    def _allocate(self, obs: np.ndarray, m: _Measured, dz_first: np.ndarray) -> np.ndarray:
+        """The twist that balances the loads (exact's), then exact's priority allocation of it and ``dz_first``
+        within the speed box and the stroke."""
+        twist = self._exact.balancing_twist_m_s(obs[self._s_force], m.k, float(obs[self._s_air].max()))
         v = self.speed_limit_m_s
-        lo_s = np.minimum(np.maximum((self.length_min_m - L) / self.dt_s, -v), 0.0)
-        hi_s = np.maximum(np.minimum((self.length_max_m - L) / self.dt_s, v), 0.0)
-        return allocate_speeds(dz_first, k, self.dt_s, lo_s, hi_s, twist * k)
+        lo_s = np.minimum(np.maximum((self.length_min_m - m.L) / self.dt_s, -v), 0.0)
+        hi_s = np.maximum(np.minimum((self.length_max_m - m.L) / self.dt_s, v), 0.0)
+        return allocate_speeds(dz_first, m.k, self.dt_s, lo_s, hi_s, twist * m.k)

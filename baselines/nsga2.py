@@ -10,14 +10,14 @@ Each control period (paper, "Leveling algorithm", section 3.2, Fig. 12):
    limit allows in one period intersected with the stroke, ``dL_i in [max(-v dt, L_min - L_i),
    min(v dt, L_max - L_i)]``, and by what the cylinders reach from their last speed under the acceleration
    limit :data:`ACCEL_LIMIT_M_S2` (reversing a cylinder within one period unloads its wheel in the simulation).
-3. **Objectives** (all minimised), :class:`baselines.leveling.LevelingProblem`:
+3. **Objectives** (all minimised), :class:`wheelleg.baselines.leveling.LevelingProblem`:
 
    * ``f1 = |pitch' - pitch*|`` and ``f2 = |roll' - roll*|`` (rad): the body attitude the new leg lengths give
      over the held wheel heights, against the period's target ``(pitch*, roll*)`` - zero in the paper; by
      default a first-order approach to zero with time constant ``tau_s`` (robust to observation delay). The
      attitude is the paper's attitude function G (eq. 20, Kabsch eqs. 12-15,
-     :func:`wheelleg_env.kinematics.attitude_from_points`; :func:`baselines.attitude_prediction.predicted_attitude`). By default G is
-     linearised in ``dL`` around the measured state (:func:`~baselines.attitude_prediction.attitude_jacobian`, 13 evaluations of G per step);
+     :func:`wheelleg_env.kinematics.attitude_from_points`; :func:`wheelleg.baselines.attitude_prediction.predicted_attitude`). By default G is
+     linearised in ``dL`` around the measured state (:func:`~wheelleg.baselines.attitude_prediction.attitude_jacobian`, 13 evaluations of G per step);
      ``dL`` is at most 0.6 mm per period, so the linearisation error, second order in ``dL``, stays below
      1e-3 deg even at 20 deg pitch (see the tests); ``predictor="kabsch"`` evaluates G on the whole population
      instead. The attitude is taken at the *stopping point*: after ``dL`` and the braking at the acceleration
@@ -27,12 +27,12 @@ Each control period (paper, "Leveling algorithm", section 3.2, Fig. 12):
      -1)`` (rf + lr - lf - rr), which moves load between the diagonals and no rigid-body degree of freedom.
      From the measured diagonal load difference ``D = (F_rf + F_lr) - (F_lf + F_rr)`` the twist that removes
      a fraction ``twist_gain`` of it is
-     ``t* = -twist_gain * D / k_twist`` (:data:`baselines.base.TWIST_STIFFNESS_N_M`);
+     ``t* = -twist_gain * D / k_twist`` (:data:`wheelleg.baselines.base.TWIST_STIFFNESS_N_M`);
      ``f3 = |t(dL) - t*| + rise_weight * |rise(dL)|`` where ``rise = mean_i(dP_z/dL_i * dL_i)`` is the body
      heave: a heave changes neither attitude nor loads, so the small weight picks the least motion among
      otherwise equal adjustments (without it the heave would random-walk).
 
-4. **NSGA-II** (Deb et al. 2002), hand-vectorised (:func:`baselines.nsga2_algorithm.nsga2_minimize`): fast non-dominated sorting,
+4. **NSGA-II** (Deb et al. 2002), hand-vectorised (:func:`wheelleg.baselines.nsga2_algorithm.nsga2_minimize`): fast non-dominated sorting,
    crowding distance, crowded binary tournament, bounded simulated binary crossover and polynomial mutation
    with pymoo's defaults (SBX eta 15, probability 0.9, 0.5 per variable; PM eta 20, probability 1/4 per
    variable), duplicate replacement, elitist survival of the best half of parents + offspring. Warm start
@@ -53,7 +53,7 @@ approaches zero with ``tau_s`` (0.1 s) instead of in one period, for robustness 
 
 Backends: ``backend="numpy"`` (default), the hand version, population 32 x 12 generations, fits the 20 ms of a
 50 Hz step; ``backend="pymoo"`` runs ``pymoo.algorithms.moo.nsga2.NSGA2`` on the same
-:class:`~baselines.leveling.LevelingProblem` (:func:`~baselines.nsga2_algorithm.pymoo_minimize`), the test oracle,
+:class:`~wheelleg.baselines.leveling.LevelingProblem` (:func:`~wheelleg.baselines.nsga2_algorithm.pymoo_minimize`), the test oracle,
 several times slower. The tests check that the hand version reaches objectives as good as pymoo's on the same
 problems. Solve times per step are in :attr:`Controller.solve_times_s` and ``wheelleg bench``; measured ones in
 docs/baselines.md.
@@ -65,9 +65,9 @@ from typing import Literal
 
 import numpy as np
 
-from baselines.base import Controller
-from baselines.leveling import PREDICTORS, AttitudeModel, LevelingProblem, LevelingWeights, select_compromise
-from baselines.nsga2_algorithm import nsga2_minimize, pymoo_minimize
+from wheelleg.baselines.base import Controller
+from wheelleg.baselines.leveling import PREDICTORS, AttitudeModel, LevelingProblem, LevelingWeights, select_compromise
+from wheelleg.baselines.nsga2_algorithm import nsga2_minimize, pymoo_minimize
 from wheelleg_env.robot import RobotSpec
 
 Backend = Literal["numpy", "pymoo"]
@@ -79,7 +79,7 @@ BACKENDS: tuple[str, ...] = ("numpy", "pymoo")
 ACCEL_LIMIT_M_S2: float = 0.75
 
 
-#: The defaults of the leveling objectives' parameters (one home: :class:`baselines.leveling.LevelingWeights`).
+#: The defaults of the leveling objectives' parameters (one home: :class:`wheelleg.baselines.leveling.LevelingWeights`).
 _WEIGHTS = LevelingWeights()
 
 
@@ -107,6 +107,7 @@ class NSGA2Controller(Controller):
     """
 
     name = "nsga2"
+    PARAM_RANGES = {"twist_stiffness_n_m": (0.0, 1e9)}  # N/m: the stance is ~1e6
 
     def __init__(
         self,

@@ -4,7 +4,7 @@ Fast non-dominated sorting, crowding distance, crowded binary tournament, bounde
 and polynomial mutation with pymoo's defaults (SBX eta 15, probability 0.9, 0.5 per variable; PM eta 20,
 probability 1 / n_var per variable), duplicate replacement, elitist survival of the best half of parents +
 offspring. :func:`pymoo_minimize` solves the same problem with pymoo's NSGA2 (the tests' oracle). Nothing
-here knows the robot: the leveling problem is :class:`baselines.leveling.LevelingProblem`.
+here knows the robot: the leveling problem is :class:`wheelleg.baselines.leveling.LevelingProblem`.
 """
 
 from __future__ import annotations

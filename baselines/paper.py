@@ -2,7 +2,7 @@
 
 Three controllers, coupled into the four cylinder speed commands and saturated at the speed limit (+-30 mm/s):
 
-1. **Body leveling controller**: the NSGA-II leveler of :mod:`baselines.nsga2`, switched on when the tilt
+1. **Body leveling controller**: the NSGA-II leveler of :mod:`wheelleg.baselines.nsga2`, switched on when the tilt
    ``max(|pitch|, |roll|)`` passes the *leveling threshold* ``level_engage_rad`` (0.5 deg) and off again once it
    is below ``level_release_rad`` (0.05 deg) - hysteresis, so the legs rest when level.
 2. **Virtual-leg compensator**: a leg whose ``virtual_leg`` flag is set (its wheel load has been below the force
@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from baselines.base import Controller
-from baselines.nsga2 import NSGA2Controller
+from wheelleg.baselines.base import Controller
+from wheelleg.baselines.nsga2 import NSGA2Controller
 from wheelleg_env.robot import RobotSpec
 
 
@@ -44,7 +44,7 @@ class PaperController(Controller):
     ``com_quiet_s`` (0.5): how long the other controllers must have been idle before the CoM is lowered (s).
     ``com_hysteresis_m`` (0.02): the CoM is lowered to this far below the danger limit (m).
     ``backend``, ``pop_size``, ``n_gen``, ``seed``: passed to the NSGA-II leveler; ``nsga2_params``: any other
-    :class:`baselines.nsga2.NSGA2Controller` parameter.
+    :class:`wheelleg.baselines.nsga2.NSGA2Controller` parameter.
     """
 
     name = "paper"

@@ -49,7 +49,7 @@ import math
 
 import numpy as np
 
-from baselines.base import Controller
+from wheelleg.baselines.base import Controller
 from wheelleg_env.geometry import LEG_SIGN_X, LEG_SIGN_Y
 from wheelleg_env.robot import RobotSpec
 

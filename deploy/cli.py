@@ -29,7 +29,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from eval.cli import controller_params, kv_argument
+from wheelleg.eval.cli import controller_spec, kv_argument
 from wheelleg_env.geometry import GEOMETRY
 from wheelleg_env.outputs import output_file
 
@@ -136,11 +136,11 @@ def _json_default(o: Any) -> Any:
 
 # --------------------------------------------------------------------------------------------------
 def _run_sim_robot(args: argparse.Namespace) -> int:
-    from deploy.bus import default_channel, make_bus
-    from deploy.clock import MonotonicClock
-    from deploy.realtime import TickGc, set_realtime_priority
-    from deploy.recording import BusRecorder
-    from deploy.sim_robot import EnvPlant, SimRobot
+    from wheelleg.deploy.bus import default_channel, make_bus
+    from wheelleg.deploy.clock import MonotonicClock
+    from wheelleg.deploy.realtime import TickGc, set_realtime_priority
+    from wheelleg.deploy.recording import BusRecorder
+    from wheelleg.deploy.sim_robot import EnvPlant, SimRobot
 
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ValueError(f"--duration must be a finite number > 0 s; got {args.duration}")
@@ -181,16 +181,16 @@ def _main_thread() -> bool:
 
 
 def _run_deploy(args: argparse.Namespace) -> int:
-    from deploy.clock import MonotonicClock
-    from deploy.controller import check_controller
-    from baselines.predictor import POLICY_PREFIX, make_predictor
-    from deploy.recording import BusRecorder, RerunRecorder
-    from deploy.runner import Runner, RunnerConfig
+    from wheelleg.deploy.clock import MonotonicClock
+    from wheelleg.deploy.controller import check_controller
+    from wheelleg.deploy.recording import BusRecorder, RerunRecorder
+    from wheelleg.deploy.runner import Runner, RunnerConfig
     from wheelleg_env.robot import RobotSpec
 
-    from deploy.bus import default_channel
+    from wheelleg.deploy.bus import default_channel
 
     args.channel = args.channel or default_channel(args.interface)
+    spec = controller_spec(args)  # --param (checked: bad ones name what is allowed) and --allow-pickle
     robot = RobotSpec()
     native_hz = 1.0 / robot.control_period_s
     for flag, value in (("--duration", args.duration), ("--arm-timeout", args.arm_timeout)):
@@ -199,24 +199,23 @@ def _run_deploy(args: argparse.Namespace) -> int:
     if not (1.0 <= args.rate <= 1000.0):
         raise ValueError(f"--rate must be in [1, 1000] Hz; got {args.rate}")
     if abs(args.rate - native_hz) > 1e-9:
-        if args.controller.startswith(POLICY_PREFIX):
+        if spec.is_policy:
             raise ValueError(
                 f"--rate {args.rate:g} Hz: a learned policy was trained at the env's {native_hz:g} Hz and sees its "
                 f"period in the observation; use --rate {native_hz:g}"
             )
         robot = dataclasses.replace(robot, geometry=robot.geometry.replace(control_period_s=1.0 / args.rate))
-    params = controller_params(args) or {}  # --param (checked: bad ones name what is allowed) and --allow-pickle
-    controller = make_predictor(args.controller, robot, **params)
+    controller = spec.build(robot)
     controller = _with_map(controller, args, robot)
     if args.rt_priority is not None:  # after start-up; the simulated robot's thread inherits it
-        from deploy.realtime import set_realtime_priority
+        from wheelleg.deploy.realtime import set_realtime_priority
 
         set_realtime_priority(args.rt_priority)
     check_controller(controller, robot)
     config = RunnerConfig(rate_hz=args.rate, duration_s=args.duration, arm_timeout_s=args.arm_timeout)
 
     if args.sim:
-        from deploy.sil import sil_session
+        from wheelleg.deploy.sil import sil_session
 
         with sil_session(
             controller, channel=args.channel, interface=args.interface, robot=robot, case=args.sim_case,
@@ -224,7 +223,7 @@ def _run_deploy(args: argparse.Namespace) -> int:
         ) as session:
             report = session.run()
     else:
-        from deploy.bus import make_bus
+        from wheelleg.deploy.bus import make_bus
 
         bus = make_bus(args.interface, args.channel, bitrate=args.bitrate)
         recorder = rerun = None
@@ -238,7 +237,7 @@ def _run_deploy(args: argparse.Namespace) -> int:
             if recorder is not None:
                 recorder.close()
             bus.shutdown()
-    report = {"controller": args.controller, "controller_params": {k: v for k, v in params.items() if k != "allow_pickle"},
+    report = {"controller": args.controller, "controller_params": dict(spec.params),
               "interface": args.interface, "channel": args.channel, **report}
     _write_json(args.json, report)
     _print_summary(report)
@@ -259,7 +258,7 @@ def _with_map(controller: Any, args: argparse.Namespace, robot: Any) -> Any:
         return controller
     if not needs:
         raise ValueError(f"--map is for a preview controller (mpc, a preview policy); --controller {args.controller} takes no preview")
-    from deploy.map_preview import MapPreview, load_map
+    from wheelleg.deploy.map_preview import MapPreview, load_map
 
     distances = getattr(controller, "preview_distances_m", None)
     if distances is None:

@@ -5,7 +5,7 @@ CRC-8 (byte 7, ``<Message>_Checksum``). :meth:`WheelLegDbc.encode` fills both an
 outside its signal's ``[min, max]`` (cantools ``strict=True``, plus a finiteness check that cantools lacks);
 :meth:`WheelLegDbc.decode` checks length, checksum, range and finiteness and raises :class:`FrameRejected`
 naming the reason. Counter progression and plausibility are receiver state and live in
-:mod:`deploy.safety`.
+:mod:`wheelleg.deploy.safety`.
 
 The sensor signals map one-to-one onto :class:`wheelleg_env.sensors.SensorFrame` fields
 (:data:`SENSOR_BINDINGS`). The conversion from the DBC's units (deg, mm, N) to SI is read from each signal's

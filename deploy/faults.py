@@ -14,9 +14,9 @@ from collections.abc import Callable, Sequence
 
 import can
 
-from deploy.bus import BusLike
-from deploy.clock import Clock
-from deploy.dbc import CHECKSUM_BYTE, frame_checksum
+from wheelleg.deploy.bus import BusLike
+from wheelleg.deploy.clock import Clock
+from wheelleg.deploy.dbc import CHECKSUM_BYTE, frame_checksum
 
 Rule = Callable[[can.Message, float], "can.Message | None"]
 
@@ -159,7 +159,7 @@ FUZZ_KINDS: tuple[str, ...] = (
 def random_frames(n: int, seed: int = 0, dbc=None, remote_share: float = 0.05, fd_share: float = 0.05):
     """``n`` random frames for fuzzing (:data:`FUZZ_KINDS`; a share of them remote or CAN FD) as a list of
     ``(kind, can.Message)``. Deterministic for a seed."""
-    from deploy.dbc import load_dbc
+    from wheelleg.deploy.dbc import load_dbc
 
     dbc = dbc or load_dbc()
     rng = random.Random(seed)

@@ -19,7 +19,7 @@ from typing import Any
 import can
 import numpy as np
 
-from deploy.bus import make_bus
+from wheelleg.deploy.bus import make_bus
 from wheelleg_env.geometry import LEG_NAMES
 
 

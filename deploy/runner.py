@@ -1,6 +1,6 @@
 """The deploy runner: bus frames -> the controller's observation -> limited speed commands, at a fixed rate.
 
-One :meth:`Runner.tick` per control period, on an injected clock (:mod:`deploy.clock`):
+One :meth:`Runner.tick` per control period, on an injected clock (:mod:`wheelleg.deploy.clock`):
 
 1. drain the bus: decode and validate each frame (checksum, range, alive counter, the sender's validity flag,
    plausibility); a bad frame is rejected and counted, never used; a bus error or an error frame is a fault;
@@ -11,14 +11,14 @@ One :meth:`Runner.tick` per control period, on an injected clock (:mod:`deploy.c
    :class:`~wheelleg_env.sensors.SensorFrame` (the env's own code path, so a policy sees what it was trained on);
 4. arming: zero commands while waiting for every sensor message, then ENABLE, then ARM once the VCU reports
    ENABLED; the controller runs only after the VCU reports ARMED;
-5. the controller's action, through :class:`~deploy.safety.CommandLimiter` (speed limit, stroke
+5. the controller's action, through :class:`~wheelleg.deploy.safety.CommandLimiter` (speed limit, stroke
    ends, NaN/inf), rounded towards zero onto the DBC's step and strictly encoded.
 
 A tick that ends after the next deadline counts as a loop overrun; missed deadlines are skipped (the next tick
 runs at once, back on the grid).
 
 Frames that are not the PC's to read (29-bit IDs, CAN FD, IDs not in the DBC, the PC's own messages) are
-ignored and counted by reason (:data:`deploy.dbc.IGNORE_REASONS`); every received frame is counted exactly
+ignored and counted by reason (:data:`wheelleg.deploy.dbc.IGNORE_REASONS`); every received frame is counted exactly
 once as ignored, rejected, accepted or an error frame. **Any exception** raised inside the loop (a tick, or
 the clock, which in lock-step runs the simulated robot) ends in a safe stop ``internal_error`` with the
 exception and where it was raised in the report: the loop never dies with the robot armed.
@@ -27,7 +27,7 @@ A controller whose action has a non-finite component is sent zero for that compo
 :attr:`RunnerConfig.nonfinite_limit_ticks` consecutive ticks (3 by default: 60 ms at 50 Hz, the VCU's own
 command timeout) the run safe-stops with ``controller_fault``.
 
-Real time: the collector is frozen after start-up and run between ticks (:class:`deploy.realtime.TickGc`), and
+Real time: the collector is frozen after start-up and run between ticks (:class:`wheelleg.deploy.realtime.TickGc`), and
 the report gives the tick period, its jitter, the lateness against the deadline and the compute time
 (p50 / p99 / max, ``timing``). Memory is bounded in runs of any length: the commands (and, for tests, the
 observations) of the last :attr:`RunnerConfig.history_ticks` ticks are kept, the timing is a fixed histogram.
@@ -49,9 +49,9 @@ from typing import Any
 import can
 import numpy as np
 
-from deploy.bus import BusLike
-from deploy.clock import Clock
-from deploy.dbc import (
+from wheelleg.deploy.bus import BusLike
+from wheelleg.deploy.clock import Clock
+from wheelleg.deploy.dbc import (
     CMD_MESSAGE,
     CONTROL_MESSAGE,
     HEARTBEAT_MESSAGE,
@@ -72,8 +72,8 @@ from deploy.dbc import (
     cylinder_message,
     load_dbc,
 )
-from deploy.realtime import TickGc, TickTiming
-from deploy.safety import (
+from wheelleg.deploy.realtime import TickGc, TickTiming
+from wheelleg.deploy.safety import (
     STALE_CYCLES,
     CommandLimiter,
     CounterTracker,

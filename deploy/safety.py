@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from deploy.dbc import SENSOR_BINDINGS, FrameRejected, WheelLegDbc
+from wheelleg.deploy.dbc import SENSOR_BINDINGS, FrameRejected, WheelLegDbc
 from wheelleg_env.geometry import GRAVITY_M_S2
 from wheelleg_env.robot import RobotSpec
 

@@ -3,7 +3,7 @@
 Two ways to run them (``wheelleg deploy --sim`` uses the first unless ``--sim-realtime``):
 
 - **lock-step** (default, deterministic): both sit on python-can's ``virtual`` bus and a
-  :class:`~deploy.clock.LockstepClock`. Each time the runner sleeps to its next tick, the clock
+  :class:`~wheelleg.deploy.clock.LockstepClock`. Each time the runner sleeps to its next tick, the clock
   steps the simulated robot to that time (one control period of physics), so the robot sees the commands of
   tick *k* before it steps from *k* to *k+1*, and the runner sees the frames published at *k+1* at tick *k+1*:
   the same order as ``obs, ... = env.step(controller(obs))`` in-process. Runs are reproducible and faster
@@ -21,12 +21,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from deploy.bus import BusLike, make_bus
-from deploy.clock import Clock, LockstepClock, MonotonicClock
-from deploy.realtime import TickGc
-from deploy.recording import BusRecorder, RerunRecorder
-from deploy.runner import Runner, RunnerConfig
-from deploy.sim_robot import EnvPlant, Plant, SimRobot
+from wheelleg.deploy.bus import BusLike, make_bus
+from wheelleg.deploy.clock import Clock, LockstepClock, MonotonicClock
+from wheelleg.deploy.realtime import TickGc
+from wheelleg.deploy.recording import BusRecorder, RerunRecorder
+from wheelleg.deploy.runner import Runner, RunnerConfig
+from wheelleg.deploy.sim_robot import EnvPlant, Plant, SimRobot
 from wheelleg_env.robot import RobotSpec
 
 BusWrapper = Callable[[BusLike, Clock], BusLike]

@@ -36,9 +36,9 @@ from typing import Any, Protocol
 import can
 import numpy as np
 
-from deploy.bus import BusLike
-from deploy.clock import Clock
-from deploy.dbc import (
+from wheelleg.deploy.bus import BusLike
+from wheelleg.deploy.clock import Clock
+from wheelleg.deploy.dbc import (
     CMD_MESSAGE,
     CONTROL_MESSAGE,
     HEARTBEAT_MESSAGE,
@@ -54,8 +54,8 @@ from deploy.dbc import (
     cylinder_message,
     load_dbc,
 )
-from deploy.realtime import TickGc, TickTiming
-from deploy.safety import STALE_CYCLES, CounterTracker
+from wheelleg.deploy.realtime import TickGc, TickTiming
+from wheelleg.deploy.safety import STALE_CYCLES, CounterTracker
 from wheelleg_env.sensors import SensorFrame
 
 #: A cylinder this close to a stroke end reports AtMin / AtMax (m).
@@ -225,7 +225,7 @@ class SimRobot:
     ) -> None:
         """Run on a real clock until ``stop`` is set or ``duration_s`` has passed.
 
-        The collector is frozen after start-up and run between steps (:class:`deploy.realtime.TickGc`), and
+        The collector is frozen after start-up and run between steps (:class:`wheelleg.deploy.realtime.TickGc`), and
         the loop's timing is kept for the report (``timing``).
         """
         self.timing = TickTiming(self.plant.dt_s)

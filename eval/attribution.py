@@ -2,7 +2,7 @@
 
 ``wheelleg attribute --controller policy:PATH --scenario S`` runs the policy on the scenario (as ``wheelleg eval``
 does), keeps the model's input at every ``stride``-th step (the observation, its filtered copies and a preview
-policy's terrain preview, :attr:`baselines.policy.OnnxPolicy.last_features`), and there takes the Jacobian of the
+policy's terrain preview, :attr:`wheelleg.learned.policy.OnnxPolicy.last_features`), and there takes the Jacobian of the
 model's output (the clipped command in [-1, 1]; a residual policy's residual) by central differences. Input ``j``'s
 share of the output at a state is ``sum_i |J_ij| |x_j - c_j|``:
 
@@ -96,16 +96,17 @@ def jacobians(policy: Any, x: np.ndarray, step: np.ndarray) -> np.ndarray:
 def attribute(controller: str, scenario: str, *, episodes: int | None = 1, part: str = "all", stride: int = 5,
               seed: int = 0, max_episode_s: float | None = None, allow_pickle: bool = False) -> dict[str, Any]:
     """The input attribution of ``controller`` (``policy:PATH``) on ``scenario`` (see the module)."""
-    from baselines.policy import load_policy
-    from baselines.predictor import POLICY_PREFIX
-    from eval.runner import evaluate
+    from wheelleg.learned.policy import load_policy
+    from wheelleg.learned.predictor import POLICY_PREFIX, ControllerSpec
+    from wheelleg.eval.runner import evaluate
 
     if not controller.startswith(POLICY_PREFIX):
-        raise ValueError(f"attribution needs a learned policy, policy:PATH; got {controller!r}")
+        raise ValueError(f"attribution needs a learned policy, policy:PATH or policy:NAME; got {controller!r}")
+    spec = ControllerSpec.parse(controller, allow_pickle=allow_pickle)
     _check_part(part)
     if stride < 1:
         raise ValueError(f"stride must be >= 1 step; got {stride}")
-    policy = load_policy(controller[len(POLICY_PREFIX):], allow_pickle=allow_pickle)
+    policy = load_policy(spec.path, allow_pickle=allow_pickle)
     rec = _Recording(policy, stride)
     result = evaluate(rec, scenario, episodes, seed, progress=False, name=controller, max_episode_s=max_episode_s)
     out = shares(policy, np.array(rec.rows), part)
@@ -158,7 +159,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    from eval.scenarios import SCENARIO_NAMES
+    from wheelleg.eval.scenarios import SCENARIO_NAMES
 
     p = subparsers.add_parser("attribute", help="which observation fields drive a learned policy (gradient x input)",
                               description=__doc__.split("\n\n")[0])

@@ -28,12 +28,12 @@ from typing import Any, Literal, Sequence
 
 import numpy as np
 
-from baselines.predictor import BASELINE_NAMES, ControllerSpec, check_spec, controller_name, discover_policies
-from eval.intervals import interval_table, win_counts, win_table
-from eval.plots import plot_attitude
-from eval.report import PAPER_TABLE3_MEAN, comparison_table, scenario_table, table3_comparison
-from eval.runner import Bounds, EvalResult, evaluate, expected_steps, versions
-from eval.scenarios import SCENARIO_NAMES, Scenario, get_scenario
+from wheelleg.learned.predictor import BASELINE_NAMES, ControllerSpec, discover_policies
+from wheelleg.eval.intervals import interval_table, win_counts, win_table
+from wheelleg.eval.plots import plot_attitude
+from wheelleg.eval.report import PAPER_TABLE3_MEAN, comparison_table, scenario_table, table3_comparison
+from wheelleg.eval.runner import Bounds, EvalResult, evaluate, expected_steps, versions
+from wheelleg.eval.scenarios import SCENARIO_NAMES, Scenario, get_scenario
 
 Mode = Literal["quick", "full"]
 
@@ -85,9 +85,10 @@ class BenchmarkResult:
         }
 
 
-def default_controllers(include_policies: bool = True, policies_root: Path | str = "policies") -> list[str]:
-    """The baselines (:data:`~baselines.predictor.BASELINE_NAMES`) and, unless told not to, committed policies."""
-    return list(BASELINE_NAMES) + (discover_policies(policies_root) if include_policies else [])
+def default_controllers(include_policies: bool = True) -> list[str]:
+    """The baselines (:data:`~wheelleg.learned.predictor.BASELINE_NAMES`) and, unless told not to, the committed
+    policies by name (``policy:NAME``, shipped with the package)."""
+    return list(BASELINE_NAMES) + (discover_policies() if include_policies else [])
 
 
 def _mean_step_time_s(result: EvalResult) -> float:
@@ -114,7 +115,7 @@ def run_benchmark(
     """Run the benchmark and write ``REPORT.md``, the plots and ``benchmark.json`` into ``out_dir``.
 
     ``controllers`` default to :func:`default_controllers`; ``scenarios`` (names, or :class:`Scenario` objects
-    such as :func:`eval.scenarios.file_scenario`'s) to the preset's (:data:`PRESET_SCENARIOS`).
+    such as :func:`wheelleg.eval.scenarios.file_scenario`'s) to the preset's (:data:`PRESET_SCENARIOS`).
     ``course_budget_s`` applies to course scenarios (default: :data:`QUICK_COURSE_BUDGET_S` in quick mode, none
     in full mode).
     ``max_episode_s`` shortens every episode (smoke tests).
@@ -123,25 +124,13 @@ def run_benchmark(
     budget reads). The results are the same as with one (each pair is its own deterministic run); the step times
     in the report are then measured with that many runs sharing the machine.
     """
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be an integer >= 1 (processes for the course runs); got {workers!r}")
-    if mode not in PRESET_SCENARIOS:
-        raise ValueError(f"mode must be one of {list(PRESET_SCENARIOS)}; got {mode!r}")
-    specs = list(controllers) if controllers is not None else default_controllers(include_policies)
-    if not specs:
-        raise ValueError("no controllers to benchmark")
-    for spec in specs:
-        check_spec(spec)
-    chosen: list[str | Scenario] = list(scenarios) if scenarios is not None else list(PRESET_SCENARIOS[mode])
-    for n in chosen:
-        if not isinstance(n, Scenario) and n not in SCENARIO_NAMES:
-            raise ValueError(f"unknown scenario {n!r}; allowed: {', '.join(SCENARIO_NAMES)}, or a Scenario")
-    built = [n if isinstance(n, Scenario) else get_scenario(n, episodes, seed, max_episode_s) for n in chosen]
-    built.sort(key=lambda sc: sc.kind != "insitu")  # in situ first (stable): it measures predict time
+    _check_workers_and_mode(workers, mode)
+    specs = _controller_specs(controllers, include_policies)  # checked once, here
+    built = _build_scenarios(scenarios, mode, episodes, seed, max_episode_s)
     names = [sc.name for sc in built]
     budget_s = course_budget_s if course_budget_s is not None else (QUICK_COURSE_BUDGET_S if mode == "quick" else None)
     if bounds is None:
-        from eval.speed_bound import default_bounds
+        from wheelleg.eval.course_bounds import default_bounds
 
         bounds = default_bounds()
     if workers > 1:
@@ -149,37 +138,13 @@ def run_benchmark(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    results: list[EvalResult] = []
-    skipped: list[Skipped] = []
-    step_time_s: dict[str, float] = {}
-    pooled: list[tuple[ControllerSpec, Scenario, int, str, Bounds]] = []  # course runs for the workers
-    for sc in built:
-        scen_name = sc.name
-        steps = expected_steps(sc) if (budget_s is not None and sc.kind == "course") else 0
-        for spec in specs:
-            label = controller_name(spec)
-            if steps and label in step_time_s and step_time_s[label] * steps > budget_s:
-                est = step_time_s[label] * steps
-                skipped.append(
-                    Skipped(label, scen_name, f"estimated {est:.0f} s of predict time over {steps} steps "
-                            f"> budget {budget_s:.0f} s (run with --full)")
-                )
-                continue
-            if workers > 1 and sc.kind == "course":
-                pooled.append((spec, sc, seed, label, bounds))
-                continue
-            res = evaluate(spec, sc, seed=seed, progress=progress, name=label, bounds=bounds)
-            results.append(res)
-            if sc.kind == "insitu":
-                step_time_s.setdefault(label, _mean_step_time_s(res))
-            if progress:
-                print(f"{label} on {scen_name}: {res.wall_time_s:.1f} s", file=sys.stderr)
+    results, skipped, pooled = _run_here(specs, built, seed, budget_s, bounds, progress, workers)
     results += _run_pooled(pooled, workers, progress)
     bench = BenchmarkResult(
         results=results,
         skipped=skipped,
         config={
-            "controllers": [controller_name(s) for s in specs],
+            "controllers": [s.label for s in specs],
             "scenarios": names,
             "mode": mode,
             "episodes": episodes,
@@ -193,6 +158,79 @@ def run_benchmark(
     write_report(bench, out)
     (out / "benchmark.json").write_text(json.dumps(bench.to_json(), indent=1))
     return bench
+
+
+def _check_workers_and_mode(workers: int, mode: Mode) -> None:
+    """Raise ValueError unless ``workers`` is an integer >= 1 and ``mode`` a preset."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1 (processes for the course runs); got {workers!r}")
+    if mode not in PRESET_SCENARIOS:
+        raise ValueError(f"mode must be one of {list(PRESET_SCENARIOS)}; got {mode!r}")
+
+
+def _controller_specs(controllers: Sequence[ControllerSpec] | None, include_policies: bool) -> list[ControllerSpec]:
+    """``controllers`` (default: :func:`default_controllers`) as checked specs; ValueError if there are none."""
+    specs = [ControllerSpec.of(c) for c in (controllers if controllers is not None
+                                            else default_controllers(include_policies))]
+    if not specs:
+        raise ValueError("no controllers to benchmark")
+    return specs
+
+
+def _build_scenarios(scenarios: Sequence[str | Scenario] | None, mode: Mode, episodes: int | None, seed: int,
+                     max_episode_s: float | None) -> list[Scenario]:
+    """``scenarios`` (default: the preset's) checked and built, the in situ ones first (it measures the predict time
+    the budget reads), the others in their order."""
+    chosen: list[str | Scenario] = list(scenarios) if scenarios is not None else list(PRESET_SCENARIOS[mode])
+    for n in chosen:
+        if not isinstance(n, Scenario) and n not in SCENARIO_NAMES:
+            raise ValueError(f"unknown scenario {n!r}; allowed: {', '.join(SCENARIO_NAMES)}, or a Scenario")
+    built = [n if isinstance(n, Scenario) else get_scenario(n, episodes, seed, max_episode_s) for n in chosen]
+    built.sort(key=lambda sc: sc.kind != "insitu")  # in situ first (stable): it measures predict time
+    return built
+
+
+def _run_here(
+    specs: Sequence[ControllerSpec],
+    built: Sequence[Scenario],
+    seed: int,
+    budget_s: float | None,
+    bounds: Bounds,
+    progress: bool,
+    workers: int,
+) -> tuple[list[EvalResult], list[Skipped], list[tuple[ControllerSpec, Scenario, int, str, Bounds]]]:
+    """Every (scenario, controller) pair in order: skipped where a course's estimated predict time (the mean step
+    time measured in situ times the course's steps) is over ``budget_s``, set aside for the workers where it is a
+    course and ``workers`` > 1, else evaluated in this process. Returns the results, the skipped pairs and the
+    course runs set aside."""
+    results: list[EvalResult] = []
+    skipped: list[Skipped] = []
+    step_time_s: dict[str, float] = {}
+    pooled: list[tuple[ControllerSpec, Scenario, int, str, Bounds]] = []  # course runs for the workers
+    for sc in built:
+        scen_name = sc.name
+        steps = expected_steps(sc) if (budget_s is not None and sc.kind == "course") else 0
+        for spec in specs:
+            label = spec.label
+            if steps and label in step_time_s and step_time_s[label] * steps > budget_s:
+                skipped.append(_over_budget(label, scen_name, step_time_s[label] * steps, steps, budget_s))
+                continue
+            if workers > 1 and sc.kind == "course":
+                pooled.append((spec, sc, seed, label, bounds))
+                continue
+            res = evaluate(spec, sc, seed=seed, progress=progress, name=label, bounds=bounds)
+            results.append(res)
+            if sc.kind == "insitu":
+                step_time_s.setdefault(label, _mean_step_time_s(res))
+            if progress:
+                print(f"{label} on {scen_name}: {res.wall_time_s:.1f} s", file=sys.stderr)
+    return results, skipped, pooled
+
+
+def _over_budget(label: str, scen_name: str, est: float, steps: int, budget_s: float) -> Skipped:
+    """The skip of a pair whose estimated predict time ``est`` (s) over ``steps`` steps is over ``budget_s``."""
+    return Skipped(label, scen_name, f"estimated {est:.0f} s of predict time over {steps} steps "
+                   f"> budget {budget_s:.0f} s (run with --full)")
 
 
 def _evaluate_job(job: tuple[ControllerSpec, Scenario, int, str, Bounds]) -> EvalResult:
@@ -245,7 +283,7 @@ def speed_bound_lines(group: Sequence[EvalResult]) -> list[str]:
             out.append(f"- {ep.spec.name}: speed-and-stroke bound: {s.get('message')}")
             continue
         out.append(
-            f"- {ep.spec.name}: speed-and-stroke bound (`baselines.speed_bound`, every cylinder trajectory within "
+            f"- {ep.spec.name}: speed-and-stroke bound (`wheelleg.bounds.speed_stroke`, every cylinder trajectory within "
             f"the speed limit and the stroke, four wheels down, the terrain known): max |pitch| >= "
             f"{s['max_abs_pitch_deg']:.2f} deg, max |roll| >= {s['max_abs_roll_deg']:.3f} deg (each axis alone); one "
             f"trajectory reaches {s['plan_max_abs_pitch_deg']:.2f} / {s['plan_max_abs_roll_deg']:.3f} deg (RMS "
@@ -261,7 +299,7 @@ def speed_bound_lines(group: Sequence[EvalResult]) -> list[str]:
 def frontier_lines(group: Sequence[EvalResult], episode: str, key: str) -> list[str]:
     """Where the axes compete, each controller against the Pareto frontier of what one trajectory reaches (the
     frontier committed or cached for the run, ``wheelleg speed-bound --frontier``), in words; none without one."""
-    from eval.speed_bound import frontier_gap_deg, frontier_points, load_frontier
+    from wheelleg.eval.course_bounds import frontier_gap_deg, frontier_points, load_frontier
 
     ok, _, _ = frontier_points(load_frontier(key) or [])
     if not ok:
@@ -294,10 +332,10 @@ def write_report(bench: BenchmarkResult, out_dir: Path | str) -> Path:
         + ".",
         "",
         "Errors are shown with the bounds in brackets: on a course, the smallest |pitch| / |roll| the cylinder "
-        "stroke allows on the ground under the wheels (`baselines.bound.min_tilt_rad`), then the smallest max / RMS "
+        "stroke allows on the ground under the wheels (`wheelleg.bounds.stroke.min_tilt_rad`), then the smallest max / RMS "
         "over the whole run that any cylinder trajectory within the 30 mm/s speed limit and the stroke allows "
-        "(`baselines.speed_bound`, shaded blue in the plots); in situ, the shortest "
-        "leveling time the 30 mm/s speed limit allows (`baselines.bound.insitu_min_time_s`). Summaries over "
+        "(`wheelleg.bounds.speed_stroke`, shaded blue in the plots); in situ, the shortest "
+        "leveling time the 30 mm/s speed limit allows (`wheelleg.bounds.stroke.insitu_min_time_s`). Summaries over "
         "episodes: max of maxima, mean of RMS values, times and counts, step-time percentiles over all steps "
         "(see `eval/metrics.py`).",
         "",

@@ -17,8 +17,8 @@ import sys
 from pathlib import Path
 from typing import Any, Callable
 
-from baselines.predictor import ALLOWED_TEXT, BASELINE_NAMES, POLICY_PREFIX, check_spec
-from eval.video import VIDEO_SUFFIXES
+from wheelleg.learned.predictor import ALLOWED_TEXT, BASELINE_NAMES, ControllerSpec
+from wheelleg.eval.video import VIDEO_SUFFIXES
 from wheelleg_env.literal import once_each, parse_pair
 from wheelleg_env.outputs import output_dir, output_file
 
@@ -63,7 +63,7 @@ def _file_scenario(args: argparse.Namespace) -> Any:
         return None
     import warnings
 
-    from eval.scenarios import file_scenario
+    from wheelleg.eval.scenarios import file_scenario
     from wheelleg_env.terrain import Terrain, TerrainWarning
 
     with warnings.catch_warnings(record=True) as caught:
@@ -80,7 +80,7 @@ def _file_scenario(args: argparse.Namespace) -> Any:
 
 def add_parser(subparsers: Any) -> None:
     """Add ``eval`` and ``benchmark`` to the ``wheelleg`` command."""
-    from eval.scenarios import SCENARIO_NAMES
+    from wheelleg.eval.scenarios import SCENARIO_NAMES
 
     p = subparsers.add_parser(
         "eval",
@@ -124,7 +124,7 @@ def add_parser(subparsers: Any) -> None:
         "hills and insitu-random. --terrain FILE adds a user's field (alone unless --scenarios is given).",
     )
     b.add_argument("--controllers", nargs="+", default=None, metavar="NAME",
-                   help=f"default: {' '.join(BASELINE_NAMES)} and policies/*/model.onnx; each one of: {ALLOWED_TEXT}")
+                   help=f"default: {' '.join(BASELINE_NAMES)} and the committed policies; each one of: {ALLOWED_TEXT}")
     b.add_argument("--scenarios", nargs="+", default=None, choices=SCENARIO_NAMES, metavar="SCENARIO",
                    help=f"default: the preset's; allowed: {', '.join(SCENARIO_NAMES)}")
     mode = b.add_mutually_exclusive_group()
@@ -144,19 +144,18 @@ def add_parser(subparsers: Any) -> None:
     _terrain_args(b)
     b.set_defaults(func=run_benchmark_cli)
 
-    from eval.dataset import add_parser as add_dataset_parser
+    from wheelleg.eval.dataset import add_parser as add_dataset_parser
 
     add_dataset_parser(subparsers)
 
 
-def _with_preview_error(args: argparse.Namespace, scenario: Any) -> Any:
+def _with_preview_error(args: argparse.Namespace, scenario: Any, spec: ControllerSpec) -> Any:
     """The scenario with the env's ``preview_error`` (``--preview-error``), for a controller that reads a preview."""
-    from baselines.predictor import env_requirements
-    from eval.scenarios import get_scenario
-    from eval.speed_bound import scenario_with
+    from wheelleg.eval.scenarios import get_scenario
+    from wheelleg.eval.course_bounds import scenario_with
     from wheelleg_env.envs.base import PreviewError
 
-    if not env_requirements(args.controller).get("terrain_preview"):
+    if not spec.needs_preview:
         raise ValueError(f"--preview-error is for a controller that reads the terrain preview (mpc, a preview "
                          f"policy); --controller {args.controller} reads none")
     allowed = sorted(PreviewError.__dataclass_fields__)
@@ -175,8 +174,8 @@ def _with_env_args(args: argparse.Namespace, scenario: Any) -> Any:
     against the env's own rules, so a bad value is refused before anything runs), or unchanged without them."""
     from dataclasses import replace
 
-    from eval.scenarios import get_scenario
-    from eval.speed_bound import scenario_with
+    from wheelleg.eval.scenarios import get_scenario
+    from wheelleg.eval.course_bounds import scenario_with
     from wheelleg_env.envs.checks import check_arguments
     from wheelleg_env.envs.course_v0 import ARGUMENTS
 
@@ -199,19 +198,18 @@ def _with_env_args(args: argparse.Namespace, scenario: Any) -> Any:
     return replace(scenario_with(scenario, **changes), description=f"{scenario.description}; here at {here}")
 
 
-def controller_params(args: argparse.Namespace) -> dict[str, Any] | None:
-    """``--param``s (a scripted controller's) or ``--allow-pickle`` (a policy's) as the keyword arguments of
-    :func:`~baselines.predictor.make_predictor` (``wheelleg eval`` and ``wheelleg deploy`` alike)."""
-    params = once_each(args.param, "param")
-    if params and args.controller.startswith(POLICY_PREFIX):
-        raise ValueError(f"--param is for a scripted controller ({', '.join(BASELINE_NAMES)}); a policy takes none")
-    if params:  # checked before anything runs: unknown names and bad values name what is allowed
-        from baselines import make_controller
-
-        make_controller(args.controller, None, **params)
-    if args.allow_pickle:
-        params["allow_pickle"] = True
-    return params or None
+def controller_spec(args: argparse.Namespace) -> ControllerSpec:
+    """``--controller`` with its ``--param``s (a scripted controller's) and ``--allow-pickle`` (a policy's), parsed
+    and checked once (``wheelleg eval`` and ``wheelleg deploy`` alike): an unknown name, parameter or value, or a
+    parameter given to a policy, is refused before anything runs, naming what is allowed."""
+    params = once_each(getattr(args, "param", None), "param")
+    try:
+        return ControllerSpec.parse(args.controller, params, allow_pickle=bool(getattr(args, "allow_pickle", False)))
+    except ValueError as exc:
+        if params and str(exc).startswith("parameters ("):
+            raise ValueError(f"--param is for a scripted controller ({', '.join(BASELINE_NAMES)}); a policy takes "
+                             f"none") from None
+        raise
 
 
 def kv_argument(flag: str) -> Callable[[str], tuple[str, Any]]:
@@ -229,34 +227,32 @@ def kv_argument(flag: str) -> Callable[[str], tuple[str, Any]]:
 
 def run_eval(args: argparse.Namespace) -> int:
     """``wheelleg eval``: evaluate, print the table, write the requested files."""
-    from eval.plots import plot_attitude
-    from eval.report import episode_table
-    from eval.rerun_log import log_result
-    from eval.runner import evaluate
-    from eval.speed_bound import default_bounds
+    from wheelleg.eval.plots import plot_attitude
+    from wheelleg.eval.report import episode_table
+    from wheelleg.eval.rerun_log import log_result
+    from wheelleg.eval.runner import evaluate
+    from wheelleg.eval.course_bounds import default_bounds
 
-    check_spec(args.controller)
-    params = controller_params(args)
+    spec = controller_spec(args)
     scenario = _file_scenario(args)
     if (scenario is None) == (args.scenario is None):
         raise ValueError("give one of --scenario NAME or --terrain FILE")
     scenario = _with_env_args(args, scenario)
     if args.preview_error:
-        scenario = _with_preview_error(args, scenario)
+        scenario = _with_preview_error(args, scenario, spec)
     video = None
     if args.video is not None:
-        from eval.video import VideoRequest
+        from wheelleg.eval.video import VideoRequest
 
         video = VideoRequest(args.video, episode=args.video_episode)
         video.check()
     result = evaluate(
-        args.controller,
+        spec,
         scenario if scenario is not None else args.scenario,
         episodes=args.episodes,
         seed=args.seed,
         progress=not args.no_progress,
         max_episode_s=args.max_episode_s,
-        controller_params=params,
         bounds=default_bounds(speed=not args.no_speed_bound),
         video=video,
     )
@@ -264,7 +260,7 @@ def run_eval(args: argparse.Namespace) -> int:
           f"{len(result.episodes)} episode(s), {result.wall_time_s:.1f} s")
     print(episode_table(result))
     if result.seeded:
-        from eval.intervals import interval_table
+        from wheelleg.eval.intervals import interval_table
 
         print(interval_table([result]))
     if args.json:
@@ -282,18 +278,17 @@ def run_eval(args: argparse.Namespace) -> int:
 
 def run_benchmark_cli(args: argparse.Namespace) -> int:
     """``wheelleg benchmark``: run, write the report, print the comparison table."""
-    from eval.benchmark import run_benchmark
-    from eval.report import comparison_table
-    from eval.speed_bound import default_bounds
+    from wheelleg.eval.benchmark import run_benchmark
+    from wheelleg.eval.report import comparison_table
+    from wheelleg.eval.course_bounds import default_bounds
 
-    for spec in args.controllers or ():
-        check_spec(spec)
+    controllers = [ControllerSpec.parse(c) for c in args.controllers] if args.controllers else None
     scenarios: list[Any] | None = args.scenarios
     file_sc = _file_scenario(args)
     if file_sc is not None:  # the file alone, or beside the scenarios asked for
         scenarios = [*(args.scenarios or ()), file_sc]
     bench = run_benchmark(
-        controllers=args.controllers,
+        controllers=controllers,
         scenarios=scenarios,
         mode=args.mode,
         episodes=args.episodes,

@@ -1,7 +1,7 @@
 """``wheelleg dataset``: a controller's rollouts on a scenario as a Minari dataset (offline RL and imitation).
 
 ``wheelleg dataset --controller exact --scenario field-suite --episodes 10 [--dataset-id ID] [--root DIR]`` runs the
-controller on the scenario's episodes (the reset seeds and options of :mod:`eval.scenarios`) and writes the episodes
+controller on the scenario's episodes (the reset seeds and options of :mod:`wheelleg.eval.scenarios`) and writes the episodes
 with ``minari.create_dataset_from_buffers`` (Arrow format) under ``DIR`` (default: Minari's ``MINARI_DATASETS_PATH``
 or ``~/.minari/datasets``) as ``wheelleg/<scenario>/<controller>-v0`` unless named. Each step stores the
 observation, the action, the reward, termination and truncation, and the env's ``info`` signals (the attitude
@@ -30,8 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from baselines.predictor import check_spec, controller_name, make_predictor
-from eval.scenarios import EpisodeSpec, Scenario, get_scenario, kwargs_key
+from wheelleg.learned.predictor import ControllerSpec
+from wheelleg.eval.scenarios import EpisodeSpec, Scenario, get_scenario, kwargs_key
 
 #: The info keys kept per step (arrays of fixed shape or floats; the string ``termination`` is left out).
 INFO_KEYS_DROPPED: tuple[str, ...] = ("termination",)
@@ -97,7 +97,7 @@ def rollout_episode(env: Any, predictor: Any, episode: EpisodeSpec, episode_id: 
 
 
 def write_dataset(
-    controller_spec: str,
+    controller_spec: Any,
     scenario: str,
     episodes: int | None = None,
     seed: int = 0,
@@ -112,16 +112,17 @@ def write_dataset(
     import gymnasium as gym
     import minari
 
-    check_spec(controller_spec)
+    spec = ControllerSpec.of(controller_spec, controller_params)  # parsed and checked once
     sc = get_scenario(scenario, episodes, seed, max_episode_s)
     env_kwargs, eps = dataset_plan(sc)
-    label = controller_name(controller_spec).replace(":", "-").replace("/", "-").replace(".", "-")
+    env_kwargs = {**env_kwargs, **spec.env_requirements()}  # mpc's preview, a preview policy's
+    label = spec.label.replace(":", "-").replace("/", "-").replace(".", "-")
     dataset_id = dataset_id or f"wheelleg/{sc.name}/{label}-v0"
     saved = os.environ.get("MINARI_DATASETS_PATH")
     if root is not None:  # Minari takes its folder from the environment only; restored below
         os.environ["MINARI_DATASETS_PATH"] = str(Path(root).resolve())
     try:
-        return _write(minari, gym, controller_spec, controller_params, sc, env_kwargs, eps, dataset_id, overwrite)
+        return _write(minari, gym, spec, sc, env_kwargs, eps, dataset_id, overwrite)
     finally:
         if root is not None:
             if saved is None:
@@ -130,7 +131,7 @@ def write_dataset(
                 os.environ["MINARI_DATASETS_PATH"] = saved
 
 
-def _write(minari, gym, controller_spec, controller_params, sc, env_kwargs, eps, dataset_id, overwrite) -> Any:
+def _write(minari, gym, spec, sc, env_kwargs, eps, dataset_id, overwrite) -> Any:
     if dataset_id in minari.list_local_datasets():
         if not overwrite:
             raise ValueError(
@@ -139,18 +140,18 @@ def _write(minari, gym, controller_spec, controller_params, sc, env_kwargs, eps,
         minari.delete_dataset(dataset_id)
     env = gym.make(sc.env_id, **env_kwargs)
     try:
-        predictor = make_predictor(controller_spec, env.unwrapped.robot, **(controller_params or {}))
+        predictor = spec.build(env.unwrapped.robot)
         buffers = [rollout_episode(env, predictor, ep, i) for i, ep in enumerate(eps)]
         return minari.create_dataset_from_buffers(
             dataset_id=dataset_id,
             buffer=buffers,
             env=env,
-            algorithm_name=f"wheelleg controller {controller_name(controller_spec)}",
+            algorithm_name=f"wheelleg controller {spec.label}",
             code_permalink="eval/dataset.py of the wheelleg repository",
             author="wheelleg",
             author_email="see the wheelleg repository",
             description=(
-                f"{controller_name(controller_spec)} on {sc.name} ({sc.description}); {len(eps)} episode(s), "
+                f"{spec.label} on {sc.name} ({sc.description}); {len(eps)} episode(s), "
                 f"reset seeds {[e.reset_seed for e in eps]}; observations, actions, rewards and the env's info "
                 f"signals. Made by `wheelleg dataset`."
             ),
@@ -167,8 +168,8 @@ def _root() -> str:
 
 def add_parser(subparsers: Any) -> None:
     """Add ``dataset`` to the ``wheelleg`` command."""
-    from baselines.predictor import ALLOWED_TEXT
-    from eval.scenarios import SCENARIO_NAMES
+    from wheelleg.learned.predictor import ALLOWED_TEXT
+    from wheelleg.eval.scenarios import SCENARIO_NAMES
 
     p = subparsers.add_parser(
         "dataset",

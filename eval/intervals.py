@@ -1,7 +1,7 @@
 """Intervals for seeded scenarios: per metric, the mean over seeds with a 95% bootstrap confidence interval, and
 between each pair of controllers, the per-seed win counts.
 
-A seeded scenario (``hills``, ``insitu-random``, ``field-suite``; :data:`eval.scenarios.SEEDED_SCENARIOS`) draws
+A seeded scenario (``hills``, ``insitu-random``, ``field-suite``; :data:`wheelleg.eval.scenarios.SEEDED_SCENARIOS`) draws
 its episodes from seeds, so its summary is an estimate over a population of fields or starts. For each metric
 of :data:`INTERVAL_METRICS` we report the mean of the per-episode values and a 95% interval for it from
 ``scipy.stats.bootstrap`` (percentile method, :data:`N_RESAMPLES` resamples, a fixed random state so a report
@@ -53,7 +53,7 @@ def bootstrap_interval(values: Sequence[float]) -> dict[str, Any]:
 
 
 def intervals(result: Any, metrics: Sequence[str] = INTERVAL_METRICS) -> dict[str, dict[str, Any]]:
-    """Per metric, :func:`bootstrap_interval` over the episodes of an :class:`~eval.runner.EvalResult`."""
+    """Per metric, :func:`bootstrap_interval` over the episodes of an :class:`~wheelleg.eval.runner.EvalResult`."""
     return {m: bootstrap_interval([e.metrics.get(m) for e in result.episodes]) for m in metrics}
 
 

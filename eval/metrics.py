@@ -1,4 +1,4 @@
-"""Benchmark metrics: per-episode numbers from a :class:`~eval.trace.Trace`, and their summary over episodes.
+"""Benchmark metrics: per-episode numbers from a :class:`~wheelleg.eval.trace.Trace`, and their summary over episodes.
 
 Every metric name carries its unit (``_deg``, ``_s``, ``_ms``, ``_mm``, ``_m``, ``_n``); radians and metres are
 converted to degrees and millimetres here, once. A metric that cannot be computed (no bound available, a trial
@@ -10,12 +10,12 @@ Per episode (:func:`episode_metrics`), for every scenario:
 ``max_abs_pitch_deg``, ``..roll``  largest true |pitch|, |roll| over the episode (the reset row included)
 ``rms_pitch_deg``, ``rms_roll_deg`` root mean square of the true pitch, roll over all rows
 ``bound_max_abs_pitch_deg`` ...    the same two statistics of the tilt bound (the smallest |pitch|, |roll| the
-                                   stroke allows on the ground under the wheels, ``baselines.bound``)
+                                   stroke allows on the ground under the wheels, ``wheelleg.bounds.stroke``)
 ``max_pitch_above_bound_deg`` ...  largest (|pitch| - bound) over the episode: the error the controller adds
 ``bound_speed_max_abs_pitch_deg``  course episodes: the speed-and-stroke bound of the whole run, the smallest max
  ``..roll``, ``bound_speed_rms_*`` |pitch| / |roll| (and RMS with the maxima held) over all cylinder trajectories
-                                   within the speed limit and the stroke (``baselines.speed_bound``, computed by
-                                   ``eval.speed_bound`` and added by the runner; None where infeasible)
+                                   within the speed limit and the stroke (``wheelleg.bounds.speed_stroke``, computed by
+                                   ``wheelleg.eval.course_bounds`` and added by the runner; None where infeasible)
 ``virtual_leg_time_s``             time during which at least one leg is a virtual leg
 ``virtual_leg_count``              number of virtual-leg events (0 -> 1 edges of the flags, summed over legs)
 ``min_wheel_force_n``              smallest wheel load of any wheel
@@ -54,7 +54,7 @@ from typing import Any, Literal, Sequence
 
 import numpy as np
 
-from eval.trace import Trace
+from wheelleg.eval.trace import Trace
 
 ScenarioKind = Literal["course", "insitu"]
 

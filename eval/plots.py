@@ -3,7 +3,7 @@
 Course scenarios plot against the distance driven, in-situ scenarios against time. Each controller is one line;
 the band shaded grey is +-bound (the smallest |pitch| or |roll| the cylinder stroke allows on the ground under
 the wheels, from the first controller's run), and on a course the band shaded blue the attitude of the
-speed-and-stroke bound's best trajectory (``eval.speed_bound``); course features (``Terrain.features``) are marked as spans, and
+speed-and-stroke bound's best trajectory (``wheelleg.eval.course_bounds``); course features (``Terrain.features``) are marked as spans, and
 in situ the +-1 deg leveling tolerance as dotted lines. Uses matplotlib's object API on the Agg canvas (no
 pyplot, no global backend change), so it runs headless.
 """
@@ -17,7 +17,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from eval.runner import EvalResult
+from wheelleg.eval.runner import EvalResult
 
 #: Most episodes plotted side by side (in situ); course scenarios plot their first episode.
 MAX_COLUMNS = 5

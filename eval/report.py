@@ -3,7 +3,7 @@
 Every error is shown with the bound beside it: ``1.23 (0.85)`` is the controller's value and, in brackets, what
 the hardware allows (the tilt bound on the course; the speed-limit minimum time in situ). On a course with its
 speed-and-stroke bound computed, ``1.23 (0.85 / 1.10)`` has both: the stroke bound, then the bound of the whole
-run with the cylinder speed limit in it (``baselines.speed_bound``). Missing values print
+run with the cylinder speed limit in it (``wheelleg.bounds.speed_stroke``). Missing values print
 as ``n/a``. The paper's numbers are quoted from DIGEST.md sections 5 and 6.
 """
 
@@ -14,7 +14,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from eval.runner import EvalResult
+from wheelleg.eval.runner import EvalResult
 
 #: Section 3.3 / Fig. 15: NSGA-II on the simulated course, largest pitch and roll errors (deg).
 PAPER_COURSE_NSGA2_DEG: dict[str, float] = {"max_abs_pitch_deg": 1.08, "max_abs_roll_deg": 1.19}

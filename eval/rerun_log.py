@@ -28,7 +28,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from eval.runner import EpisodeResult, EvalResult
+from wheelleg.eval.runner import EpisodeResult, EvalResult
 from wheelleg_env.geometry import LEG_NAMES, RobotGeometry
 
 #: Terrain mesh resolution cap (samples along the longer side).
@@ -94,28 +94,13 @@ def blueprint() -> rrb.Blueprint:
     )
 
 
-def log_episode(
-    episode: EpisodeResult,
-    path: Path | str,
-    geometry: RobotGeometry,
-    title: str = "wheelleg episode",
-) -> Path:
-    """Write ``episode`` as a rerun recording at ``path`` (see the module docstring); returns the path."""
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tr, g = episode.trace, geometry
-    rec = rr.RecordingStream("wheelleg")
-    rec.save(out, default_blueprint=blueprint())
-    rec.send_recording_name(title)
-    times = rr.TimeColumn("sim_time", duration=tr.time_s)
-    n = len(tr.time_s)
+def _send_series(rec: rr.RecordingStream, times: rr.TimeColumn, entity: str, values: np.ndarray) -> None:
+    """One ``Scalars`` time series at ``entity``."""
+    rec.send_columns(entity, indexes=[times], columns=rr.Scalars.columns(scalars=np.asarray(values, float)))
 
-    def series(entity: str, values: np.ndarray) -> None:
-        rec.send_columns(entity, indexes=[times], columns=rr.Scalars.columns(scalars=np.asarray(values, float)))
 
-    # the scene
-    start = tr.body_position_m[0]
-    rec.log("world/terrain", terrain_mesh(episode.terrain, (float(start[0]), float(start[1]))), static=True)
+def _log_body(rec: rr.RecordingStream, times: rr.TimeColumn, tr: Any, g: RobotGeometry) -> np.ndarray:
+    """The body: its static box and its pose per step. Returns the body quaternions (T, 4) in rerun's (x, y, z, w)."""
     rec.log(
         "world/robot/body",
         rr.Boxes3D(
@@ -131,7 +116,12 @@ def log_episode(
         indexes=[times],
         columns=rr.Transform3D.columns(translation=tr.body_position_m, quaternion=quat_xyzw),
     )
-    R = _quat_wxyz_to_matrix(tr.body_quat_wxyz)  # (T, 3, 3) body to world
+    return quat_xyzw
+
+
+def _log_legs(rec: rr.RecordingStream, times: rr.TimeColumn, tr: Any, g: RobotGeometry, R: np.ndarray) -> None:
+    """The legs per step, in the body frame (``R`` (T, 3, 3) body to world): each arm pivot to its wheel centre."""
+    n = len(tr.time_s)
     wheel_body = np.einsum("tji,tkj->tki", R, tr.wheel_centre_m - tr.body_position_m[:, None, :])
     origins = np.broadcast_to(g.leg_origins_m, wheel_body.shape)
     strips = np.stack([origins, wheel_body], axis=2).reshape(n * 4, 2, 3)
@@ -141,6 +131,11 @@ def log_episode(
         indexes=[times],
         columns=rr.LineStrips3D.columns(strips=list(strips)).partition([4] * n),
     )
+
+
+def _log_wheels(rec: rr.RecordingStream, times: rr.TimeColumn, tr: Any, g: RobotGeometry,
+                quat_xyzw: np.ndarray) -> None:
+    """Each wheel: its static cylinder and its pose per step (its centre, the body's orientation)."""
     for i, leg in enumerate(LEG_NAMES):
         entity = f"world/robot/wheels/{leg}"
         rec.log(
@@ -159,6 +154,12 @@ def log_episode(
             indexes=[times],
             columns=rr.Transform3D.columns(translation=tr.wheel_centre_m[:, i], quaternion=quat_xyzw),
         )
+
+
+def _log_contact_forces(rec: rr.RecordingStream, times: rr.TimeColumn, tr: Any, R: np.ndarray) -> None:
+    """Each wheel's load per step as an arrow along the body z axis (``R`` (T, 3, 3) body to world), from the
+    ground under the wheel."""
+    n = len(tr.time_s)
     ground = np.concatenate([tr.wheel_centre_m[..., :2], tr.ground_height_m[..., None]], axis=-1)
     vectors = R[:, None, :, 2] * (tr.wheel_force_n[..., None] * FORCE_ARROW_M_PER_N)
     rec.log("world/contact_forces", rr.Arrows3D(vectors=[], colors=list(LEG_COLORS), radii=0.015), static=True)
@@ -168,18 +169,49 @@ def log_episode(
         columns=rr.Arrows3D.columns(vectors=vectors.reshape(-1, 3), origins=ground.reshape(-1, 3)).partition([4] * n),
     )
 
-    # the time series
-    series("plots/attitude/pitch_deg", np.degrees(tr.pitch_rad))
-    series("plots/attitude/roll_deg", np.degrees(tr.roll_rad))
+
+def _log_time_series(rec: rr.RecordingStream, times: rr.TimeColumn, tr: Any) -> None:
+    """The plots: pitch, roll and their bounds (deg, the bounds where known), and per leg the wheel load (N), the
+    virtual-leg flag and the cylinder length (mm), each leg in its colour."""
+    _send_series(rec, times, "plots/attitude/pitch_deg", np.degrees(tr.pitch_rad))
+    _send_series(rec, times, "plots/attitude/roll_deg", np.degrees(tr.roll_rad))
     if np.any(np.isfinite(tr.bound_pitch_rad)):
-        series("plots/attitude/pitch_bound_deg", np.degrees(tr.bound_pitch_rad))
-        series("plots/attitude/roll_bound_deg", np.degrees(tr.bound_roll_rad))
+        _send_series(rec, times, "plots/attitude/pitch_bound_deg", np.degrees(tr.bound_pitch_rad))
+        _send_series(rec, times, "plots/attitude/roll_bound_deg", np.degrees(tr.bound_roll_rad))
     for i, leg in enumerate(LEG_NAMES):
-        series(f"plots/wheel_force/{leg}", tr.wheel_force_n[:, i])
-        series(f"plots/virtual_leg/{leg}", tr.virtual_leg[:, i])
-        series(f"plots/cylinder_length/{leg}", tr.cylinder_length_m[:, i] * 1e3)
+        _send_series(rec, times, f"plots/wheel_force/{leg}", tr.wheel_force_n[:, i])
+        _send_series(rec, times, f"plots/virtual_leg/{leg}", tr.virtual_leg[:, i])
+        _send_series(rec, times, f"plots/cylinder_length/{leg}", tr.cylinder_length_m[:, i] * 1e3)
         for group in ("wheel_force", "virtual_leg", "cylinder_length"):
             rec.log(f"plots/{group}/{leg}", rr.SeriesLines(colors=[LEG_COLORS[i]], names=[leg]), static=True)
+
+
+def log_episode(
+    episode: EpisodeResult,
+    path: Path | str,
+    geometry: RobotGeometry,
+    title: str = "wheelleg episode",
+) -> Path:
+    """Write ``episode`` as a rerun recording at ``path`` (see the module docstring); returns the path."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tr, g = episode.trace, geometry
+    rec = rr.RecordingStream("wheelleg")
+    rec.save(out, default_blueprint=blueprint())
+    rec.send_recording_name(title)
+    times = rr.TimeColumn("sim_time", duration=tr.time_s)
+
+    # the scene
+    start = tr.body_position_m[0]
+    rec.log("world/terrain", terrain_mesh(episode.terrain, (float(start[0]), float(start[1]))), static=True)
+    quat_xyzw = _log_body(rec, times, tr, g)
+    R = _quat_wxyz_to_matrix(tr.body_quat_wxyz)  # (T, 3, 3) body to world
+    _log_legs(rec, times, tr, g, R)
+    _log_wheels(rec, times, tr, g, quat_xyzw)
+    _log_contact_forces(rec, times, tr, R)
+
+    # the time series
+    _log_time_series(rec, times, tr)
     rec.flush()
     rec.disconnect()
     return out

@@ -5,7 +5,7 @@
 distance, true pitch and roll, the attitude model's output, wheel loads, virtual-leg flags, CoM height,
 cylinder lengths, the action and the wall time of ``predict`` (``time.perf_counter`` around the call only), and
 after the episode the tilt bound: the smallest |pitch| and |roll| the cylinder stroke allows on the ground
-under the four wheels (``baselines.bound``), from the terrain height under each wheel centre
+under the four wheels (``wheelleg.bounds.stroke``), from the terrain height under each wheel centre
 (``env.ground_height`` at ``data.site_xpos[index.wheel_sites]``) and the body-frame wheel centres of the
 attitude model (``kinematics.wheel_centres_body`` at the measured lengths and arm angles).
 
@@ -16,13 +16,13 @@ JSON (:meth:`EvalResult.to_json`, ``wheelleg eval --json``), schema ``wheelleg-e
      "scenario_info": {"name", "kind": "course"|"insitu", "env_id", "env_kwargs", "description", "episodes"},
      "versions": {"python", "platform", "wheelleg", "numpy", "mujoco", "gymnasium"},
      "wall_time_s": 1.7,
-     "aggregation": {"max_abs_pitch_deg": "max", "rms_pitch_deg": "mean", ...},   # eval.metrics.AGGREGATION
-     "summary": {<every metric of eval.metrics, aggregated>, "episodes_count", "tip_over_count",
+     "aggregation": {"max_abs_pitch_deg": "max", "rms_pitch_deg": "mean", ...},   # wheelleg.eval.metrics.AGGREGATION
+     "summary": {<every metric of wheelleg.eval.metrics, aggregated>, "episodes_count", "tip_over_count",
                  "body_strike_count", and in situ "settle_time_*_max_s", "unsettled_*_count",
                  "final_abs_*_max_deg"},
-     "intervals": {<metric>: {"mean", "low", "high", "n"}, ...},   # seeded scenarios only (eval.intervals)
+     "intervals": {<metric>: {"mean", "low", "high", "n"}, ...},   # seeded scenarios only (wheelleg.eval.intervals)
      "episodes": [{"name", "reset_seed", "env_kwargs", "reset_options", "termination", "truncated",
-                   <every metric of eval.metrics for this episode>}, ...]}
+                   <every metric of wheelleg.eval.metrics for this episode>}, ...]}
 """
 
 from __future__ import annotations
@@ -40,12 +40,12 @@ import numpy as np
 from tqdm.auto import tqdm
 
 import wheelleg_env
-from baselines import bound
-from baselines.predictor import ControllerSpec, Predictor, check_spec, controller_name, env_requirements, make_predictor
-from eval.metrics import AGGREGATION, episode_metrics, summarize
-from eval.intervals import intervals
-from eval.scenarios import SEEDED_SCENARIOS, EpisodeSpec, Scenario, get_scenario, jsonable, kwargs_key
-from eval.trace import Trace, TraceRecorder
+from wheelleg.bounds import stroke as bound
+from wheelleg.learned.predictor import ControllerSpec, Predictor, SpecLike
+from wheelleg.eval.metrics import AGGREGATION, episode_metrics, summarize
+from wheelleg.eval.intervals import intervals
+from wheelleg.eval.scenarios import SEEDED_SCENARIOS, EpisodeSpec, Scenario, get_scenario, jsonable, kwargs_key
+from wheelleg.eval.trace import Trace, TraceRecorder
 from wheelleg_env import kinematics
 from wheelleg_env.geometry import RobotGeometry
 from wheelleg_env.robot import RobotSpec
@@ -58,7 +58,7 @@ JSON_SCHEMA = "wheelleg-eval/1"
 TiltBoundFn = Callable[[np.ndarray, np.ndarray, RobotGeometry], tuple[np.ndarray, np.ndarray]]
 #: (cylinder lengths at the start (4,) m, cylinder speed limit m/s) -> shortest leveling time (s).
 MinTimeFn = Callable[[np.ndarray, float], float]
-#: (course scenario, episode) -> its speed-and-stroke bound (``eval.speed_bound.EpisodeBound``).
+#: (course scenario, episode) -> its speed-and-stroke bound (``wheelleg.eval.course_bounds.EpisodeBound``).
 SpeedBoundFn = Callable[[Scenario, EpisodeSpec], Any]
 
 
@@ -73,20 +73,20 @@ class Bounds:
 
     @classmethod
     def from_baselines(cls) -> "Bounds":
-        """The bounds of ``baselines.bound``: ``min_tilt_rad`` and ``insitu_min_time_s``. The speed-and-stroke
-        bound of course runs is added by :func:`eval.speed_bound.default_bounds` (``wheelleg eval``, ``benchmark``).
+        """The bounds of ``wheelleg.bounds.stroke``: ``min_tilt_rad`` and ``insitu_min_time_s``. The speed-and-stroke
+        bound of course runs is added by :func:`wheelleg.eval.course_bounds.default_bounds` (``wheelleg eval``, ``benchmark``).
         Module-level functions, so the bounds pickle (``wheelleg benchmark --workers`` sends them to its workers)."""
         return cls(tilt=baseline_tilt_bound, insitu_min_time=baseline_insitu_min_time)
 
 
 def baseline_tilt_bound(ground_m: np.ndarray, wheel_body_m: np.ndarray, geometry: RobotGeometry):
-    """:meth:`Bounds.from_baselines`'s tilt bound: ``baselines.bound.min_tilt_rad``'s pitch and roll."""
+    """:meth:`Bounds.from_baselines`'s tilt bound: ``wheelleg.bounds.stroke.min_tilt_rad``'s pitch and roll."""
     pitch, roll, _feasible = bound.min_tilt_rad(ground_m, wheel_body_m[..., :2], geometry)
     return pitch, roll
 
 
 def baseline_insitu_min_time(lengths_m: np.ndarray, v: float) -> float:
-    """:meth:`Bounds.from_baselines`'s in-situ minimum time: ``baselines.bound.insitu_min_time_s``."""
+    """:meth:`Bounds.from_baselines`'s in-situ minimum time: ``wheelleg.bounds.stroke.insitu_min_time_s``."""
     return float(bound.insitu_min_time_s(lengths_m, v))
 
 
@@ -98,7 +98,7 @@ class EpisodeResult:
     trace: Trace
     metrics: dict[str, Any]
     terrain: Any = None  # wheelleg_env.terrain.Terrain or None
-    speed_bound: Any = None  # eval.speed_bound.EpisodeBound of a course episode, or None
+    speed_bound: Any = None  # wheelleg.eval.course_bounds.EpisodeBound of a course episode, or None
 
     @property
     def features(self) -> tuple[Any, ...]:
@@ -138,7 +138,7 @@ class EvalResult:
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready dict (NaN -> null): schema, controller, scenario, seed, versions, summary, episodes; for a
-        seeded scenario also ``intervals`` (per metric mean and 95% bootstrap CI, :mod:`eval.intervals`)."""
+        seeded scenario also ``intervals`` (per metric mean and 95% bootstrap CI, :mod:`wheelleg.eval.intervals`)."""
         return _json_safe(
             {
                 "schema": JSON_SCHEMA,
@@ -307,7 +307,7 @@ def run_episode(
 
 
 def evaluate(
-    controller_spec: ControllerSpec,
+    controller_spec: SpecLike,
     scenario: str | Scenario,
     episodes: int | None = None,
     seed: int = 0,
@@ -321,23 +321,23 @@ def evaluate(
 ) -> EvalResult:
     """Run ``controller_spec`` on every episode of ``scenario`` and return traces, metrics and their summary.
 
-    ``scenario``: a name of :data:`eval.scenarios.SCENARIO_NAMES` (built with ``episodes``, ``seed`` and
+    ``scenario``: a name of :data:`wheelleg.eval.scenarios.SCENARIO_NAMES` (built with ``episodes``, ``seed`` and
     ``max_episode_s``) or a :class:`Scenario`. ``name`` labels the controller in tables (default: the spec).
     ``bounds`` defaults to :meth:`Bounds.from_baselines` (without the speed-and-stroke bound, which
-    :func:`eval.speed_bound.default_bounds` adds: computed on a cache miss, minutes per course).
+    :func:`wheelleg.eval.course_bounds.default_bounds` adds: computed on a cache miss, minutes per course).
     ``controller_params``: keyword arguments of
-    :func:`~baselines.predictor.make_predictor` (a baseline's parameters, or ``allow_pickle`` for a policy). The
+    :func:`~wheelleg.learned.predictor.make_predictor` (a baseline's parameters, or ``allow_pickle`` for a policy). The
     predictor is built once, on the first episode's env, and reset at every episode start. ``video``: an
-    :class:`eval.video.VideoRequest` (the envs then render; its episode is filmed).
+    :class:`wheelleg.eval.video.VideoRequest` (the envs then render; its episode is filmed).
     """
-    check_spec(controller_spec)
+    spec = ControllerSpec.of(controller_spec, controller_params)  # parsed and checked once
     sc = scenario if isinstance(scenario, Scenario) else get_scenario(scenario, episodes, seed, max_episode_s)
     bounds = Bounds.from_baselines() if bounds is None else bounds
     if video is not None and not 0 <= video.episode < len(sc.episodes):
         raise ValueError(f"video episode {video.episode} is not one of the {len(sc.episodes)} episode(s) of {sc.name}")
-    label = name or controller_name(controller_spec)
+    label = name or spec.label
     # what the controller needs of the env beyond the scenario (mpc: the terrain preview)
-    extra_kwargs = env_requirements(controller_spec, controller_params)
+    extra_kwargs = spec.env_requirements()
     t_start = time.perf_counter()
     results: list[EpisodeResult] = []
     env: Any = None
@@ -354,7 +354,7 @@ def evaluate(
                 env, env_key = sc.make_env(ep, **extra_kwargs, **(video.env_kwargs() if video is not None else {})), key
             if predictor is None:
                 robot = env.unwrapped.robot
-                predictor = make_predictor(controller_spec, robot, **(controller_params or {}))
+                predictor = spec.build(robot)
                 bar.total = _expected_steps(env) * len(sc.episodes)  # the first episode's length for each
                 bar.refresh()
             filming = video is not None and len(results) == video.episode

@@ -36,7 +36,7 @@ import gymnasium as gym
 import numpy as np
 
 import wheelleg_env  # noqa: F401  (registers the envs)
-from eval.metrics import ScenarioKind
+from wheelleg.eval.metrics import ScenarioKind
 from wheelleg_env.envs.course_v0 import TRAIN_SEEDS_BELOW
 
 #: First seed used by evaluation; training stays below it.
@@ -152,7 +152,7 @@ def hills_scenario(terrain_seeds: Any, seed: int = 0, max_episode_s: float | Non
                    name: str = "hills") -> Scenario:
     """Random hills, one episode per terrain seed of ``terrain_seeds`` (episode ``i`` resets with seed
     ``seed + i``), at 2 km/h: ``hills`` of :func:`get_scenario` with seeds from :data:`EVAL_SEED_BASE`, or a
-    validation set of training's own seeds (below it) under another ``name`` (``train.selection``)."""
+    validation set of training's own seeds (below it) under another ``name`` (``wheelleg.train.selection``)."""
     terrain_seeds = [int(s) for s in terrain_seeds]
     if not terrain_seeds or any(s < 0 for s in terrain_seeds):
         raise ValueError(f"hills need at least one terrain seed, each >= 0; got {terrain_seeds}")

@@ -11,12 +11,12 @@ import sys
 import imageio.v2 as imageio
 import numpy as np
 
-from eval.runner import evaluate
-from eval.scenarios import get_scenario
+from wheelleg.eval.runner import evaluate
+from wheelleg.eval.scenarios import get_scenario
 
 
 class _Last:
-    """An ``on_step`` hook that keeps the last rendered frame (``eval.runner.run_episode``)."""
+    """An ``on_step`` hook that keeps the last rendered frame (``wheelleg.eval.runner.run_episode``)."""
 
     frame = None
 
@@ -26,7 +26,7 @@ class _Last:
 
 
 def main(out: str = "docs/field-suite-still.png") -> None:
-    from eval.video import VideoRequest
+    from wheelleg.eval.video import VideoRequest
 
     sc = get_scenario("field-suite", episodes=3, max_episode_s=13.0)
     sc = type(sc)(sc.name, sc.kind, sc.env_id, sc.env_kwargs, sc.episodes[2:3], sc.description)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eval.attribution import input_names, jacobians, shares
+from wheelleg.eval.attribution import input_names, jacobians, shares
 from wheelleg_env.sensors import OBS_LAYOUT
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -88,6 +88,6 @@ def test_the_committed_preview_policy_rolls_the_paper_course_on_its_wheel_loads(
 
 
 def input_names_of_committed() -> list[str]:
-    from baselines.policy import load_policy
+    from wheelleg.learned.policy import load_policy
 
     return input_names(load_policy(ROOT / "policies/ppo-dagger-mpc-preview/model.onnx"))[1]

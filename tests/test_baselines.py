@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 
 import wheelleg_env  # noqa: F401 - registers the envs
-from baselines import CONTROLLER_NAMES, make_controller
-from baselines import bound
-from baselines.base import DIAGONAL_SIGN, Controller, controller_class
-from baselines.exact import RISE_MODES, allocate_speeds, level_lengths
-from baselines.ablations import UniformTrackerExact
-from baselines.attitude_prediction import attitude_jacobian, predicted_attitude
-from baselines.leveling import LevelingProblem, select_compromise
-from baselines.nsga2_algorithm import crowding_distance, nondominated_rank, nsga2_minimize, pymoo_minimize
+from wheelleg.baselines import CONTROLLER_NAMES, make_controller
+from wheelleg.bounds import stroke as bound
+from wheelleg.baselines.base import DIAGONAL_SIGN, Controller, controller_class
+from wheelleg.baselines.exact import RISE_MODES, allocate_speeds, level_lengths
+from wheelleg.baselines.ablations import UniformTrackerExact
+from wheelleg.baselines.attitude_prediction import attitude_jacobian, predicted_attitude
+from wheelleg.baselines.leveling import LevelingProblem, select_compromise
+from wheelleg.baselines.nsga2_algorithm import crowding_distance, nondominated_rank, nsga2_minimize, pymoo_minimize
 from wheelleg_env import kinematics
 from wheelleg_env.geometry import GEOMETRY
 from wheelleg_env.robot import RobotSpec
@@ -255,8 +255,10 @@ def test_pid_stroke_centring_heaves_to_mid_stroke_without_touching_the_levelling
         obs, *_ = env.step(a)
     length = env.unwrapped.robot.layout.get(obs, "cylinder_length")
     assert abs(float(np.mean(length)) - 0.5 * (lo + hi)) < 2e-3
-    with pytest.raises(ValueError, match="centre_stroke_s must be a finite number >= 0"):
+    with pytest.raises(ValueError, match="centre_stroke_s = inf: out of range"):
         make_controller("pid", ROBOT, centre_stroke_s=math.inf)
+    with pytest.raises(ValueError, match="centre_stroke_s must be a finite number >= 0"):
+        make_controller("pid", ROBOT, centre_stroke_s=-1.0)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -455,7 +457,7 @@ def test_allocate_speeds_is_the_straight_line_when_unsaturated():
 
 
 def test_allocate_speeds_saturated_keeps_the_twist_and_the_tilt_direction():
-    """Seed 1010 of the hills (module docstring of baselines.exact): the terrain asks for more than the limit.
+    """Seed 1010 of the hills (module docstring of wheelleg.baselines.exact): the terrain asks for more than the limit.
     The priority allocation keeps the stance's twist exactly (all four wheels stay down) and shrinks only the
     tilt, as one vector; scaling the whole line (the uniform tracker) loses twist."""
     v = ROBOT.cylinder_speed_limit_m_s
@@ -565,7 +567,7 @@ def _course_peaks(terrain: str, controller=None, **params) -> tuple[float, float
 
 @pytest.mark.slow
 def test_exact_on_hills_seed_1010_beats_the_uniform_tracker_and_nsga2():
-    """The saturated stretch of hills seed 1010 (module docstring of baselines.exact): the priority allocation
+    """The saturated stretch of hills seed 1010 (module docstring of wheelleg.baselines.exact): the priority allocation
     with the twist integral and the tilt feedforward stays under NSGA-II's 4.40 deg pitch and 1.76 deg roll
     there, without a virtual leg; the earlier uniform tracker reached 5.56 / 2.16 deg."""
     pitch, roll, vl = _course_peaks("hills")

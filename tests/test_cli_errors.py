@@ -56,7 +56,7 @@ def cases(tmp: Path) -> list[tuple[str, list[str], str]]:
         ("attribute-json-suffix", ["attribute", "--controller", f"policy:{ONNX}", "--json", str(tmp / "a.txt")],
          ".json"),
         ("attribute-top-zero", ["attribute", "--controller", f"policy:{ONNX}", "--top", "0"], "--top must be"),
-        ("attribute-missing-policy", ["attribute", "--controller", "policy:missing.onnx"], "does not exist"),
+        ("attribute-missing-policy", ["attribute", "--controller", "policy:missing.onnx"], "not found, and no committed policy has that name"),
         ("speed-bound-sweep-and-frontier", ["speed-bound", "--sweep", "--frontier", "0"], "two different runs"),
         ("speed-bound-frontier-nan", ["speed-bound", "--scenario", "course-diagonal", "--frontier", "nan"],
          "finite numbers"),

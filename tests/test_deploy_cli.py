@@ -12,9 +12,9 @@ import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
-from baselines.policy import PolicyLoadError, load_policy
-from deploy.controller import check_controller, nominal_observation
-from deploy.dbc import load_dbc
+from wheelleg.learned.policy import PolicyLoadError, load_policy
+from wheelleg.deploy.controller import check_controller, nominal_observation
+from wheelleg.deploy.dbc import load_dbc
 from wheelleg.cli import main
 from wheelleg_env.geometry import LEG_SIGN_X, LEG_SIGN_Y
 from wheelleg_env.robot import RobotSpec
@@ -78,7 +78,7 @@ def test_deploy_onnx_policy_with_sim_json_log_and_rerun(tmp_path):
 
 def test_deploy_passes_a_scripted_controllers_params_and_reports_them(tmp_path, monkeypatch):
     """``--param`` reaches the controller as ``wheelleg eval --param`` does, and the report names it."""
-    from baselines.exact import ExactController
+    from wheelleg.baselines.exact import ExactController
 
     seen = []
     init = ExactController.__init__
@@ -91,7 +91,7 @@ def test_deploy_passes_a_scripted_controllers_params_and_reports_them(tmp_path, 
     report_path = tmp_path / "run.json"
     rc = main(["deploy", "--controller", "exact", "--interface", "virtual", "--channel", channel(), "--sim",
                "--duration", "0.3", "--param", "twist_integral_leak_s=2.0", "--json", str(report_path)])
-    assert rc == 0 and seen.count(2.0) == 2  # the check of --param, and the controller that ran
+    assert rc == 0 and seen.count(2.0) == 1  # --param is checked at the door without a build: one controller ran
     r = json.loads(report_path.read_text())
     assert r["controller"] == "exact" and r["controller_params"] == {"twist_integral_leak_s": 2.0}
 

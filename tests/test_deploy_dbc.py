@@ -10,7 +10,7 @@ import can
 import numpy as np
 import pytest
 
-from deploy.dbc import (
+from wheelleg.deploy.dbc import (
     CHECKSUM_SUFFIX,
     COUNTER_SUFFIX,
     DBC_PATH,
@@ -170,8 +170,8 @@ def test_every_message_has_counter_and_checksum():
 
 def _record_short_run(path, channel):
     """A short lock-step run (zero commands) recorded to ``path``."""
-    from deploy.runner import RunnerConfig
-    from deploy.sil import sil_session
+    from wheelleg.deploy.runner import RunnerConfig
+    from wheelleg.deploy.sil import sil_session
 
     class Hold:
         def predict(self, obs, state=None, episode_start=None, deterministic=True):

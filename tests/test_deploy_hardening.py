@@ -1,6 +1,6 @@
 """Hardening of the CAN deployment: foreign frames, fuzzing, exceptions in the loop, bounded memory, timing.
 
-The fuzz tests send >= 10,000 random frames (:func:`deploy.faults.random_frames`: standard and extended IDs,
+The fuzz tests send >= 10,000 random frames (:func:`wheelleg.deploy.faults.random_frames`: standard and extended IDs,
 DLC 0-8, random payloads, valid and invalid checksums and counters, remote and FD frames) at the runner and
 at the simulated robot, each on its own and both at once in a lock-step run; nothing may raise, and every
 received frame must be counted exactly once (ignored, rejected, accepted or an error frame).
@@ -18,13 +18,13 @@ import numpy as np
 import pytest
 
 import wheelleg_env  # noqa: F401  (registers the envs)
-from deploy.clock import LockstepClock
-from deploy.dbc import IGNORE_REASONS, REJECT_REASONS, load_dbc
-from deploy.faults import FUZZ_KINDS, random_frames
-from deploy.realtime import Histogram, TickGc
-from deploy.runner import SAFE_STOP_CAUSES, Runner, RunnerConfig
-from deploy.sil import sil_session
-from deploy.sim_robot import EnvPlant, SimRobot
+from wheelleg.deploy.clock import LockstepClock
+from wheelleg.deploy.dbc import IGNORE_REASONS, REJECT_REASONS, load_dbc
+from wheelleg.deploy.faults import FUZZ_KINDS, random_frames
+from wheelleg.deploy.realtime import Histogram, TickGc
+from wheelleg.deploy.runner import SAFE_STOP_CAUSES, Runner, RunnerConfig
+from wheelleg.deploy.sil import sil_session
+from wheelleg.deploy.sim_robot import EnvPlant, SimRobot
 from wheelleg_env.robot import RobotSpec
 
 DBC = load_dbc()
@@ -304,7 +304,7 @@ def test_pickle_failures_say_the_files_code_has_run(tmp_path):
     import pickle
     import zipfile
 
-    from baselines.policy import PolicyLoadError, load_policy
+    from wheelleg.learned.policy import PolicyLoadError, load_policy
 
     bogus = tmp_path / "bogus" / "model.zip"
     bogus.parent.mkdir()

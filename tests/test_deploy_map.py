@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import wheelleg_env  # noqa: F401
-from baselines.mpc import MPCController
-from deploy.map_preview import MapPreview, load_map, save_map
+from wheelleg.baselines.mpc import MPCController
+from wheelleg.deploy.map_preview import MapPreview, load_map, save_map
 from wheelleg.cli import main
 from wheelleg_env.terrain import make_terrain
 

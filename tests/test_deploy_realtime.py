@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from deploy.bus import BusOpenError, make_bus
+from wheelleg.deploy.bus import BusOpenError, make_bus
 
 ROOT = Path(__file__).resolve().parents[1]
 

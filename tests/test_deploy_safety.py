@@ -17,17 +17,17 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from deploy.clock import LockstepClock
-from deploy.dbc import CMD_MESSAGE, SPEED_COMMAND_SIGNALS, FrameRejected, load_dbc
-from deploy.runner import Runner, RunnerConfig
-from deploy.safety import (
+from wheelleg.deploy.clock import LockstepClock
+from wheelleg.deploy.dbc import CMD_MESSAGE, SPEED_COMMAND_SIGNALS, FrameRejected, load_dbc
+from wheelleg.deploy.runner import Runner, RunnerConfig
+from wheelleg.deploy.safety import (
     CommandLimiter,
     CounterTracker,
     Plausibility,
     StalenessMonitor,
     quantize_toward_zero,
 )
-from deploy.sim_robot import SimRobot
+from wheelleg.deploy.sim_robot import SimRobot
 from wheelleg_env.robot import RobotSpec
 from wheelleg_env.sensors import SensorFrame, static_wheel_load_n
 

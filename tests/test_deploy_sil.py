@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 
 import wheelleg_env  # noqa: F401  (registers the envs)
-from deploy import faults
-from deploy.clock import LockstepClock
-from deploy.dbc import (
+from wheelleg.deploy import faults
+from wheelleg.deploy.clock import LockstepClock
+from wheelleg.deploy.dbc import (
     CMD_MESSAGE,
     CONTROL_MESSAGE,
     HEARTBEAT_MESSAGE,
@@ -30,9 +30,9 @@ from deploy.dbc import (
     VcuState,
     load_dbc,
 )
-from deploy.runner import RunnerConfig
-from deploy.sil import sil_session
-from deploy.sim_robot import EnvPlant, SimRobot
+from wheelleg.deploy.runner import RunnerConfig
+from wheelleg.deploy.sil import sil_session
+from wheelleg.deploy.sim_robot import EnvPlant, SimRobot
 from wheelleg_env.geometry import LEG_SIGN_X, LEG_SIGN_Y
 from wheelleg_env.robot import RobotSpec
 from wheelleg_env.sensors import OBS_LAYOUT, OBSERVATION_FIELDS
@@ -103,7 +103,7 @@ COMMITTED_POLICY = Path(__file__).resolve().parents[1] / "policies" / "ppo-dagge
 
 
 def _controllers():
-    from baselines.predictor import make_predictor
+    from wheelleg.learned.predictor import make_predictor
     from wheelleg_env.robot import RobotSpec
 
     def make_deploy_controller(spec):
@@ -365,7 +365,7 @@ def test_an_implausible_jump_is_rejected():
 
 
 def test_a_frame_its_sender_flags_invalid_is_rejected():
-    from deploy.dbc import frame_checksum
+    from wheelleg.deploy.dbc import frame_checksum
 
     def invalid_attitude(msg, t):
         if msg.arbitration_id != ID["IMU_Attitude"] or not (1.0 <= t + 1e-9 < 1.0 + PERIOD_S / 2):

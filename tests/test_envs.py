@@ -262,7 +262,7 @@ def test_climbs_the_30_degree_slope_at_full_load():
 def test_bench_reports_the_issue_keys():
     import json
 
-    from eval.bench import bench_env
+    from wheelleg.eval.timing import bench_env
 
     r = bench_env("WheelLeg-Course-v0", steps=20, blocks=2)
     for key in ("env_overhead_ratio", "env_steps_per_s", "raw_physics_steps_per_s", "python_only_us_per_step"):
@@ -273,7 +273,7 @@ def test_bench_reports_the_issue_keys():
         bench_env("WheelLeg-InSitu-v0", steps=400, blocks=1, duration_s=1.0)
     out = json.loads(json.dumps(r))  # the --json output is plain JSON
     assert set(out) >= {"env_overhead_ratio", "env_steps_per_s", "raw_physics_steps_per_s"}
-    from eval.bench import bench_reset
+    from wheelleg.eval.timing import bench_reset
 
     rr = bench_reset("WheelLeg-InSitu-v0", n=3, case="random")
     assert rr["resets"] == 3 and 0 < rr["reset_ms_p50"] <= rr["reset_ms_max"]

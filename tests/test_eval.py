@@ -13,15 +13,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eval import metrics as M
-from eval.benchmark import run_benchmark
-from baselines.predictor import check_spec
-from eval.plots import plot_attitude
-from eval.rerun_log import entity_paths, log_result
-from eval.report import PAPER_TABLE3, PAPER_TABLE3_MEAN
-from eval.runner import Bounds, evaluate
-from eval.scenarios import EVAL_SEED_BASE, SCENARIO_NAMES, get_scenario
-from eval.trace import Trace
+from wheelleg.eval import metrics as M
+from wheelleg.eval.benchmark import run_benchmark
+from wheelleg.learned.predictor import check_spec
+from wheelleg.eval.plots import plot_attitude
+from wheelleg.eval.rerun_log import entity_paths, log_result
+from wheelleg.eval.report import PAPER_TABLE3, PAPER_TABLE3_MEAN
+from wheelleg.eval.runner import Bounds, evaluate
+from wheelleg.eval.scenarios import EVAL_SEED_BASE, SCENARIO_NAMES, get_scenario
+from wheelleg.eval.trace import Trace
 from wheelleg.cli import main as wheelleg_main
 from wheelleg_env.geometry import LEG_SIGN_X, LEG_SIGN_Y
 
@@ -204,13 +204,13 @@ def test_paper_table3_means_match_the_stated_means():
 
 
 def test_unknown_controller_and_missing_policy(tmp_path, capsys):
-    with pytest.raises(ValueError, match="allowed: pid, nsga2, paper, exact, mpc, policy:PATH"):
+    with pytest.raises(ValueError, match=r"allowed: pid, nsga2, paper, exact, mpc; a committed policy \(policy:ppo-dagger-exact, "):
         check_spec("pdi")
     with pytest.raises(FileNotFoundError, match="not found"):
         evaluate(f"policy:{tmp_path / 'missing.onnx'}", "insitu-table3", progress=False)
     assert wheelleg_main(["eval", "--controller", "pdi", "--scenario", "insitu-table3"]) == 2
     err = capsys.readouterr().err
-    assert "unknown controller 'pdi'" in err and "pid, nsga2, paper, exact, mpc, policy:PATH" in err
+    assert "unknown controller 'pdi'" in err and "or policy:PATH" in err and "policy:ppo-dagger-exact" in err
     missing = tmp_path / "nope" / "model.onnx"
     assert wheelleg_main(["eval", "--controller", f"policy:{missing}", "--scenario", "insitu-table3"]) == 2
     assert str(missing) in capsys.readouterr().err
@@ -242,7 +242,7 @@ INSITU_KEYS = {"settle_time_1deg_s", "settle_time_0p2deg_s", "final_abs_pitch_de
 def test_versions_name_the_numerics_and_say_what_is_missing():
     from importlib import metadata
 
-    from eval.runner import RESULT_PACKAGES, versions
+    from wheelleg.eval.runner import RESULT_PACKAGES, versions
 
     v = versions(("no-such-distribution-wheelleg",))
     assert v["osqp"] == metadata.version("osqp") and v["scipy"] == metadata.version("scipy")
@@ -340,7 +340,7 @@ def test_benchmark_tiny(tmp_path):
 
 
 def test_benchmark_workers_give_the_same_results_in_the_same_order(tmp_path):
-    from eval.speed_bound import default_bounds
+    from wheelleg.eval.course_bounds import default_bounds
 
     kw = dict(controllers=["pid", "exact"], scenarios=["insitu-table3", "course-paper", "course-diagonal"], episodes=1,
               include_policies=False, max_episode_s=0.3, bounds=default_bounds(speed=False), progress=False)
@@ -360,17 +360,19 @@ def test_benchmark_workers_give_the_same_results_in_the_same_order(tmp_path):
         run_benchmark(out_dir=tmp_path / "x", **{**kw, "bounds": unpicklable, "workers": 2})
 
 
-def test_committed_policies_join_the_controllers(tmp_path):
-    from eval.benchmark import default_controllers
+def test_committed_policies_join_the_controllers(tmp_path, monkeypatch):
+    from wheelleg.eval.benchmark import default_controllers
+    from wheelleg.learned import predictor
 
+    assert default_controllers() == ["pid", "nsga2", "paper", "exact", "mpc", "policy:ppo-dagger-exact",
+                                     "policy:ppo-dagger-mpc-preview", "policy:ppo-residual-mpc-preview"]
     (tmp_path / "run-b").mkdir()
     (tmp_path / "run-b" / "model.onnx").write_bytes(b"")
     (tmp_path / "run-a").mkdir()
     (tmp_path / "run-a" / "notes.txt").write_text("no model here")
-    assert default_controllers(policies_root=tmp_path) == [
-        "pid", "nsga2", "paper", "exact", "mpc", f"policy:{(tmp_path / 'run-b' / 'model.onnx').as_posix()}"
-    ]
-    assert default_controllers(include_policies=False, policies_root=tmp_path) == ["pid", "nsga2", "paper", "exact", "mpc"]
+    monkeypatch.setattr(predictor, "committed_policies_dir", lambda: tmp_path)
+    assert default_controllers() == ["pid", "nsga2", "paper", "exact", "mpc", "policy:run-b"]
+    assert default_controllers(include_policies=False) == ["pid", "nsga2", "paper", "exact", "mpc"]
 
 
 def test_benchmark_budget_skips_slow_courses(tmp_path):
@@ -414,7 +416,7 @@ def _tiny_onnx_policy(path) -> None:
 
 def test_cli_eval_with_policy_writes_json_plot_rerun(tmp_path, capsys):
     pytest.importorskip("onnxruntime")
-    pytest.importorskip("baselines.policy")
+    pytest.importorskip("wheelleg.learned.policy")
     policy = tmp_path / "run" / "model.onnx"
     policy.parent.mkdir()
     _tiny_onnx_policy(policy)
@@ -435,7 +437,7 @@ def test_cli_eval_with_policy_writes_json_plot_rerun(tmp_path, capsys):
 
 
 def test_attitude_errors_keep_three_significant_digits_below_a_tenth_of_a_degree():
-    from eval.report import fmt_deg, with_bound
+    from wheelleg.eval.report import fmt_deg, with_bound
 
     assert fmt_deg(5.2715) == "5.27" and fmt_deg(0.9035) == "0.90" and fmt_deg(0.1) == "0.10"
     assert fmt_deg(0.0137) == "0.0137" and fmt_deg(0.00945) == "0.00945" and fmt_deg(0.000533) == "0.000533"

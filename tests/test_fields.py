@@ -254,8 +254,8 @@ def test_field_suite_env_draws_training_seeds_and_takes_reset_options():
 
 
 def test_field_suite_scenario_and_intervals():
-    from eval.runner import evaluate
-    from eval.scenarios import get_scenario
+    from wheelleg.eval.runner import evaluate
+    from wheelleg.eval.scenarios import get_scenario
 
     sc = get_scenario("field-suite", episodes=6, max_episode_s=0.3)
     assert [e.name for e in sc.episodes] == [f"{f}-1000" for f in T.FIELD_FAMILIES] + ["terraces-1001"]
@@ -268,8 +268,8 @@ def test_field_suite_scenario_and_intervals():
 
 
 def test_per_episode_arrays_in_a_scenario():
-    from eval.runner import evaluate
-    from eval.scenarios import EpisodeSpec, Scenario
+    from wheelleg.eval.runner import evaluate
+    from wheelleg.eval.scenarios import EpisodeSpec, Scenario
 
     fields = [np.zeros((60, 300)), np.tile(0.05 * np.sin(np.arange(300) / 5.0), (60, 1))]
     eps = tuple(EpisodeSpec(f"a{i}", 0, {"terrain": h, "terrain_kwargs": {"cell_size_m": 0.1}})
@@ -282,7 +282,7 @@ def test_per_episode_arrays_in_a_scenario():
 
 
 def test_bootstrap_interval_and_win_counts():
-    from eval.intervals import bootstrap_interval, win_counts
+    from wheelleg.eval.intervals import bootstrap_interval, win_counts
 
     iv = bootstrap_interval([1.0, 2.0, 3.0, 4.0, None])
     assert iv["mean"] == 2.5 and 1.0 <= iv["low"] < 2.5 < iv["high"] <= 4.0 and iv["n"] == 4
@@ -335,8 +335,8 @@ def test_rgb_array_with_mujoco_gl_unset():
 
 
 def test_eval_video(tmp_path):
-    from eval.runner import evaluate
-    from eval.video import VideoRequest
+    from wheelleg.eval.runner import evaluate
+    from wheelleg.eval.video import VideoRequest
 
     video = VideoRequest(tmp_path / "run.mp4", width=160, height=120)
     video.check()
@@ -348,7 +348,7 @@ def test_eval_video(tmp_path):
 
 def test_minari_dataset_round_trip(tmp_path, monkeypatch):
     minari = pytest.importorskip("minari")
-    from eval.dataset import write_dataset
+    from wheelleg.eval.dataset import write_dataset
 
     ds = write_dataset("pid", "field-suite", episodes=2, root=tmp_path, max_episode_s=0.3)
     assert ds.total_episodes == 2
@@ -366,7 +366,7 @@ def test_minari_dataset_round_trip(tmp_path, monkeypatch):
 
 
 def test_benchmark_report_shows_intervals_and_wins(tmp_path):
-    from eval.benchmark import PRESET_SCENARIOS, run_benchmark
+    from wheelleg.eval.benchmark import PRESET_SCENARIOS, run_benchmark
 
     assert "field-suite" in PRESET_SCENARIOS["quick"] and "field-suite" in PRESET_SCENARIOS["full"]
     bench = run_benchmark(controllers=["pid", "exact"], scenarios=["field-suite"], episodes=2, out_dir=tmp_path,

@@ -7,7 +7,7 @@ import pytest
 from wheelleg_env import model as M
 from wheelleg_env.geometry import GEOMETRY as G
 from wheelleg_env.geometry import GRAVITY_M_S2, RobotGeometry
-from eval.verify import TARGETS, verify_model
+from wheelleg.eval.verify import TARGETS, verify_model
 
 
 def test_asset_files_are_the_generator_output():

@@ -13,8 +13,8 @@ import pytest
 import scipy.sparse as sp
 
 import wheelleg_env  # noqa: F401
-from baselines import make_controller
-from baselines.mpc import PREVIEW_DISTANCES_M, MPCController, knot_times_s
+from wheelleg.baselines import make_controller
+from wheelleg.baselines.mpc import PREVIEW_DISTANCES_M, MPCController, knot_times_s
 from wheelleg_env import kinematics
 from wheelleg_env.terrain import DEFAULT_CELL_SIZE_M, from_array
 
@@ -178,7 +178,7 @@ def test_preview_distances_match_the_env():
 def test_counterfactual_answers_from_the_same_state():
     """A copy carries the controller's state (exact's integrals, the plan, the clock), so its answer to the
     observation the controller is about to see is the controller's own (to OSQP's tolerance), and asking it
-    changes nothing: DAgger's counterfactual labels of mpc (``train.imitation``)."""
+    changes nothing: DAgger's counterfactual labels of mpc (``wheelleg.train.imitation``)."""
     import gymnasium as gym
 
     env = gym.make("WheelLeg-Course-v0", terrain="paper", **MPCController.env_requirements())
@@ -367,7 +367,7 @@ def test_a_switched_weight_is_the_one_osqp_solves_with():
 
 
 def test_bench_times_mpc_on_the_curb_field_with_its_backup_and_fall_back_counts():
-    from eval.bench import MPC_HARD_FIELD, bench_mpc_hard_field
+    from wheelleg.eval.timing import MPC_HARD_FIELD, bench_mpc_hard_field
 
     assert MPC_HARD_FIELD["family"] == "ditch-curb"
     r = bench_mpc_hard_field(max_steps=25)

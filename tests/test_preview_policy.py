@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 import wheelleg_env  # noqa: F401
-from baselines.history import FilterSpec, ObservationFilter
-from baselines.mpc import PREVIEW_DISTANCES_M, MPCController
-from baselines.policy import OnnxPolicy, SB3Policy, policy_env_requirements
-from train.export import export_onnx, parity
+from wheelleg.learned.history import FilterSpec, ObservationFilter
+from wheelleg.baselines.mpc import PREVIEW_DISTANCES_M, MPCController
+from wheelleg.learned.policy import OnnxPolicy, SB3Policy, policy_env_requirements
+from wheelleg.train.export import export_onnx, parity
 from wheelleg.cli import main
 from wheelleg_env.sensors import OBS_LAYOUT, mirror_action, mirror_map, mirror_observation
 
@@ -115,7 +115,7 @@ def test_preview_policy_records_its_preview_and_loads_with_it(preview_run):
 
 
 def test_preview_policy_evaluates_with_the_preview_env(preview_run):
-    from eval.runner import evaluate
+    from wheelleg.eval.runner import evaluate
 
     _, onnx_path = preview_run
     res = evaluate(f"policy:{onnx_path}", "course-paper", max_episode_s=1.0)
@@ -123,7 +123,7 @@ def test_preview_policy_evaluates_with_the_preview_env(preview_run):
 
 
 def test_preview_policy_deploys_through_a_map(preview_run, tmp_path, capsys):
-    from deploy.map_preview import save_map
+    from wheelleg.deploy.map_preview import save_map
     from wheelleg_env.terrain import make_terrain
 
     _, onnx_path = preview_run
@@ -150,7 +150,7 @@ PREVIEW_POLICIES = ("ppo-dagger-mpc-preview", "ppo-residual-mpc-preview")
 @pytest.mark.parametrize("name", PREVIEW_POLICIES)
 @pytest.mark.parametrize("case", ["table3-1", "table3-4"])
 def test_committed_preview_policy_levels_in_situ_with_its_preview(case, name):
-    from baselines.policy import load_policy
+    from wheelleg.learned.policy import load_policy
     from policy_checks import final_attitude_in_situ
 
     policy = load_policy(POLICIES / name / "model.onnx")
@@ -173,8 +173,8 @@ def test_the_committed_residual_on_mpc_is_what_its_recipe_trains():
     """The committed residual policy's spec is its recipe's: mpc's defaults, the recipe's scale, no heave."""
     import yaml
 
-    from baselines.policy import load_policy
-    from baselines.residual import ResidualSpec
+    from wheelleg.learned.policy import load_policy
+    from wheelleg.learned.residual import ResidualSpec
 
     recipe = yaml.safe_load((POLICIES.parent / "train" / "recipes" / "ppo-residual-mpc-preview.yml").read_text())
     assert load_policy(POLICIES / "ppo-residual-mpc-preview" / "model.onnx").residual == ResidualSpec(

@@ -1,14 +1,14 @@
-"""Residual actions (baselines.residual): training's wrapper and the policy loaders compose the same action."""
+"""Residual actions (wheelleg.learned.residual): training's wrapper and the policy loaders compose the same action."""
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import wheelleg_env  # noqa: F401
-from baselines.base import make_controller
-from baselines.history import FilterSpec
-from baselines.residual import ResidualAction, ResidualSpec
-from train.zoo import ResidualOnController
+from wheelleg.baselines.base import make_controller
+from wheelleg.learned.history import FilterSpec
+from wheelleg.learned.residual import ResidualAction, ResidualSpec
+from wheelleg.train.zoo import ResidualOnController
 
 
 @pytest.mark.parametrize("kwargs, match", [
@@ -31,7 +31,7 @@ def test_bad_residual_specs_are_refused_with_what_is_allowed(kwargs, match):
 
 
 def test_the_spec_travels_in_the_filter_spec_and_zoo_config():
-    from baselines.zoo_run import RESIDUAL_WRAPPER, residual_from_wrappers
+    from wheelleg.learned.zoo_run import RESIDUAL_WRAPPER, residual_from_wrappers
 
     spec = FilterSpec((), 0.02, None, ResidualSpec("pid", 0.5))
     assert FilterSpec.from_json(spec.to_json()) == spec
@@ -46,7 +46,7 @@ def test_the_spec_travels_in_the_filter_spec_and_zoo_config():
     assert FilterSpec.from_json(FilterSpec((), 0.02, None, tuned).to_json()).residual == tuned
     assert residual_from_wrappers([{RESIDUAL_WRAPPER: tuned.to_dict()}], "x") == tuned
     assert "base_params" not in ResidualSpec("pid", 0.5).to_dict()
-    from train.model_card import _residual_text  # and the model card names them
+    from wheelleg.train.model_card import _residual_text  # and the model card names them
 
     assert "a residual on `pid` with `centre_stroke_s=1`, `release_rad=0.0003`" in _residual_text(tuned.to_dict())
 
@@ -160,7 +160,7 @@ def _save_zero_policy(root, make_env) -> FilterSpec:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from train.export import export_onnx
+    from wheelleg.train.export import export_onnx
 
     venv = DummyVecEnv([make_env])
     model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, seed=0, device="cpu")
@@ -176,7 +176,7 @@ def _save_zero_policy(root, make_env) -> FilterSpec:
 
 def test_the_loaders_compose_what_training_did(zero_residual):
     """A residual policy whose output is zero is pid, as an SB3 zip and as its ONNX export."""
-    from baselines.policy import load_policy, policy_env_requirements
+    from wheelleg.learned.policy import load_policy, policy_env_requirements
 
     zip_path, onnx_path = zero_residual
     assert policy_env_requirements(onnx_path) == {}  # a residual asks nothing of the env
@@ -207,7 +207,7 @@ def test_a_residual_policy_deploys_over_can_and_levels_like_its_base(zero_residu
 
 
 def _preview_env(terrain: str = "hills", **kwargs):
-    from baselines.mpc import MPCController
+    from wheelleg.baselines.mpc import MPCController
 
     return gym.make("WheelLeg-Course-v0", terrain=terrain, terrain_kwargs={"seed": 5}, max_episode_s=6.0,
                     **MPCController.env_requirements(), **kwargs)
@@ -252,9 +252,9 @@ def zero_residual_on_mpc(tmp_path_factory):
 def test_a_residual_policy_on_mpc_evaluates_and_deploys_through_a_map_as_mpc(zero_residual_on_mpc, tmp_path):
     import json
 
-    from baselines.mpc import MPCController
-    from baselines.policy import load_policy, policy_env_requirements
-    from deploy.map_preview import save_map
+    from wheelleg.baselines.mpc import MPCController
+    from wheelleg.learned.policy import load_policy, policy_env_requirements
+    from wheelleg.deploy.map_preview import save_map
     from wheelleg.cli import main
     from wheelleg_env.terrain import make_terrain
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from baselines.residual import ResidualSpec
+from wheelleg.learned.residual import ResidualSpec
 from wheelleg.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,7 +43,7 @@ def test_zoo_trains_on_the_shipped_yaml_and_wheelleg_eval_runs_its_model(tmp_pat
     model = run / f"{env_id}.zip"
     assert model.exists() and (run / env_id / "vecnormalize.pkl").exists()
 
-    from baselines.policy import SB3Policy
+    from wheelleg.learned.policy import SB3Policy
 
     policy = SB3Policy(model)
     assert policy.obs_rms is not None  # zoo's statistics found and applied
@@ -63,7 +63,7 @@ def test_zoo_trains_on_the_shipped_yaml_and_wheelleg_eval_runs_its_model(tmp_pat
 
 
 def test_zoo_model_without_its_statistics_is_refused(tmp_path):
-    from baselines.zoo_run import zoo_policy_files
+    from wheelleg.learned.zoo_run import zoo_policy_files
 
     params = tmp_path / "WheelLeg-InSitu-v0"
     params.mkdir()
@@ -71,7 +71,7 @@ def test_zoo_model_without_its_statistics_is_refused(tmp_path):
                                        "    - '{''norm_obs'': True}'\n  - - policy\n    - MlpPolicy\n")
     with pytest.raises(FileNotFoundError, match="vecnormalize.pkl is missing"):
         zoo_policy_files(tmp_path / "WheelLeg-InSitu-v0.zip", 0.02)
-    from baselines.policy import PolicyLoadError, policy_env_requirements
+    from wheelleg.learned.policy import PolicyLoadError, policy_env_requirements
 
     (tmp_path / "WheelLeg-InSitu-v0.zip").write_bytes(b"")
     with pytest.raises(PolicyLoadError, match="vecnormalize.pkl is missing"):  # the reason, not "not ONNX"
@@ -79,8 +79,8 @@ def test_zoo_model_without_its_statistics_is_refused(tmp_path):
 
 
 def test_zoo_run_preview_comes_from_its_env_kwargs(tmp_path):
-    from baselines.policy import policy_env_requirements
-    from baselines.zoo_run import zoo_policy_files
+    from wheelleg.learned.policy import policy_env_requirements
+    from wheelleg.learned.zoo_run import zoo_policy_files
     from wheelleg_env.sensors import PREVIEW_AHEAD_M
 
     params = tmp_path / "WheelLeg-Course-v0"
@@ -95,13 +95,13 @@ def test_zoo_run_preview_comes_from_its_env_kwargs(tmp_path):
 
 
 def test_zoo_keys_are_read_by_wheelleg_train_and_other_wrappers_refused(tmp_path):
-    from train.train import load_hyperparams, resolve_policy
-    from train.symmetric import MirrorActorCriticPolicy
-    from train.zoo import history_from_wrappers
+    from wheelleg.train.train import load_hyperparams, resolve_policy
+    from wheelleg.train.symmetric import MirrorActorCriticPolicy
+    from wheelleg.train.zoo import history_from_wrappers
 
     hp = load_hyperparams("ppo", "WheelLeg-Course-v0")
     assert history_from_wrappers(hp["vec_env_wrapper"], "x") == (0.2, 0.5, 1.0)
-    from train.zoo import residual_from_wrappers
+    from wheelleg.train.zoo import residual_from_wrappers
 
     assert residual_from_wrappers(hp["env_wrapper"], "x") == COURSE_RESIDUAL
     assert hp["mix_envs"][0]["id"] == "WheelLeg-InSitu-v0"  # from ppo.extras.yml
@@ -120,8 +120,8 @@ def test_zoo_keys_are_read_by_wheelleg_train_and_other_wrappers_refused(tmp_path
 def test_every_algorithm_learns_the_course_on_ppos_action_observation_and_workers(algo):
     """rl-benchmark compares algorithms on one course task: each off-policy YAML gives the course PPO's residual
     (base, its parameters, scale), observation filters, preview and worker mix, and keeps its own learner keys."""
-    from train.train import load_hyperparams
-    from train.zoo import history_from_wrappers, residual_from_wrappers
+    from wheelleg.train.train import load_hyperparams
+    from wheelleg.train.zoo import history_from_wrappers, residual_from_wrappers
 
     ppo, hp = load_hyperparams("ppo", "WheelLeg-Course-v0"), load_hyperparams(algo, "WheelLeg-Course-v0")
     assert residual_from_wrappers(hp["env_wrapper"], algo) == residual_from_wrappers(ppo["env_wrapper"], "ppo")
@@ -136,7 +136,7 @@ def test_every_algorithm_learns_the_course_on_ppos_action_observation_and_worker
 
 
 def test_zoo_schedule_strings_become_linear_decays_and_others_are_refused():
-    from train.zoo import schedules
+    from wheelleg.train.zoo import schedules
 
     out = schedules({"learning_rate": "lin_3e-4", "clip_range": 0.2, "n_steps": 64}, "x")
     assert out["clip_range"] == 0.2 and out["n_steps"] == 64
@@ -187,7 +187,7 @@ def test_resume_continues_from_the_latest_checkpoint_to_the_same_step_count(tmp_
 # --------------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def tiny_benchmark(tmp_path_factory):
-    from train.rl_benchmark import BenchmarkConfig, run_benchmark
+    from wheelleg.train.rl_benchmark import BenchmarkConfig, run_benchmark
 
     tmp = tmp_path_factory.mktemp("rlb")
     cfg = BenchmarkConfig(algos=("ppo",), env_ids=("WheelLeg-InSitu-v0",), seeds=(0, 1), timesteps=256,
@@ -198,7 +198,7 @@ def tiny_benchmark(tmp_path_factory):
 
 
 def test_rl_benchmark_writes_results_that_match_the_schema(tiny_benchmark):
-    from train.rl_benchmark import validate
+    from wheelleg.train.rl_benchmark import validate
 
     cfg, results = tiny_benchmark
     on_disk = json.loads((Path(cfg.out) / "results.json").read_text())
@@ -218,7 +218,7 @@ def test_rl_benchmark_writes_results_that_match_the_schema(tiny_benchmark):
 def test_rl_benchmark_scores_a_common_budget_from_the_checkpoints(tiny_benchmark):
     import dataclasses
 
-    from train.rl_benchmark import run_record
+    from wheelleg.train.rl_benchmark import run_record
 
     cfg, _ = tiny_benchmark
     at = dataclasses.replace(cfg, at_steps=128, curves=False)
@@ -231,7 +231,7 @@ def test_rl_benchmark_scores_a_common_budget_from_the_checkpoints(tiny_benchmark
 def test_rl_benchmark_merges_the_runs_of_another_results_file(tiny_benchmark, tmp_path):
     import dataclasses
 
-    from train.rl_benchmark import run_benchmark
+    from wheelleg.train.rl_benchmark import run_benchmark
 
     cfg, results = tiny_benchmark
     src = Path(cfg.out) / "results.json"
@@ -258,7 +258,7 @@ def test_rl_benchmark_merges_the_runs_of_another_results_file(tiny_benchmark, tm
 def test_results_schema_refuses_a_run_without_its_fields(tiny_benchmark):
     import jsonschema
 
-    from train.rl_benchmark import validate
+    from wheelleg.train.rl_benchmark import validate
 
     _, results = tiny_benchmark
     for breaks in (lambda r: r["runs"][0].pop("env_steps"), lambda r: r["runs"][0].update(algo="dqn"),
@@ -270,7 +270,7 @@ def test_results_schema_refuses_a_run_without_its_fields(tiny_benchmark):
 
 
 def test_committed_results_match_the_schema():
-    from train.rl_benchmark import validate
+    from wheelleg.train.rl_benchmark import validate
 
     path = ROOT / "docs" / "rl-benchmark" / "results.json"
     if not path.exists():
@@ -285,7 +285,7 @@ def test_iqm_interval_is_rliables():
     from rliable import library as rly
     from rliable import metrics
 
-    from train.rl_benchmark import iqm_ci
+    from wheelleg.train.rl_benchmark import iqm_ci
 
     rng = np.random.default_rng(7)
     for n in (1, 2, 3, 4, 5, 7, 10):
@@ -303,7 +303,7 @@ def test_iqm_interval_is_rliables():
 
 
 def test_iqm_and_its_interval():
-    from train.rl_benchmark import iqm_ci
+    from wheelleg.train.rl_benchmark import iqm_ci
 
     a = iqm_ci([1.0, 2.0, 3.0, 4.0, 100.0])
     assert a["iqm"] == pytest.approx(3.0) and a["n_seeds"] == 5  # the middle half: 2, 3, 4
@@ -328,7 +328,7 @@ def test_iqm_and_its_interval():
 def test_two_tune_workers_join_one_study_on_a_journal_file(tmp_path):
     import optuna
 
-    from train.tune import make_storage
+    from wheelleg.train.tune import make_storage
 
     storage = tmp_path / "study.log"
     cmd = [sys.executable, "-m", "wheelleg", "tune", "--algo", "ppo", "--env", "WheelLeg-InSitu-v0",
@@ -347,7 +347,7 @@ def test_two_tune_workers_join_one_study_on_a_journal_file(tmp_path):
 
 
 def test_tune_refuses_a_storage_that_is_neither_a_journal_nor_a_url():
-    from train.tune import make_storage
+    from wheelleg.train.tune import make_storage
 
     with pytest.raises(ValueError, match="neither a journal file"):
         make_storage("study.db")

@@ -1,4 +1,4 @@
-"""Closed-loop choice among an imitation run's final fits (train.selection, ``--imitation-select-on``)."""
+"""Closed-loop choice among an imitation run's final fits (wheelleg.train.selection, ``--imitation-select-on``)."""
 
 import json
 import math
@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 import wheelleg_env  # noqa: F401
-from baselines.policy import load_policy
-from eval.scenarios import get_scenario
-from train.selection import FIGURES, VALIDATION_HILLS_SEEDS, Selection, check_scenarios, misses, score, validation_scenario
+from wheelleg.learned.policy import load_policy
+from wheelleg.eval.scenarios import get_scenario
+from wheelleg.train.selection import FIGURES, VALIDATION_HILLS_SEEDS, Selection, check_scenarios, misses, score, validation_scenario
 from wheelleg.cli import main
 
 
@@ -115,13 +115,13 @@ def test_training_keeps_the_final_fit_with_the_best_closed_loop_score(tmp_path):
 
 
 def test_when_every_fit_fails_validation_the_model_is_fit_0_and_the_record_says_so(tmp_path, monkeypatch, capsys):
-    import eval.runner
+    import wheelleg.eval.runner
 
     class Result:
         def __init__(self, failed):
             self.summary = {**_figs(), "tip_over": failed, "body_strike": False}
 
-    monkeypatch.setattr(eval.runner, "evaluate", lambda controller, scenario, **_: Result(controller != "exact"))
+    monkeypatch.setattr(wheelleg.eval.runner, "evaluate", lambda controller, scenario, **_: Result(controller != "exact"))
     assert _train(tmp_path, "--imitation-final-fits", "2", "--imitation-select-on", "course-paper") == 0
     assert "every one of the 2 final fits failed a validation scenario" in capsys.readouterr().out
     (run_dir,) = tmp_path.iterdir()

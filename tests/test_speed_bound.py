@@ -1,4 +1,4 @@
-"""The speed-and-stroke bound (baselines.speed_bound, eval.speed_bound): flat ground, a closed-form ramp, the
+"""The speed-and-stroke bound (wheelleg.bounds.speed_stroke, wheelleg.eval.course_bounds): flat ground, a closed-form ramp, the
 stroke bound beneath it, an infeasible course, and (on a tiny course in MuJoCo) its replay and the controllers."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from baselines import bound
-from baselines import speed_bound as sb
+from wheelleg.bounds import stroke as bound
+from wheelleg.bounds import speed_stroke as sb
 from wheelleg_env import kinematics
 from wheelleg_env.geometry import GEOMETRY
 from wheelleg_env.terrain import DEFAULT_CELL_SIZE_M, from_array
@@ -30,7 +30,7 @@ def ramp_terrain(slope_deg: float, ramp_start_m: float, length_m: float = 30.0, 
 
 
 def test_flat_ground_bound_is_zero():
-    path = sb.Path.straight(0.0, 0.5, 3.0)
+    path = sb.DriverPath.straight(0.0, 0.5, 3.0)
     res = sb.speed_bound(None, path, knot_s=0.1)
     assert res.feasible, res.message
     assert res.max_abs_pitch_deg < 1e-4 and res.max_abs_roll_deg < 1e-4
@@ -51,7 +51,7 @@ def test_ramp_matches_closed_form():
     (t2 - t1)) / 2 (the tube argument: c(t) within +-e of d(t) with |c'| <= omega)."""
     v = 0.002  # a slow cylinder, so that the speed binds well inside the stroke
     terrain = ramp_terrain(3.0, ramp_start_m=3.0)
-    path = sb.Path.straight(0.0, 0.5, 16.0)
+    path = sb.DriverPath.straight(0.0, 0.5, 16.0)
     res = sb.speed_bound(terrain, path, speed_limit_m_s=v, knot_s=0.05)
     assert res.feasible, res.message
     t = np.arange(0.0, 16.0 + 1e-9, 0.05)
@@ -72,18 +72,18 @@ def test_speed_bound_is_at_least_the_stroke_bound():
 
     The stroke bound here is the nonlinear one: the smallest |pitch| over a grid of front and rear lengths with all
     four wheels on the slope. (The shorter P_x at the stroke ends shortens the wheelbase, which is why it is 3.9 deg
-    and not the 6.8 deg of the small-angle ``baselines.bound`` at nominal wheel positions; with the plan's own wheel
+    and not the 6.8 deg of the small-angle ``wheelleg.bounds.stroke`` at nominal wheel positions; with the plan's own wheel
     positions that bound still reads up to 0.5 deg high here, as it leaves out the wheels' horizontal shift under
     a pitched body.)
     """
     terrain = ramp_terrain(26.0, ramp_start_m=2.0, ramp_end_m=5.0)
-    path = sb.Path.straight(0.0, 0.55, 10.0)
+    path = sb.DriverPath.straight(0.0, 0.55, 10.0)
     res = sb.speed_bound(terrain, path, knot_s=0.05)
     assert res.feasible, res.message
     Ls = np.linspace(GEOMETRY.cylinder_min_m, GEOMETRY.cylinder_max_m, 61)
     f, r = (a.ravel() for a in np.meshgrid(Ls, Ls, indexing="ij"))
     L = np.stack([f, f, r, r], axis=1)
-    on_slope = sb.Path(np.arange(len(L), dtype=float), np.full(len(L), 3.5), np.zeros(len(L)), np.zeros(len(L)))
+    on_slope = sb.DriverPath(np.arange(len(L), dtype=float), np.full(len(L), 3.5), np.zeros(len(L)), np.zeros(len(L)))
     _, pitch, _, _ = sb.pose_on_ground(terrain, on_slope, on_slope.time_s, L)
     static_deg = math.degrees(float(np.abs(pitch).min()))
     assert static_deg > 1.0
@@ -97,27 +97,27 @@ def test_infeasible_course_is_a_statement():
     h = np.zeros((len(ys), len(xs)))
     h[np.ix_((ys > 0.1) & (ys < 0.8), (xs > 3.0) & (xs < 8.0))] = 0.8
     terrain = from_array(h, CELL, (xs[0], ys[0]), start_x_m=0.0, end_x_m=10.0)
-    res = sb.speed_bound(terrain, sb.Path.straight(0.0, 0.55, 12.0), knot_s=0.1)
+    res = sb.speed_bound(terrain, sb.DriverPath.straight(0.0, 0.55, 12.0), knot_s=0.1)
     assert not res.feasible
     assert res.message.startswith("infeasible") and "stroke" in res.message
     assert res.max_abs_pitch_deg is None
 
 
 def test_bad_arguments_are_refused():
-    path = sb.Path.straight(0.0, 0.5, 1.0)
+    path = sb.DriverPath.straight(0.0, 0.5, 1.0)
     with pytest.raises(ValueError, match="speed_limit_m_s"):
         sb.speed_bound(None, path, speed_limit_m_s=0.0)
     with pytest.raises(ValueError, match="strictly increasing"):
-        sb.Path(np.array([0.0, 0.0]), np.zeros(2), np.zeros(2), np.zeros(2))
+        sb.DriverPath(np.array([0.0, 0.0]), np.zeros(2), np.zeros(2), np.zeros(2))
 
 
 def test_tiny_course_bound_is_achieved_and_no_controller_beats_it():
     """On a short 15 deg ramp with 15 mm/s cylinders (faster than the legs can follow at 2 km/h): the plan replayed
     open-loop in MuJoCo comes within 0.3 deg of the bound, and neither exact nor mpc gets below it by more than
     the model error and that tolerance."""
-    from eval.runner import evaluate
-    from eval.scenarios import EpisodeSpec, Scenario
-    from eval.speed_bound import ACHIEVABILITY_TOL_DEG, default_bounds
+    from wheelleg.eval.runner import evaluate
+    from wheelleg.eval.scenarios import EpisodeSpec, Scenario
+    from wheelleg.eval.course_bounds import ACHIEVABILITY_TOL_DEG, default_bounds
 
     terrain = ramp_terrain(15.0, ramp_start_m=2.5, length_m=12.0, ramp_end_m=4.0)
     sc = Scenario("tiny-ramp", "course", "WheelLeg-Course-v0",
@@ -150,7 +150,7 @@ def test_the_nonlinear_pose_is_the_linearised_contacts_least_squares():
     terrain = from_array(h, CELL, (xs[0], ys[0]), name="skew", start_x_m=0.0, end_x_m=8.0)
     n = 40
     t = np.linspace(0.0, 6.0, n)
-    path = sb.Path(t, 0.5 * t, np.full(n, 0.1), np.full(n, 0.15))  # driving at 0.15 rad of yaw, 0.1 m off centre
+    path = sb.DriverPath(t, 0.5 * t, np.full(n, 0.1), np.full(n, 0.15))  # driving at 0.15 rad of yaw, 0.1 m off centre
     rng = np.random.default_rng(0)
     L = np.clip(GEOMETRY.cylinder_nominal_m + rng.uniform(-0.015, 0.015, (n, 4)), GEOMETRY.cylinder_min_m,
                 GEOMETRY.cylinder_max_m)
@@ -179,9 +179,9 @@ def test_the_frontier_trades_pitch_for_roll_and_no_axis_reads_high(tmp_path, mon
     """The joint program's roll offset moves its plan along the Pareto frontier: more room for the roll, less
     pitch. Neither per-axis minimum lies above what the joint plan reaches on that axis (SCP once stopped on a step
     its trust region had cut, and read this course's roll bound 2.30 deg against the joint plan's 0.02)."""
-    from eval.speed_bound import frontier_gap_deg
+    from wheelleg.eval.course_bounds import frontier_gap_deg
 
-    terrain, path = cross_slope_terrain(), sb.Path.straight(0.0, 0.5, 9.0)
+    terrain, path = cross_slope_terrain(), sb.DriverPath.straight(0.0, 0.5, 9.0)
     rows = [(off, sb.speed_bound(terrain, path, speed_limit_m_s=0.006, knot_s=0.1, joint_roll_offset_deg=off))
             for off in (-1.0, 0.0, 1.0)]
     for _, r in rows:
@@ -201,7 +201,7 @@ def test_the_frontier_trades_pitch_for_roll_and_no_axis_reads_high(tmp_path, mon
     assert frontier_gap_deg(summaries, pitch[1] + 0.2, roll[1] + 0.2) == pytest.approx(0.2, abs=1e-6)
     assert frontier_gap_deg(summaries, pitch[0], roll[2] + 5.0) is None  # beyond the offsets computed
     # cached under the run's key, read back; another version's file is not
-    from eval import speed_bound as esb
+    from wheelleg.eval import course_bounds as esb
 
     monkeypatch.setenv("WHEELLEG_CACHE_DIR", str(tmp_path))
     assert esb.store_frontier("k1", summaries) is not None
@@ -213,12 +213,12 @@ def test_the_frontier_trades_pitch_for_roll_and_no_axis_reads_high(tmp_path, mon
 
 
 def test_the_report_reads_each_controller_against_a_cached_frontier(tmp_path, monkeypatch):
-    """``eval.benchmark.frontier_lines``: the frontier cached for the run's key, and each controller's distance
+    """``wheelleg.eval.benchmark.frontier_lines``: the frontier cached for the run's key, and each controller's distance
     beyond it, in words; nothing without a frontier."""
     from types import SimpleNamespace
 
-    from eval import speed_bound as esb
-    from eval.benchmark import frontier_lines
+    from wheelleg.eval import course_bounds as esb
+    from wheelleg.eval.benchmark import frontier_lines
 
     monkeypatch.setenv("WHEELLEG_CACHE_DIR", str(tmp_path))
     row = {"feasible": True, "max_abs_pitch_deg": 1.0, "max_abs_roll_deg": 0.5}
@@ -240,8 +240,8 @@ def test_every_episode_of_a_scenario_is_bounded_on_its_own_terrain(tmp_path, mon
     """``wheelleg speed-bound --episodes N``: one row per episode, each on the terrain its reset drives (a
     field-suite env holds another field until its reset chose the episode's; the cache key once read the
     former), the summary their worst and mean; the committed courses' results are still found."""
-    from eval.scenarios import get_scenario
-    from eval.speed_bound import _load, episode_key
+    from wheelleg.eval.scenarios import get_scenario
+    from wheelleg.eval.course_bounds import _load, episode_key
     from wheelleg.cli import main
 
     cache = tmp_path / "cache"
@@ -276,7 +276,7 @@ def test_every_episode_of_a_scenario_is_bounded_on_its_own_terrain(tmp_path, mon
 
 
 def test_the_scenario_summary_names_its_infeasible_episodes():
-    from eval.speed_bound import aggregate_rows
+    from wheelleg.eval.course_bounds import aggregate_rows
 
     rows = [{"episode": "a", "feasible": True, "converged": True, "achieved": True, "max_abs_pitch_deg": 1.0,
              "max_abs_roll_deg": 0.5, "rms_pitch_deg": 0.2, "rms_roll_deg": 0.1, "solve_time_s": 3.0},
@@ -296,8 +296,8 @@ def test_a_cached_bound_is_used_only_with_the_settings_asked_for(tmp_path, monke
     result); one that converged, or one asked for without settings or with the settings it has, is read back."""
     import functools
 
-    from eval.scenarios import EpisodeSpec, Scenario
-    from eval.speed_bound import converged, episode_bound
+    from wheelleg.eval.scenarios import EpisodeSpec, Scenario
+    from wheelleg.eval.course_bounds import converged, episode_bound
 
     monkeypatch.setenv("WHEELLEG_CACHE_DIR", str(tmp_path / "cache"))
     calls = []
@@ -344,8 +344,8 @@ def test_a_program_whose_trust_region_shrank_past_feasibility_goes_on():
     halved and no plan inside it closed the four-wheel contact; the roll program stopped there, reporting a roll
     minimum of 3.24 deg that one trajectory of the joint program beat (2.26 deg at 3 iterations). Solved again in a
     larger region, it goes on and converges (1.76 deg), and no axis' minimum lies above the one trajectory's."""
-    from eval.scenarios import get_scenario
-    from eval.speed_bound import converged, episode_bound
+    from wheelleg.eval.scenarios import get_scenario
+    from wheelleg.eval.course_bounds import converged, episode_bound
 
     sc = get_scenario("field-suite", episodes=5)
     ep = sc.episodes[4]

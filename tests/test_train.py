@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import wheelleg_env  # noqa: F401
-from train.export import export_onnx, parity
-from baselines.policy import OnnxPolicy, SB3Policy, load_policy
+from wheelleg.train.export import export_onnx, parity
+from wheelleg.learned.policy import OnnxPolicy, SB3Policy, load_policy
 from policy_checks import final_attitude_in_situ, random_course_observations
 from wheelleg.cli import main
 
@@ -162,7 +162,7 @@ def test_mirror_observation_is_an_involution_that_swaps_legs():
 def test_mirror_augmentation_labels_are_the_experts_own():
     """The augmentation's premise: on the mirror image of every state it visits, the expert commands the mirror
     image of its action (so a mirrored sample carries the label the expert would give it)."""
-    from baselines import make_controller
+    from wheelleg.baselines import make_controller
     from wheelleg_env.sensors import mirror_action, mirror_observation
 
     env = gym.make("WheelLeg-Course-v0", terrain="paper-diagonal", max_episode_s=20.0)
@@ -231,14 +231,14 @@ def test_dagger_final_fits_are_candidates_and_the_model_keeps_the_first(tmp_path
 
 
 def test_imitation_refuses_bad_final_fits():
-    from train.imitation import ImitationConfig, pretrain
+    from wheelleg.train.imitation import ImitationConfig, pretrain
 
     with pytest.raises(ValueError, match="final_fits must be an integer >= 1; got 0"):
         pretrain(None, None, ImitationConfig(final_fits=0))
 
 
 def _mirror_policy(obs_dim: int = 30):
-    from train.symmetric import MirrorActorCriticPolicy
+    from wheelleg.train.symmetric import MirrorActorCriticPolicy
 
     space = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
     act = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
@@ -285,7 +285,7 @@ def test_mirror_policy_ignores_the_fields_it_is_told_to(tmp_path, obs_dim):
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
 
-    from train.symmetric import MirrorActorCriticPolicy
+    from wheelleg.train.symmetric import MirrorActorCriticPolicy
     from wheelleg_env.sensors import OBS_LAYOUT, mirror_action, mirror_observation
 
     space = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
@@ -332,7 +332,7 @@ def test_mirror_policy_antisymmetric_part_reads_only_the_preview(tmp_path, mode)
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
 
-    from train.symmetric import MirrorActorCriticPolicy
+    from wheelleg.train.symmetric import MirrorActorCriticPolicy
     from wheelleg_env.sensors import OBS_LAYOUT, mirror_action, mirror_observation
 
     preview = 4 * 5
@@ -384,7 +384,7 @@ def test_mirror_policy_antisymmetric_part_reads_only_the_preview(tmp_path, mode)
 def test_symmetrised_statistics_commute_with_the_mirror():
     from stable_baselines3.common.running_mean_std import RunningMeanStd
 
-    from train.symmetric import symmetrise_rms
+    from wheelleg.train.symmetric import symmetrise_rms
     from wheelleg_env.sensors import mirror_observation
 
     rng = np.random.default_rng(2)
@@ -444,14 +444,14 @@ def test_mirror_policy_dagger_saves_loads_and_exports_symmetric(tmp_path):
 
 
 def test_mirror_policy_resolves_per_algorithm_and_refuses_the_wrong_ones():
-    from train.symmetric import MIRROR_POLICIES
-    from train.train import resolve_policy
+    from wheelleg.train.symmetric import MIRROR_POLICIES
+    from wheelleg.train.train import resolve_policy
 
     for algo, cls in MIRROR_POLICIES.items():
         assert resolve_policy("MirrorMlpPolicy", algo) is cls
-        assert resolve_policy(f"train.symmetric.{cls.__name__}", algo) is cls
-    with pytest.raises(ValueError, match="is ppo's, not sac's: use train.symmetric.MirrorSACPolicy"):
-        resolve_policy("train.symmetric.MirrorActorCriticPolicy", "sac")
+        assert resolve_policy(f"wheelleg.train.symmetric.{cls.__name__}", algo) is cls
+    with pytest.raises(ValueError, match="is ppo's, not sac's: use wheelleg.train.symmetric.MirrorSACPolicy"):
+        resolve_policy("wheelleg.train.symmetric.MirrorActorCriticPolicy", "sac")
     with pytest.raises(ValueError, match="no a2c version"):
         resolve_policy("MirrorMlpPolicy", "a2c")
     with pytest.raises(ValueError, match="allowed"):
@@ -466,7 +466,7 @@ def test_off_policy_mirror_actor_is_exactly_equivariant(algo):
     by wheel; use_sde is refused."""
     import torch as th
 
-    from train.symmetric import MIRROR_POLICIES
+    from wheelleg.train.symmetric import MIRROR_POLICIES
     from wheelleg_env.sensors import mirror_action, mirror_observation
 
     n_obs = 30 + 36
@@ -509,7 +509,7 @@ def test_off_policy_mirror_policy_trains_saves_and_exports_symmetric(tmp_path):
 
 
 def test_observation_filter_is_an_exponential_average_restarted_per_episode():
-    from baselines.history import FilterSpec, ObservationFilter
+    from wheelleg.learned.history import FilterSpec, ObservationFilter
 
     spec = FilterSpec((0.2, 0.5), 0.02)
     f = ObservationFilter(spec, 30, 2)
@@ -537,7 +537,7 @@ def test_history_policy_trains_exports_and_runs_with_its_filters(tmp_path):
     """--obs-history through the CLI: the model sees 90 values, the filter spec travels beside the zip and
     inside the ONNX, both loaders run the filters on 30-value observations, parity holds, and the symmetric
     policy stays equivariant on whole mirrored episodes (the filters commute with the mirror)."""
-    from baselines.history import FILTER_FILE, FilterSpec
+    from wheelleg.learned.history import FILTER_FILE, FilterSpec
     from wheelleg_env.sensors import mirror_action, mirror_observation
 
     run_root = tmp_path / "hist"
@@ -577,7 +577,7 @@ def test_history_policy_trains_exports_and_runs_with_its_filters(tmp_path):
     mirrored = [onx.predict(mirror_observation(o))[0] for o in seq]
     np.testing.assert_allclose(np.concatenate(mirrored), mirror_action(np.concatenate(plain)), atol=1e-6)
     assert parity(run_dir / "model.zip", onnx_path, np.stack(episode)) < 1e-5
-    from train.model_card import package_policy
+    from wheelleg.train.model_card import package_policy
 
     out = package_policy(run_dir, "hist", root=tmp_path / "policies")
     assert (out / FILTER_FILE).exists() and OnnxPolicy(out / "model.onnx").filter_spec == sb3.filter_spec
@@ -587,7 +587,7 @@ def test_history_policy_trains_exports_and_runs_with_its_filters(tmp_path):
 def test_imitation_error_terms():
     import torch as th
 
-    from train.imitation import imitation_error, imitation_squared_error
+    from wheelleg.train.imitation import imitation_error, imitation_squared_error
 
     label = th.tensor([[1.0, -1.0, 0.5, 0.0]])
     mean = th.tensor([[1.3, -0.8, 0.7, -0.1]])
@@ -617,8 +617,8 @@ def test_imitation_error_terms():
 def test_history_policy_refuses_another_control_period(tmp_path):
     import dataclasses
 
-    from baselines.history import FILTER_FILE, FilterSpec
-    from baselines.policy import PolicyLoadError, _check_period
+    from wheelleg.learned.history import FILTER_FILE, FilterSpec
+    from wheelleg.learned.policy import PolicyLoadError, _check_period
     from wheelleg_env.geometry import GEOMETRY
     from wheelleg_env.robot import RobotSpec
 
@@ -638,7 +638,7 @@ def test_history_policy_refuses_another_control_period(tmp_path):
                                           ("roll_weight", float("nan")), ("roll_weight", 0.0),
                                           ("pair_weight", float("inf"))])
 def test_imitation_refuses_bad_loss_weights(field, value):
-    from train.imitation import ImitationConfig, pretrain
+    from wheelleg.train.imitation import ImitationConfig, pretrain
 
     with pytest.raises(ValueError, match=f"{field} must be a finite number > 0"):
         pretrain(None, None, ImitationConfig(**{field: value}))
@@ -647,7 +647,7 @@ def test_imitation_refuses_bad_loss_weights(field, value):
 def test_counterfactual_label_leaves_the_expert_state_alone():
     """``Controller.counterfactual`` answers from the controller's current state (twist integral, filters)
     without advancing it: the rollout that follows is the same as without it."""
-    from baselines import make_controller
+    from wheelleg.baselines import make_controller
 
     env = gym.make("WheelLeg-Course-v0", terrain="paper-diagonal", max_episode_s=4.0)
     obs, _ = env.reset(seed=0)
@@ -672,9 +672,9 @@ def test_counterfactual_samples_are_antisymmetric_and_labelled_by_the_expert():
     one; bad settings are refused."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from baselines import make_controller
-    from baselines.history import FilterSpec, VecObservationFilter
-    from train.imitation import ImitationConfig, _collect, counterfactual_sd_vector, pretrain
+    from wheelleg.baselines import make_controller
+    from wheelleg.learned.history import FilterSpec, VecObservationFilter
+    from wheelleg.train.imitation import ImitationConfig, _collect, counterfactual_sd_vector, pretrain
     from wheelleg_env.sensors import mirror_observation
 
     venv = VecObservationFilter(DummyVecEnv([lambda: gym.make("WheelLeg-Course-v0", max_episode_s=2.0)]),
@@ -702,7 +702,7 @@ def test_counterfactual_samples_are_antisymmetric_and_labelled_by_the_expert():
     with pytest.raises(ValueError, match="unknown observation fields"):
         counterfactual_sd_vector({"rol": 0.1})
     # the recipe's overrides by field (the others keep their defaults), checked before anything runs
-    from train.imitation import COUNTERFACTUAL_SD, effective_counterfactual_sd
+    from wheelleg.train.imitation import COUNTERFACTUAL_SD, effective_counterfactual_sd
 
     wide = effective_counterfactual_sd({"roll": 0.005})
     assert wide["roll"] == 0.005 and all(wide[k] == v for k, v in COUNTERFACTUAL_SD.items() if k != "roll")
@@ -722,9 +722,9 @@ def test_counterfactual_pairs_hold_the_expert_change_and_skip_the_speed_limits()
     are refused."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from baselines import make_controller
-    from baselines.history import FilterSpec, VecObservationFilter
-    from train.imitation import ImitationConfig, _collect, counterfactual_sd_vector, pretrain
+    from wheelleg.baselines import make_controller
+    from wheelleg.learned.history import FilterSpec, VecObservationFilter
+    from wheelleg.train.imitation import ImitationConfig, _collect, counterfactual_sd_vector, pretrain
     from wheelleg_env.sensors import mirror_observation
 
     venv = VecObservationFilter(DummyVecEnv([lambda: gym.make("WheelLeg-InSitu-v0", duration_s=3.0)]),
@@ -766,7 +766,7 @@ def test_counterfactual_pairs_hold_the_expert_change_and_skip_the_speed_limits()
 def test_pair_squared_error_is_the_derivative_error():
     import torch as th
 
-    from train.imitation import pair_squared_error
+    from wheelleg.train.imitation import pair_squared_error
 
     m0 = th.tensor([[0.1, 0.2, 0.3, 0.4], [0.0, 0.0, 0.0, 0.0]])
     m1 = m0 + th.tensor([[0.01, -0.01, 0.0, 0.0], [0.5, -0.5, 0.5, -0.5]])
@@ -792,10 +792,10 @@ def test_imitation_of_a_residual_labels_what_composes_the_experts_action():
     runs is its own: the same episode as the expert on the plain env."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from baselines import make_controller
-    from baselines.residual import ResidualSpec
-    from train.imitation import _collect, counterfactual_sd_vector
-    from train.zoo import ResidualOnController
+    from wheelleg.baselines import make_controller
+    from wheelleg.learned.residual import ResidualSpec
+    from wheelleg.train.imitation import _collect, counterfactual_sd_vector
+    from wheelleg.train.zoo import ResidualOnController
 
     spec = ResidualSpec(base="pid", scale=2.0, heave=True)
     venv = DummyVecEnv([lambda: ResidualOnController(gym.make("WheelLeg-InSitu-v0", duration_s=1.0),
@@ -828,11 +828,11 @@ def test_anticipation_labels_keep_the_experts_answer_to_the_ground_ahead_and_the
     zero; without a residual or a preview the option is refused."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from baselines import make_controller
-    from baselines.mpc import MPCController
-    from baselines.residual import ResidualSpec
-    from train.imitation import ImitationConfig, _collect, pretrain
-    from train.zoo import ResidualOnController
+    from wheelleg.baselines import make_controller
+    from wheelleg.baselines.mpc import MPCController
+    from wheelleg.learned.residual import ResidualSpec
+    from wheelleg.train.imitation import ImitationConfig, _collect, pretrain
+    from wheelleg.train.zoo import ResidualOnController
     from wheelleg_env.sensors import mirror_action, mirror_observation
 
     spec = ResidualSpec(base="exact", scale=2.0, heave=True, part="antisymmetric")
@@ -876,7 +876,7 @@ def test_imitation_options_without_imitate_are_refused(capsys):
 
 
 def _resolved(argv):
-    from train.cli import train_config
+    from wheelleg.train.cli import train_config
     from wheelleg.cli import build_parser
 
     return train_config(build_parser().parse_args(["train", *argv]))
@@ -900,8 +900,8 @@ def test_recipe_reproduces_the_committed_policys_config(recipe, seed):
     since are the old defaults)."""
     import dataclasses
 
-    from train.imitation import ImitationConfig
-    from train.train import TrainConfig
+    from wheelleg.train.imitation import ImitationConfig
+    from wheelleg.train.train import TrainConfig
 
     committed = COMMITTED.parent / recipe
     got = json.loads(json.dumps(dataclasses.asdict(_resolved(["--recipe", recipe, "--seed", str(seed)]))))
@@ -918,7 +918,7 @@ def test_recipe_reproduces_the_committed_policys_config(recipe, seed):
     for key, value in pinned.items():
         assert got["imitation"].pop(key) == value and want["imitation"].pop(key) in ({}, None), key
     if recipe == "ppo-dagger-mpc-preview":  # the pinned values are the teacher's defaults of that run
-        from baselines.mpc import MPCController
+        from wheelleg.baselines.mpc import MPCController
 
         old, now = MPCController(**pinned["expert_params"]), MPCController()
         for name in pinned["expert_params"]:
@@ -966,7 +966,7 @@ def test_a_bad_recipe_is_a_clear_error(tmp_path, capsys):
 def test_the_command_lines_reward_reaches_every_worker():
     """``--env-kwargs`` sets the main env; of it, the reward's keys go to the mix workers too (one VecEnv, one
     reward), over the YAML mix entries' own values; the preview goes everywhere; other keys stay on the main env."""
-    from train.train import load_hyperparams, worker_specs
+    from wheelleg.train.train import load_hyperparams, worker_specs
 
     cfg = _resolved(["--env", "WheelLeg-Course-v0", "--env-kwargs", "termination_penalty=7.0", "tilt_weight=0.2",
                      "max_episode_s=12.0", "terrain_preview=True"])
@@ -986,7 +986,7 @@ def test_the_command_lines_reward_reaches_every_worker():
 
 
 def test_model_card_evaluation_is_refreshed_from_results(tmp_path):
-    from train.model_card import EVALUATION_HEADING, refresh_evaluation
+    from wheelleg.train.model_card import EVALUATION_HEADING, refresh_evaluation
 
     def result(ctrl, pitch):
         return {"scenario": "course-paper", "controller": ctrl,

@@ -7,14 +7,14 @@ import json
 import sys
 from pathlib import Path
 
-from train.train import ALGOS, TrainConfig
+from wheelleg.train.train import ALGOS, TrainConfig
 from wheelleg_env.literal import parse_kv
 from wheelleg_env.outputs import check_output_dir, output_file
 
 
 def train_config(args: argparse.Namespace) -> TrainConfig:
     """The run's config: the dataclass defaults, under the recipe (``--recipe``), under the flags given."""
-    from train.flags import config_from_dict, given_values, load_recipe, merge
+    from wheelleg.train.flags import config_from_dict, given_values, load_recipe, merge
 
     recipe = load_recipe(args.recipe) if args.recipe else {}
     given = given_values(args, TrainConfig, parse_kv)
@@ -29,7 +29,7 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from train.train import train
+    from wheelleg.train.train import train
 
     cfg = train_config(args)
     if cfg.algo not in ALGOS:
@@ -54,14 +54,14 @@ def _train(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from train.export import export_onnx, parity
+    from wheelleg.train.export import export_onnx, parity
 
     if not args.allow_pickle:
         raise ValueError(f"--policy {args.policy}: an SB3 zip (and its vecnormalize.pkl) is a pickle: loading it runs "
                          "code from the file; pass --allow-pickle if you trust it (e.g. your own run)")
     out = export_onnx(args.policy, args.onnx)
     rng = np.random.default_rng(0)
-    from baselines.policy import OnnxPolicy
+    from wheelleg.learned.policy import OnnxPolicy
 
     # the observations the policy takes: the robot's 30 values (and a preview policy's terrain preview)
     obs = rng.normal(size=(256, OnnxPolicy(out).obs_size)).astype(np.float32)
@@ -70,12 +70,12 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    from train.flags import add_dataclass_arguments, recipe_names
+    from wheelleg.train.flags import add_dataclass_arguments, recipe_names
 
     p = subparsers.add_parser(
         "train", help="train an SB3 policy (PPO, SAC, TD3, TQC)",
-        description="Train an SB3 policy. Every option is a field of train.train.TrainConfig (and of "
-        "train.imitation.ImitationConfig for --imitation-*); a recipe file sets any of them, and the options given "
+        description="Train an SB3 policy. Every option is a field of wheelleg.train.train.TrainConfig (and of "
+        "wheelleg.train.imitation.ImitationConfig for --imitation-*); a recipe file sets any of them, and the options given "
         "override it.",
     )
     p.add_argument("--recipe", metavar="NAME", default=None,

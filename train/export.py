@@ -1,6 +1,6 @@
 """Export of a trained SB3 policy to ONNX, deterministic, with the observation normalisation folded in.
 
-The graph maps raw observations (n, 30) float32 (with observation history, ``baselines.history``: the
+The graph maps raw observations (n, 30) float32 (with observation history, ``wheelleg.learned.history``: the
 observation and its filtered copies, (n, 30 x (1 + filters)), the filters' time constants in the metadata
 ``wheelleg.obs_filter``) to cylinder commands (n, 4) in [-1, 1] (the env's action units):
 ``clip((obs - mean) / sqrt(var + eps), -clip_obs, clip_obs)`` -> actor -> deterministic action ->
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.policy import SB3Policy
+from wheelleg.learned.policy import SB3Policy
 
 
 def _module(policy: SB3Policy):
@@ -70,7 +70,7 @@ def export_onnx(policy_path: str | Path, onnx_path: str | Path) -> Path:
     if policy.filter_spec is not None:  # the observation filters travel in the file's metadata
         import onnx
 
-        from baselines.history import ONNX_METADATA_KEY
+        from wheelleg.learned.history import ONNX_METADATA_KEY
 
         graph = onnx.load(str(onnx_path))
         entry = graph.metadata_props.add()
@@ -81,7 +81,7 @@ def export_onnx(policy_path: str | Path, onnx_path: str | Path) -> Path:
 
 def parity(policy_path: str | Path, onnx_path: str | Path, observations: np.ndarray) -> float:
     """Largest |ONNX - SB3 predict| over the observations."""
-    from baselines.policy import OnnxPolicy
+    from wheelleg.learned.policy import OnnxPolicy
 
     sb3, onx = SB3Policy(policy_path), OnnxPolicy(onnx_path)
     a, _ = sb3.predict(observations, deterministic=True)

@@ -4,7 +4,7 @@ The expert is one of the baselines (``exact`` by default: the closed-form invers
 0 rolls out the expert; each later round rolls out the current policy (its deterministic action, with a
 probability ``beta`` of executing the expert's instead) while the expert labels every observation it sees, and
 the policy is refitted on everything collected so far (DAgger: Ross, Gordon and Bagnell, 2011). The policy is a
-SB3 ``MlpPolicy`` (or the exactly symmetric ``MirrorMlpPolicy`` of ``train.symmetric``) and the
+SB3 ``MlpPolicy`` (or the exactly symmetric ``MirrorMlpPolicy`` of ``wheelleg.train.symmetric``) and the
 observation statistics go into a VecNormalize, so the result is an ordinary SB3
 model: PPO can fine-tune it, ``wheelleg export`` exports it, ``policy:PATH`` evaluates it. Every labelled sample
 also enters mirrored left-right (``mirror``), which makes the learnt policy nearly symmetric like the expert
@@ -34,7 +34,7 @@ class ImitationConfig:
     expert: str = field(default="exact", metadata={"aliases": ("--imitate",)})
     """Baseline controller to imitate (giving it turns DAgger imitation on; PPO only)."""
     expert_params: dict | None = None
-    """Keyword parameters of the expert (``baselines.make_controller``), e.g. ``{"twist_integral_s": None}``."""
+    """Keyword parameters of the expert (``wheelleg.baselines.make_controller``), e.g. ``{"twist_integral_s": None}``."""
     steps_per_round: int = field(default=20_000, metadata={"aliases": ("--imitation-steps",)})
     """Env steps collected per DAgger round (over all workers)."""
     rounds: int = 4
@@ -103,7 +103,7 @@ class ImitationConfig:
     (four refits of one run's last round rolled it 0.0039-0.0152 deg at most): candidates at about a fifth of a
     run's cost each, chosen among in closed loop by ``select_on`` or afterwards by the benchmark."""
     select_on: tuple[str, ...] = ()
-    """Validation scenarios on which the final fits are chosen among in closed loop (``train.selection``:
+    """Validation scenarios on which the final fits are chosen among in closed loop (``wheelleg.train.selection``:
     ``course-paper``, ``course-diagonal``, ``hills-train``, all on training's terrains; needs ``final_fits`` > 1):
     each candidate runs them and the model keeps the one above ``select_reference`` on the fewest figures (max and
     RMS pitch and roll, the reference's floored at 0.05 deg), and among those the one with the lowest geometric
@@ -242,12 +242,172 @@ class Collected(NamedTuple):
     base_mismatch_steps: int = 0
 
 
+class _Perturbation:
+    """Counterfactual perturbations of observations: the :func:`antisymmetric_perturbation` of the env's own
+    values (the first ``base``), lifted into their filtered copies (each moves by its filter's share) or, a
+    share ``held_share`` of the time, held (each moves by the whole perturbation, as if it had lasted)."""
+
+    def __init__(self, filt: Any, base: int, sd: np.ndarray | None, held_share: float, rng: np.random.Generator):
+        self.lift = np.concatenate([[1.0], filt.spec.alphas]) if filt is not None else np.ones(1)
+        self.held = np.ones_like(self.lift)
+        self.base, self.sd, self.held_share, self.rng = base, sd, held_share, rng
+
+    def delta(self) -> np.ndarray:
+        """A random perturbation of the env's own values (base size)."""
+        return antisymmetric_perturbation(self.rng, self.sd)
+
+    def apply(self, x: np.ndarray, delta: np.ndarray) -> np.ndarray:
+        """A copy of ``x`` with ``delta`` added, lifted into the filtered copies (or held, ``held_share``)."""
+        x = x.copy()
+        x[: len(self.lift) * self.base] += np.kron(self.held if self.rng.random() < self.held_share else self.lift,
+                                                   delta)
+        return x
+
+
+class _Labeller:
+    """The labels of one rollout: the experts (one per worker) answer the observations, with a residual action
+    local copies of its base (``bases``, one per worker) too, and a label is the expert's action or the residual
+    that composes it on the base's (``anticipation``: with the expert's roll and twist feedback replaced by the
+    base's)."""
+
+    def __init__(self, experts: list, bases: list, residual: Any, expert_obs: Callable[[np.ndarray], np.ndarray],
+                 anticipation: bool, preview_size: int):
+        self.experts, self.bases, self.residual, self.expert_obs = experts, bases, residual, expert_obs
+        self.anticipation, self.preview_size = anticipation, preview_size
+
+    def label(self, expert_action: np.ndarray, base_action: np.ndarray | None) -> np.ndarray:
+        return expert_action if self.residual is None else self.residual.residual_for(expert_action, base_action)
+
+    def level_ahead(self, x: np.ndarray) -> np.ndarray:
+        """``x`` with its terrain preview replaced by the preview's mirror-symmetric part."""
+        from wheelleg_env.sensors import mirror_observation
+
+        p = self.preview_size
+        x = x.copy()
+        x[-p:] = 0.5 * (x + mirror_observation(x, preview_size=p))[-p:]
+        return x
+
+    def level_answer(self, i: int, x: np.ndarray) -> np.ndarray:
+        """Expert ``i``'s answer to ``x`` with the ground ahead made mirror-symmetric, from its current state."""
+        return self.experts[i].counterfactual(self.expert_obs(self.level_ahead(x)))
+
+    @staticmethod
+    def anticipating(expert_action: np.ndarray, level: np.ndarray, base_action: np.ndarray) -> np.ndarray:
+        """The expert's action with its roll and twist feedback (its answer on level ground ahead, ``level``)
+        replaced by the base's (``anticipation``)."""
+        from wheelleg_env.sensors import antisymmetric_action
+
+        return np.clip(expert_action - antisymmetric_action(level) + antisymmetric_action(base_action), -1.0, 1.0)
+
+    def counterfactual(self, i: int, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Expert ``i``'s answer to ``x`` and the label that composes it."""
+        a = self.experts[i].counterfactual(self.expert_obs(x))
+        b = self.bases[i].counterfactual(self.expert_obs(x)) if self.bases else None
+        if self.anticipation:
+            a = self.anticipating(a, self.level_answer(i, x), b)
+        return a, self.label(a, b)
+
+    def answer(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """The experts' actions on the workers' observations ``obs`` (moving them on a step), the bases' (None
+        without a residual action) and the labels."""
+        n = len(obs)
+        levels = ([self.level_answer(i, obs[i]) for i in range(n)] if self.anticipation
+                  else None)  # before predict moves on
+        actions = np.stack([e.predict(self.expert_obs(o), deterministic=True)[0] for e, o in zip(self.experts, obs)])
+        base_actions = (np.stack([b.predict(self.expert_obs(o), deterministic=True)[0]
+                                  for b, o in zip(self.bases, obs)]) if self.bases else None)
+        if levels is not None:
+            actions = self.anticipating(actions, np.stack(levels), base_actions)
+        labels = np.stack([self.label(actions[i], None if base_actions is None else base_actions[i])
+                           for i in range(n)])
+        return actions, base_actions, labels
+
+    def base_mismatch(self, infos: list[dict], base_actions: np.ndarray | None) -> int:
+        """The number of workers whose env composed its action with another base action than the local copy's."""
+        if not self.bases:
+            return 0
+        sent = np.stack([np.asarray(info.get("residual_base_action", np.nan), np.float64).reshape(4)
+                         for info in infos])
+        return int(np.sum(~(np.abs(sent - base_actions) <= 1e-4).all(axis=1)))
+
+    def reset_done(self, dones: np.ndarray) -> None:
+        """Reset the controllers of the workers whose episode ended."""
+        for i, d in enumerate(dones):
+            if d:
+                self.experts[i].reset()
+                if self.bases:
+                    self.bases[i].reset()
+
+
+def _local_bases(venv: Any, residual: Any, n: int) -> list:
+    """One local copy per worker of the residual action's base controller (none without a residual action)."""
+    from wheelleg.learned.residual import ResidualAction
+
+    robot = venv.get_attr("robot")[0] if residual is not None else None
+    return [ResidualAction(residual, robot).base for _ in range(n)] if residual is not None else []
+
+
+def _counterfactual_samples(obs: np.ndarray, prob: float, perturbation: _Perturbation, labeller: _Labeller,
+                            rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per worker with probability ``prob``: its observation perturbed, the label and the expert's answer."""
+    out = []
+    for i in np.flatnonzero(rng.random(len(obs)) < prob):
+        x = perturbation.apply(obs[i], perturbation.delta())
+        a, y = labeller.counterfactual(i, x)
+        out.append((x, y, a))
+    return out
+
+
+def _counterfactual_pair_candidates(obs: np.ndarray, prob: float, scale_min: float, perturbation: _Perturbation,
+                                    labeller: _Labeller, rng: np.random.Generator) -> list[tuple]:
+    """Per worker with probability ``prob``: ``(worker, perturbed observation, expert's answer, label, scale)``,
+    the perturbation scaled log-uniformly in ``[scale_min, 1]``; kept by :func:`_keep_pairs`."""
+    pending = []
+    for i in np.flatnonzero(rng.random(len(obs)) < prob):
+        scale = scale_min ** rng.random()  # log-uniform in [pair_scale_min, 1]
+        x = perturbation.apply(obs[i], scale * perturbation.delta())
+        pending.append((i, x, *labeller.counterfactual(i, x), scale))
+    return pending
+
+
+def _keep_pairs(pending: list[tuple], obs: np.ndarray, actions: np.ndarray, labels: np.ndarray,
+                pairs: tuple[list, list, list, list]) -> None:
+    """Append to ``pairs`` the candidates where the expert commands below 0.95 of the limits at both ends."""
+    for i, x, a, y, scale in pending:
+        if max(np.abs(a).max(), np.abs(actions[i]).max()) <= 0.95:
+            for buf, value in zip(pairs, (obs[i].copy(), x, y - labels[i], scale)):
+                buf.append(value)
+
+
+def _executed_action(policy_fn: Any, obs: np.ndarray, labels: np.ndarray, beta: float,
+                     rng: np.random.Generator) -> np.ndarray:
+    """The step's action: the labels (the expert's) without a policy, else the policy's with each worker's
+    replaced by its label with probability ``beta``."""
+    if policy_fn is None:
+        return labels.copy()
+    act = policy_fn(obs)
+    use_expert = rng.random(len(obs)) < beta
+    act[use_expert] = labels[use_expert]
+    return act
+
+
+def _collected(obs_buf: list, act_buf: list, expert_buf: list, pairs: tuple[list, list, list, list], width: int,
+               mismatch: int) -> Collected:
+    """The round's buffers as one :class:`Collected`, with the expert's limits and near-limit flags."""
+    x0, x1, dy, sc = (np.asarray(b, np.float64).reshape(-1, *shape)
+                      for b, shape in zip(pairs, ((width,), (width,), (4,), ())))
+    expert_actions = np.concatenate(expert_buf)
+    limits = np.where(np.abs(expert_actions) >= 1.0, np.sign(expert_actions), 0.0)
+    return Collected(np.concatenate(obs_buf), np.concatenate(act_buf), (x0, x1, dy, sc), limits,
+                     np.abs(expert_actions).max(axis=1) > 0.95, mismatch)
+
+
 def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.Generator,
              counterfactual_prob: float = 0.0, counterfactual_sd: np.ndarray | None = None,
              counterfactual_held: float = 0.0, pair_prob: float = 0.0, pair_scale_min: float = 0.05,
              residual: Any = None, anticipation: bool = False, preview_size: int = 0) -> Collected:
     """Roll out ``policy_fn`` (None = the expert) in the raw (unnormalised) VecEnv; expert labels every obs.
-    With an observation filter (``baselines.history``) the expert reads the env's own observation, the first
+    With an observation filter (``wheelleg.learned.history``) the expert reads the env's own observation, the first
     ``base_size`` values. With ``counterfactual_prob`` > 0, each worker's step adds, with that probability, one
     sample more: the observation with an :func:`antisymmetric_perturbation` (``counterfactual_sd``), entered as
     if it had just been measured (each filtered copy moves by its filter's share of it), labelled by the
@@ -259,8 +419,8 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
     held alike, its perturbation scaled by ``s``, log-uniform in ``[pair_scale_min, 1]``) where the expert
     commands below 0.95 of the limits at both ends.
 
-    ``residual`` (a ``baselines.residual.ResidualSpec``): the env's action is a residual on a base controller
-    (``train.zoo.ResidualOnController``). A local copy of the base per worker reads the same observations as the
+    ``residual`` (a ``wheelleg.learned.residual.ResidualSpec``): the env's action is a residual on a base controller
+    (``wheelleg.train.zoo.ResidualOnController``). A local copy of the base per worker reads the same observations as the
     env's, so it answers as the env's will; every label is then the residual that composes the expert's
     action with the base's (``ResidualSpec.residual_for``), a counterfactual's with the base's counterfactual,
     and a step the expert runs sends the residual of its action. The env's ``info["residual_base_action"]``
@@ -269,9 +429,6 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
     ``anticipation`` (needs ``residual`` and the trailing preview's ``preview_size``): every label composes the
     expert's action with its roll and twist feedback replaced by the base's (``ImitationConfig.anticipation_labels``);
     that composed action is then the "expert's" for the limits and for a step the expert runs."""
-    from baselines.residual import ResidualAction
-    from wheelleg_env.sensors import antisymmetric_action, mirror_observation
-
     if anticipation and (residual is None or preview_size <= 0):
         raise ValueError("anticipation labels need a residual action (its base's roll feedback replaces the "
                          f"expert's) and a terrain preview; got residual {residual!r}, preview_size {preview_size}")
@@ -281,122 +438,39 @@ def _collect(venv, policy_fn, experts, steps: int, beta: float, rng: np.random.G
     # trailing preview); counterfactuals perturb the robot's values and their filtered copies
     base = filt.filtered_size if filt is not None else venv.observation_space.shape[0]
     expert_obs = filt.observation if filt is not None else (lambda x: x)
-    lift = np.concatenate([[1.0], filt.spec.alphas]) if filt is not None else np.ones(1)
-    held = np.ones_like(lift)
+    perturbation = _Perturbation(filt, base, counterfactual_sd, counterfactual_held, rng)
     obs_buf, act_buf, expert_buf = [], [], []
     pairs: tuple[list, list, list, list] = ([], [], [], [])
     obs = venv.reset()
     n = venv.num_envs
-    robot = venv.get_attr("robot")[0] if residual is not None else None
-    bases = [ResidualAction(residual, robot).base for _ in range(n)] if residual is not None else []
+    bases = _local_bases(venv, residual, n)
     for c in (*experts, *bases):
         c.reset()
+    labeller = _Labeller(experts, bases, residual, expert_obs, anticipation, preview_size)
     mismatch = 0
-
-    def label(expert_action: np.ndarray, base_action: np.ndarray | None) -> np.ndarray:
-        return expert_action if residual is None else residual.residual_for(expert_action, base_action)
-
-    def level_ahead(x: np.ndarray) -> np.ndarray:
-        """``x`` with its terrain preview replaced by the preview's mirror-symmetric part."""
-        x = x.copy()
-        x[-preview_size:] = 0.5 * (x + mirror_observation(x, preview_size=preview_size))[-preview_size:]
-        return x
-
-    def level_answer(i: int, x: np.ndarray) -> np.ndarray:
-        """Expert ``i``'s answer to ``x`` with the ground ahead made mirror-symmetric, from its current state."""
-        return experts[i].counterfactual(expert_obs(level_ahead(x)))
-
-    def anticipating(expert_action: np.ndarray, level: np.ndarray, base_action: np.ndarray) -> np.ndarray:
-        """The expert's action with its roll and twist feedback (its answer on level ground ahead, ``level``)
-        replaced by the base's (``anticipation``)."""
-        return np.clip(expert_action - antisymmetric_action(level) + antisymmetric_action(base_action), -1.0, 1.0)
-
-    def perturbed(x: np.ndarray, delta: np.ndarray) -> np.ndarray:
-        """A copy of ``x`` with ``delta`` added, lifted into the filtered copies (or held, ``counterfactual_held``)."""
-        x = x.copy()
-        x[: len(lift) * base] += np.kron(held if rng.random() < counterfactual_held else lift, delta)
-        return x
-
-    def counterfactual(i: int, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The expert's answer to ``x`` and the label that composes it."""
-        a = experts[i].counterfactual(expert_obs(x))
-        b = bases[i].counterfactual(expert_obs(x)) if bases else None
-        if anticipation:
-            a = anticipating(a, level_answer(i, x), b)
-        return a, label(a, b)
-
     for _ in range(steps // n):
         if counterfactual_prob > 0:
-            for i in np.flatnonzero(rng.random(n) < counterfactual_prob):
-                x = perturbed(obs[i], antisymmetric_perturbation(rng, counterfactual_sd))
-                a, y = counterfactual(i, x)
+            for x, y, a in _counterfactual_samples(obs, counterfactual_prob, perturbation, labeller, rng):
                 obs_buf.append(x[None])
                 act_buf.append(y[None])
                 expert_buf.append(a[None])
-        pending = []
-        if pair_prob > 0:
-            for i in np.flatnonzero(rng.random(n) < pair_prob):
-                scale = pair_scale_min ** rng.random()  # log-uniform in [pair_scale_min, 1]
-                x = perturbed(obs[i], scale * antisymmetric_perturbation(rng, counterfactual_sd))
-                pending.append((i, x, *counterfactual(i, x), scale))
-        levels = [level_answer(i, obs[i]) for i in range(n)] if anticipation else None  # before predict moves on
-        actions = np.stack([e.predict(expert_obs(o), deterministic=True)[0] for e, o in zip(experts, obs)])
-        base_actions = (np.stack([b.predict(expert_obs(o), deterministic=True)[0] for b, o in zip(bases, obs)])
-                        if bases else None)
-        if levels is not None:
-            actions = anticipating(actions, np.stack(levels), base_actions)
-        labels = np.stack([label(actions[i], None if base_actions is None else base_actions[i]) for i in range(n)])
-        for i, x, a, y, scale in pending:
-            if max(np.abs(a).max(), np.abs(actions[i]).max()) <= 0.95:
-                for buf, value in zip(pairs, (obs[i].copy(), x, y - labels[i], scale)):
-                    buf.append(value)
+        pending = (_counterfactual_pair_candidates(obs, pair_prob, pair_scale_min, perturbation, labeller, rng)
+                   if pair_prob > 0 else [])
+        actions, base_actions, labels = labeller.answer(obs)
+        _keep_pairs(pending, obs, actions, labels, pairs)
         obs_buf.append(obs.copy())
         act_buf.append(labels)
         expert_buf.append(actions)
-        if policy_fn is None:
-            act = labels.copy()
-        else:
-            act = policy_fn(obs)
-            use_expert = rng.random(n) < beta
-            act[use_expert] = labels[use_expert]
+        act = _executed_action(policy_fn, obs, labels, beta, rng)
         obs, _, dones, infos = venv.step(act)
-        if bases:
-            sent = np.stack([np.asarray(info.get("residual_base_action", np.nan), np.float64).reshape(4)
-                             for info in infos])
-            mismatch += int(np.sum(~(np.abs(sent - base_actions) <= 1e-4).all(axis=1)))
-        for i, d in enumerate(dones):
-            if d:
-                experts[i].reset()
-                if bases:
-                    bases[i].reset()
-    width = obs.shape[1]
-    x0, x1, dy, sc = (np.asarray(b, np.float64).reshape(-1, *shape)
-                      for b, shape in zip(pairs, ((width,), (width,), (4,), ())))
-    expert_actions = np.concatenate(expert_buf)
-    limits = np.where(np.abs(expert_actions) >= 1.0, np.sign(expert_actions), 0.0)
-    return Collected(np.concatenate(obs_buf), np.concatenate(act_buf), (x0, x1, dy, sc), limits,
-                     np.abs(expert_actions).max(axis=1) > 0.95, mismatch)
+        mismatch += labeller.base_mismatch(infos, base_actions)
+        labeller.reset_done(dones)
+    return _collected(obs_buf, act_buf, expert_buf, pairs, obs.shape[1], mismatch)
 
 
-def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, log: Any = print,
-             on_candidate: Callable[[int], None] | None = None, residual: Any = None) -> dict:
-    """Fit ``model.policy`` (an SB3 ActorCritic policy) to the expert by DAgger; updates ``venv_norm.obs_rms``.
-
-    ``venv_norm`` is the VecNormalize around the training VecEnv; rollouts use its raw ``venv`` underneath,
-    and the learnt normalisation is the mean and variance of every observation collected. With
-    ``cfg.final_fits`` > 1, ``on_candidate(j)`` is called after final refit ``j`` with ``model.policy`` in that
-    state (to save it); the policy ends in the state of refit 0. ``residual`` (a
-    ``baselines.residual.ResidualSpec``, that of the env's ``train.zoo.ResidualOnController``): the policy
-    learns the residual that composes the expert's action on that base (:func:`_collect`).
-    """
-    import copy
-
-    import torch as th
-
-    from baselines import make_controller
-    from train.symmetric import MirrorActorCriticPolicy, symmetrise_rms
-    from wheelleg_env.sensors import mirror_action, mirror_observation
-
+def _check_config(cfg: ImitationConfig, residual: Any) -> None:
+    """Refuse loss weights, probabilities, scales and final fits out of range, and anticipation labels without
+    a residual action (before anything is built)."""
     for label, w in (("saturated_weight", cfg.saturated_weight), ("antisymmetric_weight", cfg.antisymmetric_weight),
                      ("roll_weight", cfg.roll_weight), ("pair_weight", cfg.pair_weight)):
         if w is not None and not (w > 0 and np.isfinite(w)):
@@ -412,6 +486,206 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
     if cfg.anticipation_labels and residual is None:
         raise ValueError("anticipation_labels need a residual action (its base's roll feedback replaces the "
                          "expert's): give --residual base=exact part=antisymmetric ... or a recipe with one")
+
+
+class _Samples(NamedTuple):
+    """Every sample of the rounds so far (float32; ``saturated`` bool): observations, labels, the expert's limits,
+    whether it commands near a limit, and the counterfactual pairs (both ends, label change, scale)."""
+
+    obs: np.ndarray
+    labels: np.ndarray
+    limits: np.ndarray
+    saturated: np.ndarray
+    pair_x0: np.ndarray
+    pair_x1: np.ndarray
+    pair_change: np.ndarray
+    pair_scale: np.ndarray
+
+    @classmethod
+    def empty(cls, width: int) -> _Samples:
+        X, Y, L = np.zeros((0, width), np.float32), np.zeros((0, 4), np.float32), np.zeros((0, 4), np.float32)
+        S = np.zeros(0, bool)
+        P0, P1, PY, PS = (np.zeros((0, *shape), np.float32) for shape in ((width,), (width,), (4,), ()))
+        return cls(X, Y, L, S, P0, P1, PY, PS)
+
+    def extended(self, got: Collected, mirror: bool, preview_size: int) -> _Samples:
+        """These samples and a round's (``got``), with its left-right mirror images if ``mirror``."""
+        from wheelleg_env.sensors import mirror_action, mirror_observation
+
+        def mirror_obs(x: np.ndarray) -> np.ndarray:
+            return mirror_observation(x, preview_size=preview_size)
+
+        x, y, (x0, x1, dy, sc), lim, sat = got.obs, got.labels, got.pairs, got.limits, got.saturated
+        if mirror:
+            x, y = np.concatenate([x, mirror_obs(x)]), np.concatenate([y, mirror_action(y)])
+            lim, sat = np.concatenate([lim, mirror_action(lim)]), np.concatenate([sat, sat])
+            x0, x1 = np.concatenate([x0, mirror_obs(x0)]), np.concatenate([x1, mirror_obs(x1)])
+            dy, sc = np.concatenate([dy, mirror_action(dy)]), np.concatenate([sc, sc])
+        X, Y = np.concatenate([self.obs, x.astype(np.float32)]), np.concatenate([self.labels, y.astype(np.float32)])
+        L, S = np.concatenate([self.limits, lim.astype(np.float32)]), np.concatenate([self.saturated, sat])
+        P0 = np.concatenate([self.pair_x0, x0.astype(np.float32)])
+        P1 = np.concatenate([self.pair_x1, x1.astype(np.float32)])
+        PY = np.concatenate([self.pair_change, dy.astype(np.float32)])
+        PS = np.concatenate([self.pair_scale, sc.astype(np.float32)])
+        return _Samples(X, Y, L, S, P0, P1, PY, PS)
+
+
+def _fit_normalisation(venv_norm: Any, X: np.ndarray, symmetric: bool, preview_size: int) -> None:
+    """Set ``venv_norm.obs_rms`` to the mean and variance of the observations ``X`` (made mirror-symmetric if
+    ``symmetric``)."""
+    from wheelleg.train.symmetric import symmetrise_rms
+
+    venv_norm.obs_rms.mean = X.mean(axis=0).astype(np.float64)
+    venv_norm.obs_rms.var = X.var(axis=0).astype(np.float64) + 1e-8
+    venv_norm.obs_rms.count = float(len(X))
+    if symmetric:
+        symmetrise_rms(venv_norm.obs_rms, preview_size=preview_size)
+
+
+class _FitData(NamedTuple):
+    """The samples as the fits read them (torch): normalised observations, labels, limits, per-sample loss
+    weights, and the pairs' normalised ends, label changes and scales."""
+
+    obs: Any
+    labels: Any
+    limits: Any
+    weights: Any
+    pair_x0: Any
+    pair_x1: Any
+    pair_change: Any
+    pair_scale: Any
+
+
+def _fit_data(venv_norm: Any, samples: _Samples, saturated_weight: float) -> _FitData:
+    """:class:`_FitData` of ``samples``, normalised by ``venv_norm``; the saturated samples weigh
+    ``saturated_weight``."""
+    import torch as th
+
+    Xn = th.as_tensor(venv_norm.normalize_obs(samples.obs), dtype=th.float32)
+    Yt, Lt = th.as_tensor(samples.labels), th.as_tensor(samples.limits)
+    P0n, P1n = (th.as_tensor(venv_norm.normalize_obs(p), dtype=th.float32) for p in (samples.pair_x0, samples.pair_x1))
+    PYt, PSt = th.as_tensor(samples.pair_change), th.as_tensor(samples.pair_scale)
+    weights = th.where(th.as_tensor(samples.saturated), float(saturated_weight), 1.0)
+    return _FitData(Xn, Yt, Lt, weights, P0n, P1n, PYt, PSt)
+
+
+def _action_mean(policy: Any, x: Any) -> Any:
+    """The policy's deterministic action (torch) for a batch of normalised observations."""
+    return policy.get_distribution(x).distribution.mean
+
+
+def _fit(policy: Any, optimiser: Any, data: _FitData, cfg: ImitationConfig, n_steps: int, final: bool,
+         gen: Any) -> None:
+    """``n_steps`` Adam steps on minibatches drawn by ``gen`` (``final``: the learning rate decayed)."""
+    import torch as th
+
+    pair_batch = max(1, cfg.batch_size // 4)
+    for k in range(n_steps):
+        if final:  # cosine decay to 1% of the learning rate over the last refit
+            lr = cfg.learning_rate * (0.01 + 0.99 * 0.5 * (1.0 + math.cos(math.pi * k / n_steps)))
+            for group in optimiser.param_groups:
+                group["lr"] = lr
+        idx = th.randint(len(data.obs), (cfg.batch_size,), generator=gen)
+        mean = _action_mean(policy, data.obs[idx])
+        err2 = imitation_squared_error(mean, data.labels[idx], cfg.bound_loss, cfg.antisymmetric_weight,
+                                       cfg.roll_weight, data.limits[idx])
+        loss = th.mean(data.weights[idx, None] * err2)
+        if len(data.pair_x0):
+            pidx = th.randint(len(data.pair_x0), (pair_batch,), generator=gen)
+            loss = loss + cfg.pair_weight * th.mean(pair_squared_error(
+                _action_mean(policy, data.pair_x0[pidx]), _action_mean(policy, data.pair_x1[pidx]),
+                data.pair_change[pidx], data.pair_scale[pidx]))
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+
+
+def _scores(policy: Any, data: _FitData) -> dict:
+    """The fit's action mse on every sample (outputs clipped to the limits), and the pairs' derivative mse."""
+    import torch as th
+
+    with th.no_grad():
+        out = {"mse": th.mean((th.clamp(_action_mean(policy, data.obs), -1, 1) - data.labels) ** 2).item()}
+        if len(data.pair_x0):
+            out["pairs"] = int(len(data.pair_x0))
+            out["pair_mse"] = th.mean(pair_squared_error(_action_mean(policy, data.pair_x0),
+                                                         _action_mean(policy, data.pair_x1),
+                                                         data.pair_change, data.pair_scale)).item()
+    return out
+
+
+def _refit(policy: Any, optimiser: Any, data: _FitData, cfg: ImitationConfig, rnd: int, seed: int, log: Any,
+           on_candidate: Callable[[int], None] | None) -> list[dict]:
+    """Round ``rnd``'s refit of the policy, or in the last round its ``final_fits`` refits from the same start
+    (each a candidate, ``on_candidate``; the policy ends as refit 0); the scores of each."""
+    import copy
+
+    import torch as th
+
+    final = rnd == cfg.rounds
+    n_steps = cfg.final_fit_steps if final else cfg.fit_steps
+    n_fits = cfg.final_fits if final else 1
+    start = (copy.deepcopy(policy.state_dict()), copy.deepcopy(optimiser.state_dict())) if n_fits > 1 else None
+    fits, kept = [], None
+    for j in range(n_fits):
+        if j > 0:
+            policy.load_state_dict(start[0])
+            optimiser.load_state_dict(start[1])
+        _fit(policy, optimiser, data, cfg, n_steps, final,
+             th.Generator().manual_seed(seed * 1000 + rnd + 7919 * j))  # j = 0: a single fit's order
+        fits.append({"fit": j, **_scores(policy, data)})
+        if n_fits > 1:
+            log(f"imitation final fit {j}: action mse {fits[-1]['mse']:.5f}")
+            if on_candidate is not None:
+                on_candidate(j)
+            if j == 0:
+                kept = copy.deepcopy(policy.state_dict())
+    if kept is not None:
+        policy.load_state_dict(kept)
+    return fits
+
+
+def _round_entry(rnd: int, n_samples: int, fits: list[dict]) -> dict:
+    """The record of a round: its sample count and refit 0's scores (with several final fits, every one's)."""
+    entry = {"round": rnd, "samples": int(n_samples), **fits[0]}
+    del entry["fit"]
+    if len(fits) > 1:
+        entry["final_fits"] = fits
+    return entry
+
+
+def _record(cfg: ImitationConfig, sd_by_field: dict[str, float], residual: Any, mismatch: int, n_envs: int,
+            history: list[dict]) -> dict:
+    """What :func:`pretrain` returns: the settings, the env steps and the rounds' records."""
+    return {"expert": cfg.expert, "expert_params": cfg.expert_params or {}, "mirror": cfg.mirror,
+            "saturated_weight": cfg.saturated_weight, "bound_loss": cfg.bound_loss,
+            "antisymmetric_weight": cfg.antisymmetric_weight, "roll_weight": cfg.roll_weight,
+            "counterfactual_prob": cfg.counterfactual_prob, "counterfactual_held": cfg.counterfactual_held,
+            "counterfactual_sd": sd_by_field if cfg.counterfactual_prob > 0 or cfg.pair_prob > 0 else None,
+            "pair_prob": cfg.pair_prob, "pair_weight": cfg.pair_weight, "pair_scale_min": cfg.pair_scale_min,
+            "final_fits": cfg.final_fits, "anticipation_labels": cfg.anticipation_labels,
+            "residual": None if residual is None else residual.to_dict(), "base_mismatch_steps": mismatch,
+            "env_steps": (cfg.rounds + 1) * (cfg.steps_per_round // n_envs) * n_envs,
+            "rounds": history}
+
+
+def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, log: Any = print,
+             on_candidate: Callable[[int], None] | None = None, residual: Any = None) -> dict:
+    """Fit ``model.policy`` (an SB3 ActorCritic policy) to the expert by DAgger; updates ``venv_norm.obs_rms``.
+
+    ``venv_norm`` is the VecNormalize around the training VecEnv; rollouts use its raw ``venv`` underneath,
+    and the learnt normalisation is the mean and variance of every observation collected. With
+    ``cfg.final_fits`` > 1, ``on_candidate(j)`` is called after final refit ``j`` with ``model.policy`` in that
+    state (to save it); the policy ends in the state of refit 0. ``residual`` (a
+    ``wheelleg.learned.residual.ResidualSpec``, that of the env's ``wheelleg.train.zoo.ResidualOnController``): the policy
+    learns the residual that composes the expert's action on that base (:func:`_collect`).
+    """
+    import torch as th
+
+    from wheelleg.baselines import make_controller
+    from wheelleg.train.symmetric import MirrorActorCriticPolicy
+
+    _check_config(cfg, residual)
     sd_by_field = effective_counterfactual_sd(cfg.counterfactual_sd)
     sd = counterfactual_sd_vector(sd_by_field)
     raw = venv_norm.venv
@@ -422,120 +696,30 @@ def pretrain(model: Any, venv_norm: Any, cfg: ImitationConfig, seed: int = 0, lo
     symmetric = cfg.mirror or isinstance(policy, MirrorActorCriticPolicy)
     filt = getattr(raw, "filter", None)
     preview_size = filt.spec.preview_size if filt is not None else 0
-
-    def mirror_obs(x: np.ndarray) -> np.ndarray:
-        return mirror_observation(x, preview_size=preview_size)
-
     optimiser = th.optim.Adam(policy.parameters(), lr=cfg.learning_rate)
-    width = raw.observation_space.shape[0]
-    X, Y, L = np.zeros((0, width), np.float32), np.zeros((0, 4), np.float32), np.zeros((0, 4), np.float32)
-    S = np.zeros(0, bool)
+    samples = _Samples.empty(raw.observation_space.shape[0])
     mismatch = 0
-    P0, P1, PY, PS = (np.zeros((0, *shape), np.float32) for shape in ((width,), (width,), (4,), ()))
     history = []
-
-    def action_mean(x: Any) -> Any:
-        """The policy's deterministic action (torch) for a batch of normalised observations."""
-        return policy.get_distribution(x).distribution.mean
 
     def policy_fn(obs: np.ndarray) -> np.ndarray:
         with th.no_grad():
             o = th.as_tensor(venv_norm.normalize_obs(obs), dtype=th.float32)
-            return np.clip(action_mean(o).numpy(), -1, 1)
+            return np.clip(_action_mean(policy, o).numpy(), -1, 1)
 
     for rnd in range(cfg.rounds + 1):
         got = _collect(raw, None if rnd == 0 else policy_fn, experts, cfg.steps_per_round, cfg.beta, rng,
                        cfg.counterfactual_prob, sd, cfg.counterfactual_held, cfg.pair_prob, cfg.pair_scale_min,
                        residual, cfg.anticipation_labels, preview_size)
-        x, y, (x0, x1, dy, sc), lim, sat = got.obs, got.labels, got.pairs, got.limits, got.saturated
         mismatch += got.base_mismatch_steps
         if got.base_mismatch_steps:
             log(f"imitation round {rnd}: the local {residual.base} differed from the env's on "
                 f"{got.base_mismatch_steps} steps (their labels compose another base action)")
-        if cfg.mirror:
-            x, y = np.concatenate([x, mirror_obs(x)]), np.concatenate([y, mirror_action(y)])
-            lim, sat = np.concatenate([lim, mirror_action(lim)]), np.concatenate([sat, sat])
-            x0, x1 = np.concatenate([x0, mirror_obs(x0)]), np.concatenate([x1, mirror_obs(x1)])
-            dy, sc = np.concatenate([dy, mirror_action(dy)]), np.concatenate([sc, sc])
-        X, Y = np.concatenate([X, x.astype(np.float32)]), np.concatenate([Y, y.astype(np.float32)])
-        L, S = np.concatenate([L, lim.astype(np.float32)]), np.concatenate([S, sat])
-        P0, P1 = np.concatenate([P0, x0.astype(np.float32)]), np.concatenate([P1, x1.astype(np.float32)])
-        PY, PS = np.concatenate([PY, dy.astype(np.float32)]), np.concatenate([PS, sc.astype(np.float32)])
-        venv_norm.obs_rms.mean = X.mean(axis=0).astype(np.float64)
-        venv_norm.obs_rms.var = X.var(axis=0).astype(np.float64) + 1e-8
-        venv_norm.obs_rms.count = float(len(X))
-        if symmetric:
-            symmetrise_rms(venv_norm.obs_rms, preview_size=preview_size)
-        Xn = th.as_tensor(venv_norm.normalize_obs(X), dtype=th.float32)
-        Yt, Lt = th.as_tensor(Y), th.as_tensor(L)
-        P0n, P1n = (th.as_tensor(venv_norm.normalize_obs(p), dtype=th.float32) for p in (P0, P1))
-        PYt, PSt = th.as_tensor(PY), th.as_tensor(PS)
-        pair_batch = max(1, cfg.batch_size // 4)
-        weights = th.where(th.as_tensor(S), float(cfg.saturated_weight), 1.0)
+        samples = samples.extended(got, cfg.mirror, preview_size)
+        _fit_normalisation(venv_norm, samples.obs, symmetric, preview_size)
+        data = _fit_data(venv_norm, samples, cfg.saturated_weight)
         policy.train()
-        final = rnd == cfg.rounds
-        n_steps = cfg.final_fit_steps if final else cfg.fit_steps
-
-        def fit(gen: Any) -> None:
-            for k in range(n_steps):
-                if final:  # cosine decay to 1% of the learning rate over the last refit
-                    lr = cfg.learning_rate * (0.01 + 0.99 * 0.5 * (1.0 + math.cos(math.pi * k / n_steps)))
-                    for group in optimiser.param_groups:
-                        group["lr"] = lr
-                idx = th.randint(len(Xn), (cfg.batch_size,), generator=gen)
-                mean = action_mean(Xn[idx])
-                err2 = imitation_squared_error(mean, Yt[idx], cfg.bound_loss, cfg.antisymmetric_weight,
-                                               cfg.roll_weight, Lt[idx])
-                loss = th.mean(weights[idx, None] * err2)
-                if len(P0n):
-                    pidx = th.randint(len(P0n), (pair_batch,), generator=gen)
-                    loss = loss + cfg.pair_weight * th.mean(
-                        pair_squared_error(action_mean(P0n[pidx]), action_mean(P1n[pidx]), PYt[pidx], PSt[pidx]))
-                optimiser.zero_grad()
-                loss.backward()
-                optimiser.step()
-
-        def scores() -> dict:
-            with th.no_grad():
-                out = {"mse": th.mean((th.clamp(action_mean(Xn), -1, 1) - Yt) ** 2).item()}
-                if len(P0n):
-                    out["pairs"] = int(len(P0n))
-                    out["pair_mse"] = th.mean(
-                        pair_squared_error(action_mean(P0n), action_mean(P1n), PYt, PSt)).item()
-            return out
-
-        n_fits = cfg.final_fits if final else 1
-        start = (copy.deepcopy(policy.state_dict()), copy.deepcopy(optimiser.state_dict())) if n_fits > 1 else None
-        fits, kept = [], None
-        for j in range(n_fits):
-            if j > 0:
-                policy.load_state_dict(start[0])
-                optimiser.load_state_dict(start[1])
-            fit(th.Generator().manual_seed(seed * 1000 + rnd + 7919 * j))  # j = 0: a single fit's order
-            fits.append({"fit": j, **scores()})
-            if n_fits > 1:
-                log(f"imitation final fit {j}: action mse {fits[-1]['mse']:.5f}")
-                if on_candidate is not None:
-                    on_candidate(j)
-                if j == 0:
-                    kept = copy.deepcopy(policy.state_dict())
-        if kept is not None:
-            policy.load_state_dict(kept)
-        entry = {"round": rnd, "samples": int(len(X)), **fits[0]}
-        del entry["fit"]
-        full = entry["mse"]
-        if n_fits > 1:
-            entry["final_fits"] = fits
+        entry = _round_entry(rnd, len(samples.obs), _refit(policy, optimiser, data, cfg, rnd, seed, log, on_candidate))
         history.append(entry)
-        log(f"imitation round {rnd}: {len(X)} samples, action mse {full:.5f}"
-            + (f", {entry['pairs']} pairs, derivative mse {entry['pair_mse']:.5f}" if len(P0n) else ""))
-    return {"expert": cfg.expert, "expert_params": cfg.expert_params or {}, "mirror": cfg.mirror,
-            "saturated_weight": cfg.saturated_weight, "bound_loss": cfg.bound_loss,
-            "antisymmetric_weight": cfg.antisymmetric_weight, "roll_weight": cfg.roll_weight,
-            "counterfactual_prob": cfg.counterfactual_prob, "counterfactual_held": cfg.counterfactual_held,
-            "counterfactual_sd": sd_by_field if cfg.counterfactual_prob > 0 or cfg.pair_prob > 0 else None,
-            "pair_prob": cfg.pair_prob, "pair_weight": cfg.pair_weight, "pair_scale_min": cfg.pair_scale_min,
-            "final_fits": cfg.final_fits, "anticipation_labels": cfg.anticipation_labels,
-            "residual": None if residual is None else residual.to_dict(), "base_mismatch_steps": mismatch,
-            "env_steps": (cfg.rounds + 1) * (cfg.steps_per_round // raw.num_envs) * raw.num_envs,
-            "rounds": history}
+        log(f"imitation round {rnd}: {len(samples.obs)} samples, action mse {entry['mse']:.5f}"
+            + (f", {entry['pairs']} pairs, derivative mse {entry['pair_mse']:.5f}" if len(data.pair_x0) else ""))
+    return _record(cfg, sd_by_field, residual, mismatch, raw.num_envs, history)

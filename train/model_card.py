@@ -11,8 +11,8 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from train.export import export_onnx
-from baselines.history import FILTER_FILE
+from wheelleg.train.export import export_onnx
+from wheelleg.learned.history import FILTER_FILE
 
 CARD_METRICS = (
     ("max_abs_pitch_deg", "max pitch"), ("max_abs_roll_deg", "max roll"), ("rms_pitch_deg", "RMS pitch"),
@@ -93,7 +93,7 @@ def _residual_text(residual: dict[str, Any]) -> str:
     command = f"{residual['base']}'s command"
     if residual.get("part", "all") == "antisymmetric":
         command = f"the left-right antisymmetric part (roll and twist) of {command}"
-    return (f"a residual on {base} (`baselines.residual`): its output x {residual['scale']:g} of the "
+    return (f"a residual on {base} (`wheelleg.learned.residual`): its output x {residual['scale']:g} of the "
             f"speed limit, {heave} heave, added to {command}")
 
 

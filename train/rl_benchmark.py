@@ -1,11 +1,11 @@
 """``wheelleg rl-benchmark``: N seeds per algorithm and env, from scratch, scored by the project's scenarios.
 
-For every (algorithm, env, seed) it trains a run with ``train/hyperparams/<algo>.yml`` (:func:`train.train.train`)
+For every (algorithm, env, seed) it trains a run with ``train/hyperparams/<algo>.yml`` (:func:`wheelleg.train.train.train`)
 in ``<root>/<algo>/<env>/seed-<s>/``, or **resumes** it from its latest checkpoint to the same step count when it
 was interrupted (a finished run is kept); then it scores
 
 - the final policy on every scenario of its env (:data:`FINAL_SCENARIOS`: in situ, ``insitu-table3`` and
-  ``insitu-random``; the course, ``course-paper``, ``course-diagonal`` and ``hills``), through ``eval.runner``;
+  ``insitu-random``; the course, ``course-paper``, ``course-diagonal`` and ``hills``), through ``wheelleg.eval.runner``;
 - every checkpoint on the env's curve scenario (:data:`CURVE_SCENARIO`), for the learning curves of the domain
   metrics, beside the deterministic eval return the training's EvalCallback logged;
 
@@ -94,7 +94,7 @@ def run_dir(cfg: BenchmarkConfig, algo: str, env_id: str, seed: int) -> Path:
 
 def train_run(cfg: BenchmarkConfig, algo: str, env_id: str, seed: int) -> Path:
     """Train (or resume, or keep) one run."""
-    from train.train import TrainConfig, train
+    from wheelleg.train.train import TrainConfig, train
 
     d = run_dir(cfg, algo, env_id, seed)
     tc = TrainConfig(algo=algo, env_id=env_id, seed=seed, timesteps=cfg.timesteps, run_dir=str(d.parent),
@@ -125,14 +125,14 @@ def settle_ratio(result: Any) -> float | None:
 
 
 def _policy(model: Path, vecnormalize: Path | None):
-    from baselines.policy import SB3Policy
+    from wheelleg.learned.policy import SB3Policy
 
     return SB3Policy(model, vecnormalize)
 
 
 def evaluate_model(model: Path, vecnormalize: Path | None, scenario: str, episodes: int | None = None) -> dict:
     """The eval summary of an SB3 model (its statistics applied) on a scenario, with ``settle_ratio_0p2deg``."""
-    from eval.runner import evaluate
+    from wheelleg.eval.runner import evaluate
 
     result = evaluate(_policy(model, vecnormalize), scenario, episodes=episodes, progress=False,
                       name=str(model))
@@ -184,7 +184,7 @@ def final_evaluation(d: Path, env_id: str, steps: int, episodes: int | None, mod
 def curve(d: Path, env_id: str, steps: int, with_checkpoints: bool = True, final: bool = True) -> list[dict]:
     """Learning-curve points: the EvalCallback's mean return at each evaluation, and the curve scenario's metrics
     at each checkpoint and the final model (``env_steps`` ascending)."""
-    from train.train import checkpoints
+    from wheelleg.train.train import checkpoints
 
     sc = CURVE_SCENARIO[env_id]
     points: dict[int, dict] = {}
@@ -271,7 +271,7 @@ def aggregate(runs: list[dict]) -> dict[str, dict[str, dict[str, dict]]]:
 
 def run_record(cfg: BenchmarkConfig, algo: str, env_id: str, seed: int) -> dict | None:
     """The results.json record of a finished run (evaluating what is not cached), or None if it has not finished."""
-    from train.train import checkpoints
+    from wheelleg.train.train import checkpoints
 
     d = run_dir(cfg, algo, env_id, seed)
     stats_path = d / "train_stats.json"
@@ -334,7 +334,7 @@ def validate(results: dict) -> None:
 
 
 def run_benchmark(cfg: BenchmarkConfig, log=print) -> dict:
-    from train.train import ALGOS
+    from wheelleg.train.train import ALGOS
 
     for algo in cfg.algos:
         if algo not in ALGOS:

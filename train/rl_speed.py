@@ -1,7 +1,7 @@
 """``wheelleg rl-speed``: where an SB3 training run's time goes, and what the knobs buy, measured in one run.
 
 For each variant (an algorithm, its env workers, vec env kind, torch threads, hyper-parameter overrides) it runs
-``model.learn`` for ``--steps`` env steps on the YAML's config (``train.train``'s envs: mix workers, filters,
+``model.learn`` for ``--steps`` env steps on the YAML's config (``wheelleg.train.train``'s envs: mix workers, filters,
 VecNormalize) and splits the wall time into
 
 - **env**: the VecEnv's ``step`` (physics, observation, reward; for ``subproc`` also the pipes to the workers);
@@ -87,10 +87,10 @@ def measure(algo: str, env_id: str, steps: int, n_envs: int | None, vec_env: str
     import torch as th
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from train.train import (_NON_MODEL_KEYS, TrainConfig, _literal, algo_class, load_hyperparams, make_vec_env,
+    from wheelleg.train.train import (_NON_MODEL_KEYS, TrainConfig, _literal, algo_class, load_hyperparams, make_vec_env,
                              resolve_policy, worker_specs)
-    from baselines.history import FilterSpec, VecObservationFilter
-    from train.zoo import history_from_wrappers, residual_from_wrappers, schedules
+    from wheelleg.learned.history import FilterSpec, VecObservationFilter
+    from wheelleg.train.zoo import history_from_wrappers, residual_from_wrappers, schedules
 
     default_threads = th.get_num_threads()
     th.set_num_threads(threads or default_threads)

@@ -28,7 +28,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
-from eval.scenarios import Scenario, get_scenario, hills_scenario
+from wheelleg.eval.scenarios import Scenario, get_scenario, hills_scenario
+from wheelleg.learned.predictor import ControllerSpec
 
 #: The figures a candidate is scored on (``wheelleg eval`` summary keys, degrees).
 FIGURES: tuple[str, ...] = ("max_abs_pitch_deg", "max_abs_roll_deg", "rms_pitch_deg", "rms_roll_deg")
@@ -66,8 +67,10 @@ def figures(controller: str, scenarios: Sequence[str], controller_params: dict[s
             evaluate: Callable[..., Any] | None = None, max_episode_s: float | None = None
             ) -> dict[str, dict[str, Any]]:
     """``controller``'s :data:`FIGURES` on each validation scenario, with ``failed`` (tip-over or body strike)."""
-    if evaluate is None:
-        from eval.runner import evaluate
+    if evaluate is None:  # (an injected one, a test's, gets the spec as given)
+        from wheelleg.eval.runner import evaluate
+
+        controller, controller_params = ControllerSpec.of(controller, controller_params), None  # parsed once
     out: dict[str, dict[str, Any]] = {}
     for name in check_scenarios(scenarios):
         res = evaluate(controller, validation_scenario(name, max_episode_s), progress=False,

@@ -13,7 +13,7 @@ where ``mu``, ``v`` are SB3's usual MLP heads, ``M_s`` the observation mirror (a
 ``mean(M_s s) = M_a mean(s)`` holds to the last bit (float addition commutes), and on a mirror-symmetric
 state the action is itself symmetric. The mirror acts on the *normalised* observation, which is the mirror
 of the raw one when the VecNormalize statistics are themselves mirror-symmetric: :func:`symmetrise_rms`
-makes them so (``train.imitation`` calls it). Costs one more forward pass (a batch twice as long).
+makes them so (``wheelleg.train.imitation`` calls it). Costs one more forward pass (a batch twice as long).
 
 Use it as ``policy: MirrorMlpPolicy`` in ``train/hyperparams/ppo.yml`` (or ``--hyperparams
 policy=MirrorMlpPolicy``); it saves, loads and exports (``wheelleg export``) like ``MlpPolicy``.
@@ -41,7 +41,7 @@ filtered copies) zeroed (``"preview"``: the normalised mean) or replaced by thei
 ``mean`` stays exactly equivariant; and where the preview is itself mirror-symmetric (a course level across),
 ``r(s)`` is a fixed point of the mirror, so the antisymmetric command is exactly zero whatever the robot's own
 asymmetries: the policy cannot amplify them into roll. Its roll feedback must then come from elsewhere: a residual
-on the antisymmetric part of ``exact`` (``baselines.residual``, ``part="antisymmetric"``), whose roll and twist
+on the antisymmetric part of ``exact`` (``wheelleg.learned.residual``, ``part="antisymmetric"``), whose roll and twist
 the policy corrects only from the terrain ahead. The actor runs twice more (a batch four times as long).
 Tried once (``train/recipes/ppo-dagger-mpc-antisym-preview.yml``; the preview policy's model card, eighteenth run):
 the paper course's roll fell to 0.014 deg, but a roll command read from the terrain alone fires wherever the
@@ -69,7 +69,7 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
                  preview_size: int = 0, antisymmetric_input: str = "all", **kwargs: Any):
         super().__init__(observation_space, action_space, *args, **kwargs)
         self.ignore_fields = tuple(ignore_fields)
-        #: values of the terrain preview that end the input (a preview policy's, ``baselines.history``); 0 = none
+        #: values of the terrain preview that end the input (a preview policy's, ``wheelleg.learned.history``); 0 = none
         self.preview_size = int(preview_size)
         #: what the action's antisymmetric part reads (see the module): "all", "preview", "symmetric-state"
         self.antisymmetric_input = antisymmetric_input
@@ -312,7 +312,7 @@ def symmetrise_rms(rms: Any, size: int | None = None, preview_size: int = 0) -> 
 @lru_cache(maxsize=8)
 def _rms_mirror(size: int, preview_size: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``mirror_map(size)`` and the mask of the second value of each mirror pair, built once per size:
-    :func:`symmetrise_rms` runs at every training step (``train.zoo.SymmetriseObsRms``), and building the map
+    :func:`symmetrise_rms` runs at every training step (``wheelleg.train.zoo.SymmetriseObsRms``), and building the map
     cost more than the rest of it (``wheelleg rl-speed``). Read-only arrays, since they are shared."""
     index, sign = mirror_map(size, preview_size=preview_size)
     second = index < np.arange(index.size)

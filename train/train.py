@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 import yaml
 
-from baselines.policy import ALGOS, algo_class
-from train.imitation import ImitationConfig
-from train.zoo import SymmetriseObsRms
+from wheelleg.learned.policy import ALGOS, algo_class
+from wheelleg.train.imitation import ImitationConfig
+from wheelleg.train.zoo import SymmetriseObsRms
 from wheelleg_env.literal import parse_literal
 
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
@@ -31,7 +31,7 @@ HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
 #: zoo keys that are not model kwargs
 _NON_MODEL_KEYS = {"n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "mix_envs", "noise_type",
                    "obs_history_s", "noise_std", "frame_stack", "env_wrapper", "vec_env_wrapper", "callback"}
-#: the keys of the project file beside zoo's (``<algo>.extras.yml``, :mod:`train.zoo`)
+#: the keys of the project file beside zoo's (``<algo>.extras.yml``, :mod:`wheelleg.train.zoo`)
 EXTRA_KEYS = {"mix_envs", "obs_history_s"}
 
 
@@ -66,7 +66,7 @@ def _literal(value: Any, what: str) -> Any:
 
 @dataclass
 class TrainConfig:
-    """Everything a run needs; each field is a ``wheelleg train`` flag (``train.flags``: its docstring is the
+    """Everything a run needs; each field is a ``wheelleg train`` flag (``wheelleg.train.flags``: its docstring is the
     flag's help) and a key of a recipe (``train/recipes/<name>.yml``)."""
 
     algo: str = "ppo"
@@ -99,22 +99,22 @@ class TrainConfig:
     no_mix: bool = False
     """Ignore the YAML's mix_envs (train on the main env only)."""
     no_residual: bool = False
-    """Ignore the YAML's residual action (``env_wrapper: train.zoo.ResidualOnController``): the policy's output is
+    """Ignore the YAML's residual action (``env_wrapper: wheelleg.train.zoo.ResidualOnController``): the policy's output is
     the action itself. Imitation on the YAML's residual is refused: add this, or choose the residual (``residual``).
     """
     residual: dict[str, Any] | None = None
-    """A residual action over the YAML's (``baselines.residual.ResidualSpec``: ``base``, ``scale``, ``heave``,
+    """A residual action over the YAML's (``wheelleg.learned.residual.ResidualSpec``: ``base``, ``scale``, ``heave``,
     ``base_params``, ``part``), e.g. ``base=exact scale=2.0 heave=true``; None = the YAML's. Given here, imitation
-    learns the residual that composes the expert's action on that base (``train.imitation``)."""
+    learns the residual that composes the expert's action on that base (``wheelleg.train.imitation``)."""
     hyperparams: dict[str, Any] = field(default_factory=dict)
     """Overrides of model hyper-parameters (key=value)."""
     imitation: ImitationConfig | None = None
-    """DAgger imitation of a baseline before RL (``train.imitation.ImitationConfig``; PPO only); None = none.
+    """DAgger imitation of a baseline before RL (``wheelleg.train.imitation.ImitationConfig``; PPO only); None = none.
     Recorded in ``config.json`` under ``train_config.imitation``."""
     log_std_after_imitation: float = -2.5
     """PPO's action log-std after imitation (the exploration noise RL fine-tuning starts from)."""
     obs_history_s: tuple[float, ...] | None = field(default=None, metadata={"aliases": ("--obs-history",)})
-    """Time constants (s) of exponential filters of the observation appended to it (``baselines.history``),
+    """Time constants (s) of exponential filters of the observation appended to it (``wheelleg.learned.history``),
     saved beside the model and in its ONNX; None = the YAML's ``obs_history_s`` (none if it has none), () (the
     flag with no value) = none."""
     init_from: str | None = None
@@ -139,8 +139,8 @@ def _env_factory(env_id: str, kwargs: dict[str, Any], seed: int, rank: int, resi
         import wheelleg_env  # noqa: F401
 
         env = gym.make(env_id, **kwargs)
-        if residual is not None:  # the residual action (zoo's env_wrapper train.zoo.ResidualOnController)
-            from train.zoo import ResidualOnController
+        if residual is not None:  # the residual action (zoo's env_wrapper wheelleg.train.zoo.ResidualOnController)
+            from wheelleg.train.zoo import ResidualOnController
 
             env = ResidualOnController(env, **residual.to_dict())
         env = Monitor(env)
@@ -152,7 +152,7 @@ def _env_factory(env_id: str, kwargs: dict[str, Any], seed: int, rank: int, resi
 
 
 def make_vec_env(specs: list[tuple[str, dict[str, Any], int]], seed: int, vec_env: str, residual: Any = None):
-    """A VecEnv of ``specs`` (env id, kwargs, workers); ``residual`` (a ``baselines.residual.ResidualSpec``) makes
+    """A VecEnv of ``specs`` (env id, kwargs, workers); ``residual`` (a ``wheelleg.learned.residual.ResidualSpec``) makes
     every worker's action a residual on its controller."""
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
@@ -169,10 +169,10 @@ def make_vec_env(specs: list[tuple[str, dict[str, Any], int]], seed: int, vec_en
 
 
 def versions() -> dict[str, str]:
-    """Versions of what produced a run: the evaluation's (:func:`eval.runner.versions`) and the learning stack's."""
+    """Versions of what produced a run: the evaluation's (:func:`wheelleg.eval.runner.versions`) and the learning stack's."""
     import torch
 
-    from eval.runner import versions as result_versions
+    from wheelleg.eval.runner import versions as result_versions
 
     out = result_versions(("stable_baselines3", "sb3_contrib"))
     out["torch"] = torch.__version__  # the build too (+cpu), which the distribution's version leaves out
@@ -216,12 +216,12 @@ def FirstRewardsLog(path: Path, n: int = 1000):  # noqa: N802 - a callback facto
 
 
 def resolve_policy(name: Any, algo: str) -> Any:
-    """A policy of the YAML (``policy:``): SB3's own aliases as they are, or one of ``train.symmetric``'s, by its
+    """A policy of the YAML (``policy:``): SB3's own aliases as they are, or one of ``wheelleg.train.symmetric``'s, by its
     alias (``MirrorMlpPolicy``: the run's algorithm's) or its dotted class path
-    (``train.symmetric.MirrorActorCriticPolicy``, ``...MirrorSACPolicy``: the spelling zoo imports). Nothing is
+    (``wheelleg.train.symmetric.MirrorActorCriticPolicy``, ``...MirrorSACPolicy``: the spelling zoo imports). Nothing is
     imported by name."""
     if isinstance(name, str) and "." in name:
-        from train.symmetric import DOTTED_POLICY_CLASSES, MIRROR_POLICIES
+        from wheelleg.train.symmetric import DOTTED_POLICY_CLASSES, MIRROR_POLICIES
 
         if name not in DOTTED_POLICY_CLASSES:
             raise ValueError(f"unknown policy {name!r}; allowed dotted paths: {sorted(DOTTED_POLICY_CLASSES)}")
@@ -232,7 +232,7 @@ def resolve_policy(name: Any, algo: str) -> Any:
             raise ValueError(f"policy {name!r} is {DOTTED_POLICY_CLASSES[name]}'s, not {algo}'s: {hint}")
         return MIRROR_POLICIES[algo]
     if isinstance(name, str) and name.startswith("Mirror"):
-        from train.symmetric import POLICY_CLASSES
+        from wheelleg.train.symmetric import POLICY_CLASSES
 
         if name not in POLICY_CLASSES:
             raise ValueError(f"unknown policy {name!r}; allowed: MlpPolicy and SB3's aliases, {list(POLICY_CLASSES)}")
@@ -294,27 +294,19 @@ def worker_specs(cfg: TrainConfig, hp: dict[str, Any], n_envs: int) -> list[tupl
     return specs
 
 
-def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = None) -> Path:
-    """Train one policy; returns the run directory. ``after_eval``: an SB3 callback run after each evaluation
-    (its ``parent`` is the EvalCallback; returning False stops training), e.g. ``wheelleg tune``'s pruning."""
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
-    from stable_baselines3.common.logger import configure as configure_logger
-    from stable_baselines3.common.noise import NormalActionNoise
-    from stable_baselines3.common.vec_env import VecNormalize
+def _resolve_residual(cfg: TrainConfig, hp: dict[str, Any], where: str) -> Any:
+    """The run's residual action (a ``wheelleg.learned.residual.ResidualSpec``, or None): the YAML's (its
+    ``env_wrapper``, checked even when it is not used), none with ``no_residual``, or ``cfg.residual``. Refuses
+    the two flags together, and imitation on the YAML's residual."""
+    from wheelleg.train import zoo
 
-    Algo = algo_class(cfg.algo)
-    hp = load_hyperparams(cfg.algo, cfg.env_id)
-    where = f"{cfg.algo}.yml {cfg.env_id}"
-    from train import zoo
-
-    zoo.check_callbacks(hp.get("callback"), where)
     residual = zoo.residual_from_wrappers(hp.get("env_wrapper"), where)  # checked even when it is not used
     if cfg.no_residual and cfg.residual is not None:
         raise ValueError("no_residual and residual contradict each other: give one of them")
     if cfg.no_residual:
         residual = None
     elif cfg.residual is not None:
-        from baselines.residual import ResidualSpec
+        from wheelleg.learned.residual import ResidualSpec
 
         residual = ResidualSpec.from_dict(dict(cfg.residual))
     elif residual is not None and cfg.imitation is not None:
@@ -322,6 +314,14 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
                          f"imitation would learn the residual on it: add --no-residual (recipe key no_residual: "
                          f"true) to learn the expert's actions themselves, or choose the residual with --residual "
                          f"base=NAME scale=S heave=BOOL")
+    return residual
+
+
+def _resolve_observation_history(hp: dict[str, Any], where: str) -> None:
+    """Refuses the YAML's ``frame_stack``; the time constants of its observation-history ``vec_env_wrapper``
+    become ``hp["obs_history_s"]`` (refused beside an ``obs_history_s`` of its own)."""
+    from wheelleg.train import zoo
+
     if hp.get("frame_stack"):
         raise ValueError(f"{where}: frame_stack is not supported by wheelleg train; use obs_history_s / "
                          f"{zoo.OBSERVATION_HISTORY} (exponential filters of the observation)")
@@ -330,18 +330,19 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
         raise ValueError(f"{where}: observation filters given twice (obs_history_s and {zoo.OBSERVATION_HISTORY})")
     if wrapper_history is not None:
         hp["obs_history_s"] = list(wrapper_history)
-    if cfg.torch_threads is not None:
-        import torch as th
 
-        th.set_num_threads(int(cfg.torch_threads))
-    if cfg.resume and (cfg.run_name is None or cfg.imitation is not None):
-        raise ValueError("resume needs a run name (the run directory to continue) and no imitation")
-    n_envs = cfg.n_envs or int(hp.get("n_envs", 1))
-    timesteps = int(hp["n_timesteps"] if cfg.timesteps is None else cfg.timesteps)
-    specs = worker_specs(cfg, hp, n_envs)
-    env_kwargs = specs[0][1]
+
+def _normalize_kwargs(cfg: TrainConfig, hp: dict[str, Any]) -> dict[str, Any] | None:
+    """VecNormalize's arguments from the YAML's ``normalize`` (None: no normalisation)."""
     normalize = _literal(hp.get("normalize", False), f"{cfg.algo}.yml {cfg.env_id} normalize")
-    norm_kwargs = normalize if isinstance(normalize, dict) else ({} if normalize else None)
+    return normalize if isinstance(normalize, dict) else ({} if normalize else None)
+
+
+def _model_kwargs(cfg: TrainConfig, hp: dict[str, Any], where: str) -> dict[str, Any]:
+    """The model's keyword arguments: the YAML's model keys with ``cfg.hyperparams`` over them (a ``policy`` there
+    replaces the YAML's in ``hp``); a bad schedule string is refused here, before any env is built."""
+    from wheelleg.train import zoo
+
     overrides = dict(cfg.hyperparams)
     if "policy" in overrides:  # --hyperparams policy=NAME chooses the policy class like the YAML's key
         hp["policy"] = overrides.pop("policy")
@@ -350,23 +351,34 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
     if "policy_kwargs" in model_kwargs:
         model_kwargs["policy_kwargs"] = _literal(model_kwargs["policy_kwargs"], "policy_kwargs")
     zoo.schedules(model_kwargs, where)  # a bad schedule string is refused before any env is built
+    return model_kwargs
 
+
+def _run_directory(cfg: TrainConfig) -> Path:
+    """``run_dir/run_name``, or ``run_dir/{env}__{algo}__{seed}__{time}`` without a run name."""
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    run_dir = Path(cfg.run_dir) / (cfg.run_name or f"{cfg.env_id}__{cfg.algo}__{cfg.seed}__{stamp}")
-    resume_from = None
-    if cfg.resume:
-        done = run_dir / "train_stats.json"
-        if done.exists() and (run_dir / "model.zip").exists():
-            if int(json.loads(done.read_text())["timesteps"]) >= timesteps:
-                return run_dir  # finished: nothing to continue
-        # interrupted, or finished at fewer steps than asked (then it goes on from its last checkpoint)
-        resume_from = latest_checkpoint(run_dir / "checkpoints")
-    run_dir.mkdir(parents=True, exist_ok=True)
+    return Path(cfg.run_dir) / (cfg.run_name or f"{cfg.env_id}__{cfg.algo}__{cfg.seed}__{stamp}")
+
+
+def _finished(run_dir: Path, timesteps: int) -> bool:
+    """Whether ``run_dir`` holds a run finished at ``timesteps`` steps or more (nothing to continue)."""
+    done = run_dir / "train_stats.json"
+    return (done.exists() and (run_dir / "model.zip").exists()
+            and int(json.loads(done.read_text())["timesteps"]) >= timesteps)
+
+
+def _make_envs(cfg: TrainConfig, hp: dict[str, Any], specs: list[tuple[str, dict[str, Any], int]], residual: Any,
+               norm_kwargs: dict[str, Any] | None, model_kwargs: dict[str, Any], run_dir: Path) -> tuple[Any, Any, Any]:
+    """The training VecEnv of ``specs`` and a one-worker evaluation env of the main env (seeds from ``seed +
+    10000``), both with the observation filters (their spec written to the run dir and its ``best/``) and, with
+    ``norm_kwargs``, VecNormalize (the evaluation's statistics frozen, its rewards raw); returns the two and the
+    filters' ``FilterSpec`` (None: none)."""
+    from stable_baselines3.common.vec_env import VecNormalize
 
     venv = make_vec_env(specs, cfg.seed, cfg.vec_env, residual)
-    eval_env = make_vec_env([(cfg.env_id, env_kwargs, 1)], cfg.seed + 10_000, "dummy", residual)
+    eval_env = make_vec_env([(cfg.env_id, specs[0][1], 1)], cfg.seed + 10_000, "dummy", residual)
     history = cfg.obs_history_s if cfg.obs_history_s is not None else hp.get("obs_history_s")
-    from baselines.history import FilterSpec, VecObservationFilter
+    from wheelleg.learned.history import FilterSpec, VecObservationFilter
 
     # the filters, and a terrain preview if the env has one (it passes them unfiltered; the spec records it)
     filter_spec = FilterSpec.for_env(venv, history or ())
@@ -379,10 +391,14 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
         venv = VecNormalize(venv, gamma=float(model_kwargs.get("gamma", 0.99)), **norm_kwargs)
         eval_env = VecNormalize(eval_env, training=False, norm_reward=False,
                                 norm_obs=norm_kwargs.get("norm_obs", True))
-    if hp.get("noise_type") == "normal":
-        n_act = venv.action_space.shape[0]
-        model_kwargs["action_noise"] = NormalActionNoise(mean=[0.0] * n_act, sigma=[float(hp["noise_std"])] * n_act)
+    return venv, eval_env, filter_spec
 
+
+def _write_run_record(run_dir: Path, cfg: TrainConfig, hp: dict[str, Any], model_kwargs: dict[str, Any],
+                      specs: list[tuple[str, dict[str, Any], int]], norm_kwargs: dict[str, Any] | None,
+                      filter_spec: Any, residual: Any, timesteps: int, command: list[str] | None) -> None:
+    """``config.json`` (the resolved configuration and the package versions) and ``command.txt`` (the command,
+    ``sys.argv`` by default)."""
     config = {
         "train_config": dataclasses.asdict(cfg),
         "policy": str(hp.get("policy", "MlpPolicy")),
@@ -398,8 +414,15 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
     cmd = command if command is not None else sys.argv
     (run_dir / "command.txt").write_text(shlex.join(cmd) + "\n")
 
+
+def _make_model(Algo: Any, cfg: TrainConfig, hp: dict[str, Any], model_kwargs: dict[str, Any], venv: Any,  # noqa: N803
+                filter_spec: Any, where: str, resume_from: Checkpoint | None) -> tuple[Any, Any]:
+    """The model on ``venv`` (with ``resume_from``, that checkpoint's) and its policy (a class, or SB3's alias of
+    one); a mirror policy is told the size of the trailing terrain preview."""
+    from wheelleg.train import zoo
+
     policy = resolve_policy(hp.get("policy", "MlpPolicy"), cfg.algo)
-    from train.symmetric import MIRROR_POLICIES
+    from wheelleg.train.symmetric import MIRROR_POLICIES
 
     if filter_spec is not None and filter_spec.preview_size and policy in MIRROR_POLICIES.values():
         # the mirror permutes the trailing preview by wheel (wheelleg_env.sensors.mirror_map)
@@ -407,11 +430,26 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
     model = Algo(policy, venv, seed=cfg.seed, verbose=0, **zoo.schedules(model_kwargs, where))
     if resume_from is not None:
         model = resume_model(Algo, resume_from, venv, cfg.seed)
-    # training logs (progress.csv, TensorBoard events) go to the run dir; SB3's default logger would make a fresh
-    # SB3-<time> folder in the system's temp dir on every learn()
+    return model, policy
+
+
+def _set_run_logger(model: Any, cfg: TrainConfig, run_dir: Path, resume_from: Checkpoint | None) -> None:
+    """Training logs (progress.csv, TensorBoard events) go to the run dir's ``logs/`` (``logs-from-<steps>/`` for
+    a resumed segment); SB3's default logger would make a fresh SB3-<time> folder in the system's temp dir on
+    every learn()."""
+    from stable_baselines3.common.logger import configure as configure_logger
+
     logs = run_dir / ("logs" if resume_from is None else f"logs-from-{resume_from.steps}")  # one per segment
     model.set_logger(configure_logger(str(logs), ["csv", "tensorboard"] if cfg.tensorboard else ["csv"]))
-    total_envs = sum(n for _, _, n in specs)
+
+
+def _callbacks(cfg: TrainConfig, policy: Any, eval_env: Any, total_envs: int, run_dir: Path, filter_spec: Any,
+               resume_from: Checkpoint | None, after_eval: Any) -> tuple[list[Any], float]:
+    """The training callbacks (the mirror-symmetric statistics for a policy class of the project's, the
+    deterministic evaluation, timed checkpoints, the first rewards' log) and the wall time the run had spent
+    before ``resume_from`` (its evaluations carried over)."""
+    from stable_baselines3.common.callbacks import EvalCallback
+
     callbacks = [SymmetriseObsRms()] if not isinstance(policy, str) else []
     evaluation = EvalCallback(eval_env, best_model_save_path=str(run_dir / "best"), log_path=str(run_dir / "eval"),
                               eval_freq=max(1, cfg.eval_freq // total_envs), n_eval_episodes=cfg.eval_episodes,
@@ -429,87 +467,129 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
                         prior_wall_s=prior_wall_s),
         FirstRewardsLog(run_dir / "first_rewards.npy"),
     ]
-    if cfg.init_from and resume_from is None:  # a resumed run has its own parameters
-        init = Path(cfg.init_from)
-        model.set_parameters(str(init), exact_match=True, device="cpu")
-        stats_path = init.parent / "vecnormalize.pkl"
-        if isinstance(venv, VecNormalize) and stats_path.exists():
-            loaded = VecNormalize.load(str(stats_path), venv.venv)
-            venv.obs_rms, venv.ret_rms = loaded.obs_rms, loaded.ret_rms
-    if cfg.critic_warmup_steps > 0:
-        callbacks.append(CriticWarmup(cfg.critic_warmup_steps))
-    t0 = time.perf_counter()
-    imitation = None
-    if cfg.imitation is not None:
-        from train.imitation import pretrain
+    return callbacks, prior_wall_s
 
-        if cfg.algo != "ppo" or not isinstance(venv, VecNormalize):
-            raise ValueError("imitation needs --algo ppo and a normalised env (normalize in the YAML)")
-        import torch as th
 
-        selection = None
-        if cfg.imitation.select_on:  # checked now, not after the rollouts
-            from baselines.predictor import check_spec
-            from train.selection import FIGURES, Selection, json_entry
+def _load_initial_model(model: Any, venv: Any, init: Path) -> None:
+    """The parameters of the model zip ``init`` into ``model``, and its VecNormalize statistics (beside it, if
+    there are any) into ``venv``."""
+    from stable_baselines3.common.vec_env import VecNormalize
 
-            if cfg.imitation.final_fits < 2:
-                raise ValueError(f"select_on chooses among the final fits: it needs final_fits >= 2; got "
-                                 f"{cfg.imitation.final_fits}")
-            check_spec(cfg.imitation.select_reference)
-            selection = Selection(cfg.imitation.select_on, cfg.imitation.select_reference,
-                                  max_episode_s=cfg.imitation.select_max_episode_s)
+    model.set_parameters(str(init), exact_match=True, device="cpu")
+    stats_path = init.parent / "vecnormalize.pkl"
+    if isinstance(venv, VecNormalize) and stats_path.exists():
+        loaded = VecNormalize.load(str(stats_path), venv.venv)
+        venv.obs_rms, venv.ret_rms = loaded.obs_rms, loaded.ret_rms
 
-        def save_candidate(j: int) -> None:
-            """Final refit ``j`` as a policy of its own: ``candidates/fit-<j>/`` (model, statistics, filters,
-            ONNX), ready for ``wheelleg benchmark --controllers policy:<dir>/model.onnx``."""
-            from train.export import export_onnx
 
-            out = run_dir / "candidates" / f"fit-{j}"
-            out.mkdir(parents=True, exist_ok=True)
-            with th.no_grad():
-                model.policy.log_std.fill_(cfg.log_std_after_imitation)
-            model.save(out / "model.zip")
-            venv.save(str(out / "vecnormalize.pkl"))
-            if filter_spec is not None:
-                filter_spec.write_to(out)
-            export_onnx(out / "model.zip", out / "model.onnx")
-            if selection is not None:
-                entry = selection.add(j, f"policy:{out / 'model.onnx'}")
-                (out / "selection.json").write_text(json.dumps(json_entry(entry), indent=2))
-                if entry["misses"] is None:
-                    print(f"imitation final fit {j}: tipped over or struck its body on a validation scenario "
-                          f"({', '.join(selection.scenarios)}): never kept", flush=True)
-                else:
-                    print(f"imitation final fit {j}: above {selection.reference} on {entry['misses']} of "
-                          f"{len(FIGURES) * len(selection.scenarios)} figures, closed-loop score {entry['score']:.4f} "
-                          f"(0 = {selection.reference}'s figures on {', '.join(selection.scenarios)})", flush=True)
+def _set_log_std(model: Any, value: float) -> None:
+    """PPO's action log-std (the exploration noise) set to ``value``."""
+    import torch as th
 
-        imitation = pretrain(model, venv, cfg.imitation, seed=cfg.seed, on_candidate=save_candidate,
-                             residual=residual)
-        if selection is not None:
-            imitation["selection"] = selection.to_dict()
-            kept = imitation["selection"]["kept"]
-            if kept is None:  # the run's model stays fit 0, as without a selection, and the record says why
-                print(f"imitation: every one of the {len(selection.candidates)} final fits failed a validation "
-                      "scenario; the model is fit 0, as without --imitation-select-on", flush=True)
-            else:
-                model.set_parameters(str(run_dir / "candidates" / f"fit-{kept}" / "model.zip"), exact_match=True,
-                                     device="cpu")
-                entry = selection.candidates[[c["fit"] for c in selection.candidates].index(kept)]
-                print(f"imitation: kept final fit {kept} of {len(selection.candidates)} (above "
-                      f"{selection.reference} on {entry['misses']} figures, closed-loop score {entry['score']:.4f})",
-                      flush=True)
-        with th.no_grad():
-            model.policy.log_std.fill_(cfg.log_std_after_imitation)
-        model.save(run_dir / "imitation_model.zip")
-        venv.save(str(run_dir / "imitation_vecnormalize.pkl"))
-        (run_dir / "imitation.json").write_text(json.dumps(imitation, indent=2))
+    with th.no_grad():
+        model.policy.log_std.fill_(value)
+
+
+def _imitation_selection(icfg: ImitationConfig) -> Any:
+    """The closed-loop selection among the final fits (``select_on``; a ``wheelleg.train.selection.Selection``),
+    checked now, not after the rollouts; None without ``select_on``."""
+    if not icfg.select_on:
+        return None
+    from wheelleg.learned.predictor import check_spec
+    from wheelleg.train.selection import Selection
+
+    if icfg.final_fits < 2:
+        raise ValueError(f"select_on chooses among the final fits: it needs final_fits >= 2; got {icfg.final_fits}")
+    check_spec(icfg.select_reference)
+    return Selection(icfg.select_on, icfg.select_reference, max_episode_s=icfg.select_max_episode_s)
+
+
+def _save_candidate(j: int, model: Any, venv: Any, cfg: TrainConfig, filter_spec: Any, selection: Any,
+                    run_dir: Path) -> None:
+    """Final refit ``j`` as a policy of its own: ``candidates/fit-<j>/`` (model, statistics, filters,
+    ONNX), ready for ``wheelleg benchmark --controllers policy:<dir>/model.onnx``; with a ``selection``, scored
+    in closed loop (``selection.json`` beside it)."""
+    from wheelleg.train.export import export_onnx
+    from wheelleg.train.selection import FIGURES, json_entry
+
+    out = run_dir / "candidates" / f"fit-{j}"
+    out.mkdir(parents=True, exist_ok=True)
+    _set_log_std(model, cfg.log_std_after_imitation)
+    model.save(out / "model.zip")
+    venv.save(str(out / "vecnormalize.pkl"))
+    if filter_spec is not None:
+        filter_spec.write_to(out)
+    export_onnx(out / "model.zip", out / "model.onnx")
+    if selection is not None:
+        entry = selection.add(j, f"policy:{out / 'model.onnx'}")
+        (out / "selection.json").write_text(json.dumps(json_entry(entry), indent=2))
+        if entry["misses"] is None:
+            print(f"imitation final fit {j}: tipped over or struck its body on a validation scenario "
+                  f"({', '.join(selection.scenarios)}): never kept", flush=True)
+        else:
+            print(f"imitation final fit {j}: above {selection.reference} on {entry['misses']} of "
+                  f"{len(FIGURES) * len(selection.scenarios)} figures, closed-loop score {entry['score']:.4f} "
+                  f"(0 = {selection.reference}'s figures on {', '.join(selection.scenarios)})", flush=True)
+
+
+def _keep_selected(model: Any, selection: Any, kept: int | None, run_dir: Path) -> None:
+    """The model takes the parameters of the final fit the selection kept; if it kept none, the model stays fit
+    0, as without a selection, and the record says why."""
+    if kept is None:
+        print(f"imitation: every one of the {len(selection.candidates)} final fits failed a validation "
+              "scenario; the model is fit 0, as without --imitation-select-on", flush=True)
+    else:
+        model.set_parameters(str(run_dir / "candidates" / f"fit-{kept}" / "model.zip"), exact_match=True,
+                             device="cpu")
+        entry = selection.candidates[[c["fit"] for c in selection.candidates].index(kept)]
+        print(f"imitation: kept final fit {kept} of {len(selection.candidates)} (above "
+              f"{selection.reference} on {entry['misses']} figures, closed-loop score {entry['score']:.4f})",
+              flush=True)
+
+
+def _imitate(cfg: TrainConfig, model: Any, venv: Any, filter_spec: Any, residual: Any, run_dir: Path) -> dict:
+    """DAgger imitation before RL (``cfg.imitation``, :func:`wheelleg.train.imitation.pretrain`); the model after it
+    (its log-std set to ``log_std_after_imitation``), its statistics and the record go into the run dir as
+    ``imitation_*``; returns the record."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from wheelleg.train.imitation import pretrain
+
+    if cfg.algo != "ppo" or not isinstance(venv, VecNormalize):
+        raise ValueError("imitation needs --algo ppo and a normalised env (normalize in the YAML)")
+    selection = _imitation_selection(cfg.imitation)
+
+    def save_candidate(j: int) -> None:
+        _save_candidate(j, model, venv, cfg, filter_spec, selection, run_dir)
+
+    imitation = pretrain(model, venv, cfg.imitation, seed=cfg.seed, on_candidate=save_candidate, residual=residual)
+    if selection is not None:
+        imitation["selection"] = selection.to_dict()
+        _keep_selected(model, selection, imitation["selection"]["kept"], run_dir)
+    _set_log_std(model, cfg.log_std_after_imitation)
+    model.save(run_dir / "imitation_model.zip")
+    venv.save(str(run_dir / "imitation_vecnormalize.pkl"))
+    (run_dir / "imitation.json").write_text(json.dumps(imitation, indent=2))
+    return imitation
+
+
+def _learn(model: Any, cfg: TrainConfig, callbacks: list[Any], timesteps: int,
+           resume_from: Checkpoint | None) -> None:
+    """RL up to ``timesteps`` env steps (a resumed run: from its checkpoint's count on; none when 0)."""
+    from stable_baselines3.common.callbacks import CallbackList
+
     if resume_from is not None:
         model.learn(total_timesteps=max(0, timesteps - int(model.num_timesteps)), callback=CallbackList(callbacks),
                     progress_bar=cfg.progress_bar, reset_num_timesteps=False)
     elif timesteps > 0:
         model.learn(total_timesteps=timesteps, callback=CallbackList(callbacks), progress_bar=cfg.progress_bar)
-    wall_s = time.perf_counter() - t0 + prior_wall_s
+
+
+def _save_results(model: Any, venv: Any, run_dir: Path, wall_s: float, imitation: dict | None, total_envs: int,
+                  resume_from: Checkpoint | None) -> None:
+    """The final model, its VecNormalize statistics and ``train_stats.json`` (wall time, steps, steps/s)."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
     model.save(run_dir / "model.zip")
     if isinstance(venv, VecNormalize):
         venv.save(str(run_dir / "vecnormalize.pkl"))
@@ -518,6 +598,62 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
              "env_steps_total": env_steps, "steps_per_s": env_steps / wall_s, "n_envs": total_envs,
              "resumed_from_steps": None if resume_from is None else resume_from.steps}
     (run_dir / "train_stats.json").write_text(json.dumps(stats, indent=2))
+
+
+def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = None) -> Path:
+    """Train one policy; returns the run directory. ``after_eval``: an SB3 callback run after each evaluation
+    (its ``parent`` is the EvalCallback; returning False stops training), e.g. ``wheelleg tune``'s pruning."""
+    Algo = algo_class(cfg.algo)
+    hp = load_hyperparams(cfg.algo, cfg.env_id)
+    where = f"{cfg.algo}.yml {cfg.env_id}"
+    from wheelleg.train import zoo
+
+    zoo.check_callbacks(hp.get("callback"), where)
+    residual = _resolve_residual(cfg, hp, where)
+    _resolve_observation_history(hp, where)
+    if cfg.torch_threads is not None:
+        import torch as th
+
+        th.set_num_threads(int(cfg.torch_threads))
+    if cfg.resume and (cfg.run_name is None or cfg.imitation is not None):
+        raise ValueError("resume needs a run name (the run directory to continue) and no imitation")
+    n_envs = cfg.n_envs or int(hp.get("n_envs", 1))
+    timesteps = int(hp["n_timesteps"] if cfg.timesteps is None else cfg.timesteps)
+    specs = worker_specs(cfg, hp, n_envs)
+    norm_kwargs = _normalize_kwargs(cfg, hp)
+    model_kwargs = _model_kwargs(cfg, hp, where)
+
+    run_dir = _run_directory(cfg)
+    resume_from = None
+    if cfg.resume:
+        if _finished(run_dir, timesteps):
+            return run_dir  # finished: nothing to continue
+        # interrupted, or finished at fewer steps than asked (then it goes on from its last checkpoint)
+        resume_from = latest_checkpoint(run_dir / "checkpoints")
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+    venv, eval_env, filter_spec = _make_envs(cfg, hp, specs, residual, norm_kwargs, model_kwargs, run_dir)
+    if hp.get("noise_type") == "normal":
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        n_act = venv.action_space.shape[0]
+        model_kwargs["action_noise"] = NormalActionNoise(mean=[0.0] * n_act, sigma=[float(hp["noise_std"])] * n_act)
+    _write_run_record(run_dir, cfg, hp, model_kwargs, specs, norm_kwargs, filter_spec, residual, timesteps, command)
+
+    model, policy = _make_model(Algo, cfg, hp, model_kwargs, venv, filter_spec, where, resume_from)
+    _set_run_logger(model, cfg, run_dir, resume_from)
+    total_envs = sum(n for _, _, n in specs)
+    callbacks, prior_wall_s = _callbacks(cfg, policy, eval_env, total_envs, run_dir, filter_spec, resume_from,
+                                         after_eval)
+    if cfg.init_from and resume_from is None:  # a resumed run has its own parameters
+        _load_initial_model(model, venv, Path(cfg.init_from))
+    if cfg.critic_warmup_steps > 0:
+        callbacks.append(CriticWarmup(cfg.critic_warmup_steps))
+    t0 = time.perf_counter()
+    imitation = None if cfg.imitation is None else _imitate(cfg, model, venv, filter_spec, residual, run_dir)
+    _learn(model, cfg, callbacks, timesteps, resume_from)
+    wall_s = time.perf_counter() - t0 + prior_wall_s
+    _save_results(model, venv, run_dir, wall_s, imitation, total_envs, resume_from)
     venv.close()
     eval_env.close()
     return run_dir

@@ -10,7 +10,7 @@ Every worker runs the same command; they join one study through its storage, and
 Storage: a path ending in ``.log`` (or ``journal:PATH``) is Optuna's journal file, safe for several processes
 on one machine (and on a shared file system with the lock it supports); anything else is an RDB URL
 (``sqlite:///f.db``, ``postgresql://...``, ``mysql+pymysql://...``), passed to Optuna as it is. Each trial is one
-``wheelleg train`` run (``train.train.train``) in ``<run-dir>/<study>/trial-<n>/`` with the sampled
+``wheelleg train`` run (``wheelleg.train.train.train``) in ``<run-dir>/<study>/trial-<n>/`` with the sampled
 hyper-parameters over the YAML's (:func:`sample`); its value is the mean deterministic eval return of its last
 evaluation (the env's documented reward, on the YAML's env kwargs), reported at each evaluation so Optuna's
 median pruner can stop a poor trial early. ``--hyperparams K=V`` fixes a value (and takes it out of the search).
@@ -119,7 +119,7 @@ def objective_factory(args: argparse.Namespace, study_name: str):
     import numpy as np
     import optuna
 
-    from train.train import TrainConfig, load_hyperparams, train
+    from wheelleg.train.train import TrainConfig, load_hyperparams, train
     from wheelleg_env.literal import parse_kv, parse_literal
 
     fixed = parse_kv(args.hyperparams, "hyperparams")
@@ -162,7 +162,7 @@ def _show(study: Any) -> None:
 def _cli(args: argparse.Namespace) -> int:
     import optuna
 
-    from train.train import ALGOS
+    from wheelleg.train.train import ALGOS
 
     if args.algo not in SPACES:
         raise ValueError(f"unknown algorithm {args.algo!r}; allowed: {list(ALGOS)}")

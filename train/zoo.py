@@ -10,19 +10,19 @@ The project's extras are spelt in keys zoo understands:
 =================================  ===========================================================================
 what                               zoo key (and what ``wheelleg train`` makes of it)
 =================================  ===========================================================================
-the symmetric policy               ``policy: train.symmetric.MirrorActorCriticPolicy`` (PPO; SAC, TD3, TQC:
+the symmetric policy               ``policy: wheelleg.train.symmetric.MirrorActorCriticPolicy`` (PPO; SAC, TD3, TQC:
                                    ``...MirrorSACPolicy``, ``...MirrorTD3Policy``, ``...MirrorTQCPolicy``; zoo
                                    imports a dotted class path; ``wheelleg train`` maps the name, it imports
                                    nothing)
 a decaying schedule                ``learning_rate: lin_3e-4`` (also ``clip_range``, ``clip_range_vf``): zoo's
                                    linear decay from the value to 0 over the run's ``n_timesteps``
                                    (:func:`schedules`; SB3's ``LinearSchedule``)
-observation filters                ``vec_env_wrapper: [{train.zoo.ObservationHistory: {taus_s: [..]}}]``
-                                   (``baselines.history``; zoo wraps before its VecNormalize, as we do)
-symmetric normalisation            ``callback: train.zoo.SymmetriseObsRms`` (``MirrorActorCriticPolicy``'s exact
+observation filters                ``vec_env_wrapper: [{wheelleg.train.zoo.ObservationHistory: {taus_s: [..]}}]``
+                                   (``wheelleg.learned.history``; zoo wraps before its VecNormalize, as we do)
+symmetric normalisation            ``callback: wheelleg.train.zoo.SymmetriseObsRms`` (``MirrorActorCriticPolicy``'s exact
                                    equivariance needs mirror-symmetric VecNormalize statistics)
-a residual action                  ``env_wrapper: [{train.zoo.ResidualOnController: {base: pid, scale: 1.0}}]``
-                                   (``baselines.residual``: the policy's output added to a controller's, built
+a residual action                  ``env_wrapper: [{wheelleg.train.zoo.ResidualOnController: {base: pid, scale: 1.0}}]``
+                                   (``wheelleg.learned.residual``: the policy's output added to a controller's, built
                                    with ``base_params: {..}`` if given; every worker, the mix workers too, and
                                    the policy loaders compose the same)
 =================================  ===========================================================================
@@ -33,7 +33,7 @@ which only ``wheelleg train`` reads; under zoo the run trains on the keyed env a
 
 A zoo run keeps its files as ``logs/<algo>/<env>_<n>/{<env>.zip, best_model.zip, rl_model_*_steps.zip}`` and
 its VecNormalize statistics and config in the sub-folder ``<env>/`` (``vecnormalize.pkl``, ``config.yml``).
-:func:`baselines.zoo_run.zoo_policy_files` finds both for a model zip, so ``wheelleg eval``/``deploy``/
+:func:`wheelleg.learned.zoo_run.zoo_policy_files` finds both for a model zip, so ``wheelleg eval``/``deploy``/
 ``export`` run a zoo model with the normalisation and the filters it was trained with.
 """
 
@@ -41,33 +41,33 @@ from __future__ import annotations
 
 from typing import Any
 
-from baselines.zoo_run import (  # noqa: F401 - train.train uses them
+from wheelleg.learned.zoo_run import (  # noqa: F401 - wheelleg.train.train uses them
     OBSERVATION_HISTORY, RESIDUAL_WRAPPER, entries, history_from_wrappers, residual_from_wrappers)
 
 #: The dotted name of the symmetrising callback the YAML files use (zoo imports it; ``wheelleg train`` adds it).
-SYMMETRISE_CALLBACK = "train.zoo.SymmetriseObsRms"
+SYMMETRISE_CALLBACK = "wheelleg.train.zoo.SymmetriseObsRms"
 
 
 def ObservationHistory(venv: Any, taus_s: list[float] | tuple[float, ...]):  # noqa: N802 - zoo calls it a class
-    """zoo's ``vec_env_wrapper``: the observation filters of ``baselines.history`` with these time constants (s),
+    """zoo's ``vec_env_wrapper``: the observation filters of ``wheelleg.learned.history`` with these time constants (s),
     at the control period of the wrapped envs."""
-    from baselines.history import FilterSpec, VecObservationFilter
+    from wheelleg.learned.history import FilterSpec, VecObservationFilter
 
     spec = FilterSpec.for_env(venv, taus_s)
     if spec is None:
-        raise ValueError("train.zoo.ObservationHistory needs taus_s: one or more filter time constants (s)")
+        raise ValueError("wheelleg.train.zoo.ObservationHistory needs taus_s: one or more filter time constants (s)")
     return VecObservationFilter(venv, spec)
 
 
 def ResidualOnController(env: Any, base: str = "pid", scale: float = 1.0, heave: bool = False,  # noqa: N802
                          base_params: dict[str, Any] | None = None, part: str = "all"):
-    """zoo's ``env_wrapper``: the env's action becomes a residual on controller ``base`` (``baselines.residual``):
+    """zoo's ``env_wrapper``: the env's action becomes a residual on controller ``base`` (``wheelleg.learned.residual``):
     the policy's action ``r`` is sent as ``clip(B base(obs) + scale * P r, -1, 1)`` (``B``: all of the base's
     command, or its antisymmetric ``part``). ``info["residual_base_action"]`` is the base's whole command. The spec
     is the wrapper's ``residual_spec`` (the policy's ``FilterSpec`` records it)."""
     import gymnasium as gym
 
-    from baselines.residual import ResidualAction, ResidualSpec
+    from wheelleg.learned.residual import ResidualAction, ResidualSpec
 
     spec = ResidualSpec(base=base, scale=scale, heave=heave, base_params=dict(base_params or {}), part=part)
     unwrapped = env.unwrapped
@@ -106,7 +106,7 @@ def SymmetriseObsRms():  # noqa: N802 - a callback factory (zoo's ``callback`` c
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from train.symmetric import symmetrise_rms
+    from wheelleg.train.symmetric import symmetrise_rms
 
     class _Sym(BaseCallback):
         def _on_step(self) -> bool:

@@ -13,16 +13,17 @@ from typing import NoReturn
 
 #: (module, description) of every subcommand provider, in the order ``wheelleg --help`` lists them.
 SUBCOMMAND_MODULES: tuple[str, ...] = (
-    "eval.verify",  # verify-model
-    "eval.bench",  # bench
-    "eval.cli",  # eval, benchmark, dataset
-    "eval.speed_bound",  # speed-bound
-    "eval.attribution",  # attribute
-    "train.cli",  # train, export
-    "train.rl_benchmark",  # rl-benchmark
-    "train.tune",  # tune
-    "train.rl_speed",  # rl-speed
-    "deploy.cli",  # sim-robot, deploy
+    "wheelleg.eval.catalog",  # list
+    "wheelleg.eval.verify",  # verify-model
+    "wheelleg.eval.timing",  # bench
+    "wheelleg.eval.cli",  # eval, benchmark, dataset
+    "wheelleg.eval.course_bounds",  # speed-bound
+    "wheelleg.eval.attribution",  # attribute
+    "wheelleg.train.cli",  # train, export
+    "wheelleg.train.rl_benchmark",  # rl-benchmark
+    "wheelleg.train.tune",  # tune
+    "wheelleg.train.rl_speed",  # rl-speed
+    "wheelleg.deploy.cli",  # sim-robot, deploy
 )
 
 
@@ -37,12 +38,23 @@ def _one_line(text: object) -> str:
     return " ".join(str(text).split())
 
 
+def version() -> str:
+    """The installed distribution's version (pyproject.toml's)."""
+    from importlib.metadata import PackageNotFoundError, version as dist_version
+
+    try:
+        return dist_version("wheelleg")
+    except PackageNotFoundError:  # a checkout that was never installed
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(
         prog="wheelleg",
         description="Posture control of wheel-legged agricultural robots: model checks, evaluation, training, "
         "deployment.",
     )
+    parser.add_argument("--version", action="version", version=f"wheelleg {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in SUBCOMMAND_MODULES:

@@ -235,29 +235,25 @@ def sense_mujoco(sd, xmat_base, sidx, raw):  # pragma: no cover - compiled
 
 
 @numba.njit(**_JIT)
-def kabsch_attitude(A, B, out):  # pragma: no cover - compiled
-    """(roll, pitch, yaw) of the least-squares rigid fit of body points ``A`` (n, 3) onto world points ``B``
-    into ``out`` (eqs. 12-20; :func:`wheelleg_env.kinematics.attitude_from_points`).
-
-    The same optimum as the paper's SVD fit with the reflection guard, the best *proper* rotation, found by
-    Horn's closed form (1987): the unit quaternion is the eigenvector of the largest eigenvalue of a symmetric
-    4 x 4 matrix built from the cross-covariance, here by cyclic Jacobi sweeps (no LAPACK call, no allocation
-    on the heap beyond two small arrays). ``tests/test_hotpath.py`` holds it to the numpy SVD fit.
-    """
-    n = A.shape[0]
-    ca0 = ca1 = ca2 = cb0 = cb1 = cb2 = 0.0
+def _centroid(P):  # pragma: no cover - compiled
+    """The mean (x, y, z) of points ``P`` (n, 3)."""
+    n = P.shape[0]
+    c0 = c1 = c2 = 0.0
     for i in range(n):
-        ca0 += A[i, 0]
-        ca1 += A[i, 1]
-        ca2 += A[i, 2]
-        cb0 += B[i, 0]
-        cb1 += B[i, 1]
-        cb2 += B[i, 2]
-    ca0, ca1, ca2, cb0, cb1, cb2 = ca0 / n, ca1 / n, ca2 / n, cb0 / n, cb1 / n, cb2 / n
+        c0 += P[i, 0]
+        c1 += P[i, 1]
+        c2 += P[i, 2]
+    return c0 / n, c1 / n, c2 / n
+
+
+@numba.njit(**_JIT)
+def _cross_covariance(A, B, ca, cb):  # pragma: no cover - compiled
+    """The cross-covariance sum (a - ca)(b - cb)^T of ``A`` and ``B`` (n, 3) about their centroids ``ca``, ``cb``
+    (eq. 13), as its entries (sxx, sxy, sxz, syx, syy, syz, szx, szy, szz)."""
     sxx = sxy = sxz = syx = syy = syz = szx = szy = szz = 0.0
-    for i in range(n):  # cross-covariance sum (a - ca)(b - cb)^T, eq. (13)
-        ax, ay, az = A[i, 0] - ca0, A[i, 1] - ca1, A[i, 2] - ca2
-        bx, by, bz = B[i, 0] - cb0, B[i, 1] - cb1, B[i, 2] - cb2
+    for i in range(A.shape[0]):
+        ax, ay, az = A[i, 0] - ca[0], A[i, 1] - ca[1], A[i, 2] - ca[2]
+        bx, by, bz = B[i, 0] - cb[0], B[i, 1] - cb[1], B[i, 2] - cb[2]
         sxx += ax * bx
         sxy += ax * by
         sxz += ax * bz
@@ -267,6 +263,14 @@ def kabsch_attitude(A, B, out):  # pragma: no cover - compiled
         szx += az * bx
         szy += az * by
         szz += az * bz
+    return sxx, sxy, sxz, syx, syy, syz, szx, szy, szz
+
+
+@numba.njit(**_JIT)
+def _horn_matrix(s):  # pragma: no cover - compiled
+    """Horn's symmetric 4 x 4 matrix of the cross-covariance entries ``s`` (:func:`_cross_covariance`): the
+    eigenvector of its largest eigenvalue is the best rotation's unit quaternion (w, x, y, z)."""
+    sxx, sxy, sxz, syx, syy, syz, szx, szy, szz = s
     N = np.empty((4, 4))
     N[0, 0], N[0, 1], N[0, 2], N[0, 3] = sxx + syy + szz, syz - szy, szx - sxz, sxy - syx
     N[1, 1], N[1, 2], N[1, 3] = sxx - syy - szz, sxy + syx, szx + sxz
@@ -275,6 +279,13 @@ def kabsch_attitude(A, B, out):  # pragma: no cover - compiled
     for i in range(4):
         for j in range(i):
             N[i, j] = N[j, i]
+    return N
+
+
+@numba.njit(**_JIT)
+def _jacobi_eigenvectors(N):  # pragma: no cover - compiled
+    """The eigenvectors (columns) of the symmetric 4 x 4 ``N`` by cyclic Jacobi sweeps; ``N`` is diagonalised in
+    place, its diagonal the eigenvalues in the columns' order."""
     V = np.eye(4)
     scale = 0.0
     for i in range(4):
@@ -308,11 +319,12 @@ def kabsch_attitude(A, B, out):  # pragma: no cover - compiled
                     vkp, vkq = V[k, p], V[k, q]
                     V[k, p] = c * vkp - sn * vkq
                     V[k, q] = sn * vkp + c * vkq
-    best = 0
-    for i in range(1, 4):
-        if N[i, i] > N[best, best]:
-            best = i
-    w, x, y, z = V[0, best], V[1, best], V[2, best], V[3, best]
+    return V
+
+
+@numba.njit(**_JIT)
+def _quaternion_attitude(w, x, y, z, out):  # pragma: no cover - compiled
+    """(roll, pitch, yaw) of the rotation of quaternion (w, x, y, z), normalised here, into ``out``."""
     norm = math.sqrt(w * w + x * x + y * y + z * z)
     # the rotation matrix's third row and first column, as the SVD path reads them (eqs. 17-19)
     w, x, y, z = w / norm, x / norm, y / norm, z / norm
@@ -324,6 +336,25 @@ def kabsch_attitude(A, B, out):  # pragma: no cover - compiled
     out[0] = math.atan2(r21, r22)
     out[1] = math.atan2(-r20, math.hypot(r21, r22))
     out[2] = math.atan2(r10, r00)
+
+
+@numba.njit(**_JIT)
+def kabsch_attitude(A, B, out):  # pragma: no cover - compiled
+    """(roll, pitch, yaw) of the least-squares rigid fit of body points ``A`` (n, 3) onto world points ``B``
+    into ``out`` (eqs. 12-20; :func:`wheelleg_env.kinematics.attitude_from_points`).
+
+    The same optimum as the paper's SVD fit with the reflection guard, the best *proper* rotation, found by
+    Horn's closed form (1987): the unit quaternion is the eigenvector of the largest eigenvalue of a symmetric
+    4 x 4 matrix built from the cross-covariance, here by cyclic Jacobi sweeps (no LAPACK call, no allocation
+    on the heap beyond two small arrays). ``tests/test_hotpath.py`` holds it to the numpy SVD fit.
+    """
+    N = _horn_matrix(_cross_covariance(A, B, _centroid(A), _centroid(B)))
+    V = _jacobi_eigenvectors(N)
+    best = 0
+    for i in range(1, 4):
+        if N[i, i] > N[best, best]:
+            best = i
+    _quaternion_attitude(V[0, best], V[1, best], V[2, best], V[3, best], out)
 
 
 @numba.njit(**_JIT)

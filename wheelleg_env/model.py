@@ -15,6 +15,7 @@ who want the MJCF itself; a test checks that the file and the generator agree.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -57,9 +58,18 @@ def _rod_inertial(mass: float, start: np.ndarray, end: np.ndarray, radius: float
     return f'<inertial pos="{_v(*centre)}" mass="{mass:.9g}" fullinertia="{full}"/>'
 
 
-def robot_xml(geometry: RobotGeometry = GEOMETRY) -> str:
-    """The robot's MJCF <mujoco> document (robot only, no terrain): bodies, tendons, actuators, sensors."""
-    g = geometry
+class _LegFrame(NamedTuple):
+    """One leg's points in its link frames at the nominal cylinder length, and the knee's range about it."""
+
+    knee_range: tuple[float, float]  # knee joint range (rad) about the nominal HE angle, with a small margin
+    h: np.ndarray  # H in the arm frame
+    c: np.ndarray  # C in the arm frame
+    e_ref: np.ndarray  # E in the link frame (HE at the nominal cylinder length)
+    fork: np.ndarray  # the wheel centre G in the fork frame
+
+
+def _leg_frame(g: RobotGeometry) -> _LegFrame:
+    """The points of a leg's chain and its knee range, shared by the four legs."""
     phi_ref = float(kinematics.link_angle(g.cylinder_nominal_m, g))
     phi_lo = float(kinematics.link_angle(g.cylinder_max_m, g))  # longest cylinder: lowest HE
     phi_hi = float(kinematics.link_angle(g.cylinder_min_m, g))
@@ -69,20 +79,25 @@ def robot_xml(geometry: RobotGeometry = GEOMETRY) -> str:
     c = h + g.link_ch_m * np.array([np.cos(g.anchor_c_angle_rad), 0.0, np.sin(g.anchor_c_angle_rad)])
     e_ref = g.link_he_m * np.array([np.cos(phi_ref), 0.0, np.sin(phi_ref)])
     fork = np.array([0.0, 0.0, -g.fork_eg_m])
+    return _LegFrame(knee_range, h, c, e_ref, fork)
+
+
+def _base_height(g: RobotGeometry) -> float:
+    """The body's height (m) in the home keyframe: the four wheels on flat ground at z = 0, cylinders nominal."""
+    _, pz_nom = kinematics.leg_position(g.cylinder_nominal_m, g)
+    return g.wheel_radius_m - g.leg_origin_z_m + float(pz_nom)
+
+
+def _leg_xml(g: RobotGeometry, i: int, leg: str, lf: _LegFrame) -> str:
+    """Leg ``i``'s body tree: swing arm -> lower side HE -> fork -> steering -> wheel, with its sites."""
+    knee_range, h, c, e_ref, fork = lf
     r, w = g.wheel_radius_m, g.wheel_width_m
-    bx, by, bz = _box_inertia(g.body_mass_kg, g.body_length_m, g.body_width_m, g.body_height_m)
     wheel_i_axle = 0.5 * g.wheel_mass_kg * r * r
     wheel_i_tr = g.wheel_mass_kg * (3 * r * r + w * w) / 12.0
-    _, pz_nom = kinematics.leg_position(g.cylinder_nominal_m, g)
-    base_z = r - g.leg_origin_z_m + float(pz_nom)
-
-    legs = []
-    for i, leg in enumerate(LEG_NAMES):
-        o1 = g.leg_origins_m[i]
-        quat = "1 0 0 0" if LEG_SIGN_X[i] > 0 else "0 0 0 1"  # rear arms point backward: 180 deg about z
-        axis = g.arm_axis_sign[i]
-        legs.append(
-            f"""
+    o1 = g.leg_origins_m[i]
+    quat = "1 0 0 0" if LEG_SIGN_X[i] > 0 else "0 0 0 1"  # rear arms point backward: 180 deg about z
+    axis = g.arm_axis_sign[i]
+    return f"""
       <body name="{N.arm_body(leg)}" pos="{_v(*o1)}" quat="{quat}">
         <joint name="{N.swing_joint(leg)}" class="swing" axis="0 0 {axis:.0f}"/>
         {_rod_inertial(g.arm_mass_kg, np.zeros(3), c)}
@@ -118,22 +133,52 @@ def robot_xml(geometry: RobotGeometry = GEOMETRY) -> str:
           </body>
         </body>
       </body>"""
-        )
 
+
+def _worldbody_xml(g: RobotGeometry, base_z: float) -> str:
+    """The <worldbody>: the body box (IMU site, camera, underside corner sites) carrying the four legs."""
+    bx, by, bz = _box_inertia(g.body_mass_kg, g.body_length_m, g.body_width_m, g.body_height_m)
+    lf = _leg_frame(g)
+    legs = [_leg_xml(g, i, leg, lf) for i, leg in enumerate(LEG_NAMES)]
     corners = "\n".join(
         f'      <site name="{N.corner_site(leg)}" pos="{_v(*g.body_corners_underside_m[i])}" size="0.015"/>'
         for i, leg in enumerate(LEG_NAMES)
     )
-    tendons = "\n".join(
+    return f"""  <worldbody>
+    <body name="{N.BASE_BODY}" pos="0 0 {base_z:.9g}">
+      <freejoint name="{N.ROOT_JOINT}"/>
+      <inertial pos="0 0 0" mass="{g.body_mass_kg:.9g}" diaginertia="{_v(bx, by, bz)}"/>
+      <geom name="{N.BASE_GEOM}" type="box" size="{_v(g.body_length_m / 2, g.body_width_m / 2, g.body_height_m / 2)}"
+            contype="2" conaffinity="0" group="3" rgba="0.2 0.4 0.3 0.3" solref="0.005 1"/>
+      <geom class="visual" type="box" size="{_v(g.body_length_m / 2, g.body_width_m / 2, g.body_height_m / 2)}"
+            material="body"/>
+      <site name="{N.IMU_SITE}" pos="0 0 {g.imu_height_m:.9g}" size="0.03"/>
+      <camera name="{N.TRACK_CAMERA}" mode="trackcom" pos="-3.2 -4.2 2.4" xyaxes="0.8 -0.6 0 0.25 0.33 0.91"/>
+{corners}{"".join(legs)}
+    </body>
+  </worldbody>"""
+
+
+def _tendons_xml() -> str:
+    """One spatial tendon C-E per leg: the electric cylinder, whose length is L."""
+    return "\n".join(
         f'    <spatial name="{N.cylinder_tendon(leg)}" width="0.02" material="cylinder">'
         f'<site site="{N.leg_site_c(leg)}"/><site site="{N.leg_site_e(leg)}"/></spatial>'
         for leg in LEG_NAMES
     )
-    equalities = "\n".join(
+
+
+def _equalities_xml() -> str:
+    """The parallelogram's constraint per leg: fork angle = -HE angle."""
+    return "\n".join(
         f'    <joint name="{leg}_parallelogram" joint1="{N.fork_joint(leg)}" joint2="{N.knee_joint(leg)}" '
         f'polycoef="0 -1 0 0 0" solref="0.002 1"/>'
         for leg in LEG_NAMES
     )
+
+
+def _actuator_lines(g: RobotGeometry) -> list[str]:
+    """The actuators, each kind's four together: cylinder servos, arm swing, steering, then wheel drives."""
     v, f = g.cylinder_speed_limit_m_s, g.cylinder_force_limit_n
     actuators = []
     for leg in LEG_NAMES:
@@ -163,6 +208,11 @@ def robot_xml(geometry: RobotGeometry = GEOMETRY) -> str:
             f'kv="{g.wheel_speed_gain_nm_s:.9g}" ctrlrange="-60 60" '
             f'forcerange="{-g.wheel_torque_limit_nm:.9g} {g.wheel_torque_limit_nm:.9g}"/>'
         )
+    return actuators
+
+
+def _sensor_lines() -> list[str]:
+    """The sensors: the body's (IMU, velocity, centre of mass, contact), then each leg's six."""
     sensors = [
         f'    <framequat name="{N.IMU_QUAT}" objtype="site" objname="{N.IMU_SITE}"/>',
         f'    <gyro name="{N.IMU_GYRO}" site="{N.IMU_SITE}"/>',
@@ -180,10 +230,12 @@ def robot_xml(geometry: RobotGeometry = GEOMETRY) -> str:
             f'    <framepos name="{N.wheel_pos_sensor(leg)}" objtype="site" objname="{N.wheel_site(leg)}"/>',
             f'    <framezaxis name="{N.fork_tilt_sensor(leg)}" objtype="site" objname="{N.fork_tilt_site(leg)}"/>',
         ]
-    home_act = _v(*([g.cylinder_nominal_m] * 4))
-    return f"""<mujoco model="wheelleg">
-  <!-- Generated by wheelleg_env.model.robot_xml() from wheelleg_env.geometry.GEOMETRY; do not edit by hand. -->
-  <compiler angle="radian" autolimits="true"/>
+    return sensors
+
+
+def _preamble_xml(g: RobotGeometry) -> str:
+    """Compiler, physics options, visual settings, materials and the default classes of geoms and joints."""
+    return f"""  <compiler angle="radian" autolimits="true"/>
   <option timestep="{PHYSICS_TIMESTEP_S}" integrator="implicitfast" solver="Newton" iterations="20"
           ls_iterations="8" cone="pyramidal">
     <flag energy="disable"/>
@@ -225,31 +277,29 @@ def robot_xml(geometry: RobotGeometry = GEOMETRY) -> str:
     <default class="wheel">
       <joint type="hinge" axis="0 1 0" armature="0.05" damping="0.5"/>
     </default>
-  </default>
-  <worldbody>
-    <body name="{N.BASE_BODY}" pos="0 0 {base_z:.9g}">
-      <freejoint name="{N.ROOT_JOINT}"/>
-      <inertial pos="0 0 0" mass="{g.body_mass_kg:.9g}" diaginertia="{_v(bx, by, bz)}"/>
-      <geom name="{N.BASE_GEOM}" type="box" size="{_v(g.body_length_m / 2, g.body_width_m / 2, g.body_height_m / 2)}"
-            contype="2" conaffinity="0" group="3" rgba="0.2 0.4 0.3 0.3" solref="0.005 1"/>
-      <geom class="visual" type="box" size="{_v(g.body_length_m / 2, g.body_width_m / 2, g.body_height_m / 2)}"
-            material="body"/>
-      <site name="{N.IMU_SITE}" pos="0 0 {g.imu_height_m:.9g}" size="0.03"/>
-      <camera name="{N.TRACK_CAMERA}" mode="trackcom" pos="-3.2 -4.2 2.4" xyaxes="0.8 -0.6 0 0.25 0.33 0.91"/>
-{corners}{"".join(legs)}
-    </body>
-  </worldbody>
+  </default>"""
+
+
+def robot_xml(geometry: RobotGeometry = GEOMETRY) -> str:
+    """The robot's MJCF <mujoco> document (robot only, no terrain): bodies, tendons, actuators, sensors."""
+    g = geometry
+    base_z = _base_height(g)
+    home_act = _v(*([g.cylinder_nominal_m] * 4))
+    return f"""<mujoco model="wheelleg">
+  <!-- Generated by wheelleg_env.model.robot_xml() from wheelleg_env.geometry.GEOMETRY; do not edit by hand. -->
+{_preamble_xml(g)}
+{_worldbody_xml(g, base_z)}
   <tendon>
-{tendons}
+{_tendons_xml()}
   </tendon>
   <equality>
-{equalities}
+{_equalities_xml()}
   </equality>
   <actuator>
-{chr(10).join(actuators)}
+{chr(10).join(_actuator_lines(g))}
   </actuator>
   <sensor>
-{chr(10).join(sensors)}
+{chr(10).join(_sensor_lines())}
   </sensor>
   <keyframe>
     <key name="home" qpos="0 0 {base_z:.9g} 1 0 0 0{" 0" * 20}" act="{home_act}"/>

@@ -82,12 +82,12 @@ _MIRROR_NEGATED = ("roll", "roll_rate")
 def observation_block(size: int, layout: ObservationLayout = OBS_LAYOUT) -> int:
     """The size of one observation inside a policy input of ``size`` values: ``layout.size``, or
     ``layout.size + PREVIEW_SIZE`` with the terrain preview; the input is a whole multiple of it (the observation followed
-    by its filtered copies, ``baselines.history``)."""
+    by its filtered copies, ``wheelleg.learned.history``)."""
     base = next((b for b in (layout.size, layout.size + PREVIEW_SIZE) if size >= b and size % b == 0), None)
     if base is None:
         raise ValueError(f"observation has {size} values; known are {layout.size} or "
                          f"{layout.size + PREVIEW_SIZE} (with the terrain preview), or whole multiples of them "
-                         "(an observation followed by its filtered copies, baselines.history)")
+                         "(an observation followed by its filtered copies, wheelleg.learned.history)")
     return base
 
 
@@ -99,10 +99,10 @@ def mirror_map(size: int = OBS_LAYOUT.size, layout: ObservationLayout = OBS_LAYO
     layout (``size = layout.size + PREVIEW_SIZE``: 4 legs x ``PREVIEW_AHEAD_M``, leg-major) is permuted by leg too. Returns
     ``(index (size,) int64, sign (size,) float64 of +-1)``, an involution (``index[index] == arange``). A whole
     multiple of either size is mirrored block by block (the observation followed by its filtered copies,
-    ``baselines.history``). Shared by :func:`mirror_observation` and the symmetric policy (``train.symmetric``).
+    ``wheelleg.learned.history``). Shared by :func:`mirror_observation` and the symmetric policy (``wheelleg.train.symmetric``).
 
     ``preview_size`` > 0 (4 x the preview's points): the input ends in one terrain preview of that many values,
-    leg-major (a preview policy's input, ``baselines.history``: the observation, its filtered copies, then the
+    leg-major (a preview policy's input, ``wheelleg.learned.history``: the observation, its filtered copies, then the
     preview unfiltered), and what comes before it is a whole multiple of ``layout.size``."""
     if preview_size:
         if preview_size < 0 or preview_size % 4 or size - preview_size < layout.size \

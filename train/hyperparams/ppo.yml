@@ -1,23 +1,23 @@
 # PPO hyper-parameters, rl-baselines3-zoo format (loads in `python -m rl_zoo3.train -conf` unchanged), keyed by
 # env id. The project's extras are spelt in zoo's own keys (train/zoo.py):
-# - `policy: train.symmetric.MirrorActorCriticPolicy` is MlpPolicy made exactly left-right symmetric
+# - `policy: wheelleg.train.symmetric.MirrorActorCriticPolicy` is MlpPolicy made exactly left-right symmetric
 #   (`policy: MlpPolicy` gives the plain one); its `callback` keeps the normalisation statistics symmetric;
-# - `vec_env_wrapper: train.zoo.ObservationHistory` appends exponential filters of the observation
-#   (baselines/history.py) to the policy input;
-# - `env_wrapper: train.zoo.ResidualOnController` makes the action a residual on a scripted controller
-#   (baselines/residual.py); the policy files record it and the loaders compose the same action.
+# - `vec_env_wrapper: wheelleg.train.zoo.ObservationHistory` appends exponential filters of the observation
+#   (learned/history.py) to the policy input;
+# - `env_wrapper: wheelleg.train.zoo.ResidualOnController` makes the action a residual on a scripted controller
+#   (learned/residual.py); the policy files record it and the loaders compose the same action.
 # Workers of other env ids in the same VecEnv (`mix_envs`) have no zoo key: they are in ppo.extras.yml,
 # which only `wheelleg train` reads.
 WheelLeg-Course-v0:
   n_envs: 2
   n_timesteps: 1024000  # 10 x 102,400; the learning rate decays to 0 over it (rl-design.md, sec. 14)
-  policy: train.symmetric.MirrorActorCriticPolicy
-  callback: train.zoo.SymmetriseObsRms
-  # exponential filters of the observation appended to the policy input (baselines/history.py)
+  policy: wheelleg.train.symmetric.MirrorActorCriticPolicy
+  callback: wheelleg.train.zoo.SymmetriseObsRms
+  # exponential filters of the observation appended to the policy input (learned/history.py)
   vec_env_wrapper:
-    - train.zoo.ObservationHistory:
+    - wheelleg.train.zoo.ObservationHistory:
         taus_s: [0.2, 0.5, 1.0]
-  # the action is a residual on pid (baselines.residual): the policy's output, without its heave and at half the
+  # the action is a residual on pid (wheelleg.learned.residual): the policy's output, without its heave and at half the
   # speed limit, is added to pid's command. From scratch with the plain action, PPO was at 2.9 deg RMS pitch on the
   # paper course after 2M steps and drove its body onto the ground; with the residual on the paper's pid 0.98
   # (3 seeds, 3.07M steps; pid 0.97), beating pid on the diagonal and the hills only (docs/rl-design.md, sections
@@ -25,7 +25,7 @@ WheelLeg-Course-v0:
   # pid on all three (IQM; the paper course's gain is the base's; section 13). wheelleg train wraps every worker, the
   # mix workers too.
   env_wrapper:
-    - train.zoo.ResidualOnController:
+    - wheelleg.train.zoo.ResidualOnController:
         base: pid
         scale: 0.5
         # pid with its stroke-centring heave (1 s) and a 0.05 / 0.02 deg engage / release threshold
@@ -64,8 +64,8 @@ WheelLeg-Course-v0:
 WheelLeg-InSitu-v0:
   n_envs: 4
   n_timesteps: !!float 5e5
-  policy: train.symmetric.MirrorActorCriticPolicy
-  callback: train.zoo.SymmetriseObsRms
+  policy: wheelleg.train.symmetric.MirrorActorCriticPolicy
+  callback: wheelleg.train.zoo.SymmetriseObsRms
   normalize: "{'norm_obs': True, 'norm_reward': True}"
   n_steps: 512
   batch_size: 256

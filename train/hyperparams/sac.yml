@@ -10,10 +10,10 @@ WheelLeg-Course-v0:
   # and tight release, as ppo.yml's), observation filters, preview. On the paper's pid (before 2026-12-17), 3 seeds
   # x 200k: course-paper 6.41 / 1.31 deg max pitch / roll (IQM; docs/rl-design.md, section 15)
   vec_env_wrapper:
-    - train.zoo.ObservationHistory:
+    - wheelleg.train.zoo.ObservationHistory:
         taus_s: [0.2, 0.5, 1.0]
   env_wrapper:
-    - train.zoo.ResidualOnController:
+    - wheelleg.train.zoo.ResidualOnController:
         base: pid
         scale: 0.5
         base_params:

@@ -9,10 +9,10 @@ WheelLeg-Course-v0:
   # the action and observation of PPO's and SAC's course entries (ppo.yml, sac.yml): a residual on pid with its
   # stroke-centring heave, observation filters, the preview (before 2026-12-17: the plain action, no preview)
   vec_env_wrapper:
-    - train.zoo.ObservationHistory:
+    - wheelleg.train.zoo.ObservationHistory:
         taus_s: [0.2, 0.5, 1.0]
   env_wrapper:
-    - train.zoo.ResidualOnController:
+    - wheelleg.train.zoo.ResidualOnController:
         base: pid
         scale: 0.5
         base_params:

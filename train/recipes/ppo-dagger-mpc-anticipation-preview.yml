@@ -21,7 +21,7 @@
 algo: ppo
 env_id: WheelLeg-Course-v0
 # the policy's output is a residual on exact's roll and twist: twice the speed limit per unit, the heave included,
-# so any command mpc gives is one the residual composes (baselines.residual.ResidualSpec.residual_for)
+# so any command mpc gives is one the residual composes (wheelleg.learned.residual.ResidualSpec.residual_for)
 residual:
   base: exact
   scale: 2.0

@@ -3,7 +3,7 @@
 # DAgger imitation of `mpc` (the receding-horizon controller with terrain preview) into an SB3 PPO policy that sees
 # the same preview as its teacher: the env's terrain_preview at mpc's distances (-0.2 to 2.0 m every 0.05 m ahead
 # of each wheel, 180 values), which passes the 0.2 / 0.5 / 1 s observation filters unfiltered at the end of the
-# input (baselines/history.py). The policy is left-right symmetric by construction (MirrorMlpPolicy, from
+# input (learned/history.py). The policy is left-right symmetric by construction (MirrorMlpPolicy, from
 # train/hyperparams/ppo.yml; the mirror swaps the preview by wheel). Training terrains: the "mix" of ppo.yml
 # (paper, paper-diagonal, hills with seeds < 1000); the field suite and hills seeds >= 1000 stay unseen.
 # Counterfactual samples (a visited observation with a random left-right asymmetry, labelled by a copy of mpc in

@@ -2,7 +2,7 @@
 #   wheelleg train --recipe ppo-dagger-mpc-residual-preview --seed SEED
 # DAgger imitation of `mpc` into an SB3 PPO policy that sees mpc's terrain preview (180 heights, as in
 # ppo-dagger-mpc-preview.yml) and whose output is a residual on `exact`: the robot runs exact's command plus the
-# policy's, and the policy learns the difference between mpc's command and exact's (train.imitation, residual
+# policy's, and the policy learns the difference between mpc's command and exact's (wheelleg.train.imitation, residual
 # labels). Where the two agree (the paper course's roll, which exact holds to hundredths) the residual has nothing
 # to learn, so a student's weak antisymmetric gain no longer sets the roll: exact's feedback stays in the loop;
 # what the residual learns is what mpc does with the preview. Counterfactual samples are labelled by copies of
@@ -17,7 +17,7 @@
 algo: ppo
 env_id: WheelLeg-Course-v0
 # the policy's output is a residual on exact: twice the speed limit per unit, the heave included, so any command
-# mpc gives is one the residual composes (baselines.residual.ResidualSpec.residual_for)
+# mpc gives is one the residual composes (wheelleg.learned.residual.ResidualSpec.residual_for)
 residual:
   base: exact
   scale: 2.0

@@ -1,7 +1,7 @@
 # A preview policy whose roll stays under exact's feedback (#16 item 3):
 #   wheelleg train --recipe ppo-dagger-mpc-roll-residual-preview --seed SEED
 # ppo-dagger-mpc-preview.yml (the same teacher, preview, filters, mirror, mix, rounds and loss weights), with the
-# policy's output a residual on the left-right antisymmetric part of `exact`'s command (baselines.residual,
+# policy's output a residual on the left-right antisymmetric part of `exact`'s command (wheelleg.learned.residual,
 # part=antisymmetric: exact's roll and twist, (u - M u) / 2): the robot runs exact's roll and twist plus the
 # policy's output at twice the speed limit per unit, the heave included, and DAgger fits the residual that composes
 # mpc's command. On a course that is level across the base is zero and the policy owns the pitch and heave as the
@@ -17,7 +17,7 @@
 algo: ppo
 env_id: WheelLeg-Course-v0
 # the policy's output is a residual on exact's roll and twist: twice the speed limit per unit, the heave included,
-# so any command mpc gives is one the residual composes (baselines.residual.ResidualSpec.residual_for)
+# so any command mpc gives is one the residual composes (wheelleg.learned.residual.ResidualSpec.residual_for)
 residual:
   base: exact
   scale: 2.0

@@ -1,7 +1,7 @@
 # PPO of a residual on mpc with the terrain preview (#16 item 3: "learnt however works best"), from the repository's
 # root:
 #   wheelleg train --recipe ppo-residual-mpc-preview --seed SEED
-# The policy's action is a residual on mpc (baselines/residual.py): mpc's command (today's defaults, 3 s horizon; it
+# The policy's action is a residual on mpc (learned/residual.py): mpc's command (today's defaults, 3 s horizon; it
 # reads the same 45-point preview, -0.2 to 2.0 m ahead of each wheel, from the observation) plus the policy's output
 # at a quarter of the speed limit, without heave. The network starts at a zero mean (SB3's action head), so the
 # untrained policy is mpc, and PPO learns on the course mix (ppo.yml's course entry: domain randomisation, random

@@ -196,6 +196,34 @@ class WheelLegBaseEnv(MujocoEnv):
         geometry: RobotGeometry = GEOMETRY,
     ):
         check_arguments(ARGUMENTS, {k: v for k, v in locals().items() if k not in ("self", "terrain")})
+        self._init_robot(
+            terrain, terrain_kwargs, geometry, cylinder_speed_limit_mm_s, airborne_force_fraction,
+            airborne_time_limit_s, com_height_danger_m,
+        )  # fmt: skip
+        self._init_reward(
+            level_weight, level_scale_deg, tilt_weight, virtual_leg_weight, com_height_weight, com_height_scale_m,
+            action_rate_weight, com_height_danger_m, termination_penalty,
+        )  # fmt: skip
+        n_preview = self._init_preview(terrain_preview, terrain_preview_distances_m, preview_error)
+        if domain_randomization is True:
+            domain_randomization = DomainRandomization()
+        self._dr: DomainRandomization | None = domain_randomization or None
+        self._max_episode_s = max_episode_s
+        self._settle_s = settle_s
+        self._init_mujoco_env(OBS_LAYOUT.size + n_preview, render_mode, width, height)
+        self._init_step_state(airborne_time_limit_s, n_preview)
+
+    def _init_robot(
+        self,
+        terrain: Any,
+        terrain_kwargs: dict[str, Any] | None,
+        geometry: RobotGeometry,
+        cylinder_speed_limit_mm_s: float,
+        airborne_force_fraction: float,
+        airborne_time_limit_s: float,
+        com_height_danger_m: float,
+    ) -> None:
+        """The robot's geometry (with the cylinder speed limit), the terrain (None: the flat plane) and the spec."""
         from wheelleg_env.terrain import make_terrain  # floor 1; imported here to keep module import light
 
         self.geometry = geometry.replace(cylinder_speed_limit_m_s=cylinder_speed_limit_mm_s / 1e3)
@@ -208,6 +236,20 @@ class WheelLegBaseEnv(MujocoEnv):
             airborne_time_limit_s=airborne_time_limit_s,
             com_height_danger_m=com_height_danger_m,
         )
+
+    def _init_reward(
+        self,
+        level_weight: float,
+        level_scale_deg: float,
+        tilt_weight: float,
+        virtual_leg_weight: float,
+        com_height_weight: float,
+        com_height_scale_m: float,
+        action_rate_weight: float,
+        com_height_danger_m: float,
+        termination_penalty: float,
+    ) -> None:
+        """The reward terms' weights, the reward kernel's parameters and the termination penalty."""
         self._weights = {
             "level": level_weight,
             "tilt": tilt_weight,
@@ -223,6 +265,15 @@ class WheelLegBaseEnv(MujocoEnv):
             TIP_OVER_RAD,
         )  # fmt: skip
         self._termination_penalty = float(termination_penalty)
+
+    def _init_preview(
+        self,
+        terrain_preview: bool,
+        terrain_preview_distances_m: Any,
+        preview_error: PreviewError | dict[str, float] | None,
+    ) -> int:
+        """The terrain preview's switch, distances and error model, checked; the number of preview samples in
+        the observation (0 with the preview off)."""
         self._terrain_preview = bool(terrain_preview)
         dist = DEFAULT_PREVIEW_DISTANCES_M if terrain_preview_distances_m is None else terrain_preview_distances_m
         try:
@@ -244,15 +295,12 @@ class WheelLegBaseEnv(MujocoEnv):
         if preview_error is not None and not isinstance(preview_error, PreviewError):
             raise ValueError(f"preview_error must be a PreviewError, a dict of its fields or None; got {preview_error!r}")
         self._preview_error: PreviewError | None = preview_error
-        n_preview = 4 * d_arr.size if self._terrain_preview else 0
-        if domain_randomization is True:
-            domain_randomization = DomainRandomization()
-        self._dr: DomainRandomization | None = domain_randomization or None
-        self._max_episode_s = max_episode_s
-        self._settle_s = settle_s
+        return 4 * d_arr.size if self._terrain_preview else 0
+
+    def _init_mujoco_env(self, obs_size: int, render_mode: str | None, width: int, height: int) -> None:
+        """Gymnasium's MujocoEnv on the scene (built by :meth:`_initialize_simulation`), with the tracking camera."""
         install_warning_handler()  # MuJoCo's warnings to Python's, never a MUJOCO_LOG.TXT in the cwd
         frame_skip = int(round(self.geometry.control_period_s / robot_model.PHYSICS_TIMESTEP_S))
-        obs_size = OBS_LAYOUT.size + n_preview
         observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_size,), dtype=np.float32)
         MujocoEnv.__init__(
             self,
@@ -268,6 +316,9 @@ class WheelLegBaseEnv(MujocoEnv):
         # Gymnasium's renderer resets its free camera (id -1) to mjCAMERA_FREE at every frame, which drops the
         # tracking of DEFAULT_CAMERA_CONFIG: with no camera id the configured tracking camera stays
         self.mujoco_renderer.camera_id = None
+
+    def _init_step_state(self, airborne_time_limit_s: float, n_preview: int) -> None:
+        """The action space, the model's named addresses, the observation builder and the per-step state."""
         self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self.index = robot_model.RobotIndex(self.model)
         self.builder = ObservationBuilder(

@@ -14,7 +14,8 @@ from wheelleg_env.envs.checks import Flag, Real, check_arguments
 #: What each argument may be: the base env's and these (checked at construction).
 ARGUMENTS = {**base.ARGUMENTS, "speed_kmh": Real(0.0, 10.0, lo_open=True, unit="km/h"), "random_start": Flag()}
 from wheelleg_env.geometry import LEG_SIGN_X
-from wheelleg_env.terrain.fields import TRAIN_SEEDS_BELOW  # re-exported: eval.scenarios reads it here
+from wheelleg_env.terrain.fields import TRAIN_SEEDS_BELOW  # re-exported: wheelleg.eval.scenarios reads it here
+from wheelleg_env.terrain import FILE_SUFFIXES, TERRAIN_ALIASES, TERRAIN_NAMES, terrain_names_text
 
 
 #: Terrains drawn afresh at every reset, and what each draws (uniformly).
@@ -151,6 +152,9 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
         self._reset_seed: int | None = None
         self._field_choice: tuple[str, int] | None = None
         key = terrain.strip().lower() if isinstance(terrain, str) else None
+        if (key is not None and key not in DRAWN_TERRAINS and key.replace("_", "-") not in TERRAIN_ALIASES
+                and key.replace("_", "-") not in TERRAIN_NAMES and not key.endswith(FILE_SUFFIXES)):
+            raise ValueError(f"unknown terrain {terrain!r}; allowed: {terrain_names_text(DRAWN_TERRAINS)}")
         if key in DRAWN_TERRAINS:
             if kwargs.get("terrain_kwargs"):  # (checked before the initial terrain's own are set below)
                 raise ValueError(f"terrain={terrain!r} takes no terrain_kwargs (it draws {DRAWN_TERRAINS[key]})")

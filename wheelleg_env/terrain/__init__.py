@@ -76,6 +76,24 @@ Terrain.from_file = staticmethod(from_file)  # type: ignore[attr-defined]
 Terrain.from_array = staticmethod(from_array)  # type: ignore[attr-defined]
 
 TERRAIN_NAMES: tuple[str, ...] = ("flat", "slope", "paper", "paper-diagonal", "hills", "field")
+#: The evaluation's scenario names for the same courses, accepted as terrain names, so one name serves
+#: ``gym.make(..., terrain=...)`` and ``wheelleg eval --scenario``.
+TERRAIN_ALIASES: dict[str, str] = {"course-paper": "paper", "course-diagonal": "paper-diagonal"}
+#: What a terrain name needs beyond itself (``terrain_kwargs`` in gym.make).
+TERRAIN_NEEDS: dict[str, str] = {"field": "terrain_kwargs family and seed"}
+
+
+def terrain_names_text(extra: dict[str, str] | None = None) -> str:
+    """The terrain names as a refusal lists them: each name, its alias and what it needs, then ``extra``
+    (name -> what it is: the course env's drawn terrains), then the height files."""
+    alias_of = {v: k for k, v in TERRAIN_ALIASES.items()}
+    parts = []
+    for name in TERRAIN_NAMES:
+        notes = [f"or {alias_of[name]}"] if name in alias_of else []
+        notes += [f"needs {TERRAIN_NEEDS[name]}"] if name in TERRAIN_NEEDS else []
+        parts.append(f"{name} ({'; '.join(notes)})" if notes else name)
+    parts += [f"{k} (draws {v})" for k, v in (extra or {}).items()]
+    return f"{', '.join(parts)}, or a height file ({', '.join(FILE_SUFFIXES)})"
 
 _CONSTRUCTORS: dict[str, Callable[..., Terrain]] = {
     "flat": flat,
@@ -100,11 +118,9 @@ def make_terrain(spec: "str | os.PathLike | Terrain | np.ndarray", **kwargs: Any
         kwargs = {"path": spec, **kwargs}
     elif isinstance(spec, str):
         key = spec.strip().lower().replace("_", "-")
+        key = TERRAIN_ALIASES.get(key, key)
         if key not in _CONSTRUCTORS:
-            raise ValueError(
-                f"unknown terrain {spec!r}; allowed names: {', '.join(TERRAIN_NAMES)}, or a height file "
-                f"({', '.join(FILE_SUFFIXES)})"
-            )
+            raise ValueError(f"unknown terrain {spec!r}; allowed: {terrain_names_text()}")
         builder = _CONSTRUCTORS[key]
     elif isinstance(spec, (np.ndarray, list, tuple)):
         builder = from_array

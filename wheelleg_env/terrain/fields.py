@@ -14,7 +14,7 @@ run-in of :data:`FIELD_RUN_IN_M` and ends with a flat run-out, is :data:`FIELD_W
 ``cross-slope``     a cross slope of 5-10 deg (roll) with small steps across the path or scattered rocks
 ==================  ============================================================================================
 
-Seeds: evaluation draws fields with seeds >= 1000 (``eval.scenarios``' ``field-suite``), training below 1000
+Seeds: evaluation draws fields with seeds >= 1000 (``wheelleg.eval.scenarios``' ``field-suite``), training below 1000
 (``WheelLeg-Course-v0`` with ``terrain="field-suite"`` draws a family and a seed < 1000 at every reset).
 """
 
@@ -100,7 +100,7 @@ FIELD_FEATURES_M = 14.0  # the stretch that holds the features
 FIELD_RUN_OUT_M = 3.0  # flat after the features, before the course's end
 FIELD_COURSE_M = FIELD_RUN_IN_M + FIELD_FEATURES_M + FIELD_RUN_OUT_M
 FIELD_WIDTH_M = 8.0
-#: Training draws terrain and start seeds below this; evaluation (``eval.scenarios.EVAL_SEED_BASE``) scores
+#: Training draws terrain and start seeds below this; evaluation (``wheelleg.eval.scenarios.EVAL_SEED_BASE``) scores
 #: from it up, so a policy is scored on hills, fields and starts it never saw. The one definition.
 TRAIN_SEEDS_BELOW = 1000
 

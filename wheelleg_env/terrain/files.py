@@ -54,7 +54,7 @@ import math
 import warnings
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -406,6 +406,194 @@ def _ray_box(p: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tu
     return (t0, t1) if t0 <= t1 else None
 
 
+class _DrivingLine(NamedTuple):
+    """The driving line in the file's frame (m): the file's box [lo, hi], the heading's unit vector ``d`` and its
+    left normal ``n``, the start, where the line is on the file (``t_in`` >= 0 to ``t_out``, along it from the
+    start) and the course's end ``end_x`` (along it from the start)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    d: np.ndarray
+    n: np.ndarray
+    start: np.ndarray
+    t_in: float
+    t_out: float
+    end_x: float
+
+    def file_xy(self, along: Any, across: Any) -> tuple[Any, Any]:
+        """The file's (x, y) of points ``along`` the line from the start and ``across`` it (to its left)."""
+        start, d, n = self.start, self.d, self.n
+        return start[0] + along * d[0] + across * n[0], start[1] + along * d[1] + across * n[1]
+
+
+def _check_placement(p: Path, heading_deg: Any, origin_xy: Any) -> tuple[float, np.ndarray | None]:
+    """The heading (deg) and the start (the file's frame, m; None when not given), checked before the file is
+    read."""
+    try:
+        heading = float(heading_deg)
+    except (TypeError, ValueError):
+        heading = float("nan")
+    if not np.isfinite(heading):
+        raise _err(p, f"heading_deg {heading_deg!r}", "a finite angle in degrees")
+    if origin_xy is None:
+        return heading, None
+    try:
+        start = np.asarray(origin_xy, dtype=np.float64).reshape(2)
+    except (TypeError, ValueError):
+        start = np.full(2, np.nan)
+    if not np.all(np.isfinite(start)):
+        raise _err(p, f"origin {origin_xy!r}", "two finite numbers X Y (m, in the file's frame)")
+    return heading, start
+
+
+def _driving_line(
+    p: Path,
+    origin_xy: tuple[float, float],
+    c_in: float,
+    shape: tuple[int, int],
+    heading: float,
+    start: np.ndarray | None,
+) -> _DrivingLine:
+    """Lay the driving line on the oriented grid of ``shape`` (sample [0, 0] at ``origin_xy``, cells ``c_in``):
+    without a start, through the field's centre with :data:`RUN_IN_M` of run-in. Refuses a line that misses the
+    field and a course shorter than :data:`MIN_COURSE_M`."""
+    nrow, ncol = shape
+    lo = np.array(origin_xy)
+    hi = lo + c_in * np.array([ncol - 1, nrow - 1])
+    a = math.radians(heading)
+    d, n = np.array([math.cos(a), math.sin(a)]), np.array([-math.sin(a), math.cos(a)])
+    if start is None:
+        centre = (lo + hi) / 2
+        t_in, _ = _ray_box(centre, d, lo, hi)  # type: ignore[misc]  # the centre is inside
+        start = centre + (t_in - RUN_IN_M) * d
+    hit = _ray_box(start, d, lo, hi)
+    if hit is None or hit[1] <= 0:
+        raise _err(p, f"the driving line from ({start[0]:.2f}, {start[1]:.2f}) at heading {heading:g} deg misses "
+                   f"the field (x in [{lo[0]:.2f}, {hi[0]:.2f}], y in [{lo[1]:.2f}, {hi[1]:.2f}] m)",
+                   "an origin on or before the field and a heading that crosses it")
+    t_in, t_out = max(hit[0], 0.0), hit[1]
+    end_x = t_out - END_MARGIN_M
+    if end_x < MIN_COURSE_M:
+        raise _err(p, f"the course from the start to {END_MARGIN_M:g} m before the far edge is {end_x:.3g} m long",
+                   f"at least {MIN_COURSE_M:g} m of field along the heading ahead of the start")
+    return _DrivingLine(lo, hi, d, n, start, t_in, t_out, end_x)
+
+
+def _world_axes(p: Path, line: _DrivingLine, c_out: float) -> tuple[np.ndarray, np.ndarray]:
+    """The world grid's sample coordinates (m, from the start): ``xs`` along the line from
+    :data:`~wheelleg_env.terrain.grid.BACK_MARGIN_M` behind the start to where it leaves the file, ``ys`` across it,
+    centred on it as wide as the file at the course's middle (within limits). Refuses a grid past the size limits."""
+    # the field across the line at the course's middle, both sides (the world field is centred on the line)
+    mid = line.start + 0.5 * (line.t_in + line.t_out) * line.d
+    across = _ray_box(mid, line.n, line.lo, line.hi)
+    half_w = max(abs(across[0]), abs(across[1])) if across else 0.0
+    half_w = float(min(max(half_w, ROBOT_HALF_WIDTH_M + 0.5), MAX_HALF_WIDTH_M))
+    ncol_out = int(math.ceil((BACK_MARGIN_M + line.t_out) / c_out)) + 1
+    nrow_out = 2 * int(math.ceil(half_w / c_out)) + 1
+    if ncol_out * nrow_out > 4_000_000 or max(ncol_out, nrow_out) > 10_000:
+        raise _err(p, f"the course would need {nrow_out} x {ncol_out} cells of {c_out:.4g} m",
+                   "at most 10000 per side and 4000000 in all: crop the file or give an origin nearer its far edge")
+    xs = -BACK_MARGIN_M + c_out * np.arange(ncol_out)
+    ys = c_out * (np.arange(nrow_out) - (nrow_out - 1) / 2)
+    return xs, ys
+
+
+def _resample_onto(
+    heights: np.ndarray,
+    c_in: float,
+    c_out: float,
+    resample: bool,
+    line: _DrivingLine,
+    xs: np.ndarray,
+    ys: np.ndarray,
+) -> np.ndarray:
+    """The file's heights (oriented, cells ``c_in``) at the world grid's samples: bilinear, after a k x k average
+    where resampling to cells k >= 2 times coarser; off the file, the nearest sample on its edge."""
+    X, Y = np.meshgrid(xs, ys)
+    U, V = line.file_xy(X, Y)
+    from scipy import ndimage
+
+    nrow, ncol = heights.shape
+    lo = line.lo
+    src = heights
+    k = int(round(c_out / c_in))
+    if resample and k >= 2:  # average over k x k samples first, so no detail finer than a cell aliases
+        src = ndimage.uniform_filter(heights, size=k, mode="nearest")
+    cols = np.clip((U - lo[0]) / c_in, 0.0, ncol - 1)
+    rows = np.clip((V - lo[1]) / c_in, 0.0, nrow - 1)
+    return ndimage.map_coordinates(src, [rows.ravel(), cols.ravel()], order=1, mode="nearest").reshape(X.shape)
+
+
+def _check_path_on_file(p: Path, line: _DrivingLine, c_in: float) -> None:
+    """Refuse a robot's path that leaves the file: the footprint's centre line and sides, from where it is on the
+    file to the end."""
+    lo, hi = line.lo, line.hi
+    x_from = line.t_in + (1.0 if line.t_in > 0 else -ROBOT_HALF_LENGTH_M)
+    px = np.arange(x_from, line.end_x + ROBOT_HALF_LENGTH_M + 1e-9, min(c_in, 0.25))
+    for py in (-ROBOT_HALF_WIDTH_M, 0.0, ROBOT_HALF_WIDTH_M):
+        pu, pv = line.file_xy(px, py)
+        off = (pu < lo[0] - 1e-6) | (pu > hi[0] + 1e-6) | (pv < lo[1] - 1e-6) | (pv > hi[1] + 1e-6)
+        if off.any():
+            i = int(np.argmax(off))
+            raise _err(p, f"the robot's path leaves the field at {px[i]:.2f} m along the line, {py:+.2f} m across "
+                       f"(file coordinates ({pu[i]:.2f}, {pv[i]:.2f}); the field spans x in [{lo[0]:.2f}, "
+                       f"{hi[0]:.2f}], y in [{lo[1]:.2f}, {hi[1]:.2f}] m)",
+                       f"a path {2 * ROBOT_HALF_WIDTH_M:g} m wide on the field: choose --origin / --heading-deg")
+
+
+def _warn_if_transposed(p: Path, line: _DrivingLine) -> None:
+    """Warn (for :func:`from_file`'s caller) when the file is much wider across the heading than along it."""
+    d, n = line.d, line.n
+    ext = line.hi - line.lo
+    along, across_ext = abs(ext[0] * d[0]) + abs(ext[1] * d[1]), abs(ext[0] * n[0]) + abs(ext[1] * n[1])
+    if across_ext > TRANSPOSED_RATIO * along:
+        warnings.warn(
+            f"{p}: the field is {across_ext:.1f} m across the driving direction and {along:.1f} m along it: "
+            f"transposed? Rows run across the driving direction, columns along it (or give --heading-deg 90)",
+            TerrainWarning,
+            stacklevel=3,
+        )
+
+
+def _file_terrain(
+    p: Path,
+    label: str,
+    h_out: np.ndarray,
+    c_out: float,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    line: _DrivingLine,
+    source: dict[str, Any],
+) -> Terrain:
+    """The :class:`Terrain` of the resampled heights, described from its ``source`` record; its problems are
+    reported as the file's."""
+    nrow, ncol = source["file_shape"]
+    c_in, heading, n_filled = source["file_cell_size_m"], source["heading_deg"], source["nodata_filled"]
+    start = line.start
+    try:
+        t = Terrain(
+            name=label,
+            heights_m=h_out,
+            cell_size_m=c_out,
+            origin_xy_m=(float(xs[0]), float(ys[0])),
+            start_x_m=0.0,
+            end_x_m=float(line.end_x),
+            description=(
+                f"{p.name}: {nrow} x {ncol} samples at {c_in:g} m, driven at {heading:g} deg from "
+                f"({start[0]:.2f}, {start[1]:.2f}) to {END_MARGIN_M:g} m before the far edge; "
+                + (f"resampled bilinearly to {c_out:.4g} m cells" if source["resampled"] else f"{c_out:.4g} m cells")
+                + (f"; {n_filled} nodata sample(s) filled from their nearest" if n_filled else "")
+            ),
+            source=source,
+        )
+    except ValueError as exc:
+        raise _err(p, str(exc), "heights within the limits of wheelleg_env.terrain.grid") from None
+    problem = robot_fit_problem(t)
+    if problem:  # pragma: no cover - the placement above makes room; kept as the invariant's guard
+        raise _err(p, problem, "a field that holds the robot's path")
+    return t
+
+
 def from_file(
     path: Any,
     cell_size_m: float | None = None,
@@ -428,89 +616,18 @@ def from_file(
         raise _err(p, f"unknown file type {p.suffix!r}", ", ".join(FILE_SUFFIXES))
     if not p.is_file():
         raise _err(p, "no such file", "a readable file of type " + ", ".join(FILE_SUFFIXES))
-    try:
-        heading = float(heading_deg)
-    except (TypeError, ValueError):
-        heading = float("nan")
-    if not np.isfinite(heading):
-        raise _err(p, f"heading_deg {heading_deg!r}", "a finite angle in degrees")
-    if origin_xy is not None:
-        try:
-            start = np.asarray(origin_xy, dtype=np.float64).reshape(2)
-        except (TypeError, ValueError):
-            start = np.full(2, np.nan)
-        if not np.all(np.isfinite(start)):
-            raise _err(p, f"origin {origin_xy!r}", "two finite numbers X Y (m, in the file's frame)")
+    heading, start = _check_placement(p, heading_deg, origin_xy)
     grid = _READERS[suffix](p, cell_size_m)
     heights, n_filled = _fill_nodata(p, grid.heights, fill_nodata)  # rows and columns as in the file
     heights = grid.oriented(heights)
     c_in = grid.cell_m
     nrow, ncol = heights.shape
-    lo = np.array(grid.origin_xy)
-    hi = lo + c_in * np.array([ncol - 1, nrow - 1])
-    a = math.radians(heading)
-    d, n = np.array([math.cos(a), math.sin(a)]), np.array([-math.sin(a), math.cos(a)])
-    if origin_xy is None:
-        centre = (lo + hi) / 2
-        t_in, _ = _ray_box(centre, d, lo, hi)  # type: ignore[misc]  # the centre is inside
-        start = centre + (t_in - RUN_IN_M) * d
-    hit = _ray_box(start, d, lo, hi)
-    if hit is None or hit[1] <= 0:
-        raise _err(p, f"the driving line from ({start[0]:.2f}, {start[1]:.2f}) at heading {heading:g} deg misses "
-                   f"the field (x in [{lo[0]:.2f}, {hi[0]:.2f}], y in [{lo[1]:.2f}, {hi[1]:.2f}] m)",
-                   "an origin on or before the field and a heading that crosses it")
-    t_in, t_out = max(hit[0], 0.0), hit[1]
-    end_x = t_out - END_MARGIN_M
-    if end_x < MIN_COURSE_M:
-        raise _err(p, f"the course from the start to {END_MARGIN_M:g} m before the far edge is {end_x:.3g} m long",
-                   f"at least {MIN_COURSE_M:g} m of field along the heading ahead of the start")
-    # the field across the line at the course's middle, both sides (the world field is centred on the line)
-    mid = start + 0.5 * (t_in + t_out) * d
-    across = _ray_box(mid, n, lo, hi)
-    half_w = max(abs(across[0]), abs(across[1])) if across else 0.0
-    half_w = float(min(max(half_w, ROBOT_HALF_WIDTH_M + 0.5), MAX_HALF_WIDTH_M))
+    line = _driving_line(p, grid.origin_xy, c_in, heights.shape, heading, start)
     c_out = DEFAULT_CELL_SIZE_M if resample else c_in
-    ncol_out = int(math.ceil((BACK_MARGIN_M + t_out) / c_out)) + 1
-    nrow_out = 2 * int(math.ceil(half_w / c_out)) + 1
-    if ncol_out * nrow_out > 4_000_000 or max(ncol_out, nrow_out) > 10_000:
-        raise _err(p, f"the course would need {nrow_out} x {ncol_out} cells of {c_out:.4g} m",
-                   "at most 10000 per side and 4000000 in all: crop the file or give an origin nearer its far edge")
-    xs = -BACK_MARGIN_M + c_out * np.arange(ncol_out)
-    ys = c_out * (np.arange(nrow_out) - (nrow_out - 1) / 2)
-    X, Y = np.meshgrid(xs, ys)
-    U = start[0] + X * d[0] + Y * n[0]
-    V = start[1] + X * d[1] + Y * n[1]
-    from scipy import ndimage
-
-    src = heights
-    k = int(round(c_out / c_in))
-    if resample and k >= 2:  # average over k x k samples first, so no detail finer than a cell aliases
-        src = ndimage.uniform_filter(heights, size=k, mode="nearest")
-    cols = np.clip((U - lo[0]) / c_in, 0.0, ncol - 1)
-    rows = np.clip((V - lo[1]) / c_in, 0.0, nrow - 1)
-    h_out = ndimage.map_coordinates(src, [rows.ravel(), cols.ravel()], order=1, mode="nearest").reshape(X.shape)
-    # the path on the file: the footprint's centre line and sides from where it is on the file to the end
-    x_from = t_in + (1.0 if t_in > 0 else -ROBOT_HALF_LENGTH_M)
-    px = np.arange(x_from, end_x + ROBOT_HALF_LENGTH_M + 1e-9, min(c_in, 0.25))
-    for py in (-ROBOT_HALF_WIDTH_M, 0.0, ROBOT_HALF_WIDTH_M):
-        pu, pv = start[0] + px * d[0] + py * n[0], start[1] + px * d[1] + py * n[1]
-        off = (pu < lo[0] - 1e-6) | (pu > hi[0] + 1e-6) | (pv < lo[1] - 1e-6) | (pv > hi[1] + 1e-6)
-        if off.any():
-            i = int(np.argmax(off))
-            raise _err(p, f"the robot's path leaves the field at {px[i]:.2f} m along the line, {py:+.2f} m across "
-                       f"(file coordinates ({pu[i]:.2f}, {pv[i]:.2f}); the field spans x in [{lo[0]:.2f}, "
-                       f"{hi[0]:.2f}], y in [{lo[1]:.2f}, {hi[1]:.2f}] m)",
-                       f"a path {2 * ROBOT_HALF_WIDTH_M:g} m wide on the field: choose --origin / --heading-deg")
-    ext = hi - lo
-    along, across_ext = abs(ext[0] * d[0]) + abs(ext[1] * d[1]), abs(ext[0] * n[0]) + abs(ext[1] * n[1])
-    if across_ext > TRANSPOSED_RATIO * along:
-        warnings.warn(
-            f"{p}: the field is {across_ext:.1f} m across the driving direction and {along:.1f} m along it: "
-            f"transposed? Rows run across the driving direction, columns along it (or give --heading-deg 90)",
-            TerrainWarning,
-            stacklevel=2,
-        )
-    label = name or p.stem
+    xs, ys = _world_axes(p, line, c_out)
+    h_out = _resample_onto(heights, c_in, c_out, resample, line, xs, ys)
+    _check_path_on_file(p, line, c_in)
+    _warn_if_transposed(p, line)
     source = {
         "file": str(p),
         "sha256": _sha256(p),
@@ -518,32 +635,12 @@ def from_file(
         "file_shape": [nrow, ncol],
         "file_cell_size_m": c_in,
         "heading_deg": heading,
-        "start_xy_file_m": [float(start[0]), float(start[1])],
+        "start_xy_file_m": [float(line.start[0]), float(line.start[1])],
         "resampled": bool(resample and not math.isclose(c_out, c_in)),
         "nodata_filled": n_filled,
         **{k2: v for k2, v in grid.info.items() if v is not None},
     }
-    try:
-        t = Terrain(
-            name=label,
-            heights_m=h_out,
-            cell_size_m=c_out,
-            origin_xy_m=(float(xs[0]), float(ys[0])),
-            start_x_m=0.0,
-            end_x_m=float(end_x),
-            description=(
-                f"{p.name}: {nrow} x {ncol} samples at {c_in:g} m, driven at {heading:g} deg from "
-                f"({start[0]:.2f}, {start[1]:.2f}) to {END_MARGIN_M:g} m before the far edge; "
-                + (f"resampled bilinearly to {c_out:.4g} m cells" if source["resampled"] else f"{c_out:.4g} m cells")
-                + (f"; {n_filled} nodata sample(s) filled from their nearest" if n_filled else "")
-            ),
-            source=source,
-        )
-    except ValueError as exc:
-        raise _err(p, str(exc), "heights within the limits of wheelleg_env.terrain.grid") from None
-    problem = robot_fit_problem(t)
-    if problem:  # pragma: no cover - the placement above makes room; kept as the invariant's guard
-        raise _err(p, problem, "a field that holds the robot's path")
+    t = _file_terrain(p, name or p.stem, h_out, c_out, xs, ys, line, source)
     for msg in field_warnings(t):
         warnings.warn(f"{p}: {msg}", TerrainWarning, stacklevel=2)
     return t

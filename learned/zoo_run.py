@@ -1,11 +1,11 @@
-"""rl-baselines3-zoo's run layout, read by the policy loaders (``baselines.policy``): where a zoo run keeps a
+"""rl-baselines3-zoo's run layout, read by the policy loaders (``wheelleg.learned.policy``): where a zoo run keeps a
 model's VecNormalize statistics and which observation filters it trained with.
 
 A zoo run keeps its files as ``logs/<algo>/<env>_<n>/{<env>.zip, best_model.zip, rl_model_*_steps.zip}`` and its
 VecNormalize statistics and config in the sub-folder ``<env>/`` (``vecnormalize.pkl``, ``config.yml``).
 :func:`zoo_policy_files` finds both for a model zip, so ``wheelleg eval``/``deploy``/``export`` run a zoo model
 with the normalisation and the filters it was trained with. The filters are zoo's ``vec_env_wrapper``
-``train.zoo.ObservationHistory`` (``train/zoo.py`` spells the project's extras in zoo's keys). Nothing in a
+``wheelleg.train.zoo.ObservationHistory`` (``train/zoo.py`` spells the project's extras in zoo's keys). Nothing in a
 config is evaluated or imported: it is read as data.
 """
 
@@ -17,10 +17,10 @@ from typing import Any
 
 import yaml
 
-#: The dotted name of the observation-history wrapper in zoo's ``vec_env_wrapper`` (``train.zoo``).
-OBSERVATION_HISTORY = "train.zoo.ObservationHistory"
-#: The dotted name of the residual-action wrapper in zoo's ``env_wrapper`` (``train.zoo``, ``baselines.residual``).
-RESIDUAL_WRAPPER = "train.zoo.ResidualOnController"
+#: The dotted name of the observation-history wrapper in zoo's ``vec_env_wrapper`` (``wheelleg.train.zoo``).
+OBSERVATION_HISTORY = "wheelleg.train.zoo.ObservationHistory"
+#: The dotted name of the residual-action wrapper in zoo's ``env_wrapper`` (``wheelleg.train.zoo``, ``wheelleg.learned.residual``).
+RESIDUAL_WRAPPER = "wheelleg.train.zoo.ResidualOnController"
 #: zoo writes its config.yml with ``yaml.dump`` of an OrderedDict: this tag, a list of [key, value] pairs
 _ORDERED_DICT_TAG = "tag:yaml.org,2002:python/object/apply:collections.OrderedDict"
 
@@ -56,9 +56,9 @@ def history_from_wrappers(value: Any, where: str) -> tuple[float, ...] | None:
 
 
 def residual_from_wrappers(value: Any, where: str) -> Any:
-    """The ``baselines.residual.ResidualSpec`` of a zoo ``env_wrapper`` value, or None; other wrappers are refused
+    """The ``wheelleg.learned.residual.ResidualSpec`` of a zoo ``env_wrapper`` value, or None; other wrappers are refused
     (``wheelleg train`` builds its envs itself and supports only the project's)."""
-    from baselines.residual import ResidualSpec
+    from wheelleg.learned.residual import ResidualSpec
 
     spec = None
     for name, kwargs in entries(value):
@@ -158,7 +158,7 @@ def zoo_policy_files(model_path: str | Path, dt_s: float) -> tuple[Path | None, 
     if run.normalize and run.vecnormalize is None:
         raise FileNotFoundError(f"{model_path}: its zoo run normalised observations ({run.params_dir / 'config.yml'}) "
                                 f"but {run.params_dir / 'vecnormalize.pkl'} is missing")
-    from baselines.history import FilterSpec
+    from wheelleg.learned.history import FilterSpec
 
     if run.history_taus_s is None and run.preview_distances_m is None and run.residual is None:
         return run.vecnormalize, None

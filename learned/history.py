@@ -14,12 +14,12 @@ per value, so it commutes with the left-right mirror (``wheelleg_env.sensors.mir
 A preview policy (one trained on the env's ``terrain_preview``, e.g. a DAgger student of ``mpc``) also sees the
 ground ahead of each wheel: the spec then names the preview's distances (``preview_distances_m``), the observation
 it takes is the robot's 30 values followed by the 4 x n preview heights (what the env gives with
-``terrain_preview=True``, or ``deploy.map_preview.MapPreview`` from a map), and the preview passes through the
+``terrain_preview=True``, or ``wheelleg.deploy.map_preview.MapPreview`` from a map), and the preview passes through the
 filters unfiltered, last: ``[o_k, z_k(tau_1), ..., preview_k]``. A filtered copy of the ground ahead says
 nothing the preview does not (the ground moves under the robot), and it would double the input per filter.
 
 The same class runs everywhere the policy does: :class:`VecObservationFilter` in training (before
-VecNormalize), ``baselines.policy.SB3Policy`` / ``OnnxPolicy`` at evaluation and deployment (their ``reset()``
+VecNormalize), ``wheelleg.learned.policy.SB3Policy`` / ``OnnxPolicy`` at evaluation and deployment (their ``reset()``
 starts a new episode). The time constants and the control period travel with the policy: ``obs_filter.json``
 beside an SB3 zip, metadata ``wheelleg.obs_filter`` in an exported ONNX file.
 """
@@ -27,6 +27,8 @@ beside an SB3 zip, metadata ``wheelleg.obs_filter`` in an exported ONNX file.
 from __future__ import annotations
 
 import json
+import math
+import reprlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,6 +40,89 @@ from wheelleg_env.sensors import same_preview
 #: File beside an SB3 model zip; ONNX metadata key.
 FILTER_FILE = "obs_filter.json"
 ONNX_METADATA_KEY = "wheelleg.obs_filter"
+#: The keys of a spec's JSON (any other is refused: a misspelt optional key would be dropped silently).
+SPEC_KEYS: tuple[str, ...] = ("taus_s", "dt_s", "preview_distances_m", "residual")
+#: Longest spec text read (characters), checked before it is parsed: a spec of 200 preview distances, 16 filters and
+#: a residual is under 10,000.
+MAX_SPEC_CHARS = 65_536
+#: Most observation filters in a spec (each adds a copy of the observation to the model's input).
+MAX_FILTERS = 16
+#: The terrain preview's limits, the env's (``terrain_preview_distances_m``: 1 to 200 finite distances within
+#: +-10 m, ``wheelleg_env.envs.base``): a policy's spec, its evaluation and its deployment through a map
+#: (``wheelleg.deploy.map_preview.MapPreview``) all run :func:`check_preview_distances`.
+MAX_PREVIEW_POINTS = 200
+MAX_PREVIEW_DISTANCE_M = 10.0
+#: Longest quotation of a value in an error message (characters).
+QUOTE_CHARS = 200
+
+_REPR = reprlib.Repr()
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxdict = _REPR.maxset = 8
+_REPR.maxstring = _REPR.maxother = QUOTE_CHARS
+_REPR.maxlevel = 3
+
+
+def short_repr(value: Any, limit: int = QUOTE_CHARS) -> str:
+    """``value`` quoted for an error message: one line, at most about ``limit`` characters, never built in full
+    (a list of two million numbers is quoted by its first few and its length)."""
+    if isinstance(value, (list, tuple)) and len(value) > _REPR.maxlist:
+        text = f"{_REPR.repr(value)} ({len(value)} values)"
+    else:
+        text = _REPR.repr(value)
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def one_line(text: Any, limit: int = 2 * QUOTE_CHARS) -> str:
+    """``text`` (an exception's message, say) on one line, cut to at most ``limit`` characters."""
+    out = " ".join(str(text).split())
+    return out if len(out) <= limit else out[: limit - 3] + "..."
+
+
+def _is_real(v: Any) -> bool:
+    """A real number (int or float, numpy's included), not a bool and not text."""
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def _real(v: Any) -> float:
+    try:
+        return float(v)
+    except OverflowError:  # an integer past float's range
+        return math.inf
+
+
+def check_preview_distances(distances_m: Any, what: str = "terrain preview distances", increasing: bool = True
+                            ) -> tuple[float, ...]:
+    """``distances_m`` as a tuple of floats, checked as the env checks ``terrain_preview_distances_m``: 1 to
+    :data:`MAX_PREVIEW_POINTS` real numbers (no text, no bools), finite and within +-:data:`MAX_PREVIEW_DISTANCE_M`
+    m; ``increasing``: strictly increasing too (a policy reads its preview by position). The one check of a
+    policy's preview for evaluation and deployment alike; ValueError naming what is allowed."""
+    items: list[Any] | None
+    if isinstance(distances_m, (str, bytes, dict)):
+        items = None
+    else:
+        try:
+            n = len(distances_m)
+            items = list(distances_m) if 1 <= n <= MAX_PREVIEW_POINTS else None
+        except TypeError:
+            items = None
+    values = tuple(_real(v) for v in items) if items is not None and all(_is_real(v) for v in items) else None
+    if (values is None or not all(math.isfinite(v) and abs(v) <= MAX_PREVIEW_DISTANCE_M for v in values)
+            or (increasing and any(b <= a for a, b in zip(values, values[1:])))):
+        order = ", strictly increasing" if increasing else ""
+        raise ValueError(f"{what} must be 1 to {MAX_PREVIEW_POINTS} finite numbers within +-"
+                         f"{MAX_PREVIEW_DISTANCE_M:g} m{order} (the env's terrain_preview_distances_m); got "
+                         f"{short_repr(distances_m)}")
+    return values
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object's members; a key given twice is refused (JSON would keep the last one silently)."""
+    out: dict[str, Any] = {}
+    for k, v in pairs:
+        if k in out:
+            raise ValueError(f"key {short_repr(k)} given twice")
+        out[k] = v
+    return out
 
 
 @dataclass(frozen=True)
@@ -45,7 +130,7 @@ class FilterSpec:
     """Time constants (s, each > 0) of the observation filters and the control period (s) they run at; for a
     preview policy, the terrain preview's distances (m ahead of each wheel, the env's
     ``terrain_preview_distances_m``), whose 4 x n heights end the observation and pass the filters unfiltered.
-    A residual policy (``residual``, a :class:`baselines.residual.ResidualSpec`) adds its output to a base
+    A residual policy (``residual``, a :class:`wheelleg.learned.residual.ResidualSpec`) adds its output to a base
     controller's action; the loaders compose the two. A preview or residual policy may have no filters (``taus_s``
     empty); any other spec has at least one."""
 
@@ -55,24 +140,29 @@ class FilterSpec:
     residual: Any = None
 
     def __post_init__(self) -> None:
-        taus = tuple(float(t) for t in self.taus_s)
-        preview = None if self.preview_distances_m is None else tuple(float(d) for d in self.preview_distances_m)
-        if preview is not None and (not preview or not all(np.isfinite(d) for d in preview)
-                                    or any(b <= a for a, b in zip(preview, preview[1:]))):
-            raise ValueError(f"preview distances must be increasing finite numbers (m); got {self.preview_distances_m}")
+        try:
+            taus = tuple(self.taus_s)
+        except TypeError:
+            taus = (math.nan,)
+        if len(taus) > MAX_FILTERS or not all(_is_real(t) for t in taus):
+            taus = (math.nan,)
+        taus = tuple(_real(t) for t in taus)
+        preview = None if self.preview_distances_m is None else check_preview_distances(self.preview_distances_m)
         if self.residual is not None:
-            from baselines.residual import ResidualSpec
+            from wheelleg.learned.residual import ResidualSpec
 
             if not isinstance(self.residual, ResidualSpec):
                 object.__setattr__(self, "residual", ResidualSpec.from_dict(self.residual))
             self.residual.check_preview(preview, "the policy's observation")
         if (not taus and preview is None and self.residual is None) or not all(np.isfinite(t) and t > 0
                                                                                 for t in taus):
-            raise ValueError(f"observation filter time constants must be finite numbers > 0 s; got {self.taus_s}")
-        if not (np.isfinite(self.dt_s) and self.dt_s > 0):
-            raise ValueError(f"observation filter control period must be > 0 s; got {self.dt_s}")
+            raise ValueError(f"observation filter time constants must be up to {MAX_FILTERS} finite numbers > 0 s; "
+                             f"got {short_repr(self.taus_s)}")
+        dt = _real(self.dt_s) if _is_real(self.dt_s) else math.nan
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"observation filter control period must be a number > 0 s; got {short_repr(self.dt_s)}")
         object.__setattr__(self, "taus_s", taus)
-        object.__setattr__(self, "dt_s", float(self.dt_s))
+        object.__setattr__(self, "dt_s", dt)
         object.__setattr__(self, "preview_distances_m", preview)
 
     @property
@@ -105,15 +195,34 @@ class FilterSpec:
 
     @classmethod
     def from_json(cls, text: str) -> "FilterSpec":
+        """The spec in ``text`` (:meth:`to_json`'s), checked: at most :data:`MAX_SPEC_CHARS` characters (before it
+        is parsed), a JSON object of :data:`SPEC_KEYS` (``taus_s`` and ``dt_s`` required, each key once), numbers as
+        numbers (not text). ValueError on one line, quoting at most :data:`QUOTE_CHARS` characters of it."""
+        fmt = ("allowed: JSON {'taus_s': [..], 'dt_s': .., 'preview_distances_m': [..] (optional), 'residual': "
+               "{'base', 'scale', 'heave'} (optional)}")
+        if not isinstance(text, str):
+            raise ValueError(f"observation filter spec of type {type(text).__name__}; {fmt}")
+        if len(text) > MAX_SPEC_CHARS:
+            raise ValueError(f"observation filter spec {short_repr(text, 80)} is {len(text)} characters (not parsed); "
+                             f"allowed at most {MAX_SPEC_CHARS}")
         try:
-            d = json.loads(text)
+            d = json.loads(text, object_pairs_hook=_unique_keys)
+            if not isinstance(d, dict):
+                raise ValueError(f"a JSON {type(d).__name__}, not an object")
+            unknown = [k for k in d if k not in SPEC_KEYS]
+            if unknown:
+                raise ValueError(f"unknown key(s) {short_repr(unknown)}; allowed: {list(SPEC_KEYS)}")
+            missing = [k for k in ("taus_s", "dt_s") if k not in d]
+            if missing:
+                raise ValueError(f"missing {missing}")
+            for key in ("taus_s", "preview_distances_m"):
+                if d.get(key) is not None and not isinstance(d[key], list):
+                    raise ValueError(f"{key} must be a list of numbers; got {short_repr(d[key])}")
             preview = d.get("preview_distances_m")
-            return cls(tuple(d["taus_s"]), float(d["dt_s"]), None if preview is None else tuple(preview),
-                       d.get("residual"))
-        except (ValueError, KeyError, TypeError, AttributeError) as exc:
-            raise ValueError(f"observation filter spec must be JSON {{'taus_s': [..], 'dt_s': .., "
-                             f"'preview_distances_m': [..] (optional), 'residual': {{'base', 'scale', 'heave'}} "
-                             f"(optional)}}; got {text!r} ({exc})") from None
+            return cls(tuple(d["taus_s"]), d["dt_s"], None if preview is None else tuple(preview), d.get("residual"))
+        except (ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:
+            reason = one_line(exc if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}")
+            raise ValueError(f"observation filter spec {short_repr(text)}: {reason}; {fmt}") from None
 
     @classmethod
     def for_env(cls, venv: Any, taus_s: Any = ()) -> "FilterSpec | None":
@@ -135,7 +244,12 @@ class FilterSpec:
     def beside(cls, model_path: str | Path) -> "FilterSpec | None":
         """The spec saved beside a model (``obs_filter.json``), or None if the model has no history."""
         p = Path(model_path).parent / FILTER_FILE
-        return cls.from_json(p.read_text()) if p.exists() else None
+        if not p.exists():
+            return None
+        if p.stat().st_size > 4 * MAX_SPEC_CHARS:  # before it is read (from_json counts the characters)
+            raise ValueError(f"{p} is {p.stat().st_size} bytes; an observation filter spec is at most "
+                             f"{MAX_SPEC_CHARS} characters")
+        return cls.from_json(p.read_text())
 
 
 class ObservationFilter:
@@ -202,8 +316,8 @@ def env_preview_distances(venv: Any) -> tuple[float, ...] | None:
 
 
 def env_residual(venv: Any) -> Any:
-    """The ``baselines.residual.ResidualSpec`` a VecEnv's envs compose their actions with (their
-    ``residual_spec`` attribute, set by ``train.zoo.ResidualOnController``), or None. Asked with ``has_attr``:
+    """The ``wheelleg.learned.residual.ResidualSpec`` a VecEnv's envs compose their actions with (their
+    ``residual_spec`` attribute, set by ``wheelleg.train.zoo.ResidualOnController``), or None. Asked with ``has_attr``:
     a ``get_attr`` of a missing attribute kills a ``SubprocVecEnv``'s worker instead of raising."""
     if not venv.has_attr("residual_spec"):
         return None

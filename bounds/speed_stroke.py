@@ -1,13 +1,13 @@
 """The speed-and-stroke bound: the smallest max |pitch| and |roll| that any cylinder trajectory allows on a known course.
 
-:mod:`baselines.bound` asks, one instant at a time, which attitude the **stroke** allows over the ground under the
+:mod:`wheelleg.bounds.stroke` asks, one instant at a time, which attitude the **stroke** allows over the ground under the
 wheels; it ignores how fast the legs can get there. On the paper course that bound is 2.9 deg while every controller
 sits above 5 deg, because the 30 mm/s cylinder speed, not the stroke, decides. This module answers the question
 with the speed limit in it: over **all** cylinder trajectories ``L(t)`` with ``|dL/dt| <= v_max``, inside the
 stroke, keeping all four wheels on the ground, and knowing the whole terrain in advance, what is the smallest
 max |pitch| and max |roll| along one course run, and (second objective, the maxima held) the smallest RMS?
 
-The model (every approximation, numbered; each is checked by the MuJoCo replay, ``eval.speed_bound``):
+The model (every approximation, numbered; each is checked by the MuJoCo replay, ``wheelleg.eval.course_bounds``):
 
 1. **The path is given**: the body origin's world (x, y, yaw) over time, ``path`` (the built-in driver's path at
    the scenario speed, measured on a run; it depends on the legs only through the driver's speed servo, which
@@ -55,11 +55,11 @@ with those maxima held, the least ``sum(pitch^2 + roll^2)``: the plan that is re
 the first step of (c) are LPs, the second a QP. The reported maxima are (a) and (b), each a lower bound for its
 axis alone; (c) says what one trajectory reaches on both (``plan_max_abs_*``). Where the axes compete, (c) is one
 point of the Pareto frontier of what one trajectory reaches; ``joint_roll_offset_deg`` moves it along the frontier
-(caps ``t_r* + offset``), and ``eval.speed_bound.frontier`` sweeps it to trace the frontier that a controller's
+(caps ``t_r* + offset``), and ``wheelleg.eval.course_bounds.frontier`` sweeps it to trace the frontier that a controller's
 (max |pitch|, max |roll|) is read against.
 
 It is a bound of the model, local to SCP's start (the problem is nonconvex only through the small terms above);
-``eval.speed_bound`` replays plan (d) open-loop in MuJoCo to show it is achievable.
+``wheelleg.eval.course_bounds`` replays plan (d) open-loop in MuJoCo to show it is achievable.
 
 A course on which no trajectory keeps all four wheels on the ground (the terrain twists more than the stroke
 allows, or faster than the speed limit can follow) gives a result with ``feasible=False`` and a one-line
@@ -76,7 +76,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from baselines import bound
+from wheelleg.bounds import stroke as bound
 from wheelleg_env import kinematics
 from wheelleg_env.geometry import GEOMETRY, RobotGeometry
 
@@ -91,7 +91,7 @@ ENVELOPE_SAMPLE_FRACTION = 0.1
 
 
 @dataclass(frozen=True)
-class Path:
+class DriverPath:
     """The body origin's path in the world: time (s), x, y (m) and yaw (rad), each (T,), time increasing."""
 
     time_s: np.ndarray
@@ -114,7 +114,7 @@ class Path:
         return tuple(np.interp(t_s, self.time_s, a) for a in (self.x_m, self.y_m, self.yaw_rad))  # type: ignore
 
     @classmethod
-    def straight(cls, x0_m: float, speed_m_s: float, duration_s: float, dt_s: float = 0.02) -> "Path":
+    def straight(cls, x0_m: float, speed_m_s: float, duration_s: float, dt_s: float = 0.02) -> "DriverPath":
         """A straight path along +x at constant speed from ``x0_m`` (y = 0, yaw = 0)."""
         t = np.arange(0.0, duration_s + 0.5 * dt_s, dt_s)
         return cls(t, x0_m + speed_m_s * t, np.zeros_like(t), np.zeros_like(t))
@@ -203,7 +203,7 @@ def _envelope_slope(terrain: Any, x: np.ndarray, y: np.ndarray, r: float, d: flo
 # --------------------------------------------------------------------------------------------------
 def pose_on_ground(
     terrain: Any,
-    path: Path,
+    path: DriverPath,
     time_s: np.ndarray,
     lengths_m: np.ndarray,
     geometry: RobotGeometry = GEOMETRY,
@@ -293,7 +293,7 @@ def _contact_linearisation(
 # --------------------------------------------------------------------------------------------------
 # the bound
 # --------------------------------------------------------------------------------------------------
-def _stroke_check(terrain: Any, path: Path, t: np.ndarray, L0: np.ndarray, geometry: RobotGeometry) -> str:
+def _stroke_check(terrain: Any, path: DriverPath, t: np.ndarray, L0: np.ndarray, geometry: RobotGeometry) -> str:
     """'' when the stroke alone can keep four wheels down at every knot, else a sentence saying where not."""
     x0, y0, yaw = path.at(t)
     w = kinematics.wheel_centres_body(np.broadcast_to(L0, (len(t), 4)), np.zeros((len(t), 4)), geometry, check=False)
@@ -323,167 +323,169 @@ def _merit(stage: str, caps: tuple[float, float] | None, pitch: np.ndarray, roll
     return max(0.0, p - cp_, r - cr_)
 
 
-def speed_bound(
-    terrain: Any,
-    path: Path,
-    geometry: RobotGeometry = GEOMETRY,
-    *,
-    speed_limit_m_s: float | None = None,
-    start_lengths_m: np.ndarray | None = None,
-    knot_s: float = DEFAULT_KNOT_S,
-    fine_dt_s: float | None = None,
-    tol_deg: float = DEFAULT_TOL_DEG,
-    max_iterations: int = 8,
-    stroke_margin_m: float = 0.001,
-    trust_length_m: float = 0.06,
-    trust_angle_rad: float = math.radians(6.0),
-    initial_lengths_m: np.ndarray | None = None,
-    joint_roll_offset_deg: float = 0.0,
-    log: Any = None,
-) -> SpeedBoundResult:
-    """The speed-and-stroke bound of one run along ``path`` over ``terrain`` (module docstring).
+class _Programs:
+    """The convex programs of one run, set up once: the knot grid, the variables' layout, the speed-limit rows and
+    the stroke box, and the SCP settings. The plan vector is the lengths (K, 4) row-major, then roll, pitch and Z
+    (each (K,)) at the knots."""
 
-    ``speed_limit_m_s`` defaults to the geometry's cylinder speed limit; ``start_lengths_m`` to the nominal
-    472 mm; ``fine_dt_s`` (the nonlinear check's grid) to the control period. ``initial_lengths_m`` (T, 4) on
-    ``path.time_s``: where SCP starts (e.g. a controller's run; it saves iterations), default the start lengths
-    held. ``joint_roll_offset_deg``: the joint program's caps are (P*, R* + offset) for the per-axis minima P*, R*,
-    so its plan is the point of the Pareto frontier of (max |pitch|, max |roll|) on the line pitch - P* = roll -
-    R* - offset: 0 gives up as much on both axes, a positive offset more on the roll (``eval.speed_bound.frontier``
-    sweeps it). ``log``: a callable that gets one line per SCP iteration.
-    """
-    import cvxpy as cp
+    def __init__(
+        self, terrain: Any, path: DriverPath, geometry: RobotGeometry, tk: np.ndarray, tf: np.ndarray,
+        L_start: np.ndarray, v_max: float, knot_s: float, stroke_margin_m: float, tol_deg: float,
+        max_iterations: int, trust_length_m: float, trust_angle_rad: float, log: Any, t0_wall: float,
+    ) -> None:
+        self.terrain, self.path, self.geometry = terrain, path, geometry
+        self.tk, self.tf, self.L_start = tk, tf, L_start
+        self.tol_deg, self.max_iterations, self.log, self.t0_wall = tol_deg, max_iterations, log, t0_wall
+        self.trust_length_m, self.trust_angle_rad = trust_length_m, trust_angle_rad
+        K = self.K = len(tk)
+        lo = geometry.cylinder_min_m + stroke_margin_m
+        hi = geometry.cylinder_max_m - stroke_margin_m
+        dt_k = np.diff(tk)
+        self.x0, self.y0, self.yaw = path.at(tk)
+        self.nL, self.iR, self.iP = nL, iR, iP = 4 * K, 4 * K, 5 * K
+        iZ = 6 * K
+        self.n = 7 * K
+        self.rows = np.repeat(np.arange(4 * K), 4)
+        k_idx = np.repeat(np.arange(K), 4)
+        self.cols = np.stack([np.arange(4 * K), iR + k_idx, iP + k_idx, iZ + k_idx], axis=1).ravel()
+        # the speed limit: L[k+1, i] - L[k, i] in +-v dt_k
+        Dl = sp.kron(sp.diags([-np.ones(K - 1), np.ones(K - 1)], [0, 1], shape=(K - 1, K)), sp.eye(4), format="csr")
+        self.Dl = sp.hstack([Dl, sp.csr_matrix((4 * (K - 1), 3 * K))], format="csr")
+        self.dmax = np.repeat(v_max * dt_k, 4)
+        self.Sp = sp.hstack([sp.csr_matrix((K, iP)), sp.eye(K), sp.csr_matrix((K, K))], format="csr")
+        self.Sr = sp.hstack([sp.csr_matrix((K, iR)), sp.eye(K), sp.csr_matrix((K, 2 * K))], format="csr")
+        self.lb = np.r_[np.full(nL, lo), np.full(3 * K, -np.inf)]
+        self.ub = np.r_[np.full(nL, hi), np.full(3 * K, np.inf)]
+        self.smooth = 1e-4 / max(v_max * knot_s, 1e-9) ** 2 * math.radians(1.0) ** 2
 
-    t0_wall = time.perf_counter()
-    v_max = float(geometry.cylinder_speed_limit_m_s if speed_limit_m_s is None else speed_limit_m_s)
-    if not v_max > 0:
-        raise ValueError(f"speed_limit_m_s must be > 0; got {speed_limit_m_s}")
-    if not knot_s > 0:
-        raise ValueError(f"knot_s must be > 0; got {knot_s}")
-    if not math.isfinite(joint_roll_offset_deg):
-        raise ValueError(f"joint_roll_offset_deg must be a finite number (deg); got {joint_roll_offset_deg}")
-    fine_dt = float(geometry.control_period_s if fine_dt_s is None else fine_dt_s)
-    L_start = np.full(4, geometry.cylinder_nominal_m) if start_lengths_m is None else np.asarray(start_lengths_m, float)
-    t_end = float(path.time_s[-1] - path.time_s[0])
-    K = max(2, int(round(t_end / knot_s)) + 1)
-    tk = path.time_s[0] + np.linspace(0.0, t_end, K)
-    tf = path.time_s[0] + np.arange(0.0, t_end + 0.5 * fine_dt, fine_dt)
-    tf = tf[tf <= tk[-1] + 1e-9]
-    msg = _stroke_check(terrain, path, tk, L_start, geometry)
-    if msg:
-        return SpeedBoundResult(False, msg, solve_time_s=time.perf_counter() - t0_wall)
-    lo = geometry.cylinder_min_m + stroke_margin_m
-    hi = geometry.cylinder_max_m - stroke_margin_m
-    dt_k = np.diff(tk)
-    x0, y0, yaw = path.at(tk)
-    L_init = np.broadcast_to(L_start, (K, 4)).copy()
-    if initial_lengths_m is not None:
-        L0 = np.asarray(initial_lengths_m, dtype=float)
-        if L0.shape != (len(path.time_s), 4):
-            raise ValueError(f"initial_lengths_m must have shape ({len(path.time_s)}, 4) (path.time_s, legs); got {L0.shape}")
-        L_init = np.stack([np.interp(tk, path.time_s, L0[:, i]) for i in range(4)], axis=1)
-        L_init = np.clip(L_init, geometry.cylinder_min_m, geometry.cylinder_max_m)
-        L_init[0] = L_start
-    nL, iR, iP, iZ = 4 * K, 4 * K, 5 * K, 6 * K
-    n = 7 * K
-    rows = np.repeat(np.arange(4 * K), 4)
-    k_idx = np.repeat(np.arange(K), 4)
-    cols = np.stack([np.arange(4 * K), iR + k_idx, iP + k_idx, iZ + k_idx], axis=1).ravel()
-    # the speed limit: L[k+1, i] - L[k, i] in +-v dt_k
-    Dl = sp.kron(sp.diags([-np.ones(K - 1), np.ones(K - 1)], [0, 1], shape=(K - 1, K)), sp.eye(4), format="csr")
-    Dl = sp.hstack([Dl, sp.csr_matrix((4 * (K - 1), 3 * K))], format="csr")
-    dmax = np.repeat(v_max * dt_k, 4)
-    Sp = sp.hstack([sp.csr_matrix((K, iP)), sp.eye(K), sp.csr_matrix((K, K))], format="csr")
-    Sr = sp.hstack([sp.csr_matrix((K, iR)), sp.eye(K), sp.csr_matrix((K, 2 * K))], format="csr")
-    lb = np.r_[np.full(nL, lo), np.full(3 * K, -np.inf)]
-    ub = np.r_[np.full(nL, hi), np.full(3 * K, np.inf)]
-    smooth = 1e-4 / max(v_max * knot_s, 1e-9) ** 2 * math.radians(1.0) ** 2
+    def _pose(self, L: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The nonlinear model's roll, pitch, Z and residual at the knots for lengths L (K, 4)."""
+        return pose_on_ground(self.terrain, self.path, self.tk, L, self.geometry)
 
-    def scp(stage: str, caps: tuple[float, float] | None, L: np.ndarray):
+    def _grown(self, tl: float, ta: float) -> tuple[float, float]:
+        """The trust region twice as large, up to its start size."""
+        return min(2.0 * tl, self.trust_length_m), min(2.0 * ta, self.trust_angle_rad)
+
+    def _linearised_program(self, lin: tuple[np.ndarray, ...], L: np.ndarray, roll: np.ndarray, pitch: np.ndarray,
+                            z: np.ndarray, tl: float, ta: float) -> tuple[Any, list[Any], np.ndarray, np.ndarray]:
+        """The plan variable and the constraints every program shares, about the plan (L, roll, pitch, z): the
+        linearised four-wheel contact ``lin``, the speed limit, the stroke and the trust region (half sizes ``tl`` on
+        the lengths, ``ta`` on the angles), the start knot pinned. Returns (variable, constraints, box lo, box hi)."""
+        import cvxpy as cp
+
+        K, nL, n = self.K, self.nL, self.n
+        e, jL, jr, jp, jz = lin
+        vals = np.stack([jL.ravel(), jr.ravel(), jp.ravel(), jz.ravel()], axis=1).ravel()
+        A = sp.csr_matrix((vals, (self.rows, self.cols)), shape=(4 * K, n))
+        q0 = np.r_[L.ravel(), roll, pitch, z]
+        b = A @ q0 - e.ravel()
+        xv = cp.Variable(n)
+        tr_w = np.r_[np.full(nL, tl), np.full(2 * K, ta), np.full(K, 10 * tl)]
+        box_lo, box_hi = np.maximum(self.lb, q0 - tr_w), np.minimum(self.ub, q0 + tr_w)
+        box_lo[:4], box_hi[:4] = self.L_start, self.L_start  # the start knot is pinned
+        base = [A @ xv == b, self.Dl @ xv <= self.dmax, self.Dl @ xv >= -self.dmax, xv >= box_lo, xv <= box_hi]
+        return xv, base, box_lo, box_hi
+
+    @staticmethod
+    def _solve(xv: Any, objective: Any, constraints: list[Any]) -> np.ndarray | None:
+        """The optimal ``xv`` of one convex program, or None where the solver finds none."""
+        import cvxpy as cp
+
+        prob = cp.Problem(objective, constraints)
+        try:
+            prob.solve(solver=SOLVER)
+        except cp.SolverError:
+            return None
+        if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or xv.value is None:
+            return None
+        return np.asarray(xv.value, dtype=float).copy()
+
+    def _solve_stage(self, stage: str, caps: tuple[float, float] | None, xv: Any,
+                     base: list[Any]) -> tuple[np.ndarray | None, tuple[float, ...] | None]:
+        """The program of ``stage`` under the shared constraints ``base``: (its plan vector, its linear objective
+        value), or (None, None) where it has none. "pitch" / "roll": the LP of that axis' max, the other free;
+        "joint": the LP of the common excess over ``caps``, then the QP of the least squares with it held (the LP's
+        plan where the QP has none)."""
+        import cvxpy as cp
+
+        K, iP, iR, Sp, Sr = self.K, self.iP, self.iR, self.Sp, self.Sr
+        t_ = cp.Variable()
+        if stage in ("pitch", "roll"):
+            S_ax, i_ax = (Sp, iP) if stage == "pitch" else (Sr, iR)  # the other axis free
+            xd = self._solve(xv, cp.Minimize(t_), base + [S_ax @ xv <= t_, S_ax @ xv >= -t_])
+            return xd, None if xd is None else (float(np.abs(xd[i_ax : i_ax + K]).max()),)
+        cp_, cr_ = caps  # type: ignore[misc]
+        xs = self._solve(
+            xv,
+            cp.Minimize(t_),
+            base + [Sp @ xv <= cp_ + t_, Sp @ xv >= -cp_ - t_, Sr @ xv <= cr_ + t_, Sr @ xv >= -cr_ - t_, t_ >= 0],
+        )
+        if xs is None:
+            return None, None
+        s_ = _merit(stage, caps, xs[iP : iP + K], xs[iR : iR + K])  # the linear plan's common excess
+        hp, hr = cp_ + s_ + 1e-6, cr_ + s_ + 1e-6
+        xd = self._solve(
+            xv,
+            cp.Minimize(cp.sum_squares(Sp @ xv) + cp.sum_squares(Sr @ xv) + self.smooth * cp.sum_squares(self.Dl @ xv)),
+            base + [Sp @ xv <= hp, Sp @ xv >= -hp, Sr @ xv <= hr, Sr @ xv >= -hr],
+        )
+        return (xs if xd is None else xd), (s_,)
+
+    def _cut_by_trust_region(self, xd: np.ndarray, box_lo: np.ndarray, box_hi: np.ndarray) -> bool:
+        """Whether the step ran into the trust region somewhere (where the region is tighter than the stroke): the
+        plan is not yet the program's optimum, however well the models agree there."""
+        eps = 1e-7
+        xf, lo_f, hi_f = xd[4:], box_lo[4:], box_hi[4:]  # the start knot's lengths are pinned, not cut
+        at_lo = (xf <= lo_f + eps) & (lo_f > self.lb[4:] + eps)
+        at_hi = (xf >= hi_f - eps) & (hi_f < self.ub[4:] - eps)
+        return bool(np.any(at_lo | at_hi))
+
+    def _log_step(self, stage: str, it: int, objective: tuple[float, ...], pitch_n: np.ndarray, roll_n: np.ndarray,
+                  err: float, accepted: bool, cut: bool) -> None:
+        """One line on an SCP iteration's step to ``log``."""
+        self.log(
+            f"SCP {stage} {it}: objective {math.degrees(objective[0]):.3f} deg, nonlinear max |pitch| "
+            f"{math.degrees(float(np.abs(pitch_n).max())):.3f}, |roll| {math.degrees(float(np.abs(roll_n).max())):.3f}; "
+            f"models agree to {err:.3f} deg; step {'accepted' if accepted else 'rejected'}"
+            f"{', cut by the trust region' if cut else ''} "
+            f"({time.perf_counter() - self.t0_wall:.1f} s)"
+        )
+
+    def scp(self, stage: str, caps: tuple[float, float] | None, L: np.ndarray):
         """One SCP run: ``stage`` "pitch" / "roll" (the smallest max of that axis, the other free), or "joint" (the
-        smallest common excess over ``caps`` = (pitch, roll) minima, then the least squares with it held).
-        Returns (plan vector, linear objective values, models' disagreement deg, iterations) or None if infeasible."""
-        roll, pitch, z, _ = pose_on_ground(terrain, path, tk, L, geometry)
-        tl, ta = trust_length_m, trust_angle_rad
+        smallest common excess over ``caps`` = (pitch, roll) minima, then the least squares with it held), from the
+        lengths L (K, 4). Returns (plan vector, linear objective values, models' disagreement deg, iterations, whether
+        its last step was cut by the trust region and still improving) or None if infeasible."""
+        K, iP, iR, tol_deg = self.K, self.iP, self.iR, self.tol_deg
+        roll, pitch, z, _ = self._pose(L)
+        tl, ta = self.trust_length_m, self.trust_angle_rad
         out = None
         best = math.inf  # the merit (nonlinear) of the accepted plan
         lin = None  # the linearisation about the accepted plan: kept while steps are rejected
-        for it in range(1, max_iterations + 1):
+        for it in range(1, self.max_iterations + 1):
             if lin is None:
-                lin = _contact_linearisation(terrain, x0, y0, yaw, L, roll, pitch, z, geometry)
-            e, jL, jr, jp, jz = lin
-            vals = np.stack([jL.ravel(), jr.ravel(), jp.ravel(), jz.ravel()], axis=1).ravel()
-            A = sp.csr_matrix((vals, (rows, cols)), shape=(4 * K, n))
-            q0 = np.r_[L.ravel(), roll, pitch, z]
-            b = A @ q0 - e.ravel()
-            xv = cp.Variable(n)
-            tr_w = np.r_[np.full(nL, tl), np.full(2 * K, ta), np.full(K, 10 * tl)]
-            box_lo, box_hi = np.maximum(lb, q0 - tr_w), np.minimum(ub, q0 + tr_w)
-            box_lo[:4], box_hi[:4] = L_start, L_start  # the start knot is pinned
-            base = [A @ xv == b, Dl @ xv <= dmax, Dl @ xv >= -dmax, xv >= box_lo, xv <= box_hi]
-
-            def solve(objective, extra) -> np.ndarray | None:
-                prob = cp.Problem(objective, base + extra)
-                try:
-                    prob.solve(solver=SOLVER)
-                except cp.SolverError:
-                    return None
-                if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or xv.value is None:
-                    return None
-                return np.asarray(xv.value, dtype=float).copy()
-
-            t_ = cp.Variable()
-            if stage in ("pitch", "roll"):
-                S_ax, i_ax = (Sp, iP) if stage == "pitch" else (Sr, iR)  # the other axis free
-                xd = solve(cp.Minimize(t_), [S_ax @ xv <= t_, S_ax @ xv >= -t_])
-                objective = None if xd is None else (float(np.abs(xd[i_ax : i_ax + K]).max()),)
-            else:
-                cp_, cr_ = caps  # type: ignore[misc]
-                xs = solve(
-                    cp.Minimize(t_),
-                    [Sp @ xv <= cp_ + t_, Sp @ xv >= -cp_ - t_, Sr @ xv <= cr_ + t_, Sr @ xv >= -cr_ - t_, t_ >= 0],
-                )
-                if xs is None:
-                    xd, objective = None, None
-                else:
-                    s_ = _merit(stage, caps, xs[iP : iP + K], xs[iR : iR + K])  # the linear plan's common excess
-                    hp, hr = cp_ + s_ + 1e-6, cr_ + s_ + 1e-6
-                    xd = solve(
-                        cp.Minimize(cp.sum_squares(Sp @ xv) + cp.sum_squares(Sr @ xv) + smooth * cp.sum_squares(Dl @ xv)),
-                        [Sp @ xv <= hp, Sp @ xv >= -hp, Sr @ xv <= hr, Sr @ xv >= -hr],
-                    )
-                    xd = xs if xd is None else xd
-                    objective = (s_,)
+                lin = _contact_linearisation(self.terrain, self.x0, self.y0, self.yaw, L, roll, pitch, z, self.geometry)
+            xv, base, box_lo, box_hi = self._linearised_program(lin, L, roll, pitch, z, tl, ta)
+            xd, objective = self._solve_stage(stage, caps, xv, base)
             if xd is None:
-                if out is None or (tl >= trust_length_m and ta >= trust_angle_rad):
+                if out is None or (tl >= self.trust_length_m and ta >= self.trust_angle_rad):
                     return out
                 # no plan inside the trust region meets the linearised four-wheel contact about the accepted plan
                 # (the region, halved after a step whose models disagreed, is too small to close the twist that
                 # plan leaves): solve again about it in a larger region, up to the start size
-                tl, ta = min(2.0 * tl, trust_length_m), min(2.0 * ta, trust_angle_rad)
-                if log is not None:
-                    log(f"SCP {stage} {it}: no plan in the trust region meets the contact; solved again in a "
-                        "larger one")
+                tl, ta = self._grown(tl, ta)
+                if self.log is not None:
+                    self.log(f"SCP {stage} {it}: no plan in the trust region meets the contact; solved again in a "
+                             "larger one")
                 continue
-            L_new = np.clip(xd[:nL].reshape(K, 4), geometry.cylinder_min_m, geometry.cylinder_max_m)
-            roll_n, pitch_n, z_n, _ = pose_on_ground(terrain, path, tk, L_new, geometry)
+            L_new = np.clip(xd[: self.nL].reshape(K, 4), self.geometry.cylinder_min_m, self.geometry.cylinder_max_m)
+            roll_n, pitch_n, z_n, _ = self._pose(L_new)
             err = float(np.degrees(max(np.abs(roll_n - xd[iR : iR + K]).max(), np.abs(pitch_n - xd[iP : iP + K]).max())))
             merit = _merit(stage, caps, pitch_n, roll_n)
             accepted = out is None or err <= tol_deg or merit < best
-            # the step ran into the trust region somewhere (where the region is tighter than the stroke): the plan
-            # is not yet the program's optimum, however well the models agree there
-            eps = 1e-7
-            xf, lo_f, hi_f = xd[4:], box_lo[4:], box_hi[4:]  # the start knot's lengths are pinned, not cut
-            at_lo = (xf <= lo_f + eps) & (lo_f > lb[4:] + eps)
-            at_hi = (xf >= hi_f - eps) & (hi_f < ub[4:] - eps)
-            cut = bool(np.any(at_lo | at_hi))
-            if log is not None:
-                log(
-                    f"SCP {stage} {it}: objective {math.degrees(objective[0]):.3f} deg, nonlinear max |pitch| "
-                    f"{math.degrees(float(np.abs(pitch_n).max())):.3f}, |roll| {math.degrees(float(np.abs(roll_n).max())):.3f}; "
-                    f"models agree to {err:.3f} deg; step {'accepted' if accepted else 'rejected'}"
-                    f"{', cut by the trust region' if cut else ''} "
-                    f"({time.perf_counter() - t0_wall:.1f} s)"
-                )
+            cut = self._cut_by_trust_region(xd, box_lo, box_hi)
+            if self.log is not None:
+                self._log_step(stage, it, objective, pitch_n, roll_n, err, accepted, cut)  # type: ignore[arg-type]
             if accepted:
                 # a cut step that no longer lowers the merit cut only directions the objective ignores (an LP's
                 # free axis, a slack): the optimum
@@ -494,45 +496,67 @@ def speed_bound(
                     if not improving:
                         break
                     # the models agree: go on from the new plan, in a region grown back towards its start size
-                    tl, ta = min(2.0 * tl, trust_length_m), min(2.0 * ta, trust_angle_rad)
+                    tl, ta = self._grown(tl, ta)
                     continue
             # the plan moved further than the linearisation holds (or its step made the true objective worse): a
             # smaller step next time (SCP's trust region); a rejected step is solved again about the same plan
             tl, ta = 0.5 * tl, 0.5 * ta
         return out
 
-    def fine(xplan: np.ndarray) -> tuple[np.ndarray, ...]:
+    def on_control_grid(self, xplan: np.ndarray) -> tuple[np.ndarray, ...]:
         """The plan on the control-period grid: lengths, the nonlinear model's roll and pitch, the wheels' height
         residual, and the linear model's disagreement with it per axis."""
-        Lk = np.clip(xplan[:nL].reshape(K, 4), geometry.cylinder_min_m, geometry.cylinder_max_m)
+        K, tk, tf, iP, iR = self.K, self.tk, self.tf, self.iP, self.iR
+        Lk = np.clip(xplan[: self.nL].reshape(K, 4), self.geometry.cylinder_min_m, self.geometry.cylinder_max_m)
         Lf = np.stack([np.interp(tf, tk, Lk[:, i]) for i in range(4)], axis=1)
-        r_, p_, _, res = pose_on_ground(terrain, path, tf, Lf, geometry)
+        r_, p_, _, res = pose_on_ground(self.terrain, self.path, tf, Lf, self.geometry)
         err_p = np.abs(np.interp(tf, tk, xplan[iP : iP + K]) - p_)
         err_r = np.abs(np.interp(tf, tk, xplan[iR : iR + K]) - r_)
         return Lf, r_, p_, res, err_p, err_r
 
-    infeasible = SpeedBoundResult(
+
+def _time_grids(path: DriverPath, knot_s: float, fine_dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The knots (item 5) and the nonlinear check's grid (every ``fine_dt``, up to the last knot) along ``path``."""
+    t_end = float(path.time_s[-1] - path.time_s[0])
+    K = max(2, int(round(t_end / knot_s)) + 1)
+    tk = path.time_s[0] + np.linspace(0.0, t_end, K)
+    tf = path.time_s[0] + np.arange(0.0, t_end + 0.5 * fine_dt, fine_dt)
+    tf = tf[tf <= tk[-1] + 1e-9]
+    return tk, tf
+
+
+def _initial_plan(path: DriverPath, tk: np.ndarray, L_start: np.ndarray, initial_lengths_m: np.ndarray | None,
+                  geometry: RobotGeometry) -> np.ndarray:
+    """Where SCP starts, on the knots (K, 4): ``initial_lengths_m`` (on ``path.time_s``) inside the stroke with the
+    start knot at ``L_start``, or ``L_start`` held."""
+    L_init = np.broadcast_to(L_start, (len(tk), 4)).copy()
+    if initial_lengths_m is not None:
+        L0 = np.asarray(initial_lengths_m, dtype=float)
+        if L0.shape != (len(path.time_s), 4):
+            raise ValueError(f"initial_lengths_m must have shape ({len(path.time_s)}, 4) (path.time_s, legs); got {L0.shape}")
+        L_init = np.stack([np.interp(tk, path.time_s, L0[:, i]) for i in range(4)], axis=1)
+        L_init = np.clip(L_init, geometry.cylinder_min_m, geometry.cylinder_max_m)
+        L_init[0] = L_start
+    return L_init
+
+
+def _infeasible(v_max: float, t0_wall: float) -> SpeedBoundResult:
+    """The result where SCP finds no trajectory that keeps all four wheels on the ground."""
+    return SpeedBoundResult(
         False,
         f"infeasible: no cylinder trajectory within +-{v_max * 1e3:.0f} mm/s and the stroke keeps all four wheels on "
         "the ground along this run (the terrain twists faster than the speed limit can follow)",
-        solve_time_s=0.0,
+        solve_time_s=time.perf_counter() - t0_wall,
     )
-    runs = {}
-    for stage in ("pitch", "roll"):
-        r = scp(stage, None, L_init)
-        if r is None:
-            infeasible.solve_time_s = time.perf_counter() - t0_wall
-            return infeasible
-        runs[stage] = r
-    # the per-axis minima in the nonlinear model, each at its own plan
-    _, _, p_only, _, err_p, _ = fine(runs["pitch"][0])
-    _, r_only, _, _, _, err_r = fine(runs["roll"][0])
-    P_star, R_star = float(np.abs(p_only).max()), float(np.abs(r_only).max())
-    joint = scp("joint", (P_star, R_star + math.radians(joint_roll_offset_deg)), runs["pitch"][0][:nL].reshape(K, 4))
-    if joint is None:
-        infeasible.solve_time_s = time.perf_counter() - t0_wall
-        return infeasible
-    Lf, r_f, p_f, res_f, err_fp, err_fr = fine(joint[0])
+
+
+def _feasible_result(
+    prog: _Programs, runs: dict[str, tuple], joint: tuple, P_star: float, R_star: float, err_p: np.ndarray,
+    err_r: np.ndarray, max_iterations: int, tol_deg: float, t0_wall: float,
+) -> SpeedBoundResult:
+    """The result from the three programs' runs: the per-axis minima ``P_star``, ``R_star`` (with their plans'
+    disagreement on the control grid ``err_p``, ``err_r``), and the joint plan, reported on the control grid."""
+    Lf, r_f, p_f, res_f, err_fp, err_fr = prog.on_control_grid(joint[0])
     model_err = float(np.degrees(max(err_p.max(), err_r.max(), err_fp.max(), err_fr.max())))
     knot_err = max(runs["pitch"][2], runs["roll"][2], joint[2])
     iterations = runs["pitch"][3] + runs["roll"][3] + joint[3]
@@ -562,8 +586,72 @@ def speed_bound(
         twist_residual_mm=float(np.abs(res_f).max() * 1e3),
         iterations=iterations,
         solve_time_s=time.perf_counter() - t0_wall,
-        time_s=tf - path.time_s[0],
+        time_s=prog.tf - prog.path.time_s[0],
         lengths_m=Lf,
         pitch_rad=p_f,
         roll_rad=r_f,
     )
+
+
+def speed_bound(
+    terrain: Any,
+    path: DriverPath,
+    geometry: RobotGeometry = GEOMETRY,
+    *,
+    speed_limit_m_s: float | None = None,
+    start_lengths_m: np.ndarray | None = None,
+    knot_s: float = DEFAULT_KNOT_S,
+    fine_dt_s: float | None = None,
+    tol_deg: float = DEFAULT_TOL_DEG,
+    max_iterations: int = 8,
+    stroke_margin_m: float = 0.001,
+    trust_length_m: float = 0.06,
+    trust_angle_rad: float = math.radians(6.0),
+    initial_lengths_m: np.ndarray | None = None,
+    joint_roll_offset_deg: float = 0.0,
+    log: Any = None,
+) -> SpeedBoundResult:
+    """The speed-and-stroke bound of one run along ``path`` over ``terrain`` (module docstring).
+
+    ``speed_limit_m_s`` defaults to the geometry's cylinder speed limit; ``start_lengths_m`` to the nominal
+    472 mm; ``fine_dt_s`` (the nonlinear check's grid) to the control period. ``initial_lengths_m`` (T, 4) on
+    ``path.time_s``: where SCP starts (e.g. a controller's run; it saves iterations), default the start lengths
+    held. ``joint_roll_offset_deg``: the joint program's caps are (P*, R* + offset) for the per-axis minima P*, R*,
+    so its plan is the point of the Pareto frontier of (max |pitch|, max |roll|) on the line pitch - P* = roll -
+    R* - offset: 0 gives up as much on both axes, a positive offset more on the roll (``wheelleg.eval.course_bounds.frontier``
+    sweeps it). ``log``: a callable that gets one line per SCP iteration.
+    """
+    import cvxpy  # noqa: F401  (the programs' solver: without it, fail before any work)
+
+    t0_wall = time.perf_counter()
+    v_max = float(geometry.cylinder_speed_limit_m_s if speed_limit_m_s is None else speed_limit_m_s)
+    if not v_max > 0:
+        raise ValueError(f"speed_limit_m_s must be > 0; got {speed_limit_m_s}")
+    if not knot_s > 0:
+        raise ValueError(f"knot_s must be > 0; got {knot_s}")
+    if not math.isfinite(joint_roll_offset_deg):
+        raise ValueError(f"joint_roll_offset_deg must be a finite number (deg); got {joint_roll_offset_deg}")
+    fine_dt = float(geometry.control_period_s if fine_dt_s is None else fine_dt_s)
+    L_start = np.full(4, geometry.cylinder_nominal_m) if start_lengths_m is None else np.asarray(start_lengths_m, float)
+    tk, tf = _time_grids(path, knot_s, fine_dt)
+    msg = _stroke_check(terrain, path, tk, L_start, geometry)
+    if msg:
+        return SpeedBoundResult(False, msg, solve_time_s=time.perf_counter() - t0_wall)
+    L_init = _initial_plan(path, tk, L_start, initial_lengths_m, geometry)
+    prog = _Programs(terrain, path, geometry, tk, tf, L_start, v_max, knot_s, stroke_margin_m, tol_deg,
+                     max_iterations, trust_length_m, trust_angle_rad, log, t0_wall)
+    runs = {}
+    for stage in ("pitch", "roll"):
+        r = prog.scp(stage, None, L_init)
+        if r is None:
+            return _infeasible(v_max, t0_wall)
+        runs[stage] = r
+    # the per-axis minima in the nonlinear model, each at its own plan
+    _, _, p_only, _, err_p, _ = prog.on_control_grid(runs["pitch"][0])
+    _, r_only, _, _, _, err_r = prog.on_control_grid(runs["roll"][0])
+    P_star, R_star = float(np.abs(p_only).max()), float(np.abs(r_only).max())
+    joint = prog.scp("joint", (P_star, R_star + math.radians(joint_roll_offset_deg)),
+                     runs["pitch"][0][: prog.nL].reshape(prog.K, 4))
+    if joint is None:
+        return _infeasible(v_max, t0_wall)
+    return _feasible_result(prog, runs, joint, P_star, R_star, err_p, err_r, max_iterations, tol_deg, t0_wall)

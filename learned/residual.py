@@ -17,9 +17,9 @@ mixing has no heave) it cannot lower the body onto the ground by levelling with 
 
 It is an action parameterisation, not imitation: nothing is learnt from the base controller's labels, and a
 policy whose output is zero is the base controller. The base and its parameters travel with the policy
-(:class:`ResidualSpec`, inside the policy's ``baselines.history.FilterSpec``), so evaluation and deployment run
+(:class:`ResidualSpec`, inside the policy's ``wheelleg.learned.history.FilterSpec``), so evaluation and deployment run
 the same composition as training did: :class:`ResidualAction` is the one implementation, used by training's
-wrapper (``train.zoo.ResidualOnController``) and by the policy loaders (``baselines.policy``).
+wrapper (``wheelleg.train.zoo.ResidualOnController``) and by the policy loaders (``wheelleg.learned.policy``).
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ class ResidualSpec:
     """What a residual policy's output is added to: the base controller's registry name, the residual's scale (in
     units of the speed limit per unit of policy output, in (0, 2]), whether the residual may move the legs'
     mean (``heave``), the base controller's parameters (``base_params``, keyword arguments of
-    :func:`baselines.base.make_controller`; numbers and booleans; empty = its defaults) and the ``part`` of its
+    :func:`wheelleg.baselines.base.make_controller`; numbers and booleans; empty = its defaults) and the ``part`` of its
     command that is kept (``"all"``, or ``"antisymmetric"``: its roll and twist only, see the module)."""
 
     base: str = "pid"
@@ -75,7 +75,7 @@ class ResidualSpec:
         ):
             raise ValueError(f"residual base_params must map parameter names to finite numbers or booleans; "
                              f"got {params!r}")
-        from baselines.base import make_controller
+        from wheelleg.baselines.base import make_controller
 
         make_controller(self.base, **params)  # unknown or bad parameters raise here, naming what is allowed
         object.__setattr__(self, "base_params", dict(sorted(params.items())))
@@ -100,7 +100,7 @@ class ResidualSpec:
 
     def env_requirements(self) -> dict[str, Any]:
         """The env arguments the base controller needs (``mpc``'s terrain preview; ``{}`` for the causal bases)."""
-        from baselines.base import controller_class
+        from wheelleg.baselines.base import controller_class
 
         return dict(controller_class(self.base).env_requirements(**self.base_params))
 
@@ -130,7 +130,7 @@ class ResidualSpec:
         controller's whole command) comes nearest to ``action``: ``clip(P (action - B base_action) / scale, -1,
         1)``. Exact (the composition is ``action``) where that lies inside the clip, always with ``heave`` and scale
         2; without ``heave`` the legs' mean stays the base's. An imitation label of a residual policy
-        (``train.imitation``)."""
+        (``wheelleg.train.imitation``)."""
         diff = (np.asarray(action, np.float64) - self.kept(base_action)) / self.scale
         return np.clip(self.project(diff), -1.0, 1.0)
 
@@ -144,7 +144,7 @@ class ResidualAction:
     """
 
     def __init__(self, spec: ResidualSpec, robot: Any = None):
-        from baselines.base import make_controller
+        from wheelleg.baselines.base import make_controller
 
         self.spec = spec
         self.base = make_controller(spec.base, robot=robot, **spec.base_params)

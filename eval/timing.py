@@ -133,7 +133,7 @@ def bench_attitude(n: int = 2000) -> dict:
 def bench_controllers(steps: int = 200) -> dict:
     """Solve time per control step of the scripted controllers on an in-situ episode (p50/p95, ms)."""
     try:
-        from baselines import make_controller
+        from wheelleg.baselines import make_controller
     except ImportError:  # pragma: no cover
         return {}
     import wheelleg_env  # noqa: F401
@@ -170,8 +170,8 @@ def _run_mpc(steps: int, clock: Any, terrain: str,
     ``steps`` control periods or until the episode ends: the controller (its ``solve_times_s`` and counts) and
     each ``predict``'s duration on ``clock``; None where the baselines cannot be imported."""
     try:
-        from baselines import make_controller
-        from baselines.mpc import MPCController
+        from wheelleg.baselines import make_controller
+        from wheelleg.baselines.mpc import MPCController
     except ImportError:  # pragma: no cover
         return None
     import wheelleg_env  # noqa: F401  (registers the envs)

@@ -42,13 +42,59 @@ RAN_WARNING = ("note: it was unpickled (--allow-pickle), so any code the file ca
                "process; do not trust it")
 
 
+#: Largest ONNX policy file read (bytes), checked before it is parsed: the committed policies are under 5 MB.
+MAX_POLICY_BYTES = 64 * 2**20
+
+
+def onnx_filter_spec(path: str | Path) -> Any:
+    """The observation filter spec (``wheelleg.learned.history.FilterSpec``) in an ONNX policy's metadata, or None
+    without one: the one check of a policy's metadata for :class:`OnnxPolicy` (evaluation, deployment) and
+    :func:`policy_env_requirements` (the env the evaluation builds), so both refuse the same file with the same
+    message. Checked: the file's size (at most :data:`MAX_POLICY_BYTES`, before it is read), that it parses as
+    ONNX, that every metadata key starting ``wheelleg`` is one this project writes (a misspelt
+    ``wheelleg.obs_filters`` would run the policy without its filters) and is given once, and the spec itself
+    (:meth:`FilterSpec.from_json`: its size before it is parsed, its keys, types and limits, the terrain preview's
+    as the env's). Raises :class:`PolicyLoadError` on one line naming the file."""
+    from wheelleg.learned.history import ONNX_METADATA_KEY, FilterSpec, one_line, short_repr
+
+    p = Path(path)
+    size = p.stat().st_size
+    if size > MAX_POLICY_BYTES:
+        raise PolicyLoadError(f"{p}: too large for a policy: {size} bytes (not read); allowed at most "
+                              f"{MAX_POLICY_BYTES} bytes")
+    try:
+        import onnx
+
+        props = onnx.load(str(p), load_external_data=False).metadata_props
+        meta = [(e.key, e.value) for e in props]
+    except Exception as exc:  # noqa: BLE001 - onnx and protobuf raise their own types for a broken file
+        raise PolicyLoadError(f"{p}: not a loadable ONNX model: {one_line(exc)}") from None
+    text = None
+    for key, value in meta:
+        if not key.lower().startswith("wheelleg"):
+            continue  # another tool's metadata (a producer's, say)
+        if key != ONNX_METADATA_KEY:
+            raise PolicyLoadError(f"{p}: unknown metadata key {short_repr(key)}; allowed wheelleg keys: "
+                                  f"[{ONNX_METADATA_KEY!r}] (a misspelt key would be ignored, and the policy run "
+                                  "without what it says)")
+        if text is not None:
+            raise PolicyLoadError(f"{p}: metadata key {ONNX_METADATA_KEY!r} given twice; allowed once")
+        text = value
+    if text is None:
+        return None
+    try:
+        return FilterSpec.from_json(text)
+    except ValueError as exc:
+        raise PolicyLoadError(f"{p}: bad {ONNX_METADATA_KEY} metadata: {one_line(exc, 800)}") from None
+
+
 def _last_dim(shape: Any) -> int | None:
     d = shape[-1] if shape else None
     return d if isinstance(d, int) else None
 
 
 class _History:
-    """The observation filters of a policy with history (``baselines.history``), one stream per batch row: a new
+    """The observation filters of a policy with history (``wheelleg.learned.history``), one stream per batch row: a new
     batch size starts fresh streams, ``reset()`` starts a new episode. Without a spec, observations pass as
     they are. A preview policy (its spec names ``preview_distances_m``) takes the robot's 30 values followed by
     the terrain preview; :meth:`env_requirements` says how to build the env that gives it (the evaluation asks,
@@ -87,14 +133,14 @@ class _History:
                                 f"{len(preview)} points per wheel: build the env with {self.env_requirements()})")
                              + f"; got shape {obs.shape}")
 
-    #: the model's input of the last :meth:`predict` (n, :attr:`input_size`): what ``eval.attribution`` reads
+    #: the model's input of the last :meth:`predict` (n, :attr:`input_size`): what ``wheelleg.eval.attribution`` reads
     last_features: np.ndarray | None = None
 
     def _features(self, batch: np.ndarray) -> np.ndarray:
         if self.filter_spec is None:
             out = batch
         else:
-            from baselines.history import ObservationFilter
+            from wheelleg.learned.history import ObservationFilter
 
             if self._filter is None or self._filter.n != batch.shape[0]:
                 self._filter = ObservationFilter(self.filter_spec, self.obs_size, batch.shape[0])
@@ -104,7 +150,7 @@ class _History:
 
     @property
     def residual(self) -> Any:
-        """The ``baselines.residual.ResidualSpec`` of a residual policy (its output is added to a controller's
+        """The ``wheelleg.learned.residual.ResidualSpec`` of a residual policy (its output is added to a controller's
         action, which :meth:`predict` computes), or None."""
         return None if self.filter_spec is None else self.filter_spec.residual
 
@@ -114,7 +160,7 @@ class _History:
         if self.residual is None:
             return act
         if self._residual is None:
-            from baselines.residual import ResidualAction
+            from wheelleg.learned.residual import ResidualAction
 
             self._residual = ResidualAction(self.residual, robot=self.robot)
         return self._residual.compose(batch, act, episode_start)
@@ -143,13 +189,16 @@ class OnnxPolicy(_History):
         self.path = Path(path)
         if not self.path.is_file():
             raise FileNotFoundError(f"ONNX policy {self.path} not found")
+        from wheelleg.learned.history import one_line
+
+        self.filter_spec = onnx_filter_spec(self.path)  # the file's size and its metadata, before the session
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = 1
         opts.inter_op_num_threads = 1
         try:
             self.session = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
         except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own exception types
-            raise PolicyLoadError(f"{self.path}: not a loadable ONNX model: {exc}") from None
+            raise PolicyLoadError(f"{self.path}: not a loadable ONNX model: {one_line(exc)}") from None
         inputs, outputs = self.session.get_inputs(), self.session.get_outputs()
         if len(inputs) != 1 or inputs[0].name != "obs":
             raise PolicyLoadError(
@@ -157,13 +206,6 @@ class OnnxPolicy(_History):
             )
         if inputs[0].type != "tensor(float)":
             raise PolicyLoadError(f"{self.path}: input 'obs' must be float32; got {inputs[0].type}")
-        from baselines.history import ONNX_METADATA_KEY, FilterSpec
-
-        meta = self.session.get_modelmeta().custom_metadata_map
-        try:
-            self.filter_spec = FilterSpec.from_json(meta[ONNX_METADATA_KEY]) if ONNX_METADATA_KEY in meta else None
-        except ValueError as exc:
-            raise PolicyLoadError(f"{self.path}: bad {ONNX_METADATA_KEY} metadata: {exc}") from None
         want = self.input_size
         if len(inputs[0].shape) != 2 or _last_dim(inputs[0].shape) != want:
             raise PolicyLoadError(
@@ -199,9 +241,46 @@ class OnnxPolicy(_History):
         return (act[0] if single else act), state
 
 
+#: Module names of classes pickled in SB3 zips saved before the rooms were installed under one namespace: an
+#: old zip's ``policy_class`` (e.g. ``train.symmetric.MirrorActorCriticPolicy``) is read under its new name.
+LEGACY_MODULES: dict[str, str] = {f"{old}.{m}": f"wheelleg.{old}.{m}" for old, mods in (
+    ("train", ("symmetric", "imitation", "train")),
+    ("baselines", ("base", "mpc", "exact", "pid", "nsga2", "paper")),
+) for m in mods}
+LEGACY_MODULES.update({"baselines.policy": "wheelleg.learned.policy", "baselines.history": "wheelleg.learned.history",
+                       "baselines.residual": "wheelleg.learned.residual"})
+
+
+def legacy_custom_objects(path: str | Path) -> dict[str, Any]:
+    """SB3 ``custom_objects`` for a zip whose pickled entries name a module of :data:`LEGACY_MODULES`: each such
+    entry unpickled with the module renamed (the pickle would run anyway: the caller allowed it). Empty for a
+    zip that names none, or that is not a readable SB3 zip (the load then says what is wrong)."""
+    import base64
+    import io
+    import json
+    import pickle
+    import zipfile
+
+    class _Renamed(pickle.Unpickler):
+        def find_class(self, module: str, name: str) -> Any:
+            return super().find_class(LEGACY_MODULES.get(module, module), name)
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            data = json.loads(zf.read("data"))
+    except Exception:  # noqa: BLE001 - not an SB3 zip: the load itself reports it
+        return {}
+    out: dict[str, Any] = {}
+    for key, entry in data.items():
+        if not (isinstance(entry, dict) and entry.get("__module__") in LEGACY_MODULES and ":serialized:" in entry):
+            continue
+        out[key] = _Renamed(io.BytesIO(base64.b64decode(entry[":serialized:"]))).load()  # noqa: S301
+    return out
+
+
 class SB3Policy(_History):
     """An SB3 model (zip) with its VecNormalize observation statistics applied, if any, and its observation
-    filters (``obs_filter.json`` beside the zip, ``baselines.history``) run on the observations, if it has them."""
+    filters (``obs_filter.json`` beside the zip, ``wheelleg.learned.history``) run on the observations, if it has them."""
 
     def __init__(self, path: str | Path, vecnormalize_path: str | Path | None = None):
         self.path = Path(path)
@@ -209,7 +288,8 @@ class SB3Policy(_History):
         errors = []
         for algo in ALGOS:
             try:
-                self.model = algo_class(algo).load(str(path), device="cpu")
+                self.model = algo_class(algo).load(str(path), device="cpu",
+                                                   custom_objects=legacy_custom_objects(path) or None)
                 self.algo = algo
                 break
             except Exception as exc:  # noqa: BLE001 - try the next algorithm class
@@ -220,7 +300,7 @@ class SB3Policy(_History):
         vn = Path(vecnormalize_path) if vecnormalize_path else self.path.parent / "vecnormalize.pkl"
         zoo_spec = None
         if not vecnormalize_path and not vn.exists():  # an rl_zoo3 run keeps them in <run>/<env>/ (zoo_run)
-            from baselines.zoo_run import zoo_policy_files
+            from wheelleg.learned.zoo_run import zoo_policy_files
             from wheelleg_env.geometry import GEOMETRY
 
             zoo_vn, zoo_spec = zoo_policy_files(self.path, GEOMETRY.control_period_s)
@@ -237,12 +317,14 @@ class SB3Policy(_History):
             except Exception as exc:  # noqa: BLE001 - whatever the pickle was, say what it did
                 raise PolicyLoadError(f"{vn} is not an SB3 VecNormalize ({type(exc).__name__}: {exc}); "
                                       f"{RAN_WARNING}") from None
-        from baselines.history import FilterSpec
+        from wheelleg.learned.history import FilterSpec
 
         try:
             self.filter_spec = FilterSpec.beside(self.path) or zoo_spec
         except ValueError as exc:
-            raise PolicyLoadError(f"{self.path}: bad observation filter file beside it: {exc}") from None
+            from wheelleg.learned.history import one_line
+
+            raise PolicyLoadError(f"{self.path}: bad observation filter file beside it: {one_line(exc, 800)}") from None
         obs_dim = self.model.observation_space.shape[0]
         want = self.input_size
         if obs_dim != want or self.model.action_space.shape[0] != ACT_DIM:
@@ -307,27 +389,25 @@ def policy_env_requirements(path: str | Path) -> dict[str, Any]:
     """The env arguments a policy file needs (a preview policy's terrain preview), read from its filter spec
     (ONNX metadata, ``obs_filter.json`` beside a zip, or a zoo run's ``config.yml``) without loading the model:
     nothing is unpickled."""
-    from baselines.history import ONNX_METADATA_KEY, FilterSpec
+    from wheelleg.learned.history import FilterSpec, one_line
 
     p = resolve_policy_path(path)
+    if p.suffix == ".onnx":  # the same check as OnnxPolicy's
+        spec = onnx_filter_spec(p)
+        return {} if spec is None else spec.env_requirements()
     try:
-        if p.suffix == ".onnx":
-            import onnx
+        spec = FilterSpec.beside(p)
+        if spec is None:  # a zoo run's model: its config.yml (read as data) says
+            from wheelleg.learned.zoo_run import zoo_policy_files
 
-            meta = {e.key: e.value for e in onnx.load(str(p), load_external_data=False).metadata_props}
-            spec = FilterSpec.from_json(meta[ONNX_METADATA_KEY]) if ONNX_METADATA_KEY in meta else None
-        else:
-            spec = FilterSpec.beside(p)
-            if spec is None:  # a zoo run's model: its config.yml (read as data) says
-                from baselines.zoo_run import zoo_policy_files
-
-                spec = zoo_policy_files(p, 1.0)[1]  # the period does not change what the env must give
+            spec = zoo_policy_files(p, 1.0)[1]  # the period does not change what the env must give
     except ValueError as exc:
-        raise PolicyLoadError(f"{p}: bad observation filter spec: {exc}") from None
+        raise PolicyLoadError(f"{p}: bad observation filter spec: {one_line(exc, 800)}") from None
     except FileNotFoundError as exc:  # a zoo run's statistics missing (zoo_policy_files says which)
         raise PolicyLoadError(str(exc)) from None
-    except Exception as exc:  # noqa: BLE001 - onnx raises its own types for a broken file
-        raise PolicyLoadError(f"{p}: not a loadable ONNX model: {exc}") from None
+    except Exception as exc:  # noqa: BLE001 - a config.yml that does not parse, say
+        raise PolicyLoadError(f"{p}: unreadable observation filter spec: {type(exc).__name__}: "
+                              f"{one_line(exc)}") from None
     return {} if spec is None else spec.env_requirements()
 
 

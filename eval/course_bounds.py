@@ -1,11 +1,11 @@
 """The speed-and-stroke bound of an evaluation episode: its path, the cache, and the open-loop MuJoCo replay.
 
-:func:`baselines.speed_bound.speed_bound` needs the course (the env's terrain), the path the built-in driver
+:func:`wheelleg.bounds.speed_stroke.speed_bound` needs the course (the env's terrain), the path the built-in driver
 follows and the limits; this module gets them from an episode of a course scenario and proves the plan:
 
 1. **Path**: one reference run of the episode with the ``exact`` controller (it keeps four wheels down), whose body
    (x, y, yaw) over time is the driver's path at the scenario's speed.
-2. **Bound**: the SCP on that path (``baselines.speed_bound``).
+2. **Bound**: the SCP on that path (``wheelleg.bounds.speed_stroke``).
 3. **Replay**: the plan's cylinder trajectory fed open-loop to the same env (:class:`ReplayPredictor`: each step's
    command is the plan's next length less its last, over the control period); the simulated max |pitch| / |roll|
    must come within 0.3 deg of the bound (:data:`ACHIEVABILITY_TOL_DEG`). The replay's own path becomes the path
@@ -29,34 +29,34 @@ import json
 import math
 import os
 from dataclasses import dataclass
-from pathlib import Path as FilePath
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from baselines import speed_bound as sb
-from eval.metrics import virtual_leg_time_s
-from eval.scenarios import EpisodeSpec, Scenario
+from wheelleg.bounds import speed_stroke as sb
+from wheelleg.eval.metrics import virtual_leg_time_s
+from wheelleg.eval.scenarios import EpisodeSpec, Scenario
 
 #: The replay must reach the bound within this (deg) for the plan to count as achieved (issue #16).
 ACHIEVABILITY_TOL_DEG = 0.3
 #: The replay's path must match the path the plan was made for within this (m), or one more round is run.
 PATH_TOL_M = 0.05
 #: Bumped whenever the model or the cache layout changes: old cache files then miss.
-#: 2: the nonlinear check holds the path's yaw and x, y (baselines.speed_bound, item 2); 3: SCP goes on after a step
+#: 2: the nonlinear check holds the path's yaw and x, y (wheelleg.bounds.speed_stroke, item 2); 3: SCP goes on after a step
 #: its trust region cut (item 6).
 CACHE_VERSION = "speed-bound/3"
 #: Committed results of the built-in courses.
-COMMITTED_CACHE_DIR = FilePath(__file__).with_name("speed_bound_cache")
+COMMITTED_CACHE_DIR = Path(__file__).with_name("speed_bound_cache")
 
 
-def cache_dir() -> FilePath:
+def cache_dir() -> Path:
     """The user's cache of speed bounds: ``$WHEELLEG_CACHE_DIR`` or ``$XDG_CACHE_HOME/wheelleg/speed_bound``."""
     env = os.environ.get("WHEELLEG_CACHE_DIR")
     if env:
-        return FilePath(env)
+        return Path(env)
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return FilePath(base) / "wheelleg" / "speed_bound"
+    return Path(base) / "wheelleg" / "speed_bound"
 
 
 class ReplayPredictor:
@@ -92,7 +92,7 @@ class EpisodeBound:
     roll_rad: np.ndarray
 
     def metrics(self) -> dict[str, Any]:
-        """The four ``bound_speed_*`` metrics of ``eval.metrics`` (None where infeasible)."""
+        """The four ``bound_speed_*`` metrics of ``wheelleg.eval.metrics`` (None where infeasible)."""
         s = self.summary
         return {
             "bound_speed_max_abs_pitch_deg": s.get("max_abs_pitch_deg"),
@@ -160,7 +160,7 @@ def _read_cached(name: str, key: str) -> dict[str, Any] | None:
     return None
 
 
-def _write_cached(name: str, data: dict[str, Any], directory: FilePath | None = None) -> FilePath | None:
+def _write_cached(name: str, data: dict[str, Any], directory: Path | None = None) -> Path | None:
     d = directory or cache_dir()
     try:
         d.mkdir(parents=True, exist_ok=True)
@@ -176,7 +176,7 @@ def _load(key: str) -> EpisodeBound | None:
     return None if data is None else EpisodeBound.from_json(data)
 
 
-def _store(b: EpisodeBound, directory: FilePath | None = None) -> FilePath | None:
+def _store(b: EpisodeBound, directory: Path | None = None) -> Path | None:
     return _write_cached(f"{b.key}.json", b.to_json(), directory)
 
 
@@ -192,8 +192,8 @@ def _json_safe(x: Any) -> Any:
     return x
 
 
-def _path_of(trace: Any) -> sb.Path:
-    return sb.Path(trace.time_s, trace.body_position_m[:, 0], trace.body_position_m[:, 1], trace.yaw_rad)
+def _path_of(trace: Any) -> sb.DriverPath:
+    return sb.DriverPath(trace.time_s, trace.body_position_m[:, 0], trace.body_position_m[:, 1], trace.yaw_rad)
 
 
 #: Scenarios whose episodes get the speed-and-stroke bound by default (their results are committed); others
@@ -202,12 +202,12 @@ DEFAULT_SPEED_BOUND_SCENARIOS: tuple[str, ...] = ("course-paper", "course-diagon
 
 
 def default_bounds(speed: bool = True, scenarios: tuple[str, ...] | None = DEFAULT_SPEED_BOUND_SCENARIOS) -> Any:
-    """The evaluation's bounds (``eval.runner.Bounds.from_baselines``) with, unless ``speed`` is False, the
+    """The evaluation's bounds (``wheelleg.eval.runner.Bounds.from_baselines``) with, unless ``speed`` is False, the
     speed-and-stroke bound (:func:`episode_bound`, cached) of the episodes of ``scenarios`` (None = every course
     scenario)."""
     from dataclasses import replace
 
-    from eval.runner import Bounds
+    from wheelleg.eval.runner import Bounds
 
     b = Bounds.from_baselines()
     if not speed:
@@ -235,12 +235,12 @@ def converged(summary: dict[str, Any]) -> bool:
 
 
 def _solver_defaults() -> dict[str, Any]:
-    """The keyword settings of :func:`baselines.speed_bound.speed_bound` and their defaults."""
+    """The keyword settings of :func:`wheelleg.bounds.speed_stroke.speed_bound` and their defaults."""
     params = inspect.signature(sb.speed_bound).parameters.values()
     return {p.name: p.default for p in params if p.kind is inspect.Parameter.KEYWORD_ONLY}
 
 
-#: Keywords of :func:`baselines.speed_bound.speed_bound` that :func:`episode_bound` passes itself, from the episode (the
+#: Keywords of :func:`wheelleg.bounds.speed_stroke.speed_bound` that :func:`episode_bound` passes itself, from the episode (the
 #: robot's speed limit, exact's run as the start) and its own ``log`` argument: not settings.
 _SET_BY_EPISODE = ("speed_limit_m_s", "start_lengths_m", "initial_lengths_m", "log")
 
@@ -262,6 +262,86 @@ def _settings_match(cached: dict[str, Any], asked: dict[str, Any]) -> bool:
     return all(cached.get(k, defaults[k]) == v for k, v in asked.items())
 
 
+def _cached_bound(key: str, settings: dict[str, Any]) -> EpisodeBound | None:
+    """The cached bound of the run ``key`` where it may be used for ``settings`` (:func:`episode_bound`), else None."""
+    hit = _load(key)
+    if hit is not None and (converged(hit.summary) or _settings_match(hit.summary.get("settings") or {}, settings)):
+        return hit
+    return None
+
+
+def _record_replay(summary: dict[str, Any], replay: Any, n: int) -> None:
+    """Add the replay's attitude, wheel loads and termination over its first ``n`` steps to ``summary``, and how
+    far it is from the plan (``replay_gap_deg``, ``achieved``)."""
+    summary.update(
+        replay_max_abs_pitch_deg=float(np.degrees(np.abs(replay.pitch_rad[:n]).max())),
+        replay_max_abs_roll_deg=float(np.degrees(np.abs(replay.roll_rad[:n]).max())),
+        replay_rms_pitch_deg=float(np.degrees(np.sqrt(np.mean(replay.pitch_rad[:n] ** 2)))),
+        replay_rms_roll_deg=float(np.degrees(np.sqrt(np.mean(replay.roll_rad[:n] ** 2)))),
+        replay_min_wheel_force_n=float(replay.wheel_force_n[1:n].min()),
+        replay_termination=replay.termination,
+        replay_virtual_leg_time_s=virtual_leg_time_s(replay.time_s, replay.virtual_leg),
+    )
+    summary["replay_gap_deg"] = max(
+        summary["replay_max_abs_pitch_deg"] - summary["plan_max_abs_pitch_deg"],
+        summary["replay_max_abs_roll_deg"] - summary["plan_max_abs_roll_deg"],
+    )
+    summary["achieved"] = bool(abs(summary["replay_gap_deg"]) <= ACHIEVABILITY_TOL_DEG)
+
+
+def _path_drift_m(path: sb.DriverPath, new_path: sb.DriverPath) -> float:
+    """The largest difference (m) in x between two paths over the times of ``path`` that ``new_path`` covers."""
+    t_common = path.time_s[path.time_s <= new_path.time_s[-1]]
+    new_x = np.interp(t_common, new_path.time_s, new_path.x_m)
+    return float(np.abs(new_x - np.interp(t_common, path.time_s, path.x_m)).max())
+
+
+def _bound_rounds(env: Any, episode: EpisodeSpec, max_rounds: int, log: Any,
+                  settings: dict[str, Any]) -> tuple[dict[str, Any], sb.SpeedBoundResult]:
+    """The bound's rounds on ``env``: SCP on the path of exact's run, the plan replayed in MuJoCo, and while the
+    replay's path drifts from the one planned for by more than :data:`PATH_TOL_M`, SCP again on the replay's path
+    from the last plan (at most ``max_rounds`` rounds). Returns the last round's summary and result."""
+    from wheelleg.baselines import make_controller
+    from wheelleg.eval.runner import Bounds, run_episode
+
+    u = env.unwrapped
+    ref = run_episode(env, make_controller("exact", u.robot), episode, Bounds())
+    path = _path_of(ref)
+    start = ref.cylinder_length_m[0]
+    v_lim = u.robot.cylinder_speed_limit_m_s
+    summary: dict[str, Any] = {}
+    result = None
+    init = ref.cylinder_length_m  # SCP starts from exact's run, then from the last plan
+    for rnd in range(1, max_rounds + 1):
+        result = sb.speed_bound(
+            u.terrain, path, u.geometry, speed_limit_m_s=v_lim, start_lengths_m=start, log=log,
+            initial_lengths_m=init, **settings
+        )
+        summary = result.summary()
+        summary["path_rounds"] = rnd
+        summary["settings"] = {"knot_s": sb.DEFAULT_KNOT_S, "tol_deg": sb.DEFAULT_TOL_DEG, **settings}
+        if not result.feasible:
+            break
+        replay = run_episode(env, ReplayPredictor(result.lengths_m, u.dt, v_lim), episode, Bounds())
+        _record_replay(summary, replay, min(len(replay.time_s), len(result.pitch_rad)))
+        new_path = _path_of(replay)
+        drift = _path_drift_m(path, new_path)
+        summary["path_drift_m"] = drift
+        if log is not None:
+            log(f"round {rnd}: plan {summary['plan_max_abs_pitch_deg']:.3f} / {summary['plan_max_abs_roll_deg']:.3f}, "
+                f"replay {summary['replay_max_abs_pitch_deg']:.3f} / {summary['replay_max_abs_roll_deg']:.3f} deg, "
+                f"path drift {drift * 1e3:.0f} mm")
+        if drift <= PATH_TOL_M:
+            break
+        init = np.stack(
+            [np.interp(new_path.time_s, path.time_s[0] + result.time_s, result.lengths_m[:, i]) for i in range(4)],
+            axis=1,
+        )
+        path = new_path
+    assert result is not None
+    return summary, result
+
+
 def episode_bound(
     scenario: Scenario,
     episode: EpisodeSpec,
@@ -273,15 +353,13 @@ def episode_bound(
 ) -> EpisodeBound:
     """The speed-and-stroke bound of ``episode`` of a course scenario, replayed in MuJoCo (module docstring).
 
-    ``settings`` go to :func:`baselines.speed_bound.speed_bound` (e.g. ``knot_s``, ``tol_deg``, ``max_iterations``);
+    ``settings`` go to :func:`wheelleg.bounds.speed_stroke.speed_bound` (e.g. ``knot_s``, ``tol_deg``, ``max_iterations``);
     they are recorded in the summary, not the cache key. A cached result of the same run is used when its SCP
     converged (the settings then only set its accuracy, within the tolerance) or when it was computed with the
     settings asked for (a setting not asked for may be anything; one the file does not record had its default).
     Otherwise the bound is recomputed and replaces it, so asking for more SCP iterations on a run that did not
     converge computes them instead of returning the old result.
     """
-    from eval.runner import Bounds, run_episode
-
     if scenario.kind != "course":
         raise ValueError(f"the speed bound is for course scenarios; {scenario.name!r} is {scenario.kind!r}")
     _check_settings(settings)
@@ -289,62 +367,10 @@ def episode_bound(
     try:
         key = episode_key(env, episode)
         if use_cache:
-            hit = _load(key)
-            if hit is not None and (converged(hit.summary)
-                                    or _settings_match(hit.summary.get("settings") or {}, settings)):
+            hit = _cached_bound(key, settings)
+            if hit is not None:
                 return hit
-        u = env.unwrapped
-        from baselines import make_controller
-
-        ref = run_episode(env, make_controller("exact", u.robot), episode, Bounds())
-        path = _path_of(ref)
-        start = ref.cylinder_length_m[0]
-        v_lim = u.robot.cylinder_speed_limit_m_s
-        summary: dict[str, Any] = {}
-        result = None
-        init = ref.cylinder_length_m  # SCP starts from exact's run, then from the last plan
-        for rnd in range(1, max_rounds + 1):
-            result = sb.speed_bound(
-                u.terrain, path, u.geometry, speed_limit_m_s=v_lim, start_lengths_m=start, log=log,
-                initial_lengths_m=init, **settings
-            )
-            summary = result.summary()
-            summary["path_rounds"] = rnd
-            summary["settings"] = {"knot_s": sb.DEFAULT_KNOT_S, "tol_deg": sb.DEFAULT_TOL_DEG, **settings}
-            if not result.feasible:
-                break
-            replay = run_episode(env, ReplayPredictor(result.lengths_m, u.dt, v_lim), episode, Bounds())
-            n = min(len(replay.time_s), len(result.pitch_rad))
-            summary.update(
-                replay_max_abs_pitch_deg=float(np.degrees(np.abs(replay.pitch_rad[:n]).max())),
-                replay_max_abs_roll_deg=float(np.degrees(np.abs(replay.roll_rad[:n]).max())),
-                replay_rms_pitch_deg=float(np.degrees(np.sqrt(np.mean(replay.pitch_rad[:n] ** 2)))),
-                replay_rms_roll_deg=float(np.degrees(np.sqrt(np.mean(replay.roll_rad[:n] ** 2)))),
-                replay_min_wheel_force_n=float(replay.wheel_force_n[1:n].min()),
-                replay_termination=replay.termination,
-                replay_virtual_leg_time_s=virtual_leg_time_s(replay.time_s, replay.virtual_leg),
-            )
-            summary["replay_gap_deg"] = max(
-                summary["replay_max_abs_pitch_deg"] - summary["plan_max_abs_pitch_deg"],
-                summary["replay_max_abs_roll_deg"] - summary["plan_max_abs_roll_deg"],
-            )
-            summary["achieved"] = bool(abs(summary["replay_gap_deg"]) <= ACHIEVABILITY_TOL_DEG)
-            new_path = _path_of(replay)
-            t_common = path.time_s[path.time_s <= new_path.time_s[-1]]
-            drift = float(np.abs(np.interp(t_common, new_path.time_s, new_path.x_m) - np.interp(t_common, path.time_s, path.x_m)).max())
-            summary["path_drift_m"] = drift
-            if log is not None:
-                log(f"round {rnd}: plan {summary['plan_max_abs_pitch_deg']:.3f} / {summary['plan_max_abs_roll_deg']:.3f}, "
-                    f"replay {summary['replay_max_abs_pitch_deg']:.3f} / {summary['replay_max_abs_roll_deg']:.3f} deg, "
-                    f"path drift {drift * 1e3:.0f} mm")
-            if drift <= PATH_TOL_M:
-                break
-            init = np.stack(
-                [np.interp(new_path.time_s, path.time_s[0] + result.time_s, result.lengths_m[:, i]) for i in range(4)],
-                axis=1,
-            )
-            path = new_path
-        assert result is not None
+        summary, result = _bound_rounds(env, episode, max_rounds, log, settings)
         b = EpisodeBound(key, summary, result.lengths_m, result.pitch_rad, result.roll_rad)
         if use_cache:
             _store(b)
@@ -370,7 +396,7 @@ def _episode_row(name: str, episodes: int, max_episode_s: float | None, index: i
     scenario by name)."""
     import time
 
-    from eval.scenarios import get_scenario
+    from wheelleg.eval.scenarios import get_scenario
 
     sc = get_scenario(name, episodes=episodes, max_episode_s=max_episode_s)
     ep = sc.episodes[index]
@@ -418,7 +444,7 @@ def scenario_bounds(name: str, episodes: int | None = None, *, max_episode_s: fl
     "summary", "rows"}`` (:func:`aggregate_rows`; one row per episode, :data:`ROW_KEYS`)."""
     from concurrent.futures import ProcessPoolExecutor
 
-    from eval.scenarios import get_scenario
+    from wheelleg.eval.scenarios import get_scenario
 
     sc = get_scenario(name, episodes=episodes, max_episode_s=max_episode_s)
     if sc.kind != "course":
@@ -434,7 +460,7 @@ def scenario_bounds(name: str, episodes: int | None = None, *, max_episode_s: fl
             if log is not None:
                 log(_row_line(row))
     return {
-        "what": (f"the speed-and-stroke bound (baselines.speed_bound, cache {CACHE_VERSION}) of the {n} episodes of "
+        "what": (f"the speed-and-stroke bound (wheelleg.bounds.speed_stroke, cache {CACHE_VERSION}) of the {n} episodes of "
                  f"{name} ({sc.description}), each replayed open-loop in MuJoCo; the summary holds the worst episode "
                  f"of each axis' minimum, of the one-trajectory plan's and of the replay's max, and the mean of the "
                  f"plans' RMS"),
@@ -501,7 +527,7 @@ def frontier(
     **settings: Any,
 ) -> list[dict[str, Any]]:
     """The Pareto frontier of (max |pitch|, max |roll|) that one cylinder trajectory reaches on the scenario's first
-    episode: one SCP bound per ``joint_roll_offset_deg`` in ``offsets_deg`` (``baselines.speed_bound``), each plan
+    episode: one SCP bound per ``joint_roll_offset_deg`` in ``offsets_deg`` (``wheelleg.bounds.speed_stroke``), each plan
     replayed in MuJoCo. Rows (sorted by offset): ``joint_roll_offset_deg`` and the bound's summary (its per-axis
     minima, the plan's ``plan_max_abs_*`` point of the frontier, the replay's). The rows are cached together under
     the run's bound key (:func:`load_frontier`; the offset-0 row is the bound's own cache entry); each plan is
@@ -525,7 +551,7 @@ def frontier(
     return rows
 
 
-def store_frontier(key: str, rows: list[dict[str, Any]], directory: FilePath | None = None) -> FilePath | None:
+def store_frontier(key: str, rows: list[dict[str, Any]], directory: Path | None = None) -> Path | None:
     """Cache a frontier (:func:`frontier`'s rows) under the run's bound key (beside the bounds)."""
     return _write_cached(f"frontier-{key}.json", {"version": CACHE_VERSION, "key": key, "rows": rows}, directory)
 
@@ -574,8 +600,8 @@ def _new_figure(size: tuple[float, float], ncols: int = 1) -> tuple[Any, Any]:
     return fig, fig.subplots(1, ncols)
 
 
-def _save_figure(fig: Any, path: Any) -> FilePath:
-    out = FilePath(path)
+def _save_figure(fig: Any, path: Any) -> Path:
+    out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     return out
@@ -626,7 +652,7 @@ def plot_sweep(rows: list[dict[str, Any]], path: Any, title: str = "") -> Any:
 
 
 def _run(args: Any) -> int:
-    from eval.scenarios import get_scenario
+    from wheelleg.eval.scenarios import get_scenario
 
     sc = get_scenario(args.scenario, episodes=1, max_episode_s=args.max_episode_s)
     if sc.kind != "course":
@@ -682,7 +708,7 @@ def _run(args: Any) -> int:
               f"{s['replay_max_abs_pitch_deg']:.3f} / {s['replay_max_abs_roll_deg']:.3f} deg; {s['message']}")
         out = s
     if args.json:
-        FilePath(args.json).write_text(json.dumps(_json_safe(out), indent=1))
+        Path(args.json).write_text(json.dumps(_json_safe(out), indent=1))
     return 0
 
 
