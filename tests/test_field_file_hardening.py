@@ -293,7 +293,8 @@ def test_cli_origin_in_exponent_form_reaches_the_file_checks(tmp_path, capsys):
     np.save(path, _ridges())
     code, err = _cli(capsys, "eval", "--controller", "pid", "--terrain", str(path), "--cell-size", "0.2",
                      "--origin", "-1e6", "1")
-    assert code == 2 and err.count("\n") == 1 and f"{path}: the driving line from (-1000000.00, 1.00)" in err, err
+    # parsed (not "expected 2 arguments"): the start 1000 km before the field makes too long a course
+    assert code == 2 and err.count("\n") == 1 and f"{path}: the course would need" in err, err
 
 
 # --- 7. inf is an invalid height, not a missing one --------------------------------------------------------------
@@ -332,3 +333,300 @@ def test_env_file_path_refuses_a_bad_file_naming_it(tmp_path):
     with pytest.raises(ValueError, match="not a readable .npy") as info:
         gym.make("WheelLeg-Course-v0", terrain=str(path), terrain_kwargs={"cell_size_m": 0.2})
     assert str(path) in str(info.value)
+
+
+# --- fuzz: >= 1,000 generated bad field files -------------------------------------------------------------------
+
+FUZZ_SEED = 20240611
+#: The loader's per-file peak when nothing is allocated from a declared size: the generated files are < 100 kB.
+FUZZ_PEAK_BYTES = 32e6
+
+
+def _base_grid() -> np.ndarray:
+    return _ridges(20, 64)  # 3.8 m x 12.6 m at 0.2 m cells: accepted as it is
+
+
+def _npy_of(arr: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, arr)
+    return buf.getvalue()
+
+
+def _npz_of(compress: bool, **arrays) -> bytes:
+    buf = io.BytesIO()
+    (np.savez_compressed if compress else np.savez)(buf, **arrays)
+    return buf.getvalue()
+
+
+def _zip_of(members: dict[str, bytes], method: int = zipfile.ZIP_STORED) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", method) as zf:
+        for name, data in members.items():
+            zf.writestr(name, data)
+    return buf.getvalue()
+
+
+def _flip(rng: np.random.Generator, data: bytes, n: int, lo: int = 0, hi: int | None = None) -> bytes:
+    out = bytearray(data)
+    hi = len(out) if hi is None else min(hi, len(out))
+    for pos in rng.integers(lo, max(hi, lo + 1), n):
+        if pos < len(out):
+            out[pos] = int(rng.integers(256)) if rng.random() < 0.5 else out[pos] ^ (1 << int(rng.integers(8)))
+    return bytes(out)
+
+
+def _cut(rng: np.random.Generator, data: bytes) -> bytes:
+    return data[: int(rng.integers(0, len(data)))]
+
+
+_SHAPES = [(-5, 10), (-1, -1), (2**70, -1), (0, 64), (1, 64), (64,), (20, 64, 2), (), (2**31, 2**31),
+           (10**30, 2), (5000, 5000), (F.MAX_FILE_SAMPLES, 2), (True, 64), (20, 64)]
+_DESCRS = ["<f8", ">f8", "<f4", "<f2", "<i2", "|u1", "<i8", ">u8", "|b1", "<c16", "|O", "<U3", "|V8", "<M8[s]",
+           "<m8[D]", [("a", "<f8")], ("<f8", (3,)), np.dtype(np.longdouble).str]
+
+
+def _npy_header_cases(rng: np.random.Generator):
+    """.npy files whose header was rewritten: shapes, dtypes and orders of every kind, with the base data."""
+    data = _base_grid().tobytes()
+    for i in range(220):
+        shape = _SHAPES[int(rng.integers(len(_SHAPES)))]
+        descr = _DESCRS[int(rng.integers(len(_DESCRS)))]
+        fortran = bool(rng.random() < 0.3)
+        header = {"descr": descr, "fortran_order": fortran, "shape": shape}
+        text = repr(header)
+        if rng.random() < 0.15:  # numpy's own checks: keys, types
+            text = text.replace("fortran_order", "fortran") if i % 3 == 0 else text.replace(
+                f"'fortran_order': {fortran}", "'fortran_order': 'yes'") if i % 3 == 1 else text.replace(
+                repr(shape), "'abc'")
+        body = (text + " " * (-(len(text) + 11) % 64) + "\n").encode("latin-1")
+        tail = data[: int(rng.integers(0, len(data) + 1))] if rng.random() < 0.3 else data
+        yield f"npy/header#{i} {text[:60]}", ".npy", b"\x93NUMPY\x01\x00" + len(body).to_bytes(2, "little") + body + tail
+
+
+def _npy_cases(rng: np.random.Generator):
+    good = _npy_of(_base_grid())
+    for i in range(130):
+        yield f"npy/truncated#{i}", ".npy", _cut(rng, good)
+    for i in range(160):
+        yield f"npy/header-flip#{i}", ".npy", _flip(rng, good, int(rng.integers(1, 4)), 0, 128)
+    for i in range(60):
+        yield f"npy/flip#{i}", ".npy", _flip(rng, good, int(rng.integers(1, 8)))
+    yield from _npy_header_cases(rng)
+    for i in range(50):
+        body = rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8).tobytes()
+        yield f"npy/garbage-header#{i}", ".npy", b"\x93NUMPY\x01\x00" + len(body).to_bytes(2, "little") + body
+    for i in range(20):
+        version = bytes(rng.integers(0, 5, 2, dtype=np.uint8))
+        yield f"npy/version#{i} {tuple(version)}", ".npy", good[:6] + version + good[8:]
+        length = int(rng.integers(0, 2**32))
+        yield f"npy/v2-length#{i} {length}", ".npy", b"\x93NUMPY\x02\x00" + length.to_bytes(4, "little") + good[10:]
+    values = {"all-nan": np.nan, "inf": np.inf, "-inf": -np.inf, "2**63": 2.0**63, "1e300": 1e300, "-1e7": -1e7,
+              "range-1000": None}
+    for i in range(60):
+        name = list(values)[i % len(values)]
+        h = _base_grid()
+        if name == "range-1000":
+            h[5, 5] = 1000.0
+        elif name == "all-nan":
+            h[:] = np.nan
+        else:
+            h[rng.integers(0, 20), rng.integers(0, 64)] = values[name]
+        with np.errstate(over="ignore"):  # 1e300 as float32: inf, also a bad file
+            data = _npy_of(h.astype(np.float32) if i % 2 else h)
+        yield f"npy/values#{i} {name}", ".npy", data
+    import pickle
+
+    for i, data in enumerate([pickle.dumps(_base_grid()), pickle.dumps({"a": 1}), _npz_of(False, heights_m=_base_grid()),
+                              b"1,2,3\n4,5,6\n", b"", b"\x93NUMPY", b"\x93NUMPY\x01\x00", bytes(1000)]):
+        yield f"npy/not-npy#{i}", ".npy", data
+    for i in range(8):
+        buf = io.BytesIO()
+        np.save(buf, _base_grid().astype(object), allow_pickle=True)
+        yield f"npy/object#{i}", ".npy", _flip(rng, buf.getvalue(), i)
+
+
+def _npz_cases(rng: np.random.Generator):
+    h = _base_grid()
+    stored, deflated = _npz_of(False, heights_m=h, cell_size_m=0.2), _npz_of(True, heights_m=h, cell_size_m=0.2)
+    for i in range(120):
+        yield f"npz/truncated#{i}", ".npz", _cut(rng, stored if i % 2 else deflated)
+    for i in range(180):
+        yield f"npz/flip#{i}", ".npz", _flip(rng, stored if i % 2 else deflated, int(rng.integers(1, 5)))
+    npy_mutants = list(_npy_cases(np.random.default_rng(int(rng.integers(2**32)))))
+    for i in range(150):
+        label, _, member = npy_mutants[int(rng.integers(len(npy_mutants)))]
+        cell = _npy_of(np.array(0.2))
+        members = {"heights_m.npy": member, "cell_size_m.npy": cell} if i % 3 else {"cell_size_m.npy": cell,
+                                                                                      "heights_m.npy": member}
+        yield f"npz/member#{i} {label}", ".npz", _zip_of(members, zipfile.ZIP_DEFLATED if i % 2 else zipfile.ZIP_STORED)
+    cells = [np.array("abc"), np.array("0.2"), np.array(b"xyz"), np.array(0.2, dtype=object), np.zeros(3),
+             np.zeros((1, 1)), np.array(np.nan), np.array(np.inf), np.array(-1.0), np.array(0.0), np.array(1e9),
+             np.array(0.2 + 1j), np.array(True), np.array("9" * 60), np.array("9" * 100), np.array(0.2, "<f2"),
+             np.array(2**63, dtype=np.uint64), np.array(np.datetime64("2024-01-01"))]
+    for i, cell in enumerate(cells):
+        yield f"npz/cell#{i} {cell.dtype} {cell.shape}", ".npz", _zip_of(
+            {"heights_m.npy": _npy_of(h), "cell_size_m.npy": _npy_of(cell) if cell.dtype != object else
+             _flip(rng, _npy_of(np.array(0.2)), 0).replace(b"'<f8'", b"'|O' ")})
+        yield f"npz/cell-given#{i}", ".npz", _zip_of({"heights_m.npy": _npy_of(h), "cell_size_m.npy": _npy_of(
+            np.array(0.3))})
+    big = _npy_bytes({"descr": "<f8", "fortran_order": False, "shape": (200_000_000,)})
+    structural = {
+        "empty-zip": _zip_of({}), "no-npy": _zip_of({"readme.txt": b"hello"}),
+        "two-arrays": _zip_of({"a.npy": _npy_of(h), "b.npy": _npy_of(h)}),
+        "only-cell": _zip_of({"cell_size_m.npy": _npy_of(np.array(0.2))}),
+        "huge-cell": _zip_of({"heights_m.npy": _npy_of(h), "cell_size_m.npy": big}),
+        "huge-heights": _zip_of({"heights_m.npy": _npy_bytes({"descr": "<f8", "fortran_order": False,
+                                                                "shape": (5000, 5000)})}),
+        "bz2": _zip_of({"heights_m.npy": _npy_of(h)[:300]}, zipfile.ZIP_BZIP2),
+        "lzma": _zip_of({"heights_m.npy": _npy_of(h)[:300]}, zipfile.ZIP_LZMA),
+        "many-members": _zip_of({f"m{k}.npy": b"" for k in range(300)}),
+        "weird-name": _zip_of({"../../heights_m.npy": _npy_of(h)}),
+        "not-a-zip": b"PK\x05\x06" + bytes(18), "random": rng.integers(0, 256, 500, dtype=np.uint8).tobytes(),
+    }
+    for name, data in structural.items():
+        yield f"npz/{name}", ".npz", data
+    for i in range(12):  # a member that says it is larger than it is: its header asks for 25M samples
+        head = _npy_bytes({"descr": "<f8", "fortran_order": False, "shape": (5000, 5000)})
+        data = bytearray(_zip_of({"heights_m.npy": head + bytes(64)}, zipfile.ZIP_DEFLATED if i % 2 else
+                                 zipfile.ZIP_STORED))
+        for sig in (b"PK\x03\x04", b"PK\x01\x02"):  # local and central headers: the uncompressed size field
+            at = data.find(sig)
+            off = at + (22 if sig == b"PK\x03\x04" else 24)
+            data[off:off + 4] = (200_000_128 + i).to_bytes(4, "little")
+        yield f"npz/liar#{i}", ".npz", bytes(data)
+    for i, flag in enumerate((0x1, 0x41)):  # encrypted members
+        data = bytearray(stored)
+        for sig, off in ((b"PK\x03\x04", 6), (b"PK\x01\x02", 8)):
+            at = -1
+            while (at := data.find(sig, at + 1)) >= 0:
+                data[at + off] |= flag
+        yield f"npz/encrypted#{i}", ".npz", bytes(data)
+        data = bytearray(stored)
+        for sig, off in ((b"PK\x03\x04", 8), (b"PK\x01\x02", 10)):
+            at = data.find(sig)
+            data[at + off] = 99  # an unknown compression method
+        yield f"npz/method#{i}", ".npz", bytes(data)
+
+
+def _csv_cases(rng: np.random.Generator):
+    good = "\n".join(",".join(f"{v:.4f}" for v in row) for row in _base_grid()).encode() + b"\n"
+    for i in range(60):
+        text = "".join(rng.choice(list("0123456789.,-+e \n#nanif\r\t;x"), int(rng.integers(0, 400))))
+        yield f"csv/text#{i}", ".csv", text.encode()
+    for i in range(40):
+        yield f"csv/bytes#{i}", ".csv", rng.integers(0, 256, int(rng.integers(0, 400)), dtype=np.uint8).tobytes()
+    for i in range(120):
+        yield f"csv/flip#{i}", ".csv", _flip(rng, good, int(rng.integers(1, 6)))
+    for i in range(60):
+        yield f"csv/truncated#{i}", ".csv", _cut(rng, good)
+    rows = good.split(b"\n")
+    special = {
+        "ragged": b"\n".join(rows[:5] + [rows[5] + b",1"] + rows[6:]), "x": good.replace(b"0.0", b"x.0", 1),
+        "nan": good.replace(b"0.0", b"nan", 3), "inf": good.replace(b"0.0", b"inf", 1),
+        "-inf": good.replace(b"0.0", b"-inf", 1), "1e400": good.replace(b"0.0", b"1e400", 1),
+        "empty": b"", "comments": b"# a\n#b,c\n\n", "blank-lines": b"\n\r\n\n", "one-row": rows[0],
+        "one-column": b"\n".join(r.split(b",")[0] for r in rows), "semicolons": good.replace(b",", b";"),
+        "tabs": good.replace(b",", b"\t"), "bom": b"\xef\xbb\xbf" + good, "utf16": good.decode().encode("utf-16"),
+        "cr-only": good.replace(b"\n", b"\r"), "crlf": good.replace(b"\n", b"\r\n"), "nul": good.replace(b",", b"\0", 2),
+        "spaces-line": b"   \n" + good, "quoted": good.replace(b"0.0", b'"0.0"', 2),
+        "padded-first": rows[0] + b" " * 50_000 + b"\n" + b"\n".join(rows[1:]), "commas-only": b",,,,\n,,,,\n",
+        "huge-range": good.replace(b"0.0", b"5000.0", 1), "2**63": good.replace(b"0.0", str(2.0**63).encode(), 1),
+        "comment-then-data": b"# x,y\n" + good, "hash-mid": good.replace(b"\n", b"#c\n"),
+    }
+    for name, data in special.items():
+        yield f"csv/{name}", ".csv", data
+
+
+def _tif_cases(rng: np.random.Generator, tmp: Path):
+    try:
+        import rasterio
+        from rasterio.transform import from_origin
+    except ImportError:  # pragma: no cover - a declared dependency
+        return
+    path = tmp / "base.tif"
+    h = _base_grid().astype(np.float32)
+    with rasterio.open(path, "w", driver="GTiff", height=h.shape[0], width=h.shape[1], count=1, dtype="float32",
+                       crs="EPSG:32633", transform=from_origin(500_000.0, 5_000_000.0, 0.2, 0.2), nodata=-9999.0) as ds:
+        ds.write(h, 1)
+    good = path.read_bytes()
+    for i in range(40):
+        yield f"tif/truncated#{i}", ".tif", _cut(rng, good)
+    for i in range(60):
+        yield f"tif/flip#{i}", ".tif", _flip(rng, good, int(rng.integers(1, 6)), 0, 600 if i % 2 else None)
+    for i in range(10):
+        yield f"tif/random#{i}", ".tif", rng.integers(0, 256, int(rng.integers(0, 2000)), dtype=np.uint8).tobytes()
+
+
+def _fuzz(out_json: str, tmp_dir: str) -> None:
+    """The fuzz run (in a fresh process, so that its memory is its own): every generated file loaded once, its
+    outcome, its peak allocation (tracemalloc) and the process's peak RSS written to ``out_json``."""
+    tmp = Path(tmp_dir)
+    rng = np.random.default_rng(FUZZ_SEED)
+    cases = [*_npy_cases(rng), *_npz_cases(rng), *_csv_cases(rng), *_tif_cases(rng, tmp)]
+    paths = []
+    for i, (label, suffix, data) in enumerate(cases):
+        p = tmp / f"f{i:04d}{suffix}"
+        p.write_bytes(data)
+        paths.append(p)
+    warm = tmp / "warm.npy"  # the loader's lazy imports (scipy.ndimage) before anything is measured
+    warm.write_bytes(_npy_of(_base_grid()))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", F.TerrainWarning)
+        F.from_file(warm, cell_size_m=0.2)
+    rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    failures, refused, accepted, peak_max, peak_case = [], 0, 0, 0, ""
+    start = time.perf_counter()
+    tracemalloc.start()
+    for (label, suffix, _), p in zip(cases, paths):
+        kwargs = {"fill_nodata": bool(len(label) % 2)}
+        if suffix in (".npy", ".csv"):
+            kwargs["cell_size_m"] = 0.2
+        tracemalloc.reset_peak()
+        base = tracemalloc.get_traced_memory()[0]
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                F.from_file(p, **kwargs)
+                accepted += 1
+            except ValueError as exc:
+                msg = str(exc)
+                refused += 1
+                if str(p) not in msg or "\n" in msg or "allow_pickle" in msg:
+                    failures.append(f"{label}: unclear message {msg[:300]!r}")
+            except Exception as exc:  # noqa: BLE001 - what the fuzz is for: an internal error
+                failures.append(f"{label}: internal error {type(exc).__name__}: {str(exc)[:200]}")
+        peak = tracemalloc.get_traced_memory()[1] - base
+        if peak > peak_max:
+            peak_max, peak_case = peak, label
+        stray = [f"{w.category.__name__}: {w.message}" for w in caught if not issubclass(w.category, F.TerrainWarning)]
+        if stray:
+            failures.append(f"{label}: stray warning {stray[0][:200]}")
+    tracemalloc.stop()
+    seconds = time.perf_counter() - start
+    rss_after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    Path(out_json).write_text(json.dumps({
+        "files": len(cases), "refused": refused, "accepted": accepted, "failures": failures, "seconds": seconds,
+        "peak_bytes": peak_max, "peak_case": peak_case, "rss_growth_bytes": rss_after - rss_before,
+        "by_kind": {k: sum(1 for c in cases if c[1] == k) for k in (".npy", ".npz", ".csv", ".tif")},
+    }))
+
+
+def test_fuzz_bad_field_files_are_refused_in_one_line_within_bounded_memory(tmp_path):
+    out = tmp_path / "fuzz.json"
+    files = tmp_path / "files"
+    files.mkdir()
+    run = subprocess.run([sys.executable, __file__, "--fuzz", str(out), str(files)], capture_output=True, text=True,
+                         timeout=300, env={**os.environ, "PYTHONFAULTHANDLER": "1"})
+    assert run.returncode == 0, run.stderr[-3000:]
+    r = json.loads(out.read_text())
+    assert not r["failures"], f"{len(r['failures'])} of {r['files']} files:\n" + "\n".join(r["failures"][:40])
+    assert r["refused"] >= 1000, r
+    assert r["peak_bytes"] <= 2 * ACCEPTED_BYTES and r["rss_growth_bytes"] <= 2 * ACCEPTED_BYTES, r
+    assert r["peak_bytes"] <= FUZZ_PEAK_BYTES, f"{r['peak_case']}: {r['peak_bytes'] / 1e6:.0f} MB allocated"
+    print(f"fuzz: {r['files']} files ({r['by_kind']}), {r['refused']} refused, {r['accepted']} accepted in "
+          f"{r['seconds']:.1f} s; peak {r['peak_bytes'] / 1e6:.2f} MB ({r['peak_case']}), RSS growth "
+          f"{r['rss_growth_bytes'] / 1e6:.1f} MB")
+
+
+if __name__ == "__main__" and sys.argv[1:2] == ["--fuzz"]:
+    _fuzz(sys.argv[2], sys.argv[3])

@@ -37,11 +37,16 @@ aliases. ``resample=False`` keeps the file's cell (the world grid is then the fi
 
 No-data: NaN samples and, in a GeoTIFF, the band's nodata value are refused, naming how many and where; with
 ``fill_nodata=True`` each is filled with the height of the nearest valid sample
-(``scipy.ndimage.distance_transform_edt``).
+(``scipy.ndimage.distance_transform_edt``). An infinite sample is an invalid height, not a missing one: it is
+refused with or without ``fill_nodata``, as is a height past +-:data:`MAX_ABS_HEIGHT_M` anywhere in the file.
 
-Checks (each message names the file, what was wrong, and what is allowed): the file's size is read from its
-header and refused above :data:`MAX_FILE_SAMPLES` before the data is read; the path (the robot's footprint from
-the start to the end) must lie on the file; a slope under the path steeper than the robot's climbing limit
+Checks (each message is one line naming the file, what was wrong, and what is allowed; a file that cannot be
+parsed says "not a readable .npy (why)" and the like, never numpy's advice to load it with pickle): the file's size
+is read from its header and refused above :data:`MAX_FILE_SAMPLES` before the data is read (in an .npz, every
+member that is read is checked from its header, and against the bytes its archive entry can hold, before any
+member's data is read; a CSV's lines are counted, stopping past the limit, before any is parsed); the data is read
+into one float64 array, a bounded piece at a time; the path (the robot's footprint from the start to the end) must
+lie on the file; a slope under the path steeper than the robot's climbing limit
 (:data:`~wheelleg_env.terrain.grid.CLIMB_LIMIT_DEG`) warns with its location; a field much wider than long warns
 that it may be transposed. The returned :class:`Terrain` keeps a ``source`` record (file, sha256, cell, heading,
 start) for reports, never the array.
@@ -50,11 +55,18 @@ start) for reports, never the array.
 from __future__ import annotations
 
 import hashlib
+import io
+import lzma
 import math
+import os
+import re
+import struct
+import tokenize
 import warnings
 import zipfile
+import zlib
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import IO, Any, NamedTuple
 
 import numpy as np
 
@@ -81,6 +93,10 @@ MAX_HALF_WIDTH_M = 8.0
 MAX_FILE_SAMPLES = 25_000_000
 #: Largest CSV accepted (bytes), checked before it is read.
 MAX_CSV_BYTES = 400_000_000
+#: Largest |height| (m) accepted anywhere in a file. Ground on Earth lies within 11 km of sea level; a course driven
+#: at 1e6 m (MuJoCo's float64 positions) matches one at 0 m, at 1e9 m the contacts visibly differ, and 2**63 m
+#: leaves no metre between two floats.
+MAX_ABS_HEIGHT_M = 1e6
 #: A field this many times wider than long warns "transposed?".
 TRANSPOSED_RATIO = 3.0
 #: Shortest course (m) from the start to the end.
@@ -217,16 +233,53 @@ def _err(path: Path, what: str, allowed: str) -> TerrainFileError:
     return TerrainFileError(f"{path}: {what}; allowed: {allowed}")
 
 
+#: What reading an untrusted .npy / .npz / CSV can raise (numpy's header parser, zipfile and its decompressors).
+_READ_ERRORS: tuple[type[BaseException], ...] = (
+    OSError, EOFError, ValueError, TypeError, KeyError, OverflowError, SyntaxError, RecursionError,
+    NotImplementedError, RuntimeError, tokenize.TokenError, struct.error, zlib.error, lzma.LZMAError,
+    zipfile.BadZipFile,
+)
+#: .npy format versions and the struct of their header length; numpy's own limit on the header (bytes).
+_NPY_MAGIC = b"\x93NUMPY"
+_NPY_VERSIONS = {(1, 0): "<H", (2, 0): "<I", (3, 0): "<I"}
+_NPY_MAX_HEADER = 10_000
+#: Data is read this many bytes at a time, into the one float64 array of heights; a CSV is scanned in pieces of
+#: _SCAN_BYTES (its line count's temporaries are a few times that).
+_CHUNK_BYTES = 1 << 20
+_SCAN_BYTES = 1 << 18
+#: GDAL's block cache (MB) while a GeoTIFF is read (the band is read once, in order).
+_GDAL_CACHE_MB = 64
+_NPY_ALLOWED = "a NumPy .npy file of one 2-D numeric array"
+_NPZ_ALLOWED = "a .npz holding 'heights_m' (or one array) and optionally a scalar 'cell_size_m'"
+
+
+def _why(exc: BaseException) -> str:
+    """An exception as a short line for a message's "(why)"; never numpy's advice to load a file with pickle."""
+    text = " ".join(str(exc).split("\n")[0].split()) or type(exc).__name__
+    if "pickle" in text.lower():
+        text = "it holds Python objects (a pickle), which are never loaded: a pickle can run code"
+    return text if len(text) <= 200 else text[:197] + "..."
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _count(n: int) -> str:
+    return str(n) if n < 10**15 else f"about 10^{len(str(n)) - 1}"
+
+
 def _check_header(path: Path, shape: tuple[int, ...], dtype: np.dtype) -> None:
     """Shape, dtype and size from the file's header, before its data is read."""
     if len(shape) != 2:
-        raise _err(path, f"{len(shape)}-D array of shape {tuple(shape)}", "a 2-D grid of heights (rows across, "
-                   "columns along the driving direction)")
+        raise _err(path, f"{len(shape)}-D array of shape {_short(tuple(shape))}", "a 2-D grid of heights (rows "
+                   "across, columns along the driving direction)")
     if dtype.kind not in "iuf":
         raise _err(path, f"dtype {dtype}", "real numbers (an integer or floating dtype; no bool, complex or text)")
     n = int(shape[0]) * int(shape[1])
     if n > MAX_FILE_SAMPLES:
-        raise _err(path, f"too large: {shape[0]} x {shape[1]} = {n} samples (not read)",
+        raise _err(path, f"too large: {_count(shape[0])} x {_count(shape[1])} = {_count(n)} samples (not read)",
                    f"at most {MAX_FILE_SAMPLES} samples; crop or coarsen it first")
     if min(shape) < 2:
         raise _err(path, f"shape {tuple(shape)}", "at least 2 x 2 samples")
@@ -242,67 +295,271 @@ def _need_cell(path: Path, cell_size_m: float | None) -> float:
         raise TerrainFileError(f"{path}: {exc}") from None
 
 
+def _read_exact(f: IO[bytes], size: int, what: str) -> bytes:
+    """``size`` bytes of ``f`` (a zip member may return fewer per read); ValueError if it ends first."""
+    parts, got = [], 0
+    while got < size:
+        part = f.read(size - got)
+        if not part:
+            raise ValueError(f"it ends inside the {what} ({got} of {size} bytes)")
+        parts.append(part)
+        got += len(part)
+    return b"".join(parts)
+
+
+class _NpyHeader(NamedTuple):
+    shape: tuple[int, ...]
+    fortran: bool
+    dtype: np.dtype
+    offset: int  # bytes before the data
+
+
+def _npy_header(f: IO[bytes]) -> _NpyHeader:
+    """The header of the .npy stream ``f`` (at its start), read in bounded pieces: the magic string and version, the
+    header's length (refused past numpy's limit before it is read), then numpy's own parser on those bytes.
+    Raises one of :data:`_READ_ERRORS` saying why it is not a .npy."""
+    magic = f.read(8)
+    if not magic:
+        raise ValueError("the file is empty")
+    if not magic.startswith(_NPY_MAGIC[: len(magic)]):
+        raise ValueError(f"it starts with {magic[:6]!r}, not with the .npy magic string {_NPY_MAGIC!r}")
+    if len(magic) < 8:
+        raise ValueError(f"it ends inside the header ({len(magic)} bytes)")
+    version = (magic[6], magic[7])
+    if version not in _NPY_VERSIONS:
+        raise ValueError(f"format version {version[0]}.{version[1]} (numpy writes 1.0, 2.0 and 3.0)")
+    fmt = _NPY_VERSIONS[version]
+    length_field = _read_exact(f, struct.calcsize(fmt), "header")
+    length = struct.unpack(fmt, length_field)[0]
+    if length > _NPY_MAX_HEADER:
+        raise ValueError(f"a header of {length} bytes, past numpy's limit of {_NPY_MAX_HEADER}")
+    text = _read_exact(f, length, "header")
+    if version == (3, 0):  # utf-8; numpy's public parsers read latin-1 (only a structured dtype's names differ)
+        text = text.decode("utf-8").encode("latin-1")
+    buf = io.BytesIO(_NPY_MAGIC + b"\x01\x00" + struct.pack("<H", len(text)) + text)  # length <= _NPY_MAX_HEADER
+    np.lib.format.read_magic(buf)
+    with warnings.catch_warnings():  # a Python 2 header (re-parsed by numpy), an odd escape in the text: readable
+        warnings.simplefilter("ignore")
+        shape, fortran, dtype = np.lib.format.read_array_header_1_0(buf)
+    if any(s < 0 for s in shape):
+        raise ValueError(f"a negative size in its shape {_short(tuple(shape))}")
+    return _NpyHeader(tuple(int(s) for s in shape), bool(fortran), np.dtype(dtype), 8 + len(length_field) + length)
+
+
+def _check_data_size(head: _NpyHeader, available: int) -> None:
+    """ValueError if fewer bytes follow the header than its shape and dtype need (the file is cut short)."""
+    need = math.prod(head.shape) * head.dtype.itemsize
+    if available < need:
+        raise ValueError(f"truncated: {max(available, 0)} bytes of data, its shape {_short(head.shape)} of "
+                         f"{head.dtype} needs {_count(need)}")
+
+
+def _read_heights(f: IO[bytes], head: _NpyHeader) -> np.ndarray:
+    """The data after ``head`` as one float64 array, read and converted :data:`_CHUNK_BYTES` at a time (no copy of
+    the file's dtype beside it)."""
+    n = math.prod(head.shape)
+    out = np.empty(n, dtype=np.float64)
+    step = max(_CHUNK_BYTES // head.dtype.itemsize, 1)
+    with np.errstate(over="ignore", invalid="ignore"):  # a long double past float64: inf, refused as such
+        for i in range(0, n, step):
+            k = min(step, n - i)
+            out[i : i + k] = np.frombuffer(_read_exact(f, k * head.dtype.itemsize, "data"), head.dtype, k)
+    return out.reshape(head.shape, order="F" if head.fortran else "C")
+
+
 def _read_npy(path: Path, cell_size_m: float | None) -> _FileGrid:
+    with open(path, "rb") as f:
+        try:
+            head = _npy_header(f)
+        except _READ_ERRORS as exc:
+            raise _err(path, f"not a readable .npy ({_why(exc)})", _NPY_ALLOWED) from None
+        _check_header(path, head.shape, head.dtype)
+        cell = _need_cell(path, cell_size_m)
+        try:
+            _check_data_size(head, os.fstat(f.fileno()).st_size - head.offset)
+            heights = _read_heights(f, head)
+        except _READ_ERRORS as exc:
+            raise _err(path, f"not a readable .npy ({_why(exc)})", _NPY_ALLOWED) from None
+    return _FileGrid(heights, cell, (0.0, 0.0), {})
+
+
+def _npz_member(path: Path, name: str, action: Any) -> Any:
+    """``action()`` on the archive's member ``name``, its errors reported as the file's, one line."""
     try:
-        arr = np.load(path, mmap_mode="r", allow_pickle=False)  # a memmap: only the header is read here
-    except (OSError, ValueError) as exc:
-        raise _err(path, f"unreadable as .npy ({exc})", "a NumPy .npy file of one 2-D numeric array") from None
-    _check_header(path, arr.shape, arr.dtype)
-    return _FileGrid(np.asarray(arr, dtype=np.float64), _need_cell(path, cell_size_m), (0.0, 0.0), {})
+        return action()
+    except _READ_ERRORS as exc:
+        raise _err(path, f"member {_short(name)} is not a readable .npy ({_why(exc)})", _NPZ_ALLOWED) from None
+
+
+#: The most bytes one compressed byte inflates to, by zip method (deflate's limit is 1032; others: unbounded).
+_INFLATION = {zipfile.ZIP_STORED: 1, zipfile.ZIP_DEFLATED: 1100}
+
+
+def _member_room(info: zipfile.ZipInfo, archive_bytes: int) -> int:
+    """The most bytes the member can hold: its declared size, and no more than its compressed bytes (within the
+    archive) can inflate to, so that a member that overstates its size is refused before its array is made."""
+    ratio = _INFLATION.get(info.compress_type)
+    if ratio is None:
+        return info.file_size
+    return min(info.file_size, min(info.compress_size, archive_bytes) * ratio + 1024)
+
+
+def _member_header(zf: zipfile.ZipFile, info: zipfile.ZipInfo) -> _NpyHeader:
+    with zf.open(info) as f:
+        return _npy_header(f)
+
+
+def _member_data(zf: zipfile.ZipFile, info: zipfile.ZipInfo, head: _NpyHeader, read: Any) -> Any:
+    """``read(f, head)`` on the member's data, then on to the member's end, where zipfile checks its CRC, when at
+    most :data:`_CHUNK_BYTES` are left."""
+    with zf.open(info) as f:
+        _read_exact(f, head.offset, "header")
+        out = read(f, head)
+        if info.file_size - head.offset - math.prod(head.shape) * head.dtype.itemsize <= _CHUNK_BYTES:
+            f.read()
+    return out
+
+
+def _read_scalar(f: IO[bytes], head: _NpyHeader) -> Any:
+    return np.frombuffer(_read_exact(f, head.dtype.itemsize, "data"), head.dtype)[0]
 
 
 def _read_npz(path: Path, cell_size_m: float | None) -> _FileGrid:
-    allowed = "a .npz holding 'heights_m' (or one array) and optionally a scalar 'cell_size_m'"
+    """An .npz's heights and stored cell: every member that is read is checked from its header (shape, dtype, then
+    its data's size against what the member can hold: :func:`_member_room`) before any member's data is read."""
     try:
         zf = zipfile.ZipFile(path)
-    except (OSError, zipfile.BadZipFile) as exc:
-        raise _err(path, f"unreadable as .npz ({exc})", allowed) from None
+    except _READ_ERRORS as exc:
+        raise _err(path, f"not a readable .npz ({_why(exc)})", _NPZ_ALLOWED) from None
     with zf:
-        members = [n for n in zf.namelist() if n.endswith(".npy")]
-        names = [n[:-4] for n in members]
+        infos = {i.filename[:-4]: i for i in zf.infolist() if i.filename.endswith(".npy")}
+        names = list(infos)
         if "heights_m" in names:
             key = "heights_m"
         elif len([n for n in names if n != "cell_size_m"]) == 1:
             key = next(n for n in names if n != "cell_size_m")
         else:
-            raise _err(path, f"arrays {names}", allowed)
-        try:
-            with zf.open(key + ".npy") as f:  # the member's header only: shape and dtype before its data
-                major, _ = np.lib.format.read_magic(f)
-                read = np.lib.format.read_array_header_1_0 if major == 1 else np.lib.format.read_array_header_2_0
-                shape, _, dtype = read(f)
-        except (OSError, ValueError) as exc:
-            raise _err(path, f"member {key!r} unreadable ({exc})", allowed) from None
-        _check_header(path, shape, np.dtype(dtype))
-    with np.load(path, allow_pickle=False) as data:
-        heights = np.asarray(data[key], dtype=np.float64)
-        if "cell_size_m" in data.files:
-            stored = data["cell_size_m"]
-            if stored.shape != ():
-                raise _err(path, f"cell_size_m of shape {stored.shape}", "a scalar cell size in metres")
-            if cell_size_m is not None and not math.isclose(float(cell_size_m), float(stored), rel_tol=1e-9):
-                raise _err(path, f"cell size {cell_size_m} given, {float(stored)} stored", "one of them (leave "
+            raise _err(path, f"arrays {_short(names, 200)}", _NPZ_ALLOWED)
+        members = [key] + (["cell_size_m"] if "cell_size_m" in infos else [])
+        heads = {m: _npz_member(path, m, lambda m=m: _member_header(zf, infos[m])) for m in members}
+        _check_header(path, heads[key].shape, heads[key].dtype)
+        cell_head = heads.get("cell_size_m")
+        if cell_head is not None:
+            if cell_head.shape != ():
+                raise _err(path, f"cell_size_m of shape {_short(cell_head.shape)}", "a scalar cell size in metres")
+            if cell_head.dtype.kind not in "biufSU" or cell_head.dtype.itemsize > 64:
+                raise _err(path, f"cell_size_m of dtype {cell_head.dtype}", "a scalar cell size in metres (a number)")
+        size = path.stat().st_size
+        for m in members:  # every member can hold its data before any is read
+            room = _member_room(infos[m], size) - heads[m].offset
+            _npz_member(path, m, lambda m=m, room=room: _check_data_size(heads[m], room))
+        if cell_head is not None:
+            stored = _npz_member(path, "cell_size_m",
+                                 lambda: _member_data(zf, infos["cell_size_m"], cell_head, _read_scalar))
+            try:
+                stored_m = float(stored)
+            except (TypeError, ValueError, OverflowError):
+                text = stored.decode("latin-1") if isinstance(stored, bytes) else str(stored)
+                raise _err(path, f"cell_size_m {_short(text)} is not a number",
+                           "a scalar cell size in metres") from None
+            if cell_size_m is not None and not math.isclose(float(cell_size_m), stored_m, rel_tol=1e-9):
+                raise _err(path, f"cell size {cell_size_m} given, {stored_m} stored", "one of them (leave "
                            "--cell-size out to use the stored one)")
-            cell_size_m = float(stored)
-    return _FileGrid(heights, _need_cell(path, cell_size_m), (0.0, 0.0), {})
+            cell_size_m = stored_m
+        cell = _need_cell(path, cell_size_m)
+        heights = _npz_member(path, key, lambda: _member_data(zf, infos[key], heads[key], _read_heights))
+    return _FileGrid(heights, cell, (0.0, 0.0), {})
+
+
+#: A CSV's empty and comment lines from a line's start (loadtxt skips a line only when nothing precedes its '#'),
+#: the rest of a comment line, and the end of a data line's values.
+_CSV_SKIP = re.compile(rb"(?:[\r\n]|#[^\r\n]*)*")
+_CSV_REST = re.compile(rb"[^\r\n]*")
+_CSV_VALUES_END = re.compile(rb"[\r\n#]")
+
+
+def _csv_columns(path: Path) -> int:
+    """The number of values on the CSV's first data line (loadtxt's rules: lines end at \\r or \\n, a line with
+    nothing before its '#' is skipped), read :data:`_SCAN_BYTES` at a time and only until that line ends or holds
+    more than :data:`MAX_FILE_SAMPLES` values; 0 when the file holds no data line."""
+    state, commas = "start", 0  # start: at a line's start; comment: inside a comment line; data: in the data line
+    with open(path, "rb") as f:
+        while chunk := f.read(_SCAN_BYTES):
+            pos = 0
+            if state == "comment":
+                pos = _CSV_REST.match(chunk, pos).end()  # type: ignore[union-attr]  # matches always
+                if pos == len(chunk):
+                    continue
+                state = "start"
+            if state == "start":
+                from_ = pos
+                pos = _CSV_SKIP.match(chunk, pos).end()  # type: ignore[union-attr]  # matches always
+                if pos == len(chunk):  # the chunk ends in empty lines or inside a comment line
+                    last_break = max(chunk.rfind(b"\r", from_), chunk.rfind(b"\n", from_))
+                    state = "comment" if chunk.rfind(b"#", from_) > last_break else "start"
+                    continue
+                state = "data"
+            end = _CSV_VALUES_END.search(chunk, pos)
+            commas += chunk.count(b",", pos, end.start() if end else len(chunk))
+            if end or commas >= MAX_FILE_SAMPLES:
+                return commas + 1
+    return commas + 1 if state == "data" else 0
+
+
+def _csv_rows(path: Path, limit: int) -> int:
+    """The CSV's data lines (loadtxt's rules, as :func:`_csv_columns`: a line break followed by anything but '#' or
+    another break starts one), counted :data:`_SCAN_BYTES` at a time and only until there are more than
+    ``limit``."""
+    rows, prev = 0, ord("\n")  # the file starts as if after a line break
+    with open(path, "rb") as f:
+        while chunk := f.read(_SCAN_BYTES):
+            b = np.frombuffer(chunk, dtype=np.uint8)
+            brk = (b == ord("\n")) | (b == ord("\r"))
+            after_break = np.empty_like(brk)
+            after_break[0] = prev in (ord("\n"), ord("\r"))
+            after_break[1:] = brk[:-1]
+            rows += int(np.count_nonzero(after_break & ~brk & (b != ord("#"))))
+            if rows > limit:
+                return rows
+            prev = chunk[-1]
+    return rows
 
 
 def _read_csv(path: Path, cell_size_m: float | None) -> _FileGrid:
+    """A CSV read up to the size limit and no further: the first data line gives the columns, the data lines are
+    counted (stopping one past :data:`MAX_FILE_SAMPLES`), and only then does loadtxt parse them, into an array of
+    that many rows (loadtxt allocates ``max_rows`` rows at once)."""
     allowed = "comma-separated numbers, one grid row (across the driving direction) per line"
     size = path.stat().st_size
     if size > MAX_CSV_BYTES:
         raise _err(path, f"too large: {size} bytes (not read)", f"at most {MAX_CSV_BYTES} bytes; crop or coarsen it")
-    with open(path, "r", encoding="utf-8", errors="replace") as f:
-        first = f.readline()
-    ncol = len(first.split(","))
-    nrow_est = max(size // max(len(first), 1), 1)
-    if ncol * nrow_est > 2 * MAX_FILE_SAMPLES:
-        raise _err(path, f"too large: about {nrow_est} x {ncol} samples (not read)",
-                   f"at most {MAX_FILE_SAMPLES} samples; crop or coarsen it first")
+    limit = f"at most {MAX_FILE_SAMPLES} samples; crop or coarsen it first"
     try:
-        arr = np.loadtxt(path, delimiter=",", ndmin=2, dtype=np.float64)
-    except (OSError, ValueError) as exc:
-        raise _err(path, f"unreadable as CSV ({str(exc).splitlines()[0]})", allowed) from None
+        ncol = _csv_columns(path)
+    except OSError as exc:
+        raise _err(path, f"unreadable as CSV ({_why(exc)})", allowed) from None
+    if ncol == 0:
+        raise _err(path, "unreadable as CSV (no data: the file is empty or holds only blank and comment lines)",
+                   allowed)
+    if ncol > MAX_FILE_SAMPLES:
+        raise _err(path, f"too large: its first row holds more than {MAX_FILE_SAMPLES} values (read no further)",
+                   limit)
+    max_rows = MAX_FILE_SAMPLES // ncol
+    try:
+        rows = _csv_rows(path, max_rows)
+    except OSError as exc:
+        raise _err(path, f"unreadable as CSV ({_why(exc)})", allowed) from None
+    if rows > max_rows:
+        raise _err(path, f"too large: more than {max_rows} rows of {ncol} values, more than {MAX_FILE_SAMPLES} "
+                   f"samples (read up to row {rows}, no further)", limit)
+    try:
+        with warnings.catch_warnings():  # "line N contained no data and will not be counted towards max_rows": known
+            warnings.simplefilter("ignore", UserWarning)
+            arr = np.loadtxt(path, delimiter=",", ndmin=2, dtype=np.float64, max_rows=rows + 1)
+    except _READ_ERRORS as exc:
+        raise _err(path, f"unreadable as CSV ({_why(exc)})", allowed) from None
+    if arr.shape[0] != rows:  # pragma: no cover - the count follows loadtxt's rules; kept as the bound's guard
+        raise _err(path, f"unreadable as CSV ({rows} data lines counted, {arr.shape[0]} read)", allowed)
     _check_header(path, arr.shape, arr.dtype)
     return _FileGrid(arr, _need_cell(path, cell_size_m), (0.0, 0.0), {})
 
@@ -310,12 +567,20 @@ def _read_csv(path: Path, cell_size_m: float | None) -> _FileGrid:
 def _read_geotiff(path: Path, cell_size_m: float | None) -> _FileGrid:
     try:
         import rasterio
+        from rasterio.errors import NotGeoreferencedWarning
     except ImportError:  # pragma: no cover - a declared dependency
         raise _err(path, "rasterio is not installed", "pip install rasterio to read GeoTIFF") from None
+    # GDAL's block cache (5 % of the machine's memory by default) would keep a copy of the band beside the heights
+    with warnings.catch_warnings(), rasterio.Env(GDAL_CACHEMAX=_GDAL_CACHE_MB):
+        warnings.simplefilter("ignore", NotGeoreferencedWarning)  # read as the identity: the checks below say so
+        return _read_geotiff_file(path, cell_size_m, rasterio)
+
+
+def _read_geotiff_file(path: Path, cell_size_m: float | None, rasterio: Any) -> _FileGrid:
     try:
         ds = rasterio.open(path)
     except Exception as exc:  # rasterio raises its own RasterioIOError and friends
-        raise _err(path, f"unreadable as GeoTIFF ({exc})", "a single-band GeoTIFF of heights") from None
+        raise _err(path, f"unreadable as GeoTIFF ({_why(exc)})", "a single-band GeoTIFF of heights") from None
     with ds:
         if ds.count != 1:
             raise _err(path, f"{ds.count} bands", "a single-band elevation raster (extract the band first)")
@@ -346,10 +611,20 @@ def _read_geotiff(path: Path, cell_size_m: float | None) -> _FileGrid:
             cell = _check_cell(cell)
         except ValueError as exc:
             raise TerrainFileError(f"{path}: {exc}") from None
-        band = ds.read(1, masked=True)
+        from rasterio.windows import Window
+
+        heights = np.empty((ds.height, ds.width), dtype=np.float64)
+        rows = max(_CHUNK_BYTES // ds.width, 1)  # a band of about 8 MB of float64
+        try:  # bands of rows straight into float64, NaN where the mask says nodata (read(masked=True)'s rule)
+            for r in range(0, ds.height, rows):
+                win = Window(0, r, ds.width, min(rows, ds.height - r))
+                band = heights[r : r + win.height]
+                ds.read(1, out=band, window=win)
+                band[ds.read_masks(1, window=win) == 0] = np.nan
+        except Exception as exc:  # rasterio's RasterioIOError and GDAL's errors on a damaged file
+            raise _err(path, f"unreadable as GeoTIFF ({_why(exc)})", "a single-band GeoTIFF of heights") from None
         nodata = ds.nodata
         crs_text = crs.to_string()
-    heights = np.ma.filled(band.astype(np.float64), np.nan)
     # sample centres: x = c + (col + 0.5) a, y = f + (row + 0.5) e; [0, 0] becomes the lowest x and y
     nrow, ncol = heights.shape
     x0, y0 = float(tr.c + 0.5 * tr.a), float(tr.f + 0.5 * tr.e)
@@ -372,15 +647,40 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def _first(mask: np.ndarray) -> tuple[int, int]:
+    """(row, column) of the first True sample of ``mask`` (C order), without listing them all."""
+    r, c = np.unravel_index(int(np.argmax(mask)), mask.shape)
+    return int(r), int(c)
+
+
+def _check_values(path: Path, h: np.ndarray) -> None:
+    """Refuse what no fill can mend: an infinite sample (an invalid height, not a missing one; NaN is no-data) and a
+    height past +-:data:`MAX_ABS_HEIGHT_M` anywhere in the file."""
+    inf = np.isinf(h)
+    if inf.any():
+        r, c = _first(inf)
+        raise _err(path, f"{int(inf.sum())} infinite sample(s), first at row {r}, column {c} ({h[r, c]})",
+                   "finite heights: inf is an invalid height, not a missing one (fill_nodata / --fill-nodata fills "
+                   "only NaN and a GeoTIFF's nodata value)")
+    del inf
+    lo, hi = float(np.fmin.reduce(h, axis=None)), float(np.fmax.reduce(h, axis=None))  # NaN skipped
+    far = hi if abs(hi) >= abs(lo) else lo
+    if abs(far) > MAX_ABS_HEIGHT_M:
+        r, c = _first(h == far)
+        raise _err(path, f"a height of {far:.6g} m at row {r}, column {c}",
+                   f"heights within +-{MAX_ABS_HEIGHT_M:g} m (metres from a datum; a nodata value the file does not "
+                   f"declare? write NaN there and pass --fill-nodata)")
+
+
 def _fill_nodata(path: Path, h: np.ndarray, fill: bool) -> tuple[np.ndarray, int]:
-    bad = ~np.isfinite(h)
+    bad = np.isnan(h)
     n = int(bad.sum())
     if not n:
         return h, 0
     if n == bad.size:
         raise _err(path, "no valid sample (all nodata or NaN)", "a grid with heights")
     if not fill:
-        r, c = np.argwhere(bad)[0]
+        r, c = _first(bad)
         raise _err(path, f"{n} nodata / NaN sample(s), first at row {r}, column {c}",
                    "finite heights, or fill_nodata=True (--fill-nodata) to fill each with its nearest valid sample")
     from scipy import ndimage
@@ -618,6 +918,7 @@ def from_file(
         raise _err(p, "no such file", "a readable file of type " + ", ".join(FILE_SUFFIXES))
     heading, start = _check_placement(p, heading_deg, origin_xy)
     grid = _READERS[suffix](p, cell_size_m)
+    _check_values(p, grid.heights)
     heights, n_filled = _fill_nodata(p, grid.heights, fill_nodata)  # rows and columns as in the file
     heights = grid.oriented(heights)
     c_in = grid.cell_m
