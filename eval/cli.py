@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import re
 import sys
 from pathlib import Path
 from typing import Any, Callable
@@ -24,6 +26,9 @@ from wheelleg_env.outputs import output_dir, output_file
 
 
 def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--realism", default=None, metavar="PRESET",
+                   help="the robot as built: a preset (ideal, prototype) or a preset file (.yml); default ideal "
+                        "(wheelleg_env.realism)")
     p.add_argument("--episodes", type=int, default=None, metavar="N",
                    help="episodes per scenario: seeds of hills / insitu-random (default 20), or the first N of a "
                         "fixed list (course-*, insitu-table3)")
@@ -36,6 +41,21 @@ def _common(p: argparse.ArgumentParser) -> None:
                         "(committed; computed on a cache miss, minutes per episode; `wheelleg speed-bound` for others)")
 
 
+#: A negative float literal in any form Python reads ("-1e6", "-2.5", "-.5", "-inf"): a value, never a flag.
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
+
+
+def _origin_value(text: str) -> float:
+    """The argparse type of ``--origin``'s X and Y: a finite number of metres (argparse names the flag)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number (metres)") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number (metres)")
+    return value
+
+
 def _terrain_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("a terrain file (wheelleg_env.terrain.files: formats, placement, checks)")
     g.add_argument("--terrain", type=Path, default=None, metavar="FILE",
@@ -45,9 +65,12 @@ def _terrain_args(p: argparse.ArgumentParser) -> None:
                    help="spacing of the file's samples in metres (.npy, .csv; a GeoTIFF's transform has it)")
     g.add_argument("--heading-deg", type=float, default=0.0, metavar="A",
                    help="driving direction, deg counter-clockwise from the file's x axis (east; default 0)")
-    g.add_argument("--origin", type=float, nargs=2, default=None, metavar=("X", "Y"),
+    g.add_argument("--origin", type=_origin_value, nargs=2, default=None, metavar=("X", "Y"),
                    help="where the robot starts, in the file's frame (m; a GeoTIFF's CRS coordinates); default: "
                         "a 5 m flat run-in before the line through the field's centre enters the file")
+    # argparse takes "-1e6" for a flag (its negative numbers are "-12" and "-1.5" only), so "--origin -1e6 1" found
+    # no values: every negative float literal is a value here (no option of the command looks like a number)
+    p._negative_number_matcher = _NEGATIVE_NUMBER
     g.add_argument("--keep-cell", action="store_true",
                    help="keep the file's cell (default: resample bilinearly onto the env's track / 7 grid)")
     g.add_argument("--fill-nodata", action="store_true",
@@ -198,6 +221,23 @@ def _with_env_args(args: argparse.Namespace, scenario: Any) -> Any:
     return replace(scenario_with(scenario, **changes), description=f"{scenario.description}; here at {here}")
 
 
+def _with_realism(args: argparse.Namespace, scenario: Any) -> Any:
+    """The scenario on the robot as built (``--realism``, checked before anything runs), or unchanged without it."""
+    if getattr(args, "realism", None) is None:
+        return scenario
+    from dataclasses import replace
+
+    from wheelleg.eval.course_bounds import scenario_with
+    from wheelleg.eval.scenarios import get_scenario
+    from wheelleg_env.realism import resolve
+
+    realism = resolve(args.realism)
+    if scenario is None:
+        scenario = get_scenario(args.scenario, args.episodes, args.seed, args.max_episode_s)
+    return replace(scenario_with(scenario, realism=args.realism),
+                   description=f"{scenario.description}; the robot as built: {realism.name}")
+
+
 def controller_spec(args: argparse.Namespace) -> ControllerSpec:
     """``--controller`` with its ``--param``s (a scripted controller's) and ``--allow-pickle`` (a policy's), parsed
     and checked once (``wheelleg eval`` and ``wheelleg deploy`` alike): an unknown name, parameter or value, or a
@@ -238,6 +278,7 @@ def run_eval(args: argparse.Namespace) -> int:
     if (scenario is None) == (args.scenario is None):
         raise ValueError("give one of --scenario NAME or --terrain FILE")
     scenario = _with_env_args(args, scenario)
+    scenario = _with_realism(args, scenario)
     if args.preview_error:
         scenario = _with_preview_error(args, scenario, spec)
     video = None

@@ -76,6 +76,10 @@ class TrainConfig:
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Overrides of the YAML env_kwargs for the main env; the reward's (its weights and scales, the training-only
     ``termination_penalty``) go to the mix workers too, so that one VecEnv has one reward."""
+    realism: str | None = None
+    """The robot as built in every training env: a preset (``ideal``, ``prototype``) or a preset file
+    (``wheelleg_env.realism``); it replaces the YAML's ``domain_randomization`` (a randomised preset draws its
+    own ranges at every reset). None: the YAML's envs as they are."""
     timesteps: int | None = None
     """Total env steps (default: the YAML's n_timesteps)."""
     seed: int = 0
@@ -291,6 +295,12 @@ def worker_specs(cfg: TrainConfig, hp: dict[str, Any], n_envs: int) -> list[tupl
         for mix in hp.get("mix_envs", []) or []:
             specs.append((mix["id"], {**same_obs, **dict(mix.get("env_kwargs", {})), **reward},
                           int(mix.get("n_envs", 1))))
+    if cfg.realism is not None:  # every worker on the robot as built, instead of the YAML's randomisation
+        from wheelleg_env.realism import resolve
+
+        resolve(cfg.realism)  # an unknown preset or a bad file is refused before any env is built
+        specs = [(env_id, {**kwargs, "domain_randomization": False, "realism": cfg.realism}, n)
+                 for env_id, kwargs, n in specs]
     return specs
 
 

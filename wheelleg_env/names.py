@@ -64,6 +64,11 @@ def wheel_joint(leg: str) -> str:
     return f"{leg}_wheel"
 
 
+def wheel_sink_joint(leg: str) -> str:
+    """The vertical slide of a wheel into compliant soil (only in a model built with ``wheel_compliance``)."""
+    return f"{leg}_wheel_sink"
+
+
 def cylinder_tendon(leg: str) -> str:
     return f"{leg}_cylinder"
 

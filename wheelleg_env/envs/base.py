@@ -7,6 +7,7 @@ ends. The reward is a sum of small named terms, each returned in ``info`` as ``r
 from __future__ import annotations
 
 import math
+import os
 from collections import deque
 from dataclasses import dataclass
 from typing import Any
@@ -21,7 +22,10 @@ from wheelleg_env import model as robot_model
 from wheelleg_env import names as N
 from wheelleg_env.envs.checks import Choice, Flag, Instance, Real, check_arguments, check_seed
 from wheelleg_env.envs.mujoco_log import install_warning_handler, warning_count
+from wheelleg_env.envs.realistic import RealRobot
 from wheelleg_env.geometry import GEOMETRY, LEG_NAMES, RobotGeometry
+from wheelleg_env.realism import Realism
+from wheelleg_env.realism import resolve as resolve_realism
 from wheelleg_env.robot import RobotSpec
 from wheelleg_env.sensors import (
     AIRBORNE_FORCE_FRACTION,
@@ -154,6 +158,7 @@ ARGUMENTS: dict[str, Any] = {
     "termination_penalty": Real(0.0, 1e6),
     "terrain_preview": Flag(),
     "domain_randomization": Flag(also=DomainRandomization),
+    "realism": Instance((str, os.PathLike, Realism), optional=True),
     "max_episode_s": Real(0.0, 86400.0, lo_open=True, unit="s", optional=True),
     "settle_s": Real(0.0, 10.0, unit="s"),
     "render_mode": Choice((None, *RENDER_MODES)),
@@ -188,6 +193,7 @@ class WheelLegBaseEnv(MujocoEnv):
         terrain_preview_distances_m: Any = None,
         preview_error: PreviewError | dict[str, float] | None = None,
         domain_randomization: bool | DomainRandomization = False,
+        realism: "str | os.PathLike | Realism | None" = None,
         max_episode_s: float | None = None,
         settle_s: float = 0.5,
         render_mode: str | None = None,
@@ -208,8 +214,14 @@ class WheelLegBaseEnv(MujocoEnv):
         if domain_randomization is True:
             domain_randomization = DomainRandomization()
         self._dr: DomainRandomization | None = domain_randomization or None
+        self.realism: Realism = resolve_realism(realism)
+        if self._dr is not None and not self.realism.is_ideal:
+            raise ValueError(f"give one of domain_randomization and realism={self.realism.name!r}: a realism preset "
+                             f"with randomize=True draws its own ranges (wheelleg_env.realism)")
         self._max_episode_s = max_episode_s
         self._settle_s = settle_s
+        #: the soil's slides under the wheels, built into the model only where the realism can sink them
+        self._wheel_compliance = self.realism["soil_sinkage_m"].high > 0 or self.realism["soil_sinkage_m"].value > 0
         self._init_mujoco_env(OBS_LAYOUT.size + n_preview, render_mode, width, height)
         self._init_step_state(airborne_time_limit_s, n_preview)
 
@@ -339,7 +351,8 @@ class WheelLegBaseEnv(MujocoEnv):
         self._out = np.zeros(hotpath.OUT_SIZE)  # the last step's kernel outputs (hotpath.OUT_* layout)
         self._bind_data()
         self._delay = 0
-        self._obs_queue: deque[np.ndarray] = deque(maxlen=4)
+        self._obs_queue: deque[np.ndarray] = deque(maxlen=16)
+        self._real: RealRobot | None = None  # the realism model at work, unless ideal (wheelleg_env.envs.realistic)
         self._start_x = 0.0
         self._distance = 0.0
 
@@ -347,7 +360,7 @@ class WheelLegBaseEnv(MujocoEnv):
     # simulation set-up
     # ------------------------------------------------------------------------------------------
     def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
-        model = robot_model.build_model(self.geometry, self.terrain)
+        model = robot_model.build_model(self.geometry, self.terrain, getattr(self, "_wheel_compliance", False))
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
         return model, mujoco.MjData(model)
@@ -450,7 +463,10 @@ class WheelLegBaseEnv(MujocoEnv):
     def reset_model(self) -> np.ndarray:
         self._place_for_episode()
         self._apply_randomization()
+        self._apply_realism()
         self.settle(self._settle_s)
+        if self._real is not None:
+            self._real.start(self)
         self.builder.reset()
         self._prev_action = np.zeros(4)
         self._lag_state = np.zeros(4)
@@ -480,6 +496,16 @@ class WheelLegBaseEnv(MujocoEnv):
         dt = self.dt
         self._lag_alpha = 1.0 if lag <= 0 else 1.0 - math.exp(-dt / lag)
 
+    def _apply_realism(self) -> None:
+        """Draw this episode's non-idealities (a realism other than ideal) and write them into the model."""
+        if self.realism.is_ideal:
+            return
+        if self._real is None or self._real.model is not self.model:  # first use, or a new terrain's model
+            self._real = RealRobot(self.realism, self)
+        self._real.draw(int(self.np_random.integers(0, 2**63 - 1)))
+        self._real.apply_model(self)
+        self._delay = self._real.latency_steps
+
     def _apply_action(self, action: Any) -> np.ndarray:
         """Check the action, write the cylinder commands (lagged under domain randomisation); the clipped action."""
         a = np.asarray(action, dtype=np.float64)
@@ -489,6 +515,11 @@ class WheelLegBaseEnv(MujocoEnv):
                 f"got shape {a.shape}"
             )
         clipped = np.empty(4)
+        if self._real is not None:
+            if not hotpath.clip_action(a, clipped):
+                raise ValueError(f"action must be finite (cylinder speed commands in [-1, 1]); got {a}")
+            self._ctrl_cylinder[:] = self._real.command(self, clipped)
+            return clipped
         ok = hotpath.apply_action(
             a, self._lag_alpha, self._lag_state, self._speed_limit_m_s, self._ctrl_cylinder, clipped
         )
@@ -533,6 +564,8 @@ class WheelLegBaseEnv(MujocoEnv):
         """
         if self._dr is not None:
             self._draw_sensor_noise()
+        elif self._real is not None:
+            self._real.sensor_noise(self, self._noise)
         out = np.empty(hotpath.OUT_SIZE)
         obs = np.empty(OBS_LAYOUT.size, dtype=np.float32)
         self.builder.step_mujoco(

@@ -85,11 +85,12 @@ class Choice:
 class Instance:
     """An instance of ``cls`` (or None when ``optional``)."""
 
-    cls: type
+    cls: type | tuple[type, ...]
     optional: bool = False
 
     def allowed(self) -> str:
-        return f"a {self.cls.__name__}" + (" or None" if self.optional else "")
+        classes = self.cls if isinstance(self.cls, tuple) else (self.cls,)
+        return f"a {' or '.join(c.__name__ for c in classes)}" + (" or None" if self.optional else "")
 
     def ok(self, v: Any) -> bool:
         return (v is None and self.optional) or isinstance(v, self.cls)
