@@ -241,6 +241,8 @@ def _run_deploy(args: argparse.Namespace) -> int:
               "interface": args.interface, "channel": args.channel, **report}
     _write_json(args.json, report)
     _print_summary(report)
+    if report.get("compute_warning"):
+        print(f"wheelleg deploy: warning: {report['compute_warning']}", file=sys.stderr)
     causes = [s["cause"] for s in report["safe_stops"]]
     return EXIT_SAFE_STOP if any(c != "sigint" for c in causes) else 0
 
@@ -266,6 +268,10 @@ def _with_map(controller: Any, args: argparse.Namespace, robot: Any) -> Any:
     return MapPreview(controller, load_map(args.map), distances, robot)
 
 
+def _ms(v: Any) -> str:
+    return "n/a" if v is None else f"{v:.1f} ms"
+
+
 def _print_summary(r: dict[str, Any]) -> None:
     def deg(v: Any) -> str:
         return "n/a" if v is None else f"{v:+.2f} deg"
@@ -273,7 +279,8 @@ def _print_summary(r: dict[str, Any]) -> None:
     print(
         f"deploy: {r['end_reason']}; pitch {deg(r['final_pitch_deg'])}, roll {deg(r['final_roll_deg'])} after "
         f"{r['controlled_s']:.2f} s of control; frames sent {r['frames_sent']}, received {r['frames_received']}, "
-        f"rejected {r['frames_rejected']}; overruns {r['loop_overruns']}"
+        f"rejected {r['frames_rejected']}; overruns {r['loop_overruns']}; compute overruns "
+        f"{r['compute_overruns']} (p99 {_ms(r['compute_p99_ms'])} of {_ms(r['compute_budget_ms'])})"
     )
     for s in r["safe_stops"]:
         print(f"deploy: SAFE STOP at {s['time_s']:.3f} s: {s['cause']}: {s['detail']}")

@@ -22,6 +22,12 @@ a map's height error its ``height_sd_m``: the evaluation measures what each cost
 
 from __future__ import annotations
 
+import lzma
+import reprlib
+import struct
+import tokenize
+import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -30,9 +36,47 @@ import numpy as np
 from wheelleg_env import kinematics
 from wheelleg_env.robot import RobotSpec
 from wheelleg_env.terrain import Terrain, from_array
+from wheelleg_env.terrain.files import TerrainFileError
+from wheelleg_env.terrain.grid import MAX_CELLS, check_height_grid
 
 #: Keys of a map file (``end_x_m``, the course's end, is optional).
 MAP_KEYS: tuple[str, ...] = ("heights_m", "cell_size_m", "origin_xy_m", "start_x_m")
+OPTIONAL_MAP_KEYS: tuple[str, ...] = ("end_x_m",)
+#: What each member must be, read from its header before its data: its shape (``heights_m``: the grid's limits,
+#: :func:`wheelleg_env.terrain.grid.check_height_grid`, the same as :func:`from_array` applies) and real numbers
+#: (an integer or floating dtype: no text, bool, complex, date or object).
+MEMBER_SHAPES: dict[str, tuple[int, ...] | None] = {
+    "heights_m": None, "cell_size_m": (), "origin_xy_m": (2,), "start_x_m": (), "end_x_m": (),
+}
+#: Largest map file (bytes), checked before it is opened: the largest grid a map holds (MAX_CELLS float64
+#: heights, 32 MB) and room for the rest.
+MAX_MAP_BYTES = 8 * MAX_CELLS + 2**20
+#: A map's zip directory: at most this many members and bytes (a map has five), checked before it is parsed.
+_MAX_MEMBERS = 16
+_MAX_DIRECTORY_BYTES = 2**16
+#: What reading a broken archive or member can raise (zipfile, zlib, numpy's format reader: a version 1.0 header
+#: that does not tokenize raises tokenize's TokenError, not a ValueError).
+_READ_ERRORS = (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError, RuntimeError,
+                struct.error, OverflowError, SyntaxError, tokenize.TokenError, lzma.LZMAError)
+
+_REPR = reprlib.Repr()
+_REPR.maxstring = _REPR.maxother = 120
+_REPR.maxtuple = _REPR.maxlist = 8
+
+
+class MapFileError(TerrainFileError):
+    """A map file that cannot be used: one line naming the file, what was wrong and what is allowed."""
+
+
+def _q(value: Any) -> str:
+    """``value`` quoted for a message: one line, a few hundred characters at most."""
+    text = " ".join(_REPR.repr(value).split())
+    return text if len(text) <= 200 else text[:197] + "..."
+
+
+def _err(p: Path, what: str) -> MapFileError:
+    what = " ".join(str(what).split())
+    return MapFileError(f"map file {str(p)!r}: {what if len(what) <= 500 else what[:497] + '...'}")
 
 
 def save_map(terrain: Terrain, path: Path | str) -> Path:
@@ -45,25 +89,110 @@ def save_map(terrain: Terrain, path: Path | str) -> Path:
     return out if out.suffix == ".npz" else out.with_name(out.name + ".npz")
 
 
+def _check_directory(p: Path, size: int) -> None:
+    """The zip's end record, before the directory is parsed: at most :data:`_MAX_MEMBERS` members in at most
+    :data:`_MAX_DIRECTORY_BYTES` (an archive that has none is left to zipfile to refuse)."""
+    with open(p, "rb") as f:
+        n = min(size, 22 + 65535)
+        f.seek(size - n)
+        tail = f.read(n)
+    i = tail.rfind(b"PK\x05\x06")
+    if i < 0 or len(tail) - i < 22:
+        return
+    entries, directory = struct.unpack("<HI", tail[i + 10:i + 16])
+    if entries > _MAX_MEMBERS or directory > _MAX_DIRECTORY_BYTES:
+        raise _err(p, f"a zip of {entries} members in a {directory}-byte directory (not read); a map has at most "
+                      f"{len(MEMBER_SHAPES)} ({', '.join(MEMBER_SHAPES)})")
+
+
+def _header(p: Path, zf: zipfile.ZipFile, info: zipfile.ZipInfo) -> tuple[tuple[int, ...], np.dtype, int]:
+    """A member's shape, dtype and data size (bytes) from its .npy header, before its data is read."""
+    key = info.filename[:-4]
+    try:
+        with zf.open(info) as f:
+            major, minor = np.lib.format.read_magic(f)
+            if (major, minor) not in ((1, 0), (2, 0)):
+                raise ValueError(f"npy format version {major}.{minor}; allowed 1.0 and 2.0")
+            read = np.lib.format.read_array_header_1_0 if major == 1 else np.lib.format.read_array_header_2_0
+            shape, _, dtype = read(f)
+            header_bytes = f.tell()
+    except _READ_ERRORS as exc:
+        raise _err(p, f"member {_q(key)} has no readable .npy header ({type(exc).__name__}: {exc})") from None
+    if any(int(d) < 0 for d in shape):
+        raise _err(p, f"member {_q(key)} has a negative dimension in its shape {_q(shape)}")
+    want = MEMBER_SHAPES[key]
+    allowed = "real numbers (an integer or floating dtype; no text, bool, complex, date or object)"
+    if dtype.kind not in "iuf" or dtype.fields is not None or dtype.subdtype is not None:
+        raise _err(p, f"member {_q(key)} has dtype {_q(str(dtype))}; allowed: {allowed}")
+    if want is None:  # the grid's own check, on a view of the header's shape that holds no data
+        try:
+            check_height_grid(np.broadcast_to(np.zeros((), dtype), shape), key)
+        except ValueError as exc:
+            raise _err(p, f"{exc} (not read)") from None
+    elif tuple(shape) != want:
+        what = "a scalar (shape ())" if want == () else f"shape {want}"
+        raise _err(p, f"member {_q(key)} has shape {_q(tuple(shape))}; allowed: {what} of real numbers")
+    n = 1
+    for d in shape:
+        n *= int(d)
+    data = n * dtype.itemsize
+    if info.file_size != header_bytes + data:
+        raise _err(p, f"member {_q(key)} holds {info.file_size} bytes; its header says {header_bytes + data} "
+                      f"({_q(tuple(shape))} of {dtype})")
+    return tuple(shape), dtype, data
+
+
 def load_map(path: Path | str) -> Terrain:
-    """A map file as a :class:`Terrain` (FileNotFoundError, or ValueError naming the missing or bad key)."""
+    """A map file as a :class:`Terrain` (FileNotFoundError, or :class:`MapFileError`, a ValueError, naming the
+    file and the missing or bad key).
+
+    Checked before any data is read (as ``wheelleg_env.terrain.files`` checks a field file): the file's size
+    (:data:`MAX_MAP_BYTES`), its zip directory, that it holds :data:`MAP_KEYS` and at most
+    :data:`OPTIONAL_MAP_KEYS` besides, each once, and each member's shape and dtype from its header
+    (:data:`MEMBER_SHAPES`; the heights by the grid's limits); then the values as :func:`from_array` checks them.
+    """
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"map file {str(p)!r} not found (a .npz with {', '.join(MAP_KEYS)})")
+    size = p.stat().st_size
+    if size > MAX_MAP_BYTES:
+        raise _err(p, f"too large: {size} bytes (not read); allowed at most {MAX_MAP_BYTES} bytes (a grid of at "
+                      f"most {MAX_CELLS} cells)")
+    _check_directory(p, size)
     try:
-        data = np.load(p, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"map file {str(p)!r} is not a .npz archive ({exc})") from exc
-    missing = [k for k in MAP_KEYS if k not in data.files]
-    if missing:
-        raise ValueError(f"map file {str(p)!r} lacks {missing}; a map has {', '.join(MAP_KEYS)}")
-    start = float(data["start_x_m"])
-    h = data["heights_m"]
-    cell = float(data["cell_size_m"])
-    origin = tuple(np.asarray(data["origin_xy_m"], dtype=float).ravel())
-    # the course's end as saved; a map without one (optional key) takes from_array's default, 2 m inside the edge
-    end = float(data["end_x_m"]) if "end_x_m" in data.files else None
-    return from_array(h, cell, origin, name=p.stem, start_x_m=start, end_x_m=end)
+        zf = zipfile.ZipFile(p)
+    except _READ_ERRORS as exc:
+        raise _err(p, f"is not a .npz archive ({type(exc).__name__}: {exc})") from None
+    with zf:
+        infos = zf.infolist()
+        names = [i.filename for i in infos]
+        allowed = [k + ".npy" for k in MEMBER_SHAPES]
+        unknown = [n for n in names if n not in allowed]
+        if unknown:
+            raise _err(p, f"unknown member(s) {_q([n[:-4] if n.endswith('.npy') else n for n in unknown])}; a map "
+                          f"has {', '.join(MAP_KEYS)} and optionally {', '.join(OPTIONAL_MAP_KEYS)}")
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise _err(p, f"member(s) {_q([n[:-4] for n in twice])} given twice; each once")
+        present = [n[:-4] for n in names]
+        missing = [k for k in MAP_KEYS if k not in present]
+        if missing:
+            raise MapFileError(f"map file {str(p)!r} lacks {missing}; a map has {', '.join(MAP_KEYS)}")
+        for info in infos:  # every header before any data
+            _header(p, zf, info)
+        data: dict[str, np.ndarray] = {}
+        for info in infos:
+            try:
+                with zf.open(info) as f:
+                    data[info.filename[:-4]] = np.lib.format.read_array(f, allow_pickle=False)
+            except _READ_ERRORS as exc:
+                raise _err(p, f"member {_q(info.filename[:-4])} is unreadable ({type(exc).__name__}: {exc})") from None
+    end = float(data["end_x_m"]) if "end_x_m" in data else None  # absent: from_array's, 2 m inside the edge
+    try:
+        return from_array(data["heights_m"], float(data["cell_size_m"]), tuple(float(v) for v in data["origin_xy_m"]),
+                          name=p.stem, start_x_m=float(data["start_x_m"]), end_x_m=end)
+    except ValueError as exc:
+        raise _err(p, str(exc)) from None
 
 
 class MapPreview:
@@ -76,7 +205,11 @@ class MapPreview:
     def __init__(self, controller: Any, terrain: Terrain, preview_distances_m: Any, robot: RobotSpec | None = None):
         self.controller = controller
         self.terrain = terrain
-        self.distances_m = np.asarray(preview_distances_m, dtype=float).ravel()
+        from wheelleg.learned.history import check_preview_distances
+
+        # the env's limits on its terrain_preview_distances_m, as a policy's spec has them
+        self.distances_m = np.array(check_preview_distances(np.ravel(preview_distances_m).tolist(),
+                                                            "MapPreview's preview_distances_m", increasing=False))
         self.robot = robot or RobotSpec()
         s = self.robot.layout.slices
         self._s_len, self._s_arm, self._s_speed = s["cylinder_length"], s["arm_angle"], s["forward_speed"].start
@@ -124,4 +257,5 @@ class MapPreview:
         return dict(fn()) if callable(fn) else {}
 
 
-__all__ = ["MAP_KEYS", "MapPreview", "load_map", "save_map"]
+__all__ = ["MAP_KEYS", "MAX_MAP_BYTES", "MEMBER_SHAPES", "OPTIONAL_MAP_KEYS", "MapFileError", "MapPreview", "load_map",
+           "save_map"]

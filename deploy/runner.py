@@ -29,8 +29,15 @@ command timeout) the run safe-stops with ``controller_fault``.
 
 Real time: the collector is frozen after start-up and run between ticks (:class:`wheelleg.deploy.realtime.TickGc`), and
 the report gives the tick period, its jitter, the lateness against the deadline and the compute time
-(p50 / p99 / max, ``timing``). Memory is bounded in runs of any length: the commands (and, for tests, the
-observations) of the last :attr:`RunnerConfig.history_ticks` ticks are kept, the timing is a fixed histogram.
+(p50 / p99 / max, ``timing``; the controller's own share, ``timing.controller_ms``). Memory is bounded in runs of
+any length: the commands (and, for tests, the observations) of the last :attr:`RunnerConfig.history_ticks` ticks are
+kept, the timing is a fixed histogram.
+
+The compute budget: a tick's compute is its wall time, measured on every clock. ``compute_overruns`` counts the ticks
+whose compute exceeded the period and ``compute_p99_ms`` is its 99th percentile; when that is above the period the
+report's ``compute_warning`` says so (``wheelleg deploy`` prints it on stderr). On the lock-step clock
+(``deploy --sim``) a slow tick cannot make the loop late (simulated time waits for it), so ``loop_overruns`` stays 0
+there: the compute budget is what says the controller would overrun on the robot.
 """
 
 from __future__ import annotations
@@ -72,7 +79,7 @@ from wheelleg.deploy.dbc import (
     cylinder_message,
     load_dbc,
 )
-from wheelleg.deploy.realtime import TickGc, TickTiming
+from wheelleg.deploy.realtime import Histogram, TickGc, TickTiming
 from wheelleg.deploy.safety import (
     STALE_CYCLES,
     CommandLimiter,
@@ -158,6 +165,7 @@ class RunStats(IgnoredFrames):
     send_failures: int = 0
     loop_overruns: int = 0
     missed_ticks: int = 0
+    compute_overruns: int = 0  # ticks whose compute (wall time) exceeded the period, on any clock
     invalid_actions: int = 0  # ticks whose action was not four numbers
     nonfinite_components: int = 0  # NaN/inf action components (sent as zero)
     nonfinite_ticks: int = 0  # ticks with at least one such component
@@ -234,6 +242,7 @@ class Runner:
         self.commands_sent = 0  # every speed command frame sent (the deque keeps the last ones)
         self._nonfinite_streak = 0
         self.timing = TickTiming(self.period_s)
+        self.controller_time = Histogram(bin_s=1e-5, max_s=0.5)  # predict's wall time, per controlled tick
         self.gc: TickGc | None = None
 
     # ----------------------------------------------------------------------------------------------
@@ -275,6 +284,8 @@ class Runner:
                     self._internal_error(start, "tick", exc)
                 compute = time.perf_counter() - c0
                 self.stats.tick_compute_s_max = max(self.stats.tick_compute_s_max, compute)
+                if compute > self.period_s:  # the budget, also where the clock waits for the tick (lock-step)
+                    self.stats.compute_overruns += 1
                 self.timing.tick(start, t0 + k * self.period_s, compute)
                 if self.finished:
                     break
@@ -380,6 +391,7 @@ class Runner:
         self._send_active(now, speeds)
 
     def _control(self, obs: np.ndarray, now: float) -> np.ndarray | None:
+        c0 = time.perf_counter()
         try:
             action, self._ctrl_state = self.controller.predict(
                 obs, state=self._ctrl_state, episode_start=np.array([self._episode_start]), deterministic=True
@@ -387,6 +399,8 @@ class Runner:
         except Exception as exc:  # a controller bug must stop the robot, not crash past the stop
             self._safe_stop(now, "controller_error", f"predict raised {type(exc).__name__}: {exc}")
             return None
+        finally:
+            self.controller_time.add(time.perf_counter() - c0)
         self._episode_start = False
         assert self.last_frame is not None
         res = self.limiter.limit(action, self.last_frame.cylinder_length_m)
@@ -570,6 +584,19 @@ class Runner:
     # ----------------------------------------------------------------------------------------------
     # report
     # ----------------------------------------------------------------------------------------------
+    def compute_warning(self) -> str | None:
+        """One line when the ticks' compute p99 is above the period (the controller would overrun on the robot,
+        whatever the clock let this run do), else None."""
+        p99 = self.timing.compute.quantile(0.99)
+        if p99 is None or p99 <= self.period_s:
+            return None
+        n = self.timing.compute.n
+        lockstep = getattr(self.clock, "name", "") == "lockstep"
+        return (f"the ticks' compute p99 is {p99 * 1e3:.1f} ms, above the {self.period_s * 1e3:g} ms control period "
+                f"({self.stats.compute_overruns} of {n} ticks over; the controller's own p99 "
+                f"{_ms(self.controller_time.quantile(0.99))}): on the robot the loop would overrun"
+                + (" (lock-step waits for each tick, so loop_overruns cannot show it)" if lockstep else ""))
+
     def report(self) -> dict[str, Any]:
         s = self.stats
         att = self.latest.get("IMU_Attitude")
@@ -600,8 +627,13 @@ class Runner:
         stats_fn = getattr(self.controller, "run_stats", None)
         out["controller_stats"] = dict(stats_fn()) if callable(stats_fn) else {}
         out["nonfinite_limit_ticks"] = self.config.nonfinite_limit_ticks
+        p99 = self.timing.compute.quantile(0.99)
+        out["compute_p99_ms"] = None if p99 is None else round(p99 * 1e3, 4)
+        out["compute_budget_ms"] = round(self.period_s * 1e3, 4)
+        out["compute_warning"] = self.compute_warning()
         out["timing"] = {
             **self.timing.report(),
+            "controller_ms": self.controller_time.summary_ms(),
             "gc": None if self.gc is None else {
                 "mode": "frozen after start-up, collected between ticks",
                 "collect_ms": self.gc.collect_s.summary_ms(),
@@ -609,6 +641,10 @@ class Runner:
             },
         }
         return out
+
+
+def _ms(v: float | None) -> str:
+    return "n/a" if v is None else f"{v * 1e3:.1f} ms"
 
 
 def _describe(where: str, exc: BaseException) -> str:

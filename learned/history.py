@@ -199,7 +199,7 @@ class FilterSpec:
         is parsed), a JSON object of :data:`SPEC_KEYS` (``taus_s`` and ``dt_s`` required, each key once), numbers as
         numbers (not text). ValueError on one line, quoting at most :data:`QUOTE_CHARS` characters of it."""
         fmt = ("allowed: JSON {'taus_s': [..], 'dt_s': .., 'preview_distances_m': [..] (optional), 'residual': "
-               "{'base', 'scale', 'heave'} (optional)}")
+               "{'base', 'scale', 'heave', ...} (optional)}, each key once")
         if not isinstance(text, str):
             raise ValueError(f"observation filter spec of type {type(text).__name__}; {fmt}")
         if len(text) > MAX_SPEC_CHARS:
@@ -211,7 +211,7 @@ class FilterSpec:
                 raise ValueError(f"a JSON {type(d).__name__}, not an object")
             unknown = [k for k in d if k not in SPEC_KEYS]
             if unknown:
-                raise ValueError(f"unknown key(s) {short_repr(unknown)}; allowed: {list(SPEC_KEYS)}")
+                raise ValueError(f"unknown key(s) {short_repr(unknown)}")
             missing = [k for k in ("taus_s", "dt_s") if k not in d]
             if missing:
                 raise ValueError(f"missing {missing}")
