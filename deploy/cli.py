@@ -39,6 +39,10 @@ LOG_SUFFIXES = (".asc", ".blf", ".log")
 EXIT_SAFE_STOP = 3
 
 
+#: What ``--realism`` takes (``wheelleg_env.realism``).
+REALISM_HELP = "the simulated robot as built: a preset (ideal, prototype) or a preset file (.yml); default ideal"
+
+
 def add_parser(subparsers: Any) -> None:
     """Add ``sim-robot`` and ``deploy`` to the ``wheelleg`` command."""
     s = subparsers.add_parser(
@@ -52,6 +56,7 @@ def add_parser(subparsers: Any) -> None:
     _bus_args(s)
     s.add_argument("--case", default="table3-1", help="WheelLeg-InSitu-v0 start: table3-1..table3-5 or random")
     s.add_argument("--seed", type=int, default=0, help="reset seed of the simulation")
+    s.add_argument("--realism", default=None, metavar="PRESET", help=REALISM_HELP)
     s.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds (default: SIGINT)")
     s.add_argument("--log", type=output_file("--log", LOG_SUFFIXES), default=None, metavar="FILE",
                    help="bus log (.asc, .blf, .log = candump)")
@@ -84,6 +89,7 @@ def add_parser(subparsers: Any) -> None:
     d.add_argument("--sim-case", default="table3-1", help="--sim start: table3-1..table3-5 or random")
     d.add_argument("--sim-realtime", action="store_true", help="--sim on its own thread in real time, not lock-step")
     d.add_argument("--seed", type=int, default=0, help="--sim reset seed")
+    d.add_argument("--realism", default=None, metavar="PRESET", help=f"--sim: {REALISM_HELP}")
     d.add_argument("--duration", type=float, default=None, metavar="S", help="seconds of control after arming (default: until SIGINT)")
     d.add_argument("--arm-timeout", type=float, default=2.0, metavar="S", help="give up (safe stop) when not armed after S s")
     d.add_argument("--json", type=output_file("--json"), default=None, metavar="FILE",
@@ -145,13 +151,17 @@ def _run_sim_robot(args: argparse.Namespace) -> int:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ValueError(f"--duration must be a finite number > 0 s; got {args.duration}")
     args.channel = args.channel or default_channel(args.interface)
+    if args.realism is not None:
+        from wheelleg_env.realism import resolve
+
+        resolve(args.realism)  # an unknown preset or a bad file is refused before the bus opens
     if args.rt_priority is not None:
         set_realtime_priority(args.rt_priority)
     clock = MonotonicClock()
     stop = threading.Event()
     bus = make_bus(args.interface, args.channel, bitrate=args.bitrate)  # first: a bus that will not open fails fast
     try:
-        plant = EnvPlant(case=args.case, seed=args.seed)
+        plant = EnvPlant(case=args.case, seed=args.seed, **({} if args.realism is None else {"realism": args.realism}))
     except BaseException:
         bus.shutdown()
         raise
@@ -191,6 +201,12 @@ def _run_deploy(args: argparse.Namespace) -> int:
 
     args.channel = args.channel or default_channel(args.interface)
     spec = controller_spec(args)  # --param (checked: bad ones name what is allowed) and --allow-pickle
+    if args.realism is not None:
+        if not args.sim:
+            raise ValueError("--realism is for --sim (the simulated robot); the robot on the bus is as built")
+        from wheelleg_env.realism import resolve
+
+        resolve(args.realism)  # an unknown preset or a bad file is refused before the bus opens
     robot = RobotSpec()
     native_hz = 1.0 / robot.control_period_s
     for flag, value in (("--duration", args.duration), ("--arm-timeout", args.arm_timeout)):
@@ -220,6 +236,7 @@ def _run_deploy(args: argparse.Namespace) -> int:
         with sil_session(
             controller, channel=args.channel, interface=args.interface, robot=robot, case=args.sim_case,
             seed=args.seed, config=config, realtime=args.sim_realtime, log_path=args.log, rerun_path=args.rerun,
+            realism=args.realism,
         ) as session:
             report = session.run()
     else:

@@ -76,6 +76,7 @@ def sil_session(
     log_path: str | Path | None = None,
     rerun_path: str | Path | None = None,
     plant: Plant | None = None,
+    realism: Any = None,
     record_env_observations: bool = False,
     wrap_sim_bus: BusWrapper | None = None,
     wrap_runner_bus: BusWrapper | None = None,
@@ -107,7 +108,8 @@ def sil_session(
         if wrap_runner_bus is not None:
             runner_bus = wrap_runner_bus(runner_bus, clock)
         if plant is None:
-            env_plant = EnvPlant(case=case, seed=seed, record=record_env_observations)
+            env_plant = EnvPlant(case=case, seed=seed, record=record_env_observations,
+                                 **({} if realism is None else {"realism": realism}))
             stack.callback(env_plant.close)
             plant = env_plant
         sim = SimRobot(sim_bus, plant, start_time_s=clock.now_s())

@@ -173,3 +173,46 @@ def test_the_prototype_draws_differ_by_seed_and_repeat_by_seed():
     b = _run("WheelLeg-InSitu-v0", 30, case="table3-3", realism="prototype", seed=11)[1]
     c = _run("WheelLeg-InSitu-v0", 30, case="table3-3", realism="prototype", seed=12)[1]
     assert np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+def test_prototype_fit_reads_table3_and_says_what_the_times_imply():
+    from wheelleg.eval import prototype_fit as pf
+
+    runs = pf.run_table3("exact", "prototype", seeds=[pf.FIT_SEED_BASE], episode_s=3.0)
+    s = pf.summary(runs)
+    assert set(s["per_case"]) == {"table3-1", "table3-2", "table3-3", "table3-4", "table3-5"}
+    # the error left is the sensor's bias (prototype: each axis uniform in +-1.5 deg), never the start's tilt
+    assert 0.0 < s["abs_pitch_deg"] < 1.6 and 0.0 < s["abs_roll_deg"] < 1.6
+    assert s["min_time_s"] == pytest.approx(1.73, abs=0.01)  # the five starts' speed-limit minimum, mean
+    assert "below the speed-limit minimum" in pf.time_verdict(s)
+    table = pf.side_by_side(s)
+    assert table.count("\n") == 7 and "| table3-4 | +1.1 / -0.7 |" in table
+
+
+def test_episode_figures_read_the_final_attitude_and_the_time_it_was_reached():
+    from types import SimpleNamespace
+
+    from wheelleg.eval.prototype_fit import episode_figures
+
+    t = np.arange(0, 4.0, 0.02)
+    pitch = np.radians(np.where(t < 1.5, 10.0 * (1 - t / 1.5), 0.0) + 0.8)  # levels to 0.8 deg at 1.5 s
+    trace = SimpleNamespace(time_s=t, pitch_rad=pitch, roll_rad=np.zeros_like(t))
+    f = episode_figures(trace, 0.02)
+    assert f["pitch_deg"] == pytest.approx(0.8) and f["roll_deg"] == pytest.approx(0.0)
+    assert f["time_s"] == pytest.approx(1.5 - 1.5 * 0.5 / 10.0, abs=0.021)  # within 0.5 deg of the end
+
+
+def test_deploy_and_sim_robot_take_a_realism_preset(tmp_path, capsys):
+    from wheelleg.cli import main
+
+    report = tmp_path / "run.json"
+    assert main(["deploy", "--controller", "exact", "--sim", "--sim-case", "table3-2", "--duration", "2",
+                 "--realism", "prototype", "--seed", "3", "--json", str(report)]) == 0
+    import json
+
+    r = json.loads(report.read_text())
+    assert r["safe_stops"] == [] and abs(r["final_abs_roll_deg"]) < 0.5  # level as the robot's sensor reads it
+    assert main(["deploy", "--controller", "exact", "--duration", "1", "--realism", "prototype"]) == 2
+    assert "--realism is for --sim" in capsys.readouterr().err
+    assert main(["sim-robot", "--duration", "1", "--realism", "nope"]) == 2
+    assert "unknown realism 'nope'" in capsys.readouterr().err

@@ -19,6 +19,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "wheelleg.eval.cli",  # eval, benchmark, dataset
     "wheelleg.eval.course_bounds",  # speed-bound
     "wheelleg.eval.attribution",  # attribute
+    "wheelleg.eval.prototype_fit",  # prototype-fit
     "wheelleg.train.cli",  # train, export
     "wheelleg.train.rl_benchmark",  # rl-benchmark
     "wheelleg.train.tune",  # tune

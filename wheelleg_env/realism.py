@@ -32,7 +32,7 @@ parameter                     unit     what
                                        with the load the cylinder pushes against)
 ``cylinder_friction_n``       N        Coulomb friction of the cylinder (tendon friction loss)
 ``imu_bias_rad``              rad      per-episode bias of the attitude sensor's roll and pitch (each drawn
-                                       in [-value, value] when randomised: the value is the largest bias)
+                                       in [-high, high] when randomised; the nominal value when not)
 ``imu_noise_rad``             rad      white noise (standard deviation) of roll and pitch, each step
 ``imu_drift_rad``             rad      stationary standard deviation of a slow drift (Gauss-Markov)
 ``imu_drift_tau_s``           s        the drift's correlation time
@@ -47,7 +47,7 @@ parameter                     unit     what
 ``rolling_resistance_ratio``  1        rolling resistance coefficient (loss torque = ratio x load x radius)
 ``mass_scale_ratio``          1        the body's mass against the nominal (load from empty to overloaded)
 ``com_offset_m``              m        the body's centre of mass offset, in x and y (each drawn in
-                                       [-value, value] when randomised)
+                                       [-high, high] when randomised)
 ============================  =======  ====================================================================
 """
 
@@ -187,14 +187,13 @@ class Realism:
 
     def draw(self, seed: int | None) -> dict[str, float]:
         """The values of one episode: each parameter from its own stream (seeded by ``seed`` and its name), uniform
-        in its range when :attr:`randomize`, else its nominal value. For the signed parameters (:data:`SIGNED`) this is
-        the largest magnitude: each component is then drawn in [-value, value] from a stream of its own
-        (:func:`signed_components`)."""
+        in its range when :attr:`randomize`, else its nominal value. The signed parameters (:data:`SIGNED`) are
+        drawn per component by :func:`signed_components` (uniform in [-high, high]); here they keep their value."""
         if not self.randomize:
             return self.nominal()
         out = {}
         for k, p in self.params.items():
-            out[k] = p.value if p.high <= p.low else float(stream(seed, k).uniform(p.low, p.high))
+            out[k] = p.value if (p.high <= p.low or k in SIGNED) else float(stream(seed, k).uniform(p.low, p.high))
         return out
 
     def replace(self, **values: float) -> "Realism":
@@ -288,14 +287,14 @@ class Realism:
 SIGNED: dict[str, tuple[str, ...]] = {"imu_bias_rad": ("roll", "pitch"), "com_offset_m": ("x", "y")}
 
 
-def signed_components(seed: int | None, name: str, magnitude: float, randomize: bool) -> np.ndarray:
+def signed_components(seed: int | None, name: str, param: Param, randomize: bool) -> np.ndarray:
     """The components of signed parameter ``name`` (:data:`SIGNED`) in the episode of ``seed``: each uniform in
-    [-magnitude, magnitude] from its own stream when randomised; otherwise ``magnitude`` each (a fixed preset's
-    bias or offset acts in the positive sense of each axis)."""
+    [-high, high] (the range's top is the largest magnitude) from its own stream when randomised; otherwise the
+    nominal value each (a fixed preset's bias or offset acts in the positive sense of each axis)."""
     parts = SIGNED[name]
     if not randomize:
-        return np.full(len(parts), float(magnitude))
-    return np.array([stream(seed, f"{name}/{c}").uniform(-magnitude, magnitude) for c in parts])
+        return np.full(len(parts), float(param.value))
+    return np.array([stream(seed, f"{name}/{c}").uniform(-param.high, param.high) for c in parts])
 
 
 def stream(seed: int | None, name: str) -> np.random.Generator:
@@ -329,7 +328,9 @@ def prototype() -> Realism:
         "sensor_latency_s": Param(0.02, 0.0, 0.04, f"{est}: one control period of the bus"),
         "length_noise_m": Param(5e-4, 2e-4, 1e-3, "datasheet class: the cylinders' position feedback"),
         "force_noise_n": Param(20.0, 10.0, 40.0, "datasheet class: wheel load cells"),
-        "soil_sinkage_m": Param(0.01, 0.005, 0.04, "field soil: 5-40 mm static sinkage of a loaded wheel; " + est),
+        "soil_sinkage_m": Param(0.005, 0.002, 0.01, "the tyres' deflection on the firm ground of the paper's in-situ "
+                                "trials, 2-10 mm (field soil sinks a loaded wheel 5-40 mm: a preset file's range); "
+                                + est),
         "soil_damping_ratio": Param(1.0, 0.5, 2.0, est),
         "tyre_friction_ratio": Param(0.8, 0.6, 1.1, "tyre on soil, the domain randomisation's range"),
         "rolling_resistance_ratio": Param(0.05, 0.02, 0.1, "tyre on soil, the literature's 0.02-0.1"),

@@ -93,8 +93,8 @@ class RealRobot:
         """This episode's parameter values (each from its own stream, :meth:`Realism.draw`)."""
         self.values = self.realism.draw(seed)
         v, r = self.values, self.realism.randomize
-        self._bias = signed_components(seed, "imu_bias_rad", v["imu_bias_rad"], r)
-        self.com_offset_m = signed_components(seed, "com_offset_m", v["com_offset_m"], r)
+        self._bias = signed_components(seed, "imu_bias_rad", self.realism["imu_bias_rad"], r)
+        self.com_offset_m = signed_components(seed, "com_offset_m", self.realism["com_offset_m"], r)
         self._rng = stream(seed, "sensor-noise")
         self.delay_steps = int(round(v["cylinder_delay_s"] / self.dt))
         self.latency_steps = int(round(v["sensor_latency_s"] / self.dt))
