@@ -224,6 +224,32 @@ def bench_mpc_hard_field(max_steps: int = 2000) -> dict:
             "mpc_curb_bench_steps": int(steps)}
 
 
+def bench_realism(steps: int = 300, blocks: int = 5, env_id: str = "WheelLeg-Course-v0") -> dict:
+    """An env step under the ``prototype`` realism against the ``ideal`` one, the two envs' blocks interleaved in
+    one process (a shared machine's load falls on both alike): the ratio of their fastest blocks, the budget's
+    figure (at most 1.15), and of their medians."""
+    import wheelleg_env  # noqa: F401  (registers the envs)
+
+    envs = {name: gym.make(env_id, terrain="paper", realism=name).unwrapped for name in ("ideal", "prototype")}
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, size=(steps, 4)) * 0.3
+    times: dict[str, list[float]] = {name: [] for name in envs}
+    for _ in range(blocks):
+        for name, env in envs.items():
+            env.reset(seed=0)
+            t0 = time.perf_counter()
+            for a in actions:
+                env.step(a)
+            times[name].append((time.perf_counter() - t0) / steps)
+    for env in envs.values():
+        env.close()
+    best = {k: min(v) for k, v in times.items()}
+    median = {k: float(np.median(v)) for k, v in times.items()}
+    return {"realism_step_us": {k: v * 1e6 for k, v in best.items()},
+            "realism_prototype_step_ratio": best["prototype"] / best["ideal"],
+            "realism_prototype_step_ratio_median": median["prototype"] / median["ideal"]}
+
+
 def run_bench(quick: bool = False) -> dict:
     steps, blocks = (200, 3) if quick else (500, 5)
     result = bench_env("WheelLeg-Course-v0", steps=steps, blocks=blocks)
@@ -234,6 +260,7 @@ def run_bench(quick: bool = False) -> dict:
     result.update(bench_controllers(steps=100 if quick else 200))
     result.update(bench_mpc(steps=500 if quick else 1500))
     result.update(bench_mpc_hard_field())
+    result.update(bench_realism(steps=150 if quick else 300, blocks=3 if quick else 5))
     return result
 
 
@@ -260,6 +287,8 @@ def _run(args: argparse.Namespace) -> int:
     print(f"attitude function G (numpy API, checked inputs): {result['attitude_single_us']:.1f} us single pose, "
           f"{result['attitude_batched_us_per_pose']:.2f} us per pose batched; the env's compiled fit "
           f"{result['attitude_fit_kernel_us']:.2f} us")
+    print(f"an env step with the prototype realism: {result['realism_prototype_step_ratio']:.3f} x the ideal step "
+          f"(fastest blocks; medians {result['realism_prototype_step_ratio_median']:.3f})")
     for k, v in result.items():
         if k.endswith("_ms"):
             print(f"  {k}: {v:.3f}")

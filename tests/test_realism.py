@@ -216,3 +216,22 @@ def test_deploy_and_sim_robot_take_a_realism_preset(tmp_path, capsys):
     assert "--realism is for --sim" in capsys.readouterr().err
     assert main(["sim-robot", "--duration", "1", "--realism", "nope"]) == 2
     assert "unknown realism 'nope'" in capsys.readouterr().err
+
+
+def test_the_env_manual_lists_every_parameter_with_the_prototypes_value():
+    import re
+
+    from wheelleg_env.envs.course_v0 import WheelLegCourseEnv
+
+    text = WheelLegCourseEnv.__doc__
+    proto = prototype()
+    for name in PLAUSIBLE:
+        assert f"`{name}`" in text, name
+    rows = {m.group(1): m.group(2) for m in re.finditer(r"\| `(\w+)` \| ([^|]+) \|", text)}
+    for name, shown in rows.items():
+        if name not in proto.params:
+            continue
+        v = proto[name].value
+        unit = "deg" if name.endswith("_rad") else None
+        first = float(shown.split()[0])
+        assert first == pytest.approx(math.degrees(v) if unit else v, rel=1e-6), (name, shown, v)

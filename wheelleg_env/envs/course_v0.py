@@ -107,12 +107,37 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     | `terrain_preview_distances_m` | sequence of float | `(0.25, 0.5, 1.0)` | where the preview samples, m ahead of each wheel (negative = behind); 1-200 values within +-10 m; `mpc` and `policies/ppo-dagger-mpc-preview` use -0.2 to 2.0 m every 0.05 m |
     | `preview_error`            | PreviewError/dict | `None` | the map's error: `height_sd_m` (gaussian per sample and step), `offset_along_m`, `offset_across_m` (map shifted along / across the heading) |
     | `domain_randomization`     | bool/obj      | `False`   | mass, CoM, friction, sensor noise, delay, cylinder lag |
+    | `realism`                  | str/obj       | `None`    | the robot as built: `"ideal"` (the same as `None`), `"prototype"`, a preset file (.yml) or a `Realism`; every non-ideality below |
     | `max_episode_s`            | float         | course    | time limit (s)                                       |
     | `random_start`             | bool          | `False`   | start at a random x along the course (training)      |
 
     Every argument is checked at construction by type and range (the table:
     `wheelleg_env.envs.course_v0.ARGUMENTS`); a bad one raises `EnvArgumentError` (a `ValueError`)
     naming the argument, its value and what is allowed. `reset()` takes no options here.
+
+    The robot as built (`realism`, `wheelleg_env.realism`): each non-ideality with its unit in its name, its
+    nominal value, the range it is drawn from at every reset when the preset randomises (each from a stream of
+    its own, seeded by the reset) and its source. The `prototype` preset's:
+
+    | parameter | prototype (range) | what |
+    |---|---|---|
+    | `cylinder_delay_s` | 0.02 (0-0.04) | dead time of a cylinder command (whole control periods) |
+    | `cylinder_lag_s` | 0.03 (0-0.06) | first-order lag of the cylinder speed |
+    | `cylinder_backlash_m` | 0.0003 (0-0.0006) | play between screw and rod: a reversal moves the rod once it is taken up |
+    | `cylinder_deadband_m_s` | 0.0005 (0-0.001) | commands slower than this do not move the cylinder |
+    | `cylinder_quantum_m` | 1.25e-5 | the rod's set-point and the length feedback move in these steps |
+    | `cylinder_droop_ratio` | 0.3 (0.1-0.5) | speed lost at the force limit, linear in the load pushed against |
+    | `cylinder_friction_n` | 100 (0-200) | force the motor spends before it moves the load |
+    | `imu_bias_rad` | 1.0 deg (each axis uniform in +-1.5 deg) | attitude sensor bias per episode (unseen by the sensor) |
+    | `imu_noise_rad`, `gyro_noise_rad_s` | 0.1 deg, 0.5 deg/s | white noise of attitude and rates |
+    | `imu_drift_rad`, `imu_drift_tau_s` | 0.05 deg, 10 s | slow drift (Gauss-Markov) |
+    | `sensor_latency_s` | 0.02 (0-0.04) | the observation's age |
+    | `length_noise_m`, `force_noise_n` | 0.5 mm, 20 N | cylinder length and load cell noise |
+    | `soil_sinkage_m`, `soil_damping_ratio` | 5 mm (2-10), 1.0 | static sinkage of a loaded wheel (a sprung slide under each wheel) |
+    | `tyre_friction_ratio`, `rolling_resistance_ratio` | 0.8 (0.6-1.1), 0.05 | tyre friction; rolling loss torque per load and radius |
+    | `mass_scale_ratio`, `com_offset_m` | 1.0 (0.85-1.15), +-0.08 m | body mass; centre-of-mass offset in x and y |
+
+    The `ideal` preset (the default) runs the env's own code path, bit for bit as without one.
 
     Wheel loads (16-19) are what a load cell along each fork would read: the tyre's contact force projected on
     the fork's axis, compression only (never negative; a contact force pulling along the fork, e.g. friction on
