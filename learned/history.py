@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from wheelleg_env.sensors import same_preview
+from wheelleg_env.sensors import MAX_PREVIEW_DISTANCE_M, MAX_PREVIEW_POINTS, same_preview
 
 #: File beside an SB3 model zip; ONNX metadata key.
 FILTER_FILE = "obs_filter.json"
@@ -50,8 +50,6 @@ MAX_FILTERS = 16
 #: The terrain preview's limits, the env's (``terrain_preview_distances_m``: 1 to 200 finite distances within
 #: +-10 m, ``wheelleg_env.envs.base``): a policy's spec, its evaluation and its deployment through a map
 #: (``wheelleg.deploy.map_preview.MapPreview``) all run :func:`check_preview_distances`.
-MAX_PREVIEW_POINTS = 200
-MAX_PREVIEW_DISTANCE_M = 10.0
 #: Longest quotation of a value in an error message (characters).
 QUOTE_CHARS = 200
 

@@ -153,6 +153,12 @@ def antisymmetric_action(action: np.ndarray) -> np.ndarray:
     return 0.5 * (u - mirror_action(u))
 
 
+#: The terrain preview's limits: at most this many distances per wheel, each within this many metres of it (the
+#: env's ``terrain_preview_distances_m``, a policy's preview and a map's alike).
+MAX_PREVIEW_POINTS = 200
+MAX_PREVIEW_DISTANCE_M = 10.0
+
+
 def same_preview(got: Any, want: Any) -> bool:
     """Whether the preview distances ``got`` (m; None for no preview) are ``want``'s, point for point: a preview is
     read by position, so one of the same length at other distances is another preview."""

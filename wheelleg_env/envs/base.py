@@ -31,6 +31,8 @@ from wheelleg_env.sensors import (
     AIRBORNE_FORCE_FRACTION,
     AIRBORNE_TIME_LIMIT_S,
     COM_HEIGHT_DANGER_M,
+    MAX_PREVIEW_DISTANCE_M,
+    MAX_PREVIEW_POINTS,
     OBS_LAYOUT,
     PREVIEW_AHEAD_M,
     ObservationBuilder,
@@ -47,7 +49,6 @@ TIP_OVER_RAD = math.radians(45.0)
 #: Distances ahead of each wheel (m) of the terrain preview unless ``terrain_preview_distances_m`` says otherwise.
 DEFAULT_PREVIEW_DISTANCES_M: tuple[float, ...] = PREVIEW_AHEAD_M
 #: Most preview samples per wheel.
-MAX_PREVIEW_POINTS = 200
 
 
 @dataclass(frozen=True)
@@ -292,9 +293,11 @@ class WheelLegBaseEnv(MujocoEnv):
             d_arr = np.asarray(dist, dtype=float).ravel()
         except (TypeError, ValueError):
             d_arr = np.array([np.nan])
-        if not (1 <= d_arr.size <= MAX_PREVIEW_POINTS) or not np.all(np.isfinite(d_arr)) or np.any(np.abs(d_arr) > 10):
+        if (not (1 <= d_arr.size <= MAX_PREVIEW_POINTS) or not np.all(np.isfinite(d_arr))
+                or np.any(np.abs(d_arr) > MAX_PREVIEW_DISTANCE_M)):
             raise ValueError(
-                f"terrain_preview_distances_m must be 1 to {MAX_PREVIEW_POINTS} finite distances within +-10 m; "
+                f"terrain_preview_distances_m must be 1 to {MAX_PREVIEW_POINTS} finite distances within "
+                f"+-{MAX_PREVIEW_DISTANCE_M:g} m; "
                 f"got {terrain_preview_distances_m!r}"
             )
         self.preview_distances_m: np.ndarray = d_arr
