@@ -181,8 +181,8 @@ def test_prototype_fit_reads_table3_and_says_what_the_times_imply():
     runs = pf.run_table3("exact", "prototype", seeds=[pf.FIT_SEED_BASE], episode_s=3.0)
     s = pf.summary(runs)
     assert set(s["per_case"]) == {"table3-1", "table3-2", "table3-3", "table3-4", "table3-5"}
-    # the error left is the sensor's bias (prototype: each axis uniform in +-1.5 deg), never the start's tilt
-    assert 0.0 < s["abs_pitch_deg"] < 1.6 and 0.0 < s["abs_roll_deg"] < 1.6
+    # the error left is the sensor's bias (prototype: each axis uniform in +-1.7 deg), never the start's tilt
+    assert 0.0 < s["abs_pitch_deg"] < 1.8 and 0.0 < s["abs_roll_deg"] < 1.8
     assert s["min_time_s"] == pytest.approx(1.73, abs=0.01)  # the five starts' speed-limit minimum, mean
     assert "below the speed-limit minimum" in pf.time_verdict(s)
     table = pf.side_by_side(s)
@@ -235,3 +235,15 @@ def test_the_env_manual_lists_every_parameter_with_the_prototypes_value():
         unit = "deg" if name.endswith("_rad") else None
         first = float(shown.split()[0])
         assert first == pytest.approx(math.degrees(v) if unit else v, rel=1e-6), (name, shown, v)
+
+
+@pytest.mark.slow
+def test_the_prototype_reproduces_table3s_mean_errors_with_the_papers_controller():
+    """The targets: mean final |pitch| 0.8 +- 0.2 deg, |roll| 1.0 +- 0.25 deg over 20 seeds of each trial (the
+    paper's times are below the speed-limit minimum: the time is only checked to lie above it)."""
+    from wheelleg.eval import prototype_fit as pf
+
+    seeds = range(pf.FIT_SEED_BASE, pf.FIT_SEED_BASE + 20)
+    s = pf.summary(pf.run_table3("paper", "prototype", seeds))
+    assert 0.6 <= s["abs_pitch_deg"] <= 1.0 and 0.75 <= s["abs_roll_deg"] <= 1.25, s
+    assert s["min_time_s"] <= s["time_s"] <= s["min_time_s"] + 0.5

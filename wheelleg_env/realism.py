@@ -317,9 +317,10 @@ def prototype() -> Realism:
                                     "revolution, half steps"),
         "cylinder_droop_ratio": Param(0.3, 0.1, 0.5, f"datasheet class: a stepper's torque falls with speed; {est}"),
         "cylinder_friction_n": Param(100.0, 0.0, 200.0, f"{est}: screw and seal friction"),
-        "imu_bias_rad": Param(math.radians(1.0), 0.0, math.radians(1.5), "paper: Table 3's final errors (0.7-1.3 "
-                              "deg) are what a levelling controller leaves of a sensor bias it cannot see; "
-                              f"{est}"),
+        "imu_bias_rad": Param(math.radians(1.7), 0.0, math.radians(1.7), "paper: Table 3's final errors (-1.3 to "
+                              "1.5 deg) are what a levelling controller leaves of a sensor bias it cannot see; fitted "
+                              "to their means by `wheelleg prototype-fit --fit` (each axis uniform in +-1.7 deg; "
+                              "docs/realism/prototype-fit.md)"),
         "imu_noise_rad": Param(math.radians(0.1), math.radians(0.05), math.radians(0.2),
                                "datasheet class: MEMS attitude sensor, 0.1 deg"),
         "imu_drift_rad": Param(math.radians(0.05), 0.0, math.radians(0.1), f"datasheet class; {est}"),

@@ -128,7 +128,7 @@ class WheelLegCourseEnv(WheelLegBaseEnv):
     | `cylinder_quantum_m` | 1.25e-5 | the rod's set-point and the length feedback move in these steps |
     | `cylinder_droop_ratio` | 0.3 (0.1-0.5) | speed lost at the force limit, linear in the load pushed against |
     | `cylinder_friction_n` | 100 (0-200) | force the motor spends before it moves the load |
-    | `imu_bias_rad` | 1.0 deg (each axis uniform in +-1.5 deg) | attitude sensor bias per episode (unseen by the sensor) |
+    | `imu_bias_rad` | 1.7 deg (each axis uniform in +-1.7 deg) | attitude sensor bias per episode (unseen by the sensor; fitted to Table 3) |
     | `imu_noise_rad`, `gyro_noise_rad_s` | 0.1 deg, 0.5 deg/s | white noise of attitude and rates |
     | `imu_drift_rad`, `imu_drift_tau_s` | 0.05 deg, 10 s | slow drift (Gauss-Markov) |
     | `sensor_latency_s` | 0.02 (0-0.04) | the observation's age |
