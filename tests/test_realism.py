@@ -247,3 +247,25 @@ def test_the_prototype_reproduces_table3s_mean_errors_with_the_papers_controller
     s = pf.summary(pf.run_table3("paper", "prototype", seeds))
     assert 0.6 <= s["abs_pitch_deg"] <= 1.0 and 0.75 <= s["abs_roll_deg"] <= 1.25, s
     assert s["min_time_s"] <= s["time_s"] <= s["min_time_s"] + 0.5
+
+
+def test_the_attitude_model_on_level_ground_reads_the_body_and_not_the_sensors_bias():
+    from wheelleg.baselines import make_controller
+    from wheelleg_env import kinematics
+    from wheelleg_env.sensors import OBS_LAYOUT
+
+    bias = math.radians(1.5)
+    env = gym.make("WheelLeg-InSitu-v0", case="table3-3", realism=_ideal_with(imu_bias_rad=bias))
+    obs, _ = env.reset(seed=0)
+    obs, _, _, _, info = env.step(np.zeros(4))
+    roll, pitch = kinematics.attitude_on_level_ground(OBS_LAYOUT.get(obs, "cylinder_length"),
+                                                      OBS_LAYOUT.get(obs, "arm_angle"))
+    true_roll, true_pitch = info["true_attitude"][:2]
+    assert abs(roll - true_roll) < math.radians(0.02) and abs(pitch - true_pitch) < math.radians(0.02)
+    assert abs(obs[0] - true_roll - bias) < math.radians(0.02)  # the sensor reads the bias on top
+    ctrl = make_controller("exact", env.unwrapped.robot, attitude_source="legs")
+    for _ in range(200):
+        obs, _, _, _, info = env.step(ctrl.predict(obs)[0])
+    assert np.all(np.abs(info["true_attitude"][:2]) < math.radians(0.05))  # level, whatever the sensor's bias
+    with pytest.raises(ValueError, match="unknown attitude_source 'gps'"):
+        make_controller("exact", None, attitude_source="gps")

@@ -18,6 +18,8 @@ leg on the last axis (shape ``(..., 4)``), point sets have shape ``(..., 4, 3)``
 
 from __future__ import annotations
 
+import math
+
 import functools
 
 import numpy as np
@@ -235,6 +237,18 @@ def attitude(
         raise ValueError(f"wheel centres must have shape (..., 4, 3); got {W.shape}")
     w = wheel_centres_body(length_m, theta_rad, geometry, check=check)
     return attitude_from_points(w, W)
+
+
+def attitude_on_level_ground(length_m: ArrayLike, theta_rad: ArrayLike, geometry: RobotGeometry = GEOMETRY
+                             ) -> tuple[float, float]:
+    """(roll, pitch) in rad of the body over four wheels standing on one level plane: the attitude model from the
+    cylinder lengths and arm angles alone (the least-squares plane through the body-frame wheel centres, whose
+    normal is the world's vertical). A second estimate of the attitude, independent of the attitude sensor (its
+    bias does not reach it), exact on level ground; on a slope it reads the body against the ground."""
+    w = wheel_centres_body(length_m, theta_rad, geometry, check=False)
+    _, _, vt = np.linalg.svd(w - w.mean(axis=0))
+    n = vt[-1] if vt[-1][2] > 0 else -vt[-1]  # the plane's normal, toward the body: R^T e_z
+    return float(math.atan2(n[1], n[2])), float(-math.asin(max(-1.0, min(1.0, n[0]))))
 
 
 def attitude_from_points(body_points_m: np.ndarray, world_points_m: np.ndarray) -> np.ndarray:
