@@ -11,18 +11,22 @@ follows and the limits; this module gets them from an episode of a course scenar
    must come within 0.3 deg of the bound (:data:`ACHIEVABILITY_TOL_DEG`). The replay's own path becomes the path
    of one more SCP round when it differs from the reference path by more than :data:`PATH_TOL_M`.
 
-The result is cached per terrain, speed and limits (never per controller): a JSON file named by the SHA-256 of the
-terrain's heights and placement, the driving speed, the episode limit and the robot's geometry and limits, in
-``$WHEELLEG_CACHE_DIR`` (default ``~/.cache/wheelleg/speed_bound``). The solver settings it was computed with are
-in its summary: where it did not converge, a call that asks for other settings (``--max-iterations 20``)
-recomputes and replaces it (:func:`episode_bound`). The built-in courses' results are committed in
-``eval/speed_bound_cache/`` and read first; a miss anywhere recomputes (minutes: the paper course is ~2.5 min of
-SCP on this machine).
+The result is cached per question (never per controller): a JSON file named ``<run key>-<settings key>.json``,
+the run key the SHA-256 of everything the question is made of (the terrain's heights and placement, the driving
+speed, the episode limit, the robot's declared geometry and limits, the problem settings and exact's reference run,
+:func:`cache_key`), the settings key that of the solver's accuracy settings and the path rounds
+(:func:`settings_key`), in ``$WHEELLEG_CACHE_DIR`` (default ``~/.cache/wheelleg/speed_bound``). Every setting is
+checked before the cache is read; a call that asks for settings gets a result computed with them, and one that
+asks for none the run's committed (or cached) result, whatever settings it needed (:func:`episode_bound`). The
+built-in courses' results are committed in ``eval/speed_bound_cache/`` and read first; a miss anywhere recomputes
+(minutes: the paper course is ~2.5 min of SCP on this machine). The key needs exact's run of the episode (seconds;
+once per process and episode).
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import inspect
 import json
@@ -44,8 +48,10 @@ ACHIEVABILITY_TOL_DEG = 0.3
 PATH_TOL_M = 0.05
 #: Bumped whenever the model or the cache layout changes: old cache files then miss.
 #: 2: the nonlinear check holds the path's yaw and x, y (wheelleg.bounds.speed_stroke, item 2); 3: SCP goes on after a step
-#: its trust region cut (item 6).
-CACHE_VERSION = "speed-bound/3"
+#: its trust region cut (item 6); 4: the key's layout: every input (exact's reference run, the geometry's declared
+#: fields only, every setting, :func:`bound_key`), the model that of 3 (the committed results were re-keyed, not
+#: recomputed: ``rekeyed_from`` in each file names its key under 3).
+CACHE_VERSION = "speed-bound/4"
 #: Committed results of the built-in courses.
 COMMITTED_CACHE_DIR = Path(__file__).with_name("speed_bound_cache")
 
@@ -122,9 +128,35 @@ class EpisodeBound:
         )
 
 
-def cache_key(env: Any) -> str:
-    """SHA-256 over what the bound depends on: terrain, driving speed, episode limit, geometry and limits. The
-    solver settings (knot spacing, tolerance) only set its accuracy: they are stored in the result, not the key."""
+#: The reference run's path and cylinder lengths enter the key rounded to this (m, rad, s): far finer than any
+#: change of ``exact`` that moves its path, far coarser than the last-bit differences of one build's floating point
+#: on another processor (a perturbation of 1e-6 of one action moved the paper course's path by 3e-8 m at most).
+REFERENCE_QUANTUM = 1e-5
+#: Settings that change the question (the bound of another program), so they key the run: the joint program's
+#: roll-minus-pitch offset (``wheelleg speed-bound --frontier``) and the stroke's margin. The others only set the
+#: accuracy of its answer (knots, tolerance, iterations, trust region, path rounds): the key's second part.
+PROBLEM_SETTINGS: tuple[str, ...] = ("joint_roll_offset_deg", "stroke_margin_m")
+#: :func:`episode_bound`'s own default number of path rounds (an accuracy setting like the solver's).
+DEFAULT_MAX_ROUNDS = 2
+
+
+def _quantized(a: Any) -> bytes:
+    return np.rint(np.asarray(a, dtype=np.float64) / REFERENCE_QUANTUM).astype(np.int64).tobytes()
+
+
+def _declared_fields(obj: Any) -> list[tuple[str, Any]]:
+    """A dataclass's declared fields and their values, in order: never its cached properties (which land in
+    ``vars()`` once read, so that a key over ``vars()`` depended on what had been read before)."""
+    return [(f.name, getattr(obj, f.name)) for f in dataclasses.fields(obj)]
+
+
+def cache_key(env: Any, reference: Any, problem: dict[str, Any] | None = None) -> str:
+    """The run key: SHA-256 (24 hex digits) over every input of the question the bound answers, ``env`` reset to
+    its episode: the terrain (its heights and placement), the geometry's declared fields (limits included), the
+    driving speed, episode limit and control period, the problem settings (:data:`PROBLEM_SETTINGS`, defaults
+    filled in) and the reference run ``reference`` (exact's trace: its time, x, y, yaw and cylinder lengths, which
+    are the SCP's path, start and first guess; rounded to :data:`REFERENCE_QUANTUM`), so that a change to exact
+    changes the key. The accuracy settings are the key's second part (:func:`settings_key`, :func:`bound_key`)."""
     u = env.unwrapped
     h = hashlib.sha256()
     h.update(CACHE_VERSION.encode())
@@ -133,30 +165,104 @@ def cache_key(env: Any) -> str:
         h.update(b"flat")
     else:
         h.update(np.ascontiguousarray(t.heights_m, dtype=np.float64).tobytes())
-        h.update(repr((t.cell_size_m, tuple(t.origin_xy_m), t.start_x_m, t.end_x_m)).encode())
-    h.update(repr(sorted(vars(u.geometry).items())).encode())
-    h.update(repr((getattr(u, "speed_m_s", None), u.max_episode_s, u.robot.cylinder_speed_limit_m_s)).encode())
+        h.update(repr((t.cell_size_m, tuple(float(v) for v in t.origin_xy_m), t.start_x_m, t.end_x_m)).encode())
+    h.update(repr(_declared_fields(u.geometry)).encode())
+    h.update(repr((getattr(u, "speed_m_s", None), u.max_episode_s, u.dt, u.robot.cylinder_speed_limit_m_s)).encode())
+    defaults = _solver_defaults()
+    h.update(repr(sorted(({k: defaults[k] for k in PROBLEM_SETTINGS} | dict(problem or {})).items())).encode())
+    for series in (reference.time_s, reference.body_position_m[:, 0], reference.body_position_m[:, 1],
+                   reference.yaw_rad, reference.cylinder_length_m):
+        h.update(_quantized(series))
     return h.hexdigest()[:24]
 
 
-def episode_key(env: Any, episode: EpisodeSpec) -> str:
-    """:func:`cache_key` of ``env`` reset to ``episode``: the terrain it drives (a field-suite episode chooses
-    its field at reset, so the env as built holds another)."""
+def settings_key(accuracy: dict[str, Any], max_rounds: int = DEFAULT_MAX_ROUNDS) -> str:
+    """The key's second part: SHA-256 (12 hex digits) over the accuracy settings, defaults filled in, and the
+    path rounds."""
+    resolved = {k: v for k, v in _solver_defaults().items() if k not in _SET_BY_EPISODE and k not in PROBLEM_SETTINGS}
+    resolved.update(accuracy)
+    resolved["max_rounds"] = int(max_rounds)
+    return hashlib.sha256(repr(sorted(resolved.items())).encode()).hexdigest()[:12]
+
+
+def reference_run(env: Any, episode: EpisodeSpec) -> Any:
+    """Exact's run of ``episode`` in ``env`` (its trace): the path the bound is computed on."""
+    from wheelleg.baselines import make_controller
+    from wheelleg.eval.runner import Bounds, run_episode
+
+    return run_episode(env, make_controller("exact", env.unwrapped.robot), episode, Bounds())
+
+
+#: Reference runs of this process by (env id, env arguments, reset seed and options): a benchmark asks for the
+#: bound of one episode once per controller, and each ask needs the key (exact's run, seconds on a course).
+_REFERENCE_RUNS: dict[tuple, Any] = {}
+
+
+def _scenario_reference(scenario: Scenario, episode: EpisodeSpec, env: Any) -> Any:
+    from wheelleg.eval.scenarios import kwargs_key
+
+    memo = (scenario.env_id, kwargs_key(scenario.env_kwargs_for(episode)), episode.reset_seed,
+            kwargs_key(dict(episode.reset_options or {})))
+    if memo not in _REFERENCE_RUNS:
+        if len(_REFERENCE_RUNS) >= 16:
+            _REFERENCE_RUNS.pop(next(iter(_REFERENCE_RUNS)))
+        _REFERENCE_RUNS[memo] = reference_run(env, episode)
+    # the env is reset to the episode as the run left it (a field-suite episode chooses its field at reset)
     env.reset(seed=episode.reset_seed, options=None if episode.reset_options is None else dict(episode.reset_options))
-    return cache_key(env)
+    return _REFERENCE_RUNS[memo]
+
+
+def episode_key(env: Any, episode: EpisodeSpec, **problem: Any) -> str:
+    """The run key (:func:`cache_key`) of ``env`` driving ``episode``: exact's run of it, and the terrain its reset
+    drives (a field-suite episode chooses its field at reset, so the env as built holds another). Its bounds,
+    whatever their accuracy settings, are the files ``<run key>-<settings key>.json`` (:func:`_load`)."""
+    ref = reference_run(env, episode)
+    env.reset(seed=episode.reset_seed, options=None if episode.reset_options is None else dict(episode.reset_options))
+    return cache_key(env, ref, problem)
+
+
+def bound_key(scenario: Scenario, episode: EpisodeSpec, *, max_rounds: int | None = None, **settings: Any) -> str:
+    """The full cache key ``<run key>-<settings key>`` of the bound of ``episode`` with these settings (checked
+    first, :func:`check_settings`; a setting not given has its default)."""
+    check_settings(settings, max_rounds)
+    env = scenario.make_env(episode)
+    try:
+        rounds = DEFAULT_MAX_ROUNDS if max_rounds is None else int(max_rounds)
+        return _full_key(env, _scenario_reference(scenario, episode, env), settings, rounds)[1]
+    finally:
+        env.close()
+
+
+def _split(settings: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    problem = {k: v for k, v in settings.items() if k in PROBLEM_SETTINGS}
+    return problem, {k: v for k, v in settings.items() if k not in PROBLEM_SETTINGS}
+
+
+def _full_key(env: Any, reference: Any, settings: dict[str, Any], max_rounds: int) -> tuple[str, str]:
+    problem, accuracy = _split(settings)
+    run = cache_key(env, reference, problem)
+    return run, f"{run}-{settings_key(accuracy, max_rounds)}"
+
+
+def _read_file(f: Path, key: str) -> dict[str, Any] | None:
+    """The cache file ``f`` if it is of this version and holds ``key``, else None."""
+    if not f.is_file():
+        return None
+    try:
+        data = json.loads(f.read_text())
+    except (OSError, ValueError):
+        return None
+    if isinstance(data, dict) and data.get("version") == CACHE_VERSION and data.get("key") == key:
+        return data
+    return None
 
 
 def _read_cached(name: str, key: str) -> dict[str, Any] | None:
     """The cache file ``name`` of this version and ``key`` (the user's cache, then the committed one), or None."""
     for d in (cache_dir(), COMMITTED_CACHE_DIR):
-        f = d / name
-        if f.is_file():
-            try:
-                data = json.loads(f.read_text())
-            except (OSError, ValueError):
-                continue
-            if data.get("version") == CACHE_VERSION and data.get("key") == key:
-                return data
+        data = _read_file(d / name, key)
+        if data is not None:
+            return data
     return None
 
 
@@ -172,8 +278,23 @@ def _write_cached(name: str, data: dict[str, Any], directory: Path | None = None
 
 
 def _load(key: str) -> EpisodeBound | None:
-    data = _read_cached(f"{key}.json", key)
-    return None if data is None else EpisodeBound.from_json(data)
+    """The cached bound of ``key``. A full key ``<run key>-<settings key>`` (:func:`bound_key`) names one file: the
+    user's cache, then the committed one. A run key alone (:func:`episode_key`) takes the run's bound whatever
+    its accuracy settings: the committed files first, then the user's, a converged one before one that did not
+    converge (then by name), so that an experiment in the user's cache never replaces a committed result."""
+    if "-" in key:
+        data = _read_cached(f"{key}.json", key)
+        return None if data is None else EpisodeBound.from_json(data)
+    for d in (COMMITTED_CACHE_DIR, cache_dir()):
+        found = []
+        for f in sorted(d.glob(f"{key}-*.json")) if d.is_dir() else ():
+            data = _read_file(f, f.stem)
+            if data is not None:
+                found.append(data)
+        found.sort(key=lambda data: not converged(data.get("summary") or {}))  # stable: then by name
+        if found:
+            return EpisodeBound.from_json(found[0])
+    return None
 
 
 def _store(b: EpisodeBound, directory: Path | None = None) -> Path | None:
@@ -245,7 +366,37 @@ def _solver_defaults() -> dict[str, Any]:
 _SET_BY_EPISODE = ("speed_limit_m_s", "start_lengths_m", "initial_lengths_m", "log")
 
 
-def _check_settings(asked: dict[str, Any]) -> None:
+def _real(v: Any) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def _integer(v: Any) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+#: What each setting may be: (test, the rule in words). Every setting is checked before any cache is read or
+#: anything is computed (``--knot-s 0`` or ``--max-iterations 0`` is refused, not answered from the cache).
+_SETTING_RULES: dict[str, tuple[Any, str]] = {
+    "knot_s": (lambda v, dt: _real(v) and dt <= v <= 10.0,
+               "a number of seconds from the control period ({dt:g} s: finer knots than the commands) to 10"),
+    "fine_dt_s": (lambda v, dt: v is None or (_real(v) and 1e-3 <= v <= 1.0),
+                  "None (the control period) or a number of seconds from 0.001 to 1"),
+    "tol_deg": (lambda v, dt: _real(v) and 0.0 < v <= 10.0, "a number of degrees > 0 and <= 10"),
+    "max_iterations": (lambda v, dt: _integer(v) and 1 <= v <= 100, "an integer from 1 to 100"),
+    "stroke_margin_m": (lambda v, dt: _real(v) and 0.0 <= v <= 0.05, "a number of metres from 0 to 0.05"),
+    "trust_length_m": (lambda v, dt: _real(v) and 0.0 < v <= 1.0, "a number of metres > 0 and <= 1"),
+    "trust_angle_rad": (lambda v, dt: _real(v) and 0.0 < v <= math.pi / 2, "a number of radians > 0 and <= pi/2"),
+    "joint_roll_offset_deg": (lambda v, dt: _real(v) and -45.0 <= v <= 45.0,
+                              "a finite number of degrees from -45 to 45"),
+}
+
+
+def check_settings(asked: dict[str, Any], max_rounds: int | None = None, control_period_s: float | None = None) -> None:
+    """Refuse (``ValueError``, one line) an unknown setting, one the episode sets, and a value outside its rule
+    (:data:`_SETTING_RULES`; NaN and infinities too), and ``max_rounds`` other than None or an integer 1 to 10."""
+    from wheelleg_env.geometry import GEOMETRY
+
+    dt = GEOMETRY.control_period_s if control_period_s is None else float(control_period_s)
     defaults = _solver_defaults()
     allowed = [k for k in defaults if k not in _SET_BY_EPISODE]
     for k in asked:
@@ -254,20 +405,18 @@ def _check_settings(asked: dict[str, Any]) -> None:
                              f"as the start), not a setting; allowed: {allowed}")
         if k not in defaults:
             raise ValueError(f"unknown speed-bound setting {k!r}; allowed: {allowed}")
-
-
-def _settings_match(cached: dict[str, Any], asked: dict[str, Any]) -> bool:
-    """Whether a cached bound was computed with every setting in ``asked`` (:func:`episode_bound`)."""
-    defaults = _solver_defaults()
-    return all(cached.get(k, defaults[k]) == v for k, v in asked.items())
-
-
-def _cached_bound(key: str, settings: dict[str, Any]) -> EpisodeBound | None:
-    """The cached bound of the run ``key`` where it may be used for ``settings`` (:func:`episode_bound`), else None."""
-    hit = _load(key)
-    if hit is not None and (converged(hit.summary) or _settings_match(hit.summary.get("settings") or {}, settings)):
-        return hit
-    return None
+    for k, v in asked.items():
+        if k not in _SETTING_RULES:  # a keyword speed_bound gained after this table: its own checks
+            continue
+        test, rule = _SETTING_RULES[k]
+        ok = test(v, dt)
+        if ok and _real(v) and not math.isfinite(float(v)):
+            ok = False
+        if not ok:
+            flag = f" (--{k.replace('_', '-')})" if k in ("knot_s", "max_iterations") else ""
+            raise ValueError(f"speed-bound setting {k}{flag} must be {rule.format(dt=dt)}; got {v!r}")
+    if max_rounds is not None and not (_integer(max_rounds) and 1 <= max_rounds <= 10):
+        raise ValueError(f"max_rounds (path rounds of the bound) must be an integer from 1 to 10; got {max_rounds!r}")
 
 
 def _record_replay(summary: dict[str, Any], replay: Any, n: int) -> None:
@@ -296,16 +445,14 @@ def _path_drift_m(path: sb.DriverPath, new_path: sb.DriverPath) -> float:
     return float(np.abs(new_x - np.interp(t_common, path.time_s, path.x_m)).max())
 
 
-def _bound_rounds(env: Any, episode: EpisodeSpec, max_rounds: int, log: Any,
+def _bound_rounds(env: Any, episode: EpisodeSpec, ref: Any, max_rounds: int, log: Any,
                   settings: dict[str, Any]) -> tuple[dict[str, Any], sb.SpeedBoundResult]:
-    """The bound's rounds on ``env``: SCP on the path of exact's run, the plan replayed in MuJoCo, and while the
-    replay's path drifts from the one planned for by more than :data:`PATH_TOL_M`, SCP again on the replay's path
-    from the last plan (at most ``max_rounds`` rounds). Returns the last round's summary and result."""
-    from wheelleg.baselines import make_controller
+    """The bound's rounds on ``env``: SCP on the path of exact's run ``ref``, the plan replayed in MuJoCo, and while
+    the replay's path drifts from the one planned for by more than :data:`PATH_TOL_M`, SCP again on the replay's
+    path from the last plan (at most ``max_rounds`` rounds). Returns the last round's summary and result."""
     from wheelleg.eval.runner import Bounds, run_episode
 
     u = env.unwrapped
-    ref = run_episode(env, make_controller("exact", u.robot), episode, Bounds())
     path = _path_of(ref)
     start = ref.cylinder_length_m[0]
     v_lim = u.robot.cylinder_speed_limit_m_s
@@ -319,7 +466,7 @@ def _bound_rounds(env: Any, episode: EpisodeSpec, max_rounds: int, log: Any,
         )
         summary = result.summary()
         summary["path_rounds"] = rnd
-        summary["settings"] = {"knot_s": sb.DEFAULT_KNOT_S, "tol_deg": sb.DEFAULT_TOL_DEG, **settings}
+        summary["settings"] = {**_resolved_settings(settings), "max_rounds": max_rounds}
         if not result.feasible:
             break
         replay = run_episode(env, ReplayPredictor(result.lengths_m, u.dt, v_lim), episode, Bounds())
@@ -342,35 +489,46 @@ def _bound_rounds(env: Any, episode: EpisodeSpec, max_rounds: int, log: Any,
     return summary, result
 
 
+def _resolved_settings(settings: dict[str, Any]) -> dict[str, Any]:
+    """Every setting of :func:`wheelleg.bounds.speed_stroke.speed_bound` the bound is computed with (defaults
+    filled in)."""
+    return {**{k: v for k, v in _solver_defaults().items() if k not in _SET_BY_EPISODE}, **settings}
+
+
 def episode_bound(
     scenario: Scenario,
     episode: EpisodeSpec,
     *,
     use_cache: bool = True,
     log: Any = None,
-    max_rounds: int = 2,
+    max_rounds: int | None = None,
     **settings: Any,
 ) -> EpisodeBound:
     """The speed-and-stroke bound of ``episode`` of a course scenario, replayed in MuJoCo (module docstring).
 
-    ``settings`` go to :func:`wheelleg.bounds.speed_stroke.speed_bound` (e.g. ``knot_s``, ``tol_deg``, ``max_iterations``);
-    they are recorded in the summary, not the cache key. A cached result of the same run is used when its SCP
-    converged (the settings then only set its accuracy, within the tolerance) or when it was computed with the
-    settings asked for (a setting not asked for may be anything; one the file does not record had its default).
-    Otherwise the bound is recomputed and replaces it, so asking for more SCP iterations on a run that did not
-    converge computes them instead of returning the old result.
+    ``settings`` go to :func:`wheelleg.bounds.speed_stroke.speed_bound` (e.g. ``knot_s``, ``tol_deg``,
+    ``max_iterations``); ``max_rounds`` (default :data:`DEFAULT_MAX_ROUNDS`) bounds the path rounds. All are
+    checked first (:func:`check_settings`), before the cache is read, and every one is in the cache key
+    (:func:`bound_key`): a cached result is used only for the settings it was computed with. Where no accuracy
+    setting is asked for (neither the solver's nor ``max_rounds``), the run's bound is the committed one (or the
+    cached one) whatever settings it was computed with: the run's best (:func:`_load`), else one computed with the
+    defaults. Exact's reference run (the path) is part of the key, so a change to exact misses the cache.
     """
     if scenario.kind != "course":
         raise ValueError(f"the speed bound is for course scenarios; {scenario.name!r} is {scenario.kind!r}")
-    _check_settings(settings)
+    check_settings(settings, max_rounds)
+    asked_accuracy = max_rounds is not None or bool(_split(settings)[1])
+    rounds = DEFAULT_MAX_ROUNDS if max_rounds is None else int(max_rounds)
     env = scenario.make_env(episode)
     try:
-        key = episode_key(env, episode)
+        check_settings(settings, rounds, env.unwrapped.geometry.control_period_s)
+        ref = _scenario_reference(scenario, episode, env)
+        run, key = _full_key(env, ref, settings, rounds)
         if use_cache:
-            hit = _cached_bound(key, settings)
+            hit = _load(key) or (None if asked_accuracy else _load(run))
             if hit is not None:
                 return hit
-        summary, result = _bound_rounds(env, episode, max_rounds, log, settings)
+        summary, result = _bound_rounds(env, episode, ref, rounds, log, settings)
         b = EpisodeBound(key, summary, result.lengths_m, result.pitch_rad, result.roll_rad)
         if use_cache:
             _store(b)
@@ -446,6 +604,7 @@ def scenario_bounds(name: str, episodes: int | None = None, *, max_episode_s: fl
 
     from wheelleg.eval.scenarios import get_scenario
 
+    check_settings({k: v for k, v in settings.items() if k != "max_rounds"}, settings.get("max_rounds"))
     sc = get_scenario(name, episodes=episodes, max_episode_s=max_episode_s)
     if sc.kind != "course":
         raise ValueError(f"the speed bound is for course scenarios; {name!r} is {sc.kind!r}")
@@ -529,25 +688,35 @@ def frontier(
     """The Pareto frontier of (max |pitch|, max |roll|) that one cylinder trajectory reaches on the scenario's first
     episode: one SCP bound per ``joint_roll_offset_deg`` in ``offsets_deg`` (``wheelleg.bounds.speed_stroke``), each plan
     replayed in MuJoCo. Rows (sorted by offset): ``joint_roll_offset_deg`` and the bound's summary (its per-axis
-    minima, the plan's ``plan_max_abs_*`` point of the frontier, the replay's). The rows are cached together under
-    the run's bound key (:func:`load_frontier`; the offset-0 row is the bound's own cache entry); each plan is
-    solved on its own replay's path (:func:`episode_bound`'s rounds), so the per-axis minima of the rows differ by
-    the paths' small differences."""
+    minima, the plan's ``plan_max_abs_*`` point of the frontier, the replay's). Every row has the same accuracy
+    settings (those given, else the defaults) and is cached under its own key (the offset is part of the question);
+    the rows are cached together under the key of the run's bound (offset 0) with those settings
+    (:func:`load_frontier`). Each plan is solved on its own replay's path (:func:`episode_bound`'s rounds), so the
+    per-axis minima of the rows differ by the paths' small differences."""
     offsets = sorted(float(o) for o in offsets_deg)
     if not offsets or not all(math.isfinite(o) for o in offsets):
         raise ValueError(f"frontier offsets must be one or more finite numbers (deg); got {list(offsets_deg)}")
-    rows, key = [], ""
-    for off in offsets:
-        # offset 0 is the bound itself: cached like any
-        b = episode_bound(scenario, scenario.episodes[0], use_cache=off == 0.0, log=log, joint_roll_offset_deg=off,
-                          **settings)
+    if "joint_roll_offset_deg" in settings:
+        raise ValueError("the frontier sets joint_roll_offset_deg itself (one bound per offset): give the offsets")
+    max_rounds = settings.pop("max_rounds", None)
+    check_settings({**settings, "joint_roll_offset_deg": offsets[0]}, max_rounds)
+    check_settings({**settings, "joint_roll_offset_deg": offsets[-1]}, max_rounds)
+    # every row with the same accuracy settings, given or the defaults: never a cached offset-0 row computed with
+    # others (the run's committed bound, which a call without settings takes, may have other knots)
+    problem, accuracy = _split(settings)
+    fixed = {**{k: v for k, v in _resolved_settings({}).items() if k not in PROBLEM_SETTINGS}, **accuracy, **problem}
+    rounds = DEFAULT_MAX_ROUNDS if max_rounds is None else int(max_rounds)
+    rows = []
+    for off in offsets:  # each offset its own question, cached under its own key
+        b = episode_bound(scenario, scenario.episodes[0], log=log, max_rounds=rounds, joint_roll_offset_deg=off,
+                          **fixed)
         rows.append({"joint_roll_offset_deg": off, **b.summary})
-        key = b.key  # the run's, the same for every offset
         if log is not None:
             log(f"offset {off:+g} deg: plan {b.summary.get('plan_max_abs_pitch_deg')} / "
                 f"{b.summary.get('plan_max_abs_roll_deg')}, replay {b.summary.get('replay_max_abs_pitch_deg')} / "
                 f"{b.summary.get('replay_max_abs_roll_deg')} deg")
-    store_frontier(key, rows)
+    # under the key of the run's bound (offset 0) with these settings, which the benchmark's report looks up
+    store_frontier(bound_key(scenario, scenario.episodes[0], max_rounds=rounds, **fixed), rows)
     return rows
 
 
@@ -607,6 +776,10 @@ def _save_figure(fig: Any, path: Any) -> Path:
     return out
 
 
+#: What ``--plot`` writes (matplotlib's Agg canvas, by the file's suffix).
+PLOT_SUFFIXES: tuple[str, ...] = (".png", ".pdf", ".svg")
+
+
 def plot_frontier(rows: list[dict[str, Any]], path: Any, points: dict[str, tuple[float, float]] | None = None,
                   title: str = "") -> Any:
     """The frontier's plan and replay points (max |pitch| against max |roll|), the per-axis minima, and the
@@ -653,23 +826,34 @@ def plot_sweep(rows: list[dict[str, Any]], path: Any, title: str = "") -> Any:
 
 def _run(args: Any) -> int:
     from wheelleg.eval.scenarios import get_scenario
+    from wheelleg_env.outputs import check_output_file
 
-    sc = get_scenario(args.scenario, episodes=1, max_episode_s=args.max_episode_s)
-    if sc.kind != "course":
-        raise ValueError(f"--scenario must be a course scenario (course-paper, course-diagonal, hills, field-suite); "
-                         f"got {args.scenario!r}")
-    log = (lambda m: print(m, flush=True)) if args.verbose else None
-    settings: dict[str, Any] = {} if args.knot_s is None else {"knot_s": float(args.knot_s)}
+    # everything checked before anything is computed (a bound takes minutes): the settings, the modes, the outputs
+    settings: dict[str, Any] = {} if args.knot_s is None else {"knot_s": args.knot_s}
     if args.max_iterations is not None:
-        settings["max_iterations"] = int(args.max_iterations)
+        settings["max_iterations"] = args.max_iterations
+    check_settings(settings)
     if args.sweep and args.frontier is not None:
         raise ValueError("--sweep and --frontier are two different runs: give one")
     if args.episodes is not None and (args.sweep or args.frontier is not None):
         raise ValueError("--episodes bounds every episode of the scenario as it is; --sweep and --frontier take its "
                          "first: give one of them")
+    if args.episodes is not None and (args.episodes < 1 or args.workers < 1):
+        raise ValueError(f"--episodes and --workers must be >= 1; got {args.episodes} and {args.workers}")
+    if args.frontier and not all(math.isfinite(o) for o in args.frontier):
+        raise ValueError(f"frontier offsets must be one or more finite numbers (deg); got {args.frontier}")
+    if args.plot and not (args.sweep or args.frontier is not None):
+        raise ValueError("--plot draws the --sweep or the --frontier: give one of them, or leave --plot out")
+    if args.plot:
+        check_output_file(args.plot, "--plot", PLOT_SUFFIXES)
+    if args.json:
+        check_output_file(args.json, "--json")
+    sc = get_scenario(args.scenario, episodes=1, max_episode_s=args.max_episode_s)
+    if sc.kind != "course":
+        raise ValueError(f"--scenario must be a course scenario (course-paper, course-diagonal, hills, field-suite); "
+                         f"got {args.scenario!r}")
+    log = (lambda m: print(m, flush=True)) if args.verbose else None
     if args.episodes is not None:
-        if args.episodes < 1 or args.workers < 1:
-            raise ValueError(f"--episodes and --workers must be >= 1; got {args.episodes} and {args.workers}")
         out = scenario_bounds(args.scenario, args.episodes, max_episode_s=args.max_episode_s, workers=args.workers,
                               log=lambda m: print(m, flush=True), **settings)
         s = out["summary"]
@@ -708,6 +892,7 @@ def _run(args: Any) -> int:
               f"{s['replay_max_abs_pitch_deg']:.3f} / {s['replay_max_abs_roll_deg']:.3f} deg; {s['message']}")
         out = s
     if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(_json_safe(out), indent=1))
     return 0
 

@@ -33,8 +33,12 @@ import numpy as np
 from wheelleg.learned.predictor import ControllerSpec
 from wheelleg.eval.scenarios import EpisodeSpec, Scenario, get_scenario, kwargs_key
 
-#: The info keys kept per step (arrays of fixed shape or floats; the string ``termination`` is left out).
-INFO_KEYS_DROPPED: tuple[str, ...] = ("termination",)
+#: The info keys left out of each step: the strings (``termination``, which ``terminations`` carry, and the in-situ
+#: env's ``case``, which each episode's reset options carry). Any other string an env's info holds is left out too.
+INFO_KEYS_DROPPED: tuple[str, ...] = ("termination", "case")
+#: Minari's rule for a dataset id (``minari.dataset.minari_dataset.DATASET_ID_RE``), in words.
+DATASET_ID_RULE = ("[NAMESPACE/]NAME[-vVERSION]: NAME of letters, digits, '_' and '-'; NAMESPACE (optional) of at "
+                   "least two characters, letters, digits, '_', '-' and '/' (not at its ends); VERSION an integer")
 
 
 def dataset_plan(scenario: Scenario) -> tuple[dict[str, Any], list[EpisodeSpec]]:
@@ -54,7 +58,30 @@ def dataset_plan(scenario: Scenario) -> tuple[dict[str, Any], list[EpisodeSpec]]
 
 def _info_row(info: dict[str, Any]) -> dict[str, np.ndarray]:
     # scalars as 1-element arrays: Minari 0.5's Arrow storage writes a scalar's shape as "" and cannot read it back
-    return {k: np.atleast_1d(np.asarray(v, dtype=np.float64)) for k, v in info.items() if k not in INFO_KEYS_DROPPED}
+    return {k: np.atleast_1d(np.asarray(v, dtype=np.float64)) for k, v in info.items()
+            if k not in INFO_KEYS_DROPPED and not isinstance(v, (str, bytes))}
+
+
+def check_dataset_id(dataset_id: str, root: Path) -> Path:
+    """The folder the dataset ``dataset_id`` goes to under ``root``; a malformed id (Minari's rule,
+    :data:`DATASET_ID_RULE`) or one that leads out of ``root`` is refused (``ValueError``) before anything is made."""
+    from minari.dataset.minari_dataset import DATASET_ID_RE
+
+    if not isinstance(dataset_id, str) or DATASET_ID_RE.fullmatch(dataset_id) is None:
+        raise ValueError(f"--dataset-id {dataset_id!r} is malformed; allowed: {DATASET_ID_RULE}")
+    parts = dataset_id.split("/")
+    target = (root / dataset_id).resolve()
+    if any(p in ("", ".", "..") for p in parts) or root.resolve() not in target.parents:
+        raise ValueError(f"--dataset-id {dataset_id!r} leads out of the datasets folder {str(root)!r}; allowed: "
+                         f"{DATASET_ID_RULE}")
+    return target
+
+
+def check_root(root: Path) -> Path:
+    """The datasets folder ``root`` if it is, or could be made, a writable directory (else ``ValueError``)."""
+    from wheelleg_env.outputs import check_output_dir
+
+    return check_output_dir(root, "--root")
 
 
 def rollout_episode(env: Any, predictor: Any, episode: EpisodeSpec, episode_id: int) -> Any:
@@ -118,46 +145,56 @@ def write_dataset(
     env_kwargs = {**env_kwargs, **spec.env_requirements()}  # mpc's preview, a preview policy's
     label = spec.label.replace(":", "-").replace("/", "-").replace(".", "-")
     dataset_id = dataset_id or f"wheelleg/{sc.name}/{label}-v0"
+    # the folder and the id checked before anything is made or run (Minari makes the folders before it checks)
+    folder = check_root(Path(root) if root is not None else Path(_root()))
+    target = check_dataset_id(dataset_id, folder)
+    if (target / "data").exists() and not overwrite:
+        raise ValueError(f"dataset {dataset_id!r} exists under {folder}; allowed: a new --dataset-id, or --overwrite")
+    if target.exists() and not (target / "data").is_dir() and any(target.iterdir()):
+        raise ValueError(f"--dataset-id {dataset_id!r}: {target} exists and is not a Minari dataset (a namespace, or "
+                         "something else); give another id")
     saved = os.environ.get("MINARI_DATASETS_PATH")
-    if root is not None:  # Minari takes its folder from the environment only; restored below
-        os.environ["MINARI_DATASETS_PATH"] = str(Path(root).resolve())
+    os.environ["MINARI_DATASETS_PATH"] = str(folder.resolve())  # Minari takes its folder from the environment only
     try:
-        return _write(minari, gym, spec, sc, env_kwargs, eps, dataset_id, overwrite)
+        return _write(minari, gym, spec, sc, env_kwargs, eps, dataset_id, target, overwrite)
     finally:
-        if root is not None:
-            if saved is None:
-                os.environ.pop("MINARI_DATASETS_PATH", None)
-            else:
-                os.environ["MINARI_DATASETS_PATH"] = saved
+        if saved is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = saved
 
 
-def _write(minari, gym, spec, sc, env_kwargs, eps, dataset_id, overwrite) -> Any:
-    if dataset_id in minari.list_local_datasets():
-        if not overwrite:
-            raise ValueError(
-                f"dataset {dataset_id!r} exists under {_root()}; allowed: a new --dataset-id, or --overwrite"
-            )
-        minari.delete_dataset(dataset_id)
+def _write(minari, gym, spec, sc, env_kwargs, eps, dataset_id, target, overwrite) -> Any:
+    import shutil
+
+    made = [p for p in (target, *target.parents) if not p.exists()]  # what a failure below must not leave behind
     env = gym.make(sc.env_id, **env_kwargs)
     try:
         predictor = spec.build(env.unwrapped.robot)
         buffers = [rollout_episode(env, predictor, ep, i) for i, ep in enumerate(eps)]
-        return minari.create_dataset_from_buffers(
-            dataset_id=dataset_id,
-            buffer=buffers,
-            env=env,
-            algorithm_name=f"wheelleg controller {spec.label}",
-            code_permalink="eval/dataset.py of the wheelleg repository",
-            author="wheelleg",
-            author_email="see the wheelleg repository",
-            description=(
-                f"{spec.label} on {sc.name} ({sc.description}); {len(eps)} episode(s), "
-                f"reset seeds {[e.reset_seed for e in eps]}; observations, actions, rewards and the env's info "
-                f"signals. Made by `wheelleg dataset`."
-            ),
-            data_format="arrow",
-            eval_env=env.spec,
-        )
+        if overwrite and target.exists():
+            shutil.rmtree(target)  # only now: a run that fails keeps the old dataset
+        try:
+            return minari.create_dataset_from_buffers(
+                dataset_id=dataset_id,
+                buffer=buffers,
+                env=env,
+                algorithm_name=f"wheelleg controller {spec.label}",
+                code_permalink="eval/dataset.py of the wheelleg repository",
+                author="wheelleg",
+                author_email="see the wheelleg repository",
+                description=(
+                    f"{spec.label} on {sc.name} ({sc.description}); {len(eps)} episode(s), "
+                    f"reset seeds {[e.reset_seed for e in eps]}; observations, actions, rewards and the env's info "
+                    f"signals. Made by `wheelleg dataset`."
+                ),
+                data_format="arrow",
+                eval_env=env.spec,
+            )
+        except BaseException:
+            for p in made:  # the folders this call made, innermost first: no half dataset breaks the next call
+                shutil.rmtree(p, ignore_errors=True)
+            raise
     finally:
         env.close()
 

@@ -8,14 +8,13 @@ import math
 
 import numpy as np
 import pytest
+import cvxpy  # noqa: F401  (a required dependency: missing is a failure, not a skip)
 
 from wheelleg.bounds import stroke as bound
 from wheelleg.bounds import speed_stroke as sb
 from wheelleg_env import kinematics
 from wheelleg_env.geometry import GEOMETRY
 from wheelleg_env.terrain import DEFAULT_CELL_SIZE_M, from_array
-
-pytest.importorskip("cvxpy")
 
 CELL = DEFAULT_CELL_SIZE_M
 
@@ -291,9 +290,9 @@ def test_the_scenario_summary_names_its_infeasible_episodes():
 
 
 def test_a_cached_bound_is_used_only_with_the_settings_asked_for(tmp_path, monkeypatch):
-    """The cache key is the run (terrain, speed, limits); a cached result that did not converge, computed with
-    other solver settings than those asked for, is recomputed (more SCP iterations must not return the old
-    result); one that converged, or one asked for without settings or with the settings it has, is read back."""
+    """The cache key is the run (terrain, speed, limits, exact's path) and every setting: a cached result is read
+    back for the settings it was computed with, never for others (more SCP iterations must not return the old
+    result); asked for without settings, the run's cached result, a converged one first."""
     import functools
 
     from wheelleg.eval.scenarios import EpisodeSpec, Scenario
@@ -317,15 +316,16 @@ def test_a_cached_bound_is_used_only_with_the_settings_asked_for(tmp_path, monke
     first = episode_bound(sc, ep, max_iterations=1, **strict)
     assert calls == [1] and not converged(first.summary) and first.summary["settings"]["max_iterations"] == 1
     assert episode_bound(sc, ep).summary == first.summary  # no settings asked: the cached one
-    assert episode_bound(sc, ep, max_iterations=1, tol_deg=1e-9).summary == first.summary and calls == [1]
-    again = episode_bound(sc, ep, max_iterations=2, **strict)  # other settings: computed, and replaces it
+    assert episode_bound(sc, ep, max_iterations=1, **strict).summary == first.summary and calls == [1]
+    again = episode_bound(sc, ep, max_iterations=2, **strict)  # other settings: computed, and kept beside it
     assert calls == [1, 2] and again.summary["settings"]["max_iterations"] == 2
-    assert episode_bound(sc, ep, max_iterations=2, tol_deg=1e-9).summary == again.summary and calls == [1, 2]
-    # the defaults (tol_deg a setting the file does record, max_iterations one it had at 2): computed, converged
+    assert episode_bound(sc, ep, max_iterations=2, **strict).summary == again.summary and calls == [1, 2]
+    # the defaults (tol_deg asked for): computed, converged
     done = episode_bound(sc, ep, tol_deg=sb.DEFAULT_TOL_DEG, max_rounds=1)
     assert calls == [1, 2, "default"] and converged(done.summary)
-    # a converged result is read back whatever the settings asked for
-    assert episode_bound(sc, ep, max_iterations=1, tol_deg=1e-9).summary == done.summary and len(calls) == 3
+    # each result is read back for its own settings only; without settings, the converged one
+    assert episode_bound(sc, ep, max_iterations=1, **strict).summary == first.summary and len(calls) == 3
+    assert episode_bound(sc, ep).summary == done.summary and len(calls) == 3
     with pytest.raises(ValueError, match="unknown speed-bound setting 'iterations'; allowed: .*max_iterations"):
         episode_bound(sc, ep, iterations=3)
     # what the episode sets (the robot's speed limit, exact's run as the start) is not a setting

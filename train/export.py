@@ -54,11 +54,40 @@ def _module(policy: SB3Policy):
     return Exported().eval()
 
 
+def check_policy_zip(policy_path: str | Path) -> Path:
+    """``policy_path`` (or ``policy_path.zip``, as SB3 reads it) if it is a zip archive with SB3's members;
+    else ``FileNotFoundError`` / ``ValueError`` saying so, before any of it is unpickled (so no code has run)."""
+    import zipfile
+
+    p = Path(policy_path)
+    if not p.exists() and p.suffix != ".zip" and Path(f"{p}.zip").exists():
+        p = Path(f"{p}.zip")
+    untouched = "nothing was loaded from it"
+    if not p.exists():
+        raise FileNotFoundError(f"--policy {policy_path}: no such file (an SB3 model zip written by wheelleg train); "
+                                f"{untouched}")
+    if p.is_dir():
+        raise ValueError(f"--policy {policy_path} is a directory; give the model zip in it (e.g. best_model.zip); "
+                         f"{untouched}")
+    if p.suffix.lower() == ".onnx":
+        raise ValueError(f"--policy {policy_path} is an ONNX file: export reads an SB3 model zip and writes the ONNX "
+                         f"(--onnx); {untouched}")
+    if not zipfile.is_zipfile(p):
+        raise ValueError(f"--policy {policy_path} is not an SB3 model zip (not a zip archive at all); {untouched}")
+    with zipfile.ZipFile(p) as archive:
+        names = set(archive.namelist())
+    if not {"data", "policy.pth"} <= names:
+        raise ValueError(f"--policy {policy_path} is a zip archive but not an SB3 model (it has no 'data' and "
+                         f"'policy.pth'); {untouched}")
+    return p
+
+
 def export_onnx(policy_path: str | Path, onnx_path: str | Path) -> Path:
-    """Write ``onnx_path`` from an SB3 zip (and its ``vecnormalize.pkl`` beside it)."""
+    """Write ``onnx_path`` from an SB3 zip (and its ``vecnormalize.pkl`` beside it); a path that is missing or is
+    no SB3 zip is refused before anything is unpickled (:func:`check_policy_zip`)."""
     import torch as th
 
-    policy = SB3Policy(policy_path)
+    policy = SB3Policy(check_policy_zip(policy_path))
     module = _module(policy)
     onnx_path = Path(onnx_path)
     onnx_path.parent.mkdir(parents=True, exist_ok=True)
@@ -83,7 +112,7 @@ def parity(policy_path: str | Path, onnx_path: str | Path, observations: np.ndar
     """Largest |ONNX - SB3 predict| over the observations."""
     from wheelleg.learned.policy import OnnxPolicy
 
-    sb3, onx = SB3Policy(policy_path), OnnxPolicy(onnx_path)
+    sb3, onx = SB3Policy(check_policy_zip(policy_path)), OnnxPolicy(onnx_path)
     a, _ = sb3.predict(observations, deterministic=True)
     b, _ = onx.predict(observations)
     return float(np.max(np.abs(a - b)))

@@ -83,9 +83,10 @@ class BenchmarkConfig:
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     merge: tuple[str, ...] = ()
     """Other ``results.json`` files whose runs join this report: a run of the configured grid (algorithm, env,
-    seed) that has not finished under ``root`` is taken from the first file that holds it, marked with
-    ``merged_from``. Runs made on other machines, or in an earlier session whose run folders are gone, are
-    reported with the ones here; their scores are those their file holds (nothing is re-evaluated)."""
+    seed) that has not finished under ``root`` is taken from the file that holds it, marked with ``merged_from``
+    (two files that hold it with different values are refused). Runs made on other machines, or in an earlier
+    session whose run folders are gone, are reported with the ones here; their scores are those their file holds
+    (nothing is re-evaluated)."""
 
 
 def run_dir(cfg: BenchmarkConfig, algo: str, env_id: str, seed: int) -> Path:
@@ -308,8 +309,10 @@ def run_record(cfg: BenchmarkConfig, algo: str, env_id: str, seed: int) -> dict 
 
 
 def merged_runs(paths: Sequence[str]) -> dict[tuple[str, str, int], dict]:
-    """The runs of the ``results.json`` files ``paths`` by (algo, env_id, seed), the first file's first where
-    several hold one; each file is checked against the schema, and each run gains ``merged_from`` (its file)."""
+    """The runs of the ``results.json`` files ``paths`` by (algo, env_id, seed); each file is checked against the
+    schema, and each run gains ``merged_from`` (its file). Several files may hold one run only with the same
+    values (a copy: the first file's is kept); with different values the merge is refused (``ValueError``), since
+    which one the report showed would depend on the order of the files."""
     found: dict[tuple[str, str, int], dict] = {}
     for path in paths:
         p = Path(path)
@@ -321,9 +324,35 @@ def merged_runs(paths: Sequence[str]) -> dict[tuple[str, str, int], dict]:
         except Exception as exc:  # JSON or schema: name the file and what is wrong with it
             raise ValueError(f"--merge: {path} is not an rl-benchmark results.json: {exc}".splitlines()[0]) from exc
         for run in results["runs"]:
-            found.setdefault((run["algo"], run["env_id"], int(run["seed"])),
-                             {**run, "merged_from": run.get("merged_from", p.as_posix())})
+            key = (run["algo"], run["env_id"], int(run["seed"]))
+            rec = {**run, "merged_from": run.get("merged_from", p.as_posix())}
+            if key in found and _run_values(found[key]) != _run_values(rec):
+                other = found[key]
+                raise ValueError(
+                    f"--merge: {key[0]} {key[1]} seed {key[2]} is in {other['merged_from']} and in {p.as_posix()} "
+                    f"with different values ({', '.join(_differences(other, rec))}); the report would depend on the "
+                    "order of the files: merge one of them, or remove the run from the other")
+            found.setdefault(key, rec)
     return found
+
+
+#: What belongs to a file's copy of a run rather than to the run's values: where the copy came from, and the folder
+#: the run was in (a copy whose paths were rewritten, relative or moved, is the same run).
+_COPY_KEYS = ("merged_from", "run_dir")
+
+
+def _run_values(run: dict) -> str:
+    """A run's record less where it was copied from, canonical JSON (two files hold the same run when equal)."""
+    return json.dumps({k: v for k, v in run.items() if k not in _COPY_KEYS}, sort_keys=True)
+
+
+def _differences(a: dict, b: dict, limit: int = 3) -> list[str]:
+    keys = sorted(k for k in set(a) | set(b) if k not in _COPY_KEYS and a.get(k) != b.get(k))
+    out = []
+    for k in keys[:limit]:
+        va, vb = a.get(k), b.get(k)
+        out.append(f"{k}: {va!r} / {vb!r}" if not isinstance(va, (dict, list)) else f"{k} differs")
+    return out + ([f"and {len(keys) - limit} more"] if len(keys) > limit else [])
 
 
 def validate(results: dict) -> None:

@@ -8,8 +8,12 @@ Every worker runs the same command; they join one study through its storage, and
     wheelleg tune --algo ppo --env WheelLeg-InSitu-v0 --storage postgresql://user:pw@db/optuna --trials 20
 
 Storage: a path ending in ``.log`` (or ``journal:PATH``) is Optuna's journal file, safe for several processes
-on one machine (and on a shared file system with the lock it supports); anything else is an RDB URL
-(``sqlite:///f.db``, ``postgresql://...``, ``mysql+pymysql://...``), passed to Optuna as it is. Each trial is one
+on one machine (and on a shared file system with the lock it supports); a URL (``SCHEME://...``) is an RDB URL
+(``sqlite:///f.db``, ``postgresql://...``, ``mysql+pymysql://...``), passed to Optuna as it is. Both are checked
+before anything is made (:func:`check_storage`: an SQLite file in memory or in a missing folder, a directory, a
+file that is not a journal or a database, an unknown scheme are refused), and so is every argument a trial takes
+(:func:`prepare`: ``--hyperparams``, ``--env``, ``--env-kwargs``), also with ``--trials 0``; ``--show`` reads a
+study that exists and never makes one. Each trial is one
 ``wheelleg train`` run (``wheelleg.train.train.train``) in ``<run-dir>/<study>/trial-<n>/`` with the sampled
 hyper-parameters over the YAML's (:func:`sample`); its value is the mean deterministic eval return of its last
 evaluation (the env's documented reward, on the YAML's env kwargs), reported at each evaluation so Optuna's
@@ -49,27 +53,153 @@ SPACES: dict[str, dict[str, tuple]] = {
     },
 }
 SPACES["tqc"] = dict(SPACES["sac"])
-SPACES["td3"] = {**SPACES["sac"], "noise_std": ("float", 0.05, 0.3)}
+# TD3 as SAC: its exploration noise (``noise_std``) is the YAML's (``wheelleg train`` takes it from there, never
+# from the hyper-parameters, which all go to the model, and TD3 has no such argument: every trial failed on it)
+SPACES["td3"] = dict(SPACES["sac"])
 #: Sampled names that go into ``policy_kwargs`` rather than the model's keyword arguments.
 POLICY_KWARGS = {"log_std_init"}
 
 
-def make_storage(url: str) -> Any:
-    """Optuna storage for ``url``: a journal file (``*.log`` or ``journal:PATH``) or an RDB URL."""
+#: What ``--storage`` may be, for the messages.
+STORAGE_ALLOWED = ("a journal file (PATH.log or journal:PATH; its folder is made if missing) or an RDB URL "
+                   "(sqlite:///FILE.db in an existing folder, postgresql://..., mysql+pymysql://...)")
+_SQLITE_HEADER = b"SQLite format 3\x00"
+
+
+def _hide_password(url: str) -> str:
+    try:
+        from sqlalchemy.engine import make_url
+
+        parsed = make_url(url)
+        return parsed.render_as_string(hide_password=True) if parsed.password else url
+    except Exception:  # noqa: BLE001 - only for a message
+        return url
+
+
+def _check_journal(path_text: str, must_exist: bool) -> Path:
+    if not path_text:
+        raise ValueError(f"--storage journal: needs a file path (journal:PATH); allowed: {STORAGE_ALLOWED}")
+    path = Path(path_text)
+    if path.is_dir():
+        raise ValueError(f"--storage {path_text!r} is a directory; give the journal file (PATH.log or journal:PATH)")
+    if path.exists():
+        if not path.is_file():
+            raise ValueError(f"--storage {path_text!r} is not a regular file (a device or a pipe); give a journal file")
+        if not os.access(path, os.R_OK | os.W_OK):
+            raise ValueError(f"--storage {path_text!r} is not readable and writable")
+        with open(path, "rb") as fh:
+            first = fh.readline(1 << 20)
+        if first.strip():
+            try:
+                op = json.loads(first)
+            except ValueError:  # not JSON, or a line another worker is writing right now
+                op = {"op_code": None} if first.lstrip().startswith(b'{"op_code"') else None
+            if not (isinstance(op, dict) and "op_code" in op):
+                raise ValueError(f"--storage {path_text!r} is not an Optuna journal file (its first line is not a "
+                                 "journal record); give a new file or the journal a tune run wrote")
+    elif must_exist:
+        raise ValueError(f"--storage {path_text!r}: no such journal file (--show reads a study that exists)")
+    else:
+        ancestor = path.parent if str(path.parent) else Path(".")
+        while not ancestor.exists() and ancestor != ancestor.parent:
+            ancestor = ancestor.parent
+        if not ancestor.is_dir():
+            raise ValueError(f"--storage {path_text!r}: {str(ancestor)!r} is a file, not a directory")
+        if not os.access(ancestor, os.W_OK | os.X_OK):
+            raise ValueError(f"--storage {path_text!r}: directory {str(ancestor)!r} is not writable")
+    return path
+
+
+def _check_rdb(url: str, must_exist: bool) -> None:
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import ArgumentError, NoSuchModuleError
+
+    shown = _hide_password(url)
+    try:
+        parsed = make_url(url)
+    except ArgumentError:
+        raise ValueError(f"--storage {shown!r} is not a database URL; allowed: {STORAGE_ALLOWED}") from None
+    try:
+        dialect = parsed.get_dialect()
+    except NoSuchModuleError:
+        raise ValueError(f"--storage {shown!r}: unknown database scheme {parsed.drivername!r}; allowed: "
+                         f"{STORAGE_ALLOWED}") from None
+    if parsed.get_backend_name() != "sqlite":
+        try:
+            dialect.import_dbapi()
+        except ImportError as exc:
+            raise ValueError(f"--storage {shown!r}: the driver of {parsed.drivername!r} is not installed "
+                             f"({exc})") from None
+        return
+    database = parsed.database or ""
+    if database in ("", ":memory:") or parsed.query.get("mode") == "memory" or "uri" in parsed.query:
+        raise ValueError(f"--storage {shown!r} is an SQLite database in memory (or a URI): the study would be lost "
+                         f"when the command ends, and no other worker could join it; give a file, "
+                         f"sqlite:///FILE.db")
+    path = Path(database)
+    if path.is_dir():
+        raise ValueError(f"--storage {shown!r}: {database!r} is a directory; give the database file "
+                         "(sqlite:///DIR/FILE.db)")
+    if path.exists():
+        if not path.is_file():
+            raise ValueError(f"--storage {shown!r}: {database!r} is not a regular file")
+        with open(path, "rb") as fh:
+            head = fh.read(len(_SQLITE_HEADER))
+        if head and head != _SQLITE_HEADER:
+            raise ValueError(f"--storage {shown!r}: {database!r} is not an SQLite database; give a new file or the "
+                             "database a tune run wrote")
+        if not os.access(path, os.R_OK | os.W_OK):
+            raise ValueError(f"--storage {shown!r}: {database!r} is not readable and writable")
+    elif must_exist:
+        raise ValueError(f"--storage {shown!r}: no such database file {database!r} (--show reads a study that "
+                         "exists)")
+    else:
+        parent = path.parent if str(path.parent) else Path(".")
+        if not parent.is_dir():
+            raise ValueError(f"--storage {shown!r}: the folder {str(parent)!r} of the database does not exist (SQLite "
+                             "makes the file, not its folder): make it first, or give another path")
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise ValueError(f"--storage {shown!r}: the folder {str(parent)!r} is not writable")
+
+
+def check_storage(url: str, must_exist: bool = False) -> tuple[str, Any]:
+    """``("journal", Path)`` or ``("rdb", url)`` for ``--storage url``, checked without creating anything: a
+    journal file that is a directory, a device, or an existing file that is not a journal, an RDB URL that does
+    not parse, of an unknown scheme or without its driver, an SQLite database in memory, in a missing folder, a
+    directory, or a file that is not an SQLite database: ``ValueError`` (one line, with what is allowed).
+    ``must_exist`` (``--show``): the file must be there."""
+    if not url:
+        raise ValueError(f"--storage is empty; allowed: {STORAGE_ALLOWED}")
+    if url.startswith("journal:"):
+        return "journal", _check_journal(url[len("journal:"):], must_exist)
+    if "://" in url:
+        _check_rdb(url, must_exist)
+        return "rdb", url
+    if url.endswith(".log"):
+        return "journal", _check_journal(url, must_exist)
+    raise ValueError(f"--storage {url!r} is neither a journal file (PATH.log or journal:PATH) nor an RDB URL "
+                     "(sqlite:///f.db, postgresql://..., mysql+pymysql://...)")
+
+
+def make_storage(url: str, must_exist: bool = False) -> Any:
+    """Optuna storage for ``url`` (:func:`check_storage` first): a journal file (``*.log`` or ``journal:PATH``,
+    its folder made if missing) or an RDB URL; a database that will not open: ``ValueError``, one line."""
     import optuna
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
 
-    if not url:
-        raise ValueError("--storage is empty; give a journal file (PATH.log or journal:PATH) or an RDB URL")
-    if url.startswith("journal:") or url.endswith(".log"):
-        path = Path(url[len("journal:"):] if url.startswith("journal:") else url)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        return JournalStorage(JournalFileBackend(str(path)))
-    if "://" not in url:
-        raise ValueError(f"--storage {url!r} is neither a journal file (PATH.log or journal:PATH) nor an RDB URL "
-                         "(sqlite:///f.db, postgresql://..., mysql+pymysql://...)")
-    return optuna.storages.RDBStorage(url)
+    kind, where = check_storage(url, must_exist)
+    if kind == "journal":
+        where.parent.mkdir(parents=True, exist_ok=True)
+        return JournalStorage(JournalFileBackend(str(where)))
+    from sqlalchemy.exc import SQLAlchemyError
+
+    try:
+        return optuna.storages.RDBStorage(url)
+    except SQLAlchemyError as exc:
+        first = " ".join(str(getattr(exc, "orig", None) or exc).split())
+        raise ValueError(f"--storage {_hide_password(url)!r} will not open: {type(exc).__name__}: "
+                         f"{first[:300]}") from None
 
 
 def sample(trial: Any, algo: str, fixed: dict[str, Any], yaml_policy_kwargs: dict[str, Any]) -> dict[str, Any]:
@@ -91,9 +221,11 @@ def sample(trial: Any, algo: str, fixed: dict[str, Any], yaml_policy_kwargs: dic
             out[name] = value
     if "batch_size" in out and "n_steps" in out:  # PPO: a minibatch no larger than one worker's rollout
         out["batch_size"] = min(out["batch_size"], out["n_steps"])
+    for name in POLICY_KWARGS & set(fixed):  # a fixed policy keyword goes where a sampled one goes
+        policy_kwargs[name] = fixed[name]
     if policy_kwargs != yaml_policy_kwargs:
         out["policy_kwargs"] = policy_kwargs
-    out.update(fixed)
+    out.update({k: v for k, v in fixed.items() if k not in POLICY_KWARGS})
     return out
 
 
@@ -115,17 +247,71 @@ def PruneOnEval(trial: Any):  # noqa: N802 - a callback factory
     return _Prune()
 
 
-def objective_factory(args: argparse.Namespace, study_name: str):
-    import numpy as np
-    import optuna
+def check_fixed(algo: str, fixed: dict[str, Any]) -> None:
+    """Refuse a ``--hyperparams`` name that the algorithm's model does not take (every trial would fail on it):
+    allowed are its constructor's keywords less those ``wheelleg train`` sets itself (``seed``: each trial's is
+    ``--seed`` + its number; ``verbose``), ``policy`` and the policy keywords of the search (``log_std_init``)."""
+    import inspect
 
-    from wheelleg.train.train import TrainConfig, load_hyperparams, train
+    from wheelleg.learned.policy import algo_class
+
+    params = set(inspect.signature(algo_class(algo).__init__).parameters) - {"self", "env", "_init_setup_model",
+                                                                             "seed", "verbose"}
+    allowed = params | POLICY_KWARGS
+    unknown = sorted(set(fixed) - allowed)
+    if unknown:
+        raise ValueError(f"--hyperparams: {unknown} not hyper-parameters of {algo}; allowed: {sorted(allowed)}")
+
+
+def prepare(args: argparse.Namespace) -> dict[str, Any]:
+    """Everything a trial needs from the command line, checked before any storage or study is touched: the
+    numbers, ``--hyperparams`` (parsed, names the model takes), ``--env`` (its YAML entry), ``--env-kwargs``
+    (parsed, and every training env built once with them: a value the env refuses is refused here, not in a
+    trial of the shared study)."""
+    import gymnasium as gym
+
+    import wheelleg_env  # noqa: F401 - registers the ids
+    from wheelleg.train.train import TrainConfig, load_hyperparams, worker_specs
     from wheelleg_env.literal import parse_kv, parse_literal
 
+    for flag, value, least in (("--timesteps", args.timesteps, 1), ("--eval-freq", args.eval_freq, 1),
+                               ("--eval-episodes", args.eval_episodes, 1), ("--startup-trials", args.startup_trials, 0),
+                               ("--torch-threads", args.torch_threads, 1)):
+        if value < least:
+            raise ValueError(f"{flag} must be >= {least}; got {value}")
+    if args.n_envs is not None and args.n_envs < 1:
+        raise ValueError(f"--n-envs must be >= 1; got {args.n_envs}")
+    if args.eval_freq > args.timesteps:
+        raise ValueError(f"--eval-freq {args.eval_freq} is more than --timesteps {args.timesteps}: a trial would "
+                         "make no evaluation, and have no value")
     fixed = parse_kv(args.hyperparams, "hyperparams")
+    check_fixed(args.algo, fixed)
     hp = load_hyperparams(args.algo, args.env)
     yaml_pk = hp.get("policy_kwargs") or {}
     yaml_pk = parse_literal(yaml_pk, "policy_kwargs") if isinstance(yaml_pk, str) else dict(yaml_pk)
+    env_kwargs = parse_kv(args.env_kwargs, "env-kwargs")
+    cfg = TrainConfig(algo=args.algo, env_id=args.env, n_envs=args.n_envs, no_mix=args.no_mix, env_kwargs=env_kwargs)
+    built: set[str] = set()
+    for env_id, kwargs, _ in worker_specs(cfg, hp, 1):
+        what = repr((env_id, sorted((k, repr(v)) for k, v in kwargs.items())))
+        if what in built:
+            continue
+        built.add(what)
+        try:
+            gym.make(env_id, **kwargs).close()
+        except (TypeError, ValueError, LookupError, gym.error.Error) as exc:
+            raise ValueError(f"--env-kwargs: {env_id} refuses its arguments: {' '.join(str(exc).split())}") from None
+    return {"fixed": fixed, "yaml_pk": yaml_pk, "env_kwargs": env_kwargs}
+
+
+def objective_factory(args: argparse.Namespace, study_name: str, prepared: dict[str, Any] | None = None):
+    import numpy as np
+    import optuna
+
+    from wheelleg.train.train import TrainConfig, train
+
+    prepared = prepare(args) if prepared is None else prepared
+    fixed, yaml_pk, env_kwargs = prepared["fixed"], prepared["yaml_pk"], prepared["env_kwargs"]
 
     def objective(trial: optuna.Trial) -> float:
         overrides = sample(trial, args.algo, fixed, yaml_pk)
@@ -133,7 +319,7 @@ def objective_factory(args: argparse.Namespace, study_name: str):
                           n_envs=args.n_envs, run_dir=str(Path(args.run_dir) / study_name),
                           run_name=f"trial-{trial.number}", eval_freq=args.eval_freq,
                           eval_episodes=args.eval_episodes, checkpoint_freq=10**12, progress_bar=False,
-                          no_mix=args.no_mix, hyperparams=overrides, env_kwargs=parse_kv(args.env_kwargs),
+                          no_mix=args.no_mix, hyperparams=overrides, env_kwargs=dict(env_kwargs),
                           torch_threads=args.torch_threads)
         prune = PruneOnEval(trial)
         run = train(cfg, command=["wheelleg", "tune", study_name, f"trial {trial.number}"], after_eval=prune)
@@ -164,18 +350,31 @@ def _cli(args: argparse.Namespace) -> int:
 
     from wheelleg.train.train import ALGOS
 
+    # everything is checked before the storage is opened or a study made (workers share it)
     if args.algo not in SPACES:
         raise ValueError(f"unknown algorithm {args.algo!r}; allowed: {list(ALGOS)}")
     if args.trials < 0:
         raise ValueError(f"--trials must be >= 0; got {args.trials}")
-    name = args.study_name or f"{args.algo}-{args.env}"
+    name = args.study_name if args.study_name is not None else f"{args.algo}-{args.env}"
+    if not name.strip():
+        raise ValueError("--study-name is empty; give a name (default <algo>-<env>)")
+    check_storage(args.storage, must_exist=args.show)
+    if args.show:
+        storage = make_storage(args.storage, must_exist=True)
+        names = sorted(s.study_name for s in storage.get_all_studies())
+        if name not in names:
+            raise ValueError(f"--show: no study {name!r} in {_hide_password(args.storage)}; studies there: "
+                             f"{names or 'none'}")
+        _show(optuna.load_study(study_name=name, storage=storage))
+        return 0
+    prepared = prepare(args)
     storage = make_storage(args.storage)
     sampler = optuna.samplers.TPESampler(seed=args.sampler_seed, n_startup_trials=args.startup_trials)
     pruner = optuna.pruners.MedianPruner(n_startup_trials=args.startup_trials, n_warmup_steps=args.eval_freq)
     study = optuna.create_study(study_name=name, storage=storage, sampler=sampler, pruner=pruner,
                                 direction="maximize", load_if_exists=True)
-    if args.trials and not args.show:
-        study.optimize(objective_factory(args, name), n_trials=args.trials, catch=())
+    if args.trials:
+        study.optimize(objective_factory(args, name, prepared), n_trials=args.trials, catch=())
     _show(study)
     return 0
 
