@@ -69,6 +69,22 @@ class TickGc:
                 if cls._was_enabled:
                     gc.enable()
 
+    def freeze_now(self) -> None:
+        """Collect everything and freeze what survives, now: for a loop whose start-up went on after the first
+        holder froze the heap, so that its first full pass between ticks does not scan that start-up (the
+        simulated robot's reset: 20-27 ms measured, a 31-37 ms period ~1.2 s into its run)."""
+        gc.collect()
+        gc.freeze()
+
+    @classmethod
+    def freeze_if_held(cls) -> None:
+        """:meth:`freeze_now` where some loop holds the collector (a ``TickGc`` is entered); nothing otherwise."""
+        with cls._lock:
+            held = cls._holders > 0
+        if held:
+            gc.collect()
+            gc.freeze()
+
     def between_ticks(self) -> None:
         """Collect the young generation (every ``full_every`` ticks: all of them) and time it."""
         self._ticks += 1
@@ -121,9 +137,15 @@ class Histogram:
 
 
 class TickTiming:
-    """Per-tick timing of a fixed-rate loop: period between tick starts, lateness against the deadline, compute."""
+    """Per-tick timing of a fixed-rate loop: period between tick starts, lateness against the deadline, compute.
 
-    def __init__(self, period_s: float):
+    A period longer than ``stall_factor`` nominal periods is a *stall*: counted, and the first ``max_stalls`` are
+    kept with when they began and, where the loop passes them (``parts``, seconds), what the time went to (the
+    simulated robot: its compute, its collector and how late its sleeps woke), so a report says whether a stall
+    was the loop's own work or the scheduler's.
+    """
+
+    def __init__(self, period_s: float, stall_factor: float = 1.5, max_stalls: int = 20):
         self.period_s = float(period_s)
         self.period = Histogram(bin_s=1e-5, max_s=0.5)
         self.period_error = Histogram(bin_s=1e-5, max_s=0.5)  # |period - nominal|: the jitter
@@ -132,8 +154,13 @@ class TickTiming:
         self._last_start: float | None = None
         self._first_start: float | None = None
         self.longest_period_at_s: float | None = None  # when the longest period began, from the first tick
+        self.stall_s = float(stall_factor) * self.period_s
+        self.max_stalls = int(max_stalls)
+        self.stall_count = 0
+        self.stalls: list[dict[str, float]] = []
 
-    def tick(self, start_s: float, deadline_s: float, compute_s: float) -> None:
+    def tick(self, start_s: float, deadline_s: float, compute_s: float,
+             parts: dict[str, float] | None = None) -> None:
         if self._first_start is None:
             self._first_start = start_s
         if self._last_start is not None:
@@ -142,6 +169,12 @@ class TickTiming:
                 self.longest_period_at_s = self._last_start - self._first_start
             self.period.add(p)
             self.period_error.add(abs(p - self.period_s))
+            if p > self.stall_s:
+                self.stall_count += 1
+                if len(self.stalls) < self.max_stalls:
+                    entry = {"at_s": round(self._last_start - self._first_start, 3), "period_ms": round(p * 1e3, 3)}
+                    entry.update({f"{k}_ms": round(v * 1e3, 3) for k, v in (parts or {}).items()})
+                    self.stalls.append(entry)
         self._last_start = start_s
         self.lateness.add(start_s - deadline_s)
         self.compute.add(compute_s)
@@ -154,6 +187,7 @@ class TickTiming:
             "tick_lateness_ms": self.lateness.summary_ms(),
             "compute_ms": self.compute.summary_ms(),
             "longest_period_at_s": None if self.longest_period_at_s is None else round(self.longest_period_at_s, 3),
+            "stalls": {"over_ms": round(self.stall_s * 1e3, 4), "count": self.stall_count, "first": list(self.stalls)},
         }
 
 

@@ -26,6 +26,8 @@ path: lock-step runs call it from the runner's clock, :meth:`SimRobot.run_realti
 
 from __future__ import annotations
 
+from collections import deque
+
 import math
 import threading
 import time
@@ -106,11 +108,21 @@ class EnvPlant:
         self.time_s = 0.0
 
     def _frame(self) -> SensorFrame:
-        from wheelleg_env.sensors import read_mujoco
+        """What the robot's sensors read: MuJoCo's read-out for the ideal robot; for the robot as built (a realism
+        model), the env's own sensed frame, with its sensor errors, as old as its sensor latency."""
+        from wheelleg_env.sensors import raw_to_frame, read_mujoco
 
-        return read_mujoco(self.unwrapped.data, self.unwrapped.index)
+        u = self.unwrapped
+        real = getattr(u, "_real", None)
+        if real is None:
+            return read_mujoco(u.data, u.index)
+        self._sensed.append(raw_to_frame(np.array(u._raw), float(u.data.time)))
+        while len(self._sensed) > real.latency_steps + 1:
+            self._sensed.popleft()
+        return self._sensed[0]
 
     def reset(self) -> SensorFrame:
+        self._sensed: deque[SensorFrame] = deque()
         obs, info = self.env.reset(seed=self.seed)
         self.fault = ""
         self.true_attitude_rad = np.asarray(info["true_attitude"], dtype=float)
@@ -190,6 +202,10 @@ class SimRobot:
     def start(self) -> None:
         """Reset the plant and publish every frame once (time ``start_time_s``)."""
         self.frame = self.plant.reset()
+        # inside a real-time loop's collector (``wheelleg sim-robot``): the reset's objects are start-up too, frozen
+        # before the first frame goes out, so that neither the first full pass between ticks scans them nor
+        # freezing them later leaves a gap after the first frames (a runner already listening would judge it stale)
+        TickGc.freeze_if_held()
         for name in self._counters:
             self._next_due[name] = self.time_s
         self._publish_due(self.time_s)
@@ -231,6 +247,8 @@ class SimRobot:
         self.timing = TickTiming(self.plant.dt_s)
         tick_gc = TickGc() if gc_between_steps else None
         with tick_gc if tick_gc is not None else _NoGc():
+            if tick_gc is not None:
+                tick_gc.freeze_now()  # start-up out of every later pass (cheap where start() froze it already)
             if self.stats.steps == 0:
                 # nothing stepped yet: the robot's time starts now, after the collector's start-up pass (else
                 # its first step would catch up on that pass, and judge the PC's first heartbeat stale)
@@ -239,6 +257,10 @@ class SimRobot:
                 self._t0 += shift
                 self._next_due = {name: due + shift for name, due in self._next_due.items()}
             t0 = self.time_s
+            # what the time between two stepping ticks went to, for the report's stalls: this loop's work (the
+            # last stepping tick's and the passes since with nothing due), its collector, and how late its sleeps
+            # woke (the scheduler's share: a loop that should have run and did not)
+            work = gc_s = wake_late = 0.0
             while not stop.is_set():
                 now = clock.now_s()
                 if duration_s is not None and now - t0 >= duration_s:
@@ -248,11 +270,18 @@ class SimRobot:
                 self.advance_to(now)
                 if on_step is not None:
                     on_step()
+                c1 = time.perf_counter()
                 if self.stats.steps > steps:  # stepped: lateness against the first period that fell due
-                    self.timing.tick(now, first_due, time.perf_counter() - c0)
+                    self.timing.tick(now, first_due, c1 - c0, {"work": work, "gc": gc_s, "wake_late": wake_late})
+                    work, gc_s, wake_late = c1 - c0, 0.0, 0.0
+                else:
+                    work += c1 - c0
                 if tick_gc is not None:
                     tick_gc.between_ticks()
-                clock.sleep_until(min(self.time_s + self.plant.dt_s, now + 0.005))
+                    gc_s += time.perf_counter() - c1
+                target = min(self.time_s + self.plant.dt_s, now + 0.005)
+                clock.sleep_until(target)
+                wake_late += max(0.0, clock.now_s() - target)
         self.gc = tick_gc
 
     # ----------------------------------------------------------------------------------------------

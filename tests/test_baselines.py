@@ -361,7 +361,6 @@ def test_ground_force_objective_wants_the_twist_that_balances_the_diagonals():
 
 def test_hand_nsga2_matches_the_pymoo_oracle():
     """Same problem, same initial population, same budget: the hand version is as good as pymoo's NSGA2."""
-    pytest.importorskip("pymoo")
     rng = np.random.default_rng(1)
     for trial in range(4):
         pb = _random_problem(rng, tilt_deg=0.05 if trial == 0 else 3.0)
@@ -377,7 +376,6 @@ def test_hand_nsga2_matches_the_pymoo_oracle():
 
 
 def test_nsga2_pymoo_backend_runs_in_the_controller(tilted_obs):
-    pytest.importorskip("pymoo")
     ctrl = make_controller("nsga2", ROBOT, backend="pymoo", pop_size=16, n_gen=5)
     hand = make_controller("nsga2", ROBOT, pop_size=16, n_gen=5)
     a, _ = ctrl.predict(tilted_obs)
@@ -568,14 +566,21 @@ def _course_peaks(terrain: str, controller=None, **params) -> tuple[float, float
 @pytest.mark.slow
 def test_exact_on_hills_seed_1010_beats_the_uniform_tracker_and_nsga2():
     """The saturated stretch of hills seed 1010 (module docstring of wheelleg.baselines.exact): the priority allocation
-    with the twist integral and the tilt feedforward stays under NSGA-II's 4.40 deg pitch and 1.76 deg roll
-    there, without a virtual leg; the earlier uniform tracker reached 5.56 / 2.16 deg."""
+    with the twist integral and the tilt feedforward stays under NSGA-II's pitch and roll peaks there, run here on
+    the same episode (~70-90 s of the run), without a virtual leg; the earlier uniform tracker reached 5.56 / 2.16
+    deg. Measured: exact 3.79 / 1.44 deg, no virtual leg; nsga2 4.39 / 1.64 deg, 7.8 s of virtual leg (the committed
+    docs/benchmark/hills_nsga2.json, from another build's numerics: 4.26 / 1.82 deg)."""
     pitch, roll, vl = _course_peaks("hills")
+    nsga2 = _course_peaks("hills", lambda robot: make_controller("nsga2", robot))
     old = _course_peaks(
         "hills", UniformTrackerExact, twist_integral_s=None, tilt_feedforward_tau_s=None, landing_ramp_s=None
     )
-    assert pitch < 4.2 and roll < 1.7 and vl == 0.0, (pitch, roll, vl)
-    assert old[0] > 5.0 and old[1] > 2.0, old
+    # beats nsga2 on both peaks by 5 % at least (measured: 14 % and 12 %), with no virtual leg where nsga2 has some
+    assert pitch < 0.95 * nsga2[0] and roll < 0.95 * nsga2[1], ((pitch, roll), nsga2)
+    assert vl == 0.0 and nsga2[2] > 0.0, (vl, nsga2)
+    # regression bounds near the measured peaks
+    assert pitch < 4.0 and roll < 1.55, (pitch, roll)
+    assert old[0] > 5.0 and old[1] > 2.0 and old[0] > pitch + 1.0, old
 
 
 # --------------------------------------------------------------------------------------------------

@@ -216,7 +216,6 @@ def test_a_npy_file_named_npz_and_a_file_that_is_no_zip_are_refused(tmp_path):
     {"cell_size_m": np.array([0.1, 0.1])},  # internal error: TypeError before
 ], ids=["start-shape-3", "start-text", "cell-shape-2"])
 def test_deploy_refuses_a_bad_map_on_one_line_with_exit_2(tmp_path, capsys, override):
-    pytest.importorskip("osqp")
     path = write_map(tmp_path / "bad.npz", **override)
     rc = main(["deploy", "--controller", "mpc", "--map", str(path), "--sim", "--duration", "0.1",
                "--channel", channel()])
@@ -225,7 +224,6 @@ def test_deploy_refuses_a_bad_map_on_one_line_with_exit_2(tmp_path, capsys, over
 
 
 def test_deploy_refuses_a_npy_named_npz_on_one_line(tmp_path, capsys):
-    pytest.importorskip("osqp")
     path = tmp_path / "heights.npz"
     path.write_bytes(npy(GRID))
     rc = main(["deploy", "--controller", "mpc", "--map", str(path), "--sim", "--duration", "0.1",

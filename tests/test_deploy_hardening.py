@@ -21,7 +21,7 @@ import wheelleg_env  # noqa: F401  (registers the envs)
 from wheelleg.deploy.clock import LockstepClock
 from wheelleg.deploy.dbc import IGNORE_REASONS, REJECT_REASONS, load_dbc
 from wheelleg.deploy.faults import FUZZ_KINDS, random_frames
-from wheelleg.deploy.realtime import Histogram, TickGc
+from wheelleg.deploy.realtime import Histogram, TickGc, TickTiming
 from wheelleg.deploy.runner import SAFE_STOP_CAUSES, Runner, RunnerConfig
 from wheelleg.deploy.sil import sil_session
 from wheelleg.deploy.sim_robot import EnvPlant, SimRobot
@@ -276,6 +276,35 @@ def test_tick_gc_freezes_disables_and_restores():
         outer.between_ticks()
         assert outer.collect_s.n == 1
     assert gc.isenabled() and gc.get_freeze_count() == 0
+
+
+def test_tick_gc_freeze_if_held_freezes_only_inside_a_holder():
+    """The simulated robot freezes its reset's objects before its first frame only where a loop holds the
+    collector (``wheelleg sim-robot``); elsewhere (lock-step tests) it leaves the collector alone."""
+    import gc
+
+    TickGc.freeze_if_held()
+    assert gc.get_freeze_count() == 0 and gc.isenabled()
+    with TickGc():
+        before = gc.get_freeze_count()
+        made = [[i] for i in range(1000)]  # start-up objects made after the holder froze the heap
+        TickGc.freeze_if_held()
+        assert gc.get_freeze_count() >= before + len(made)
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+
+
+def test_tick_timing_counts_stalls_and_keeps_what_the_time_went_to():
+    t = TickTiming(0.02, max_stalls=2)
+    starts = [0.0, 0.02, 0.04, 0.10, 0.12, 0.16, 0.30]  # periods 20, 20, 60, 20, 40, 140 ms
+    for k, start in enumerate(starts):
+        t.tick(start, start, 0.001, {"work": 0.002, "gc": 0.0005, "wake_late": 0.001 * k})
+    stalls = t.report()["stalls"]
+    assert stalls["over_ms"] == 30.0 and stalls["count"] == 3  # 60, 40 and 140 ms
+    assert stalls["first"] == [  # only the first two kept, in ms, with when each began
+        {"at_s": 0.04, "period_ms": 60.0, "work_ms": 2.0, "gc_ms": 0.5, "wake_late_ms": 3.0},
+        {"at_s": 0.12, "period_ms": 40.0, "work_ms": 2.0, "gc_ms": 0.5, "wake_late_ms": 5.0},
+    ]
+    assert TickTiming(0.02).report()["stalls"] == {"over_ms": 30.0, "count": 0, "first": []}
 
 
 

@@ -8,14 +8,13 @@ import os
 import gymnasium as gym
 import numpy as np
 import pytest
+import osqp  # noqa: F401  (a required dependency: missing is a failure, not a skip)
 
 import wheelleg_env  # noqa: F401
 from wheelleg.baselines.mpc import MPCController
 from wheelleg.deploy.map_preview import MapPreview, load_map, save_map
 from wheelleg.cli import main
 from wheelleg_env.terrain import make_terrain
-
-pytest.importorskip("osqp")
 
 
 class Recorder:

@@ -1,5 +1,10 @@
-"""The real-time set-up: ``wheelleg sim-robot`` in its own process, ``wheelleg deploy`` in this one, over
-python-can's ``udp_multicast`` (the documented way to run real time; vcan where the kernel has it).
+"""The real-time set-up: ``wheelleg sim-robot`` and ``wheelleg deploy`` in two processes, over python-can's
+``udp_multicast`` (the documented way to run real time; vcan where the kernel has it).
+
+Both processes run inside a network namespace of this test's own, with only the loopback device (``unshare
+--net``; ``ip link set lo up``; ``ip route add 239.0.0.0/8 dev lo``): the test's multicast never leaves this
+machine nor meets another set-up's, whatever the host's interfaces are. Where ``unshare --net`` is refused (no
+root or CAP_SYS_ADMIN) the test is skipped, saying so.
 
 The run is short (2 s of control); on a loaded machine a late frame may legitimately end it in a clean safe
 stop, but the two processes must find each other, arm, control and count each other's frames.
@@ -9,20 +14,15 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from wheelleg.deploy.bus import BusOpenError, make_bus
-
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _group() -> str:
-    # a port of this test run's own (Linux hands a port's datagrams of every joined group to every listener)
-    return f"239.74.163.2:{47000 + os.getpid() % 10000}"
+GROUP = "239.74.163.2:47000"  # the namespace is the test's own: no other set-up can share the port
 
 
 def _rt_args() -> list[str]:
@@ -32,31 +32,57 @@ def _rt_args() -> list[str]:
     return ["--rt-priority", "10"] if ok else []
 
 
-def test_two_processes_over_udp_multicast(tmp_path):
-    group = _group()
+@pytest.fixture
+def netns():
+    """A network namespace with only ``lo`` (up, multicast routed to it), held by a sleeping process: yields the
+    command prefix that runs a program inside it (``nsenter --net``)."""
+    for tool in ("unshare", "nsenter", "ip"):
+        if shutil.which(tool) is None:
+            pytest.skip(f"no `{tool}` on this machine: the test runs its processes in a network namespace of its own")
+    setup = "ip link set lo up && ip route add 239.0.0.0/8 dev lo && echo ready && exec sleep 3600"
+    holder = subprocess.Popen(["unshare", "--net", "sh", "-c", setup], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    line = holder.stdout.readline().strip()
+    if line != "ready":
+        err = holder.communicate(timeout=10)[1].strip()
+        if "Operation not permitted" in err or "Permission denied" in err:
+            pytest.skip(f"`unshare --net` refused on this machine (needs root or CAP_SYS_ADMIN): {err}")
+        pytest.fail(f"could not set up the test's network namespace: {err or 'no output'}")
     try:
-        make_bus("udp_multicast", group).shutdown()
-    except BusOpenError as exc:  # no multicast on this host: the set-up cannot run here
-        pytest.skip(str(exc))
+        yield ["nsenter", f"--net=/proc/{holder.pid}/ns/net", "--"]
+    finally:
+        holder.kill()
+        holder.wait(timeout=10)
+
+
+def test_the_namespace_has_only_loopback(netns):
+    out = subprocess.run([*netns, "ip", "-o", "link"], capture_output=True, text=True, check=True).stdout
+    assert [line.split(":")[1].strip() for line in out.splitlines()] == ["lo"], out
+    route = subprocess.run([*netns, "ip", "route"], capture_output=True, text=True, check=True).stdout
+    assert "239.0.0.0/8 dev lo" in route, route
+
+
+def test_two_processes_over_udp_multicast(tmp_path, netns):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     rt = _rt_args()
     sim_json, run_json = tmp_path / "sim.json", tmp_path / "run.json"
-    cli = [sys.executable, "-m", "wheelleg"]
+    cli = [*netns, sys.executable, "-m", "wheelleg"]
     sim = subprocess.Popen(
-        [*cli, "sim-robot", "--interface", "udp_multicast", "--channel", group, "--case", "table3-2",
+        [*cli, "sim-robot", "--interface", "udp_multicast", "--channel", GROUP, "--case", "table3-2",
          "--duration", "120", "--json", str(sim_json), *rt],
         cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:
         run = subprocess.run(
-            [*cli, "deploy", "--controller", "exact", "--interface", "udp_multicast", "--channel", group,
+            [*cli, "deploy", "--controller", "exact", "--interface", "udp_multicast", "--channel", GROUP,
              "--duration", "2", "--arm-timeout", "60", "--json", str(run_json), *rt],
             cwd=tmp_path, env=env, capture_output=True, text=True, timeout=180,
         )
     finally:
-        sim.send_signal(2)  # SIGINT: the simulated robot stops and writes its report
+        sim.send_signal(2)  # SIGINT (nsenter passes it on): the simulated robot stops and writes its report
         _, err = sim.communicate(timeout=60)
     assert sim.returncode == 0, err
+    assert run_json.exists(), run.stderr
     r = json.loads(run_json.read_text())
     s = json.loads(sim_json.read_text())
     # the processes found each other: each accepted the other's frames (the robot: the PC's heartbeat and mode
@@ -74,5 +100,9 @@ def test_two_processes_over_udp_multicast(tmp_path):
     # the robot kept its loop's timing: one period per tick that stepped (a loaded machine lumps several steps into
     # one tick and a stall past 0.5 s is counted apart, so the count is bounded by the steps, not fixed)
     assert 0 < s["timing"]["tick_period_ms"]["n"] <= s["steps"]
+    # every stall of the robot's loop is counted, and the first ones say what the time went to
+    stalls = s["timing"]["stalls"]
+    assert stalls["over_ms"] == 30.0 and len(stalls["first"]) == min(stalls["count"], 20)
+    assert all(set(x) == {"at_s", "period_ms", "work_ms", "gc_ms", "wake_late_ms"} for x in stalls["first"])
     if run.returncode == 0:  # its real clock ran through the 2 s of control
         assert s["steps"] >= 100

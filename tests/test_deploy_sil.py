@@ -129,9 +129,12 @@ def test_sil_levels_like_in_process_evaluation(make):
     assert report["sim"]["steps"] == report["armed_tick"] + report["controlled_ticks"] + hold_after
     print(f"\nSIL parity: CAN pitch {report['final_pitch_deg']:+.4f} roll {report['final_roll_deg']:+.4f} deg; "
           f"in-process pitch {pitch:+.4f} roll {roll:+.4f} deg")
-    assert abs(pitch) < 0.5 and abs(roll) < 0.5  # it did level from (15.7, -2.2) deg
-    assert report["final_pitch_deg"] == pytest.approx(pitch, abs=0.2)
-    assert report["final_roll_deg"] == pytest.approx(roll, abs=0.2)
+    # it did level from (15.7, -2.2) deg (measured: every controller ends within 0.031 deg)
+    assert abs(pitch) < 0.05 and abs(roll) < 0.05
+    # over CAN as in process, to a few resolution steps of the attitude signals (IMU_Pitch / IMU_Roll: 0.0001 deg;
+    # measured: 0.0009 deg at most, nsga2's pitch)
+    assert report["final_pitch_deg"] == pytest.approx(pitch, abs=0.005)
+    assert report["final_roll_deg"] == pytest.approx(roll, abs=0.005)
     assert report["frames_rejected"] == 0 and report["frames_lost"] == 0 and report["loop_overruns"] == 0
 
 

@@ -12,6 +12,15 @@ import wheelleg_env
 from wheelleg_env.envs.insitu_v0 import TABLE3_START_DEG, stance_lengths
 from wheelleg_env.sensors import OBS_LAYOUT
 
+#: The paper's Table 3 starts, (pitch, roll) in deg, typed here so that a typo in the code cannot agree with itself.
+PAPER_TABLE3_START_DEG = {
+    "table3-1": (15.7, -2.2),
+    "table3-2": (3.2, 9.6),
+    "table3-3": (-10.9, 10.1),
+    "table3-4": (-20.1, 3.2),
+    "table3-5": (-7.9, -8.5),
+}
+
 ENV_CASES = [
     ("WheelLeg-Course-v0", {"terrain": "paper"}),
     ("WheelLeg-InSitu-v0", {"case": "random"}),
@@ -122,7 +131,7 @@ def test_one_second_of_random_actions_is_healthy(kwargs):
         assert np.all(np.isfinite(obs))
     d = env.unwrapped.data
     assert all(w.number == 0 for w in d.warning)
-    for case in list(TABLE3_START_DEG) + ["random"]:
+    for case in list(PAPER_TABLE3_START_DEG) + ["random"]:
         e = gym.make("WheelLeg-InSitu-v0", case=case)
         e.reset(seed=0)
         for _ in range(50):
@@ -130,15 +139,20 @@ def test_one_second_of_random_actions_is_healthy(kwargs):
         assert np.all(np.isfinite(obs)) and all(w.number == 0 for w in e.unwrapped.data.warning)
 
 
-@pytest.mark.parametrize("case", list(TABLE3_START_DEG))
+def test_the_codes_table3_is_the_papers():
+    assert TABLE3_START_DEG == PAPER_TABLE3_START_DEG
+
+
+@pytest.mark.parametrize("case", list(PAPER_TABLE3_START_DEG))
 def test_insitu_starts_at_the_table3_attitude(case):
     env = gym.make("WheelLeg-InSitu-v0", case=case)
     _, info = env.reset(seed=0)
-    pitch_deg, roll_deg = TABLE3_START_DEG[case]
+    pitch_deg, roll_deg = PAPER_TABLE3_START_DEG[case]
     roll, pitch = np.degrees(info["true_attitude"][:2])
-    assert pitch == pytest.approx(pitch_deg, abs=0.2) and roll == pytest.approx(roll_deg, abs=0.2)
-    # the attitude model, fed with sensor values, agrees with the simulation
-    np.testing.assert_allclose(info["attitude_model"][:2], info["true_attitude"][:2], atol=math.radians(0.01))
+    # measured: within 0.027 deg of the table once the robot has settled onto its wheels
+    assert pitch == pytest.approx(pitch_deg, abs=0.05) and roll == pytest.approx(roll_deg, abs=0.05)
+    # the attitude model, fed with sensor values, agrees with the simulation (measured: within 1.5e-4 deg)
+    np.testing.assert_allclose(info["attitude_model"][:2], info["true_attitude"][:2], atol=math.radians(1e-3))
 
 
 def test_stance_lengths_rejects_impossible_tilt():
@@ -227,9 +241,14 @@ def test_terrain_preview_is_opt_in():
 
 
 def test_rgb_array_render_headless():
+    import ctypes.util
     import subprocess
     import sys
 
+    # skipped only where the library is absent (scripts/venv.sh installs it where it may); where it is present, any
+    # failure to render is a failure
+    if ctypes.util.find_library("OSMesa") is None:
+        pytest.skip("no libOSMesa on this machine (scripts/venv.sh installs libosmesa6 where it runs as root)")
     code = (
         "import os; os.environ.setdefault('MUJOCO_GL', 'osmesa')\n"
         "import gymnasium as gym, wheelleg_env\n"
@@ -238,9 +257,7 @@ def test_rgb_array_render_headless():
         "assert img.std() > 1.0; print('ok')\n"
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    if res.returncode != 0 and ("OSMesa" in res.stderr or "GL" in res.stderr) and "ok" not in res.stdout:
-        pytest.skip(f"no headless GL on this machine: {res.stderr.strip().splitlines()[-1]}")
-    assert res.returncode == 0, res.stderr
+    assert res.returncode == 0 and res.stdout.strip().splitlines()[-1:] == ["ok"], res.stderr[-3000:]
 
 
 def test_climbs_the_30_degree_slope_at_full_load():
@@ -268,6 +285,16 @@ def test_bench_reports_the_issue_keys():
     for key in ("env_overhead_ratio", "env_steps_per_s", "raw_physics_steps_per_s", "python_only_us_per_step"):
         assert np.isfinite(r[key]) and r[key] > 0, key
     assert r["env_physics_steps_per_s"] == pytest.approx(r["env_steps_per_s"] * r["frame_skip"])
+    assert r["env_overhead_ratio_min"] <= r["env_overhead_ratio"]
+    # the env's Python alone is a small part of a whole step (measured 9-17 us of ~1 ms; wall clock on a shared
+    # machine, so the bound is loose, but a 10x regression of the hot path fails it)
+    assert r["python_only_us_per_step"] < min(150.0, 1e6 / r["env_steps_per_s"])
+    # one block: the ratio, the rates and the overhead are the same two timings, so they agree exactly
+    one = bench_env("WheelLeg-Course-v0", steps=20, blocks=1)
+    env_t = 20 / one["env_steps_per_s"]
+    raw_t = 20 * one["frame_skip"] / one["raw_physics_steps_per_s"]
+    assert one["env_overhead_ratio"] == pytest.approx(env_t / raw_t, rel=1e-9) == one["env_overhead_ratio_min"]
+    assert one["python_overhead_us_per_step"] == pytest.approx((env_t - raw_t) / 20 * 1e6, rel=1e-6, abs=1e-6)
     assert r["frame_skip"] == 10 and r["physics_timestep_s"] == 0.002
     with pytest.raises(RuntimeError, match="ended after"):
         bench_env("WheelLeg-InSitu-v0", steps=400, blocks=1, duration_s=1.0)

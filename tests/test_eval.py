@@ -187,7 +187,7 @@ def test_scenarios():
     hills = get_scenario("hills")
     seeds = [e.env_kwargs["terrain_kwargs"]["seed"] for e in hills.episodes]
     assert seeds == list(range(1000, 1020)) and EVAL_SEED_BASE == 1000
-    assert [e.name for e in get_scenario("insitu-table3").episodes] == list(PAPER_TABLE3)
+    assert [e.name for e in get_scenario("insitu-table3").episodes] == [f"table3-{i}" for i in range(1, 6)]
     assert len(get_scenario("insitu-random", episodes=3, seed=5).episodes) == 3
     assert get_scenario("insitu-random", episodes=3, seed=5).episodes[0].reset_seed == 1005
     assert len(get_scenario("course-paper", episodes=4).episodes) == 1
@@ -196,11 +196,24 @@ def test_scenarios():
                                    "field-suite"}
 
 
+#: The paper's Table 3 results, typed here so that a typo in the code cannot agree with itself: final pitch and
+#: roll (deg) and leveling time (s) per start, and the means the paper states (1.2 s; 0.8 deg pitch, 1.0 deg roll).
+PAPER_TABLE3_RESULTS = {
+    "table3-1": (-0.7, 1.2, 1.3),
+    "table3-2": (0.8, 1.5, 0.8),
+    "table3-3": (-1.3, 0.9, 1.0),
+    "table3-4": (1.1, -0.7, 1.4),
+    "table3-5": (-0.2, 0.5, 1.6),
+}
+PAPER_TABLE3_STATED_MEAN = {"time_s": 1.2, "final_abs_pitch_deg": 0.8, "final_abs_roll_deg": 1.0}
+
+
 def test_paper_table3_means_match_the_stated_means():
-    rows = np.array(list(PAPER_TABLE3.values()))
-    assert np.mean(np.abs(rows[:, 0])) == pytest.approx(PAPER_TABLE3_MEAN["final_abs_pitch_deg"], abs=0.05)
-    assert np.mean(np.abs(rows[:, 1])) == pytest.approx(PAPER_TABLE3_MEAN["final_abs_roll_deg"], abs=0.05)
-    assert np.mean(rows[:, 2]) == pytest.approx(PAPER_TABLE3_MEAN["time_s"], abs=0.05)
+    assert PAPER_TABLE3 == PAPER_TABLE3_RESULTS and PAPER_TABLE3_MEAN == PAPER_TABLE3_STATED_MEAN
+    rows = np.array(list(PAPER_TABLE3_RESULTS.values()))
+    assert np.mean(np.abs(rows[:, 0])) == pytest.approx(PAPER_TABLE3_STATED_MEAN["final_abs_pitch_deg"], abs=0.05)
+    assert np.mean(np.abs(rows[:, 1])) == pytest.approx(PAPER_TABLE3_STATED_MEAN["final_abs_roll_deg"], abs=0.05)
+    assert np.mean(rows[:, 2]) == pytest.approx(PAPER_TABLE3_STATED_MEAN["time_s"], abs=0.05)
 
 
 def test_unknown_controller_and_missing_policy(tmp_path, capsys):
@@ -396,7 +409,7 @@ def test_benchmark_budget_skips_slow_courses(tmp_path):
 
 def _tiny_onnx_policy(path) -> None:
     """A 30 -> 4 linear + tanh ONNX graph: proportional leveling on pitch and roll (observation 0 and 1)."""
-    onnx = pytest.importorskip("onnx")
+    import onnx  # a required dependency: missing is a failure, not a skip
     from onnx import TensorProto, helper, numpy_helper
 
     w = np.zeros((30, 4), dtype=np.float32)
@@ -415,8 +428,8 @@ def _tiny_onnx_policy(path) -> None:
 
 
 def test_cli_eval_with_policy_writes_json_plot_rerun(tmp_path, capsys):
-    pytest.importorskip("onnxruntime")
-    pytest.importorskip("wheelleg.learned.policy")
+    import onnxruntime  # noqa: F401  (a required dependency)
+    import wheelleg.learned.policy  # noqa: F401  (the project's own module)
     policy = tmp_path / "run" / "model.onnx"
     policy.parent.mkdir()
     _tiny_onnx_policy(policy)

@@ -97,7 +97,7 @@ def test_array_needs_its_cell_size_and_says_where():
 
 
 def _geotiff(path: Path, h: np.ndarray, crs: str | None = "EPSG:32633", cell: float = 0.2, nodata=None):
-    rasterio = pytest.importorskip("rasterio")
+    import rasterio  # a required dependency: missing is a failure, not a skip
     from rasterio.transform import Affine
 
     kw = {"crs": crs} if crs else {}
@@ -347,7 +347,7 @@ def test_eval_video(tmp_path):
 
 
 def test_minari_dataset_round_trip(tmp_path, monkeypatch):
-    minari = pytest.importorskip("minari")
+    import minari  # a required dependency: missing is a failure, not a skip
     from wheelleg.eval.dataset import write_dataset
 
     ds = write_dataset("pid", "field-suite", episodes=2, root=tmp_path, max_episode_s=0.3)

@@ -11,6 +11,12 @@ from wheelleg_env import kinematics as K
 from wheelleg_env.geometry import GEOMETRY as G
 from wheelleg_env.geometry import PZ_RANGE_MM, TABLE2_CLEARANCE_MM, TABLE2_EXTENSION_MM, fit_linkage
 
+#: The paper's numbers, typed here so that a typo in the code cannot agree with itself: Table 2 (cylinder extension
+#: -> ground clearance, mm) and section 1.2 (the range of P_z over the stroke, mm).
+PAPER_TABLE2_EXTENSION_MM = (0.0, 30.0, 60.0, 90.0, 120.0, 150.0)
+PAPER_TABLE2_CLEARANCE_MM = (24.6, 134.7, 244.3, 354.1, 464.3, 574.3)
+PAPER_PZ_RANGE_MM = (-78.5, 471.1)
+
 LMIN, LMAX = G.cylinder_min_m, G.cylinder_max_m
 lengths = st.floats(LMIN, LMAX, allow_nan=False)
 arms = st.floats(-math.pi / 4, math.pi / 4, allow_nan=False)
@@ -42,12 +48,16 @@ def test_single_pose_path_equals_batched():
 
 
 def test_pz_range_and_table2_golden_values():
+    # the code's copies of the paper's tables (the linkage fit reads them) are the paper's
+    assert tuple(TABLE2_EXTENSION_MM) == PAPER_TABLE2_EXTENSION_MM
+    assert tuple(TABLE2_CLEARANCE_MM) == PAPER_TABLE2_CLEARANCE_MM
+    assert tuple(PZ_RANGE_MM) == PAPER_PZ_RANGE_MM
     lo, hi = K.pz_range_m()
-    assert lo * 1e3 == pytest.approx(PZ_RANGE_MM[0], abs=0.01)
-    assert hi * 1e3 == pytest.approx(PZ_RANGE_MM[1], abs=0.01)
-    ext = np.asarray(TABLE2_EXTENSION_MM) / 1e3
+    assert lo * 1e3 == pytest.approx(PAPER_PZ_RANGE_MM[0], abs=0.01)
+    assert hi * 1e3 == pytest.approx(PAPER_PZ_RANGE_MM[1], abs=0.01)
+    ext = np.asarray(PAPER_TABLE2_EXTENSION_MM) / 1e3
     _, pz = K.leg_position(LMIN + ext)
-    np.testing.assert_allclose((pz + G.clearance_offset_m) * 1e3, TABLE2_CLEARANCE_MM, atol=0.1)
+    np.testing.assert_allclose((pz + G.clearance_offset_m) * 1e3, PAPER_TABLE2_CLEARANCE_MM, atol=0.1)
 
 
 def test_px_first_grows_then_shrinks():

@@ -96,18 +96,41 @@ def verification():
     return verify_model()
 
 
+#: The paper's Table 2, typed here (not imported from the code under test): cylinder extension (mm) -> ground
+#: clearance (mm), body level on flat ground.
+PAPER_TABLE2_MM = {0.0: 24.6, 30.0: 134.7, 60.0: 244.3, 90.0: 354.1, 120.0: 464.3, 150.0: 574.3}
+#: The paper's targets for the model (section 2.4 and Table 2), typed here.
+PAPER_TARGETS = {"table2_tol_mm": 3.0, "mean_deg": 0.02, "std_deg": 0.05, "max_deg": 0.10}
+
+
+def test_verify_model_holds_the_papers_targets_and_numbers():
+    assert TARGETS == PAPER_TARGETS
+
+
 def test_table2_in_simulation(verification):
-    for row in verification["table2"]:
-        assert abs(row["sim_mm"] - row["paper_mm"]) <= TARGETS["table2_tol_mm"], row
+    rows = verification["table2"]
+    assert {r["extension_mm"]: r["paper_mm"] for r in rows} == PAPER_TABLE2_MM
+    for row in rows:
+        err = row["sim_mm"] - row["paper_mm"]
+        assert abs(err) <= PAPER_TARGETS["table2_tol_mm"], row  # the paper's tolerance
+        # regression bound: the README's claim, 1.0 mm (measured -0.80 .. -0.99 mm: the simulated robot sits
+        # systematically below the paper's means, by 0.9 mm on average)
+        assert abs(err) <= 1.0, row
         assert abs(row["model_mm"] - row["paper_mm"]) <= 0.1, row
 
 
 def test_validation_manoeuvre_meets_targets(verification):
     v = verification["validation"]
+    # the paper's targets
     assert abs(v["roll_err_mean_deg"]) <= 0.02 and abs(v["pitch_err_mean_deg"]) <= 0.02
     assert v["roll_err_std_deg"] <= 0.05 and v["pitch_err_std_deg"] <= 0.05
     assert v["max_abs_err_deg"] <= 0.10
-    assert v["samples"] >= 700
+    # regression bounds near what the code gives (measured: roll -0.00014 +- 0.00053, pitch -0.00001 +- 0.00041,
+    # max 0.0062 deg, the README's figures): about 2x, so a 10x regression fails while the paper's targets pass
+    assert abs(v["roll_err_mean_deg"]) <= 5e-4 and abs(v["pitch_err_mean_deg"]) <= 5e-4
+    assert v["roll_err_std_deg"] <= 1.1e-3 and v["pitch_err_std_deg"] <= 1.1e-3
+    assert v["max_abs_err_deg"] <= 0.0125
+    assert v["samples"] == 750  # 15 s sampled every 20 ms
 
 
 def test_verify_json_keys(verification):

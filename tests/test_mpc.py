@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import gymnasium as gym
 import numpy as np
 import pytest
+import osqp  # noqa: F401  (a required dependency: missing is a failure, not a skip)
 import scipy.sparse as sp
 
 import wheelleg_env  # noqa: F401
@@ -17,8 +18,6 @@ from wheelleg.baselines import make_controller
 from wheelleg.baselines.mpc import PREVIEW_DISTANCES_M, MPCController, knot_times_s
 from wheelleg_env import kinematics
 from wheelleg_env.terrain import DEFAULT_CELL_SIZE_M, from_array
-
-pytest.importorskip("osqp")
 
 REQ = MPCController.env_requirements()
 
@@ -373,4 +372,20 @@ def test_bench_times_mpc_on_the_curb_field_with_its_backup_and_fall_back_counts(
     r = bench_mpc_hard_field(max_steps=25)
     assert r["mpc_curb_bench_steps"] == 25
     assert 0 < r["mpc_curb_step_time_p50_ms"] <= r["mpc_curb_step_time_p95_ms"] <= r["mpc_curb_step_time_max_ms"]
-    assert r["mpc_curb_backup_count"] >= 0 and r["mpc_curb_fallback_count"] >= 0
+    # the first 0.5 s is the run-up on level ground, short of the ditch (the first backup comes after 400 steps):
+    # warm-started OSQP solves every plan, so neither count moves
+    assert type(r["mpc_curb_backup_count"]) is int and type(r["mpc_curb_fallback_count"]) is int
+    assert r["mpc_curb_backup_count"] == 0 and r["mpc_curb_fallback_count"] == 0
+
+
+@pytest.mark.slow
+def test_bench_mpc_over_the_whole_curb_field_hands_plans_to_the_backup_and_never_falls_back():
+    """The whole field (1830 control steps, ~30 s here): OSQP runs to its cap over the ditch and the curb and hands
+    the QP to Clarabel (measured 826 backups), which solves every one (no fall-back)."""
+    from wheelleg.eval.timing import bench_mpc_hard_field
+
+    r = bench_mpc_hard_field()
+    steps = r["mpc_curb_bench_steps"]
+    assert 1500 < steps < 2000  # the episode ends at the field's end, before the 2000-step cap
+    assert 0.2 * steps < r["mpc_curb_backup_count"] < 0.7 * steps, r
+    assert r["mpc_curb_fallback_count"] == 0, r

@@ -273,8 +273,7 @@ def test_committed_results_match_the_schema():
     from wheelleg.train.rl_benchmark import validate
 
     path = ROOT / "docs" / "rl-benchmark" / "results.json"
-    if not path.exists():
-        pytest.skip("no committed rl-benchmark results")
+    assert path.exists(), f"{path} is committed; it is missing"
     validate(json.loads(path.read_text()))
 
 
@@ -358,14 +357,21 @@ def test_tune_refuses_a_storage_that_is_neither_a_journal_nor_a_url():
 # --------------------------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_ppo_from_scratch_improves_its_eval_return_in_situ(tmp_path):
-    """The shipped in-situ YAML, 40k steps from scratch: the deterministic eval return rises."""
-    rc = main(["train", "--algo", "ppo", "--env", "WheelLeg-InSitu-v0", "--timesteps", "40960", "--run-dir",
-               str(tmp_path), "--run-name", "r", "--no-progress", "--eval-freq", "8192", "--eval-episodes", "4",
-               "--checkpoint-freq", "1000000", "--torch-threads", "1"])
+    """The shipped in-situ YAML from scratch, seed 0, for the committed benchmark's 102,400 steps
+    (docs/rl-benchmark/ppo-insitu-102k, eval every 10,240 steps on 4 episodes; ~4 min here): the deterministic
+    eval return rises. Not at 40k steps: the curve is not monotonic there (measured, eval every 8,192 steps:
+    -274, -244, -242, -76, -259; the committed seed 0: -266 ... -87, -231 at 41k / 51k), so a 40k test compared
+    noise. Measured over 102k: -267.5 first, 55 / 85 / 201 for the last three (committed seed 0: -266, 21 / 46 /
+    178)."""
+    rc = main(["train", "--algo", "ppo", "--env", "WheelLeg-InSitu-v0", "--timesteps", "102400", "--run-dir",
+               str(tmp_path), "--run-name", "r", "--no-progress", "--eval-freq", "10240", "--eval-episodes", "4",
+               "--checkpoint-freq", "1000000", "--torch-threads", "1", "--seed", "0"])
     assert rc == 0
     data = np.load(tmp_path / "r" / "eval" / "evaluations.npz")
     returns = data["results"].mean(axis=1)
-    assert returns[-1] > returns[0] + 50.0, returns
+    assert len(returns) == 10, returns
+    assert returns[-1] > returns[0] + 300.0 and returns[-1] > 100.0, returns
+    assert returns[-3:].mean() > returns[0] + 200.0, returns  # a rise that holds, not one lucky evaluation
 
 
 def test_rl_speed_profiles_the_shipped_course_yaml(tmp_path):
