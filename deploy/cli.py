@@ -105,6 +105,11 @@ def add_parser(subparsers: Any) -> None:
     d.add_argument("--param", type=kv_argument("param"), action="append", default=[], metavar="K=V",
                    help="a scripted controller's keyword parameter, as `wheelleg eval --param` takes it (repeatable; "
                         "V a Python literal, never evaluated), e.g. --controller mpc --param anticipate_demand=1.0")
+    d.add_argument("--excite", nargs="?", const="full", default=None, choices=("full", "quick"), metavar="PROFILE",
+                   help="run the identification manoeuvre for `wheelleg sysid` instead: --controller levels the robot "
+                   "first, then per-cylinder steps, reversals, slow ramps, a twist and a chirp within the stroke "
+                   "and the speed limit, in situ (deploy/excite.py); PROFILE full (default, each cylinder in turn) "
+                   "or quick (all four at once); --duration defaults to the manoeuvre's; log it with --log")
     d.set_defaults(func=_run_deploy)
 
 
@@ -223,6 +228,16 @@ def _run_deploy(args: argparse.Namespace) -> int:
         robot = dataclasses.replace(robot, geometry=robot.geometry.replace(control_period_s=1.0 / args.rate))
     controller = spec.build(robot)
     controller = _with_map(controller, args, robot)
+    if getattr(args, "excite", None) is not None:
+        from wheelleg.deploy.excite import ExcitationController, ExcitationScript
+
+        script = ExcitationScript(period_s=1.0 / args.rate, sequential=args.excite == "full")
+        need = script.duration_s()
+        if args.duration is not None and args.duration < need - 1e-9:
+            raise ValueError(f"--duration {args.duration:g} s is shorter than the --excite {args.excite} manoeuvre "
+                             f"({need:g} s with its level phase); leave --duration out or give >= {need:g}")
+        args.duration = args.duration or need
+        controller = ExcitationController(script, level=controller, robot=robot)
     if args.rt_priority is not None:  # after start-up; the simulated robot's thread inherits it
         from wheelleg.deploy.realtime import set_realtime_priority
 
@@ -254,7 +269,8 @@ def _run_deploy(args: argparse.Namespace) -> int:
             if recorder is not None:
                 recorder.close()
             bus.shutdown()
-    report = {"controller": args.controller, "controller_params": dict(spec.params),
+    report = {"controller": args.controller + (f" (--excite {args.excite})" if getattr(args, "excite", None) else ""),
+              "controller_params": dict(spec.params),
               "interface": args.interface, "channel": args.channel, **report}
     _write_json(args.json, report)
     _print_summary(report)

@@ -206,12 +206,15 @@ def test_deploy_and_sim_robot_take_a_realism_preset(tmp_path, capsys):
     from wheelleg.cli import main
 
     report = tmp_path / "run.json"
-    assert main(["deploy", "--controller", "exact", "--sim", "--sim-case", "table3-2", "--duration", "2",
+    assert main(["deploy", "--controller", "exact", "--sim", "--sim-case", "table3-2", "--duration", "4",
                  "--realism", "prototype", "--seed", "3", "--json", str(report)]) == 0
     import json
 
     r = json.loads(report.read_text())
     assert r["safe_stops"] == [] and abs(r["final_abs_roll_deg"]) < 0.5  # level as the robot's sensor reads it
+    # the bus carries the sensor's errors: the body itself ends off by the attitude sensor's bias (<= 1.7 deg)
+    true_roll, read_roll = r["sim"]["true_final_roll_deg"], r["final_roll_deg"]
+    assert 0.05 < abs(true_roll - read_roll) < 1.8
     assert main(["deploy", "--controller", "exact", "--duration", "1", "--realism", "prototype"]) == 2
     assert "--realism is for --sim" in capsys.readouterr().err
     assert main(["sim-robot", "--duration", "1", "--realism", "nope"]) == 2

@@ -277,7 +277,7 @@ class Realism:
         if path.stat().st_size > 1_000_000:
             raise ValueError(f"{path}: too large for a realism preset ({path.stat().st_size} bytes; at most 1 MB)")
         try:
-            data = yaml.safe_load(path.read_text())
+            data = yaml.load(path.read_text(), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))  # noqa: S506
         except (yaml.YAMLError, UnicodeDecodeError) as exc:
             raise ValueError(f"{path}: not readable YAML ({' '.join(str(exc).split())[:200]})") from None
         return cls.from_dict(data, str(path))

@@ -1,0 +1,1 @@
+"""``wheelleg sysid``: the robot as built, identified from its own CAN logs (docs/sysid.md)."""
