@@ -1,7 +1,7 @@
 """The controller protocol: anything that answers an SB3-style ``predict`` on the robot's observation.
 
 PID, the paper's NSGA-II leveling, the paper's full pose-control system and the exact inverse all subclass
-:class:`Controller`, so one evaluation loop scores them and a trained SB3 policy alike (STYLE.md, item 4).
+:class:`Controller`, so one evaluation loop scores them and a trained SB3 policy alike.
 
 A controller sees only what a deployed one would: the observation vector (read by name through
 ``robot.layout``) and the :class:`~wheelleg_env.robot.RobotSpec` (geometry, speed limit, control period,

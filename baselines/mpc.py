@@ -42,12 +42,13 @@ QPs that Clarabel solves in 9-14, ~5 ms), so a low cap and the backup bound the 
 (counted: :attr:`MPCController.backup_count`, the evaluation JSON's ``mpc_backup_count``); on the step after a
 backup OSQP gets ``retry_iter`` iterations, since on a curb such steps come in runs. Solver failure at run
 time (neither solved): the move of the last feasible plan at this time is applied instead and counted
-(:attr:`MPCController.fallback_count`, reported by :meth:`run_stats`; the JSON's ``mpc_fallback_count``); with no
-plan yet, ``exact``'s command.
+(:attr:`MPCController.fallback_count`, reported by :meth:`MPCController.run_stats`; the JSON's
+``mpc_fallback_count``); with no plan yet, ``exact``'s command.
 
 The preview is a real input, not a look into the simulator: the env's ``terrain_preview`` observation block
-(:data:`PREVIEW_DISTANCES_M` ahead of each wheel, relative to the ground under it; :meth:`env_requirements` asks the
-evaluation to build the env with it), or in deployment a height map localised by odometry.
+(:data:`PREVIEW_DISTANCES_M` ahead of each wheel, relative to the ground under it;
+:meth:`MPCController.env_requirements` asks the evaluation to build the env with it), or in deployment a height
+map localised by odometry.
 """
 
 from __future__ import annotations
@@ -108,8 +109,8 @@ def knot_times_s(horizon_s: float, dt_s: float) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True)
 class MPCParams:
-    """The parameters of :class:`MPCController` (what each does and what it was measured to buy: the class
-    docstring), checked when made. ``wheelleg eval --param K=V`` and the recipes set the same fields."""
+    """The parameters of :class:`MPCController` (what each does: the class docstring), checked when made.
+    ``wheelleg eval --param K=V`` and the recipes set the same fields."""
 
     horizon_s: float = 3.0
     preview_distances_m: tuple[float, ...] = PREVIEW_DISTANCES_M
@@ -170,56 +171,51 @@ class MPCParams:
 class MPCController(Controller):
     """Receding-horizon leveling with terrain preview (module docstring).
 
-    Parameters (keyword-only): ``horizon_s`` (3.0, in [1, 3]; 2.0 before 2026-12-16: against 2 s, the diagonal
-    course 4.54 / 3.14 -> 4.59 / 2.54 deg max pitch / roll, 0.20 deg beyond the speed bound's Pareto frontier
-    instead of 0.38; the paper course 3.00 -> 3.23; hills RMS 0.045 / 0.012 -> 0.044 / 0.012);
-    ``preview_distances_m`` (:data:`PREVIEW_DISTANCES_M`,
-    must match the env's); ``max_weight`` (0 = off): weight of the horizon's max |pitch| + max |roll| against
-    the time-averaged squared tilt (both in rad; at 20, on the first 30 s of the paper course, OSQP hit its
-    iteration cap on 19 of 1500 steps, p95 82 ms, and the max pitch was 3.38 deg against 2.79 deg without it); ``accel_weight`` (1e-3); ``centre_weight`` (1e-3): the horizon end's
-    pull to mid-stroke; ``contact_weight`` (1e4): the soft contact (per m^2 of unfollowed ground twist); ``stroke_margin_m`` (0.002, in P_z);
-    ``max_iter`` (500, an integer >= 1): OSQP's iteration cap per step, beyond which the step's QP goes to
-    ``backup_solver`` (``"clarabel"``, or ``"none"``: a cap reached is then a solver failure). Without the backup the
-    cap was 4000 before 2026-12-16 (the field suite's p95 step 25.9 ms against the 20 ms budget, 870 fall-backs),
-    then 2500 (16.4 ms on that host, 21.8-23.4 ms on 2026-12-22's, 1463 fall-backs of 18,241 steps); with it, at 500,
-    ``docs/benchmark/mpc_model.md`` "The solver's tail" gives the figures; ``retry_iter`` (50, an integer in [1,
-    ``max_iter``]): OSQP's cap on the step after one that went to the backup (on a curb such steps come in runs, and
-    OSQP warm-started from Clarabel's solution of the last QP rarely converges on the next within ``max_iter``
-    either: on the field suite's ditch-curb field the p95 step 12.1 -> 7.7 ms, the max 18.0 -> 12.0 ms);
-    ``preview_filter`` (1.0 = off, in (0, 1]): the new preview's weight in a running estimate of the ground ahead,
-    carried along the track by the odometry (:meth:`_filtered_preview`): for a noisy map; ``contact_shift``
-    (True): the contact's move along the track with the plan (module docstring); ``speed_filter_s`` (2.0, >= 0;
-    0 = the raw measured speed): the time constant of the forward-speed estimate that maps the horizon's times to
-    distances along the track; ``shift_slope_max_deg`` (25, in [0, 90)): the steepest ground slope the contact
-    shift uses, a clip for the edges of curbs and potholes, where a linearisation along the track does not hold
-    (25 against 30, 35 and none: best on the field suite and the paper course, ``docs/benchmark/mpc_model.md``);
-    ``track_weight`` (0.3, >= 0): the weight of the first knot's squared tilt (one control period ahead), beside the
-    horizon's time-weighted mean whose weights sum to 1 (0.01 = the first knot's share of that mean, the tuning
-    before 2026-12-16): feedback on the tilt now, which a plan that spreads its correction over the horizon
-    otherwise defers, step after step, while the model's small errors keep the tilt at a few hundredths of a
-    degree; ``roll_weight`` (3.0, >= 0): the roll's weight against the pitch's in the tilt costs (where the two
-    compete for the legs' speed, a larger share to the roll); ``anticipate_demand`` (None = off, else a number > 0),
-    ``anticipate_weight`` (0.03, >= 0) and ``anticipate_per_axis`` (True): on a step whose preview asks the legs for
-    at least ``anticipate_demand`` times their speed limit (:meth:`demand`; per axis, the pitch's and the roll's
-    parts each, or else the legs' as a whole for both), that axis's first-knot weight is ``anticipate_weight``
-    instead of ``track_weight``, so the plan's anticipation goes before the tilt now where the legs will be short of
-    speed (counted: the JSON's ``mpc_anticipate_count``, the steps whose demand crossed the threshold). Off by
-    default. At 1.0 per axis: course-paper 2.93 / 0.0126 deg, course-diagonal 4.59 / 2.50, hills RMS 0.0446 /
-    0.0121, every #16 target the default meets, but the field suite's max roll 9.16 against 8.85 and the hills'
-    0.30 against 0.24; at 1.0 for the legs as a whole (``anticipate_per_axis=False``) the diagonal reaches its
-    frontier (4.49 / 2.08) and the hills' RMS goes over 0.5 x exact's (``docs/benchmark/mpc_model.md``, "against
-    the driving speed").
+    Parameters (keyword-only, the fields of :class:`MPCParams`; ``--param K=V``):
 
-    Measured on ``course-paper`` (max / RMS pitch, deg): both off 4.28 / 0.62; the speed filter alone 2.92 / 0.50;
-    the contact shift alone 3.60 / 0.60; both, slope unclipped 3.09 / 0.47; both, clipped at 25 deg (default)
-    2.87 / 0.46; ``course-diagonal`` (max pitch / roll) 4.61 / 3.67 -> 3.83 / 3.49 (``docs/benchmark/mpc_model.md``).
-    These with ``track_weight=0.01, roll_weight=1`` and a 2 s horizon; the tilt-now weights at 2 s
-    (``docs/benchmark/mpc_model.md``, "The tilt now"): ``course-paper`` 3.00 / 0.46 (max / RMS pitch),
-    ``course-diagonal`` 4.54 / 3.14 (max pitch / roll, against 3.83 / 3.49), hills (20 seeds) RMS pitch / roll
-    0.045 / 0.012 against 0.089 / 0.023; the defaults (3 s; OSQP capped at 500 iterations, 50 after a backup,
-    then Clarabel; "The solver's tail"): 3.23 / 0.47, 4.59 / 2.62, 0.044 / 0.012 (the 2026-12-22 benchmark; capped at 2500
-    without the backup, 3.23 / 0.47, 4.59 / 2.48 there and 3.24 / 0.47, 4.59 / 2.54 on 2026-12-16's host: OSQP's
-    tolerance carried by the closed loop, README "See ahead").
+    - ``horizon_s`` (3.0, in [1, 3]): the plan's horizon. Against 2 s, 3 s brings the diagonal course nearer the
+      speed bound's Pareto frontier and lowers the hills' RMS a little, at a cost on the paper course's max pitch.
+    - ``preview_distances_m`` (:data:`PREVIEW_DISTANCES_M`): where the preview samples; must match the env's.
+    - ``max_weight`` (0 = off): the weight of the horizon's max |pitch| + max |roll| against the time-averaged
+      squared tilt (both in rad). It makes OSQP hit its iteration cap far more often, and on the paper course the
+      max pitch came out higher with it, so it is off.
+    - ``accel_weight`` (1e-3): the cylinder accelerations; ``centre_weight`` (1e-3): the horizon end's pull to
+      mid-stroke; ``contact_weight`` (1e4): the soft contact, per m^2 of ground twist the legs cannot follow;
+      ``stroke_margin_m`` (0.002, in P_z).
+    - ``max_iter`` (500, an integer >= 1): OSQP's iteration cap per step, beyond which the step's QP goes to
+      ``backup_solver`` (``"clarabel"``, or ``"none"``: a cap reached is then a solver failure). A high cap
+      without the backup let the field suite's curbs take the step past the 20 ms budget; the low cap and the
+      backup bound it.
+    - ``retry_iter`` (50, an integer in [1, ``max_iter``]): OSQP's cap on the step after one that went to the
+      backup: on a curb such steps come in runs, and OSQP warm-started from Clarabel's solution of the last QP
+      rarely converges on the next within ``max_iter`` either.
+    - ``preview_filter`` (1.0 = off, in (0, 1]): the new preview's weight in a running estimate of the ground
+      ahead, carried along the track by the odometry (:meth:`_filtered_preview`), for a noisy map. It costs a
+      little on a clean map, so it is off.
+    - ``contact_shift`` (True): the contact's move along the track with the plan (module docstring).
+    - ``speed_filter_s`` (2.0, >= 0; 0 = the raw measured speed): the time constant of the forward-speed
+      estimate that maps the horizon's times to distances along the track.
+    - ``shift_slope_max_deg`` (25, in [0, 90)): the steepest ground slope the contact shift uses, a clip for the
+      edges of curbs and potholes, where a linearisation along the track does not hold.
+    - ``track_weight`` (0.3, >= 0): the weight of the first knot's squared tilt (one control period ahead) beside
+      the horizon's time-weighted mean, whose weights sum to 1: feedback on the tilt now, which a plan that
+      spreads its correction over the horizon otherwise defers, step after step, while the model's small errors
+      keep the tilt at a few hundredths of a degree. It halves the hills' RMS and costs the bump courses.
+    - ``roll_weight`` (3.0, >= 0): the roll's weight against the pitch's in the tilt costs (where the two compete
+      for the legs' speed, a larger share to the roll).
+    - ``anticipate_demand`` (None = off, else a number > 0), ``anticipate_weight`` (0.03, >= 0) and
+      ``anticipate_per_axis`` (True): on a step whose preview asks the legs for at least ``anticipate_demand``
+      times their speed limit (:meth:`demand`; per axis, the pitch's and the roll's parts each, or else the legs'
+      as a whole for both), that axis's first-knot weight is ``anticipate_weight`` instead of ``track_weight``,
+      so the plan's anticipation goes before the tilt now where the legs will be short of speed (counted: the
+      JSON's ``mpc_anticipate_count``). Off by default: it brings the paper course to its bound but raises the
+      hills' and the field suite's max roll.
+
+    What each setting was measured to do, with the command that measures it (``wheelleg eval --controller mpc
+    --param K=V``), is in ``docs/benchmark/mpc_model.md``; the defaults' figures are the benchmark's
+    (``docs/benchmark/REPORT.md``). OSQP stops on a tolerance, so a rounding difference between machines can
+    change a solve's iteration count and, carried by the closed loop, a course maximum by about 0.01 deg of pitch
+    and 0.1 deg of roll.
     """
 
     name = "mpc"

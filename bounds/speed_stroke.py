@@ -17,9 +17,9 @@ The model (every approximation, numbered; each is checked by the MuJoCo replay, 
    (the Kabsch fit, eqs. 12-20) for the nonlinear check, all from :mod:`wheelleg_env.kinematics`. The Kabsch fit
    leaves the yaw and the horizontal position free; the nonlinear check then holds them at the path's (item 1),
    as the linearised contact does, and refines roll, pitch and the body height to the least squares of the four
-   wheels' heights by Gauss-Newton (:func:`pose_on_ground`). Before 2026-12-16 it kept Kabsch's own yaw and x, y:
-   at the diagonal course's 7 deg of roll that pose differed from the linearisation's by up to 12 mm of wheel
-   height, so the two models disagreed by 0.7 deg however small the step, and SCP never converged there.
+   wheels' heights by Gauss-Newton (:func:`pose_on_ground`). Kabsch's own yaw and x, y would not do: at the
+   diagonal course's 7 deg of roll that pose differs from the linearisation's by up to 12 mm of wheel height, so
+   the two models would disagree by 0.7 deg however small the step, and SCP would never converge there.
 3. **Contact**: the tyre collides as a sphere of the wheel radius (``wheelleg_env.model``), so a wheel on the
    ground has its centre on the *envelope* of that sphere rolled over the heightfield,
    ``c(x, y) = max_{u^2 + s^2 <= r^2} h(x + u, y + s) + sqrt(r^2 - u^2 - s^2)`` (:func:`wheel_envelope_height`),
@@ -42,9 +42,9 @@ The model (every approximation, numbered; each is checked by the MuJoCo replay, 
    max |roll|, or the joint excess); otherwise it is solved again about the same plan in the smaller region. A
    program stops when the models agree and its step stayed inside the trust region or no longer lowered the
    objective by 0.1 ``tol_deg``: a step the region cut is not the program's optimum yet, so SCP goes on from it in
-   a region twice as large, up to its start size (before 2026-12-16 it stopped there, and
-   on a run that starts far from its optimum read the bound high: a lateral slope's roll bound 2.30 deg instead of
-   0.02, ``tests/test_speed_bound.py``).
+   a region twice as large, up to its start size (stopping there would read the bound high on a run that starts
+   far from its optimum: on a lateral slope, a roll bound of 2.30 deg where 0.02 is reachable,
+   ``tests/test_speed_bound.py``).
 7. **Start state**: the lengths at the first knot are the run's start lengths (the env starts every cylinder at
    472 mm).
 

@@ -10,7 +10,7 @@ Two presets (``--quick`` is the default):
 * **full** - all six scenarios with their default episode counts (hills: 20 terrain seeds, insitu-random: 20
   starts, field-suite: 10 fields), no budget.
 
-How long each preset takes here is in the README (the quick one) and docs/benchmark/REPORT.md.
+How long the quick preset took is in the header of docs/benchmark/REPORT.md, with the machine it ran on.
 
 Committed policies (``policies/*/model.onnx``) join the controllers automatically unless ``include_policies``
 is off. Output in ``out_dir``: ``REPORT.md``, one PNG per scenario (controllers overlaid), ``benchmark.json``.

@@ -4,7 +4,7 @@ Every error is shown with the bound beside it: ``1.23 (0.85)`` is the controller
 the hardware allows (the tilt bound on the course; the speed-limit minimum time in situ). On a course with its
 speed-and-stroke bound computed, ``1.23 (0.85 / 1.10)`` has both: the stroke bound, then the bound of the whole
 run with the cylinder speed limit in it (``wheelleg.bounds.speed_stroke``). Missing values print
-as ``n/a``. The paper's numbers are quoted from DIGEST.md sections 5 and 6.
+as ``n/a``. The paper's numbers are quoted from its section 3.3 (Fig. 15) and section 4.3.2 (Table 3).
 """
 
 from __future__ import annotations

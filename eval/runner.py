@@ -164,7 +164,7 @@ a policy's onnxruntime). A change in any of them moves the chaotic contacts by h
 
 def _cpu_model() -> str:
     """The processor's model name (Linux's /proc/cpuinfo, else ``platform.processor()``): the same code and packages
-    on another CPU move the optimiser-driven controllers' course figures in the hundredths (README, "See ahead")."""
+    on another CPU move the optimiser-driven controllers' course figures in the hundredths (their solvers stop on tolerances, which rounding moves)."""
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:

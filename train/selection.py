@@ -17,8 +17,8 @@ Each candidate's figures (:data:`FIGURES` on every scenario) are read against a 
 (``exact`` by default) on the same scenarios, each floored at :data:`FLOOR_DEG` (0.05 deg: the paper course's
 roll target), so that a figure the reference holds to hundredths of a degree (the paper course's roll, a
 contact transient) asks for 0.05, not for the hundredths. The best candidate is, first, the one above the
-reference on the fewest figures (:func:`misses`: issue 16's targets ask a policy to beat ``exact`` on every
-figure), and among those the one with the lowest :func:`score`, the mean of ``log(candidate / max(reference,
+reference on the fewest figures (:func:`misses`: the learnt policies' targets ask a policy to beat ``exact`` on
+every figure), and among those the one with the lowest :func:`score`, the mean of ``log(candidate / max(reference,
 floor))`` (the geometric mean of the ratios). A candidate that tips over or strikes its body is never kept.
 """
 

@@ -20,11 +20,13 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "wheelleg.eval.course_bounds",  # speed-bound
     "wheelleg.eval.attribution",  # attribute
     "wheelleg.eval.prototype_fit",  # prototype-fit
+    "wheelleg.eval.manual",  # report
     "wheelleg.train.cli",  # train, export
     "wheelleg.train.rl_benchmark",  # rl-benchmark
     "wheelleg.train.tune",  # tune
     "wheelleg.train.rl_speed",  # rl-speed
     "wheelleg.deploy.cli",  # sim-robot, deploy
+    "wheelleg.sysid.cli",  # sysid
 )
 
 

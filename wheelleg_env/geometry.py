@@ -6,7 +6,7 @@ linkage lengths that are fitted to the paper's Table 2 (see :func:`fit_linkage`)
 (:mod:`wheelleg_env.model`) and the analytic attitude model (:mod:`wheelleg_env.kinematics`) both read from
 :data:`GEOMETRY`; nothing is typed twice.
 
-Conventions (DIGEST.md, "Note" lines): body frame x forward, y left, z up; SI units inside the code; the paper's
+Conventions: body frame x forward, y left, z up; SI units inside the code; the paper's
 P_z is positive *down*. Legs are ordered as the paper lists them in section 2.4 and Table 2:
 right front, left front, left rear, right rear.
 """

@@ -2,7 +2,7 @@
 
 A control step of ``WheelLeg-Course-v0`` is ten physics steps; the same step's arithmetic written as numpy calls
 on 4-element arrays cost half as much again as the physics (each numpy call has a fixed cost of about a
-microsecond; ``wheelleg bench`` measures what is left, README "Results"). These kernels do the same arithmetic as the readable numpy reference in :mod:`wheelleg_env.kinematics` and
+microsecond; ``wheelleg bench`` measures what is left: ``docs/benchmark/bench.json``). These kernels do the same arithmetic as the readable numpy reference in :mod:`wheelleg_env.kinematics` and
 :mod:`wheelleg_env.sensors` in one compiled call, and ``tests/test_hotpath.py`` holds the two to 1e-12.
 
 They are the one code path: :class:`wheelleg_env.sensors.ObservationBuilder` (the CAN runner's observation)

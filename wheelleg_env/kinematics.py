@@ -4,7 +4,7 @@ Pure numpy, batched: every function takes arrays with any leading batch shape an
 (the per-step single-pose arithmetic is compiled in :mod:`wheelleg_env.hotpath`, held to these by the tests).
 SI units (m, rad). The equations keep the paper's numbers; where we deviate, the line says why.
 
-Conventions fixed in DIGEST.md:
+The conventions, where the paper leaves them open or contradicts itself:
 
 * Euler angles Z-Y-X: the body-to-world rotation is ``Rz(yaw) @ Ry(pitch) @ Rx(roll)``. Eq. (7) prints the
   product as ``rot_x rot_y rot_z``, which does not match its own extraction eqs. (17)-(19); we use Rz Ry Rx.

@@ -4,7 +4,7 @@ diagonal variant :func:`paper_diagonal`.
 All start the robot at x = 0, y = 0 (the model's home pose) and drive it along +x; the field reaches
 :data:`~wheelleg_env.terrain.grid.BACK_MARGIN_M` behind the start and is centred on y = 0.
 
-:func:`paper` is the course of ZHANG Qing et al. (2024), section 3.3 / Fig. 13 (DIGEST.md section 5), with the
+:func:`paper` is the course of ZHANG Qing et al. (2024), section 3.3 / Fig. 13, with the
 interpretations listed in :data:`PAPER_FEATURE_SPECS`; :func:`paper_diagonal` lays the same profile at an angle so
 that pitch and roll are excited together.
 """
@@ -73,7 +73,7 @@ def slope(
 
 
 # ------------------------------------------------------------------------------------------------------
-# the paper's course (section 3.3, Fig. 13; DIGEST.md section 5)
+# the paper's course (section 3.3, Fig. 13)
 
 
 class FeatureSpec(NamedTuple):

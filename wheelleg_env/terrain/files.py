@@ -133,7 +133,7 @@ def from_array(
     4,000,000 in all (checked before the array is copied), finite, a height range <= 100 m, ``cell_size_m`` in
     (0.005, 10] m. Defaults: the start 2 m inside the -x edge and the end 2 m inside the +x edge (the field's
     middle x if it is shorter than 4 m). The robot's path (its footprint from the start to the end along y = 0)
-    must lie on the field. Warns (:class:`TerrainWarning`) on a slope under the path past the climbing limit or
+    must lie on the field. Warns (:class:`~wheelleg_env.terrain.files.TerrainWarning`) on a slope under the path past the climbing limit or
     a field much wider than long.
     """
     h = check_height_grid(heights_m)
@@ -907,7 +907,7 @@ def from_file(
 
     See the module docstring for the formats, the placement (``heading_deg``, ``origin_xy``: the start in the
     file's frame, metres), the resampling (``resample``), the no-data rule (``fill_nodata``) and the checks.
-    Raises :class:`TerrainFileError` (a ValueError) with one line naming the file, what was wrong and what is
+    Raises :class:`~wheelleg_env.terrain.files.TerrainFileError` (a ValueError) with one line naming the file, what was wrong and what is
     allowed.
     """
     p = Path(path)

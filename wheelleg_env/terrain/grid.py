@@ -17,8 +17,8 @@ terrain: 9-11 samples on each 15 / 30 deg ramp of the paper course (0.87-1.12 m 
 cell, less than the tyre itself rounds them. It is a whole fraction of the track (the 0.73 m between the left and
 right wheel mid-planes) so that the left and right wheels cross identical cells: MuJoCo splits each cell into two
 triangle prisms and a tyre touching near a cell edge gets a contact from each, so the contact count - and with it
-the tyre's sink - pulses as a wheel rolls across the grid. With the 0.1 m cell of earlier versions the two sides
-pulsed out of phase and put 0.009 deg RMS of roll (0.016 deg peak) into the body on the paper course, which is
+the tyre's sink - pulses as a wheel rolls across the grid. With a 0.1 m cell the two sides pulsed
+out of phase and put 0.009 deg RMS of roll (0.016 deg peak) into the body on the paper course, which is
 level across; at track / 7 the same run with the cylinders held shows 0.0003 deg RMS (``tests/test_terrain.py``).
 MuJoCo's hfield collision visits every cell under each colliding geom's bounding box, so the field's *size*
 costs only memory and compile time, but its *resolution* costs step time: measured on the paper course (2 ms
@@ -46,7 +46,7 @@ from wheelleg_env.geometry import GEOMETRY
 BACK_MARGIN_M = 4.0
 #: A course ends this far before the field's +x edge (the robot is 1.9 m long: its nose stays on the field).
 END_MARGIN_M = 3.0
-#: Limits checked on every Terrain (and so on :func:`from_array`).
+#: Limits checked on every Terrain (and so on :func:`~wheelleg_env.terrain.files.from_array`).
 MIN_CELL_SIZE_M = 0.005  # exclusive
 MAX_CELL_SIZE_M = 10.0  # inclusive
 #: Default cell of every built-in terrain: the track (left to right wheel mid-plane) / 7, see the module docstring.
@@ -57,7 +57,7 @@ MAX_CELLS = 4_000_000  # 16 MB of float32 hfield data; build_model() compiles 20
 MAX_HEIGHT_RANGE_M = 100.0
 #: Default base thickness of the hfield below its lowest point (MuJoCo's ``size[3]``).
 HFIELD_DEPTH_M = 0.5
-#: The robot's climbing limit (Table 1: max climbable slope): :func:`hills` never exceeds it.
+#: The robot's climbing limit (Table 1: max climbable slope): :func:`~wheelleg_env.terrain.fields.hills` never exceeds it.
 CLIMB_LIMIT_DEG = 30.0
 
 
