@@ -18,7 +18,7 @@ speed, the episode limit, the robot's declared geometry and limits, the problem 
 (:func:`settings_key`), in ``$WHEELLEG_CACHE_DIR`` (default ``~/.cache/wheelleg/speed_bound``). Every setting is
 checked before the cache is read; a call that asks for settings gets a result computed with them, and one that
 asks for none the run's committed (or cached) result, whatever settings it needed (:func:`episode_bound`). The
-built-in courses' results are committed in ``eval/speed_bound_cache/`` and read first; a miss anywhere recomputes
+built-in courses' results are committed in ``data/speed_bound/`` (:mod:`wheelleg.data`) and read first; a miss anywhere recomputes
 (minutes: the paper course is ~2.5 min of SCP on this machine). The key needs exact's run of the episode (seconds;
 once per process and episode).
 """
@@ -53,7 +53,9 @@ PATH_TOL_M = 0.05
 #: recomputed: ``rekeyed_from`` in each file names its key under 3).
 CACHE_VERSION = "speed-bound/4"
 #: Committed results of the built-in courses.
-COMMITTED_CACHE_DIR = Path(__file__).with_name("speed_bound_cache")
+#: (``data/speed_bound/`` beside this package: in a checkout, the repository's data folder; installed, the package
+#: data of ``wheelleg.data``, which the build puts beside ``wheelleg.eval`` the same way)
+COMMITTED_CACHE_DIR = Path(__file__).resolve().parents[1] / "data" / "speed_bound"
 
 
 def cache_dir() -> Path:

@@ -279,7 +279,7 @@ def test_a_cached_bound_answers_only_the_settings_it_was_computed_with(tmp_path,
     assert len(calls) == 3 and offset.key.split("-")[0] != first.key.split("-")[0]
 
 
-#: The committed bounds (eval/speed_bound_cache/), re-keyed from cache speed-bound/3, and the values they hold.
+#: The committed bounds (data/speed_bound/), re-keyed from cache speed-bound/3, and the values they hold.
 COMMITTED = {
     "course-paper": ("32be7130589578f518930fc3-e21332b7a11b", "5a63b0dd52ce0a63e1fa2d4c", 2.999163829595499),
     "course-diagonal": ("e5bb258de5de038907a54ab8-7972444bf00c", "0de2004903811ac507f1678c", 1.6859615833261659),

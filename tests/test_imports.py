@@ -65,7 +65,8 @@ def test_every_module_of_the_env_package_has_a_floor():
     assert modules - named == set(), f"modules without a floor in pyproject.toml's layers: {sorted(modules - named)}"
     assert set(config["root_packages"]) == {"wheelleg", "wheelleg_env"}
     rooms = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"])
-    code_rooms = {r for r in rooms if r.count(".") == 1 and r != "wheelleg.policies"} | {"wheelleg.cli"}
+    code_rooms = {r for r in rooms if r.count(".") == 1 and r not in ("wheelleg.policies", "wheelleg.data")}
+    code_rooms |= {"wheelleg.cli"}
     assert code_rooms - named == set(), f"rooms without a floor in pyproject.toml's layers: {sorted(code_rooms - named)}"
 
 

@@ -73,6 +73,7 @@ def test_the_wheel_holds_one_namespace_and_the_policies(wheel):
         assert f"wheelleg/policies/{name}/model.onnx" in names
     assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names)
     assert "wheelleg/deploy/wheelleg.dbc" in names and "wheelleg/train/recipes/ppo-dagger-exact.yml" in names
+    assert sum(n.startswith("wheelleg/data/speed_bound/") and n.endswith(".json") for n in names) == 3
 
 
 def test_installed_outside_the_repository(installed, tmp_path):
@@ -106,3 +107,6 @@ def test_installed_outside_the_repository(installed, tmp_path):
     rep = json.loads(report.read_text())
     assert rep["controller"] == "policy:ppo-dagger-exact" and rep["safe_stops"] == [], rep
     assert rep["end_reason"] == "duration" and rep["final_abs_roll_deg"] < 0.5
+    found = subprocess.check_output([installed / "python", "-c", "from wheelleg.eval import course_bounds as c; "
+                                     "print(len(list(c.COMMITTED_CACHE_DIR.glob('*.json'))))"], cwd=tmp_path, text=True)
+    assert found.strip() == "3"  # the committed bounds ship with the wheel and are found where it installs them
