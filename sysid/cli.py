@@ -69,7 +69,9 @@ def run(args: argparse.Namespace) -> int:
         write_report(result, args.report)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result.as_dict(), indent=2, default=_default) + "\n")
+        from wheelleg.sysid.report import json_default
+
+        args.json.write_text(json.dumps(result.as_dict(), indent=2, default=json_default) + "\n")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     result.preset.to_yaml(args.out)  # whole or not at all (a temporary file, renamed)
     for k, e in result.estimates.items():
@@ -77,13 +79,3 @@ def run(args: argparse.Namespace) -> int:
         print(f"{k:22s} {e.value * scale:11.5g}{unit}  95 % [{e.low * scale:.5g}, {e.high * scale:.5g}]")
     print(f"sysid: wrote {args.out}" + (f", report in {args.report}" if args.report else ""))
     return 0
-
-
-def _default(o: Any) -> Any:
-    import numpy as np
-
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)

@@ -56,11 +56,12 @@ def write_report(result: Any, out_dir: str | Path) -> list[Path]:
     md = out / "estimates.md"
     md.write_text("\n".join(lines))
     js = out / "fit.json"
-    js.write_text(json.dumps(result.as_dict(), indent=2, default=_default) + "\n")
+    js.write_text(json.dumps(result.as_dict(), indent=2, default=json_default) + "\n")
     return [png, md, js]
 
 
-def _default(o: Any) -> Any:
+def json_default(o: Any) -> Any:
+    """``json.dumps``'s ``default`` for the fit's records: numpy scalars and arrays as Python's, anything else as text."""
     if isinstance(o, np.generic):
         return o.item()
     if isinstance(o, np.ndarray):
