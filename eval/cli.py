@@ -243,13 +243,7 @@ def controller_spec(args: argparse.Namespace) -> ControllerSpec:
     and checked once (``wheelleg eval`` and ``wheelleg deploy`` alike): an unknown name, parameter or value, or a
     parameter given to a policy, is refused before anything runs, naming what is allowed."""
     params = once_each(getattr(args, "param", None), "param")
-    try:
-        return ControllerSpec.parse(args.controller, params, allow_pickle=bool(getattr(args, "allow_pickle", False)))
-    except ValueError as exc:
-        if params and str(exc).startswith("parameters ("):
-            raise ValueError(f"--param is for a scripted controller ({', '.join(BASELINE_NAMES)}); a policy takes "
-                             f"none") from None
-        raise
+    return ControllerSpec.parse(args.controller, params, allow_pickle=bool(getattr(args, "allow_pickle", False)))
 
 
 def kv_argument(flag: str) -> Callable[[str], tuple[str, Any]]:
