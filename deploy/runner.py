@@ -53,7 +53,6 @@ from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-import can
 import numpy as np
 
 from wheelleg.deploy.bus import BusLike
@@ -63,7 +62,6 @@ from wheelleg.deploy.dbc import (
     CONTROL_MESSAGE,
     HEARTBEAT_MESSAGE,
     LEG_TAGS,
-    PC_NODE,
     SENSOR_MESSAGES,
     SPEED_COMMAND_SIGNALS,
     VCU_FAULT_SIGNALS,
@@ -80,6 +78,7 @@ from wheelleg.deploy.dbc import (
     load_dbc,
 )
 from wheelleg.deploy.realtime import Histogram, TickGc, TickTiming
+from wheelleg.deploy.transport import Transport, as_transport
 from wheelleg.deploy.safety import (
     STALE_CYCLES,
     CommandLimiter,
@@ -108,8 +107,9 @@ SAFE_STOP_CAUSES: tuple[str, ...] = (
     "arm_timeout",  # no data or no arming within the arming timeout
     "sigint",  # Ctrl-C
     "stop_requested",  # Runner.request_stop()
+    "topic_mismatch",  # ROS 2: a topic with an endpoint of another type, or incompatible QoS
+    "no_publishers",  # ROS 2: no publisher on one of the robot's topics after the start-up time
 )
-_BUS_ERRORS = (can.CanError, OSError)
 
 
 @dataclass
@@ -177,11 +177,15 @@ class RunStats(IgnoredFrames):
 
 
 class Runner:
-    """Runs ``controller`` on the robot behind ``bus`` (see the module docstring)."""
+    """Runs ``controller`` on the robot behind ``bus`` (see the module docstring).
+
+    ``bus`` is the transport (:class:`wheelleg.deploy.transport.Transport`: CAN, ROS 2) or a python-can bus, which
+    is carried by a :class:`~wheelleg.deploy.transport.CanTransport`. The core is the same for every transport.
+    """
 
     def __init__(
         self,
-        bus: BusLike,
+        bus: BusLike | Transport,
         controller: Any,
         clock: Clock,
         robot: RobotSpec | None = None,
@@ -190,11 +194,12 @@ class Runner:
         recorder: Any = None,
         rerun: Any = None,
     ):
-        self.bus = bus
         self.controller = controller
         self.clock = clock
         self.robot = robot or RobotSpec()
         self.dbc = dbc or load_dbc()
+        self.transport = as_transport(bus, self.dbc, pc=True)
+        self.bus = getattr(self.transport, "bus", None)  # the python-can bus under a CAN transport
         self.config = config or RunnerConfig()
         self.recorder = recorder
         self.rerun = rerun
@@ -217,7 +222,6 @@ class Runner:
         self.state = RunnerState.WAIT_DATA
         self.mode_request = ModeRequest.DISABLE
         self._sent_request: ModeRequest | None = None
-        self._tx_counter = {name: 0 for name in self.dbc.messages_from(PC_NODE)}
         self._next_due = {CONTROL_MESSAGE: -math.inf, HEARTBEAT_MESSAGE: -math.inf}
         self._fault: tuple[str, str] | None = None  # raised while draining, acted on in the same tick
         self._stop_request: tuple[str, str] | None = None
@@ -274,6 +278,7 @@ class Runner:
         with self._sigint(), (self.gc if self.gc is not None else nullcontext()):
             t0 = self.clock.now_s()  # after the collector's start-up pass
             self._t_start = t0
+            self.transport.start(t0)
             k = 0
             while True:
                 start = self.clock.now_s()
@@ -333,6 +338,7 @@ class Runner:
             self._send_stopped(now)
         else:
             self._tick_active(now)
+        self.transport.flush(now)
         if self._t_stopped is not None and now - self._t_stopped >= self.config.post_stop_s - 1e-9:
             self.finished = True
         if self.recorder is not None:
@@ -432,38 +438,42 @@ class Runner:
         self.stats.rejected_by_reason[reason] = self.stats.rejected_by_reason.get(reason, 0) + 1
 
     def _drain(self, now: float) -> None:
-        while True:
-            try:
-                msg = self.bus.recv(timeout=0.0)
-            except _BUS_ERRORS as exc:
-                self._fault = self._fault or ("bus_error", f"receive failed: {type(exc).__name__}: {exc}")
+        for inbound in self.transport.receive(now):
+            if inbound.kind == "receive_failed":
+                self._fault = self._fault or ("bus_error", inbound.detail)
                 return
-            if msg is None:
+            if inbound.kind == "fault":
+                self._fault = self._fault or (inbound.reason, inbound.detail)
                 return
             self.stats.frames_received += 1
-            if msg.is_error_frame:
+            if inbound.kind == "error_frame":
                 self.stats.error_frames += 1
-                self._fault = self._fault or ("bus_error", f"error frame 0x{msg.arbitration_id:X} received")
+                self._fault = self._fault or ("bus_error", inbound.detail)
                 continue
-            ignored = self.dbc.ignore_reason(msg, pc=True)
-            if ignored is not None:
-                self.stats.ignore(ignored)
+            if inbound.kind == "ignored":
+                self.stats.ignore(inbound.reason)
+                continue
+            if inbound.kind == "rejected":
+                self._reject(inbound.reason)
                 continue
             try:
-                d = self.dbc.decode(msg)
-                self.counters.check(d.message, d.counter)
-                flag = VALIDITY_SIGNALS.get(d.message)
-                if flag is not None and not d.values[flag]:
-                    raise FrameRejected("flagged_invalid", d.message, f"{flag} = 0: the sender marks its data invalid")
-                self.plausibility.check(d.message, d.values, now)
+                for message, values, counter in inbound.parts:
+                    if counter is not None:
+                        self.counters.check(message, counter)
+                    flag = VALIDITY_SIGNALS.get(message)
+                    if flag is not None and not values[flag]:
+                        raise FrameRejected("flagged_invalid", message, f"{flag} = 0: the sender marks its data invalid")
+                    self.plausibility.check(message, values, now)
             except FrameRejected as rej:
                 self._reject(rej.reason)
                 continue
             self.stats.frames_accepted += 1
-            self.stats.frames_lost += self.counters.accept(d.message, d.counter)
-            self.plausibility.accept(d.message, d.values, now)
-            self.latest[d.message] = d.values
-            self.staleness.mark(d.message, now)
+            for message, values, counter in inbound.parts:
+                if counter is not None:
+                    self.stats.frames_lost += self.counters.accept(message, counter)
+                self.plausibility.accept(message, values, now)
+                self.latest[message] = values
+                self.staleness.mark(message, now)
 
     def _vcu_state(self) -> VcuState | None:
         v = self.latest.get(VCU_STATUS_MESSAGE)
@@ -510,9 +520,7 @@ class Runner:
     # sending
     # ----------------------------------------------------------------------------------------------
     def _send(self, message: str, values: dict[str, float], now: float) -> None:
-        msg = self.dbc.encode(message, values, self._tx_counter[message], timestamp_s=now)
-        self.bus.send(msg)
-        self._tx_counter[message] = (self._tx_counter[message] + 1) % 16
+        self.transport.send(message, values, now)
         self.stats.frames_sent += 1
 
     def _command_values(self, speeds_m_s: np.ndarray) -> dict[str, float]:
@@ -548,7 +556,7 @@ class Runner:
             self._send_command(speeds_m_s, now)
         except EncodeRefused as exc:
             self._safe_stop(now, "encode_refused", str(exc))
-        except _BUS_ERRORS as exc:
+        except self.transport.send_errors as exc:
             self.stats.send_failures += 1
             self._safe_stop(now, "send_failed", f"{type(exc).__name__}: {exc}")
 
@@ -622,6 +630,7 @@ class Runner:
         ]
         out.update(stats)
         out["errors_after_stop"] = list(self._errors_after_stop)
+        out.update(self.transport.report())  # nothing over CAN; the ROS 2 transport's topics and QoS events
         out["commands_sent"] = self.commands_sent
         # the controller's own counts (mpc: solves, backup solves, fall-backs to the last plan), as `wheelleg eval`'s
         stats_fn = getattr(self.controller, "run_stats", None)

@@ -25,7 +25,9 @@ from wheelleg.deploy.bus import BusLike, make_bus
 from wheelleg.deploy.clock import Clock, LockstepClock, MonotonicClock
 from wheelleg.deploy.realtime import TickGc
 from wheelleg.deploy.recording import BusRecorder, RerunRecorder
+from wheelleg.deploy.dbc import load_dbc
 from wheelleg.deploy.runner import Runner, RunnerConfig
+from wheelleg.deploy.transport import CanTransport
 from wheelleg.deploy.sim_robot import EnvPlant, Plant, SimRobot
 from wheelleg_env.robot import RobotSpec
 
@@ -80,6 +82,7 @@ def sil_session(
     record_env_observations: bool = False,
     wrap_sim_bus: BusWrapper | None = None,
     wrap_runner_bus: BusWrapper | None = None,
+    mcap_path: str | Path | None = None,
 ) -> Iterator[SilSession]:
     """The runner, the simulated robot (``WheelLeg-InSitu-v0``, Table 3 ``case``) and the recorders, wired."""
     if not realtime and interface != "virtual":
@@ -116,5 +119,13 @@ def sil_session(
         if isinstance(clock, LockstepClock):
             clock.add_hook(sim.advance_to)
         sim.start()
-        runner = Runner(runner_bus, controller, clock, robot, config=config, recorder=recorder, rerun=rerun)
+        runner_side: BusLike | CanTransport = runner_bus
+        if mcap_path is not None:  # the runner's traffic as ROS 2 messages (simulated times in lock-step)
+            from wheelleg.deploy.mcap_log import McapLog, McapTap
+
+            log = McapLog(mcap_path, metadata={"command": "deploy --sim", "transport": "can"})
+            stack.callback(log.close)
+            dbc = load_dbc()
+            runner_side = CanTransport(runner_bus, dbc, pc=True, tap=McapTap(log, dbc, lockstep=not realtime))
+        runner = Runner(runner_side, controller, clock, robot, config=config, recorder=recorder, rerun=rerun)
         yield SilSession(runner, sim, clock, plant, realtime)

@@ -35,7 +35,6 @@ from contextlib import nullcontext as _NoGc
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-import can
 import numpy as np
 
 from wheelleg.deploy.bus import BusLike
@@ -58,6 +57,8 @@ from wheelleg.deploy.dbc import (
 )
 from wheelleg.deploy.realtime import TickGc, TickTiming
 from wheelleg.deploy.safety import STALE_CYCLES, CounterTracker
+from wheelleg.deploy.transport import Transport, as_transport
+from wheelleg_env.geometry import LEG_NAMES
 from wheelleg_env.sensors import SensorFrame
 
 #: A cylinder this close to a stroke end reports AtMin / AtMax (m).
@@ -141,6 +142,44 @@ class EnvPlant:
             self.fault = str(info.get("termination") or "terminated")
         return self._frame()
 
+    def extras(self) -> Any:
+        """What a ROS 2 robot publishes beyond the bus (:class:`wheelleg.deploy.ros2_msgs.RobotExtras`): the body's
+        pose (the free joint's), the wheels' joint angles and speeds, the attitude sensor's nominal noise."""
+        from wheelleg.deploy.ros2_msgs import RobotExtras
+
+        u = self.unwrapped
+        if getattr(self, "_wheel_adr", None) is None:
+            import mujoco
+
+            from wheelleg_env.names import wheel_joint
+
+            ids = [mujoco.mj_name2id(u.model, mujoco.mjtObj.mjOBJ_JOINT, wheel_joint(leg)) for leg in LEG_NAMES]
+            self._wheel_adr = ([int(u.model.jnt_qposadr[i]) for i in ids], [int(u.model.jnt_dofadr[i]) for i in ids]) \
+                if all(i >= 0 for i in ids) else ([], [])
+            self._free = int(u.model.njnt) > 0 and int(u.model.jnt_type[0]) == int(mujoco.mjtJoint.mjJNT_FREE)
+        qadr, dadr = self._wheel_adr
+        d = u.data
+        pose = None
+        if self._free:
+            w, x, y, z = (float(v) for v in d.qpos[3:7])
+            pose = ((float(d.qpos[0]), float(d.qpos[1]), float(d.qpos[2])), (x, y, z, w))
+        real = getattr(u, "realism", None)
+        noise = float(real["imu_noise_rad"].value) if real is not None and "imu_noise_rad" in real.params else 0.0
+        return RobotExtras(
+            pose=pose,
+            wheel_position_rad=tuple(float(d.qpos[a]) for a in qadr) if qadr else None,
+            wheel_velocity_rad_s=tuple(float(d.qvel[a]) for a in dadr) if dadr else None,
+            attitude_noise_rad=noise,
+        )
+
+    def set_drive_speed(self, speed_m_s: float) -> None:
+        """The course driver's speed set-point (m/s); ValueError where the env has no driver (in situ)."""
+        u = self.unwrapped
+        if not hasattr(u, "speed_m_s"):
+            raise ValueError(f"{self.env.spec.id if self.env.spec else type(u).__name__} has no driver (in situ: the "
+                             "wheels are held); run sim-robot --env course to drive")
+        u.speed_m_s = float(speed_m_s)
+
     def close(self) -> None:
         self.env.close()
 
@@ -163,20 +202,25 @@ class SimStats(IgnoredFrames):
 
 
 class SimRobot:
-    """The simulated robot and its vehicle controller on ``bus`` (see the module docstring)."""
+    """The simulated robot and its vehicle controller on ``bus`` (see the module docstring).
+
+    ``bus``: the transport (:class:`wheelleg.deploy.transport.Transport`: CAN, ROS 2) or a python-can bus, carried by
+    a :class:`~wheelleg.deploy.transport.CanTransport`; the vehicle controller is the same on every transport.
+    """
 
     def __init__(
         self,
-        bus: BusLike,
+        bus: BusLike | Transport,
         plant: Plant,
         dbc: WheelLegDbc | None = None,
         *,
         start_time_s: float = 0.0,
         stale_cycles: float = STALE_CYCLES,
     ):
-        self.bus = bus
         self.plant = plant
         self.dbc = dbc or load_dbc()
+        self.transport = as_transport(bus, self.dbc, pc=False, count_failed_sends=True)
+        self.bus = getattr(self.transport, "bus", None)  # the python-can bus under a CAN transport
         self.time_s = float(start_time_s)
         self._t0 = self.time_s
         self.cmd_timeout_s = stale_cycles * self.dbc.cycle_time_s(CMD_MESSAGE)
@@ -188,11 +232,12 @@ class SimRobot:
         self._t_cmd: float | None = None
         self._t_heartbeat: float | None = None
         self._last_request: ModeRequest | None = None
-        self._counters = {name: 0 for name in self.dbc.messages_from(exclude=PC_NODE)}
+        self._published = self.dbc.messages_from(exclude=PC_NODE)  # every node's messages but the PC's
         self._rx_counters = CounterTracker()
         self._next_due: dict[str, float] = {}
         self._status_dirty = False
         self.frame: SensorFrame | None = None
+        self.transport_fault = ""  # why the transport could not go on (the robot then stays DISABLED)
         self.stats = SimStats()
         self._si_speed = self.dbc.si_per_unit(CMD_MESSAGE, SPEED_COMMAND_SIGNALS[0])
 
@@ -202,11 +247,12 @@ class SimRobot:
     def start(self) -> None:
         """Reset the plant and publish every frame once (time ``start_time_s``)."""
         self.frame = self.plant.reset()
+        self.transport.start(self.time_s)
         # inside a real-time loop's collector (``wheelleg sim-robot``): the reset's objects are start-up too, frozen
         # before the first frame goes out, so that neither the first full pass between ticks scans them nor
         # freezing them later leaves a gap after the first frames (a runner already listening would judge it stale)
         TickGc.freeze_if_held()
-        for name in self._counters:
+        for name in self._published:
             self._next_due[name] = self.time_s
         self._publish_due(self.time_s)
 
@@ -218,6 +264,7 @@ class SimRobot:
         self._receive()
         if self._status_dirty:  # a state change is announced at once, not at the next cycle
             self._send(VCU_STATUS_MESSAGE, self._values()[VCU_STATUS_MESSAGE], self.time_s)
+            self.transport.flush(self.time_s)
             self._status_dirty = False
         dt = self.plant.dt_s
         while self.time_s + dt <= t_s + 1e-9:
@@ -313,6 +360,8 @@ class SimRobot:
         self._last_request = request
         if self.state == VcuState.FAULT:
             return  # latched
+        if self.transport_fault and request != ModeRequest.DISABLE:
+            return  # the transport failed: no enabling, no arming
         if request == ModeRequest.DISABLE:
             self.cmd_speed_m_s[:] = 0.0
             before = dict(self.faults)
@@ -338,22 +387,27 @@ class SimRobot:
 
     def _receive(self) -> None:
         t = self.time_s
-        while True:
-            try:
-                msg = self.bus.recv(timeout=0.0)
-            except (can.CanError, OSError):
+        for inbound in self.transport.receive(t):
+            if inbound.kind == "receive_failed":
                 self.stats.receive_failures += 1
                 return
-            if msg is None:
+            if inbound.kind == "fault":  # the transport cannot go on (a ROS 2 topic of the wrong type): stop
+                if not self.transport_fault:
+                    self.transport_fault = f"{inbound.reason}: {inbound.detail}"
+                    self.cmd_speed_m_s[:] = 0.0
+                    if self.state in (VcuState.ENABLED, VcuState.ARMED):
+                        self._set_state(VcuState.DISABLED, t)
                 return
             self.stats.frames_received += 1
-            ignored = "error_frame" if msg.is_error_frame else self.dbc.ignore_reason(msg, pc=False)
-            if ignored is not None:
-                self.stats.ignore(ignored)
+            if inbound.kind in ("ignored", "error_frame"):
+                self.stats.ignore(inbound.reason or "error_frame")
                 continue
             try:
-                d = self.dbc.decode(msg)
-                self._rx_counters.accept(d.message, d.counter)
+                if inbound.kind == "rejected":
+                    raise FrameRejected(inbound.reason, "", inbound.detail)
+                for message, _, counter in inbound.parts:
+                    if counter is not None:
+                        self._rx_counters.accept(message, counter)
             except FrameRejected as rej:
                 self.stats.frames_rejected += 1
                 self.stats.rejected_by_reason[rej.reason] = self.stats.rejected_by_reason.get(rej.reason, 0) + 1
@@ -361,14 +415,18 @@ class SimRobot:
                 self.faults["bad_frame"] = 1
                 continue
             self.stats.frames_accepted += 1
-            if d.message == CMD_MESSAGE:
-                self.cmd_speed_m_s = np.array([d.values[s] for s in SPEED_COMMAND_SIGNALS]) * self._si_speed
-                self._t_cmd = t
-                self.stats.commands_applied += 1
-            elif d.message == CONTROL_MESSAGE:
-                self._on_mode_request(ModeRequest(int(d.values["PC_ModeRequest"])), t)
-            elif d.message == HEARTBEAT_MESSAGE:
-                self._t_heartbeat = t
+            for message, values, _ in inbound.parts:
+                self._on_message(message, values, t)
+
+    def _on_message(self, message: str, values: dict[str, float], t: float) -> None:
+        if message == CMD_MESSAGE:
+            self.cmd_speed_m_s = np.array([values[s] for s in SPEED_COMMAND_SIGNALS]) * self._si_speed
+            self._t_cmd = t
+            self.stats.commands_applied += 1
+        elif message == CONTROL_MESSAGE:
+            self._on_mode_request(ModeRequest(int(values["PC_ModeRequest"])), t)
+        elif message == HEARTBEAT_MESSAGE:
+            self._t_heartbeat = t
 
     # ----------------------------------------------------------------------------------------------
     # publishing
@@ -398,7 +456,7 @@ class SimRobot:
 
     def _publish_due(self, t_s: float) -> None:
         values = None
-        for name in self._counters:
+        for name in self._published:
             due = self._next_due[name] <= t_s + 1e-9
             if name == VCU_STATUS_MESSAGE and self._status_dirty:
                 due = True
@@ -412,14 +470,14 @@ class SimRobot:
                 self._next_due[name] = max(self._next_due[name] + cycle, t_s + 0.5 * cycle)
             if name == VCU_STATUS_MESSAGE:
                 self._status_dirty = False
+        if values is not None:
+            self.transport.flush(t_s)
 
     def _send(self, name: str, values: dict[str, float], t_s: float) -> None:
         # a sensor saturates at its measurement range rather than sending an unencodable value
-        msg = self.dbc.encode(name, self.dbc.saturate(name, values), self._counters[name], timestamp_s=t_s)
-        self._counters[name] = (self._counters[name] + 1) % 16
         try:
-            self.bus.send(msg)
-        except (can.CanError, OSError):  # a node whose transceiver fails just stays silent
+            self.transport.send(name, self.dbc.saturate(name, values), t_s)
+        except self.transport.send_errors:  # a node whose transceiver fails just stays silent
             self.stats.send_failures += 1
             return
         self.stats.frames_sent += 1
@@ -445,6 +503,9 @@ class SimRobot:
             "steps": s.steps,
             "state_changes": [{"time_s": t, "state": st} for t, st in s.state_changes],
         }
+        out.update(self.transport.report())  # nothing over CAN; the ROS 2 transport's topics and QoS events
+        if self.transport_fault:
+            out["transport_fault"] = self.transport_fault
         timing = getattr(self, "timing", None)
         if timing is not None:
             out["timing"] = timing.report()
