@@ -23,7 +23,23 @@ state, small changes over the horizon):
 * the limits: the cylinder speed (``|dL/dt| <= v_max``, as ``|dP_z/dt| <= k_i v_max`` with ``k_i = dP_z/dL`` at the
   measured length) and the stroke (with ``stroke_margin_m``), hard; the contact hard too except for a twist of the
   ground that the legs cannot follow, which is a slack with a heavy weight (a noisy preview asks for twists no leg
-  can follow; they must cost, not make the program infeasible).
+  can follow; they must cost, not make the program infeasible);
+* the body's ground clearance (``clearance_m``), where it comes near: ten points of the underside's long edges
+  (:func:`clearance_points_body`: the corners and three between on each side) kept ``clearance_m`` above the
+  ground under them at every knot up to ``clearance_horizon_s`` (1 s):
+  ``dZ_j + a_k dpitch_j + b_k droll_j + e_j >= clearance_m - z_k + G_kj``, with ``z_k`` the point's height above the
+  body origin in the level frame, ``a_k``, ``b_k`` its partials (as the wheels' ``a``, ``b``, for a rigid point)
+  and ``G_kj`` the ground under it at knot ``j`` from the same preview (:meth:`MPCController.clearance`: each
+  track's preview at the point's distance ahead of its wheel, on that wheel's ground, interpolated across the two
+  tracks); soft, a slack ``e_j`` per knot at ``clearance_weight`` per m^2. The rows are added only on a step whose
+  plan, solved without them, comes within ``clearance_trigger_m`` of the margin (now or at a knot up to
+  ``clearance_horizon_s``): that step's QP is solved again with them, warm-started from that plan. Elsewhere the
+  QP is the one without them, so where the body stays clear the controller is what it was without the constraint,
+  bit for bit. (The far end of the horizon, which the next steps revise, is left out: there the plans on the field
+  suite's pothole fields cross the ground for a knot or two, 2.5 s ahead, where the body never came within 55 mm
+  of it.) Without the rows, on a cross slope pitted under its uphill track (the field suite's
+  ``cross-slope-potholes``) the plan let the legs settle lower pothole by pothole (the heave is almost free) until
+  the body struck the ground.
 
 The program (a QP, solved by OSQP directly: the matrices' pattern is fixed at construction, each step only updates
 values, and OSQP warm-starts from the last solution) minimises the time-weighted squared tilt over the horizon, a
@@ -56,6 +72,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+from types import SimpleNamespace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -72,6 +89,23 @@ BACKUP_SOLVERS: tuple[str, ...] = ("clarabel", "none")
 
 #: Preview samples the controller asks for (m ahead of each wheel; the first behind it, for the tyre's envelope).
 PREVIEW_DISTANCES_M: tuple[float, ...] = tuple(float(v) for v in np.round(np.arange(-0.2, 2.0 + 1e-9, 0.05), 3))
+
+
+#: The body's lowest points, in the body frame, whose clearance the plan keeps (``clearance_m``): five along each long
+#: edge of the underside (its corners, :attr:`~wheelleg_env.geometry.RobotGeometry.body_corners_underside_m`, and
+#: three between), the right edge's then the left's. The underside is flat, so over ground that the preview sees as
+#: linear across the body these are its lowest points; along the track the ground between the points may be higher
+#: (a rock the size of a quarter of the body), which the margin has to cover.
+def clearance_points_body(geometry: Any, per_edge: int = 5) -> np.ndarray:
+    """(2 * per_edge, 3) points of the underside's long edges, body frame (right edge first, rear to front)."""
+    xs = np.linspace(-geometry.body_length_m / 2, geometry.body_length_m / 2, per_edge)
+    z = -geometry.body_height_m / 2
+    return np.array([(x, side * geometry.body_width_m / 2, z) for side in (-1.0, 1.0) for x in xs])
+
+
+#: The largest clearance margin and trigger distance ``MPCParams`` takes (m): the body's clearance at mid-stroke on
+#: flat ground is 0.21 m.
+CLEARANCE_MAX_M: float = 0.2
 
 
 #: The constraint matrix's entries as they are collected: (rows, columns, values).
@@ -131,6 +165,10 @@ class MPCParams:
     anticipate_demand: float | None = None
     anticipate_weight: float = 0.03
     anticipate_per_axis: bool = True
+    clearance_m: float | None = 0.002
+    clearance_trigger_m: float = 0.001
+    clearance_weight: float = 1e5
+    clearance_horizon_s: float = 1.0
 
     def __post_init__(self) -> None:
         if not (1.0 <= self.horizon_s <= 3.0):
@@ -148,6 +186,21 @@ class MPCParams:
         if a is not None and not (math.isfinite(a) and a > 0):
             raise ValueError(f"anticipate_demand must be None (off) or a finite number > 0 (the preview's demand, "
                              f"in units of the legs' speed limit); got {a}")
+        c = self.clearance_m
+        if c is not None and not (isinstance(c, (int, float, np.integer, np.floating)) and not isinstance(c, bool)
+                                  and math.isfinite(c) and 0.0 <= c <= CLEARANCE_MAX_M):
+            raise ValueError(f"clearance_m must be None or 0 (off) or a margin in (0, {CLEARANCE_MAX_M:g}] m between "
+                             f"the body's underside and the ground under it; got {c!r}")
+        if not (math.isfinite(self.clearance_weight) and self.clearance_weight > 0):
+            raise ValueError(f"clearance_weight must be a finite number > 0 (per m^2 of the clearance's slack); got "
+                             f"{self.clearance_weight}")
+        if not (math.isfinite(self.clearance_horizon_s) and 0.0 < self.clearance_horizon_s <= self.horizon_s):
+            raise ValueError(f"clearance_horizon_s must be in (0, horizon_s = {self.horizon_s:g}] s (how far ahead "
+                             f"the plan keeps its clearance); got {self.clearance_horizon_s}")
+        t = self.clearance_trigger_m
+        if not (math.isfinite(t) and 0.0 < t <= CLEARANCE_MAX_M):
+            raise ValueError(f"clearance_trigger_m must be in (0, {CLEARANCE_MAX_M:g}] m (how near the margin the "
+                             f"predicted clearance comes before the plan gets the clearance rows); got {t}")
         for label in ("anticipate_per_axis", "contact_shift"):
             if not isinstance(getattr(self, label), (bool, np.bool_)):
                 raise ValueError(f"{label} must be True or False; got {getattr(self, label)!r}")
@@ -203,6 +256,15 @@ class MPCController(Controller):
       keep the tilt at a few hundredths of a degree. It halves the hills' RMS and costs the bump courses.
     - ``roll_weight`` (3.0, >= 0): the roll's weight against the pitch's in the tilt costs (where the two compete
       for the legs' speed, a larger share to the roll).
+    - ``clearance_m`` (0.002 m, in [0, 0.2]; 0 or None = off), ``clearance_trigger_m`` (0.001 m, in (0, 0.2]) and
+      ``clearance_weight`` (1e5, > 0, per m^2 of slack): the body's ground clearance (module docstring), the margin
+      it keeps, how near the margin a plan comes before the step gets the clearance rows, and the rows' slack weight
+      (counted: :attr:`MPCController.clearance_count`); ``clearance_horizon_s`` (1.0 s, in (0, ``horizon_s``]):
+      the knots that get the rows and that the trigger reads. The margin is small because the benchmark's own runs
+      come close: on the paper course the body passes 9 mm over the ground and a plan comes within 4.7 mm of it
+      within 1 s (the diagonal course 16 mm, Table 3's fourth start 18.5 mm, the hills 24 mm, the field suite's first
+      ten fields 36 mm), and a margin plus trigger above that would change those runs; 2 mm keeps the body off the
+      ground on the ``cross-slope-potholes`` fields where without it mpc strikes.
     - ``anticipate_demand`` (None = off, else a number > 0), ``anticipate_weight`` (0.03, >= 0) and
       ``anticipate_per_axis`` (True): on a step whose preview asks the legs for at least ``anticipate_demand``
       times their speed limit (:meth:`demand`; per axis, the pitch's and the roll's parts each, or else the legs'
@@ -221,6 +283,8 @@ class MPCController(Controller):
     name = "mpc"
 
     Params = MPCParams
+    #: ``check_params``' ranges of the clearance's lengths (m; MPCParams checks the rest of what they take).
+    PARAM_RANGES = {"clearance_m": (0.0, CLEARANCE_MAX_M), "clearance_trigger_m": (0.0, CLEARANCE_MAX_M)}
 
     def __init__(self, robot: RobotSpec | None = None, params: MPCParams | None = None, **overrides: Any) -> None:
         super().__init__(robot)
@@ -246,7 +310,11 @@ class MPCController(Controller):
         self.contact_shift = bool(p.contact_shift)
         self.speed_filter_s = float(p.speed_filter_s)
         self.shift_slope_max = math.tan(math.radians(p.shift_slope_max_deg))
+        self.clearance_m = float(p.clearance_m) if p.clearance_m else None  # None: off (0 or None)
+        self.clearance_trigger_m = float(p.clearance_trigger_m)
+        self.clearance_weight = float(p.clearance_weight)
         g = self.robot.geometry
+        self._cl_points = clearance_points_body(g)
         self._pz_lo, self._pz_hi = kinematics.pz_range_m(g)
         self._radius = g.wheel_radius_m
         s = self.robot.layout.slices
@@ -255,6 +323,7 @@ class MPCController(Controller):
         self._s_air, self._s_speed = s["airborne_time"], s["forward_speed"].start
         self._preview_slice = slice(self.robot.layout.size, self.robot.layout.size + 4 * d.size)
         self._t = knot_times_s(self.horizon_s, self.dt_s)
+        self._n_cl = max(1, int(np.sum(self._t <= p.clearance_horizon_s + 1e-9)))  # knots with clearance rows
         self._dt_k = np.diff(np.r_[0.0, self._t])
         u = np.linspace(-self._radius, self._radius, 9)
         self._env_u, self._env_dz = u, np.sqrt(np.maximum(self._radius**2 - u * u, 0.0))
@@ -263,7 +332,8 @@ class MPCController(Controller):
 
     #: The state one control period leaves for the next (besides OSQP's warm start): what a copy carries over.
     _STATE = ("_exact", "_plan_t_s", "_plan_pz", "_clock_s", "_preview_est", "_speed_est", "fallback_count",
-              "solve_count", "backup_count", "_after_backup", "anticipate_count")
+              "solve_count", "backup_count", "_after_backup", "anticipate_count", "clearance_count",
+              "clearance_predicted_m")
 
     def __deepcopy__(self, memo: dict) -> "MPCController":
         """A controller with the same parameters and state (the embedded ``exact``'s integrals, the last feasible
@@ -301,6 +371,12 @@ class MPCController(Controller):
         self.backup_count = 0
         self.anticipate_count = 0  # steps whose first knot had the anticipation weight
         self._after_backup = False  # the last step's QP went to the backup: this one gives OSQP retry_iter
+        #: Steps whose plan came within ``clearance_trigger_m`` of ``clearance_m`` and was solved again with the
+        #: clearance rows, and the last step's least planned clearance (m, over the body points, now and the plan's
+        #: knots; None before a step, with clearance off or without a plan).
+        self.clearance_count = 0
+        self.clearance_predicted_m: float | None = None
+        self._cl: SimpleNamespace | None = None  # the QP with the clearance rows, built on the episode's first need
 
     def run_stats(self) -> dict[str, int]:
         """Counts of this episode for the evaluation JSON."""
@@ -508,7 +584,7 @@ class MPCController(Controller):
         self._A_data = self._A.data.copy()
         self._cap_set = self.max_iter  # OSQP's iteration cap as set (max_iter, or retry_iter after a backup)
 
-    def _solve_clarabel(self) -> np.ndarray | None:
+    def _solve_clarabel(self, cl: SimpleNamespace | None = None) -> np.ndarray | None:
         """The step's QP (as OSQP holds it) solved by Clarabel, an interior-point method whose iteration count does not
         hang on a warm start or the problem's conditioning (on the field suite's curbs, 9-14 iterations, ~5 ms, where
         warm-started OSQP needed 20,000-68,000). ``l == u`` rows are equalities (the zero cone), the finite sides
@@ -516,8 +592,9 @@ class MPCController(Controller):
         duals mapped to OSQP's sign convention) and the solution returned; on failure None."""
         import clarabel
 
-        A = sp.csc_matrix((self._A_data, self._A.indices, self._A.indptr), shape=self._A.shape)  # this step's values
-        l, u = self._l, self._u
+        ws: Any = self if cl is None else cl  # the QP with the clearance rows on a step that has them
+        A = sp.csc_matrix((ws._A_data, ws._A.indices, ws._A.indptr), shape=ws._A.shape)  # this step's values
+        l, u = ws._l, ws._u
         eq = l == u
         hi = ~eq & np.isfinite(u)
         lo = ~eq & np.isfinite(l)
@@ -527,21 +604,136 @@ class MPCController(Controller):
         cones = [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(n_hi + int(lo.sum()))]
         settings = clarabel.DefaultSettings()
         settings.verbose = False
-        sol = clarabel.DefaultSolver(self._P, self._q, A_cl, b, cones, settings).solve()
+        sol = clarabel.DefaultSolver(ws._P, ws._q, A_cl, b, cones, settings).solve()
         if sol.status not in (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved):
             return None
         x, z = np.array(sol.x), np.array(sol.z)
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(z))):
             return None
         # KKT: P x + q + A_cl' z = 0; OSQP's: P x + q + A' y = 0, so y = z on an equality or an upper side, -z on a lower
-        y = np.zeros(self._m)
+        y = np.zeros(ws._m)
         y[eq] = z[:n_eq]
         y[hi] += z[n_eq : n_eq + n_hi]
         y[lo] -= z[n_eq + n_hi :]
-        self._solver.warm_start(x=x, y=y)
-        self._last_xy = (x, y)
+        ws._solver.warm_start(x=x, y=y)
+        ws._last_xy = (x, y)
         self.backup_count += 1
         return x
+
+    # -- the clearance rows (``clearance_m``): a second QP, the first's rows and variables and then these ---------
+    # x = [the QP's x (n)] + [clearance slack per knot (N_c)]; rows = [the QP's (m)] + [per knot and point (N_c * P)],
+    # N_c the knots within clearance_horizon_s
+    def _build_clearance_qp(self) -> SimpleNamespace:
+        """The workspace of the QP with the clearance rows: the QP's matrices (this step's values copied in through
+        the position map ``pos_A``; P's first ``n_P`` values are the QP's) and, per knot ``j`` up to
+        ``clearance_horizon_s`` and body point ``k``, the row ``dZ_j + a_k dp_j + b_k dr_j + e_j >= clearance_m - z_k +
+        G_kj`` (:meth:`_with_clearance` sets ``a_k``, ``b_k`` and the bound), a slack ``e_j`` per knot of weight
+        ``clearance_weight`` per m^2; and its OSQP."""
+        import osqp
+
+        N, n, m = self._n_cl, self._n, self._m  # N: the knots within clearance_horizon_s
+        npts = len(self._cl_points)
+        n_cl, m_cl = n + N, m + N * npts
+        base = self._A.tocoo()  # in CSC storage order: entry e is _A_data[e]
+        rows, cols = [base.row], [base.col]
+        r = np.arange(N * npts) + m  # the clearance rows, knot-major
+        j = np.repeat(np.arange(N), npts)
+        for c in (7 * j + 6, 7 * j + 4, 7 * j + 5, n + j):  # dZ_j, dp_j, dr_j, e_j
+            rows.append(r)
+            cols.append(c)
+        rows_all, cols_all = np.concatenate(rows), np.concatenate(cols)
+        ids = np.arange(1, rows_all.size + 1, dtype=float)
+        A = sp.csc_matrix((ids, (rows_all, cols_all)), shape=(m_cl, n_cl))
+        A.sort_indices()
+        pos = np.empty(rows_all.size, dtype=int)
+        pos[A.data.astype(int) - 1] = np.arange(rows_all.size)  # entry id -> its place in A.data
+        nb, nr = base.nnz, N * npts
+        A_data = np.zeros(A.nnz)
+        A_data[pos[nb : nb + nr]] = 1.0  # dZ
+        A_data[pos[nb + 3 * nr :]] = 1.0  # the slack
+        A.data = A_data.copy()
+        P0 = self._P
+        P = sp.csc_matrix((np.r_[self._P_data, np.full(N, 2.0 * self.clearance_weight)],
+                           np.r_[P0.indices, n + np.arange(N)], np.r_[P0.indptr, P0.indptr[-1] + np.arange(1, N + 1)]),
+                          shape=(n_cl, n_cl))
+        l, u, q = np.full(m_cl, -np.inf), np.full(m_cl, np.inf), np.zeros(n_cl)
+        solver = osqp.OSQP()
+        solver.setup(P=P, q=q, A=A, l=l, u=u, verbose=False, warm_starting=True, max_iter=self.max_iter, eps_abs=1e-5,
+                     eps_rel=1e-5, polish=False)
+        return SimpleNamespace(
+            _solver=solver, _A=A, _A_data=A_data, _P=P, _P_data=P.data, _q=q, _l=l, _u=u, _m=m_cl, _n=n_cl,
+            _cap_set=self.max_iter, _after_backup=False, _last_xy=None, pos_A=pos[:nb],
+            pos_a=pos[nb + nr : nb + 2 * nr].reshape(N, npts), pos_b=pos[nb + 2 * nr : nb + 3 * nr].reshape(N, npts),
+            n_P=self._P_data.size, P_set=self._P_data.copy(),
+        )
+
+    def clearance(self, m: _Measured, preview: np.ndarray, V: float, x: np.ndarray | None = None
+                  ) -> dict[str, np.ndarray]:
+        """The body points' (:func:`clearance_points_body`) clearance over the horizon from the preview, as the
+        clearance rows see it. For point ``k`` (level frame, from the body origin: ``x_k``, ``y_k``, height ``z_k``)
+        the ground under it at knot ``j`` is ``G_kj``: each wheel's preview, read at the point's distance ahead of
+        that wheel plus ``V t_j`` and put on the wheel's ground (its centre's height less the tyre's envelope there),
+        the rear wheels' where their preview reaches, else the front wheels', interpolated across the two tracks at
+        ``y_k``. Returned: ``z`` (P,), ``a``, ``b`` (P,) (dz_k / dpitch, / droll), ``G`` (P, N_c + 1; column 0
+        now, then the knots up to ``clearance_horizon_s``) and with a plan ``x`` ``planned`` (P, N_c + 1):
+        ``z_k + dZ_j + a_k dp_j + b_k dr_j - G_kj``."""
+        pts, d = self._cl_points, self.preview_distances_m
+        cp, sp_, cr, sr = m.cp, m.sp, m.cr, m.sr
+
+        def level(b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            return (cp * b[:, 0] + sp_ * sr * b[:, 1] + sp_ * cr * b[:, 2], cr * b[:, 1] - sr * b[:, 2],
+                    -sp_ * b[:, 0] + cp * sr * b[:, 1] + cp * cr * b[:, 2])
+
+        xk, yk, zk = level(pts)
+        xw, yw, zw = level(m.w)
+        s = np.r_[0.0, V * self._t[: self._n_cl]]
+        ahead = xk[None, :, None] - xw[:, None, None] + s[None, None, :]  # (4, P, N + 1)
+        ground = np.empty_like(ahead)
+        for i in range(4):
+            e0 = float((np.interp(self._env_u, d, preview[i]) + self._env_dz).max())  # the tyre centre's height
+            ground[i] = zw[i] - e0 + np.interp(ahead[i], d, preview[i])
+        rear = (ahead[2] <= d[-1]) & (ahead[3] <= d[-1])  # legs rf, lf, lr, rr: left lf / lr, right rf / rr
+        g_l, g_r = np.where(rear, ground[2], ground[1]), np.where(rear, ground[3], ground[0])
+        y_l, y_r = np.where(rear, yw[2], yw[1]), np.where(rear, yw[3], yw[0])
+        G = g_r + (yk[:, None] - y_r) / (y_l - y_r) * (g_l - g_r)
+        a = -cp * pts[:, 0] - sp_ * sr * pts[:, 1] - sp_ * cr * pts[:, 2]
+        b = cp * cr * pts[:, 1] - cp * sr * pts[:, 2]
+        out = {"z": zk, "a": a, "b": b, "G": G}
+        if x is not None:
+            k = np.asarray(x[: 7 * self._n_cl]).reshape(self._n_cl, 7)
+            dp, dr, dZ = np.r_[0.0, k[:, 4]], np.r_[0.0, k[:, 5]], np.r_[0.0, k[:, 6]]
+            out["planned"] = zk[:, None] + dZ[None, :] + a[:, None] * dp[None, :] + b[:, None] * dr[None, :] - G
+        return out
+
+    def _with_clearance(self, m: _Measured, preview: np.ndarray, V: float, x: np.ndarray) -> np.ndarray:
+        """The plan ``x`` if its clearance (:meth:`clearance`, now and at the knots up to ``clearance_horizon_s``)
+        stays ``clearance_trigger_m`` clear of ``clearance_m``: the step's QP is then the one without the rows, as
+        if there were none. Otherwise the step's QP with the clearance rows (:meth:`_build_clearance_qp`,
+        warm-started from ``x``), counted (:attr:`MPCController.clearance_count`), and its solution; ``x`` if that
+        goes unsolved."""
+        c = self.clearance(m, preview, V, x)
+        least = float(c["planned"].min())
+        self.clearance_predicted_m = least
+        if not least < self.clearance_m + self.clearance_trigger_m:
+            return x
+        if self._cl is None:
+            self._cl = self._build_clearance_qp()
+        cl, N, n = self._cl, self._n_cl, self._n
+        cl._A_data[cl.pos_A] = self._A_data
+        cl._A_data[cl.pos_a] = np.broadcast_to(c["a"], (N, len(c["a"])))
+        cl._A_data[cl.pos_b] = np.broadcast_to(c["b"], (N, len(c["b"])))
+        if not np.array_equal(cl.P_set, self._P_data):  # the first knot's weights changed (anticipation)
+            cl._P_data[: cl.n_P] = self._P_data
+            cl._solver.update(Px=cl._P_data)
+            cl.P_set = self._P_data.copy()
+        cl._q[:n] = self._q
+        cl._l[: self._m], cl._u[: self._m] = self._l, self._u
+        cl._l[self._m :] = (self.clearance_m - c["z"][None, :] + c["G"][:, 1:].T).ravel()
+        x0, y0 = self._last_xy  # this step's solution without the rows (OSQP's or the backup's)
+        cl._solver.warm_start(x=np.r_[x0, np.zeros(cl._n - n)], y=np.r_[y0, np.zeros(cl._m - self._m)])
+        self.clearance_count += 1
+        x_cl = self._solve(cl)
+        return x if x_cl is None else x_cl
 
     def demand(self, rise: np.ndarray, k: np.ndarray) -> dict[str, float]:
         """The ground's demand on the legs over the horizon, in units of their speed limit: for each wheel and knot,
@@ -608,7 +800,10 @@ class MPCController(Controller):
         self._update_bounds(m, rise)
         w0r = self._update_first_knot_weights(rise, m.k)
         self._update_linear_cost(m, w0r)
-        dz_first = self._first_move(self._solve(), m.pz)
+        x = self._solve()
+        if self.clearance_m is not None and x is not None:  # the plan again, with the clearance rows, if it comes near
+            x = self._with_clearance(m, preview, V, x)
+        dz_first = self._first_move(x, m.pz)
         if dz_first is None:  # no plan yet
             return self._exact.compute_speeds(obs)
         return self._allocate(obs, m, dz_first)
@@ -714,24 +909,27 @@ class MPCController(Controller):
         for i in range(4):
             q[idx(N - 1, i)] = 2.0 * self.centre_weight * (m.pz[i] - mid) / stroke_pz**2
 
-    def _solve(self) -> np.ndarray | None:
+    def _solve(self, cl: SimpleNamespace | None = None) -> np.ndarray | None:
         """This step's QP given to OSQP (capped at ``max_iter``, ``retry_iter`` on the step after a backup) and, if
-        OSQP leaves it unsolved, to the backup solver. The finite solution, or None."""
-        self._solver.update(q=self._q, l=self._l, u=self._u, Ax=self._A_data)
-        cap = self.retry_iter if self._after_backup else self.max_iter
-        if cap != self._cap_set:
-            self._solver.update_settings(max_iter=cap)
-            self._cap_set = cap
-        res = self._solver.solve(raise_error=False)
+        OSQP leaves it unsolved, to the backup solver. The finite solution, or None. ``cl``: the workspace of the QP
+        with the clearance rows (:meth:`_with_clearance`), else the QP without them (``self``)."""
+        ws: Any = self if cl is None else cl
+        ws._solver.update(q=ws._q, l=ws._l, u=ws._u, Ax=ws._A_data)
+        cap = self.retry_iter if ws._after_backup else self.max_iter
+        if cap != ws._cap_set:
+            ws._solver.update_settings(max_iter=cap)
+            ws._cap_set = cap
+        res = ws._solver.solve(raise_error=False)
         status = getattr(res.info, "status_val", None)
         solved = status in (1, 2) if status is not None else str(res.info.status).startswith("solved")
         x = res.x if solved and res.x is not None and np.all(np.isfinite(res.x)) else None
         if x is not None:
-            self._last_xy = (np.array(x), np.array(res.y))
-        self._after_backup = False
+            ws._last_xy = (np.array(x), np.array(res.y))
+        ws._after_backup = False
         if x is None and self.backup_solver == "clarabel":
-            x = self._solve_clarabel()  # finite or None; it keeps its own solution for the warm start
-            self._after_backup = x is not None
+            x = self._solve_clarabel() if cl is None else self._solve_clarabel(cl)  # finite or None; it keeps its
+            # own solution for the warm start
+            ws._after_backup = x is not None
         return x
 
     def _first_move(self, x: np.ndarray | None, pz: np.ndarray) -> np.ndarray | None:

@@ -8,8 +8,12 @@
 ``insitu-random``             in situ from random starts (pitch in +-20 deg, roll in +-10 deg); default 20
 ``field-suite``               the field suite (``wheelleg_env.terrain.fields``): terraces crossed at an angle,
                               furrows and ridges, a ditch and a curb at an angle, potholes under one track, a
-                              cross slope with steps or rocks; episode ``i`` is family ``i mod 5`` with field
-                              seed ``1000 + seed + i // 5``; default 10 (two fields of each family)
+                              cross slope with steps or rocks, a cross slope with potholes under its uphill track;
+                              of ``n`` episodes the first ``n - n // 6`` cycle through the first five families
+                              (episode ``i`` is family ``i mod 5`` with field seed ``1000 + seed + i // 5``), the
+                              last ``n // 6`` are ``cross-slope-potholes`` fields with seeds ``1000 + seed + j``
+                              (the family came later: appended, the first five's fields and seeds stay as they
+                              were); default 12 (two fields of each family)
 ============================  ==============================================================================
 
 A user's field (:func:`file_scenario`, ``wheelleg eval --terrain FILE``) is a course scenario of its own,
@@ -46,8 +50,11 @@ DEFAULT_SEEDED_EPISODES = 20
 #: The five in-situ cases of the paper's Table 3, in order.
 TABLE3_CASES: tuple[str, ...] = ("table3-1", "table3-2", "table3-3", "table3-4", "table3-5")
 
-#: Default number of episodes of ``field-suite`` (two fields of each of the five families).
-DEFAULT_FIELD_SUITE_EPISODES = 10
+#: Default number of episodes of ``field-suite`` (two fields of each of the six families).
+DEFAULT_FIELD_SUITE_EPISODES = 12
+#: The field suite's first families (``FIELD_FAMILIES[:5]``), which its episodes cycle through first; those added
+#: since follow them (:func:`get_scenario`), so that the first five's episodes keep their fields and reset seeds.
+FIELD_SUITE_FIRST_FAMILIES = 5
 
 SCENARIO_NAMES: tuple[str, ...] = (
     "course-paper", "course-diagonal", "hills", "insitu-table3", "insitu-random", "field-suite"
@@ -202,17 +209,21 @@ def get_scenario(
         if max_episode_s is not None:
             kwargs["max_episode_s"] = float(max_episode_s)
         n = _count(episodes, DEFAULT_FIELD_SUITE_EPISODES)
-        k = len(FIELD_FAMILIES)
+        first, later = FIELD_FAMILIES[:FIELD_SUITE_FIRST_FAMILIES], FIELD_FAMILIES[FIELD_SUITE_FIRST_FAMILIES:]
+        n_later = n * len(later) // len(FIELD_FAMILIES)
+        picks = [(first[i % len(first)], i // len(first)) for i in range(n - n_later)]
+        picks += [(later[j % len(later)], j // len(later)) for j in range(n_later)]
         eps = tuple(
             EpisodeSpec(
-                f"{FIELD_FAMILIES[i % k]}-{EVAL_SEED_BASE + seed + i // k}",
+                f"{family}-{EVAL_SEED_BASE + seed + r}",
                 reset_seed=seed + i,
-                reset_options={"family": FIELD_FAMILIES[i % k], "field_seed": EVAL_SEED_BASE + seed + i // k},
+                reset_options={"family": family, "field_seed": EVAL_SEED_BASE + seed + r},
             )
-            for i in range(n)
+            for i, (family, r) in enumerate(picks)
         )
+        last = max(r for _, r in picks)
         desc = (f"the field suite ({', '.join(FIELD_FAMILIES)}), field seeds {EVAL_SEED_BASE + seed}.."
-                f"{EVAL_SEED_BASE + seed + (n - 1) // k}, {n} fields, at 2 km/h")
+                f"{EVAL_SEED_BASE + seed + last}, {n} fields, at 2 km/h")
         return Scenario(name, "course", "WheelLeg-Course-v0", kwargs, eps, desc)
     kwargs = {} if max_episode_s is None else {"duration_s": float(max_episode_s)}
     if name == "insitu-table3":

@@ -389,3 +389,102 @@ def test_bench_mpc_over_the_whole_curb_field_hands_plans_to_the_backup_and_never
     assert 1500 < steps < 2000  # the episode ends at the field's end, before the 2000-step cap
     assert 0.2 * steps < r["mpc_curb_backup_count"] < 0.7 * steps, r
     assert r["mpc_curb_fallback_count"] == 0, r
+
+
+# --- ground clearance (clearance_m) ----------------------------------------------------------------------------
+
+
+def test_clearance_rows_only_near_the_ground_and_the_plan_keeps_the_margin():
+    """Onto a 12 deg ramp the body's clearance stays above 0.16 m: with the default margin (2 mm) or one of 0.1 m
+    (10 mm trigger) the plan is the QP without the clearance rows, its actions bit for bit those of clearance off,
+    and no clearance QP is built. With a margin the body is already within (0.2 m, 10 mm trigger) every step gets
+    the rows, and the plan's clearance slack stays under 1 mm: the plan holds the body up at the margin."""
+    runs = {}
+    for label, params in (("off", {"clearance_m": None}), ("default", {}), ("far", {"clearance_m": 0.1,
+                                                                                  "clearance_trigger_m": 0.01}),
+                          ("near", {"clearance_m": 0.2, "clearance_trigger_m": 0.01})):
+        ctrl, rows = drive("mpc", ramp(slope_deg=12.0), 3.0, params)
+        runs[label] = (ctrl, np.array([a for *_, a in rows]))
+    off, default, far, near = (runs[k] for k in ("off", "default", "far", "near"))
+    assert off[0].clearance_count == 0 and off[0]._cl is None and off[0].clearance_predicted_m is None
+    for ctrl, actions in (default, far):
+        assert ctrl.clearance_count == 0 and ctrl._cl is None
+        assert 0.11 < ctrl.clearance_predicted_m < 0.25
+        assert np.array_equal(actions, off[1])
+    ctrl = near[0]
+    assert ctrl.clearance_count == ctrl.solve_count == len(near[1]) and ctrl._cl is not None
+    assert not np.array_equal(near[1], off[1])
+    # the applied plan's clearance, re-read from the last step's preview: at the margin less a slack of < 1 mm
+    assert ctrl._cl._last_xy is not None
+    x = ctrl._cl._last_xy[0]
+    assert ctrl._n_cl == int(np.sum(ctrl._t <= 1.0 + 1e-9)) == 18  # the knots up to clearance_horizon_s (1 s)
+    assert x.size == ctrl._n + ctrl._n_cl and np.all(x[ctrl._n :] >= -1e-6) and x[ctrl._n :].max() < 1e-3
+
+
+def test_clearance_points_and_the_ground_under_them_from_the_preview():
+    """On flat ground the preview's ground under every body point is the wheels' ground: the clearance now is the
+    model's (P_z + the Table 2 offset at the nominal stroke: 0.207 m at the corners); a preview rising ahead of every
+    wheel lowers the clearance ahead by the rise under each point."""
+    from wheelleg.baselines.mpc import clearance_points_body
+
+    robot, obs = flat_obs_under_a_slope(0.0)
+    ctrl = MPCController(robot)
+    pts = clearance_points_body(robot.geometry)
+    assert pts.shape == (10, 3) and np.allclose(np.abs(pts[:, 1]), robot.geometry.body_width_m / 2)
+    assert {tuple(c) for c in robot.geometry.body_corners_underside_m} <= {tuple(p) for p in pts}
+    m = ctrl._measure(obs)
+    prev = obs[ctrl._preview_slice].reshape(4, -1)
+    c = ctrl.clearance(m, prev, 0.5, np.zeros(ctrl._n))
+    g = robot.geometry
+    pz = kinematics.leg_position(np.full(4, 0.472), g, check=False)[1][0]
+    np.testing.assert_allclose(c["planned"], pz + g.clearance_offset_m, atol=2e-3)
+    robot, obs = flat_obs_under_a_slope(10.0)
+    prev = obs[ctrl._preview_slice].reshape(4, -1)
+    c2 = ctrl.clearance(ctrl._measure(obs), prev, 0.5, np.zeros(ctrl._n))
+    assert c["planned"].shape == (10, ctrl._n_cl + 1)
+    drop = c["planned"] - c2["planned"]  # (P, N_c + 1): how much the rise ahead takes off each point's clearance
+    # the rear points read the rear wheels' preview over the whole horizon: the rise at their distance ahead of the
+    # rear wheels, V t_j on (the tyre's envelope on the slope moves the ground under the wheel by < 5 mm)
+    rear = pts[:, 0] < -0.7
+    w = kinematics.wheel_centres_body(np.full(4, 0.472), np.zeros(4), g, check=False)
+    ahead = pts[rear, 0][:, None] - w[2, 0] + 0.5 * np.r_[0.0, ctrl._t[: ctrl._n_cl]][None, :]
+    np.testing.assert_allclose(drop[rear], math.tan(math.radians(10.0)) * np.clip(ahead, 0.0, None), atol=5e-3)
+    assert drop[rear, -1].min() > 0.08
+    far = MPCController(robot, clearance_horizon_s=3.0)
+    c3 = far.clearance(far._measure(obs), prev, 0.5, np.zeros(far._n))
+    assert far._n_cl == far._N and c3["planned"].shape == (10, far._N + 1)
+
+
+def test_bad_clearance_parameters_are_refused_with_what_they_take():
+    from wheelleg.baselines.base import check_params
+
+    for key, value, says in (("clearance_m", 0.5, r"clearance_m = 0\.5: out of range; takes a number in \[0, 0\.2\]"),
+                             ("clearance_m", -0.01, r"clearance_m = -0\.01: out of range"),
+                             ("clearance_m", "low", r"clearance_m = 'low': takes a number"),
+                             ("clearance_trigger_m", 0.0, r"clearance_trigger_m must be in \(0, 0\.2\] m"),
+                             ("clearance_weight", 0.0, r"clearance_weight must be a finite number > 0")):
+        with pytest.raises(ValueError, match=says):
+            check_params("mpc", {key: value})
+    with pytest.raises(ValueError, match=r"clearance_horizon_s must be in \(0, horizon_s = 2\] s"):
+        MPCController(horizon_s=2.0, clearance_horizon_s=2.5)
+    with pytest.raises(ValueError, match=r"clearance_m must be None or 0 \(off\) or a margin in \(0, 0\.2\] m"):
+        MPCController(clearance_m=float("nan"))
+    assert MPCController(clearance_m=0).clearance_m is None and MPCController(clearance_m=None).clearance_m is None
+    assert check_params("mpc", {"clearance_m": 0.05}) == {"clearance_m": 0.05}
+
+
+@pytest.mark.slow
+def test_clearance_keeps_the_body_off_a_cross_slope_pitted_under_its_uphill_track():
+    """Field cross-slope-potholes-1008 (8.9 deg cross slope, potholes under the uphill track): without the clearance
+    rows mpc lets the legs settle pothole by pothole until the body strikes (15.3 m of 20 m here); with them it drives
+    the field (~40 s here)."""
+    from wheelleg.eval.runner import evaluate
+    from wheelleg.eval.scenarios import EpisodeSpec, Scenario
+
+    ep = EpisodeSpec("cross-slope-potholes-1008", 0, reset_options={"family": "cross-slope-potholes",
+                                                                     "field_seed": 1008})
+    sc = Scenario("one", "course", "WheelLeg-Course-v0", {"terrain": "field-suite"}, (ep,), "one field")
+    off = evaluate("mpc", sc, progress=False, controller_params={"clearance_m": None}).episodes[0].metrics
+    on = evaluate("mpc", sc, progress=False).episodes[0].metrics
+    assert off["body_strike"] and off["distance_m"] < 18.0, off
+    assert not on["body_strike"] and not on["tip_over"] and on["distance_m"] > 19.9, on

@@ -5,14 +5,23 @@ The field suite's families (each drawn from ``np.random.default_rng(seed)``; eve
 run-in of :data:`FIELD_RUN_IN_M` and ends with a flat run-out, is :data:`FIELD_WIDTH_M` wide, and its course is
 :data:`FIELD_COURSE_M` long):
 
-==================  ============================================================================================
-``terraces``        3-4 terrace steps up then down (rise 0.10-0.22 m, risers at 25-35 deg), crossed at 15-40 deg
-``furrows``         furrows and ridges (period 0.7-1.4 m, depth 0.05-0.12 m), at 0-30 deg to the driving line
-``ditch-curb``      a ditch (0.12-0.22 m deep, 0.8-1.3 m wide, 30-40 deg walls) and a curb (0.08-0.16 m high, 0.4-0.8
-                    m top), each crossed at 20-40 deg
-``potholes``        4-6 bowl potholes (radius 0.25-0.4 m, depth 0.08-0.18 m) under one wheel track
-``cross-slope``     a cross slope of 5-10 deg (roll) with small steps across the path or scattered rocks
-==================  ============================================================================================
+========================  ======================================================================================
+``terraces``              3-4 terrace steps up then down (rise 0.10-0.22 m, risers at 25-35 deg), crossed at 15-40
+                          deg
+``furrows``               furrows and ridges (period 0.7-1.4 m, depth 0.05-0.12 m), at 0-30 deg to the driving line
+``ditch-curb``            a ditch (0.12-0.22 m deep, 0.8-1.3 m wide, 30-40 deg walls) and a curb (0.08-0.16 m high,
+                          0.4-0.8 m top), each crossed at 20-40 deg
+``potholes``              4-6 bowl potholes (radius 0.25-0.4 m, depth 0.08-0.18 m) under one wheel track
+``cross-slope``           a cross slope of 5-10 deg (roll) with small steps across the path or scattered rocks
+``cross-slope-potholes``  a cross slope of 5-10 deg (roll, either way) with 8-12 bowl potholes (radius 0.25-0.4 m,
+                          depth 0.10-0.20 m) under its uphill wheel track, where the legs are short to level the
+                          roll and the body is nearest the ground: a plan that lets the legs settle pothole by
+                          pothole ends in a body strike
+========================  ======================================================================================
+
+The families are appended, never reordered: a family's index in :data:`FIELD_FAMILIES` seeds its fields, so the
+fields of the first five are what they were when ``cross-slope-potholes`` came (and so are ``field-suite``'s
+episodes of them, :func:`wheelleg.eval.scenarios.get_scenario`).
 
 Seeds: evaluation draws fields with seeds >= 1000 (``wheelleg.eval.scenarios``' ``field-suite``), training below 1000
 (``WheelLeg-Course-v0`` with ``terrain="field-suite"`` draws a family and a seed < 1000 at every reset).
@@ -94,7 +103,9 @@ def hills(
 # the field suite
 
 #: The field suite's families, in the order the ``field-suite`` scenario cycles through them.
-FIELD_FAMILIES: tuple[str, ...] = ("terraces", "furrows", "ditch-curb", "potholes", "cross-slope")
+FIELD_FAMILIES: tuple[str, ...] = (
+    "terraces", "furrows", "ditch-curb", "potholes", "cross-slope", "cross-slope-potholes"
+)
 FIELD_RUN_IN_M = 3.0  # flat from the start to the first feature
 FIELD_FEATURES_M = 14.0  # the stretch that holds the features
 FIELD_RUN_OUT_M = 3.0  # flat after the features, before the course's end
@@ -213,12 +224,33 @@ def _cross_slope(x, y, rng):
     return h, f"cross slope {roll:.1f} deg with {what}"
 
 
+def _cross_slope_potholes(x, y, rng):
+    """A cross slope (roll 5-10 deg, either way) and 8-12 bowl potholes (0.10-0.20 m deep) under the uphill wheel
+    track: the two families above together, drawn from one stream (slope, then count, places, sizes)."""
+    from wheelleg_env.geometry import GEOMETRY
+
+    roll = _angle(rng, 5.0, 10.0)
+    h = y * np.tan(np.radians(roll)) * _smoothstep((x - 1.0) / 2.0)
+    side = float(np.sign(roll))  # the uphill track
+    n = int(rng.integers(8, 13))
+    xs = FIELD_RUN_IN_M + 1.0 + np.sort(rng.uniform(0.0, FIELD_FEATURES_M - 2.0, n))
+    holes = np.zeros_like(x)
+    for xc in xs:
+        r, d = rng.uniform(0.25, 0.4), rng.uniform(0.10, 0.20)
+        yc = side * GEOMETRY.leg_origin_y_m + rng.uniform(-0.05, 0.05)
+        rho = np.hypot(x - xc, y - yc) / r
+        holes = np.minimum(holes, -d * 0.5 * (1 + np.cos(np.pi * np.clip(rho, 0.0, 1.0))))
+    track = "left" if side > 0 else "right"
+    return h + holes, f"cross slope {roll:.1f} deg with {n} potholes under the {track} (uphill) track"
+
+
 _FAMILY_BUILDERS: dict[str, Callable] = {
     "terraces": _terraces,
     "furrows": _furrows,
     "ditch-curb": _ditch_curb,
     "potholes": _potholes,
     "cross-slope": _cross_slope,
+    "cross-slope-potholes": _cross_slope_potholes,
 }
 
 
