@@ -14,7 +14,14 @@ The manoeuvre is a :class:`~wheelleg.learned` style predictor like any controlle
    between the diagonals, which the soil's stiffness answers (sinkage);
 5. **chirp**: all four cylinders in the twist pattern with a speed sine whose frequency sweeps
    ``chirp_hz`` over ``chirp_s`` (amplitude ``speed_m_s``), ending where it started (lag, delay);
-6. **rest**: zero commands until the run's ``--duration`` ends it.
+6. **sweep**: all four cylinders together (the body rises and falls: no load moves between the diagonals) to
+   ``-excursion_m``, then up to ``+excursion_m`` and back down with a speed that never reverses nor falls near
+   the start speed, ``sweep_mean_m_s`` +- ``sweep_amp_m_s`` at a frequency sweeping ``sweep_hz``, then back to
+   the start. A pure delay and a first-order lag shift a speed step alike (the same lost distance, speed x
+   time); they part at higher frequencies, where the lag's gain falls (1 / sqrt(1 + (2 pi f tau)^2): 0.66 at
+   6 Hz for 30 ms) and its phase saturates while the delay's grows. Without a reversal the play and the start
+   speed stay out of it;
+7. **rest**: zero commands until the run's ``--duration`` ends it.
 
 Every excursion is planned in position (``excursion_m`` from the length each cylinder had when the manoeuvre
 started, at most 20 mm; ``twist_m`` for the twist and the chirp) and speed (``speed_m_s`` <= the 30 mm/s limit), so the manoeuvre stays inside the stroke
@@ -38,7 +45,7 @@ from wheelleg_env.robot import RobotSpec
 from wheelleg_env.sensors import ObservationLayout
 
 #: The phases, in order (the report's ``excite.phases``).
-PHASES = ("start", "level", "hold", "steps", "twist", "chirp", "rest")
+PHASES = ("start", "level", "hold", "steps", "twist", "chirp", "sweep", "rest")
 #: The twist pattern: rf and lr out, lf and rr in (legs rf, lf, lr, rr).
 TWIST = np.array([1.0, -1.0, 1.0, -1.0])
 #: Level: |roll| and |pitch| below this (rad) for LEVEL_HOLD_S ends the levelling phase early.
@@ -62,6 +69,9 @@ class ExcitationScript:
     twist_hold_s: float = 0.8
     chirp_hz: tuple[float, float] = (0.3, 2.0)
     chirp_s: float = 3.0
+    sweep_hz: tuple[float, float] = (1.0, 6.0)
+    sweep_mean_m_s: float = 0.012
+    sweep_amp_m_s: float = 0.008  # the sweep's speed stays in [mean - amp, mean + amp]: one direction, never slow
     rest_s: float = 0.5
     period_s: float = 0.02
     sequential: bool = True  # the steps one cylinder at a time; False: all four at once in the twist pattern
@@ -80,6 +90,13 @@ class ExcitationScript:
         lo, hi = self.chirp_hz
         if not 0 < lo < hi <= 5.0:
             raise ValueError(f"excitation chirp_hz must be 0 < low < high <= 5 Hz; got {self.chirp_hz}")
+        lo, hi = self.sweep_hz
+        if not 0 < lo < hi <= 10.0:
+            raise ValueError(f"excitation sweep_hz must be 0 < low < high <= 10 Hz; got {self.sweep_hz}")
+        if not (0 <= self.sweep_amp_m_s < self.sweep_mean_m_s and self.sweep_mean_m_s + self.sweep_amp_m_s
+                <= self.speed_m_s + 1e-12):
+            raise ValueError(f"excitation sweep_mean_m_s +- sweep_amp_m_s must stay in (0, speed_m_s]; got "
+                             f"{self.sweep_mean_m_s:g} +- {self.sweep_amp_m_s:g}")
         for k in ("start_s", "level_s", "hold_s", "step_hold_s", "ramp_s", "twist_hold_s", "chirp_s", "rest_s"):
             if not (math.isfinite(getattr(self, k)) and getattr(self, k) >= 0):
                 raise ValueError(f"excitation {k} must be a finite number >= 0 s; got {getattr(self, k)}")
@@ -141,6 +158,22 @@ class ExcitationScript:
         back = -float(np.sum(v)) * dt  # end where it started: the sweep's net excursion, moved back at speed
         if abs(back) > 1e-9:
             move(math.copysign(1.0, back) * TWIST, abs(back))
+        marks.append(("sweep", len(rows)))
+        up = np.ones(4)
+        move(-up, self.excursion_m)
+        f0, f1 = self.sweep_hz
+        for sgn in (1.0, -1.0):  # up through the whole excursion, then down
+            left, phase, t = 2 * self.excursion_m, 0.0, 0.0
+            while left > 1e-12:
+                # the frequency sweeps f0..f1 over the nominal travel time (2 excursion_m / mean)
+                f = f0 + (f1 - f0) * min(1.0, t * self.sweep_mean_m_s / (2 * self.excursion_m))
+                v = self.sweep_mean_m_s + self.sweep_amp_m_s * math.sin(phase)
+                step = min(v * dt, left)
+                rows.append(sgn * up * step / dt)
+                left -= step
+                phase += 2 * math.pi * f * dt
+                t += dt
+        move(up, self.excursion_m)
         marks.append(("rest", len(rows)))
         hold(self.rest_s)
         plan = np.array(rows) if rows else np.zeros((0, 4))

@@ -17,11 +17,13 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from statistics import NormalDist
 
 import numpy as np
 
 from wheelleg.deploy.dbc import SENSOR_BINDINGS, FrameRejected, WheelLegDbc
 from wheelleg_env.geometry import GRAVITY_M_S2
+from wheelleg_env.realism import prototype
 from wheelleg_env.robot import RobotSpec
 
 #: Default staleness limit, in cycle times of each message.
@@ -95,6 +97,18 @@ class FieldLimit:
     jump_margin: float = 0.0  # SI: allowance on top of max_rate * dt (noise, quantisation)
 
 
+#: The cylinders' length feedback: its white noise at the top of its datasheet class (the ``prototype`` realism
+#: preset's ``length_noise_m`` range, 0.2-1 mm) and the DBC's resolution (0.01 mm).
+LENGTH_NOISE_TOP_M = prototype()["length_noise_m"].high
+LENGTH_RESOLUTION_M = 1e-5
+#: The allowance for noise in a jump between two length readings: their difference has a standard deviation of
+#: sqrt(2) x the noise, and a healthy sensor may be refused a frame but once in 10^6 (the two-sided normal
+#: quantile, 4.89): 6.9 mm. The former 1 mm (2 standard deviations at the top of the class) refused 3-5 % of the
+#: frames of a sensor that noisy (`wheelleg deploy --sim --excite` against draws of `prototype`: 25-85 a run).
+LENGTH_JUMP_MARGIN_M = (NormalDist().inv_cdf(1 - 0.5e-6) * math.sqrt(2.0) * LENGTH_NOISE_TOP_M
+                        + LENGTH_RESOLUTION_M)
+
+
 def default_field_limits(robot: RobotSpec) -> dict[str, FieldLimit]:
     """What the robot can physically report (our choice, from the geometry; see each comment)."""
     g = robot.geometry
@@ -107,8 +121,10 @@ def default_field_limits(robot: RobotSpec) -> dict[str, FieldLimit]:
         "pitch_rad": FieldLimit(-60 * deg, 60 * deg, max_rate_per_s=300 * deg, jump_margin=0.5 * deg),
         "roll_rate_rad_s": FieldLimit(-250 * deg, 250 * deg),
         "pitch_rate_rad_s": FieldLimit(-250 * deg, 250 * deg),
-        # the stroke with 10 mm of margin; a cylinder moves at most 3x its speed limit
-        "cylinder_length_m": FieldLimit(g.cylinder_min_m - 0.010, g.cylinder_max_m + 0.010, 3 * v_max, 0.001),
+        # the stroke with 10 mm of margin; a cylinder moves at most 3x its speed limit, and two readings differ by
+        # the feedback's noise on top (LENGTH_JUMP_MARGIN_M)
+        "cylinder_length_m": FieldLimit(g.cylinder_min_m - 0.010, g.cylinder_max_m + 0.010, 3 * v_max,
+                                        LENGTH_JUMP_MARGIN_M),
         "cylinder_speed_m_s": FieldLimit(-3 * v_max, 3 * v_max),
         "arm_angle_rad": FieldLimit(-(g.arm_range_rad + 5 * deg), g.arm_range_rad + 5 * deg, 120 * deg, 0.5 * deg),
         # a load cell can pull a little (tyre spring-back) and carry at most 4x the full-load weight

@@ -31,10 +31,11 @@ def add_parser(subparsers: Any) -> None:
         "sysid",
         help="fit the robot-as-built preset (realism) from a CAN log of `wheelleg deploy --excite`",
         description="Decodes the log (commands, cylinder lengths, attitude, loads) and fits, by re-simulating its "
-        "commands in WheelLeg-InSitu-v0: the cylinders' dead time (delay + sensor latency), lag, backlash and "
-        "deadband (grid + least squares, profile intervals), the soil's sinkage and the attitude sensor's bias "
-        "(mujoco.sysid), each with a 95 % interval; writes the preset (value = the estimate, range = its "
-        "interval) only after a converged fit. docs/sysid.md",
+        "commands in WheelLeg-InSitu-v0: the cylinders' dead time (delay + sensor latency: only their sum is "
+        "identifiable), lag, backlash and deadband (grid + Nelder-Mead, profile intervals), the soil's sinkage "
+        "and the attitude sensor's bias (profiles over draws of the start attitude, Rubin's rules), each with a "
+        "95 % interval; writes the preset (value = the estimate, range = its interval) only after a converged "
+        "fit. docs/sysid.md",
     )
     p.add_argument("log", type=Path, help="the CAN log (.asc, .blf, .log = candump -L)")
     p.add_argument("--out", type=output_file("--out", (".yml", ".yaml")), required=True, metavar="PRESET.yml",

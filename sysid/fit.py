@@ -11,21 +11,27 @@ and applied in our own command path (:func:`wheelleg_env.envs.realistic.cylinder
 toolbox cannot express (it identifies an MjSpec's parameters through ``mujoco.rollout``, open loop). The
 cylinder lengths are re-simulated by that very kernel, fed with the cylinder forces and the servos' deflection
 (length minus set-point) of a full MuJoCo re-simulation, which makes the fit cost microseconds per candidate:
-a grid over the dead time (whole periods), ``scipy.optimize.least_squares`` over the three others from a grid
-of starts, and **profile intervals** (each parameter scanned, the others re-fitted, the 95 % set where the cost
-rises by less than chi2(1, 0.95) times the residual variance, widened by the residual's autocorrelation).
+a grid over every dead time (whole periods), lag, play and start speed, then Nelder-Mead from the grid's best
+distinct points (the cost is piecewise constant on a fine scale: the rod's steps, the threshold; a
+finite-difference gradient sees nothing there), and **profile intervals** (each parameter scanned outwards on a
+fine grid, the others and the dead time re-fitted, the ends where the cost rises by chi2(1, 0.95) times the
+residual variance times n / n_eff, the residual's integrated autocorrelation: :func:`_ess_factor`).
 
 Only the dead time from command to feedback, ``cylinder_delay_s + sensor_latency_s``, is seen in a log: every
-sensor on the bus shares the one latency, so a command's effect shows up after their sum whatever the split.
-The preset gets a split inside the prior's ranges, and each of the two an interval that holds every split the
-prior allows (for a controller only the loop's total dead time matters).
+sensor on the bus shares the one latency, so a command's effect shows up after their sum whatever the split. The
+fit reports the sum (``dead_time_s``); the split is not identifiable and not fitted: the preset keeps the prior's
+latency (inside what the sum allows) and says so in both parameters' sources.
 
-**B. the smooth whole-robot terms** (``soil_sinkage_m``, the attitude sensor's bias in roll and pitch) by
-MuJoCo's toolbox: :func:`mujoco.sysid.optimize` (its scipy backend) over full MuJoCo re-simulations of the
-attitude and the wheel loads with stage A's command path, and :func:`mujoco.sysid.calculate_intervals` (the
-Jacobian at the optimum), widened by the residuals' autocorrelation. The bias's interval adds the prior's slow
-drift (``imu_drift_rad``, its range's top) in quadrature: over a log shorter than the drift's correlation time a
-bias and a drift look the same.
+**B. the smooth whole-robot terms** (``soil_sinkage_m``, the attitude sensor's bias in roll and pitch) over full
+MuJoCo re-simulations of the attitude (its bias and slow drift taken out: a piecewise-linear curve) and the
+wheel loads with stage A's command path, each signal over its own residual noise. The loads follow the start
+attitude chaotically (the tyres' stick and slip under the legs), and the start is known only to the noise of the
+lengths at rest: the start is drawn :data:`START_DRAWS` times from that, at each draw a profile over a grid of
+sinkages gives a vertex and a curvature (or :func:`mujoco.sysid.calculate_intervals`' Gauss-Newton variance, the
+wider, times n / n_eff of the score), and Rubin's rules combine the draws (:func:`_rubin`). Stage A's intervals
+are propagated (the vertex's shift at each edge). The bias is the attitude residual's mean, combined the same
+way; its interval adds the prior's slow drift (``imu_drift_rad``, its range's top) in quadrature: over a log
+shorter than the drift's correlation time a bias and a drift look the same.
 
 Not fitted (they keep the prior's values, and a log's fit is only as good as they are): mass and centre of
 mass, tyre friction, rolling resistance, the cylinders' droop and friction, the soil's damping, the noises.
@@ -49,9 +55,12 @@ from wheelleg_env.realism import PLAUSIBLE, SIGNED, Param, Realism, signed_compo
 #: What the fit identifies (the preset's names), in the report's order.
 FITTED: tuple[str, ...] = ("cylinder_delay_s", "sensor_latency_s", "cylinder_lag_s", "cylinder_backlash_m",
                            "cylinder_deadband_m_s", "imu_bias_rad", "soil_sinkage_m")
-#: The fitted quantities' instances (a signed parameter per component).
-INSTANCES: tuple[str, ...] = ("cylinder_delay_s", "sensor_latency_s", "cylinder_lag_s", "cylinder_backlash_m",
-                              "cylinder_deadband_m_s", "imu_bias_rad/roll", "imu_bias_rad/pitch", "soil_sinkage_m")
+#: The fitted quantities' instances (a signed parameter per component). ``dead_time_s`` is
+#: ``cylinder_delay_s + sensor_latency_s`` in the whole control periods the env applies: a bus log identifies
+#: only their sum (every sensor shares the one latency), so the split is not fitted (the preset keeps the prior's
+#: split, its source says so).
+INSTANCES: tuple[str, ...] = ("dead_time_s", "cylinder_lag_s", "cylinder_backlash_m", "cylinder_deadband_m_s",
+                              "imu_bias_rad/roll", "imu_bias_rad/pitch", "soil_sinkage_m")
 #: Which of the log's signal groups each parameter needs (sysid.log.GROUPS).
 NEEDS: dict[str, tuple[str, ...]] = {
     "cylinder_delay_s": ("commands", "lengths", "vcu"),
@@ -191,27 +200,35 @@ class Resim:
         self.log = log
         k0 = max(1, log.first_motion())
         self.start_lengths = np.nanmean(log.length_m[:k0], axis=0)
-        roll, pitch = initial_attitude(self.start_lengths)
-        self.start = (math.degrees(pitch), math.degrees(roll))
+        self.restart(self.start_lengths)
         self.limit = float(self.u.robot.cylinder_speed_limit_m_s)
         self.kp = float(self.u.geometry.cylinder_servo_stiffness_n_m)
         self.rollouts = 0
 
+    def restart(self, lengths_m: np.ndarray) -> None:
+        """Start the re-simulations at the attitude these cylinder lengths stand at on flat ground."""
+        roll, pitch = initial_attitude(np.asarray(lengths_m, dtype=float))
+        self.start = (math.degrees(pitch), math.degrees(roll))
+
     def close(self) -> None:
         self.env.close()
 
-    def run(self, values: dict[str, float], dead_steps: int) -> dict[str, np.ndarray]:
-        """One re-simulation: the log's commands ``dead_steps`` periods late, the realism at ``values``; per sample
-        (after reset, after each step): lengths, attitude, loads, and the cylinders' set-points and forces."""
+    def run(self, values: dict[str, float], dead_steps: int, start_offset_deg: tuple[float, float] = (0.0, 0.0),
+            ) -> dict[str, np.ndarray]:
+        """One re-simulation: the log's commands ``dead_steps`` periods late, the realism at ``values``, the start
+        (pitch, roll) moved by ``start_offset_deg``; per sample (after reset, after each step): lengths, attitude,
+        loads, and the cylinders' set-points and forces."""
         from wheelleg_env.sensors import read_mujoco
 
         realism = self.base.replace(**values)
         u = self.u
-        # the env has no public way to swap its realism between episodes (hook asked for): both of its holders
+        # the env has no public way to swap its realism between episodes (asked for: docs/sysid.md): both of
+        # its holders
         u.realism = realism
         if getattr(u, "_real", None) is not None:
             u._real.realism = realism
-        self.env.reset(seed=0, options={"pitch_deg": self.start[0], "roll_deg": self.start[1]})
+        self.env.reset(seed=0, options={"pitch_deg": self.start[0] + float(start_offset_deg[0]),
+                                        "roll_deg": self.start[1] + float(start_offset_deg[1])})
         n = self.log.n
         cmd = np.zeros((n, 4))
         if dead_steps < n:
@@ -293,19 +310,51 @@ def _command_path(cmd, k, force, act, pred):  # pragma: no cover - compiled
             pred[i + 1, j] = act[j]
 
 
-def _ar1_inflation(r: np.ndarray) -> float:
-    """sqrt((1 + rho) / (1 - rho)) of a residual's lag-1 autocorrelation (per column, the largest): the factor by
-    which correlated residuals widen an interval computed as if they were white."""
-    r = np.atleast_2d(r.T).T if r.ndim == 1 else r
+def _ess_factor(r: np.ndarray) -> float:
+    """n / n_eff of a residual (per column, the largest): ``1 + 2 sum_k rho_k``, the autocorrelations summed over
+    Geyer's initial positive sequence (pairs of lags while their sum stays positive). The factor by which
+    correlated residuals (what the model misses is slow: it is correlated over many samples) widen an interval
+    computed as if they were white; 1 for white residuals. A lag-1 (AR(1)) factor undercounts a residual whose
+    correlation decays slower than geometrically."""
+    r = r.reshape(-1, 1) if r.ndim == 1 else r
     worst = 1.0
     for j in range(r.shape[1]):
         c = r[:, j] - np.mean(r[:, j])
+        n = c.size
         den = float(np.dot(c, c))
-        if den <= 0 or c.size < 3:
+        if den <= 0 or n < 8:
             continue
-        rho = float(np.clip(np.dot(c[1:], c[:-1]) / den, 0.0, 0.95))
-        worst = max(worst, math.sqrt((1 + rho) / (1 - rho)))
+        f = np.fft.rfft(c, 2 * n)
+        acf = np.fft.irfft(f * np.conj(f))[: n // 2] / den
+        tau = -1.0  # 1 + 2 sum_{k>=1} rho_k = -rho_0 + 2 sum_{k>=0} rho_k, summed in pairs (Geyer)
+        for k in range(0, acf.size - 1, 2):
+            pair = acf[k] + acf[k + 1]
+            if pair <= 0:
+                break
+            tau += 2.0 * pair
+        worst = max(worst, min(float(n) / 4.0, tau))
     return worst
+
+
+def _minimize(f: Any, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, float]:
+    """Nelder-Mead in the box (scaled to [0, 1]): the cost has steps on a fine scale (the rod's set-point moves in
+    steps, the deadband is a threshold), where a finite-difference gradient sees nothing or noise."""
+    span = np.maximum(hi - lo, 1e-12)
+
+    def g(z: np.ndarray) -> float:
+        return f(lo + np.clip(z, 0.0, 1.0) * span)
+
+    z0 = np.clip((np.asarray(x0, dtype=float) - lo) / span, 0.0, 1.0)
+    simplex = [z0] + [np.clip(z0 + np.where(np.arange(z0.size) == i, 0.06 if z0[i] < 0.5 else -0.06, 0.0), 0, 1)
+                      for i in range(z0.size)]
+    res = scipy.optimize.minimize(g, z0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * z0.size,
+                                  options={"initial_simplex": np.array(simplex), "xatol": 2e-3, "fatol": 1e-3,
+                                           "maxfev": 300 * z0.size})
+    z = np.clip(res.x, 0.0, 1.0)
+    fz = float(res.fun)
+    if g(z0) < fz:
+        z, fz = z0, g(z0)
+    return lo + z * span, fz
 
 
 def fit_command_path(log: ExcitationLog, prior: Realism, sim: dict[str, np.ndarray], geometry: Any,
@@ -318,237 +367,404 @@ def fit_command_path(log: ExcitationLog, prior: Realism, sim: dict[str, np.ndarr
     hi = np.array([PLAUSIBLE[p][1] for p in cp.PARAMS])
     hi = np.minimum(hi, [max(2 * prior[p].high, 1e-6) for p in cp.PARAMS])
     axes = [np.linspace(lo[j], hi[j], n) for j, n in enumerate((13, 9, 9))]
+
+    def cost(x: np.ndarray, D: int) -> float:
+        r = cp.residual(np.asarray(x, dtype=float), D)
+        return 0.5 * float(np.dot(r, r))
+
     # the grid: every dead time, lag, play and start speed (the non-smooth ones need it: a gradient sees little)
     grid = np.empty((d_hi + 1, *(a.size for a in axes)))
     for D in range(d_hi + 1):
         for i, lag in enumerate(axes[0]):
             for j, play in enumerate(axes[1]):
                 for k, band in enumerate(axes[2]):
-                    r = cp.residual(np.array([lag, play, band]), D)
-                    grid[D, i, j, k] = 0.5 * float(np.dot(r, r))
-    step = 0.01 * hi  # least_squares' finite-difference step, absolute (scipy's for |x| < 1)
+                    grid[D, i, j, k] = cost(np.array([lag, play, band]), D)
 
-    def polish(x0: np.ndarray, D: int, free: list[int], fixed: dict[int, float]) -> Any:
-        def res(z: np.ndarray) -> np.ndarray:
-            x = np.array(x0, dtype=float)
-            x[free] = z
-            for j, v in fixed.items():
-                x[j] = v
-            return cp.residual(x, D)
+    def starts(D: int, count: int) -> list[np.ndarray]:
+        order = np.argsort(grid[D], axis=None)
+        out: list[np.ndarray] = []
+        for flat in order:
+            at = np.unravel_index(int(flat), grid[D].shape)
+            x = np.array([axes[m][at[m]] for m in range(3)])
+            if all(np.max(np.abs(x - y) / hi) > 0.2 for y in out):  # distinct basins, not grid neighbours
+                out.append(x)
+            if len(out) == count:
+                break
+        return out
 
-        return scipy.optimize.least_squares(res, np.clip(np.asarray(x0)[free], lo[free], hi[free]),
-                                            bounds=(lo[free], hi[free]), x_scale=hi[free], diff_step=step[free],
-                                            max_nfev=100)
-
-    def grid_start(D: int, j: int | None = None, v: float | None = None) -> np.ndarray:
-        g = grid[D]
-        if j is not None:
-            idx = int(np.argmin(np.abs(axes[j] - v)))
-            g = np.take(g, [idx], axis=j)
-        at = np.unravel_index(int(np.argmin(g)), g.shape)
-        x = np.array([axes[m][at[m]] for m in range(3)])
-        if j is not None:
-            x[j] = v
-        return x
-
-    best: dict[int, Any] = {}
+    # each dead time's optimum: Nelder-Mead from its grid's best distinct points
+    best: dict[int, tuple[np.ndarray, float]] = {}
     for D in range(d_hi + 1):
-        best[D] = polish(grid_start(D), D, [0, 1, 2], {})
-    D = min(best, key=lambda d: best[d].cost)
-    sol = best[D]
-    if not sol.success:
-        raise FitError(f"the command path's fit did not converge ({sol.message})")
-    r = cp.residual(sol.x, D)
+        cands = [_minimize(lambda x, D=D: cost(x, D), x0, lo, hi) for x0 in starts(D, 4)]
+        best[D] = min(cands, key=lambda c: c[1])
+    D = min(best, key=lambda d: best[d][1])
+    x_best, c_best = best[D]
+    if not np.isfinite(c_best):
+        raise FitError("the command path's fit did not converge (a non-finite cost: the log's lengths)")
+    r = cp.residual(x_best, D)
     m = r.size
-    s2 = 2 * sol.cost / max(1, m - 8)
-    infl = _ar1_inflation(r.reshape(-1, 4))
-    threshold = CHI2_95 * s2 * infl**2  # on the sum of squares (cost = half of it)
-    # the dead time: every D whose best cost lies within the threshold
-    d_set = [d for d in best if 2 * (best[d].cost - sol.cost) <= threshold]
+    s2 = 2 * c_best / max(1, m - 8)
+    ess = _ess_factor(r.reshape(-1, 4))
+    threshold = CHI2_95 * s2 * ess  # on the sum of squares (cost = half of it)
+    # the dead time: every D whose best cost lies within the threshold (each D's own optimum is a profile's)
+    d_set = [d for d in best if 2 * (best[d][1] - c_best) <= threshold]
     est: dict[str, Estimate] = {}
-    # profiles of the three continuous ones: each scanned, the others (and the dead time) re-fitted
+    ess_j: dict[str, float] = {}
+    # profiles of the three continuous ones: each scanned outwards from the optimum on a fine grid, the others
+    # re-fitted at every dead time of the set (a profile never falls below a dead time's own optimum, so the
+    # dead times outside the set cannot enter it), warm-started from the neighbouring value
     for j, name in enumerate(cp.PARAMS if intervals else ()):
-        values = np.unique(np.concatenate([np.linspace(lo[j], hi[j], 25), [sol.x[j]]]))
         free = [i for i in range(3) if i != j]
-        ok = []
-        for v in values:
-            c = min(polish(grid_start(d, j, v), d, free, {j: v}).cost for d in d_set)
-            ok.append(2 * (c - sol.cost) <= threshold)
-        ok_v = values[np.array(ok)]
-        pad = (hi[j] - lo[j]) / 24
-        est[name] = Estimate(name, float(sol.x[j]), float(max(lo[j], ok_v.min() - pad)),
-                             float(min(hi[j], ok_v.max() + pad)), "grid + least_squares, profile interval")
-    # the split of the dead time into the cylinder's delay and the sensors' latency (module docstring)
-    kd_hi = int(round(prior["cylinder_delay_s"].high / dt))
-    kl_hi = int(round(prior["sensor_latency_s"].high / dt))
-    kl_prior = int(round(prior["sensor_latency_s"].value / dt))
-    kl = int(np.clip(kl_prior, max(0, D - kd_hi), min(D, kl_hi)))
-    kd = D - kl
-    d_lo, d_hi_set = min(d_set), max(d_set)
-    for name, value, own_hi, other_hi in (("cylinder_delay_s", kd, kd_hi, kl_hi),
-                                          ("sensor_latency_s", kl, kl_hi, kd_hi)):
-        k_lo = max(0, d_lo - other_hi)
-        k_hi = min(own_hi, d_hi_set)
-        p = prior[name]
-        # a value acts in whole periods (rounded), so the interval holds the whole rounding bin
-        est[name] = Estimate(name, float(np.clip(value * dt, p.low, max(p.high, value * dt))),
-                             max(0.0, (k_lo - 0.5) * dt), (k_hi + 0.5) * dt,
-                             f"dead-time grid (total {D} periods, set {d_set}), split by the prior's ranges")
+        h = (hi[j] - lo[j]) / 48
+        # this parameter's own effective sample size: its score's (the residual's slope in it, times the residual,
+        # per sample) integrated autocorrelation; a parameter seen in a few stretches of the log (the start
+        # speed: the slow ramps) has its information there, where what the model misses is correlated
+        xp, xm = x_best.copy(), x_best.copy()
+        xp[j], xm[j] = min(hi[j], x_best[j] + h), max(lo[j], x_best[j] - h)
+        slope = (cp.residual(xp, D) - cp.residual(xm, D)) / max(xp[j] - xm[j], 1e-15)
+        ess_j[name] = max(ess, _ess_factor((slope * r).reshape(-1, 4).sum(axis=1)))
+        thr = CHI2_95 * s2 * ess_j[name]
+        seen: dict[float, float] = {float(x_best[j]): c_best}
+
+        def prof(v: float, warm: dict[int, np.ndarray]) -> float:
+            out = math.inf
+            for d in d_set:
+                def f(z: np.ndarray, d: int = d) -> float:
+                    x = np.empty(3)
+                    x[free], x[j] = z, v
+                    return cost(x, d)
+                x0 = warm.get(d, best[d][0])[free]
+                z, c = _minimize(f, x0, lo[free], hi[free])
+                k = int(np.argmin(np.abs(axes[j] - v)))
+                g = np.take(grid[d], [k], axis=j)
+                at = np.unravel_index(int(np.argmin(g)), g.shape)
+                zg = np.array([axes[mm][at[mm]] for mm in free])
+                if f(zg) < c + 1e-9 or c > c_best + threshold:  # a second start where the warm one is poor
+                    z2, c2 = _minimize(f, zg, lo[free], hi[free])
+                    if c2 < c:
+                        z, c = z2, c2
+                x = np.empty(3)
+                x[free], x[j] = z, v
+                warm[d] = x
+                out = min(out, c)
+            return out
+
+        for sgn in (-1.0, 1.0):
+            warm = {d: best[d][0].copy() for d in d_set}
+            v, misses = float(x_best[j]), 0
+            while misses < 3:
+                v = v + sgn * h
+                if v < lo[j] - 1e-15 or v > hi[j] + 1e-15:
+                    break
+                v = float(np.clip(v, lo[j], hi[j]))
+                c = prof(v, warm)
+                seen[v] = c
+                c_min = min(seen.values())
+                misses = misses + 1 if 2 * (c - c_min) > thr else 0
+        vs = np.array(sorted(seen))
+        cs = np.array([seen[v] for v in vs])
+        c_min = float(cs.min())
+        ok = 2 * (cs - c_min) <= thr
+        v_hat = float(vs[int(np.argmin(cs))])
+        idx = np.flatnonzero(ok)
+        a, b = int(idx.min()), int(idx.max())
+
+        # the ends: the cost has steps (a threshold, the rod's steps), so the crossing between the last value
+        # inside and the first outside is found by bisection (evaluated, not interpolated), and the end is the
+        # outside value it leaves (the interval errs by at most 1/16 of the grid's step, outwards)
+        def end(v_in: float, v_out: float) -> float:
+            for _ in range(4):
+                mid = 0.5 * (v_in + v_out)
+                c = prof(mid, {d: best[d][0].copy() for d in d_set})
+                if 2 * (c - c_min) <= thr:
+                    v_in = mid
+                else:
+                    v_out = mid
+            return v_out
+
+        low = end(float(vs[a]), float(vs[a - 1])) if a > 0 else float(vs[0])
+        high = end(float(vs[b]), float(vs[b + 1])) if b < vs.size - 1 else float(vs[-1])
+        est[name] = Estimate(name, v_hat, float(max(lo[j], min(low, v_hat))), float(min(hi[j], max(high, v_hat))),
+                             "grid + Nelder-Mead, profile interval (dead time re-fitted; effective sample size)")
+        if c_min < c_best - 1e-9:  # the profile found a better optimum: the others follow it
+            c_best = c_min
+    sol_x = x_best
+    # the dead time: only the sum of the cylinder's delay and the sensors' latency is seen (module docstring); a
+    # value acts in whole periods (rounded), so the interval holds the whole rounding bin of each period in the set
+    est["dead_time_s"] = Estimate("dead_time_s", D * dt, max(0.0, (min(d_set) - 0.5) * dt), (max(d_set) + 0.5) * dt,
+                                  f"dead-time grid ({D} periods; the set within the threshold {d_set})")
     diag = {"dead_time_periods": D, "dead_time_set": d_set, "length_residual_sd": math.sqrt(s2) * cp.sd,
-            "length_rms_m": float(np.sqrt(np.mean((r * cp.sd) ** 2))), "autocorrelation_inflation_a": infl,
-            "grid_costs": {str(d): float(best[d].cost) for d in best}, "converged_a": bool(sol.success)}
-    return est, diag, cp, D, sol.x
+            "length_rms_m": float(np.sqrt(np.mean((r * cp.sd) ** 2))), "ess_factor_a": ess,
+            "ess_factor_a_by_parameter": ess_j,
+            "grid_costs": {str(d): float(best[d][1]) for d in best}, "converged_a": True}
+    return est, diag, cp, D, sol_x
 
 
 # -- stage B: the smooth whole-robot terms (mujoco.sysid) -----------------------------------------------------------
+#: The attitude sensor's slow drift (a Gauss-Markov process, ``imu_drift_tau_s`` >= 5 s in the prototype) is taken
+#: out of the attitude residual as a piecewise-linear curve with knots this far apart (its constant part is the
+#: bias): left in, a drift of 0.1 deg pulls the sinkage to fit it.
+DRIFT_KNOT_S = 2.5
+#: Draws of the start attitude from what the lengths at rest tell of it (multiple imputation): the loads follow
+#: the start chaotically (the tyres' stick and slip under the legs), so its uncertainty is carried by draws.
+START_DRAWS = 8
+START_SEED = 40
+#: The sinkage profile of each draw: this many points over +-SINK_SPAN_MM (or 15 %) about stage A's soil.
+SINK_POINTS = 9
+SINK_SPAN_MM = 0.8
+
+
+class SmoothModel:
+    """Stage B's residuals: the attitude, its bias (the mean) and its slow drift (:data:`DRIFT_KNOT_S`) taken out,
+    and the wheel loads, each over its own noise (estimated from the residuals: feasible generalised least
+    squares), at ``theta`` = (sinkage mm, start pitch and roll offsets deg)."""
+
+    def __init__(self, log: ExcitationLog, prior: Realism, resim: Resim, command: dict[str, float], dead_steps: int):
+        self.log, self.resim, self.command, self.dead = log, resim, dict(command), int(dead_steps)
+        self.att = np.column_stack([log.roll_rad, log.pitch_rad])
+        self.att_ok = np.all(np.isfinite(self.att), axis=1)
+        self.load_ok = np.all(np.isfinite(log.load_n), axis=1)
+        t = log.t_s[self.att_ok]
+        knots = np.arange(0.0, float(t.max()) + DRIFT_KNOT_S, DRIFT_KNOT_S) if t.size else np.zeros(1)
+        hats = np.clip(1.0 - np.abs(t[:, None] - knots[None, :]) / DRIFT_KNOT_S, 0.0, None)
+        hats = hats[:, hats.sum(axis=0) > 1e-9]
+        self.Q = np.linalg.qr(hats)[0] if hats.size else np.ones((t.size, 1)) / math.sqrt(max(1, t.size))
+        self.sd_att = max(prior["imu_noise_rad"].value, 1e-5)
+        self.sd_load = max(prior["force_noise_n"].value, 1e-3)
+        self.cache: dict[tuple, dict[str, np.ndarray]] = {}
+        # the residual's rows as samples of the log (for the score's autocorrelation and the blocks)
+        self.rows = np.concatenate([np.repeat(np.flatnonzero(self.att_ok), 2),
+                                    np.repeat(np.flatnonzero(self.load_ok), 4)])
+
+    def sim(self, theta: np.ndarray, command: dict[str, float] | None = None, dead: int | None = None,
+            ) -> dict[str, np.ndarray]:
+        command = self.command if command is None else command
+        dead = self.dead if dead is None else dead
+        key = (round(float(theta[0]), 9), round(float(theta[1]), 9), round(float(theta[2]), 9), dead,
+               tuple(sorted((k, round(v, 12)) for k, v in command.items())))
+        if key not in self.cache:
+            self.cache[key] = self.resim.run({**command, "soil_sinkage_m": max(float(theta[0]) * 1e-3, 1e-5)}, dead,
+                                             (float(theta[1]), float(theta[2])))
+        return self.cache[key]
+
+    def parts(self, theta: np.ndarray, **kw: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """(bias (2,), the attitude residual less bias and drift (rad), the load residual (N), the re-simulation)."""
+        sim = self.sim(theta, **kw)
+        e = (self.att - sim["att"])[self.att_ok]
+        hp = e - self.Q @ (self.Q.T @ e)
+        return e.mean(axis=0), hp, (self.log.load_n - sim["load"])[self.load_ok], sim
+
+    def residual(self, theta: np.ndarray, **kw: Any) -> np.ndarray:
+        _, hp, rl, _ = self.parts(theta, **kw)
+        return np.concatenate([(hp / self.sd_att).ravel(), (rl / self.sd_load).ravel()])
+
+    @property
+    def dof_lost(self) -> int:
+        return 2 * self.Q.shape[1]
+
+
+def start_draws(log: ExcitationLog, resim: Resim, length_sd_m: float, count: int) -> np.ndarray:
+    """``count`` draws of the start attitude (pitch, roll offsets in deg from ``resim.start``) from what the log
+    knows of it: the mean of the cylinder lengths at rest, to their noise over the samples at rest."""
+    k0 = max(1, log.first_motion())
+    n_rest = int(np.sum(np.all(np.isfinite(log.length_m[:k0]), axis=1)))
+    sd = length_sd_m / math.sqrt(max(1, n_rest))
+    rng = np.random.default_rng(START_SEED)  # fixed: a log's fit is reproducible
+    out = np.empty((count, 2))
+    for k in range(count):
+        roll, pitch = initial_attitude(resim.start_lengths + sd * rng.standard_normal(4))
+        out[k] = (math.degrees(pitch) - resim.start[0], math.degrees(roll) - resim.start[1])
+    return out
+
+
+def _parabola(s: np.ndarray, c: np.ndarray) -> tuple[float, float, int]:
+    """The vertex and curvature ``a`` (c ~ c_min + a (s - vertex)^2) of a quadratic through the five grid points
+    about the lowest (the cost is rough on a fine scale: a quadratic over a stretch smooths it), and the centre."""
+    i = int(np.argmin(c))
+    a0 = int(np.clip(i - 2, 0, max(0, s.size - 5)))
+    sel = slice(a0, a0 + 5)
+    a, b, _ = np.polyfit(s[sel], c[sel], 2)
+    if a <= 0:
+        a, b, _ = np.polyfit(s, c, 2)
+    if a <= 0:
+        return float(s[i]), 0.0, i
+    return float(np.clip(-b / (2 * a), s[0], s[-1])), float(a), i
+
+
+def _rubin(q: np.ndarray, w: np.ndarray) -> tuple[float, float]:
+    """Rubin's rules over ``m`` draws of a nuisance: the estimate (the mean of ``q``) and its 95 % half-width from
+    the total variance W + (1 + 1/m) B (``w`` each draw's own variance, B the variance between the draws), with
+    the t quantile of Rubin's degrees of freedom."""
+    m = q.size
+    qbar, wbar = float(np.mean(q)), float(np.mean(w))
+    b = float(np.var(q, ddof=1)) if m > 1 else 0.0
+    t = wbar + (1 + 1 / m) * b
+    if b <= 0 or m < 2:
+        return qbar, Z_95 * math.sqrt(t)
+    nu = (m - 1) * (1 + wbar / ((1 + 1 / m) * b)) ** 2
+    return qbar, float(scipy.stats.t.ppf(0.5 + LEVEL / 2, nu)) * math.sqrt(t)
+
+
 def fit_smooth(log: ExcitationLog, prior: Realism, resim: Resim, command: dict[str, float], dead_steps: int,
+               length_sd_m: float | None = None, alternatives: dict[str, tuple[dict[str, float], int]] | None = None,
+               centre_mm: float | None = None,
                ) -> tuple[dict[str, Estimate], dict[str, Any], dict[str, np.ndarray]]:
-    """Stage B (module docstring) with MuJoCo's toolbox."""
+    """Stage B (module docstring). Without ``length_sd_m``: only the coarse grid's best sinkage (no intervals),
+    for stage A's second pass. With it: the start drawn :data:`START_DRAWS` times from the lengths at rest, at
+    each a sinkage profile over a grid about ``centre_mm`` and its quadratic's vertex and curvature (the interval
+    over the effective sample size of the score), the draws combined by Rubin's rules; ``alternatives``: stage
+    A's command paths at its intervals' edges (:func:`_alternatives`), each one's shift of the vertex added."""
     from mujoco import sysid
 
-    sd_att = max(prior["imu_noise_rad"].value, 1e-5)
-    sd_load = max(prior["force_noise_n"].value, 1e-3)
-    att_meas = np.column_stack([log.roll_rad, log.pitch_rad])
-    att_ok = np.all(np.isfinite(att_meas), axis=1)
-    load_ok = np.all(np.isfinite(log.load_n), axis=1)
-    cache: dict[float, dict[str, np.ndarray]] = {}
-
-    def simulate(sinkage: float) -> dict[str, np.ndarray]:
-        key = round(float(sinkage), 12)
-        if key not in cache:
-            cache[key] = resim.run({**command, "soil_sinkage_m": max(float(sinkage), 1e-5)}, dead_steps)
-        return cache[key]
-
+    model = SmoothModel(log, prior, resim, command, dead_steps)
     sink = prior["soil_sinkage_m"]
-    s_lo, s_hi = max(1e-4, 0.5 * sink.low), min(PLAUSIBLE["soil_sinkage_m"][1], 2.0 * sink.high)
-    b_top = min(PLAUSIBLE["imu_bias_rad"][1], 2.0 * prior["imu_bias_rad"].high + math.radians(0.5))
+    s_lo = 1e3 * max(1e-4, 0.5 * sink.low)
+    s_hi = 1e3 * min(PLAUSIBLE["soil_sinkage_m"][1], 2.0 * sink.high)
+    if centre_mm is None:
+        grid = np.geomspace(1.5 * s_lo, s_hi / 1.5, 8)
+        costs = [float(np.sum(model.residual(np.array([v, 0.0, 0.0])) ** 2)) for v in grid]
+        centre_mm = float(grid[int(np.argmin(costs))])
+    s0 = float(np.clip(centre_mm, s_lo, s_hi))
+    # each signal's noise from its own residual (then fixed: feasible generalised least squares)
+    b0, hp, rl, sim0 = model.parts(np.array([s0, 0.0, 0.0]))
+    model.sd_att = max(math.sqrt(float(np.sum(hp**2)) / max(1, hp.size - model.dof_lost)), 1e-6)
+    model.sd_load = max(float(np.sqrt(np.mean(rl**2))), 1e-3)
+    if length_sd_m is None:
+        est = {"soil_sinkage_m": Estimate("soil_sinkage_m", s0 * 1e-3, s0 * 1e-3, s0 * 1e-3, "coarse grid")}
+        return est, {"rollouts": resim.rollouts}, sim0
+    span = max(SINK_SPAN_MM, 0.15 * s0)
+    h = 2 * span / (SINK_POINTS - 1)
+    draws = start_draws(log, resim, length_sd_m, START_DRAWS)
+    n_r = model.residual(np.array([s0, 0.0, 0.0])).size
+    dof = max(1, n_r - 1 - model.dof_lost)
 
-    def grid_cost(sinkage: float) -> tuple[float, np.ndarray]:
-        sim = simulate(sinkage)
-        b = np.nanmean(att_meas[att_ok] - sim["att"][att_ok], axis=0)  # the bias at this soil, in closed form
-        ra = (att_meas - sim["att"] - b)[att_ok] / sd_att
-        rl = (log.load_n - sim["load"])[load_ok] / sd_load
-        return float(np.sum(ra**2) + np.sum(rl**2)), b
+    def profile(dp: float, dr: float, centre: float) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
+        """The grid about ``centre`` (moved, at most 4 times, while its least lies at an edge inside the bounds)."""
+        for _ in range(5):
+            lo_g = float(np.clip(centre - span, s_lo, s_hi - 2 * span))
+            grid = lo_g + h * np.arange(SINK_POINTS)
+            res = [model.residual(np.array([s, dp, dr])) for s in grid]
+            c = np.array([float(np.dot(r, r)) for r in res])
+            i = int(np.argmin(c))
+            if (i == 0 and grid[0] > s_lo + 1e-9) or (i == grid.size - 1 and grid[-1] < s_hi - 1e-9):
+                centre = float(grid[i])
+                continue
+            return grid, res, c
+        raise FitError(f"the soil sinkage's profile has no least inside {s_lo:.2f}-{s_hi:.2f} mm (the loads do "
+                       "not identify it); record the whole `wheelleg deploy --excite` manoeuvre")
 
-    # a coarse grid first (the contact makes the cost rough on a fine scale), then the toolbox's optimizer
-    starts = np.geomspace(1.5 * s_lo, s_hi / 1.5, 8)
-    costs = [grid_cost(float(v)) for v in starts]
-    i0 = int(np.argmin([c for c, _ in costs]))
-    s0, b0 = float(starts[i0]), costs[i0][1]
-    params = sysid.ParameterDict()
-    params.add(sysid.Parameter("soil_sinkage_m", s0, s_lo, s_hi))
-    params.add(sysid.Parameter("imu_bias_rad/roll", float(np.clip(b0[0], -b_top, b_top)), -b_top, b_top))
-    params.add(sysid.Parameter("imu_bias_rad/pitch", float(np.clip(b0[1], -b_top, b_top)), -b_top, b_top))
+    q, w, qb, wb, tau = [], [], [], [], []
+    centre = s0
+    for dp, dr in draws:
+        grid, res, c = profile(dp, dr, centre)
+        v, a, i = _parabola(grid, c)
+        centre = v
+        if a <= 0:
+            raise FitError("the soil sinkage's profile has no curvature (the log's loads do not identify it): "
+                           "record the whole `wheelleg deploy --excite` manoeuvre")
+        s2 = float(c[i]) / dof
+        # the score of the sinkage over the log's samples (the residual's slope across the grid's neighbours)
+        j0, j1 = max(0, i - 1), min(grid.size - 1, i + 1)
+        slope = (res[j1] - res[j0]) / (grid[j1] - grid[j0])
+        score = np.zeros(log.n)
+        np.add.at(score, model.rows, slope * res[i])
+        ess = _ess_factor(score)
+        # the within-draw variance: the quadratic's curvature, or mujoco.sysid's Gauss-Newton interval from the
+        # residual's slope (its t quantile taken back out), the wider, times n / n_eff
+        sigma_gn, _ = sysid.calculate_intervals([res[i]], slope[:, None])
+        q.append(v)
+        w.append(max(s2 / a, float(sigma_gn[0, 0])) * ess)
+        tau.append(ess)
+        # the bias at this draw: the attitude residual's mean at the nearest grid sinkage, its slope in sinkage
+        k = int(np.argmin(np.abs(grid - v)))
+        bk, hpk, *_ = model.parts(np.array([grid[k], dp, dr]))
+        bj0, *_ = model.parts(np.array([grid[j0], dp, dr]))
+        bj1, *_ = model.parts(np.array([grid[j1], dp, dr]))
+        dbds = (bj1 - bj0) / (grid[j1] - grid[j0])
+        qb.append(bk + dbds * (v - grid[k]))
+        white = np.array([model.sd_att**2 * _ess_factor(hpk[:, m]) / max(1, hpk.shape[0]) for m in range(2)])
+        wb.append(white + dbds**2 * w[-1])
+    q, w = np.array(q), np.array(w)
+    s_hat, half = _rubin(q, w)
+    # stage A's intervals: each edge's shift of the vertex (the last draw's start, the same three grid points)
+    dp, dr = draws[-1]
+    k = int(np.clip(np.argmin(np.abs(grid - q[-1])), 1, grid.size - 2))
+    pts = grid[k - 1: k + 2]
 
-    def residuals(x: np.ndarray) -> list[np.ndarray]:
-        s, br, bp = (float(v) for v in x)
-        sim = simulate(s)
-        ra = ((att_meas - sim["att"] - [br, bp])[att_ok] / sd_att).ravel()
-        rl = ((log.load_n - sim["load"])[load_ok] / sd_load).ravel()
-        return [ra, rl]
+    def vertex3(cmd: dict[str, float] | None, dead: int | None) -> tuple[float, np.ndarray]:
+        c3 = np.array([float(np.sum(model.residual(np.array([s, dp, dr]), command=cmd, dead=dead) ** 2))
+                       for s in pts])
+        bb, *_ = model.parts(np.array([pts[1], dp, dr]), command=cmd, dead=dead)
+        den = c3[0] - 2 * c3[1] + c3[2]
+        return (float(pts[1] + 0.5 * h * (c3[0] - c3[2]) / den) if den > 0 else float(pts[1])), bb
 
-    def residual_fn(x: np.ndarray, _params: Any = None, **_: Any) -> tuple[list[np.ndarray], None, None]:
-        x = np.asarray(x, dtype=float)
-        if x.ndim == 2:  # the mujoco backend's batched columns
-            cols = [np.concatenate(residuals(x[:, i])) for i in range(x.shape[1])]
-            return [np.column_stack(cols)], None, None
-        return residuals(x), None, None
-
-    x_scale = np.array([s_hi - s_lo, b_top, b_top])
-    import contextlib
-    import io
-
-    with contextlib.redirect_stdout(io.StringIO()):  # the scipy backend prints its iterations (verbose=2)
-        opt_params, result = sysid.optimize(params, residual_fn, optimizer="scipy", verbose=False, x_scale=x_scale,
-                                            diff_step=np.array([0.02, 0.01, 0.01]), max_iters=40)
-    if not getattr(result, "success", False):
-        raise FitError(f"the soil and attitude fit (mujoco.sysid.optimize) did not converge: "
-                       f"{' '.join(str(getattr(result, 'message', 'no message')).split())}")
-    x = opt_params.as_vector()
-    r = residuals(x)
-    # intervals from the Jacobian at the optimum (mujoco.sysid's, as if the residuals were white), and a
-    # cluster-robust (sandwich) one over contiguous blocks of the log, which holds for correlated residuals
-    # and a model that misses a little: the wider of the two
-    jac = np.asarray(result.jac)
-    _, half = sysid.calculate_intervals(r, jac)
-    sim = simulate(x[0])
-    ra = (att_meas - sim["att"] - x[1:3])[att_ok]
-    rl = (log.load_n - sim["load"])[load_ok]
-    infl = max(_ar1_inflation(ra), _ar1_inflation(rl))
-    half_s = _sandwich_half_widths(r, jac, [np.flatnonzero(att_ok), np.flatnonzero(load_ok)], (2, 4), log.n)
-    half = np.maximum(np.asarray(half, dtype=float) * infl, half_s)
-    if not np.all(np.isfinite(half)):
-        raise FitError("the soil and attitude fit's intervals are not finite (a parameter the log does not "
-                       "identify); record the whole `wheelleg deploy --excite` manoeuvre")
+    shifts: dict[str, float] = {}
+    extra_b = np.zeros(2)
+    if alternatives:
+        v0, bb0 = vertex3(None, None)
+        for label, (values, dead) in alternatives.items():
+            va, bba = vertex3(values, dead)
+            shifts[label] = float(np.clip(va - v0, -span, span))
+            extra_b += (bba - bb0) ** 2
+    half = math.sqrt(half**2 + sum(x**2 for x in shifts.values()))
+    if not math.isfinite(half):
+        raise FitError("the soil sinkage's interval is not finite; record the whole `wheelleg deploy --excite` "
+                       "manoeuvre")
+    est = {"soil_sinkage_m": Estimate("soil_sinkage_m", s_hat * 1e-3, max(0.0, s_hat - half) * 1e-3,
+                                      (s_hat + half) * 1e-3,
+                                      f"profile over a grid at {START_DRAWS} draws of the start (Rubin's rules; "
+                                      "effective sample size) + stage A's intervals")}
+    # the bias: the attitude residual's mean, combined over the draws the same way, stage A's edges and the
+    # prior's drift (over a log shorter than the drift's correlation time a bias and a drift look the same)
     drift = Z_95 * prior["imu_drift_rad"].high
-    est = {"soil_sinkage_m": Estimate("soil_sinkage_m", float(x[0]), float(max(0.0, x[0] - half[0])),
-                                      float(x[0] + half[0]), "mujoco.sysid.optimize, Jacobian interval")}
-    for j, c in ((1, "roll"), (2, "pitch")):
-        h = math.hypot(half[j], drift)
-        est[f"imu_bias_rad/{c}"] = Estimate(f"imu_bias_rad/{c}", float(x[j]), float(x[j] - h), float(x[j] + h),
-                                            "mujoco.sysid.optimize, Jacobian interval + the prior's drift")
-    diag = {"_jac": jac, "_x": x, "rollouts": resim.rollouts, "attitude_rms_rad": float(np.sqrt(np.mean(ra**2))),
-            "load_rms_n": float(np.sqrt(np.mean(rl**2))), "autocorrelation_inflation_b": infl,
-            "converged_b": bool(result.success), "nfev_b": int(getattr(result, "nfev", 0))}
+    qb, wb = np.array(qb), np.array(wb)
+    for m, c in enumerate(("roll", "pitch")):
+        bm, hb = _rubin(qb[:, m], wb[:, m])
+        hb = math.sqrt(hb**2 + extra_b[m] + drift**2)
+        est[f"imu_bias_rad/{c}"] = Estimate(f"imu_bias_rad/{c}", bm, bm - hb, bm + hb,
+                                            "attitude residual's mean (drift curve out) over the start's draws "
+                                            "(Rubin's rules) + stage A's intervals + the prior's drift")
+    sim = model.sim(np.array([s_hat, 0.0, 0.0]))
+    diag = {"rollouts": resim.rollouts, "attitude_rms_rad": float(np.sqrt(np.mean(hp**2))),
+            "load_rms_n": float(np.sqrt(np.mean(rl**2))), "sd_attitude_rad": model.sd_att,
+            "sd_load_n": model.sd_load, "sinkage_draws_mm": q.tolist(), "sinkage_within_sd_mm": np.sqrt(w).tolist(),
+            "ess_factor_b": tau, "start_draws_deg": draws.tolist(), "propagated_shifts_mm": shifts}
     return est, diag, sim
 
 
-def _propagate(log: ExcitationLog, prior: Realism, resim: Resim, est_a: dict[str, Estimate],
-               est_b: dict[str, Estimate], diag_b: dict[str, Any], command: dict[str, float], dead_steps: int) -> None:
-    """Widen stage B's intervals by stage A's: each command-path parameter moved by its interval's half-width
-    (one re-simulation each), the stage-B optimum's linear shift (Gauss-Newton) added in quadrature."""
-    jac, x = diag_b.pop("_jac"), diag_b.pop("_x")
-    sd_att = max(prior["imu_noise_rad"].value, 1e-5)
-    sd_load = max(prior["force_noise_n"].value, 1e-3)
-    att = np.column_stack([log.roll_rad, log.pitch_rad])
-    att_ok = np.all(np.isfinite(att), axis=1)
-    load_ok = np.all(np.isfinite(log.load_n), axis=1)
-
-    def res(values: dict[str, float]) -> np.ndarray:
-        sim = resim.run({**values, "soil_sinkage_m": float(x[0])}, dead_steps)
-        return np.concatenate([((att - sim["att"] - x[1:3])[att_ok] / sd_att).ravel(),
-                               ((log.load_n - sim["load"])[load_ok] / sd_load).ravel()])
-
-    base = res(command)
-    pinv = np.linalg.pinv(jac)
-    extra = np.zeros(3)
+def _alternatives(est_a: dict[str, Estimate], command: dict[str, float], dead: int, diag_a: dict[str, Any],
+                  ) -> dict[str, tuple[dict[str, float], int]]:
+    """Stage A's command paths at its intervals' edges: each continuous parameter moved by its interval's
+    half-width (towards the wider side), and every other dead time of the set."""
+    out: dict[str, tuple[dict[str, float], int]] = {}
     for name in CommandPath.PARAMS:
         e = est_a[name]
-        half = 0.5 * (e.high - e.low)
-        if half <= 0:
+        up, down = e.high - e.value, e.value - e.low
+        if max(up, down) <= 0:
             continue
-        sign = 1.0 if e.value + half <= PLAUSIBLE[name][1] else -1.0
-        shifted = res({**command, name: e.value + sign * half})
-        extra += (pinv @ (shifted - base)) ** 2  # the optimum's shift for this parameter's half-width
-    extra = np.sqrt(extra)
-    for j, key in enumerate(("soil_sinkage_m", "imu_bias_rad/roll", "imu_bias_rad/pitch")):
-        e = est_b[key]
-        h = math.hypot(0.5 * (e.high - e.low), extra[j])
-        e.low, e.high = (max(0.0, e.value - h) if key == "soil_sinkage_m" else e.value - h), e.value + h
-        e.method += " + stage A's intervals propagated"
-    diag_b["propagated_half_widths"] = extra.tolist()
+        out[name] = ({**command, name: e.value + up if up >= down else e.value - down}, dead)
+    for d in diag_a["dead_time_set"]:
+        if d != dead:
+            out[f"dead time {d}"] = (dict(command), int(d))
+    return out
 
 
 #: Contiguous blocks of the log for the cluster-robust intervals.
 BLOCKS = 10
 
 
-def _sandwich_half_widths(r: list[np.ndarray], jac: np.ndarray, samples: list[np.ndarray], widths: tuple[int, ...],
-                          n: int) -> np.ndarray:
+def _sandwich_half_widths(r: np.ndarray, jac: np.ndarray, rows: np.ndarray, n: int) -> np.ndarray:
     """95 % half-widths of the cluster-robust covariance (J'J)^-1 (sum_b J_b' r_b r_b' J_b) (J'J)^-1, the blocks
-    being BLOCKS contiguous stretches of the log (t quantile with BLOCKS - 1 degrees of freedom)."""
-    block_of = []
-    for idx, w in zip(samples, widths):
-        block_of.append(np.repeat((idx * BLOCKS) // max(1, n), w))
-    blocks = np.concatenate(block_of)
-    rr = np.concatenate(r)
+    being BLOCKS contiguous stretches of the log (``rows``: each residual's sample; t quantile with BLOCKS - 1
+    degrees of freedom)."""
+    blocks = (rows * BLOCKS) // max(1, n)
     H = jac.T @ jac
     Hi = np.linalg.pinv(H)
     meat = np.zeros_like(H)
     for b in range(BLOCKS):
         sel = blocks == b
         if np.any(sel):
-            g = jac[sel].T @ rr[sel]
+            g = jac[sel].T @ r[sel]
             meat += np.outer(g, g)
     cov = Hi @ meat @ Hi * BLOCKS / max(1, BLOCKS - 1)
     return np.sqrt(np.maximum(np.diag(cov), 0.0)) * float(scipy.stats.t.ppf(0.5 + LEVEL / 2, BLOCKS - 1))
@@ -570,7 +786,11 @@ def fit_log(log: ExcitationLog, prior: Realism, name: str = "sysid") -> FitResul
         # stage A once more with the fitted soil's forces and deflections (they depend on the load)
         est_a, diag_a, cp, D, xa = fit_command_path(log, prior, sim_b, resim.u.geometry)
         lengths = cp.lengths(xa, D) + cp.offsets(xa, D)
-        _propagate(log, prior, resim, est_a, est_b, diag_b, dict(zip(CommandPath.PARAMS, (float(v) for v in xa))), D)
+        command = dict(zip(CommandPath.PARAMS, (float(v) for v in xa)))
+        # stage B with that command path: the intervals, stage A's propagated
+        est_b, diag_b, sim_b = fit_smooth(log, prior, resim, command, D, diag_a["length_residual_sd"],
+                                          _alternatives(est_a, command, D, diag_a),
+                                          centre_mm=est_b["soil_sinkage_m"].value * 1e3)
     finally:
         resim.close()
     est = {**est_a, **est_b}
@@ -594,10 +814,23 @@ def make_preset(prior: Realism, est: dict[str, Estimate], name: str, source: str
         value = min(max(value, low), high)
         params[key] = Param(value, low, high, f"sysid {source}: {what}")
 
-    for key in ("cylinder_delay_s", "sensor_latency_s", "cylinder_lag_s", "cylinder_backlash_m",
-                "cylinder_deadband_m_s", "soil_sinkage_m"):
+    for key in ("cylinder_lag_s", "cylinder_backlash_m", "cylinder_deadband_m_s", "soil_sinkage_m"):
         e = est[key]
         put(key, e.value, e.low, e.high, f"95 % interval [{e.low:.4g}, {e.high:.4g}] ({e.method})")
+    # the dead time's split: not identifiable from a bus log; the prior's latency (inside what the sum allows),
+    # each part's range every split of the interval that the prior's ranges allow
+    dead = est["dead_time_s"]
+    d_lat, d_del = prior["sensor_latency_s"], prior["cylinder_delay_s"]
+    latency = float(np.clip(d_lat.value, max(d_lat.low, dead.value - d_del.high), min(d_lat.high, dead.value)))
+    latency = min(max(latency, 0.0), dead.value)
+    delay = dead.value - latency
+    why = (f"only the sum with {{other}} is identified from a bus log (every sensor shares the one latency): dead "
+           f"time {dead.value * 1e3:.0f} ms, 95 % [{dead.low * 1e3:.0f}, {dead.high * 1e3:.0f}] ms; this part is "
+           "the prior's split, not fitted")
+    put("cylinder_delay_s", delay, max(0.0, dead.low - d_lat.high), min(d_del.high, dead.high),
+        why.format(other="sensor_latency_s"))
+    put("sensor_latency_s", latency, max(0.0, dead.low - d_del.high), min(d_lat.high, dead.high),
+        why.format(other="cylinder_delay_s"))
     br, bp = est["imu_bias_rad/roll"], est["imu_bias_rad/pitch"]
     mag = max(abs(br.value), abs(bp.value))
     top = max(abs(br.low), abs(br.high), abs(bp.low), abs(bp.high))
@@ -607,9 +840,11 @@ def make_preset(prior: Realism, est: dict[str, Estimate], name: str, source: str
     return Realism(name=name[:64] or "sysid", randomize=False, params=params)
 
 
-def true_instances(realism: Realism, seed: int, env_seed_draw: bool = True) -> dict[str, float]:
+def true_instances(realism: Realism, seed: int, env_seed_draw: bool = True, period_s: float = 0.02,
+                   ) -> dict[str, float]:
     """The fitted instances' true values in the episode an env seeded with ``seed`` draws from ``realism`` (the
-    recovery tests' hidden draw): the env draws its realism from its own generator's first integer."""
+    recovery tests' hidden draw): the env draws its realism from its own generator's first integer. The dead time
+    is what the env applies: the delay and the latency each in whole periods of ``period_s``."""
     if env_seed_draw:
         from gymnasium.utils import seeding
 
@@ -619,6 +854,8 @@ def true_instances(realism: Realism, seed: int, env_seed_draw: bool = True) -> d
         episode = seed
     v = realism.draw(episode)
     out = {k: float(v[k]) for k in FITTED if k not in SIGNED}
+    out["dead_time_s"] = period_s * (int(round(out["cylinder_delay_s"] / period_s))
+                                     + int(round(out["sensor_latency_s"] / period_s)))
     bias = signed_components(episode, "imu_bias_rad", realism["imu_bias_rad"], realism.randomize)
     out["imu_bias_rad/roll"], out["imu_bias_rad/pitch"] = float(bias[0]), float(bias[1])
     return out

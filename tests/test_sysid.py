@@ -11,48 +11,41 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from wheelleg.deploy.excite import ExcitationController, ExcitationScript
-from wheelleg.deploy.sim_robot import EnvPlant
-from wheelleg_env.realism import Param, Realism, prototype
+from wheelleg.deploy.excite import ExcitationScript
+from wheelleg_env.realism import Realism, prototype
 
 import mujoco.sysid  # noqa: E402,F401 - the test extra installs it: missing is a failure, not a skip
-from wheelleg.sysid.fit import INSTANCES, FITTED, FitError, fit_log, true_instances  # noqa: E402
+from wheelleg.sysid.fit import INSTANCES, FitError, fit_log  # noqa: E402
 from wheelleg.sysid.log import LogError, read_log  # noqa: E402
 
+
+def _experiment():
+    """scripts/sysid_recovery.py: the recovery experiment these tests run (the hidden draws, the recording, the
+    fit), the script that regenerates docs/realism/sysid-recovery.md."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "sysid_recovery.py"
+    spec = importlib.util.spec_from_file_location("sysid_recovery", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+RECOVERY = _experiment()
 #: The quick manoeuvre of the tests (all four cylinders at once)
 QUICK = ExcitationScript(sequential=False)
-NOISE = ("imu_noise_rad", "imu_drift_rad", "imu_drift_tau_s", "gyro_noise_rad_s", "length_noise_m", "force_noise_n")
 
 
 def hidden_preset() -> Realism:
-    """The prototype, randomised in the fitted parameters and the noises only (the fit keeps the rest at the
-    prior's values: mass, centre of mass, droop, friction, damping are not identified)."""
-    p = prototype()
-    params = {k: (v if k in FITTED or k in NOISE else Param.fixed(v.value, v.source)) for k, v in p.params.items()}
-    return Realism(name="hidden", randomize=True, params=params)
+    return RECOVERY.hidden_preset()
 
 
-def record(tmp_path: Path, seed: int, case: str, script: ExcitationScript = QUICK, suffix: str = ".asc") -> Path:
-    """``wheelleg deploy --controller exact --sim --excite`` in this process (lock-step, virtual bus)."""
-    from wheelleg.deploy.runner import RunnerConfig
-    from wheelleg.deploy.sil import sil_session
-    from wheelleg.eval.cli import controller_spec
-    from wheelleg_env.robot import RobotSpec
-    import argparse
-
-    robot = RobotSpec()
-    level = controller_spec(argparse.Namespace(controller="exact", param=[], allow_pickle=False)).build(robot)
-    ctrl = ExcitationController(script, level=level, robot=robot)
+def record(tmp_path: Path, seed: int, case: str, suffix: str = ".asc") -> Path:
+    """``wheelleg deploy --controller exact --sim --excite quick`` in this process (lock-step, virtual bus); the
+    runner refuses none of the simulated robot's frames (its plausibility checks allow for the sensors' noise)."""
     log = tmp_path / f"excite-{seed}{suffix}"
-    plant = EnvPlant(case=case, seed=seed, realism=hidden_preset())
-    config = RunnerConfig(duration_s=script.duration_s(), handle_sigint=False)
-    try:
-        with sil_session(ctrl, channel=f"sysid-test-{seed}-{suffix}", case=case, seed=seed, config=config,
-                         log_path=log, plant=plant) as s:
-            report = s.run()
-    finally:
-        plant.close()
-    assert report["end_reason"] == "duration", report["safe_stops"]
+    report = RECOVERY.record(log, seed, case)
+    assert report["frames_rejected"] == 0, report["rejected_by_reason"]
     return log
 
 
@@ -63,16 +56,54 @@ def test_excitation_plan_stays_inside_the_limits():
         x = np.cumsum(plan, axis=0) * script.period_s
         assert np.max(np.abs(x)) <= script.excursion_m + 1e-9
         assert np.allclose(x[-1], 0.0, atol=1e-9)  # ends where it started
-        assert [m for m, _ in marks] == ["hold", "steps", "twist", "chirp", "rest"]
+        assert [m for m, _ in marks] == ["hold", "steps", "twist", "chirp", "sweep", "rest"]
+        # the sweep never reverses and never comes near the start speed (lag against dead time, without the play)
+        first, last = marks[4][1], marks[5][1]
+        sweep = plan[first:last, 0]
+        ramp = int(round(script.excursion_m / (script.speed_m_s * script.period_s)))
+        body = sweep[ramp:-ramp]
+        assert np.sum(np.diff(np.sign(body)) != 0) == 1 and body[0] > 0 > body[-1]  # one turn: up, then down
+        slow = np.abs(body) < script.sweep_mean_m_s - script.sweep_amp_m_s - 1e-12
+        assert np.sum(slow) <= 2  # only each direction's last tick, shortened to end on the excursion
+        assert np.all(plan[first:last] == plan[first:last, :1])  # all four together: the body rises and falls
     with pytest.raises(ValueError, match="speed_m_s"):
         ExcitationScript(speed_m_s=0.05)
+    with pytest.raises(ValueError, match="sweep_mean_m_s"):
+        ExcitationScript(sweep_mean_m_s=0.015, sweep_amp_m_s=0.01)
+
+
+def test_the_runner_refuses_no_frame_of_a_length_sensor_as_noisy_as_its_class():
+    """The plausibility check's jump allowance covers two readings' noise at the top of the length feedback's class
+    (the prototype's length_noise_m range): 20,000 readings at the speed limit, none refused; a 10 mm glitch is."""
+    from wheelleg.deploy.dbc import FrameRejected, WheelLegDbc
+    from wheelleg.deploy.safety import Plausibility
+    from wheelleg_env.robot import RobotSpec
+
+    robot = RobotSpec()
+    p = Plausibility(WheelLegDbc(), robot)
+    sd = prototype()["length_noise_m"].high
+    rng = np.random.default_rng(0)
+    ok = {"CYL_RF_Speed": 0.0, "CYL_RF_Enabled": 1, "CYL_RF_Fault": 0, "CYL_RF_AtMin": 0, "CYL_RF_AtMax": 0}
+    dt, v = 0.02, robot.cylinder_speed_limit_m_s
+    refused = 0
+    for k in range(20_000):
+        true = 0.5 + 0.01 * math.sin(k * dt * v / 0.01)  # 10 mm either way, at the speed limit at the centre
+        frame = ok | {"CYL_RF_Length": round((true + sd * rng.standard_normal()) * 1e5) / 100}  # mm, 0.01 mm steps
+        try:
+            p.check("CYL_RF_Status", frame, k * dt)
+        except FrameRejected:
+            refused += 1
+            continue
+        p.accept("CYL_RF_Status", frame, k * dt)
+    assert refused == 0
+    with pytest.raises(FrameRejected, match="jumped"):
+        p.check("CYL_RF_Status", frame | {"CYL_RF_Length": frame["CYL_RF_Length"] + 10.0 + 3 * v * dt * 1e3},
+                20_000 * dt)
 
 
 def _recover(tmp_path: Path, seed: int, case: str) -> dict[str, tuple[float, float, float, float]]:
-    log = record(tmp_path, seed, case)
-    res = fit_log(read_log(log), prototype())
-    truth = true_instances(hidden_preset(), seed)
-    return {k: (truth[k], res.estimates[k].value, res.estimates[k].low, res.estimates[k].high) for k in INSTANCES}
+    rows, _ = RECOVERY.recover(record(tmp_path, seed, case), seed)
+    return {k: tuple(v[:4]) for k, v in rows.items()}
 
 
 def _table(rows: dict[int, dict[str, tuple[float, float, float, float]]]) -> str:
@@ -88,10 +119,11 @@ def test_recovery_two_hidden_draws(tmp_path):
     rows = {seed: _recover(tmp_path, seed, case) for seed, case in ((11, "table3-2"), (12, "table3-5"))}
     inside = [lo - 1e-12 <= t <= hi + 1e-12 for r in rows.values() for t, _, lo, hi in r.values()]
     print(_table(rows))
-    # two draws, 8 instances each. Measured (lock-step, so reproducible): 14 of 16 inside; the misses are the
-    # deadband of seed 11 and its soil sinkage (an interval too narrow: docs/sysid.md, "what is not done")
+    # two draws, 7 instances each. Measured (lock-step, so reproducible): 12 of 14 inside; the misses are seed 11's
+    # start speed (fitted 0.98 mm/s [0.62, 1.32] against 0.25: docs/sysid.md, "what is not done") and its sinkage
+    # (7.36 mm [7.08, 7.63] against 7.69)
     assert sum(inside) >= len(inside) - 2, _table(rows)
-    dead_time_and_bias = [k for k in INSTANCES if k.startswith(("cylinder_delay", "sensor_latency", "imu_bias"))]
+    dead_time_and_bias = [k for k in INSTANCES if k.startswith(("dead_time", "imu_bias"))]
     for r in rows.values():
         for k in dead_time_and_bias:
             t, _, lo, hi = r[k]
@@ -100,14 +132,15 @@ def test_recovery_two_hidden_draws(tmp_path):
 
 @pytest.mark.slow
 def test_recovery_coverage_ten_draws(tmp_path):
-    cases = ("table3-1", "table3-2", "table3-3", "table3-4", "table3-5")
-    rows = {seed: _recover(tmp_path, seed, cases[seed % 5]) for seed in range(100, 110)}
+    """The issue's target (#40 section 4): over 10 hidden draws the true value inside the 95 % interval for at
+    least 90 % of the instances (7 per draw: the dead time, lag, play, start speed, the bias's roll and pitch, the
+    sinkage). docs/realism/sysid-recovery.md is this run's table (scripts/sysid_recovery.py)."""
+    rows = {seed: _recover(tmp_path, seed, RECOVERY.case_of(seed)) for seed in range(100, 110)}
     inside = [lo - 1e-12 <= t <= hi + 1e-12 for r in rows.values() for t, _, lo, hi in r.values()]
     print(_table(rows))
     print(f"coverage {sum(inside)}/{len(inside)} = {sum(inside) / len(inside):.1%}")
-    # the target is 90 % (the issue's); measured 69 / 80 = 86 % on these seeds (the soil's sinkage intervals are
-    # too narrow: 3 / 10; lag against dead time: 8 / 10), so this holds what is reached, not the target
-    assert sum(inside) >= 0.85 * len(inside), _table(rows)
+    assert len(inside) == 70
+    assert sum(inside) >= 0.90 * len(inside), _table(rows)
 
 
 # -- bad input ------------------------------------------------------------------------------------------------------
