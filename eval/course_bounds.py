@@ -661,9 +661,18 @@ def sweep(
     limits_mm_s: tuple[float, ...] = SWEEP_LIMITS_MM_S,
     speeds_kmh: tuple[float, ...] = SWEEP_SPEEDS_KMH,
     log: Any = None,
+    ray: Any = None,
     **settings: Any,
 ) -> list[dict[str, Any]]:
-    """The bound of the scenario's first episode for every (limit, speed) pair: one row each, cached as any."""
+    """The bound of the scenario's first episode for every (limit, speed) pair: one row each, cached as any.
+    ``ray``: a :class:`wheelleg.eval.executor.RayOptions`, every pair then one Ray task (the same rows)."""
+    if ray is not None:
+        from wheelleg.eval.executor import Job, run_jobs
+
+        pairs = [(kmh, lim) for kmh in speeds_kmh for lim in limits_mm_s]
+        jobs = [Job(f"sweep/{scenario.name}-{kmh:g}kmh-{lim:g}mms", _sweep_row, (scenario, kmh, lim, dict(settings)),
+                    label=f"{scenario.name} {kmh:g} km/h, {lim:g} mm/s") for kmh, lim in pairs]
+        return run_jobs(jobs, ray=ray)
     rows = []
     for kmh in speeds_kmh:
         for lim in limits_mm_s:
@@ -674,6 +683,12 @@ def sweep(
                 log(f"{kmh:g} km/h, {lim:g} mm/s: pitch {b.summary.get('max_abs_pitch_deg')}, roll "
                     f"{b.summary.get('max_abs_roll_deg')}")
     return rows
+
+
+def _sweep_row(scenario: Scenario, kmh: float, lim: float, settings: dict[str, Any]) -> dict[str, Any]:
+    """One (speed, limit) row of :func:`sweep` (a Ray task of ``--sweep --ray``: cached on its node as any)."""
+    sc = scenario_with(scenario, speed_kmh=float(kmh), cylinder_speed_limit_mm_s=float(lim))
+    return {"speed_kmh": kmh, "cylinder_speed_limit_mm_s": lim, **episode_bound(sc, sc.episodes[0], **settings).summary}
 
 
 #: Roll-minus-pitch offsets (deg) of the joint program's caps that ``wheelleg speed-bound --frontier`` sweeps by
@@ -854,6 +869,13 @@ def _run(args: Any) -> int:
     if sc.kind != "course":
         raise ValueError(f"--scenario must be a course scenario (course-paper, course-diagonal, hills, field-suite); "
                          f"got {args.scenario!r}")
+    from wheelleg.eval.executor import prepare_ray, ray_options
+
+    ray = ray_options(args, str(cache_dir() / "ray-jobs"))
+    if ray is not None and not args.sweep:
+        raise ValueError("--ray runs the --sweep's (speed, limit) pairs as Ray tasks: give --sweep, or leave --ray out")
+    if ray is not None:
+        prepare_ray(ray)
     log = (lambda m: print(m, flush=True)) if args.verbose else None
     if args.episodes is not None:
         out = scenario_bounds(args.scenario, args.episodes, max_episode_s=args.max_episode_s, workers=args.workers,
@@ -877,7 +899,7 @@ def _run(args: Any) -> int:
             plot_frontier(rows, args.plot, title=f"{args.scenario}: speed-and-stroke frontier")
         out: Any = rows
     elif args.sweep:
-        rows = sweep(sc, log=log, **settings)
+        rows = sweep(sc, log=log, ray=ray, **settings)
         for r in rows:
             print(f"{r['speed_kmh']:g} km/h, {r['cylinder_speed_limit_mm_s']:g} mm/s: max |pitch| "
                   f"{r.get('max_abs_pitch_deg')}, max |roll| {r.get('max_abs_roll_deg')}  ({r['message']})")
@@ -923,4 +945,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--plot", metavar="PNG",
                    help="with --sweep: the bound against the limit and speed; with --frontier: the frontier")
     p.add_argument("--verbose", action="store_true", help="one line per SCP iteration")
+    from wheelleg.eval.executor import add_ray_arguments
+
+    add_ray_arguments(p, "the bound cache's ray-jobs folder ($WHEELLEG_CACHE_DIR/ray-jobs)")
     p.set_defaults(func=_run)

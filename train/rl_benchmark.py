@@ -16,6 +16,10 @@ time and env steps/s per run) and ``<out>/curves-<env>.png``. Evaluations are ca
 what is missing. ``--at-steps N`` scores every run at its checkpoint of N steps instead (a common budget for
 runs of different lengths, or still going).
 
+``--ray [ADDRESS]`` makes every run one Ray task (:func:`ray_run`, :mod:`wheelleg.eval.executor`): it trains or
+resumes the run in its folder under ``root`` (which every node must share), then scores it. The results are
+those of a local run; docs/cluster.md.
+
 Aggregates are the interquartile mean across seeds with a 95% stratified bootstrap interval (rliable's, computed
 vectorised, :func:`iqm_ci`; each metric is one task, so the bootstrap resamples seeds).
 """
@@ -25,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -158,13 +163,20 @@ def _json_safe(x: Any) -> Any:
     return x
 
 
+def _write_atomic(path: Path, text: str) -> None:
+    """Write a cache file whole or not at all (a run's task killed mid-write, ``--ray``, leaves no half file)."""
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
 def _cached(path: Path, key: dict, compute) -> Any:
     if path.exists():
         data = json.loads(path.read_text())
         if data.get("key") == key:
             return data["value"]
     value = compute()
-    path.write_text(json.dumps({"key": key, "value": value}, indent=1))
+    _write_atomic(path, json.dumps({"key": key, "value": value}, indent=1))
     return value
 
 
@@ -205,7 +217,7 @@ def curve(d: Path, env_id: str, steps: int, with_checkpoints: bool = True, final
             k = f"{sc}@{s}"
             if k not in cache:
                 cache[k] = evaluate_model(model, stats, sc)
-                cache_path.write_text(json.dumps(cache, indent=1))
+                _write_atomic(cache_path, json.dumps(cache, indent=1))
             summary = cache[k]
             points.setdefault(s, {"env_steps": s}).update(
                 {f"{sc}/{m}": summary.get(m) for m in scenario_metrics(sc)})
@@ -362,7 +374,32 @@ def validate(results: dict) -> None:
     jsonschema.validate(results, json.loads(SCHEMA_PATH.read_text()))
 
 
-def run_benchmark(cfg: BenchmarkConfig, log=print) -> dict:
+def ray_run(cfg: BenchmarkConfig, algo: str, env_id: str, seed: int) -> dict | None:
+    """One (algorithm, env, seed) run as one job (``--ray``: one Ray task, on any node): train it, or resume it
+    from its latest checkpoint in its run folder (a task re-run after its node was lost goes on from there), then
+    its record, as :func:`run_benchmark` does for each run here."""
+    if cfg.train:
+        train_run(cfg, algo, env_id, seed)
+    return run_record(cfg, algo, env_id, seed)
+
+
+def _ray_records(cfg: BenchmarkConfig, ray: Any, log) -> dict[tuple[str, str, int], dict | None]:
+    """Every run of the grid as a Ray task (:mod:`wheelleg.eval.executor`), its record by (algo, env, seed); the
+    run folders (``root``) must be shared by the nodes, and are checked to be before any task starts."""
+    from wheelleg.eval.executor import Job, run_jobs
+
+    grid = [(a, e, s) for a in cfg.algos for e in cfg.env_ids for s in cfg.seeds]
+    jobs = [Job(f"rl-benchmark/{a}/{e}/seed-{s}", ray_run, (cfg, a, e, s), label=f"{a} {e} seed {s}")
+            for a, e, s in grid]
+    log(f"{len(jobs)} runs as Ray tasks (each trains or resumes, then scores itself)")
+    Path(cfg.root).mkdir(parents=True, exist_ok=True)
+    records = run_jobs(jobs, ray=ray, cwd_matters=not Path(cfg.root).is_absolute(), shared=[("--root", cfg.root)])
+    return dict(zip(grid, records))
+
+
+def run_benchmark(cfg: BenchmarkConfig, log=print, ray: Any = None) -> dict:
+    """Train (or resume) and score every run of the grid, then write the report. ``ray``: a
+    :class:`wheelleg.eval.executor.RayOptions`, every run then one Ray task (the results are the same)."""
     from wheelleg.train.train import ALGOS
 
     for algo in cfg.algos:
@@ -375,14 +412,18 @@ def run_benchmark(cfg: BenchmarkConfig, log=print) -> dict:
         raise ValueError("give at least one seed")
     merged = merged_runs(cfg.merge)
     t0 = time.perf_counter()
+    remote = _ray_records(cfg, ray, log) if ray is not None else None
     runs = []
     for algo in cfg.algos:
         for env_id in cfg.env_ids:
             for seed in cfg.seeds:
-                if cfg.train:
-                    log(f"train {algo} {env_id} seed {seed} (resumes a checkpoint if there is one)")
-                    train_run(cfg, algo, env_id, seed)
-                rec = run_record(cfg, algo, env_id, seed)
+                if remote is not None:
+                    rec = remote[(algo, env_id, seed)]
+                else:
+                    if cfg.train:
+                        log(f"train {algo} {env_id} seed {seed} (resumes a checkpoint if there is one)")
+                        train_run(cfg, algo, env_id, seed)
+                    rec = run_record(cfg, algo, env_id, seed)
                 if rec is None and (algo, env_id, seed) in merged:
                     rec = merged[(algo, env_id, seed)]
                     if cfg.at_steps is not None and rec["env_steps"] != cfg.at_steps:
@@ -554,7 +595,9 @@ def _cli(args: argparse.Namespace) -> int:
         hyperparams=parse_kv(args.hyperparams, "hyperparams"), env_kwargs=parse_kv(args.env_kwargs, "env-kwargs"),
         merge=tuple(args.merge or ()),
     )
-    results = run_benchmark(cfg)
+    from wheelleg.eval.executor import ray_options
+
+    results = run_benchmark(cfg, ray=ray_options(args, str(Path(cfg.root) / ".ray-jobs")))
     print(final_table(results))
     print(f"wrote {Path(cfg.out) / 'results.json'} and {Path(cfg.out) / 'README.md'}")
     return 0
@@ -586,4 +629,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--merge", nargs="+", metavar="RESULTS_JSON",
                    help="results.json files whose runs join the report where the root has no finished run of the "
                         "same algorithm, env and seed (runs of other machines or of folders that are gone)")
+    from wheelleg.eval.executor import add_ray_arguments
+
+    add_ray_arguments(p, "ROOT/.ray-jobs (ROOT, the runs' folders and checkpoints, must be shared by the nodes too)")
     p.set_defaults(func=_cli)

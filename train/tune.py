@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -160,6 +161,18 @@ def _check_rdb(url: str, must_exist: bool) -> None:
                              "makes the file, not its folder): make it first, or give another path")
         if not os.access(parent, os.W_OK | os.X_OK):
             raise ValueError(f"--storage {shown!r}: the folder {str(parent)!r} is not writable")
+
+
+def _storage_folder(url: str) -> list[tuple[str, str]]:
+    """The folder of a study kept in a file (a journal, an SQLite database), which every node of ``--ray`` must
+    share (checked like the storage path); none for a database server."""
+    kind, where = check_storage(url)
+    if kind == "journal":
+        return [("--storage", str(where.parent))]
+    from sqlalchemy.engine import make_url
+
+    parsed = make_url(where)
+    return [("--storage", str(Path(parsed.database or ".").parent))] if parsed.get_backend_name() == "sqlite" else []
 
 
 def check_storage(url: str, must_exist: bool = False) -> tuple[str, Any]:
@@ -336,6 +349,93 @@ def objective_factory(args: argparse.Namespace, study_name: str, prepared: dict[
     return objective
 
 
+# --------------------------------------------------------------------------------------------------
+# --ray: the trials as Ray tasks, asked and told here (ask-and-tell), reported through the study's storage
+# --------------------------------------------------------------------------------------------------
+def _pruner(args: argparse.Namespace) -> Any:
+    import optuna
+
+    return optuna.pruners.MedianPruner(n_startup_trials=args.startup_trials, n_warmup_steps=args.eval_freq)
+
+
+def ray_trial(args: dict[str, Any], study_name: str, trial_id: int, prepared: dict[str, Any]) -> tuple[str, Any]:
+    """One trial as a Ray task: the study loaded from its storage (every node reaches it), the trial the driver
+    asked (its parameters already sampled there, so ``sample`` reads them back) trained by the objective a local
+    trial runs, its evaluations reported through the storage to the same median pruner. Returns ``("complete",
+    value)`` or ``("pruned", None)``; the driver tells the study."""
+    import optuna
+
+    ns = argparse.Namespace(**args)
+    study = optuna.load_study(study_name=study_name, storage=make_storage(ns.storage), pruner=_pruner(ns))
+    trial = optuna.trial.Trial(study, trial_id)
+    try:
+        return "complete", objective_factory(ns, study_name, prepared)(trial)
+    except optuna.TrialPruned:
+        return "pruned", None
+
+
+def ray_run_id(args: argparse.Namespace, study_name: str) -> str:
+    """What makes "the same command" (the trials a restarted driver takes up again): the study and every option a
+    trial reads, not where it runs."""
+    import hashlib
+
+    what = {k: v for k, v in sorted(vars(args).items()) if not k.startswith("ray") and k not in ("func", "argv")}
+    return hashlib.sha256(json.dumps([study_name, what], sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def optimize_on_ray(args: argparse.Namespace, study_name: str, study: Any, prepared: dict[str, Any], opts: Any,
+                    shared: list[tuple[str, str]]) -> None:
+    """``args.trials`` trials of this command as Ray tasks, at most as many at once as the cluster holds (or
+    ``--ray-concurrency``). The driver asks each trial and samples its parameters (the study's seeded sampler, in
+    the order a local run asks them: with one at a time, the same trials as a local run), a task trains it, the
+    driver tells the result: each trial is told once, whatever Ray re-ran. The trials of this command are marked
+    (``ray_run``) in the study: the same command started again counts those that finished and re-runs those a
+    stopped driver left running, with their parameters."""
+    import optuna
+
+    from wheelleg.eval.executor import Job, RayRun
+
+    run_id = ray_run_id(args, study_name)
+    state = optuna.trial.TrialState
+    mine = [t for t in study.get_trials(deepcopy=False) if t.user_attrs.get("ray_run") == run_id]
+    finished = sum(t.state in (state.COMPLETE, state.PRUNED) for t in mine)
+    again = [t for t in mine if t.state == state.RUNNING]
+    run = RayRun(opts, total=args.trials, shared=shared)
+    slots = opts.max_in_flight or run.cluster_slots()
+    task_args = {k: v for k, v in vars(args).items() if k != "func"}
+    print(f"tune on Ray: {finished} of this command's {args.trials} trials finished before, {len(again)} to run "
+          f"again; {slots} at once", file=sys.stderr)
+
+    def job(trial: Any) -> Job:
+        return Job(f"tune/{study_name}/{run_id}/trial-{trial.number}", ray_trial,
+                   (task_args, study_name, trial._trial_id, prepared), label=f"trial {trial.number}")
+
+    asked = finished + len(again)
+    try:
+        while finished < args.trials:
+            while run.in_flight() < slots and (again or asked < args.trials):
+                if again:
+                    trial = again.pop(0)
+                else:
+                    trial = study.ask()
+                    trial.set_user_attr("ray_run", run_id)
+                    sample(trial, args.algo, prepared["fixed"], prepared["yaml_pk"])  # here, by the study's sampler
+                    asked += 1
+                run.submit(trial.number, job(trial))
+            try:
+                number, (status, value) = run.next_done()
+            except Exception:  # the trial's own error (or Ray's, once its retries are spent): told, then raised
+                study.tell(run.failed_index, state=state.FAIL)
+                raise
+            if status == "complete":
+                study.tell(number, value)
+            else:
+                study.tell(number, state=state.PRUNED)
+            finished += 1
+    finally:
+        run.close()
+
+
 def _show(study: Any) -> None:
     import optuna
 
@@ -368,12 +468,20 @@ def _cli(args: argparse.Namespace) -> int:
         _show(optuna.load_study(study_name=name, storage=storage))
         return 0
     prepared = prepare(args)
+    from wheelleg.eval.executor import prepare_ray, ray_options
+
+    ray = ray_options(args, str(Path(args.run_dir) / name / "ray-jobs"), getattr(args, "ray_concurrency", None))
+    shared = _storage_folder(args.storage)
+    if ray is not None:  # the address, the storage path and the study's storage, before a study is touched
+        prepare_ray(ray, shared)
     storage = make_storage(args.storage)
     sampler = optuna.samplers.TPESampler(seed=args.sampler_seed, n_startup_trials=args.startup_trials)
-    pruner = optuna.pruners.MedianPruner(n_startup_trials=args.startup_trials, n_warmup_steps=args.eval_freq)
+    pruner = _pruner(args)
     study = optuna.create_study(study_name=name, storage=storage, sampler=sampler, pruner=pruner,
                                 direction="maximize", load_if_exists=True)
-    if args.trials:
+    if args.trials and ray is not None:
+        optimize_on_ray(args, name, study, prepared, ray, shared)
+    elif args.trials:
         study.optimize(objective_factory(args, name, prepared), n_trials=args.trials, catch=())
     _show(study)
     return 0
@@ -400,4 +508,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--env-kwargs", nargs="*", metavar="K=V", help="env kwargs over the YAML's")
     p.add_argument("--torch-threads", type=int, default=1, help="torch threads per worker (default 1)")
     p.add_argument("--show", action="store_true", help="only print the study's best trials")
+    from wheelleg.eval.executor import add_ray_arguments
+
+    add_ray_arguments(p, "RUN_DIR/<study>/ray-jobs")
+    p.add_argument("--ray-concurrency", type=int, default=None, metavar="N",
+                   help="with --ray: trials at once (default: as many as the cluster's CPUs hold; 1 asks them as a "
+                        "local run does, each after the last is told)")
     p.set_defaults(func=_cli)
