@@ -65,18 +65,26 @@ PARAM_MAGNITUDE_MAX: float = 1e6
 PARAM_TEXT_MAX: int = 64
 
 
+#: The parameter every scripted controller takes besides its own: where its attitude comes from
+#: (:mod:`wheelleg.baselines.attitude`).
+ATTITUDE_PARAM = "attitude_source"
+
+
 def param_fields(name: str) -> dict[str, tuple[Any, str]]:
-    """The keyword parameters of controller ``name``: parameter -> (default, annotation as written)."""
+    """The keyword parameters of controller ``name``: parameter -> (default, annotation as written); the last is
+    :data:`ATTITUDE_PARAM`, which every controller takes."""
     cls = controller_class(name)
     params_class = getattr(cls, "Params", None)  # a controller whose parameters are one frozen dataclass
     if params_class is not None:
-        return {f.name: (f.default if f.default is not dataclasses.MISSING else None, str(f.type))
-                for f in dataclasses.fields(params_class)}
-    return {
-        p.name: (p.default, str(p.annotation))
-        for p in inspect.signature(cls.__init__).parameters.values()
-        if p.name not in ("self", "robot") and p.kind is inspect.Parameter.KEYWORD_ONLY
-    }
+        own = {f.name: (f.default if f.default is not dataclasses.MISSING else None, str(f.type))
+               for f in dataclasses.fields(params_class)}
+    else:
+        own = {
+            p.name: (p.default, str(p.annotation))
+            for p in inspect.signature(cls.__init__).parameters.values()
+            if p.name not in ("self", "robot") and p.kind is inspect.Parameter.KEYWORD_ONLY
+        }
+    return {**own, ATTITUDE_PARAM: ("imu", "AttitudeSource")}
 
 
 def _kind_of(annotation: str, default: Any) -> tuple[str, bool]:
@@ -144,6 +152,13 @@ def check_params(name: str, params: dict[str, Any]) -> dict[str, Any]:
         raise ValueError(f"unknown parameter(s) {unknown} for controller {name!r}; allowed: {list(fields)}")
     ranges = getattr(cls, "PARAM_RANGES", {})
     out = {}
+    if ATTITUDE_PARAM in params:
+        from wheelleg.baselines.attitude import check_source
+
+        try:
+            check_source(params[ATTITUDE_PARAM])
+        except ValueError as exc:
+            raise ValueError(f"controller {name!r} parameter {exc}") from None
     for key, value in params.items():
         default, annotation = fields[key]
         kind, optional = _kind_of(annotation, default)
@@ -151,7 +166,7 @@ def check_params(name: str, params: dict[str, Any]) -> dict[str, Any]:
     params_class = getattr(cls, "Params", None)
     if params_class is not None:
         try:
-            params_class(**out)
+            params_class(**{k: v for k, v in out.items() if k != ATTITUDE_PARAM})
         except (TypeError, ValueError) as exc:
             raise ValueError(f"controller {name!r}: {exc}") from None
     return out
@@ -165,7 +180,15 @@ def make_controller(name: str, robot: RobotSpec | None = None, **params: Any) ->
     (:func:`check_params`), raise ValueError naming what is allowed.
     """
     cls = controller_class(name)
-    return cls(robot if robot is not None else RobotSpec(), **check_params(name, params))
+    checked = check_params(name, params)
+    source = checked.pop(ATTITUDE_PARAM, "imu")
+    robot = robot if robot is not None else RobotSpec()
+    ctrl = cls(robot, **checked)
+    if source != "imu":
+        from wheelleg.baselines.attitude import AttitudeEstimate
+
+        ctrl.attitude = AttitudeEstimate(source, robot)
+    return ctrl
 
 
 def percentile_stats(times_s: list[float] | np.ndarray) -> dict[str, float]:
@@ -197,6 +220,9 @@ class Controller:
 
     #: Registry name.
     name: ClassVar[str] = ""
+    #: Where the attitude the controller reads comes from (:class:`wheelleg.baselines.attitude.AttitudeEstimate`;
+    #: None: the sensor's, as the observation has it). Reset with the controller.
+    attitude: Any = None
     #: Parameter -> (lowest, highest) allowed value, for the numeric keyword parameters whose range is narrower
     #: or wider than the default magnitude check (:func:`check_params`).
     PARAM_RANGES: ClassVar[dict[str, tuple[float, float]]] = {}
@@ -219,9 +245,11 @@ class Controller:
         raise NotImplementedError
 
     def reset(self) -> None:
-        """Forget all internal state (integrators, previous population, timers)."""
+        """Forget all internal state (integrators, previous population, timers, the attitude's calibration)."""
         for w in self._workers:
             w.reset()
+        if self.attitude is not None:
+            self.attitude.reset()
 
     @classmethod
     def env_requirements(cls, **params: Any) -> dict[str, Any]:
@@ -307,8 +335,24 @@ class Controller:
         down = np.minimum(0.0, (self.length_min_m - length_m) / self.dt_s)
         return np.clip(np.clip(speed_m_s, down, up), -v, v)
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        """A subclass's own :meth:`reset` also restarts the attitude estimate (its calibration)."""
+        super().__init_subclass__(**kwargs)
+        own = cls.__dict__.get("reset")
+        if own is not None and not getattr(own, "_resets_attitude", False):
+            def reset(self: "Controller") -> None:
+                own(self)
+                if self.attitude is not None:
+                    self.attitude.reset()
+
+            reset.__doc__, reset.__name__, reset.__qualname__ = own.__doc__, own.__name__, own.__qualname__
+            reset._resets_attitude = True  # type: ignore[attr-defined]
+            cls.reset = reset  # type: ignore[method-assign]
+
     def _act(self, obs: np.ndarray) -> np.ndarray:
         t0 = time.perf_counter()
+        if self.attitude is not None:
+            obs = self.attitude(obs)
         speeds = self.compute_speeds(obs)
         self.solve_times_s.append(time.perf_counter() - t0)
         length = self.robot.layout.get(obs, "cylinder_length")

@@ -90,8 +90,6 @@ from wheelleg_env.robot import RobotSpec
 
 RiseMode = Literal["fastest", "lowest", "centred"]
 RISE_MODES: tuple[str, ...] = ("fastest", "lowest", "centred")
-AttitudeSource = Literal["imu", "legs"]
-ATTITUDE_SOURCES: tuple[str, ...] = ("imu", "legs")
 
 #: The stance recentres only while no leg needs more than this P_z change (m) to level (see level_pz_targets).
 RECENTRE_GATE_M: float = 0.003
@@ -275,15 +273,7 @@ class ExactParams:
     """Low-pass time constant (s) of the tilt feedforward (None = off)."""
     landing_ramp_s: float | None = 0.1
     """Airborne time (s) over which the landing twist ramps up to its share (None = at once)."""
-    attitude_source: AttitudeSource = "imu"
-    """Where the tilt it levels comes from: ``"imu"`` (the attitude sensor) or ``"legs"`` (the attitude model from
-    the cylinder lengths and arm angles with the wheels on level ground,
-    :func:`wheelleg_env.kinematics.attitude_on_level_ground`): for in-situ levelling on ground known to be level,
-    where the attitude sensor's bias does not reach it; on a slope it levels the body to the ground."""
-
     def __post_init__(self) -> None:
-        if self.attitude_source not in ATTITUDE_SOURCES:
-            raise ValueError(f"unknown attitude_source {self.attitude_source!r}; allowed: {list(ATTITUDE_SOURCES)}")
         if self.rise_mode not in RISE_MODES:
             raise ValueError(f"unknown rise_mode {self.rise_mode!r}; allowed: {list(RISE_MODES)}")
         if self.tau_s <= 0:
@@ -376,8 +366,6 @@ class ExactController(Controller):
     def compute_speeds(self, obs: np.ndarray) -> np.ndarray:
         roll, pitch = float(obs[self._s_roll]), float(obs[self._s_pitch])
         L = np.clip(obs[self._s_len], self.length_min_m, self.length_max_m)
-        if self.params.attitude_source == "legs":
-            roll, pitch = kinematics.attitude_on_level_ground(L, obs[self._s_arm], self.robot.geometry)
         if self.params.level_deadband_rad > 0 and max(abs(roll), abs(pitch)) < self.params.level_deadband_rad:
             return np.zeros(4)
         g = self.robot.geometry

@@ -27,176 +27,96 @@ from wheelleg.deploy.ros2_msgs import TOPICS, RobotExtras, RosView, clock_messag
 #: What to install for ``--mcap`` (one line, named in the error).
 MCAP_INSTALL = "pip install 'wheelleg[mcap]' (or 'wheelleg[ros2]', which has it)"
 
-#: The message definitions (rosbag2's concatenated form: the type, then each dependency after a line of ``=``),
-#: from the ROS 2 packages' ``.msg`` files with the comments left out.
-MSGDEFS: dict[str, str] = {
-    "sensor_msgs/msg/Imu": """std_msgs/Header header
+#: Each message type's own fields (from the ROS 2 packages' ``.msg`` files, the comments left out).
+_FIELDS: dict[str, str] = {
+    "sensor_msgs/Imu": """std_msgs/Header header
 geometry_msgs/Quaternion orientation
 float64[9] orientation_covariance
 geometry_msgs/Vector3 angular_velocity
 float64[9] angular_velocity_covariance
 geometry_msgs/Vector3 linear_acceleration
-float64[9] linear_acceleration_covariance
-================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-================================================================================
-MSG: geometry_msgs/Quaternion
-float64 x 0
-float64 y 0
-float64 z 0
-float64 w 1
-================================================================================
-MSG: geometry_msgs/Vector3
-float64 x
-float64 y
-float64 z""",
-    "sensor_msgs/msg/JointState": """std_msgs/Header header
-string[] name
-float64[] position
-float64[] velocity
-float64[] effort
-================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
+float64[9] linear_acceleration_covariance""",
+    "std_msgs/Header": """builtin_interfaces/Time stamp
+string frame_id""",
+    "builtin_interfaces/Time": """int32 sec
 uint32 nanosec""",
-    "geometry_msgs/msg/WrenchStamped": """std_msgs/Header header
-Wrench wrench
-================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-================================================================================
-MSG: geometry_msgs/Wrench
-Vector3 force
-Vector3 torque
-================================================================================
-MSG: geometry_msgs/Vector3
-float64 x
-float64 y
-float64 z""",
-    "nav_msgs/msg/Odometry": """std_msgs/Header header
-string child_frame_id
-geometry_msgs/PoseWithCovariance pose
-geometry_msgs/TwistWithCovariance twist
-================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-================================================================================
-MSG: geometry_msgs/PoseWithCovariance
-Pose pose
-float64[36] covariance
-================================================================================
-MSG: geometry_msgs/Pose
-Point position
-Quaternion orientation
-================================================================================
-MSG: geometry_msgs/Point
-float64 x
-float64 y
-float64 z
-================================================================================
-MSG: geometry_msgs/Quaternion
-float64 x 0
-float64 y 0
-float64 z 0
-float64 w 1
-================================================================================
-MSG: geometry_msgs/TwistWithCovariance
-Twist twist
-float64[36] covariance
-================================================================================
-MSG: geometry_msgs/Twist
-Vector3 linear
-Vector3 angular
-================================================================================
-MSG: geometry_msgs/Vector3
-float64 x
-float64 y
-float64 z""",
-    "tf2_msgs/msg/TFMessage": """geometry_msgs/TransformStamped[] transforms
-================================================================================
-MSG: geometry_msgs/TransformStamped
-std_msgs/Header header
-string child_frame_id
-Transform transform
-================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-================================================================================
-MSG: geometry_msgs/Transform
-Vector3 translation
-Quaternion rotation
-================================================================================
-MSG: geometry_msgs/Vector3
-float64 x
-float64 y
-float64 z
-================================================================================
-MSG: geometry_msgs/Quaternion
-float64 x 0
+    "geometry_msgs/Quaternion": """float64 x 0
 float64 y 0
 float64 z 0
 float64 w 1""",
-    "rosgraph_msgs/msg/Clock": """builtin_interfaces/Time clock
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec""",
-    "std_msgs/msg/Float64MultiArray": """MultiArrayLayout layout
-float64[] data
-================================================================================
-MSG: std_msgs/MultiArrayLayout
-MultiArrayDimension[] dim
-uint32 data_offset
-================================================================================
-MSG: std_msgs/MultiArrayDimension
-string label
-uint32 size
-uint32 stride""",
-    "std_msgs/msg/UInt8MultiArray": """MultiArrayLayout layout
-uint8[] data
-================================================================================
-MSG: std_msgs/MultiArrayLayout
-MultiArrayDimension[] dim
-uint32 data_offset
-================================================================================
-MSG: std_msgs/MultiArrayDimension
-string label
-uint32 size
-uint32 stride""",
-    "std_msgs/msg/UInt8": """uint8 data""",
-    "geometry_msgs/msg/Twist": """Vector3 linear
-Vector3 angular
-================================================================================
-MSG: geometry_msgs/Vector3
-float64 x
+    "geometry_msgs/Vector3": """float64 x
 float64 y
 float64 z""",
+    "sensor_msgs/JointState": """std_msgs/Header header
+string[] name
+float64[] position
+float64[] velocity
+float64[] effort""",
+    "geometry_msgs/WrenchStamped": """std_msgs/Header header
+Wrench wrench""",
+    "geometry_msgs/Wrench": """Vector3 force
+Vector3 torque""",
+    "nav_msgs/Odometry": """std_msgs/Header header
+string child_frame_id
+geometry_msgs/PoseWithCovariance pose
+geometry_msgs/TwistWithCovariance twist""",
+    "geometry_msgs/PoseWithCovariance": """Pose pose
+float64[36] covariance""",
+    "geometry_msgs/Pose": """Point position
+Quaternion orientation""",
+    "geometry_msgs/Point": """float64 x
+float64 y
+float64 z""",
+    "geometry_msgs/TwistWithCovariance": """Twist twist
+float64[36] covariance""",
+    "geometry_msgs/Twist": """Vector3 linear
+Vector3 angular""",
+    "tf2_msgs/TFMessage": """geometry_msgs/TransformStamped[] transforms""",
+    "geometry_msgs/TransformStamped": """std_msgs/Header header
+string child_frame_id
+Transform transform""",
+    "geometry_msgs/Transform": """Vector3 translation
+Quaternion rotation""",
+    "rosgraph_msgs/Clock": """builtin_interfaces/Time clock""",
+    "std_msgs/Float64MultiArray": """MultiArrayLayout layout
+float64[] data""",
+    "std_msgs/MultiArrayLayout": """MultiArrayDimension[] dim
+uint32 data_offset""",
+    "std_msgs/MultiArrayDimension": """string label
+uint32 size
+uint32 stride""",
+    "std_msgs/UInt8MultiArray": """MultiArrayLayout layout
+uint8[] data""",
+    "std_msgs/UInt8": """uint8 data""",
 }
+#: The types each logged message depends on, in the order rosbag2 writes them (depth first, each once).
+_DEPENDENCIES: dict[str, tuple[str, ...]] = {
+    "sensor_msgs/msg/Imu": ('std_msgs/Header', 'builtin_interfaces/Time', 'geometry_msgs/Quaternion', 'geometry_msgs/Vector3'),
+    "sensor_msgs/msg/JointState": ('std_msgs/Header', 'builtin_interfaces/Time'),
+    "geometry_msgs/msg/WrenchStamped": ('std_msgs/Header', 'builtin_interfaces/Time', 'geometry_msgs/Wrench', 'geometry_msgs/Vector3'),
+    "nav_msgs/msg/Odometry": ('std_msgs/Header', 'builtin_interfaces/Time', 'geometry_msgs/PoseWithCovariance', 'geometry_msgs/Pose', 'geometry_msgs/Point', 'geometry_msgs/Quaternion', 'geometry_msgs/TwistWithCovariance', 'geometry_msgs/Twist', 'geometry_msgs/Vector3'),
+    "tf2_msgs/msg/TFMessage": ('geometry_msgs/TransformStamped', 'std_msgs/Header', 'builtin_interfaces/Time', 'geometry_msgs/Transform', 'geometry_msgs/Vector3', 'geometry_msgs/Quaternion'),
+    "rosgraph_msgs/msg/Clock": ('builtin_interfaces/Time',),
+    "std_msgs/msg/Float64MultiArray": ('std_msgs/MultiArrayLayout', 'std_msgs/MultiArrayDimension'),
+    "std_msgs/msg/UInt8MultiArray": ('std_msgs/MultiArrayLayout', 'std_msgs/MultiArrayDimension'),
+    "std_msgs/msg/UInt8": (),
+    "geometry_msgs/msg/Twist": ('geometry_msgs/Vector3',),
+}
+
+
+#: The line rosbag2 puts between a definition and each of its dependencies.
+_SEPARATOR = "\n" + "=" * 80 + "\n"
+
+
+def _definition(msg_type: str) -> str:
+    """rosbag2's concatenated definition of ``msg_type`` (``pkg/msg/Name``): its fields, then each dependency
+    after a line of ``=`` as ``MSG: pkg/Name`` and its fields."""
+    own = _FIELDS[msg_type.replace("/msg/", "/")]
+    return own + "".join(f"{_SEPARATOR}MSG: {dep}\n{_FIELDS[dep]}" for dep in _DEPENDENCIES[msg_type])
+
+
+#: The message definitions of every logged type (rosbag2's concatenated form, :func:`_definition`).
+MSGDEFS: dict[str, str] = {t: _definition(t) for t in _DEPENDENCIES}
 
 
 class McapLog:

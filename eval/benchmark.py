@@ -34,6 +34,8 @@ from wheelleg.eval.plots import plot_attitude
 from wheelleg.eval.report import PAPER_TABLE3_MEAN, comparison_table, scenario_table, table3_comparison
 from wheelleg.eval.runner import Bounds, EvalResult, evaluate, expected_steps, versions
 from wheelleg.eval.scenarios import SCENARIO_NAMES, Scenario, get_scenario
+from wheelleg.eval.track import (DEFAULT_REALISM, DEFAULT_REALISTIC_SEEDS, check_track, realistic_scenario,
+                                 track_comparison, track_lines)
 
 Mode = Literal["quick", "full"]
 
@@ -81,7 +83,9 @@ class BenchmarkResult:
             "wall_time_s": self.wall_time_s,
             "skipped": [vars(s) for s in self.skipped],
             "results": [r.to_json() for r in self.results],
-            "win_counts": {name: win_counts(group) for name, group in self.by_scenario().items() if group[0].seeded},
+            "win_counts": {name: win_counts(group, group[0].interval_metrics) for name, group in self.by_scenario().items()
+                           if group[0].seeded},
+            "tracks": track_comparison(self.results),
         }
 
 
@@ -111,6 +115,10 @@ def run_benchmark(
     bounds: Bounds | None = None,
     progress: bool = True,
     workers: int = 1,
+    track: str = "both",
+    realism: Any = DEFAULT_REALISM,
+    realistic_seeds: int = DEFAULT_REALISTIC_SEEDS,
+    ray: Any = None,
 ) -> BenchmarkResult:
     """Run the benchmark and write ``REPORT.md``, the plots and ``benchmark.json`` into ``out_dir``.
 
@@ -123,23 +131,41 @@ def run_benchmark(
     with the same bounds; in situ runs first, in this process, as it measures the predict time the quick preset's
     budget reads). The results are the same as with one (each pair is its own deterministic run); the step times
     in the report are then measured with that many runs sharing the machine.
+    ``track``: ``"ideal"`` (the scenarios as they are), ``"realistic"`` (each on the robot as built: under
+    ``realism``, ``realistic_seeds`` episodes each, a robot drawn per episode; :mod:`wheelleg.eval.track`) or
+    ``"both"`` (the default: the ideal ones, then the realistic ones, and the report sets them side by side). A
+    controller the course budget leaves out of an ideal scenario is left out of its realistic counterpart too.
+    ``ray``: a :class:`wheelleg.eval.executor.RayOptions`: the course pairs run as Ray tasks instead (one per pair,
+    one per episode of a scenario with several), the same results.
     """
     _check_workers_and_mode(workers, mode)
+    check_track(track, realistic_seeds)
     specs = _controller_specs(controllers, include_policies)  # checked once, here
-    built = _build_scenarios(scenarios, mode, episodes, seed, max_episode_s)
+    ideal = _build_scenarios(scenarios, mode, episodes, seed, max_episode_s)
+    realistic = [realistic_scenario(sc, realism, realistic_seeds, first=seed) for sc in ideal] \
+        if track != "ideal" else []
+    # the budget of a realistic scenario is its ideal counterpart's: a controller runs both or neither
+    budget_steps = {r.name: expected_steps(sc) for sc, r in zip(ideal, realistic)}
+    built = (ideal if track != "realistic" else []) + realistic
+    built.sort(key=lambda sc: sc.kind != "insitu")  # in situ first (stable): it measures predict time
     names = [sc.name for sc in built]
     budget_s = course_budget_s if course_budget_s is not None else (QUICK_COURSE_BUDGET_S if mode == "quick" else None)
     if bounds is None:
         from wheelleg.eval.course_bounds import default_bounds
 
         bounds = default_bounds()
-    if workers > 1:
+    if workers > 1 or ray is not None:
         _check_picklable(bounds, built)
+    if ray is not None:  # the address and the storage path, before anything runs
+        from wheelleg.eval.executor import prepare_ray
+
+        prepare_ray(ray)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    results, skipped, pooled = _run_here(specs, built, seed, budget_s, bounds, progress, workers)
-    results += _run_pooled(pooled, workers, progress)
+    pool = workers if ray is None else max(workers, 2)  # with Ray, the course pairs are set aside as for workers
+    results, skipped, pooled = _run_here(specs, built, seed, budget_s, bounds, progress, pool, budget_steps)
+    results += _run_pooled(pooled, workers, progress, ray)
     bench = BenchmarkResult(
         results=results,
         skipped=skipped,
@@ -152,6 +178,9 @@ def run_benchmark(
             "course_budget_s": budget_s,
             "max_episode_s": max_episode_s,
             "workers": workers,
+            "track": track,
+            "realism": None if track == "ideal" else str(realism),
+            "realistic_seeds": None if track == "ideal" else realistic_seeds,
         },
         wall_time_s=time.perf_counter() - t0,
     )
@@ -198,18 +227,21 @@ def _run_here(
     bounds: Bounds,
     progress: bool,
     workers: int,
+    budget_steps: dict[str, int] | None = None,
 ) -> tuple[list[EvalResult], list[Skipped], list[tuple[ControllerSpec, Scenario, int, str, Bounds]]]:
     """Every (scenario, controller) pair in order: skipped where a course's estimated predict time (the mean step
     time measured in situ times the course's steps) is over ``budget_s``, set aside for the workers where it is a
     course and ``workers`` > 1, else evaluated in this process. Returns the results, the skipped pairs and the
-    course runs set aside."""
+    course runs set aside. ``budget_steps``: the steps a scenario's budget reads where not its own (a realistic
+    scenario's: its ideal counterpart's)."""
     results: list[EvalResult] = []
     skipped: list[Skipped] = []
     step_time_s: dict[str, float] = {}
     pooled: list[tuple[ControllerSpec, Scenario, int, str, Bounds]] = []  # course runs for the workers
     for sc in built:
         scen_name = sc.name
-        steps = expected_steps(sc) if (budget_s is not None and sc.kind == "course") else 0
+        steps = (budget_steps or {}).get(scen_name) or expected_steps(sc) \
+            if (budget_s is not None and sc.kind == "course") else 0
         for spec in specs:
             label = spec.label
             if steps and label in step_time_s and step_time_s[label] * steps > budget_s:
@@ -240,23 +272,46 @@ def _evaluate_job(job: tuple[ControllerSpec, Scenario, int, str, Bounds]) -> Eva
 
 
 def _run_pooled(jobs: list[tuple[ControllerSpec, Scenario, int, str, Bounds]], workers: int,
-                progress: bool) -> list[EvalResult]:
-    """``jobs`` in ``workers`` spawned processes; the results in the jobs' order (the report's order)."""
+                progress: bool, ray: Any = None) -> list[EvalResult]:
+    """``jobs`` in ``workers`` spawned processes, or as Ray tasks (``ray``, :mod:`wheelleg.eval.executor`: one per
+    episode where a scenario has several, joined again here); the results in the jobs' order (the report's
+    order)."""
     if not jobs:
         return []
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from dataclasses import replace
 
-    out: list[EvalResult | None] = [None] * len(jobs)
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
-                             mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {pool.submit(_evaluate_job, job): i for i, job in enumerate(jobs)}
-        for fut in as_completed(futures):
-            i = futures[fut]
-            out[i] = res = fut.result()
+    from wheelleg.eval.executor import Job, run_jobs
+
+    if ray is None:
+        def line(i: int, res: EvalResult) -> None:
             if progress:
                 print(f"{jobs[i][3]} on {jobs[i][1].name}: {res.wall_time_s:.1f} s", file=sys.stderr)
-    return [r for r in out if r is not None]
+
+        tasks = [Job(f"{i}", _evaluate_job, (job,)) for i, job in enumerate(jobs)]
+        return run_jobs(tasks, workers=workers, on_done=line)
+    parts: list[tuple[int, Job]] = []  # (index of the pair, one task)
+    for i, job in enumerate(jobs):
+        sc, split = job[1], len(job[1].episodes) > 1
+        for k, ep in enumerate(sc.episodes if split else sc.episodes[:1]):
+            part = (job[0], replace(sc, episodes=(ep,)), *job[2:]) if split else job
+            parts.append((i, Job(f"benchmark/{i:03d}-{job[3]}@{sc.name}-{k:03d}", _evaluate_job, (part,),
+                                 label=f"{job[3]} on {sc.name}" + (f", {ep.name}" if split else ""))))
+    done = run_jobs([task for _, task in parts], ray=ray, progress=progress)
+    return [_joined(job, [r for (j, _), r in zip(parts, done) if j == i]) for i, job in enumerate(jobs)]
+
+
+def _joined(job: tuple[ControllerSpec, Scenario, int, str, Bounds], parts: list[EvalResult]) -> EvalResult:
+    """One pair's result from its episodes' results (``--ray``: one task each), as one run of them all gives."""
+    from dataclasses import replace
+
+    from wheelleg.eval.metrics import summarize
+
+    if len(job[1].episodes) <= 1:
+        return parts[0]
+    episodes = [e for p in parts for e in p.episodes]
+    return replace(parts[0], scenario=job[1], episodes=episodes,
+                   summary=summarize([e.metrics for e in episodes], [e.trace.step_time_s for e in episodes]),
+                   wall_time_s=sum(p.wall_time_s for p in parts))
 
 
 def _check_picklable(bounds: Bounds, scenarios: Sequence[Scenario]) -> None:
@@ -366,14 +421,15 @@ def write_report(bench: BenchmarkResult, out_dir: Path | str) -> Path:
                 "Over the seeds: mean and 95% bootstrap interval per metric, then per-seed wins between each pair "
                 "of controllers (lower is better; `eval/intervals.py`).",
                 "",
-                interval_table(group),
+                interval_table(group, group[0].interval_metrics),
                 "",
-                win_table(group),
+                win_table(group, group[0].interval_metrics),
                 "",
             ]
         png = out / f"{scen_name}.png"
         plot_attitude(group, png)
         lines += [f"![{scen_name}: pitch and roll]({png.name})", ""]
+    lines += track_lines(track_comparison(bench.results))
     if bench.skipped:
         lines += ["## Skipped", ""] + [f"- {s.controller} on {s.scenario}: {s.reason}" for s in bench.skipped] + [""]
     if bench.results:

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from wheelleg.learned.predictor import ALLOWED_TEXT, BASELINE_NAMES, ControllerSpec
+from wheelleg.eval.track import DEFAULT_REALISM, DEFAULT_REALISTIC_SEEDS, TRACKS
 from wheelleg.eval.video import VIDEO_SUFFIXES
 from wheelleg_env.literal import once_each, parse_pair
 from wheelleg_env.outputs import output_dir, output_file
@@ -164,7 +165,17 @@ def add_parser(subparsers: Any) -> None:
                         "times then measured with N runs sharing the machine)")
     b.add_argument("--course-budget-s", type=float, default=None, metavar="S",
                    help="skip a course for a controller whose estimated predict time exceeds S (quick default 240)")
+    b.add_argument("--track", choices=TRACKS, default="both",
+                   help="both (default): every scenario as it is, then again on the robot as built (under "
+                        "--realism, default prototype; a robot drawn per episode), side by side; ideal or realistic: "
+                        "one track")
+    b.add_argument("--realistic-seeds", type=int, default=DEFAULT_REALISTIC_SEEDS, metavar="N",
+                   help=f"episodes per realistic scenario (insitu-table3: seeds per start; default "
+                        f"{DEFAULT_REALISTIC_SEEDS})")
     _terrain_args(b)
+    from wheelleg.eval.executor import add_ray_arguments
+
+    add_ray_arguments(b, "OUT/ray-jobs")
     b.set_defaults(func=run_benchmark_cli)
 
     from wheelleg.eval.dataset import add_parser as add_dataset_parser
@@ -314,6 +325,7 @@ def run_eval(args: argparse.Namespace) -> int:
 def run_benchmark_cli(args: argparse.Namespace) -> int:
     """``wheelleg benchmark``: run, write the report, print the comparison table."""
     from wheelleg.eval.benchmark import run_benchmark
+    from wheelleg.eval.executor import ray_options
     from wheelleg.eval.report import comparison_table
     from wheelleg.eval.course_bounds import default_bounds
 
@@ -335,6 +347,10 @@ def run_benchmark_cli(args: argparse.Namespace) -> int:
         bounds=default_bounds(speed=not args.no_speed_bound),
         progress=not args.no_progress,
         workers=args.workers,
+        track=args.track,
+        realism=args.realism if args.realism is not None else DEFAULT_REALISM,
+        realistic_seeds=args.realistic_seeds,
+        ray=ray_options(args, str(Path(args.out) / "ray-jobs")),
     )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -29,6 +29,8 @@ INTERVAL_METRICS: tuple[str, ...] = (
     "rms_roll_deg",
     "virtual_leg_time_s",
 )
+#: Metrics where higher is better (a win is the higher value): the in-situ success rate.
+HIGHER_IS_BETTER: frozenset[str] = frozenset({"leveled_by_3s"})
 CONFIDENCE = 0.95
 N_RESAMPLES = 2000
 RANDOM_STATE = 0
@@ -67,6 +69,11 @@ def _wins(a: float | None, b: float | None) -> int:
     return 1 if a < b else -1
 
 
+def _num(v: Any) -> float | None:
+    """A metric's value as a number (a success flag as 0 or 1)."""
+    return None if v is None else float(v)
+
+
 def win_counts(results: Sequence[Any], metrics: Sequence[str] = INTERVAL_METRICS) -> list[dict[str, Any]]:
     """Between each pair of results (controllers) on the same scenario, per metric: seeds each one wins, ties.
 
@@ -79,7 +86,8 @@ def win_counts(results: Sequence[Any], metrics: Sequence[str] = INTERVAL_METRICS
             eb = {e.spec.name: e for e in rb.episodes}
             common = [(e, eb[e.spec.name]) for e in ra.episodes if e.spec.name in eb]
             for m in metrics:
-                w = [_wins(x.metrics.get(m), y.metrics.get(m)) for x, y in common]
+                sign = -1 if m in HIGHER_IS_BETTER else 1
+                w = [sign * _wins(_num(x.metrics.get(m)), _num(y.metrics.get(m))) for x, y in common]
                 out.append({
                     "a": ra.controller, "b": rb.controller, "metric": m, "a_wins": w.count(1),
                     "b_wins": w.count(-1), "ties": w.count(0), "seeds": len(common),
@@ -106,6 +114,10 @@ _LABELS = {
     "rms_pitch_deg": "RMS pitch, deg",
     "rms_roll_deg": "RMS roll, deg",
     "virtual_leg_time_s": "virtual-leg time, s",
+    "final_window_abs_pitch_deg": "final |pitch| (last 1 s), deg",
+    "final_window_abs_roll_deg": "final |roll| (last 1 s), deg",
+    "settle_time_1deg_s": "time to within 1 deg, s",
+    "leveled_by_3s": "success rate (within 1 deg by 3 s)",
 }
 
 

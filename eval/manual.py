@@ -30,7 +30,10 @@ from wheelleg.eval.report import fmt, fmt_deg, markdown_table
 
 #: The committed result files the blocks read, each with the command that wrote it (paths from the root).
 SOURCES: dict[str, str] = {
-    "docs/benchmark/benchmark.json": "wheelleg benchmark --workers 2",
+    "docs/benchmark/benchmark.json": "wheelleg benchmark --track ideal --workers 2 --course-budget-s 1000",
+    "docs/benchmark/realistic.json": "wheelleg tracks docs/benchmark/benchmark.json and the --json of wheelleg "
+                                     "benchmark --track realistic runs (docs/realistic.md lists them) --out "
+                                     "docs/benchmark/realistic.json",
     "docs/benchmark/bench.json": "wheelleg bench --json docs/benchmark/bench.json",
     "docs/verify-model.json": "wheelleg verify-model --json docs/verify-model.json",
     "docs/field-suite/benchmark.json": "wheelleg benchmark --scenarios field-suite --out docs/field-suite",
@@ -96,9 +99,10 @@ class Sources:
 
 
 def short(spec: str) -> str:
-    """A controller as the tables name it: a committed policy by its name, anything else as given."""
+    """A controller as the tables name it: a committed policy by its name (``policy:NAME``, or the path older
+    result files recorded), anything else as given."""
     for name, full in POLICY_SPECS.items():
-        if spec == full:
+        if spec in (full, f"policy:{name}"):
             return name
     return spec
 
@@ -193,6 +197,9 @@ def block_results(src: Sources) -> str:
     speed = {s: bench[("exact", s)]["summary"] for s in ("course-paper", "course-diagonal")}
     hb = src.json("docs/benchmark/hills_speed_bound.json")["summary"]
     min_time = bench[("exact", "insitu-table3")]["summary"]["min_time_s"]
+    n_fields = len(bench[("exact", "field-suite")]["episodes"])
+    fb = src.json("docs/field-suite/speed_bound.json")["rows"]
+    field_bound = f"none on {sum(not r['feasible'] for r in fb)} of {len(fb)} fields bounded"
     rows = [
         row("Table 3 in situ: final pitch / roll", "insitu-table3",
             lambda m: pair(m, "final_abs_pitch_deg", "final_abs_roll_deg")),
@@ -210,8 +217,8 @@ def block_results(src: Sources) -> str:
         row("course-diagonal: RMS pitch / roll", "course-diagonal", lambda m: pair(m, "rms_pitch_deg", "rms_roll_deg"),
             pair(speed["course-diagonal"], "bound_speed_rms_pitch_deg", "bound_speed_rms_roll_deg")),
         row("course-diagonal: virtual-leg time, s", "course-diagonal", lambda m: fmt(m.get("virtual_leg_time_s"), 1)),
-        row("field suite, 10 fields: max pitch / roll", "field-suite",
-            lambda m: pair(m, "max_abs_pitch_deg", "max_abs_roll_deg"), "none on 4 fields"),
+        row(f"field suite, {n_fields} fields: max pitch / roll", "field-suite",
+            lambda m: pair(m, "max_abs_pitch_deg", "max_abs_roll_deg"), field_bound),
         row("field suite: RMS pitch / roll", "field-suite", lambda m: pair(m, "rms_pitch_deg", "rms_roll_deg")),
         row("hills, 20 seeds: max pitch / roll", "hills", lambda m: pair(m, "max_abs_pitch_deg", "max_abs_roll_deg"),
             pair(hb, "max_abs_pitch_deg", "max_abs_roll_deg") + " (worst seed)"),
@@ -443,6 +450,63 @@ def block_rl(src: Sources, env_id: str) -> str:
         source_note("docs/rl-benchmark/results.json")
 
 
+REALISTIC_JSON = "docs/benchmark/realistic.json"
+
+
+def block_realistic(src: Sources, scenario: str) -> str:
+    """One scenario on both tracks (``wheelleg tracks``): per controller ideal / realistic with intervals, the
+    change, the failures, and where the order changes."""
+    from wheelleg.eval.track import track_lines
+
+    comp = src.json(REALISTIC_JSON)["tracks"]
+    if scenario not in comp:
+        raise ValueError(f"{REALISTIC_JSON} has no realistic track of {scenario!r}; it has {', '.join(comp)}")
+    lines = track_lines({scenario: comp[scenario]})
+    body = lines[lines.index(next(x for x in lines if x.startswith("### "))) + 2:]
+    return "\n".join(body).strip("\n") + "\n\n" + source_note(REALISTIC_JSON)
+
+
+def block_realistic_headline(src: Sources) -> str:
+    """Every controller on the realistic track in one table: Table 3's final error and success rate, each course's
+    max pitch / roll, with 95 % intervals of the means (``wheelleg tracks``)."""
+    from wheelleg.eval.intervals import fmt_interval
+
+    comp = src.json(REALISTIC_JSON)["tracks"]
+    cols = [("insitu-table3", "final_window_abs_pitch_deg", "Table 3: final pitch, deg"),
+            ("insitu-table3", "final_window_abs_roll_deg", "final roll, deg"),
+            ("insitu-table3", "leveled_by_3s", "within 1 deg by 3 s"),
+            ("course-paper", "max_abs_pitch_deg", "course-paper: max pitch, deg"),
+            ("course-paper", "rms_pitch_deg", "RMS pitch, deg"),
+            ("course-diagonal", "max_abs_pitch_deg", "course-diagonal: max pitch, deg"),
+            ("course-diagonal", "max_abs_roll_deg", "max roll, deg")]
+    names: list[str] = []
+    for scen in ("insitu-table3", "course-paper", "course-diagonal"):
+        names += [c for c in comp.get(scen, {}).get("controllers", {}) if c not in names]
+
+    def cell(scen: str, metric: str, c: str) -> str:
+        row = comp.get(scen, {}).get("controllers", {}).get(c, {}).get("realistic")
+        if row is None:
+            return "-"
+        iv = row[metric]
+        if metric == "leveled_by_3s" and iv.get("mean") is not None:
+            return f"{100 * iv['mean']:.0f} %"
+        return fmt_interval(iv)
+
+    def strikes(c: str) -> str:
+        counts = [comp.get(scen, {}).get("controllers", {}).get(c, {}).get("realistic_counts")
+                  for scen in ("course-paper", "course-diagonal")]
+        if not any(counts):
+            return "-"
+        hit = sum(k["tip_over"] + k["body_strike"] for k in counts if k)
+        return f"{hit} of {sum(k['episodes'] for k in counts if k)}"
+
+    rows = [[f"`{c}`"] + [cell(scen, m, c) for scen, m, _ in cols] + [strikes(c)] for c in names]
+    return markdown_table(["controller (realistic track)"] + [h for _, _, h in cols]
+                          + ["courses: tip-over or body strike"], rows) + "\n\n" + \
+        "Mean over the episodes [95 % bootstrap interval]; `-`: not run there. A course episode ends at a body " \
+        "strike, so its maxima are of the way it came. " + source_note(REALISTIC_JSON)
+
+
 #: Every block a page may hold: name -> renderer.
 BLOCKS: dict[str, Callable[[Sources], str]] = {
     "envs": block_envs,
@@ -463,6 +527,9 @@ BLOCKS: dict[str, Callable[[Sources], str]] = {
     "rl:insitu": lambda s: block_rl(s, "WheelLeg-InSitu-v0"),
     "rl:course": lambda s: block_rl(s, "WheelLeg-Course-v0"),
     **{f"cost:{c}": (lambda s, c=c: block_cost(s, c)) for c in SCRIPTED},
+    "realistic:headline": block_realistic_headline,
+    **{f"realistic:{sc}": (lambda s, sc=sc: block_realistic(s, sc))
+       for sc in ("insitu-table3", "course-paper", "course-diagonal", "field-suite")},
 }
 
 

@@ -60,6 +60,10 @@ ScenarioKind = Literal["course", "insitu"]
 
 #: Leveling tolerances of the in-situ settle times (deg) and the metric name suffix of each.
 SETTLE_TOLERANCES_DEG: dict[str, float] = {"1deg": 1.0, "0p2deg": 0.2}
+#: In situ: the window (s) at a trial's end whose mean attitude is its final error (``final_window_abs_*_deg``).
+FINAL_WINDOW_S = 1.0
+#: In situ: a trial succeeds when it is within 1 deg, for good, by this time (s) (``leveled_by_3s``).
+SUCCESS_BY_S = 3.0
 
 #: How each per-episode metric becomes a summary value: max, min, mean, sum, any, pooled (over all steps).
 AGGREGATION: dict[str, str] = {
@@ -99,6 +103,9 @@ AGGREGATION: dict[str, str] = {
     "settle_time_0p2deg_s": "mean",
     "final_abs_pitch_deg": "mean",
     "final_abs_roll_deg": "mean",
+    "final_window_abs_pitch_deg": "mean",
+    "final_window_abs_roll_deg": "mean",
+    "leveled_by_3s": "mean",
     "min_time_s": "mean",
 }
 
@@ -146,6 +153,16 @@ def settle_time_s(time_s: np.ndarray, pitch_rad: np.ndarray, roll_rad: np.ndarra
     outside = np.flatnonzero(~inside)
     first = int(outside[-1]) + 1 if outside.size else 0
     return float(time_s[first])
+
+
+def final_window_abs_deg(time_s: np.ndarray, angle_rad: np.ndarray, window_s: float = FINAL_WINDOW_S) -> float | None:
+    """|mean| of an angle over the last ``window_s`` of a trace (deg): the error an in-situ trial ends with, read
+    as the mean attitude once the levelling is over (a single last row would also read the sensor's noise and
+    the limit cycle's phase at the end). ``None`` for an empty trace."""
+    if len(time_s) == 0:
+        return None
+    tail = np.asarray(time_s) >= float(time_s[-1]) - window_s
+    return float(abs(np.mean(_deg(np.asarray(angle_rad)[tail]))))
 
 
 def cylinder_travel_mm(cylinder_length_m: np.ndarray) -> float:
@@ -222,6 +239,10 @@ def episode_metrics(trace: Trace, kind: ScenarioKind, min_time_s: float | None =
             m[f"settle_time_{suffix}_s"] = settle_time_s(trace.time_s, trace.pitch_rad, trace.roll_rad, tol)
         m["final_abs_pitch_deg"] = float(abs(_deg(trace.pitch_rad[-1])))
         m["final_abs_roll_deg"] = float(abs(_deg(trace.roll_rad[-1])))
+        m["final_window_abs_pitch_deg"] = final_window_abs_deg(trace.time_s, trace.pitch_rad)
+        m["final_window_abs_roll_deg"] = final_window_abs_deg(trace.time_s, trace.roll_rad)
+        settled = m["settle_time_1deg_s"]
+        m["leveled_by_3s"] = settled is not None and settled <= SUCCESS_BY_S
         m["min_time_s"] = _finite_or_none(min_time_s) if min_time_s is not None else None
     return m
 

@@ -134,7 +134,20 @@ class EvalResult:
     @property
     def seeded(self) -> bool:
         """Whether the scenario's episodes are seeds (then the JSON and reports carry bootstrap intervals)."""
-        return self.scenario.name in SEEDED_SCENARIOS
+        from wheelleg.eval.track import track_of
+
+        return self.scenario.name in SEEDED_SCENARIOS or track_of(self.scenario) == "realistic"
+
+    @property
+    def interval_metrics(self) -> tuple[str, ...]:
+        """The metrics that get intervals: :data:`~wheelleg.eval.intervals.INTERVAL_METRICS`, and in situ on the
+        realistic track also its own (:data:`wheelleg.eval.track.TRACK_METRICS`: final error, time, success)."""
+        from wheelleg.eval.intervals import INTERVAL_METRICS
+        from wheelleg.eval.track import TRACK_METRICS, track_of
+
+        if self.scenario.kind == "insitu" and track_of(self.scenario) == "realistic":
+            return INTERVAL_METRICS + TRACK_METRICS["insitu"]
+        return INTERVAL_METRICS
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready dict (NaN -> null): schema, controller, scenario, seed, versions, summary, episodes; for a
@@ -150,7 +163,7 @@ class EvalResult:
                 "wall_time_s": self.wall_time_s,
                 "aggregation": AGGREGATION,
                 "summary": self.summary,
-                **({"intervals": intervals(self)} if self.seeded else {}),
+                **({"intervals": intervals(self, self.interval_metrics)} if self.seeded else {}),
                 "episodes": [e.to_json() for e in self.episodes],
             }
         )

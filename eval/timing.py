@@ -227,10 +227,12 @@ def bench_mpc_hard_field(max_steps: int = 2000) -> dict:
 def bench_realism(steps: int = 300, blocks: int = 5, env_id: str = "WheelLeg-Course-v0") -> dict:
     """An env step under the ``prototype`` realism against the ``ideal`` one, the two envs' blocks interleaved in
     one process (a shared machine's load falls on both alike): the ratio of their fastest blocks, the budget's
-    figure (at most 1.15), and of their medians."""
+    figure (at most 1.15), and of their medians. The course env runs the paper's terrain, the in-situ env its
+    flat ground (keys with the suffix ``_insitu``)."""
     import wheelleg_env  # noqa: F401  (registers the envs)
 
-    envs = {name: gym.make(env_id, terrain="paper", realism=name).unwrapped for name in ("ideal", "prototype")}
+    where = {"terrain": "paper"} if env_id == "WheelLeg-Course-v0" else {"case": "table3-1", "duration_s": 120.0}
+    envs = {name: gym.make(env_id, realism=name, **where).unwrapped for name in ("ideal", "prototype")}
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, size=(steps, 4)) * 0.3
     times: dict[str, list[float]] = {name: [] for name in envs}
@@ -261,6 +263,8 @@ def run_bench(quick: bool = False) -> dict:
     result.update(bench_mpc(steps=500 if quick else 1500))
     result.update(bench_mpc_hard_field())
     result.update(bench_realism(steps=150 if quick else 300, blocks=3 if quick else 5))
+    insitu = bench_realism(steps=150 if quick else 300, blocks=3 if quick else 5, env_id="WheelLeg-InSitu-v0")
+    result.update({f"{k}_insitu": v for k, v in insitu.items()})
     return result
 
 
@@ -288,7 +292,9 @@ def _run(args: argparse.Namespace) -> int:
           f"{result['attitude_batched_us_per_pose']:.2f} us per pose batched; the env's compiled fit "
           f"{result['attitude_fit_kernel_us']:.2f} us")
     print(f"an env step with the prototype realism: {result['realism_prototype_step_ratio']:.3f} x the ideal step "
-          f"(fastest blocks; medians {result['realism_prototype_step_ratio_median']:.3f})")
+          f"(fastest blocks; medians {result['realism_prototype_step_ratio_median']:.3f}) on the paper course, "
+          f"{result['realism_prototype_step_ratio_insitu']:.3f} in situ (medians "
+          f"{result['realism_prototype_step_ratio_median_insitu']:.3f})")
     for k, v in result.items():
         if k.endswith("_ms"):
             print(f"  {k}: {v:.3f}")

@@ -43,6 +43,28 @@ def committed_policies() -> dict[str, Path]:
     return {p.parent.name: p for p in sorted(root.glob(f"*/{COMMITTED_MODEL}"))}
 
 
+def split_variant(spec: str) -> tuple[str, dict[str, Any]]:
+    """A scripted controller's variant as typed, ``NAME[K=V,K=V]`` (e.g. ``exact[attitude_source=legs]``): the
+    name and the parameters (literals, or bare words as text, :func:`wheelleg_env.literal.parse_pair`). A name
+    without brackets has none. ValueError for a bracket that does not close or a pair without ``=``."""
+    if "[" not in spec and "]" not in spec:
+        return spec, {}
+    if not (spec.endswith("]") and spec.count("[") == 1 and spec.index("[") > 0):
+        raise ValueError(f"controller {spec!r}: a variant is NAME[K=V,...] (e.g. exact[attitude_source=legs])")
+    from wheelleg_env.literal import once_each, parse_pair
+
+    name, _, inner = spec[:-1].partition("[")
+    items = [t.strip() for t in inner.split(",") if t.strip()]
+    if not items:
+        raise ValueError(f"controller {spec!r}: the brackets name no parameter (NAME[K=V,...])")
+    return name, once_each((parse_pair(t, f"controller {name}") for t in items), f"controller {name}")
+
+
+def variant_label(name: str, params: Mapping[str, Any]) -> str:
+    """The label of a variant: ``NAME[K=V,...]`` with the parameters in the order given, text bare."""
+    return f"{name}[" + ",".join(f"{k}={v if isinstance(v, str) else repr(v)}" for k, v in params.items()) + "]"
+
+
 def allowed_text() -> str:
     """What ``--controller`` accepts, in words (the one list every refusal quotes)."""
     names = ", ".join(f"policy:{n}" for n in committed_policies()) or "none committed"
@@ -126,6 +148,8 @@ class ControllerSpec:
         params = dict(params or {})
         if isinstance(spec, ControllerSpec):
             if params or allow_pickle:
+                if spec.kind == "scripted" and "[" in spec.label:  # a variant: its brackets say all it takes
+                    return cls.parse(variant_label(spec.name, {**spec.params, **params}), say=say)
                 return cls.parse(spec.obj if spec.kind == "object" else spec.text, {**spec.params, **params},
                                  allow_pickle=allow_pickle or spec.allow_pickle, say=say)
             return spec
@@ -144,9 +168,16 @@ class ControllerSpec:
                 raise ValueError(f"parameters ({', '.join(sorted(params))}) are for a scripted controller "
                                  f"({', '.join(BASELINE_NAMES)}); a policy takes none")
             return cls("policy", spec, path=resolve_policy(text, say=say), allow_pickle=bool(allow_pickle))
-        if spec not in BASELINE_NAMES:
+        name, inline = split_variant(spec)
+        if name not in BASELINE_NAMES:
             raise ValueError(f"unknown controller {spec!r}; allowed: {allowed_text()}")
-        return cls("scripted", spec, name=spec, params=check_params(spec, params))
+        if inline:
+            clash = sorted(set(inline) & set(params))
+            if clash:
+                raise ValueError(f"controller {spec!r}: {', '.join(clash)} given both in brackets and as --param")
+            params = {**inline, **params}
+        label = spec if not inline else variant_label(name, inline)
+        return cls("scripted", label, name=name, params=check_params(name, params))
 
     @classmethod
     def of(cls, spec: SpecLike, params: Mapping[str, Any] | None = None) -> "ControllerSpec":

@@ -14,57 +14,35 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from netns import loopback_namespace, rt_args
 
 ROOT = Path(__file__).resolve().parents[1]
 GROUP = "239.74.163.2:47000"  # the namespace is the test's own: no other set-up can share the port
 
 
-def _rt_args() -> list[str]:
-    """``--rt-priority 10`` where this host lets a process take SCHED_FIFO (root, CAP_SYS_NICE, ulimit -r)."""
-    probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))"
-    ok = hasattr(os, "sched_setscheduler") and subprocess.run([sys.executable, "-c", probe]).returncode == 0
-    return ["--rt-priority", "10"] if ok else []
 
 
 @pytest.fixture
 def netns():
-    """A network namespace with only ``lo`` (up, multicast routed to it), held by a sleeping process: yields the
-    command prefix that runs a program inside it (``nsenter --net``)."""
-    for tool in ("unshare", "nsenter", "ip"):
-        if shutil.which(tool) is None:
-            pytest.skip(f"no `{tool}` on this machine: the test runs its processes in a network namespace of its own")
-    setup = "ip link set lo up && ip route add 239.0.0.0/8 dev lo && echo ready && exec sleep 3600"
-    holder = subprocess.Popen(["unshare", "--net", "sh", "-c", setup], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True)
-    line = holder.stdout.readline().strip()
-    if line != "ready":
-        err = holder.communicate(timeout=10)[1].strip()
-        if "Operation not permitted" in err or "Permission denied" in err:
-            pytest.skip(f"`unshare --net` refused on this machine (needs root or CAP_SYS_ADMIN): {err}")
-        pytest.fail(f"could not set up the test's network namespace: {err or 'no output'}")
-    try:
-        yield ["nsenter", f"--net=/proc/{holder.pid}/ns/net", "--"]
-    finally:
-        holder.kill()
-        holder.wait(timeout=10)
+    """The command prefix of a network namespace of the test's own, only loopback (:mod:`netns`)."""
+    yield from loopback_namespace()
 
 
 def test_the_namespace_has_only_loopback(netns):
     out = subprocess.run([*netns, "ip", "-o", "link"], capture_output=True, text=True, check=True).stdout
     assert [line.split(":")[1].strip() for line in out.splitlines()] == ["lo"], out
     route = subprocess.run([*netns, "ip", "route"], capture_output=True, text=True, check=True).stdout
-    assert "239.0.0.0/8 dev lo" in route, route
+    assert "224.0.0.0/4 dev lo" in route, route
 
 
 def test_two_processes_over_udp_multicast(tmp_path, netns):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    rt = _rt_args()
+    rt = rt_args()
     sim_json, run_json = tmp_path / "sim.json", tmp_path / "run.json"
     cli = [*netns, sys.executable, "-m", "wheelleg"]
     sim = subprocess.Popen(

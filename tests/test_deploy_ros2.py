@@ -22,7 +22,6 @@ import itertools
 import json
 import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -34,6 +33,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from netns import loopback_namespace, rt_args
 
 from wheelleg.deploy.dbc import load_dbc
 from wheelleg.deploy.ros2_msgs import (
@@ -239,31 +239,10 @@ def test_mcap_of_a_can_run_reads_back_and_counts_match(tmp_path):
 # --------------------------------------------------------------------------------------------------
 @pytest.fixture
 def netns():
-    """A network namespace with only ``lo`` (up, multicast routed to it), held by a sleeping process: yields the
-    command prefix that runs a program inside it (``nsenter --net``)."""
-    for tool in ("unshare", "nsenter", "ip"):
-        if shutil.which(tool) is None:
-            pytest.skip(f"no `{tool}` on this machine: the test runs its processes in a network namespace of its own")
-    setup = "ip link set lo up && ip route add 224.0.0.0/4 dev lo && echo ready && exec sleep 3600"
-    holder = subprocess.Popen(["unshare", "--net", "sh", "-c", setup], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True)
-    line = holder.stdout.readline().strip()
-    if line != "ready":
-        err = holder.communicate(timeout=10)[1].strip()
-        if "Operation not permitted" in err or "Permission denied" in err:
-            pytest.skip(f"`unshare --net` refused on this machine (needs root or CAP_SYS_ADMIN): {err}")
-        pytest.fail(f"could not set up the test's network namespace: {err or 'no output'}")
-    try:
-        yield ["nsenter", f"--net=/proc/{holder.pid}/ns/net", "--"]
-    finally:
-        holder.kill()
-        holder.wait(timeout=10)
+    """The command prefix of a network namespace of the test's own, only loopback (:mod:`netns`)."""
+    yield from loopback_namespace()
 
 
-def _rt_args() -> list[str]:
-    probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))"
-    ok = hasattr(os, "sched_setscheduler") and subprocess.run([sys.executable, "-c", probe]).returncode == 0
-    return ["--rt-priority", "10"] if ok else []
 
 
 def _env(domain: int) -> dict[str, str]:
@@ -279,7 +258,7 @@ def two_processes(netns, tmp_path: Path, robot_args: list[str], deploy_args: lis
     while they run, ``wheelleg ros2-topics`` lists the graph (the README's third command) into topics.json."""
     env = _env(unique_domain())
     cli = [*netns, sys.executable, "-m", "wheelleg"]
-    rt = _rt_args()
+    rt = rt_args()
     sim_json, run_json = tmp_path / "sim.json", tmp_path / "run.json"
     sim = subprocess.Popen([*cli, "sim-robot", "--ros2", *robot_args, "--duration", str(timeout), "--json",
                             str(sim_json), "--mcap", str(tmp_path / "sim.mcap"), *rt],

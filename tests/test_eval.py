@@ -336,6 +336,7 @@ def test_benchmark_tiny(tmp_path):
         out_dir=tmp_path,
         include_policies=False,
         max_episode_s=0.2,
+        track="ideal",
         bounds=BOUNDS,
         progress=False,
     )
@@ -356,11 +357,12 @@ def test_benchmark_workers_give_the_same_results_in_the_same_order(tmp_path):
     from wheelleg.eval.course_bounds import default_bounds
 
     kw = dict(controllers=["pid", "exact"], scenarios=["insitu-table3", "course-paper", "course-diagonal"], episodes=1,
-              include_policies=False, max_episode_s=0.3, bounds=default_bounds(speed=False), progress=False)
+              include_policies=False, max_episode_s=0.3, bounds=default_bounds(speed=False), progress=False,
+              realistic_seeds=2)
     one = run_benchmark(out_dir=tmp_path / "one", **kw)
     two = run_benchmark(out_dir=tmp_path / "two", workers=2, **kw)
     order = [(r.scenario.name, r.controller) for r in one.results]
-    assert [(r.scenario.name, r.controller) for r in two.results] == order and len(order) == 6
+    assert [(r.scenario.name, r.controller) for r in two.results] == order and len(order) == 12  # both tracks
     assert two.config["workers"] == 2 and "in 2 processes" in (tmp_path / "two" / "REPORT.md").read_text()
     assert "processes" not in (tmp_path / "one" / "REPORT.md").read_text().split("\n")[2]
     for a, b in zip(one.results, two.results):  # each pair is its own deterministic run, wherever it runs
@@ -399,8 +401,10 @@ def test_benchmark_budget_skips_slow_courses(tmp_path):
         bounds=BOUNDS,
         progress=False,
     )
-    assert [r.scenario.name for r in bench.results] == ["insitu-table3"]
-    assert [(s.controller, s.scenario) for s in bench.skipped] == [("standin", "course-paper")]
+    assert [r.scenario.name for r in bench.results] == ["insitu-table3", "insitu-table3@prototype"]
+    # the realistic course is its ideal counterpart's budget: skipped with it
+    assert [(s.controller, s.scenario) for s in bench.skipped] == [("standin", "course-paper"),
+                                                                   ("standin", "course-paper@prototype")]
     assert "## Skipped" in (tmp_path / "REPORT.md").read_text()
 
 

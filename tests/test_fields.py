@@ -258,13 +258,68 @@ def test_field_suite_scenario_and_intervals():
     from wheelleg.eval.scenarios import get_scenario
 
     sc = get_scenario("field-suite", episodes=6, max_episode_s=0.3)
-    assert [e.name for e in sc.episodes] == [f"{f}-1000" for f in T.FIELD_FAMILIES] + ["terraces-1001"]
+    assert [e.name for e in sc.episodes] == [f"{f}-1000" for f in T.FIELD_FAMILIES]
     res = evaluate("pid", sc, progress=False)
     assert [e.terrain.name for e in res.episodes] == [e.name for e in sc.episodes]
     data = res.to_json()
     iv = data["intervals"]["max_abs_pitch_deg"]
     vals = [e["max_abs_pitch_deg"] for e in data["episodes"]]
     assert iv["mean"] == pytest.approx(np.mean(vals)) and iv["low"] <= iv["mean"] <= iv["high"] and iv["n"] == 6
+
+
+def test_the_field_suite_appends_the_later_family_and_keeps_the_first_five_fields():
+    """The default suite is the ten fields it was (the first five families, two seeds each, in the same order with
+    the same reset seeds and options) and then two cross-slope-potholes fields; any count keeps that order."""
+    from wheelleg.eval.scenarios import get_scenario
+
+    sc = get_scenario("field-suite")
+    first = T.FIELD_FAMILIES[:5]
+    was = [(f"{first[i % 5]}-{1000 + i // 5}", i, {"family": first[i % 5], "field_seed": 1000 + i // 5})
+           for i in range(10)]
+    now = [(e.name, e.reset_seed, dict(e.reset_options)) for e in sc.episodes]
+    assert now[:10] == was
+    assert now[10:] == [(f"cross-slope-potholes-{s}", 10 + j, {"family": "cross-slope-potholes", "field_seed": s})
+                        for j, s in enumerate((1000, 1001))]
+    assert "cross-slope-potholes" in sc.description and "12 fields" in sc.description
+    assert [e.name for e in get_scenario("field-suite", episodes=5).episodes] == [f"{f}-1000" for f in first]
+    shifted = get_scenario("field-suite", episodes=12, seed=3).episodes
+    assert shifted[0].name == "terraces-1003" and shifted[-1].name == "cross-slope-potholes-1004"
+
+
+def test_cross_slope_potholes_field_has_the_slope_and_the_potholes_under_the_uphill_track():
+    """The family is both: the ground a plane tilted 5-10 deg across the path (either way) and, under the uphill
+    wheels' track (y = +-0.365 m), 8-12 bowls 0.10-0.20 m deep; nothing else (the downhill half is the plane)."""
+    from wheelleg_env.geometry import GEOMETRY
+
+    seen_sides = set()
+    for seed in (1000, 1003, 7):
+        t = T.field("cross-slope-potholes", seed)
+        assert np.array_equal(t.heights_m, T.field("cross-slope-potholes", seed).heights_m)
+        text = t.description
+        roll = float(text.split("cross slope ")[1].split(" deg")[0])
+        n = int(text.split(" with ")[1].split(" potholes")[0])
+        assert 5.0 <= abs(roll) <= 10.0 and 8 <= n <= 12 and "(uphill) track" in text
+        X, Y = np.meshgrid(t.xs_m, t.ys_m)
+        col = np.abs(t.xs_m - 19.0).argmin()  # the run-out: the cross slope alone
+        slope = np.polyfit(t.ys_m, t.heights_m[:, col], 1)[0]
+        assert np.degrees(np.arctan(slope)) == pytest.approx(roll, abs=0.06)
+        plane = Y * slope
+        past = X > 3.0  # past the slope's blend-in (x 1-3 m)
+        holes = (t.heights_m - plane)[past]
+        y = Y[past]
+        side = np.sign(roll)  # the uphill track's side
+        assert holes.max() < 1e-6 and holes.min() < -0.09  # bowls, nothing raised
+        assert np.abs(holes[side * y < 0]).max() < 1e-6  # the downhill half is the bare cross slope
+        track = np.abs(t.ys_m - side * GEOMETRY.leg_origin_y_m).argmin()
+        line = (t.heights_m - plane)[track][t.xs_m > 3.0]
+        dips = int(np.sum(np.diff((line < -0.02).astype(int)) == 1))  # bowls along the track (some may touch)
+        assert 3 <= dips <= n
+        seen_sides.add(side)
+    assert seen_sides == {-1.0, 1.0}
+    assert not np.array_equal(T.field("cross-slope-potholes", 1000).heights_m,
+                              T.field("cross-slope-potholes", 1001).heights_m)
+    with pytest.raises(ValueError, match="unknown field family 'cross-slope-pothole'.*cross-slope-potholes"):
+        T.field("cross-slope-pothole", 1000)
 
 
 def test_per_episode_arrays_in_a_scenario():
@@ -370,7 +425,7 @@ def test_benchmark_report_shows_intervals_and_wins(tmp_path):
 
     assert "field-suite" in PRESET_SCENARIOS["quick"] and "field-suite" in PRESET_SCENARIOS["full"]
     bench = run_benchmark(controllers=["pid", "exact"], scenarios=["field-suite"], episodes=2, out_dir=tmp_path,
-                          include_policies=False, max_episode_s=0.2, progress=False)
+                          include_policies=False, max_episode_s=0.2, progress=False, track="ideal")
     report = (tmp_path / "REPORT.md").read_text()
     assert "mean over seeds [95% bootstrap CI]" in report and "| pid vs exact |" in report
     doc = json.loads((tmp_path / "benchmark.json").read_text())

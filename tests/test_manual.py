@@ -32,7 +32,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PAGES: tuple[str, ...] = (
     "README.md", "docs/installation.md", "docs/quickstart.md", "docs/envs.md", "docs/scenarios.md",
     "docs/bound.md", "docs/results.md", "docs/own-field.md", "docs/deployment.md", "docs/training.md",
-    "docs/controllers/index.md", "docs/cli.md", "docs/citing.md",
+    "docs/controllers/index.md", "docs/cli.md", "docs/citing.md", "docs/ros2.md",
+    "docs/realistic.md", "docs/cluster.md",
 )
 #: Pages whose commands train for minutes even at the shortest budget: the `slow` set runs them.
 SLOW_PAGES: frozenset[str] = frozenset({"docs/training.md"})
@@ -53,6 +54,13 @@ NOT_RUN: dict[str, str] = {
     "--rt-priority 50 --json run.json": "needs the sim-robot process above (tests/test_deploy_realtime.py)",
     "wheelleg deploy --controller policy:ppo-dagger-exact --interface socketcan --channel can0 --log run.blf":
         "needs the robot's CAN interface",
+    "pip install -e '.[ros2]'": "installs packages (.ci/run installs the ros2 extra)",
+    "wheelleg sim-robot --ros2 --case table3-2 &":
+        "a second process on DDS (tests/test_deploy_ros2.py runs the two in a loopback-only network namespace)",
+    "wheelleg deploy --controller exact --ros2 --duration 5 --arm-timeout 10 --json run.json":
+        "needs the sim-robot process above (tests/test_deploy_ros2.py)",
+    "wheelleg ros2-topics": "joins the DDS graph of the default domain, which would reach the network "
+        "(tests/test_deploy_ros2.py runs it in its namespace)",
 }
 
 
@@ -123,7 +131,8 @@ def budget(argv: list[str]) -> list[str]:
         return extra + (["--no-progress", "--no-speed-bound"] if cmd == "eval" else [])
     if cmd == "benchmark":
         extra = ["--controllers", "pid", "--episodes", "1", "--max-episode-s", "1", "--no-progress",
-                 "--no-speed-bound", "--no-policies", "--workers", "1", "--out", "benchmark-out"]
+                 "--no-speed-bound", "--no-policies", "--workers", "1", "--out", "benchmark-out",
+                 "--realistic-seeds", "1"]
         return extra + ([] if "--terrain" in argv else ["--scenarios", "insitu-table3"])
     if cmd == "deploy":
         return ["--duration", "1"]

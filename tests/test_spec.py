@@ -87,7 +87,8 @@ def test_mpc_takes_a_config_dataclass_and_its_fields_as_keywords():
     a = MPCController(None, MPCParams(accel_weight=2e-3))
     b = MPCController(None, accel_weight=2e-3)
     assert a.params == b.params and a.accel_weight == 2e-3
-    assert set(param_fields("mpc")) == set(MPCParams.__dataclass_fields__)
+    # its own fields, and the attitude source every scripted controller takes (wheelleg.baselines.attitude)
+    assert set(param_fields("mpc")) == set(MPCParams.__dataclass_fields__) | {"attitude_source"}
     with pytest.raises(ValueError, match="horizon_s must be in"):
         MPCParams(horizon_s=5.0)
 

@@ -20,6 +20,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "wheelleg.eval.course_bounds",  # speed-bound
     "wheelleg.eval.attribution",  # attribute
     "wheelleg.eval.prototype_fit",  # prototype-fit
+    "wheelleg.eval.track",  # tracks
     "wheelleg.eval.manual",  # report
     "wheelleg.train.cli",  # train, export
     "wheelleg.train.rl_benchmark",  # rl-benchmark

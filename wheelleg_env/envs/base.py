@@ -499,6 +499,27 @@ class WheelLegBaseEnv(MujocoEnv):
         dt = self.dt
         self._lag_alpha = 1.0 if lag <= 0 else 1.0 - math.exp(-dt / lag)
 
+    def set_realism(self, realism: Any) -> None:
+        """The robot as built from the next reset on (never mid-episode): a preset name, a preset file or a
+        :class:`~wheelleg_env.realism.Realism`, as the ``realism`` argument takes. Reachable through wrappers
+        (``env.unwrapped.set_realism``) and vector envs (``envs.call("set_realism", ...)``). ValueError where this
+        env cannot run it: domain randomisation on, or soil that sinks a wheel in an env built without the soil's
+        slides (or the ideal robot in one built with them: make a new env with ``realism=`` then)."""
+        new = resolve_realism(realism)
+        if self._dr is not None and not new.is_ideal:
+            raise ValueError(f"give one of domain_randomization and realism={new.name!r}: this env randomises "
+                             "its domain; make one with realism= instead")
+        sinks = new["soil_sinkage_m"].high > 0 or new["soil_sinkage_m"].value > 0
+        if sinks and not self._wheel_compliance:
+            raise ValueError(f"realism {new.name!r} sinks the wheels into soil, and this env was built without the "
+                             "soil's slides (its realism could not sink a wheel): make the env with realism="
+                             f"{new.name!r}, or with any realism whose soil_sinkage_m range reaches above 0")
+        if new.is_ideal and self._wheel_compliance:
+            raise ValueError("this env was built with the soil's slides under the wheels; the ideal robot runs "
+                             "bit for bit only in an env made with realism='ideal' (or none): make a new one")
+        self.realism = new
+        self._real = None  # the next reset draws from the new preset
+
     def _apply_realism(self) -> None:
         """Draw this episode's non-idealities (a realism other than ideal) and write them into the model."""
         if self.realism.is_ideal:
