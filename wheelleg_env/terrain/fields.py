@@ -193,14 +193,21 @@ def _potholes(x, y, rng):
     side = float(rng.choice([-1.0, 1.0]))
     n = int(rng.integers(4, 7))
     xs = FIELD_RUN_IN_M + 1.0 + np.sort(rng.uniform(0.0, FIELD_FEATURES_M - 2.0, n))
-    h = np.zeros_like(x)
-    for xc in xs:
-        r, d = rng.uniform(0.25, 0.4), rng.uniform(0.08, 0.18)
-        yc = side * GEOMETRY.leg_origin_y_m + rng.uniform(-0.05, 0.05)
-        rho = np.hypot(x - xc, y - yc) / r
-        h = np.minimum(h, -d * 0.5 * (1 + np.cos(np.pi * np.clip(rho, 0.0, 1.0))))
+    h = _bowls(x, y, rng, xs, side * GEOMETRY.leg_origin_y_m, (0.08, 0.18))
     track = "left" if side > 0 else "right"
     return h, f"{n} potholes under the {track} track"
+
+
+def _bowls(x, y, rng, xs, track_y, depth_m):
+    """Bowl potholes (radius 0.25-0.4 m, depth in ``depth_m``) at ``xs`` along the wheel track at ``track_y`` (a few
+    cm off it), each drawn radius, depth, offset in turn; the deepest wins where two overlap."""
+    h = np.zeros_like(x)
+    for xc in xs:
+        r, d = rng.uniform(0.25, 0.4), rng.uniform(*depth_m)
+        yc = track_y + rng.uniform(-0.05, 0.05)
+        rho = np.hypot(x - xc, y - yc) / r
+        h = np.minimum(h, -d * 0.5 * (1 + np.cos(np.pi * np.clip(rho, 0.0, 1.0))))
+    return h
 
 
 def _cross_slope(x, y, rng):
@@ -234,12 +241,7 @@ def _cross_slope_potholes(x, y, rng):
     side = float(np.sign(roll))  # the uphill track
     n = int(rng.integers(8, 13))
     xs = FIELD_RUN_IN_M + 1.0 + np.sort(rng.uniform(0.0, FIELD_FEATURES_M - 2.0, n))
-    holes = np.zeros_like(x)
-    for xc in xs:
-        r, d = rng.uniform(0.25, 0.4), rng.uniform(0.10, 0.20)
-        yc = side * GEOMETRY.leg_origin_y_m + rng.uniform(-0.05, 0.05)
-        rho = np.hypot(x - xc, y - yc) / r
-        holes = np.minimum(holes, -d * 0.5 * (1 + np.cos(np.pi * np.clip(rho, 0.0, 1.0))))
+    holes = _bowls(x, y, rng, xs, side * GEOMETRY.leg_origin_y_m, (0.10, 0.20))
     track = "left" if side > 0 else "right"
     return h + holes, f"cross slope {roll:.1f} deg with {n} potholes under the {track} (uphill) track"
 
