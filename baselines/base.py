@@ -68,11 +68,14 @@ PARAM_TEXT_MAX: int = 64
 #: The parameter every scripted controller takes besides its own: where its attitude comes from
 #: (:mod:`wheelleg.baselines.attitude`).
 ATTITUDE_PARAM = "attitude_source"
+#: Every parameter that all scripted controllers take (their attitude, their cylinders' compensation).
+COMMON_PARAMS: tuple[str, ...] = (ATTITUDE_PARAM, "deadband_m_s", "backlash_m")
 
 
 def param_fields(name: str) -> dict[str, tuple[Any, str]]:
-    """The keyword parameters of controller ``name``: parameter -> (default, annotation as written); the last is
-    :data:`ATTITUDE_PARAM`, which every controller takes."""
+    """The keyword parameters of controller ``name``: parameter -> (default, annotation as written); the last are
+    those every controller takes: :data:`ATTITUDE_PARAM` and the cylinders' compensation
+    (:data:`wheelleg.baselines.actuator.COMPENSATION_PARAMS`)."""
     cls = controller_class(name)
     params_class = getattr(cls, "Params", None)  # a controller whose parameters are one frozen dataclass
     if params_class is not None:
@@ -84,7 +87,9 @@ def param_fields(name: str) -> dict[str, tuple[Any, str]]:
             for p in inspect.signature(cls.__init__).parameters.values()
             if p.name not in ("self", "robot") and p.kind is inspect.Parameter.KEYWORD_ONLY
         }
-    return {**own, ATTITUDE_PARAM: ("imu", "AttitudeSource")}
+    from wheelleg.baselines.actuator import COMPENSATION_PARAMS
+
+    return {**own, ATTITUDE_PARAM: ("imu", "AttitudeSource"), **{k: (0.0, "float") for k in COMPENSATION_PARAMS}}
 
 
 def _kind_of(annotation: str, default: Any) -> tuple[str, bool]:
@@ -150,7 +155,9 @@ def check_params(name: str, params: dict[str, Any]) -> dict[str, Any]:
     unknown = sorted(set(params) - set(fields))
     if unknown:
         raise ValueError(f"unknown parameter(s) {unknown} for controller {name!r}; allowed: {list(fields)}")
-    ranges = getattr(cls, "PARAM_RANGES", {})
+    from wheelleg.baselines.actuator import COMPENSATION_PARAMS
+
+    ranges = {**COMPENSATION_PARAMS, **getattr(cls, "PARAM_RANGES", {})}
     out = {}
     if ATTITUDE_PARAM in params:
         from wheelleg.baselines.attitude import check_source
@@ -166,7 +173,7 @@ def check_params(name: str, params: dict[str, Any]) -> dict[str, Any]:
     params_class = getattr(cls, "Params", None)
     if params_class is not None:
         try:
-            params_class(**{k: v for k, v in out.items() if k != ATTITUDE_PARAM})
+            params_class(**{k: v for k, v in out.items() if k not in COMMON_PARAMS})
         except (TypeError, ValueError) as exc:
             raise ValueError(f"controller {name!r}: {exc}") from None
     return out
@@ -182,12 +189,18 @@ def make_controller(name: str, robot: RobotSpec | None = None, **params: Any) ->
     cls = controller_class(name)
     checked = check_params(name, params)
     source = checked.pop(ATTITUDE_PARAM, "imu")
+    deadband, backlash = checked.pop("deadband_m_s", 0.0), checked.pop("backlash_m", 0.0)
     robot = robot if robot is not None else RobotSpec()
     ctrl = cls(robot, **checked)
     if source != "imu":
         from wheelleg.baselines.attitude import AttitudeEstimate
 
         ctrl.attitude = AttitudeEstimate(source, robot)
+    if deadband > 0.0 or backlash > 0.0:
+        from wheelleg.baselines.actuator import ActuatorCompensation
+
+        ctrl.compensation = ActuatorCompensation(deadband, backlash, robot.cylinder_speed_limit_m_s,
+                                                 robot.control_period_s)
     return ctrl
 
 
@@ -223,6 +236,9 @@ class Controller:
     #: Where the attitude the controller reads comes from (:class:`wheelleg.baselines.attitude.AttitudeEstimate`;
     #: None: the sensor's, as the observation has it). Reset with the controller.
     attitude: Any = None
+    #: The cylinders' deadband and backlash compensation (:class:`wheelleg.baselines.actuator.ActuatorCompensation`;
+    #: None: the commands go out as computed). Reset with the controller.
+    compensation: Any = None
     #: Parameter -> (lowest, highest) allowed value, for the numeric keyword parameters whose range is narrower
     #: or wider than the default magnitude check (:func:`check_params`).
     PARAM_RANGES: ClassVar[dict[str, tuple[float, float]]] = {}
@@ -248,8 +264,15 @@ class Controller:
         """Forget all internal state (integrators, previous population, timers, the attitude's calibration)."""
         for w in self._workers:
             w.reset()
+        self._reset_common()
+
+    def _reset_common(self) -> None:
+        """Restart what every controller carries besides its own state: the attitude estimate (its
+        calibration) and the cylinders' compensation (where the screws are in their play)."""
         if self.attitude is not None:
             self.attitude.reset()
+        if self.compensation is not None:
+            self.compensation.reset()
 
     @classmethod
     def env_requirements(cls, **params: Any) -> dict[str, Any]:
@@ -336,14 +359,14 @@ class Controller:
         return np.clip(np.clip(speed_m_s, down, up), -v, v)
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
-        """A subclass's own :meth:`reset` also restarts the attitude estimate (its calibration)."""
+        """A subclass's own :meth:`reset` also restarts the attitude estimate and the compensation
+        (:meth:`_reset_common`)."""
         super().__init_subclass__(**kwargs)
         own = cls.__dict__.get("reset")
         if own is not None and not getattr(own, "_resets_attitude", False):
             def reset(self: "Controller") -> None:
                 own(self)
-                if self.attitude is not None:
-                    self.attitude.reset()
+                self._reset_common()
 
             reset.__doc__, reset.__name__, reset.__qualname__ = own.__doc__, own.__name__, own.__qualname__
             reset._resets_attitude = True  # type: ignore[attr-defined]
@@ -356,8 +379,10 @@ class Controller:
         speeds = self.compute_speeds(obs)
         self.solve_times_s.append(time.perf_counter() - t0)
         length = self.robot.layout.get(obs, "cylinder_length")
-        action = self.robot.speeds_to_action(self.clamp_speeds(np.asarray(speeds, dtype=float), length))
-        return action.astype(np.float32)
+        speeds = self.clamp_speeds(np.asarray(speeds, dtype=float), length)
+        if self.compensation is not None:
+            speeds = self.compensation(speeds)
+        return self.robot.speeds_to_action(speeds).astype(np.float32)
 
     def _spawn(self) -> "Controller":
         workers, self._workers = self._workers, []

@@ -41,7 +41,7 @@ from wheelleg_env.sensors import MAX_PREVIEW_DISTANCE_M, MAX_PREVIEW_POINTS, sam
 FILTER_FILE = "obs_filter.json"
 ONNX_METADATA_KEY = "wheelleg.obs_filter"
 #: The keys of a spec's JSON (any other is refused: a misspelt optional key would be dropped silently).
-SPEC_KEYS: tuple[str, ...] = ("taus_s", "dt_s", "preview_distances_m", "residual")
+SPEC_KEYS: tuple[str, ...] = ("taus_s", "dt_s", "preview_distances_m", "residual", "attitude_source")
 #: Longest spec text read (characters), checked before it is parsed: a spec of 200 preview distances, 16 filters and
 #: a residual is under 10,000.
 MAX_SPEC_CHARS = 65_536
@@ -130,12 +130,20 @@ class FilterSpec:
     ``terrain_preview_distances_m``), whose 4 x n heights end the observation and pass the filters unfiltered.
     A residual policy (``residual``, a :class:`wheelleg.learned.residual.ResidualSpec`) adds its output to a base
     controller's action; the loaders compose the two. A preview or residual policy may have no filters (``taus_s``
-    empty); any other spec has at least one."""
+    empty); any other spec has at least one.
+
+    ``attitude_source`` puts the scripted controllers' attitude estimate (:mod:`wheelleg.baselines.attitude`) in
+    front of the policy: ``imu`` (the default) gives it the attitude sensor's roll and pitch as they arrive;
+    ``legs`` or ``calibrated`` replaces them, in the observation and so in its filtered copies, by the estimate
+    from the legs' model or by the sensor calibrated against it at rest and filtered with the gyro. The estimate
+    is computed from the observation alone, so it runs where the policy runs (training, evaluation, the robot),
+    and it restarts (calibrates again) with every episode. A policy with an estimate but no filters is allowed."""
 
     taus_s: tuple[float, ...]
     dt_s: float
     preview_distances_m: tuple[float, ...] | None = None
     residual: Any = None
+    attitude_source: str = "imu"
 
     def __post_init__(self) -> None:
         try:
@@ -152,8 +160,14 @@ class FilterSpec:
             if not isinstance(self.residual, ResidualSpec):
                 object.__setattr__(self, "residual", ResidualSpec.from_dict(self.residual))
             self.residual.check_preview(preview, "the policy's observation")
-        if (not taus and preview is None and self.residual is None) or not all(np.isfinite(t) and t > 0
-                                                                                for t in taus):
+        from wheelleg.baselines.attitude import check_source
+
+        check_source(self.attitude_source)
+        if self.residual is not None and self.attitude_source != "imu":
+            raise ValueError(f"attitude_source {self.attitude_source!r} with a residual policy: its base controller "
+                             "reads the observation as it arrives; give the base its own attitude_source instead")
+        if ((not taus and preview is None and self.residual is None and self.attitude_source == "imu")
+                or not all(np.isfinite(t) and t > 0 for t in taus)):
             raise ValueError(f"observation filter time constants must be up to {MAX_FILTERS} finite numbers > 0 s; "
                              f"got {short_repr(self.taus_s)}")
         dt = _real(self.dt_s) if _is_real(self.dt_s) else math.nan
@@ -189,6 +203,8 @@ class FilterSpec:
             d["preview_distances_m"] = list(self.preview_distances_m)
         if self.residual is not None:
             d["residual"] = self.residual.to_dict()
+        if self.attitude_source != "imu":  # the default is left out: the files of earlier policies are unchanged
+            d["attitude_source"] = self.attitude_source
         return json.dumps(d)
 
     @classmethod
@@ -197,7 +213,8 @@ class FilterSpec:
         is parsed), a JSON object of :data:`SPEC_KEYS` (``taus_s`` and ``dt_s`` required, each key once), numbers as
         numbers (not text). ValueError on one line, quoting at most :data:`QUOTE_CHARS` characters of it."""
         fmt = ("allowed: JSON {'taus_s': [..], 'dt_s': .., 'preview_distances_m': [..] (optional), 'residual': "
-               "{'base', 'scale', 'heave', ...} (optional)}, each key once")
+               "{'base', 'scale', 'heave', ...} (optional), 'attitude_source': 'imu' | 'legs' | 'calibrated' (optional)}, "
+               "each key once")
         if not isinstance(text, str):
             raise ValueError(f"observation filter spec of type {type(text).__name__}; {fmt}")
         if len(text) > MAX_SPEC_CHARS:
@@ -216,23 +233,26 @@ class FilterSpec:
             for key in ("taus_s", "preview_distances_m"):
                 if d.get(key) is not None and not isinstance(d[key], list):
                     raise ValueError(f"{key} must be a list of numbers; got {short_repr(d[key])}")
+            if not isinstance(d.get("attitude_source", "imu"), str):
+                raise ValueError(f"attitude_source must be text; got {short_repr(d['attitude_source'])}")
             preview = d.get("preview_distances_m")
-            return cls(tuple(d["taus_s"]), d["dt_s"], None if preview is None else tuple(preview), d.get("residual"))
+            return cls(tuple(d["taus_s"]), d["dt_s"], None if preview is None else tuple(preview), d.get("residual"),
+                       d.get("attitude_source", "imu"))
         except (ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:
             reason = one_line(exc if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}")
             raise ValueError(f"observation filter spec {short_repr(text)}: {reason}; {fmt}") from None
 
     @classmethod
-    def for_env(cls, venv: Any, taus_s: Any = ()) -> "FilterSpec | None":
+    def for_env(cls, venv: Any, taus_s: Any = (), attitude_source: str = "imu") -> "FilterSpec | None":
         """The spec of filters ``taus_s`` on a VecEnv's observations, at its envs' control period, with their
-        terrain preview if they have one (``observation_structure["terrain_preview"]``); None for no filters and
-        no preview."""
+        terrain preview if they have one (``observation_structure["terrain_preview"]``) and the attitude estimate
+        ``attitude_source``; None for no filters, no preview and the sensor's attitude as it arrives."""
         taus = tuple(float(t) for t in (taus_s or ()))
         preview = env_preview_distances(venv)
         residual = env_residual(venv)
-        if not taus and preview is None and residual is None:
+        if not taus and preview is None and residual is None and attitude_source == "imu":
             return None
-        return cls(taus, float(venv.get_attr("dt")[0]), preview, residual)
+        return cls(taus, float(venv.get_attr("dt")[0]), preview, residual, attitude_source)
 
     def write_to(self, directory: str | Path) -> None:
         """Save the spec as ``directory/obs_filter.json``, where :meth:`beside` finds it for a model there."""
@@ -263,6 +283,19 @@ class ObservationFilter:
         self._alpha = spec.alphas[:, None, None]  # (m, 1, 1)
         self._z = np.zeros((len(spec.taus_s), self.n, self.filtered_size))
         self._fresh = np.ones(self.n, dtype=bool)
+        self._attitude: list[Any] = []
+        if spec.attitude_source != "imu":
+            from wheelleg.baselines.attitude import AttitudeEstimate
+            from wheelleg_env.robot import RobotSpec
+
+            robot = RobotSpec()
+            if not math.isclose(robot.control_period_s, spec.dt_s, rel_tol=1e-9):
+                raise ValueError(f"the attitude estimate runs at the robot's control period "
+                                 f"({robot.control_period_s} s); the spec's is {spec.dt_s} s")
+            if self.filtered_size < robot.layout.size:
+                raise ValueError(f"the attitude estimate needs the robot's {robot.layout.size} observations; "
+                                 f"got {self.filtered_size} before the preview")
+            self._attitude = [AttitudeEstimate(spec.attitude_source, robot) for _ in range(self.n)]
 
     @property
     def size(self) -> int:
@@ -274,6 +307,24 @@ class ObservationFilter:
             self._fresh[:] = True
         else:
             self._fresh[which] = True
+        if self._attitude:  # the estimates of those streams calibrate again
+            mask = np.zeros(self.n, dtype=bool)
+            mask[slice(None) if which is None else which] = True
+            for i in np.flatnonzero(mask):
+                self._attitude[i].reset()
+
+    def _estimated(self, o: np.ndarray, advance: bool = True, stream: int | None = None) -> np.ndarray:
+        """``o`` (n, base_size) with each stream's roll and pitch replaced by its attitude estimate (``o`` itself
+        for the sensor's attitude); ``advance`` False: from copies of the estimates (nothing moves on)."""
+        if not self._attitude:
+            return o
+        import copy
+
+        out = o.copy()
+        for i in range(self.n) if stream is None else (stream,):
+            est = self._attitude[i] if advance else copy.deepcopy(self._attitude[i])
+            out[i] = est(o[i])
+        return out
 
     def _advanced(self, o: np.ndarray) -> np.ndarray:
         """The filter state (m, n, filtered_size) after one period with ``o`` (n, base_size); nothing is stored."""
@@ -282,7 +333,7 @@ class ObservationFilter:
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Advance one control period with ``obs`` (n, base_size) and return the features (n, size) float32."""
-        o = np.asarray(obs, dtype=np.float64).reshape(self.n, self.base_size)
+        o = self._estimated(np.asarray(obs, dtype=np.float64).reshape(self.n, self.base_size))
         self._z = self._advanced(o)
         self._fresh = np.zeros(self.n, dtype=bool)
         f = self.filtered_size
@@ -291,6 +342,7 @@ class ObservationFilter:
     def peek(self, obs: np.ndarray, stream: int) -> np.ndarray:
         """The features (size,) that ``obs`` (base_size,) would give on ``stream``, without advancing anything."""
         o = np.broadcast_to(np.asarray(obs, dtype=np.float64), (self.n, self.base_size))
+        o = self._estimated(np.array(o), advance=False, stream=stream)
         f = self.filtered_size
         return np.concatenate([o[stream, :f], *self._advanced(o)[:, stream], o[stream, f:]]).astype(np.float32)
 

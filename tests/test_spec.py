@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from wheelleg.baselines.base import PARAM_MAGNITUDE_MAX, check_params, param_fields
+from wheelleg.baselines.base import COMMON_PARAMS, PARAM_MAGNITUDE_MAX, check_params, param_fields
 from wheelleg.cli import main
 from wheelleg.learned import predictor
 from wheelleg.learned.predictor import ControllerSpec
@@ -88,7 +88,7 @@ def test_mpc_takes_a_config_dataclass_and_its_fields_as_keywords():
     b = MPCController(None, accel_weight=2e-3)
     assert a.params == b.params and a.accel_weight == 2e-3
     # its own fields, and the attitude source every scripted controller takes (wheelleg.baselines.attitude)
-    assert set(param_fields("mpc")) == set(MPCParams.__dataclass_fields__) | {"attitude_source"}
+    assert set(param_fields("mpc")) == set(MPCParams.__dataclass_fields__) | set(COMMON_PARAMS)
     with pytest.raises(ValueError, match="horizon_s must be in"):
         MPCParams(horizon_s=5.0)
 

@@ -121,6 +121,11 @@ class TrainConfig:
     """Time constants (s) of exponential filters of the observation appended to it (``wheelleg.learned.history``),
     saved beside the model and in its ONNX; None = the YAML's ``obs_history_s`` (none if it has none), () (the
     flag with no value) = none."""
+    obs_attitude_source: str = field(default="imu", metadata={"aliases": ("--obs-attitude",)})
+    """The attitude estimate in front of the policy (``wheelleg.learned.history.FilterSpec.attitude_source``):
+    ``imu`` (the sensor's roll and pitch as they arrive), ``legs`` or ``calibrated`` (the scripted controllers'
+    estimates, ``wheelleg.baselines.attitude``); saved with the filters, so it runs wherever the policy does. An
+    imitation expert then reads the same estimate (give it no ``attitude_source`` of its own)."""
     init_from: str | None = None
     """Start from this SB3 PPO model zip (its vecnormalize.pkl beside it), e.g. an imitation run."""
     critic_warmup_steps: int = 0
@@ -377,6 +382,28 @@ def _finished(run_dir: Path, timesteps: int) -> bool:
             and int(json.loads(done.read_text())["timesteps"]) >= timesteps)
 
 
+def _check_obs_attitude(cfg: TrainConfig, residual: Any) -> None:
+    """Refuses an unknown ``obs_attitude_source``, one beside a residual action (its base reads the raw
+    observation) and an imitation expert with an estimate of its own on top of the policy's (it would apply
+    twice), before any env is built."""
+    from wheelleg.baselines.attitude import check_source
+
+    try:
+        check_source(cfg.obs_attitude_source)
+    except ValueError as exc:
+        raise ValueError(f"--obs-attitude: {exc}") from None
+    if cfg.obs_attitude_source == "imu":
+        return
+    if residual is not None:
+        raise ValueError(f"--obs-attitude {cfg.obs_attitude_source}: the action is a residual on {residual.base}, "
+                         "whose base reads the observation as it arrives; use --no-residual or give the base its "
+                         "own attitude_source")
+    expert_source = (cfg.imitation.expert_params or {}).get("attitude_source") if cfg.imitation else None
+    if expert_source not in (None, "imu"):
+        raise ValueError(f"--obs-attitude {cfg.obs_attitude_source}: the imitation expert reads the policy's "
+                         f"estimate already; drop its attitude_source={expert_source!r}")
+
+
 def _make_envs(cfg: TrainConfig, hp: dict[str, Any], specs: list[tuple[str, dict[str, Any], int]], residual: Any,
                norm_kwargs: dict[str, Any] | None, model_kwargs: dict[str, Any], run_dir: Path) -> tuple[Any, Any, Any]:
     """The training VecEnv of ``specs`` and a one-worker evaluation env of the main env (seeds from ``seed +
@@ -391,7 +418,7 @@ def _make_envs(cfg: TrainConfig, hp: dict[str, Any], specs: list[tuple[str, dict
     from wheelleg.learned.history import FilterSpec, VecObservationFilter
 
     # the filters, and a terrain preview if the env has one (it passes them unfiltered; the spec records it)
-    filter_spec = FilterSpec.for_env(venv, history or ())
+    filter_spec = FilterSpec.for_env(venv, history or (), cfg.obs_attitude_source)
     if filter_spec is not None:
         venv, eval_env = VecObservationFilter(venv, filter_spec), VecObservationFilter(eval_env, filter_spec)
         for d in (run_dir, run_dir / "best"):
@@ -621,6 +648,7 @@ def train(cfg: TrainConfig, command: list[str] | None = None, after_eval: Any = 
     zoo.check_callbacks(hp.get("callback"), where)
     residual = _resolve_residual(cfg, hp, where)
     _resolve_observation_history(hp, where)
+    _check_obs_attitude(cfg, residual)
     if cfg.torch_threads is not None:
         import torch as th
 
