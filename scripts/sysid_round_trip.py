@@ -70,17 +70,11 @@ def wheelleg(*args: str) -> list[str]:
 
 
 def train_command(preset: Path, run_dir: Path, name: str, seed: int, rounds: int, steps: int) -> list[str]:
-    return wheelleg("train", "--algo", "ppo", "--env", "WheelLeg-InSitu-v0", "--no-mix", "--no-residual",
-                    "--timesteps", "0", "--seed", str(seed), "--run-dir", str(run_dir), "--run-name", name,
-                    "--vec-env", "subproc", "--no-progress", "--realism", str(preset), "--obs-history", "0.2", "0.5",
-                    "1.0", "--obs-attitude", "calibrated", "--env-kwargs", "case=random",
-                    "--imitate", "exact", "--imitation-expert-params", "twist_integral_leak_s=1.0",
-                    "--imitation-rounds", str(rounds), "--imitation-steps", str(steps),
-                    "--imitation-saturated-weight", "5", "--imitation-antisymmetric-weight", "10",
-                    "--imitation-counterfactual", "1.0", "--imitation-counterfactual-held", "0.5",
-                    "--imitation-pairs", "0.5", "--imitation-pair-weight", "3",
-                    "--hyperparams", "policy_kwargs=dict(net_arch=dict(pi=[256, 256], vf=[128, 128]), "
-                    "log_std_init=-1.0)")
+    """``ppo-dagger-exact``'s recipe in situ on ``preset``, behind the calibrated estimate, ``rounds`` x ``steps``."""
+    return wheelleg("train", "--recipe", "ppo-dagger-exact", "--env", "WheelLeg-InSitu-v0", "--no-mix",
+                    "--seed", str(seed), "--run-dir", str(run_dir), "--run-name", name, "--no-progress",
+                    "--realism", str(preset), "--obs-attitude", "calibrated", "--env-kwargs", "case=random",
+                    "--imitation-rounds", str(rounds), "--imitation-steps-per-round", str(steps))
 
 
 def compare(results: list[dict[str, Any]], fitted: str, true: str) -> dict[str, Any]:

@@ -893,7 +893,8 @@ PINNED_SINCE = {"ppo-dagger-mpc-preview": {"expert_params": {"contact_shift": Fa
 ADDED_SINCE = {"no_residual": True}
 
 
-@pytest.mark.parametrize("recipe, seed", [("ppo-dagger-exact", 11), ("ppo-dagger-mpc-preview", 1)])
+@pytest.mark.parametrize("recipe, seed", [("ppo-dagger-exact", 11), ("ppo-dagger-mpc-preview", 1),
+                                          ("ppo-dagger-exact-realistic", 11)])
 def test_recipe_reproduces_the_committed_policys_config(recipe, seed):
     """``wheelleg train --recipe R --seed S`` resolves to the train_config the committed policy recorded (less where
     that run's output went and its progress bar; fields added since keep their defaults; teacher parameters pinned
