@@ -380,7 +380,8 @@ def test_committed_policies_join_the_controllers(tmp_path, monkeypatch):
     from wheelleg.learned import predictor
 
     assert default_controllers() == ["pid", "nsga2", "paper", "exact", "mpc", "policy:ppo-dagger-exact",
-                                     "policy:ppo-dagger-mpc-preview", "policy:ppo-residual-mpc-preview"]
+                                     "policy:ppo-dagger-exact-realistic", "policy:ppo-dagger-mpc-preview",
+                                     "policy:ppo-residual-mpc-preview"]
     (tmp_path / "run-b").mkdir()
     (tmp_path / "run-b" / "model.onnx").write_bytes(b"")
     (tmp_path / "run-a").mkdir()

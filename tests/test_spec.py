@@ -13,7 +13,7 @@ from wheelleg.cli import main
 from wheelleg.learned import predictor
 from wheelleg.learned.predictor import ControllerSpec
 
-COMMITTED = ("ppo-dagger-exact", "ppo-dagger-mpc-preview", "ppo-residual-mpc-preview")
+COMMITTED = ("ppo-dagger-exact", "ppo-dagger-exact-realistic", "ppo-dagger-mpc-preview", "ppo-residual-mpc-preview")
 
 
 def test_a_committed_policy_resolves_by_name_from_any_directory(tmp_path, monkeypatch):

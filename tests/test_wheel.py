@@ -89,7 +89,8 @@ def test_installed_outside_the_repository(installed, tmp_path):
     assert listed.returncode == 0, listed.stderr[-2000:]
     cat = json.loads(listed.stdout)
     assert [p["name"] for p in cat["policies"]] == [
-        "policy:ppo-dagger-exact", "policy:ppo-dagger-mpc-preview", "policy:ppo-residual-mpc-preview"]
+        "policy:ppo-dagger-exact", "policy:ppo-dagger-exact-realistic", "policy:ppo-dagger-mpc-preview",
+        "policy:ppo-residual-mpc-preview"]
     assert {c["name"] for c in cat["controllers"]} == {"pid", "nsga2", "paper", "exact", "mpc"}
 
     out = tmp_path / "eval.json"
