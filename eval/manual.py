@@ -529,7 +529,7 @@ BLOCKS: dict[str, Callable[[Sources], str]] = {
     **{f"cost:{c}": (lambda s, c=c: block_cost(s, c)) for c in SCRIPTED},
     "realistic:headline": block_realistic_headline,
     **{f"realistic:{sc}": (lambda s, sc=sc: block_realistic(s, sc))
-       for sc in ("insitu-table3", "course-paper", "course-diagonal", "field-suite")},
+       for sc in ("insitu-table3", "course-paper", "course-diagonal", "hills", "field-suite")},
 }
 
 
