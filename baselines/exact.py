@@ -108,12 +108,14 @@ def level_pz_targets(
     pz_range_m: tuple[float, float] | None = None,
     pz_now_m: np.ndarray | None = None,
     recentre_m: float = 0.0,
+    centre_offset_m: float = 0.0,
 ) -> tuple[np.ndarray, float, bool]:
     """P_z per leg (m, positive down) that levels the body over the current wheel-centre heights.
 
     With ``rise_mode="fastest"``, ``recentre_m`` moves the rise at most that far (P_z, m) from the fastest one
     towards the centred one, so that while it levels the body the stance also drifts back to the middle of
-    the stroke, keeping travel in reserve both ways for the next feature.
+    the stroke, keeping travel in reserve both ways for the next feature; ``centre_offset_m`` (P_z, m, positive:
+    the body higher) moves that centre (within the stroke), a ride height above mid-stroke.
 
     Steps 1-2 of the module docstring plus the choice of the rise. ``twist_pz_m`` adds
     ``DIAGONAL_SIGN * twist_pz_m`` (the free twist of the stance); ``stroke_margin_m`` is the margin (in P_z)
@@ -141,7 +143,8 @@ def level_pz_targets(
         # recentre only once the stance is nearly where it must be (a quiet stretch): while the terrain keeps
         # asking for leg motion (hills), a heave would only take speed from the leveling
         if recentre_m > 0.0 and 0.5 * (float(d.max()) - float(d.min())) < RECENTRE_GATE_M:
-            rise += min(max(0.5 * (rise_lo + rise_hi) - rise, -recentre_m), recentre_m)
+            centre = min(max(0.5 * (rise_lo + rise_hi) + centre_offset_m, rise_lo), rise_hi)
+            rise += min(max(centre - rise, -recentre_m), recentre_m)
         rise = min(max(rise, rise_lo), rise_hi)
     elif rise_mode == "lowest":
         rise = rise_lo
@@ -262,6 +265,10 @@ class ExactParams:
     """Tilt below which the legs hold (0 = always track)."""
     recentre_speed_m_s: float = 0.006
     """Common cylinder speed (m/s, >= 0) of the drift back to mid-stroke in quiet stretches."""
+    ride_offset_m: float = 0.0
+    """Where that drift goes: the body this far (P_z, m; positive higher) above the stance at mid-stroke, within the
+    stroke. On soft soil the wheels sink and the body comes that much nearer the ground; a ride height of about
+    the sinkage gives the clearance back, at the cost of stroke in reserve downwards."""
     twist_integral_s: float | None = 0.5
     """Integral time (s) of the load-balancing twist (None = off)."""
     twist_integral_leak_s: float | None = None
@@ -297,7 +304,8 @@ class ExactController(Controller):
 
     name = "exact"
     Params = ExactParams
-    PARAM_RANGES = {"twist_stiffness_n_m": (0.0, 1e9)}  # N/m: the stance is ~1e6
+    PARAM_RANGES = {"twist_stiffness_n_m": (0.0, 1e9),  # N/m: the stance is ~1e6
+                    "ride_offset_m": (-0.1, 0.1)}
 
     def __init__(self, robot: RobotSpec | None = None, params: ExactParams | None = None, **overrides: Any) -> None:
         super().__init__(robot)
@@ -383,6 +391,7 @@ class ExactController(Controller):
             pz_now_m=pz_now,
             # a rise offset that the tracker turns into about recentre_speed_m_s of common cylinder speed
             recentre_m=self.params.recentre_speed_m_s * self.tau_s * float(k.mean()),
+            centre_offset_m=self.params.ride_offset_m,
         )
         self.last_target_pz_m, self.last_rise_m, self.last_feasible = target, rise, feasible
         force = obs[self._s_force]
