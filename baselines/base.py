@@ -23,6 +23,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from wheelleg.baselines.actuator import COMPENSATION_PARAMS
 from wheelleg_env.robot import RobotSpec
 
 #: Controllers :func:`make_controller` knows, in the order the evaluation reports them.
@@ -69,7 +70,7 @@ PARAM_TEXT_MAX: int = 64
 #: (:mod:`wheelleg.baselines.attitude`).
 ATTITUDE_PARAM = "attitude_source"
 #: Every parameter that all scripted controllers take (their attitude, their cylinders' compensation).
-COMMON_PARAMS: tuple[str, ...] = (ATTITUDE_PARAM, "deadband_m_s", "backlash_m")
+COMMON_PARAMS: tuple[str, ...] = (ATTITUDE_PARAM, *COMPENSATION_PARAMS)
 
 
 def param_fields(name: str) -> dict[str, tuple[Any, str]]:
@@ -87,8 +88,6 @@ def param_fields(name: str) -> dict[str, tuple[Any, str]]:
             for p in inspect.signature(cls.__init__).parameters.values()
             if p.name not in ("self", "robot") and p.kind is inspect.Parameter.KEYWORD_ONLY
         }
-    from wheelleg.baselines.actuator import COMPENSATION_PARAMS
-
     return {**own, ATTITUDE_PARAM: ("imu", "AttitudeSource"), **{k: (0.0, "float") for k in COMPENSATION_PARAMS}}
 
 
@@ -155,8 +154,6 @@ def check_params(name: str, params: dict[str, Any]) -> dict[str, Any]:
     unknown = sorted(set(params) - set(fields))
     if unknown:
         raise ValueError(f"unknown parameter(s) {unknown} for controller {name!r}; allowed: {list(fields)}")
-    from wheelleg.baselines.actuator import COMPENSATION_PARAMS
-
     ranges = {**COMPENSATION_PARAMS, **getattr(cls, "PARAM_RANGES", {})}
     out = {}
     if ATTITUDE_PARAM in params:
